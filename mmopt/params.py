@@ -8,6 +8,7 @@ rates in hertz.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, fields
 from itertools import pairwise
 from typing import Literal
@@ -49,6 +50,24 @@ def check_non_negative(owner: str, name: str, value: object) -> float:
     if x < 0.0:
         raise ConfigError(f"{owner}.{name}", value, "a number >= 0")
     return x
+
+
+#: What a name used as a folder under ``results/`` may be: one path component of letters,
+#: digits, ``_``, ``.`` and ``-``, starting with a letter or digit (so never ``..``).
+NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,127}")
+
+
+def check_name(field: str, value: object) -> str:
+    """``value`` if it can name an output folder (:data:`NAME_PATTERN`), else ConfigError.
+
+    Problem and sweep names become folders (``results/<name>/``): a name with a separator,
+    ``..`` or an absolute path would write outside ``results/``.
+    """
+    if not isinstance(value, str) or not NAME_PATTERN.fullmatch(value):
+        raise ConfigError(
+            field, value, "a name of letters, digits, _ . - (starting with a letter or digit)"
+        )
+    return value
 
 
 def check_choice(owner: str, name: str, value: object, choices: tuple[str, ...]) -> str:

@@ -44,6 +44,7 @@ from mmopt.params import (
     Rates,
     TimeOptSettings,
     check_choice,
+    check_name,
     check_non_negative,
     check_positive,
 )
@@ -151,6 +152,7 @@ class Problem:
     _v0_table: list = dc_field(default_factory=list, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        check_name("name", self.name)
         check_height(self.path, self.bands, self.deliberate)
         if self.robot.arm == "puma560":
             from mmopt.robot.workspace import check_bands
@@ -379,9 +381,9 @@ def parse_problem(data: dict[str, Any], file: str = "<problem>") -> Problem:
         if (r := top.sub(key)) is not None:
             kw = r.kwargs(nums, strs, bools)
             if key == "robot":  # the joint limits, six numbers each
-                for name in ("qd_max", "qdd_max"):
-                    if r._take(name):  # checked by RobotSettings: six positive numbers
-                        kw[name] = r.table.pop(name)
+                for limit in ("qd_max", "qdd_max"):
+                    if r._take(limit):  # checked by RobotSettings: six positive numbers
+                        kw[limit] = r.table.pop(limit)
             parts[key] = r.build(cls, **kw)
     if (r := top.sub("qp")) is not None:
         nums = ("w_track", "k_p", "w_progress", "w_base", "w_arm", "alpha", "eps", "yaw_rate_max")
@@ -439,6 +441,27 @@ def parse_problem(data: dict[str, Any], file: str = "<problem>") -> Problem:
         raise _in_file(file, err) from None
 
 
+def read_toml(path: str | FilePath, what: str = "problem file") -> dict[str, Any]:
+    """The parsed TOML of ``path`` (``what`` it is, for the message).
+
+    Raises:
+        ProblemFileError: if the file cannot be read, is not UTF-8 or is not valid TOML.
+    """
+    file = str(path)
+    try:
+        text = FilePath(path).read_text(encoding="utf-8")
+    except OSError as err:
+        raise ProblemFileError(file, "file", file, f"a readable {what} ({err.strerror})") from None
+    except UnicodeDecodeError as err:
+        raise ProblemFileError(
+            file, "file", f"byte {err.start}", f"a {what} in UTF-8 text ({err.reason})"
+        ) from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ProblemFileError(file, "toml", str(err), "valid TOML") from None
+
+
 def load_problem(path: str | FilePath) -> Problem:
     """Read and validate a problem file.
 
@@ -446,13 +469,4 @@ def load_problem(path: str | FilePath) -> Problem:
         ProblemFileError: if the file cannot be read, is not valid TOML, or any field is
             invalid; the message names the file, the field, the value and what was expected.
     """
-    file = str(path)
-    try:
-        text = FilePath(path).read_text(encoding="utf-8")
-    except OSError as err:
-        raise ProblemFileError(file, "file", file, f"a readable file ({err.strerror})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ProblemFileError(file, "toml", str(err), "valid TOML") from None
-    return parse_problem(data, file)
+    return parse_problem(read_toml(path), str(path))

@@ -70,6 +70,18 @@ BAD = {
         "robot.qdd_max",
         "six positive joint acceleration limits",
     ),
+    "a scalar where six limits belong": (
+        GOOD + "[robot]\nqd_max = 1.0\n",
+        "robot.qd_max",
+        "six positive joint speed limits",
+    ),
+    "a name that climbs out of results/": (
+        GOOD.replace('name = "ok"', 'name = "../../escaped"'),
+        "name",
+        "letters, digits",
+    ),
+    "an absolute name": (GOOD.replace('name = "ok"', 'name = "/tmp/escaped"'), "name", "letters"),
+    "a dot for a name": (GOOD.replace('name = "ok"', 'name = ".."'), "name", "letters"),
 }
 
 
@@ -87,6 +99,29 @@ def test_bad_problem_file_exits_2_with_one_line(case, tmp_path, capsys):
     assert len(err) == 1
     assert str(file) in err[0] and field in err[0]
     assert not (tmp_path / "out").exists()
+
+
+def test_a_robot_section_keeps_the_problem_name(tmp_path):
+    """Any [robot] section once renamed the problem to its last joint-limit key: two problems
+    then wrote to one results folder."""
+    file = tmp_path / "named.toml"
+    file.write_text(
+        GOOD.replace('name = "ok"', 'name = "mine"')
+        + "[robot]\nqd_max = [1.0, 1.0, 1.0, 2.0, 2.0, 2.0]\nqdd_max = [2, 2, 2, 8, 8, 8]\n"
+    )
+    problem = load_problem(file)
+    assert problem.name == "mine"
+    assert problem.robot.qd_max == (1.0, 1.0, 1.0, 2.0, 2.0, 2.0)
+
+
+def test_bytes_that_are_not_utf8_are_one_line(tmp_path, capsys):
+    file = tmp_path / "latin1.toml"
+    file.write_bytes(GOOD.replace("ok", "caf\xe9").encode("latin-1"))
+    with pytest.raises(ProblemFileError, match="UTF-8"):
+        load_problem(file)
+    assert main(["run", str(file), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(file) in err[0] and "UTF-8" in err[0]
 
 
 def test_missing_file_is_one_line_too(tmp_path, capsys):

@@ -106,7 +106,8 @@ def _limits(values: Sequence[float], field: str, what: str) -> FloatArray:
     except (TypeError, ValueError):
         a = np.zeros(0)
     if a.shape != (6,) or not (np.isfinite(a) & (a > 0.0)).all():
-        raise ConfigError(field, list(values), f"six positive {what}, one per joint")
+        shown = list(values) if isinstance(values, list | tuple | np.ndarray) else values
+        raise ConfigError(field, shown, f"six positive {what}, one per joint")
     return a
 
 

@@ -38,7 +38,6 @@ import hashlib
 import json
 import math
 import re
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -46,7 +45,8 @@ from typing import Any
 import numpy as np
 
 from mmopt.errors import ConfigError, ProblemFileError
-from mmopt.problem import Problem, parse_problem
+from mmopt.params import check_name
+from mmopt.problem import Problem, parse_problem, read_toml
 
 ENGINES = ("batch", "scalar")
 CONTROLLERS = ("reactive", "qp")
@@ -259,19 +259,6 @@ def _axis(file: str, i: int, table: Any) -> Axis:
     return Axis(field, tuple(float(d[0]) if scalar else d.tolist() for d in draws))
 
 
-def _read_toml(path: Path, what: str) -> dict[str, Any]:
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as err:
-        raise ProblemFileError(
-            str(path), "file", str(path), f"a readable {what} ({err.strerror})"
-        ) from None
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ProblemFileError(str(path), "toml", str(err), "valid TOML") from None
-
-
 def load_sweep(path: str | Path) -> Sweep:
     """Read and validate a sweep file (and its base problem file).
 
@@ -280,19 +267,21 @@ def load_sweep(path: str | Path) -> Sweep:
     """
     path = Path(path)
     file = str(path)
-    data = _read_toml(path, "sweep file")
+    data = read_toml(path, "sweep file")
     known = ("name", "description", "base", "run", "axes")
     for key in data:
         if key not in known:
             raise ProblemFileError(file, key, data[key], "one of " + ", ".join(known))
     name = data.get("name")
-    if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.-]+", name):
-        raise ProblemFileError(file, "name", name, "a name of letters, digits, _ . -")
+    try:
+        check_name("name", name)
+    except ConfigError as err:
+        raise ProblemFileError(file, err.field, err.value, err.expected) from None
     base = data.get("base")
     if not isinstance(base, str):
         raise ProblemFileError(file, "base", base, "the base problem file's path (a string)")
     base_path = (path.parent / base).resolve()
-    base_data = _read_toml(base_path, "base problem file")
+    base_data = read_toml(base_path, "base problem file")
     run = data.get("run", {})
     if not isinstance(run, dict):
         raise ProblemFileError(file, "run", run, "a table")

@@ -4,7 +4,15 @@ The paper's laws live in :mod:`mmopt.laws`; their parameters here at the top lev
 """
 
 from mmopt import laws
-from mmopt.errors import ConfigError, InputError, MmoptError, ProblemFileError, SolverFailed
+from mmopt.errors import (
+    ConfigError,
+    InputError,
+    MmoptError,
+    ProblemFileError,
+    SolverFailed,
+    SweepIncomplete,
+    SweepLocked,
+)
 from mmopt.obstacles import (
     Obstacle,
     PointObstacle,
@@ -37,6 +45,8 @@ __all__ = [
     "SinusoidPath",
     "SolverFailed",
     "SplinePath",
+    "SweepIncomplete",
+    "SweepLocked",
     "__version__",
     "check_height",
     "laws",

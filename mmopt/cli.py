@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TextIO
 
 from mmopt.errors import ConfigError, MmoptError
 
@@ -171,6 +173,9 @@ def _sweep(args: argparse.Namespace) -> int:
         f"{sweep.name}: {len(frame)} cases, {int(ok.sum())} ran, {int((~ok).sum())} failed; "
         f"results in {out}/ (cases-*.parquet, summary.md)"
     )
+    if not ok.all():
+        errors = frame.loc[~ok, "error"].value_counts()
+        print(f"the most frequent error ({errors.iloc[0]} cases): {errors.index[0]}")
     return 0
 
 
@@ -290,13 +295,36 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _one_line_warnings(command: str) -> None:
+    """Show warnings as ``mmopt COMMAND: warning: ...``, one line each, not Python's two."""
+
+    def show(
+        message: Warning | str,
+        category: type[Warning],
+        filename: str,
+        lineno: int,
+        file: TextIO | None = None,
+        line: str | None = None,
+    ) -> None:
+        print(f"mmopt {command}: warning: {message}", file=file or sys.stderr)
+
+    warnings.showwarning = show
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    shown = warnings.showwarning
+    _one_line_warnings(args.command)
     try:
         return int(args.func(args))
     except MmoptError as err:
         print(f"mmopt {args.command}: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"mmopt {args.command}: interrupted", file=sys.stderr)
+        return 130
+    finally:
+        warnings.showwarning = shown
 
 
 if __name__ == "__main__":

@@ -77,3 +77,41 @@ class SolverFailed(MmoptError):
         self.solver = solver
         self.status = status
         super().__init__(f"QP solver {solver!r} failed: {status}")
+
+
+class SweepLocked(MmoptError):
+    """Another run is writing to this sweep directory.
+
+    Attributes:
+        out: The directory.
+        holder: What the lock file says of its holder (its process id), or ``""``.
+    """
+
+    def __init__(self, out: Any, holder: str) -> None:
+        self.out, self.holder = out, holder
+        who = f"process {holder}" if holder else "another process"
+        super().__init__(
+            f"{out}: {who} is running a sweep into this directory; wait for it to finish, "
+            "or choose another --out"
+        )
+
+
+class SweepIncomplete(MmoptError):
+    """The executor failed to run some of a sweep's chunks, however often they were tried.
+
+    Nothing of those cases was recorded: run the sweep again to retry them.
+
+    Attributes:
+        out: The sweep's directory.
+        missing: How many cases are not done.
+        total: How many cases the sweep has.
+        failure: The executor's last failure, in words.
+    """
+
+    def __init__(self, out: Any, missing: int, total: int, tries: int, failure: str) -> None:
+        self.out, self.missing, self.total, self.failure = out, missing, total, failure
+        super().__init__(
+            f"{out}: {missing} of {total} cases not run: the executor failed on them "
+            f"{tries} times ({failure}); nothing of theirs was recorded, run the sweep "
+            "again to retry them"
+        )

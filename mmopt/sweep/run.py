@@ -10,27 +10,30 @@ uninterrupted one, with nothing done twice and nothing lost. A case that fails (
 parameters make the problem invalid, its arm cannot reach the start, the simulator
 raises) is a row with ``status = "error"`` and the message, and the sweep goes on.
 
-``manifest.json`` in the directory records the sweep's digest (base problem, axes,
-engine, controller); a directory holding another sweep's results is refused.
+An executor's failure is not a case's: a local worker killed, a Dask worker lost, a
+cluster gone. It records nothing; the chunk is tried again with a new pool, and what still
+fails is left for the next run (:class:`~mmopt.errors.SweepIncomplete`). Local workers
+leave Ctrl-C to the sweep's process, which stops them, and end themselves when that
+process is gone (killed with -9 included). The directory itself, its lock, manifest and
+chunk files, is :mod:`mmopt.sweep.store`.
 """
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from collections import defaultdict
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import pandas as pd
 
-from mmopt.errors import ConfigError, MmoptError
+from mmopt.errors import ConfigError, MmoptError, SweepIncomplete
 from mmopt.sweep.spec import Sweep
+from mmopt.sweep.store import done_cases, locked, prepare, read_results, write_chunk
 
 RESULTS = Path("results") / "sweeps"
-MANIFEST = "manifest.json"
 
 
 def _error_text(err: BaseException) -> str:
@@ -102,69 +105,28 @@ def run_chunk(sweep: Sweep, cases: list[int]) -> pd.DataFrame:
     return pd.DataFrame([rows[i] for i in cases])
 
 
-# -------------------------------------------------------------------------------- storage
-def _chunk_name(cases: list[int]) -> str:
-    return f"cases-{cases[0]:06d}-{cases[-1]:06d}.parquet"
-
-
-def _write_chunk(out: Path, cases: list[int], frame: pd.DataFrame, seconds: float) -> None:
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    table = pa.Table.from_pandas(frame, preserve_index=False)
-    meta = dict(table.schema.metadata or {})
-    meta[b"mmopt"] = json.dumps({"cases": len(cases), "seconds": seconds}).encode()
-    final = out / _chunk_name(cases)
-    tmp = out / f".{final.name}.tmp"
-    pq.write_table(table.replace_schema_metadata(meta), tmp)
-    os.replace(tmp, final)
-
-
-def read_results(out: str | Path) -> pd.DataFrame:
-    """Every case a sweep directory holds, one row per case, sorted by case number."""
-    files = sorted(Path(out).glob("cases-*.parquet"))
-    if not files:
-        return pd.DataFrame()
-    frame = pd.concat([pd.read_parquet(f) for f in files], ignore_index=True)
-    return frame.sort_values("case", kind="stable").reset_index(drop=True)
-
-
-def _done_cases(out: Path) -> set[int]:
-    done: set[int] = set()
-    for f in out.glob("cases-*.parquet"):
-        done |= set(pd.read_parquet(f, columns=["case"])["case"].tolist())
-    return done
-
-
-def _prepare(sweep: Sweep, out: Path) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-    manifest = out / MANIFEST
-    record = {
-        "name": sweep.name,
-        "digest": sweep.digest(),
-        "cases": len(sweep),
-        "axes": {a.field: len(a.values) for a in sweep.axes},
-        "source": sweep.source,
-        "base": sweep.base_source,
-        "engine": sweep.engine,
-        "controller": sweep.controller,
-    }
-    if manifest.exists():
-        old = json.loads(manifest.read_text(encoding="utf-8"))
-        if old.get("digest") != record["digest"]:
-            raise ConfigError(
-                "out",
-                str(out),
-                f"a directory of sweep {sweep.name!r} with digest {record['digest']} (it holds "
-                f"{old.get('name')!r}, digest {old.get('digest')}: the sweep file or its base "
-                "problem changed; remove the directory or choose another --out)",
-            )
-    manifest.write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
-
-
 # ------------------------------------------------------------------------------ executors
 Task = list[int]
-Executor = Callable[[Sweep, list[Task]], Iterator[tuple[Task, pd.DataFrame | BaseException, float]]]
+
+
+class Outcome(NamedTuple):
+    """What an executor made of one chunk: its table, or the executor's own failure.
+
+    Attributes:
+        task: The chunk's case numbers.
+        frame: The chunk's table (:func:`run_chunk`; case failures are rows in it), or None
+            if the executor failed to run the chunk (a worker died, the cluster went away).
+        seconds: The time the chunk took [s].
+        failure: The executor's failure, when ``frame`` is None.
+    """
+
+    task: Task
+    frame: pd.DataFrame | None
+    seconds: float = 0.0
+    failure: BaseException | None = None
+
+
+Executor = Callable[[Sweep, list[Task]], Iterator[Outcome]]
 
 
 def _timed(sweep: Sweep, task: Task) -> tuple[pd.DataFrame, float]:
@@ -173,33 +135,86 @@ def _timed(sweep: Sweep, task: Task) -> tuple[pd.DataFrame, float]:
     return frame, time.perf_counter() - t0
 
 
-def _in_process(sweep: Sweep, tasks: list[Task]) -> Iterator[tuple[Task, Any, float]]:
+def _in_process(sweep: Sweep, tasks: list[Task]) -> Iterator[Outcome]:
     for task in tasks:
         try:
             frame, seconds = _timed(sweep, task)
-        except Exception as err:  # run_chunk records case errors itself; this is a bug
-            yield task, err, 0.0
+        except Exception as err:  # run_chunk records case errors itself: not the case's
+            yield Outcome(task, None, failure=err)
             continue
-        yield task, frame, seconds
+        yield Outcome(task, frame, seconds)
+
+
+#: How often a local worker checks that the sweep's process is still there [s].
+WATCH_PARENT_EVERY = 0.5
+
+
+def _watch_parent(parent: int) -> None:
+    """End this worker when the process that started it is gone (killed, even with -9)."""
+    while True:
+        time.sleep(WATCH_PARENT_EVERY)
+        if os.getppid() != parent:
+            os._exit(1)
+
+
+def _worker_init(parent: int) -> None:
+    """Set up a local worker: the parent handles Ctrl-C, and the worker dies with it."""
+    import signal
+    import threading
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
 
 
 def _local_processes(workers: int) -> Executor:
-    def run(sweep: Sweep, tasks: list[Task]) -> Iterator[tuple[Task, Any, float]]:
+    def run(sweep: Sweep, tasks: list[Task]) -> Iterator[Outcome]:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
         ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        pool = ProcessPoolExecutor(
+            max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(),)
+        )
+        finished = False
+        try:
             futures = {pool.submit(_timed, sweep, t): t for t in tasks}
             for fut in as_completed(futures):
                 try:
                     frame, seconds = fut.result()
-                except Exception as err:
-                    yield futures[fut], err, 0.0
+                except Exception as err:  # the pool broke (a worker died): not the case's
+                    yield Outcome(futures[fut], None, failure=err)
                     continue
-                yield futures[fut], frame, seconds
+                yield Outcome(futures[fut], frame, seconds)
+            finished = True
+        finally:
+            if not finished:  # interrupted (Ctrl-C) or abandoned: stop the workers now
+                # ProcessPoolExecutor has no public way to end busy workers before 3.14.
+                for proc in list(getattr(pool, "_processes", {}).values()):
+                    proc.terminate()
+            pool.shutdown(wait=True, cancel_futures=True)
 
     return run
+
+
+#: Dask address schemes :func:`run_sweep` accepts.
+DASK_SCHEMES = ("tcp", "tls", "inproc", "ucx", "ws", "wss")
+DASK_CONNECT_TIMEOUT = 10.0
+
+
+def _check_scheduler(address: str) -> str:
+    """``address`` if it has the form of a Dask scheduler's address, else ConfigError."""
+    import re
+
+    match = re.fullmatch(r"([a-z]+)://([^\s/:]+|\[[0-9a-fA-F:]+\])(:\d{1,5})?", address)
+    if match is None or match.group(1) not in DASK_SCHEMES:
+        raise ConfigError(
+            "--scheduler",
+            address,
+            "a Dask scheduler's address, SCHEME://HOST:PORT with SCHEME one of "
+            + ", ".join(DASK_SCHEMES)
+            + " (e.g. tcp://127.0.0.1:8786)",
+        )
+    return address
 
 
 def _dask(address: str) -> Executor:
@@ -210,17 +225,24 @@ def _dask(address: str) -> Executor:
             "the Dask backend needs dask.distributed: pip install 'mmopt[dask]'"
         ) from None
 
-    def run(sweep: Sweep, tasks: list[Task]) -> Iterator[tuple[Task, Any, float]]:
-        with Client(address) as client:
+    def run(sweep: Sweep, tasks: list[Task]) -> Iterator[Outcome]:
+        try:
+            client = Client(address, timeout=DASK_CONNECT_TIMEOUT)
+        except (OSError, TimeoutError) as err:
+            raise MmoptError(
+                f"--scheduler {address}: no Dask scheduler answered within "
+                f"{DASK_CONNECT_TIMEOUT:g} s ({type(err).__name__}: {err})"
+            ) from None
+        with client:
             futures = {client.submit(_timed, sweep, t, pure=False): tuple(t) for t in tasks}
             for fut in as_completed(futures):
                 task = list(futures[fut])
                 try:
                     frame, seconds = fut.result()
-                except Exception as err:
-                    yield task, err, 0.0
+                except Exception as err:  # a worker died, or the cluster went away
+                    yield Outcome(task, None, failure=err)
                     continue
-                yield task, frame, seconds
+                yield Outcome(task, frame, seconds)
 
     return run
 
@@ -236,6 +258,10 @@ def _chunks(cases: Iterable[int], size: int) -> list[Task]:
     return tasks
 
 
+#: How often a chunk the executor failed on is tried again in one run (a new pool each time).
+RETRIES = 2
+
+
 def run_sweep(
     sweep: Sweep | str | Path,
     out: str | Path | None = None,
@@ -246,6 +272,13 @@ def run_sweep(
     summary: bool = True,
 ) -> pd.DataFrame:
     """Run the cases of ``sweep`` its directory does not hold yet; return every case.
+
+    A case's own failure (its parameters make the problem invalid, the simulator raises) is
+    recorded as a row with ``status = "error"`` and is not retried. An executor's failure (a
+    worker killed, a cluster gone) records nothing: the chunk is tried again, up to
+    :data:`RETRIES` times with a new pool, and if it still fails the sweep raises
+    :class:`SweepIncomplete` and a rerun does what is missing. One run at a time writes to a
+    directory (:func:`mmopt.sweep.store.locked`).
 
     Args:
         sweep: A :class:`~mmopt.sweep.Sweep` or a sweep file.
@@ -258,53 +291,65 @@ def run_sweep(
 
     Returns:
         One row per case (:func:`read_results`).
+
+    Raises:
+        SweepLocked: another run is writing to ``out``.
+        SweepIncomplete: the executor failed on some chunks every time they were tried.
     """
     if not isinstance(sweep, Sweep):
         from mmopt.sweep.spec import load_sweep
 
         sweep = load_sweep(sweep)
     out = Path(out) if out is not None else RESULTS / sweep.name
-    if workers is not None and workers < 1:
+    if workers is not None and (isinstance(workers, bool) or workers < 1):
         raise ConfigError("workers", workers, "a whole number >= 1")
-    _prepare(sweep, out)
-    missing = set(range(len(sweep))) - _done_cases(out)
-    tasks = _chunks(missing, sweep.chunk_size)
     if scheduler is not None:
-        executor = _dask(scheduler)
-    else:
-        n = workers or os.cpu_count() or 1
-        n = min(n, max(1, len(tasks)))
-        executor = _in_process if n == 1 else _local_processes(n)
-    bar = None
-    if progress and tasks:
-        from tqdm.auto import tqdm
+        _check_scheduler(scheduler)
+    if out.exists() and not out.is_dir():
+        raise ConfigError("out", str(out), "a directory (it is a file)")
+    with locked(out):
+        prepare(sweep, out)
+        missing = set(range(len(sweep))) - done_cases(out)
+        tasks = _chunks(missing, sweep.chunk_size)
+        if scheduler is not None:
+            executor = _dask(scheduler)
+        else:
+            n = workers or os.cpu_count() or 1
+            n = min(n, max(1, len(tasks)))
+            executor = _in_process if n == 1 else _local_processes(n)
+        bar = None
+        if progress and tasks:
+            from tqdm.auto import tqdm
 
-        bar = tqdm(
-            total=len(sweep), initial=len(sweep) - len(missing), unit="case", desc=sweep.name
-        )
-    try:
-        for task, result, seconds in executor(sweep, tasks):
-            if isinstance(result, BaseException):  # a chunk that died: record every case
-                result = pd.DataFrame(
-                    [
-                        {
-                            "case": i,
-                            **sweep.columns(i),
-                            "status": "error",
-                            "error": _error_text(result),
-                        }
-                        for i in task
-                    ]
-                )
-            _write_chunk(out, task, result, seconds)
+            bar = tqdm(
+                total=len(sweep), initial=len(sweep) - len(missing), unit="case", desc=sweep.name
+            )
+        failure: BaseException | None = None
+        try:
+            for _ in range(1 + RETRIES):
+                failed: list[Task] = []
+                for outcome in executor(sweep, tasks):
+                    if outcome.frame is None:
+                        failed.append(outcome.task)
+                        failure = outcome.failure
+                        continue
+                    write_chunk(out, sweep, outcome.task, outcome.frame, outcome.seconds)
+                    if bar is not None:
+                        bar.update(len(outcome.task))
+                tasks = failed
+                if not tasks:
+                    break
+        finally:
             if bar is not None:
-                bar.update(len(task))
-    finally:
-        if bar is not None:
-            bar.close()
-    frame = read_results(out)
-    if summary and len(frame) == len(sweep):
-        from mmopt.sweep.summary import write_summary
+                bar.close()
+        if tasks:
+            assert failure is not None
+            raise SweepIncomplete(
+                out, sum(map(len, tasks)), len(sweep), 1 + RETRIES, _error_text(failure)
+            )
+        frame = read_results(out)
+        if summary and len(frame) == len(sweep):
+            from mmopt.sweep.summary import write_summary
 
-        write_summary(sweep, frame, out)
+            write_summary(sweep, frame, out)
     return frame

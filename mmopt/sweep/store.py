@@ -1,0 +1,189 @@
+"""A sweep's results directory: its lock, its manifest and its chunk files.
+
+One directory holds one sweep's results::
+
+    manifest.json                      what sweep this is (its digest: base problem, axes, engine)
+    cases-000000-000011.parquet        one file per finished chunk, one row per case
+    .lock                              held (``flock``) by the one run writing here
+
+Chunk files are written aside and renamed, so a killed run leaves whole files or none. A
+run holds the lock for as long as it writes; a second run into the same directory is
+refused, naming the holder's process id. The lock is the operating system's, so it is
+released by a process that dies, however it dies.
+
+A damaged directory is repaired where nothing can be lost and refused where something
+could: a chunk file that cannot be read is moved aside (``*.parquet.damaged``) and its
+cases are run again; a case held by two chunk files is read once; a manifest that cannot
+be read is rewritten if every chunk file carries this sweep's digest, and refused otherwise.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import warnings
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from mmopt.errors import ConfigError, SweepLocked
+from mmopt.sweep.spec import Sweep
+
+MANIFEST = "manifest.json"
+LOCK = ".lock"
+CHUNKS = "cases-*.parquet"
+DAMAGED = ".damaged"
+
+
+@contextlib.contextmanager
+def locked(out: Path) -> Iterator[None]:
+    """Hold ``out``'s lock for the duration; :class:`SweepLocked` if another run holds it."""
+    out.mkdir(parents=True, exist_ok=True)
+    fd = os.open(out / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            import fcntl
+        except ImportError:  # not POSIX: the lock is advisory only
+            fcntl = None
+        if fcntl is not None:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = os.pread(fd, 64, 0).decode(errors="replace").strip()
+                raise SweepLocked(out, holder) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        os.close(fd)  # releases the flock
+
+
+# ----------------------------------------------------------------------------- manifest
+def _manifest_record(sweep: Sweep) -> dict[str, Any]:
+    return {
+        "name": sweep.name,
+        "digest": sweep.digest(),
+        "cases": len(sweep),
+        "axes": {a.field: len(a.values) for a in sweep.axes},
+        "source": sweep.source,
+        "base": sweep.base_source,
+        "engine": sweep.engine,
+        "controller": sweep.controller,
+    }
+
+
+def _chunk_digest(file: Path) -> str | None:
+    import pyarrow.parquet as pq
+
+    try:
+        meta = pq.read_schema(file).metadata or {}
+        return json.loads(meta.get(b"mmopt", b"{}")).get("digest")
+    except Exception:
+        return None
+
+
+def prepare(sweep: Sweep, out: Path) -> None:
+    """Make ``out`` this sweep's directory (or check that it is).
+
+    Raises:
+        ConfigError: if ``out`` holds another sweep's results, or a manifest that cannot be
+            read beside chunk files that do not show whose they are.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    manifest = out / MANIFEST
+    record = _manifest_record(sweep)
+    if manifest.exists():
+        try:
+            old = json.loads(manifest.read_text(encoding="utf-8"))
+            if not isinstance(old, dict):
+                raise ValueError(f"a JSON {type(old).__name__}, not an object")
+        except (ValueError, UnicodeDecodeError) as err:
+            chunks = sorted(out.glob(CHUNKS))
+            if any(_chunk_digest(f) != record["digest"] for f in chunks):
+                raise ConfigError(
+                    "out",
+                    str(out),
+                    f"a sweep directory whose {MANIFEST} can be read (it cannot: {err}; "
+                    "its chunk files do not all carry this sweep's digest, so which sweep "
+                    "they belong to is unknown: remove the directory or choose another --out)",
+                ) from None
+            warnings.warn(
+                f"{manifest}: could not be read ({err}); rewritten, since every chunk file "
+                f"there carries this sweep's digest {record['digest']}",
+                stacklevel=3,
+            )
+            old = record
+        if old.get("digest") != record["digest"]:
+            raise ConfigError(
+                "out",
+                str(out),
+                f"a directory of sweep {sweep.name!r} with digest {record['digest']} (it holds "
+                f"{old.get('name')!r}, digest {old.get('digest')}: the sweep file or its base "
+                "problem changed; remove the directory or choose another --out)",
+            )
+    tmp = out / f".{MANIFEST}.tmp"
+    tmp.write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
+    os.replace(tmp, manifest)
+
+
+# -------------------------------------------------------------------------------- chunks
+def chunk_name(cases: list[int]) -> str:
+    return f"cases-{cases[0]:06d}-{cases[-1]:06d}.parquet"
+
+
+def write_chunk(
+    out: Path, sweep: Sweep, cases: list[int], frame: pd.DataFrame, seconds: float
+) -> None:
+    """Write one finished chunk atomically (aside, then renamed)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pa.Table.from_pandas(frame, preserve_index=False)
+    meta = dict(table.schema.metadata or {})
+    info = {"cases": len(cases), "seconds": seconds, "digest": sweep.digest()}
+    meta[b"mmopt"] = json.dumps(info).encode()
+    final = out / chunk_name(cases)
+    tmp = out / f".{final.name}.tmp"
+    pq.write_table(table.replace_schema_metadata(meta), tmp)
+    os.replace(tmp, final)
+
+
+def _readable(files: list[Path], columns: list[str] | None) -> Iterator[pd.DataFrame]:
+    """The chunk files' tables; a file that cannot be read is moved aside, with a warning."""
+    for f in files:
+        try:
+            frame = pd.read_parquet(f, columns=columns)
+            if "case" not in frame.columns:
+                raise ValueError("it has no 'case' column")
+        except Exception as err:
+            aside = f.with_name(f.name + DAMAGED)
+            os.replace(f, aside)
+            warnings.warn(
+                f"{f}: could not be read ({type(err).__name__}: {err}); moved to {aside.name}, "
+                "its cases will be run again",
+                stacklevel=3,
+            )
+            continue
+        yield frame
+
+
+def read_results(out: str | Path) -> pd.DataFrame:
+    """Every case a sweep directory holds, once each, sorted by case number."""
+    files = sorted(Path(out).glob(CHUNKS))
+    frames = list(_readable(files, None))
+    if not frames:
+        return pd.DataFrame()
+    frame = pd.concat(frames, ignore_index=True)
+    frame = frame.sort_values("case", kind="stable").drop_duplicates("case", keep="first")
+    return frame.reset_index(drop=True)
+
+
+def done_cases(out: Path) -> set[int]:
+    """The case numbers ``out``'s readable chunk files hold."""
+    done: set[int] = set()
+    for frame in _readable(sorted(out.glob(CHUNKS)), ["case"]):
+        done |= set(frame["case"].tolist())
+    return done

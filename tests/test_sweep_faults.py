@@ -1,0 +1,254 @@
+"""A sweep survives what happens to real batch jobs: a worker killed, the sweep's own process
+killed or interrupted, two runs into one folder, damaged files, a scheduler that is not one.
+
+Each fault is followed by a rerun that must complete every case once, with the same table
+as an uninterrupted run, and leave no process behind.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import psutil
+import pytest
+
+from mmopt.cli import main
+from mmopt.errors import SweepLocked
+from mmopt.sweep import read_results, run_sweep
+from mmopt.sweep.store import LOCK, MANIFEST, locked
+
+ROOT = Path(__file__).resolve().parent.parent
+PAPER = ROOT / "problems" / "paper_experiment.toml"
+
+#: Eight cases of about 1-2 s each (the first 1.6 m of the paper's path), one per chunk.
+BODY = """
+[run]
+chunk_size = 1
+[[axes]]
+field = "path.x1"
+values = [1.6]
+[[axes]]
+field = "gains.v_max"
+range = { start = 0.15, stop = 0.3, num = 4 }
+[[axes]]
+field = "gains.v0"
+values = [0.05, 0.08]
+"""
+
+
+@pytest.fixture(scope="module")
+def sweep_file(tmp_path_factory) -> Path:
+    f = tmp_path_factory.mktemp("faults") / "faults.toml"
+    f.write_text(f'name = "faults"\nbase = "{PAPER.as_posix()}"\n' + BODY, encoding="utf-8")
+    return f
+
+
+@pytest.fixture(scope="module")
+def whole(sweep_file, tmp_path_factory) -> pd.DataFrame:
+    """The uninterrupted table."""
+    out = tmp_path_factory.mktemp("whole") / "out"
+    return run_sweep(sweep_file, out, workers=1, progress=False, summary=False)
+
+
+def _start(sweep_file: Path, out: Path, workers: int = 2) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "mmopt.cli", "sweep", str(sweep_file), "--out", str(out)]
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.Popen(
+        [*cmd, "--workers", str(workers), "--quiet"],
+        env=env,
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,  # its own process group, as a terminal's job is
+    )
+
+
+def _workers(proc: subprocess.Popen) -> list[psutil.Process]:
+    """The sweep's worker processes (not multiprocessing's resource tracker)."""
+    try:
+        children = psutil.Process(proc.pid).children(recursive=True)
+    except psutil.NoSuchProcess:
+        return []
+    out = []
+    for c in children:
+        try:
+            if any("spawn_main" in part for part in c.cmdline()):
+                out.append(c)
+        except psutil.NoSuchProcess:
+            continue
+    return out
+
+
+def _wait_for(predicate, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(0.05)
+
+
+def _chunks(out: Path) -> int:
+    return len(list(out.glob("cases-*.parquet")))
+
+
+def _midway(proc: subprocess.Popen, out: Path) -> list[psutil.Process]:
+    """Wait until the sweep has two workers and has finished a chunk; return the workers."""
+    _wait_for(lambda: len(_workers(proc)) == 2 and _chunks(out) >= 1, 120, "the first chunk")
+    workers = _workers(proc)
+    assert _chunks(out) < 8, "the fault should land halfway"
+    return workers
+
+
+def _gone(processes: list[psutil.Process], timeout: float = 10.0) -> None:
+    _, alive = psutil.wait_procs(processes, timeout=timeout)
+    assert not alive, f"processes left behind: {[p.pid for p in alive]}"
+
+
+def _rerun_is_whole(sweep_file: Path, out: Path, whole: pd.DataFrame) -> None:
+    again = run_sweep(sweep_file, out, workers=2, progress=False, summary=False)
+    assert sorted(again["case"]) == list(range(8))  # every case, once
+    assert (again["status"] == "ok").all()
+    pd.testing.assert_frame_equal(again, whole)
+    assert len(read_results(out)) == 8
+
+
+@pytest.mark.slow
+def test_a_killed_worker_is_the_executors_failure_not_the_cases(sweep_file, whole, tmp_path):
+    out = tmp_path / "out"
+    proc = _start(sweep_file, out)
+    workers = _midway(proc, out)
+    workers[0].send_signal(signal.SIGKILL)
+    _, err = proc.communicate(timeout=180)
+    assert proc.returncode == 0, err  # the chunks the dead pool lost were run again
+    frame = read_results(out)
+    assert len(frame) == 8 and (frame["status"] == "ok").all(), frame["error"].unique()
+    _gone(workers)
+    _rerun_is_whole(sweep_file, out, whole)
+
+
+@pytest.mark.slow
+def test_the_sweep_killed_leaves_no_worker_and_resumes(sweep_file, whole, tmp_path):
+    out = tmp_path / "out"
+    proc = _start(sweep_file, out)
+    workers = _midway(proc, out)
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=60)
+    _gone(workers)  # each ends itself within WATCH_PARENT_EVERY of its parent's death
+    assert _chunks(out) < 8
+    _rerun_is_whole(sweep_file, out, whole)
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_the_workers_at_once_and_the_rerun_resumes(tmp_path):
+    """Two chunks of four whole paper runs by the scalar simulator (about 10 s a chunk):
+    Ctrl-C a few seconds into them must end the sweep well before either could finish."""
+    f = tmp_path / "long.toml"
+    f.write_text(
+        f'name = "long"\nbase = "{PAPER.as_posix()}"\n'
+        + BODY.replace("chunk_size = 1", 'chunk_size = 4\nengine = "scalar"').replace(
+            "[1.6]", "[3.0]"
+        ),
+        encoding="utf-8",
+    )
+    out = tmp_path / "out"
+    proc = _start(f, out)
+    _wait_for(lambda: len(_workers(proc)) == 2, 60, "two workers")
+    workers = _workers(proc)
+
+    def busy() -> bool:  # both well inside their first chunk (imports take about 2 s of CPU)
+        return all(sum(w.cpu_times()[:2]) > 5.0 for w in workers)
+
+    _wait_for(busy, 60, "both workers inside a chunk")
+    assert _chunks(out) == 0
+    t0 = time.monotonic()
+    os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C: the terminal signals the process group
+    _, err = proc.communicate(timeout=60)
+    assert time.monotonic() - t0 < 4.0  # stopped, not left to finish its chunks
+    assert proc.returncode == 130
+    assert err.strip().splitlines() == ["mmopt sweep: interrupted"]
+    _gone(workers, timeout=2.0)
+    assert _chunks(out) == 0
+    again = run_sweep(f, out, workers=2, progress=False, summary=False)
+    whole = run_sweep(f, tmp_path / "whole", workers=2, progress=False, summary=False)
+    assert sorted(again["case"]) == list(range(8)) and (again["status"] == "ok").all()
+    pd.testing.assert_frame_equal(again, whole)
+
+
+@pytest.mark.slow
+def test_two_sweeps_into_one_folder_one_is_refused(sweep_file, whole, tmp_path, capsys):
+    out = tmp_path / "out"
+    proc = _start(sweep_file, out, workers=1)
+    _wait_for(lambda: (out / LOCK).exists() and (out / LOCK).read_text().strip(), 60, "the lock")
+    with pytest.raises(SweepLocked, match=str(proc.pid)):
+        run_sweep(sweep_file, out, workers=1, progress=False)
+    assert main(["sweep", str(sweep_file), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is running a sweep into this directory" in err[0]
+    proc.communicate(timeout=180)
+    assert proc.returncode == 0
+    pd.testing.assert_frame_equal(read_results(out), whole)
+    with locked(out):  # the finished run let go of it
+        pass
+
+
+def test_a_truncated_chunk_is_moved_aside_and_run_again(sweep_file, whole, tmp_path):
+    out = tmp_path / "out"
+    run_sweep(sweep_file, out, workers=1, progress=False, summary=False)
+    chunk = sorted(out.glob("cases-*.parquet"))[3]
+    chunk.write_bytes(chunk.read_bytes()[:100])
+    with pytest.warns(UserWarning, match="could not be read"):
+        again = run_sweep(sweep_file, out, workers=1, progress=False, summary=False)
+    pd.testing.assert_frame_equal(again, whole)
+    assert (out / (chunk.name + ".damaged")).exists()  # kept, not deleted
+
+
+def test_a_corrupt_manifest_is_rewritten_when_the_chunks_show_whose_they_are(
+    sweep_file, whole, tmp_path, capsys
+):
+    out = tmp_path / "out"
+    run_sweep(sweep_file, out, workers=1, progress=False, summary=False)
+    (out / MANIFEST).write_text('{"name": "fau', encoding="utf-8")
+    with pytest.warns(UserWarning, match="rewritten"):
+        again = run_sweep(sweep_file, out, workers=1, progress=False, summary=False)
+    pd.testing.assert_frame_equal(again, whole)
+    assert json.loads((out / MANIFEST).read_text())["name"] == "faults"
+    # a chunk whose digest is another sweep's: whose the folder is cannot be told, refused
+    stranger = sweep_file.with_name("stranger.toml")
+    stranger.write_text(sweep_file.read_text().replace("[1.6]", "[0.4]"), encoding="utf-8")
+    (out / MANIFEST).write_text("not json", encoding="utf-8")
+    with pytest.raises(ValueError, match="chunk files do not all carry"):
+        run_sweep(stranger, out, workers=1, progress=False)
+    assert main(["sweep", str(stranger), "--out", str(out), "--quiet"]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+def test_a_bogus_scheduler_or_out_is_refused_before_anything_runs(sweep_file, tmp_path, capsys):
+    t0 = time.monotonic()
+    for bogus in ("nonsense", "http://127.0.0.1:8786", "tcp://"):
+        assert main(["sweep", str(sweep_file), "--scheduler", bogus, "--quiet"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "--scheduler" in err[0] and "tcp://" in err[0]
+    assert time.monotonic() - t0 < 5.0
+    a_file = tmp_path / "a_file"
+    a_file.write_text("")
+    assert main(["sweep", str(sweep_file), "--out", str(a_file), "--quiet"]) == 2
+    assert "a directory" in capsys.readouterr().err
+
+
+def test_a_scheduler_that_does_not_answer_is_one_line(sweep_file, tmp_path, capsys):
+    pytest.importorskip("distributed")
+    import socket
+
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    args = ["sweep", str(sweep_file), "--out", str(tmp_path / "o"), "--quiet"]
+    assert main([*args, "--scheduler", f"tcp://127.0.0.1:{port}"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no Dask scheduler answered" in err[0]

@@ -1,0 +1,73 @@
+"""The closed loop reproduces, on every problem in problems/, the traces and metrics
+recorded before the engine was reorganised (tests/data/engine_reference/, recorded at
+commit 52187f9 by ``python tests/test_engine_reference.py --record``): positions to 1e-9 m,
+every metric to 1e-9.
+"""
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from mmopt.problem import load_problem
+from mmopt.sim import simulate
+from mmopt.sim.metrics import compute_metrics
+
+ROOT = Path(__file__).resolve().parent.parent
+REFERENCE = Path(__file__).resolve().parent / "data" / "engine_reference"
+PROBLEMS = sorted((ROOT / "problems").glob("*.toml"))
+#: The recorded columns: the state the loop evolves, and the base command.
+COLUMNS = ["t", "s", "sdot", "b_x", "b_y", "g_x", "g_y", "g_z", "vb_x", "vb_y"]
+TOL = 1e-9
+
+
+def _flat(metrics: dict) -> dict:
+    out = {}
+    for k, v in metrics.items():
+        if isinstance(v, dict):
+            out |= {f"{k}_{kk}": vv for kk, vv in v.items()}
+        else:
+            out[k] = v
+    return out
+
+
+def _run(file: Path) -> tuple[pd.DataFrame, dict]:
+    problem = load_problem(file)
+    trace = simulate(problem)
+    return trace.frame, _flat(compute_metrics(trace, problem))
+
+
+@pytest.mark.parametrize("file", PROBLEMS, ids=lambda f: f.stem)
+def test_the_loop_reproduces_the_recorded_trace_and_metrics(file):
+    frame, metrics = _run(file)
+    ref = pd.read_parquet(REFERENCE / f"{file.stem}.parquet")
+    assert len(frame) == len(ref)
+    worst = np.abs(frame[COLUMNS].to_numpy() - ref[COLUMNS].to_numpy()).max()
+    assert worst <= TOL, f"{file.stem}: the trace departs by {worst:.3g}"
+    recorded = _flat(json.loads((REFERENCE / f"{file.stem}.metrics.json").read_text()))
+    assert set(metrics) == set(recorded)
+    for k, v in recorded.items():
+        got = metrics[k]
+        if isinstance(v, float) and got is not None and math.isfinite(v):
+            assert got == pytest.approx(v, rel=TOL, abs=TOL), k
+        else:
+            assert got == v, k
+
+
+def record() -> None:
+    """Write the reference (run once, before a change that must preserve behaviour)."""
+    REFERENCE.mkdir(parents=True, exist_ok=True)
+    for file in PROBLEMS:
+        frame, metrics = _run(file)
+        frame[COLUMNS].to_parquet(REFERENCE / f"{file.stem}.parquet", compression="zstd")
+        text = json.dumps(metrics, indent=1, sort_keys=True) + "\n"
+        (REFERENCE / f"{file.stem}.metrics.json").write_text(text, encoding="utf-8")
+        print(f"recorded {file.stem}: {len(frame)} rows")
+
+
+if __name__ == "__main__" and sys.argv[1:] == ["--record"]:
+    record()

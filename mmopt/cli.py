@@ -40,9 +40,9 @@ def _run(args: argparse.Namespace) -> int:
     )
     m = res.metrics
     print(
-        f"{problem.name}: completed {m['completed']} at t = {m['t_final']:.1f} s; "
-        f"max tracking error {100 * m['max_tracking_error']:.2f} cm; "
-        f"error spectrum peak {m['error_spectrum_peak_hz']:.2f} Hz"
+        f"{problem.name}: completed {m.completed} at t = {m.t_final:.1f} s; "
+        f"max tracking error {100 * m.max_tracking_error:.2f} cm; "
+        f"error spectrum peak {m.error_spectrum_peak_hz:.2f} Hz"
     )
     extra = ", animation.gif" if args.animate else ""
     print(f"wrote {out}/ (trace.parquet, metrics.json, figures{extra})")

@@ -207,8 +207,8 @@ def crosscheck(
     }
     side = {}
     for name, res in runs.items():
-        m = dict(res.metrics, base_effort=base_effort(res.trace))
-        m.setdefault("solver_failures", 0)
+        m = dict(res.metrics.to_dict(), base_effort=base_effort(res.trace))
+        m["solver_failures"] = m["solver_failures"] or 0  # the reactive controller solves none
         side[name] = {k: m.get(k) for k in COMPARED}
     point = pointwise(runs["reactive"].trace, problem, samples)
     figures = _figure(runs, point, problem, out)

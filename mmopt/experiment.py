@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -14,7 +14,7 @@ import numpy as np
 from mmopt.geometry import spherical_distance
 from mmopt.problem import Problem, load_problem
 from mmopt.sim.loop import simulate
-from mmopt.sim.metrics import compute_metrics
+from mmopt.sim.metrics import RunMetrics, compute_metrics
 from mmopt.sim.trace import Trace
 
 #: The paper-rate problem behind the canonical results.
@@ -36,7 +36,7 @@ class RunResult:
 
     problem: Problem
     trace: Trace
-    metrics: dict[str, Any]
+    metrics: RunMetrics
     out: Path | None
     optima: dict[str, Any] | None = None
 
@@ -101,13 +101,14 @@ def run_problem(
                 "whole_body": timeopt.whole_body(trace, problem),
                 "gripper": timeopt.gripper_alone(problem),
             }
-            metrics |= timeopt.metrics(trace, problem, optima["whole_body"], optima["gripper"])
+            found = timeopt.metrics(trace, problem, optima["whole_body"], optima["gripper"])
+            metrics = replace(metrics, **found)
         except MmoptError as err:  # recorded, never fatal to the run
-            metrics |= {"t_star": None, "t_star_error": str(err)}
+            metrics = replace(metrics, t_star_error=str(err))
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         trace.to_parquet(out / "trace.parquet")
-        write_json(out / "metrics.json", metrics)
+        write_json(out / "metrics.json", metrics.to_dict())
         if figures:
             from mmopt.plots import save_run_figures
 
@@ -176,8 +177,8 @@ def time_optimal_report(run: RunResult, out: Path, progress: bool = False) -> di
         },
         "t_star_whole_body": whole.duration,
         "t_star_gripper": grip.duration,
-        "constant_v0": {k: run.metrics.get(k) for k in TIMEOPT_KEYS},
-        "toppra_v0": {k: alt.metrics.get(k) for k in TIMEOPT_KEYS},
+        "constant_v0": {k: getattr(run.metrics, k) for k in TIMEOPT_KEYS},
+        "toppra_v0": {k: getattr(alt.metrics, k) for k in TIMEOPT_KEYS},
         "v0_profile_range": [float(min(profiled.v0_table()[1])), profiled.peak_nominal_speed()],
     }
     write_json(out / "timeopt.json", report)
@@ -200,7 +201,10 @@ def time_optimal_report(run: RunResult, out: Path, progress: bool = False) -> di
         "",
         "| metric | constant v0 | v0(s) from toppra |",
         "|---|---:|---:|",
-        *(f"| {k} | {fmt(run.metrics.get(k))} | {fmt(alt.metrics.get(k))} |" for k in TIMEOPT_KEYS),
+        *(
+            f"| {k} | {fmt(getattr(run.metrics, k))} | {fmt(getattr(alt.metrics, k))} |"
+            for k in TIMEOPT_KEYS
+        ),
         "",
         "![s(t)](timeopt.png)",
         "",
@@ -280,17 +284,17 @@ def paper_observations(
     }
 
 
-def _margins(m: dict[str, Any]) -> str:
-    thm21 = m["thm21_margin"]
+def _margins(m: RunMetrics) -> str:
+    thm21 = m.thm21_margin
     return "margins: Thm 2.1 {}, eq. (14) {:.4f} m, eq. (15) {:.2e} m".format(
         "n/a (never within R_L)" if thm21 is None else f"{thm21:.2e} m/s",
-        m["bound14_margin"],
-        m["bound15_margin"],
+        m.bound14_margin,
+        m.bound15_margin,
     )
 
 
 def _claims_table(
-    obs: dict[str, Any], metrics: dict[str, Any], ideal: dict[str, Any], problem: Problem
+    obs: dict[str, Any], metrics: RunMetrics, ideal: RunMetrics, ideal_hz: float, problem: Problem
 ) -> str:
     f = problem.field
     rows = [
@@ -324,15 +328,15 @@ def _claims_table(
             "Fig. 7: the tracking error is about a centimetre, largest near the obstacle",
             f"max {100 * obs['max_error']:.2f} cm at x = {obs['max_error_x']:.2f} m, base "
             f"{obs['max_error_clearance']:.2f} m from the obstacle; median "
-            f"{100 * metrics['median_tracking_error']:.2f} cm",
+            f"{100 * metrics.median_tracking_error:.2f} cm",
         ),
         (
             "Section 6: the error spectrum has its major peak at 5 Hz (the odometry)",
-            f"peak at {metrics['error_spectrum_peak_hz']:.2f} Hz (sought above 1 Hz)",
+            f"peak at {metrics.error_spectrum_peak_hz:.2f} Hz (sought above 1 Hz)",
         ),
         (
             "Theorem 2.1, eq. (14), eq. (15) (ideal rates: every loop at "
-            f"{ideal['rates_hz']:g} Hz, continuous gripper law)",
+            f"{ideal_hz:g} Hz, continuous gripper law)",
             _margins(ideal),
         ),
         (
@@ -341,7 +345,7 @@ def _claims_table(
         ),
         (
             "The path is completed",
-            f"completed: {metrics['completed']}, t_final {metrics['t_final']:.1f} s",
+            f"completed: {metrics.completed}, t_final {metrics.t_final:.1f} s",
         ),
     ]
     lines = ["| paper | measured |", "|---|---|"]
@@ -448,15 +452,11 @@ def reproduce(
         qp = cross["side_by_side"]["qp"]
         m = res.metrics
         sections.append(
-            f"- `{file.name}` ({res.trace.info['arm']}): completed {m['completed']}, "
-            f"t_final {m['t_final']:.1f} s, "
-            f"max error {100 * m['max_tracking_error']:.2f} cm, min clearance "
-            + (
-                "n/a"
-                if m["min_obstacle_clearance"] is None
-                else f"{m['min_obstacle_clearance']:.3f} m"
-            )
-            + f", longest stall {m['longest_stall']:.1f} s; QP controller: completed "
+            f"- `{file.name}` ({res.trace.info['arm']}): completed {m.completed}, "
+            f"t_final {m.t_final:.1f} s, "
+            f"max error {100 * m.max_tracking_error:.2f} cm, min clearance "
+            + ("n/a" if m.min_obstacle_clearance is None else f"{m.min_obstacle_clearance:.3f} m")
+            + f", longest stall {m.longest_stall:.1f} s; QP controller: completed "
             f"{qp['completed']}, t_final {qp['t_final']:.1f} s, max error "
             f"{100 * qp['max_tracking_error']:.2f} cm, solver failures {qp['solver_failures']} "
             f"(`{file.stem}/crosscheck/crosscheck.md`); verification: feasible path "
@@ -477,13 +477,12 @@ def reproduce(
         ideal = run_problem(
             ideal_problem, results / paper.problem.name / "reactive_ideal", progress=progress
         )
-        ideal_m = dict(ideal.metrics, rates_hz=ideal_hz)
         obs = paper_observations(paper.trace, paper.problem)
         write_json(results / paper.problem.name / "observations.json", obs)
         text += [
             f"## The paper's experiment (`problems/{PAPER_PROBLEM}`)",
             "",
-            _claims_table(obs, paper.metrics, ideal_m, paper.problem),
+            _claims_table(obs, paper.metrics, ideal.metrics, ideal_hz, paper.problem),
             "",
             f"Figures: `{paper.problem.name}/reactive/` (paper rates) and "
             f"`{paper.problem.name}/reactive_ideal/` (ideal rates).",

@@ -18,6 +18,12 @@ FALLBACK_DIRECTION: FloatArray = np.array([1.0, 0.0, 0.0])
 FALLBACK_DIRECTION.flags.writeable = False
 
 
+def clamp(x: ArrayLike, lo: ArrayLike, hi: ArrayLike) -> FloatArray:
+    """``x`` limited to ``[lo, hi]``, elementwise: ``np.clip``'s value (NaN stays NaN),
+    without its per-call overhead, which the simulators' inner loops feel."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
 def as_vectors(x: ArrayLike, name: str, dim: int = 3) -> FloatArray:
     """``x`` as a float64 array whose last axis has length ``dim``, every entry finite.
 
@@ -83,7 +89,7 @@ def closest_point_on_segments(p: FloatArray, a: FloatArray, b: FloatArray) -> Fl
     ab = b - a
     denom = np.einsum("...i,...i->...", ab, ab)
     t = np.einsum("...i,...i->...", p - a, ab) / np.where(denom > 0.0, denom, 1.0)
-    t = np.clip(np.where(denom > 0.0, t, 0.0), 0.0, 1.0)
+    t = clamp(np.where(denom > 0.0, t, 0.0), 0.0, 1.0)
     return a + t[..., None] * ab
 
 

@@ -21,6 +21,7 @@ from mmopt.geometry import (
     FloatArray,
     as_scalars,
     as_vectors,
+    clamp,
     planar_direction,
     spherical_distance,
     turn_left,
@@ -49,8 +50,8 @@ def arm_coordination_gain(p: FloatArray, d: FloatArray, bands: Bands) -> FloatAr
     1 beyond R_UA. 0 elsewhere (the dead zone). Where a lower and an upper case both hold
     (only above the height restriction) the lower case wins.
     """
-    lower = -np.clip((bands.r_lg - p) / (bands.r_lg - bands.r_la), 0.0, 1.0)
-    upper = np.clip((d - bands.r_ug) / (bands.r_ua - bands.r_ug), 0.0, 1.0)
+    lower = -clamp((bands.r_lg - p) / (bands.r_lg - bands.r_la), 0.0, 1.0)
+    upper = clamp((d - bands.r_ug) / (bands.r_ua - bands.r_ug), 0.0, 1.0)
     return np.where(p <= bands.r_lg, lower, upper)
 
 
@@ -85,7 +86,7 @@ def obstacle_gain(distance: ArrayLike, field: ObstacleField) -> FloatArray:
     close it on both ends.)
     """
     dist = np.asarray(distance, dtype=np.float64)
-    return np.clip((field.r_u - dist) / (field.r_u - field.r_l), 0.0, 1.0)
+    return clamp((field.r_u - dist) / (field.r_u - field.r_l), 0.0, 1.0)
 
 
 def repulsion_from(
@@ -215,8 +216,8 @@ def coordination_factor(r_dgb: ArrayLike, bands: Bands) -> FloatArray:
     r = as_vectors(r_dgb, "r_dgb")
     p = np.hypot(r[..., 0], r[..., 1])
     d = spherical_distance(r)
-    low = np.clip((p - bands.r_min) / (bands.r_lg - bands.r_min), 0.0, 1.0)
-    up = np.clip((bands.r_max - d) / (bands.r_max - bands.r_ug), 0.0, 1.0)
+    low = clamp((p - bands.r_min) / (bands.r_lg - bands.r_min), 0.0, 1.0)
+    up = clamp((bands.r_max - d) / (bands.r_max - bands.r_ug), 0.0, 1.0)
     return np.minimum(low, up)
 
 

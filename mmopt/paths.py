@@ -19,7 +19,7 @@ from scipy.integrate import quad
 from scipy.interpolate import CubicSpline, PPoly
 
 from mmopt.errors import ConfigError
-from mmopt.geometry import FloatArray
+from mmopt.geometry import FloatArray, clamp
 from mmopt.params import Bands
 
 
@@ -51,7 +51,7 @@ class Path(Protocol):
 
 
 def _clamp(s: ArrayLike, s_end: float) -> FloatArray:
-    return np.clip(np.asarray(s, dtype=np.float64), 0.0, s_end)
+    return clamp(np.asarray(s, dtype=np.float64), 0.0, s_end)
 
 
 def _arc_length(derivative, s_end: float, breaks: FloatArray | None = None) -> float:

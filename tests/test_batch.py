@@ -14,7 +14,6 @@ from mmopt.problem import RobotSettings, load_problem
 from mmopt.sim import simulate
 from mmopt.sim.batch import TRACE_ONLY_METRICS, family_key, simulate_batch
 from mmopt.sim.metrics import compute_metrics
-from mmopt.sweep.run import _flat
 
 PROBLEMS = Path(__file__).resolve().parent.parent / "problems"
 TOL = 1e-9
@@ -50,10 +49,10 @@ def _agree(cases):
             np.testing.assert_allclose(
                 frame[col].to_numpy(), trace.col(col), rtol=0, atol=TOL, err_msg=col
             )
-        scalar = _flat(compute_metrics(trace, case))
+        scalar = compute_metrics(trace, case).to_dict()
         for key, value in scalar.items():
             if key in TRACE_ONLY_METRICS:
-                assert key not in row
+                assert row[key] is None  # the batch keeps no trace
                 continue
             got = row[key]
             if value is None:

@@ -26,6 +26,7 @@ TOL = 1e-9
 
 
 def _flat(metrics: dict) -> dict:
+    """The recorded metrics.json nested the arm's singularity measures."""
     out = {}
     for k, v in metrics.items():
         if isinstance(v, dict):
@@ -38,7 +39,7 @@ def _flat(metrics: dict) -> dict:
 def _run(file: Path) -> tuple[pd.DataFrame, dict]:
     problem = load_problem(file)
     trace = simulate(problem)
-    return trace.frame, _flat(compute_metrics(trace, problem))
+    return trace.frame, compute_metrics(trace, problem).to_dict()
 
 
 @pytest.mark.parametrize("file", PROBLEMS, ids=lambda f: f.stem)
@@ -49,7 +50,8 @@ def test_the_loop_reproduces_the_recorded_trace_and_metrics(file):
     worst = np.abs(frame[COLUMNS].to_numpy() - ref[COLUMNS].to_numpy()).max()
     assert worst <= TOL, f"{file.stem}: the trace departs by {worst:.3g}"
     recorded = _flat(json.loads((REFERENCE / f"{file.stem}.metrics.json").read_text()))
-    assert set(metrics) == set(recorded)
+    assert set(recorded) <= set(metrics)
+    assert all(metrics[k] is None for k in set(metrics) - set(recorded))  # new, not computed
     for k, v in recorded.items():
         got = metrics[k]
         if isinstance(v, float) and got is not None and math.isfinite(v):

@@ -10,6 +10,7 @@ import pytest
 from mmopt import ProblemFileError
 from mmopt.cli import main
 from mmopt.problem import load_problem
+from mmopt.sim.metrics import RunMetrics
 
 PROBLEMS = Path(__file__).resolve().parent.parent / "problems"
 GOOD = """
@@ -163,4 +164,5 @@ def test_run_writes_trace_metrics_and_figures(tmp_path, capsys):
     assert Image.open(out / "animation.gif").n_frames == 6  # one a second of the 5 s run
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["s_end"] == 1.0
+    assert RunMetrics.from_dict(metrics).s_end == 1.0  # metrics.json is the flat form
     assert "completed" in capsys.readouterr().out

@@ -39,8 +39,8 @@ def paper_run():
 
 def assert_hard_constraints(problem, trace, metrics):
     tol = CHECK_TOL
-    assert metrics["min_rho_gb"] >= problem.bands.r_min - tol
-    assert metrics["max_d_gb"] <= problem.bands.r_max + tol
+    assert metrics.min_rho_gb >= problem.bands.r_min - tol
+    assert metrics.max_d_gb <= problem.bands.r_max + tol
     if problem.obstacles:
         assert trace.col("clearance").min() >= problem.field.r_l - tol
     speed = np.hypot(trace.col("vb_x"), trace.col("vb_y"))
@@ -49,8 +49,8 @@ def assert_hard_constraints(problem, trace, metrics):
 
 def test_paper_problem_completes_within_every_hard_constraint(paper_run):
     problem, trace, metrics, controller, _ = paper_run
-    assert metrics["completed"]
-    assert metrics["solver_failures"] == 0 and controller.failures == 0
+    assert metrics.completed
+    assert metrics.solver_failures == 0 and controller.failures == 0
     assert_hard_constraints(problem, trace, metrics)
 
 
@@ -113,7 +113,7 @@ def test_solver_failure_in_the_loop_falls_back_and_is_recorded():
         problem, obstacles=(PointObstacle((0.0, -0.57)),), sim=replace(problem.sim, t_max=3.0)
     )
     trace, metrics, controller = run_qp(problem)
-    assert controller.failures > 0 and metrics["solver_failures"] == controller.failures
+    assert controller.failures > 0 and metrics.solver_failures == controller.failures
     assert "failed" in controller.last_failure
     held = trace.frame[(trace.col("t") < 0.5)]
     assert (held[["vb_x", "vb_y"]].to_numpy() == 0).all()  # the base held

@@ -32,8 +32,13 @@ def test_paper_problem_uses_the_puma_and_matches_the_ideal_arm(paper):
     assert f["ik_unreachable"].max() == 0 and f["joint_speed_limited"].max() == 0
     assert f[["sing_shoulder", "sing_elbow", "sing_wrist"]].min().min() > 0.05
     m = compute_metrics(puma, short)
-    assert m["arm_ik_unreachable_ticks"] == 0 and m["arm_speed_limited_ticks"] == 0
-    assert min(m["arm_min_singularity"].values()) > 0.05
+    assert m.arm.ik_unreachable_ticks == 0 and m.arm.speed_limited_ticks == 0
+    assert (
+        min(
+            m.arm.min_singularity_shoulder, m.arm.min_singularity_elbow, m.arm.min_singularity_wrist
+        )
+        > 0.05
+    )
 
 
 def test_pd_servo_lags_but_tracks(paper):
@@ -86,6 +91,6 @@ def test_joint_speed_limits_come_from_the_problem_file(tmp_path):
     for p in (load_problem(PROBLEMS / "paper_experiment.toml"), slow):
         short = replace(p, sim=replace(p.sim, t_max=20.0))
         runs.append(compute_metrics(simulate(short), short))
-    assert runs[0]["arm_speed_limited_ticks"] == 0
-    assert runs[1]["arm_speed_limited_ticks"] > 100
-    assert runs[1]["max_tracking_error"] > 2 * runs[0]["max_tracking_error"]
+    assert runs[0].arm.speed_limited_ticks == 0
+    assert runs[1].arm.speed_limited_ticks > 100
+    assert runs[1].max_tracking_error > 2 * runs[0].max_tracking_error

@@ -42,7 +42,7 @@ def ideal(paper):
 def test_trace_and_metrics_carry_the_design_names(paper, tmp_path):
     _problem, trace, metrics = paper
     assert set(DESIGN_COLUMNS) <= set(COLUMNS) <= set(trace.frame.columns)
-    assert set(DESIGN_METRICS) <= set(metrics)
+    assert set(DESIGN_METRICS) <= set(metrics.to_dict())
     trace.to_parquet(tmp_path / "t.parquet")
     back = Trace.from_parquet(tmp_path / "t.parquet")
     assert back.info == trace.info
@@ -64,8 +64,8 @@ def test_paper_rates_sample_at_65_hz_on_a_130_hz_grid(paper):
 
 def test_paper_run_completes(paper):
     _, _, m = paper
-    assert m["completed"] and m["s_final"] == m["s_end"]
-    assert m["stall_time"] == 0.0
+    assert m.completed and m.s_final == m.s_end
+    assert m.stall_time == 0.0
 
 
 def test_paper_left_part_the_base_goes_round_the_obstacle_outside_r_l(paper):
@@ -98,14 +98,14 @@ def test_paper_right_part_dead_zone_base_still_gripper_tracking(paper):
 def test_paper_tracking_error_about_a_centimetre_and_largest_near_the_obstacle(paper):
     problem, trace, m = paper
     e = trace.col("err")
-    assert 0.005 < m["median_tracking_error"] < 0.02
-    assert 0.01 < m["max_tracking_error"] < 0.03
+    assert 0.005 < m.median_tracking_error < 0.02
+    assert 0.01 < m.max_tracking_error < 0.03
     assert trace.col("clearance")[np.argmax(e)] < problem.field.r_u
 
 
 def test_paper_error_spectrum_peaks_at_the_odometry_rate(paper):
     problem, trace, m = paper
-    assert m["error_spectrum_peak_hz"] == pytest.approx(problem.rates.odometry_hz, abs=0.05)
+    assert m.error_spectrum_peak_hz == pytest.approx(problem.rates.odometry_hz, abs=0.05)
     f, p, _ = error_spectrum(trace)
     at5 = p[np.argmin(np.abs(f - 5.0))]
     assert at5 > 10 * np.median(p[f > 1.0])
@@ -113,14 +113,14 @@ def test_paper_error_spectrum_peaks_at_the_odometry_rate(paper):
 
 def test_ideal_rates_keep_theorem_2_1_and_bounds_14_15_at_every_sample(ideal):
     _, _, m = ideal
-    assert m["completed"]
-    assert m["bound14_margin"] >= 0.0
-    assert m["bound15_margin"] >= -1e-15
-    assert m["thm21_margin"] is None or m["thm21_margin"] >= -1e-12
+    assert m.completed
+    assert m.bound14_margin >= 0.0
+    assert m.bound15_margin >= -1e-15
+    assert m.thm21_margin is None or m.thm21_margin >= -1e-12
 
 
 def test_paper_rates_bend_bound_15_and_the_metrics_say_by_how_much(paper, ideal):
-    assert paper[2]["bound15_margin"] < 0.0 <= ideal[2]["bound15_margin"] + 1e-15
+    assert paper[2].bound15_margin < 0.0 <= ideal[2].bound15_margin + 1e-15
 
 
 def test_theorem_2_1_holds_from_inside_r_l():
@@ -133,8 +133,8 @@ def test_theorem_2_1_holds_from_inside_r_l():
     )
     trace = simulate(problem)
     m = compute_metrics(trace, problem)
-    assert m["thm21_samples"] > 10
-    assert m["thm21_margin"] >= -1e-12
+    assert m.thm21_samples > 10
+    assert m.thm21_margin >= -1e-12
     inside = trace.col("clearance") <= problem.field.r_l
     assert (np.diff(trace.col("clearance"))[inside[:-1]] >= -1e-12).all()
 
@@ -178,11 +178,11 @@ def test_infeasible_path_stalls_and_says_where():
     problem = load_problem(PROBLEMS / "infeasible_path.toml")
     trace = simulate(problem)
     m = compute_metrics(trace, problem)
-    assert not m["completed"]
-    assert m["longest_stall"] > 30.0
-    assert m["longest_stall"] + m["longest_stall_at_t"] == pytest.approx(problem.sim.t_max, abs=0.1)
+    assert not m.completed
+    assert m.longest_stall > 30.0
+    assert m.longest_stall + m.longest_stall_at_t == pytest.approx(problem.sim.t_max, abs=0.1)
     table_edge = problem.obstacles[0].vertices[0][0]
-    assert m["longest_stall_at_s"] < table_edge + problem.bands.r_max
+    assert m.longest_stall_at_s < table_edge + problem.bands.r_max
     assert trace.col("clearance").min() >= problem.field.r_l - 1e-6
 
 

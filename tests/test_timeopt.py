@@ -65,14 +65,14 @@ def paper_run():
 
 def test_paper_run_is_slower_than_its_time_optimal_retimings(paper_run):
     m, trace = paper_run.metrics, paper_run.trace
-    assert m["completed"]
+    assert m.completed
     # the base alone needs its path length at V_max: T* cannot be below that
     b = trace.xyz("b")
     base_path = np.hypot(*np.diff(b, axis=0).T).sum()
-    assert base_path / paper_run.problem.gains.v_max <= m["t_star"] < m["t_final"]
-    assert m["t_final_over_t_star"] == pytest.approx(m["t_final"] / m["t_star"])
+    assert base_path / paper_run.problem.gains.v_max <= m.t_star < m.t_final
+    assert m.t_final_over_t_star == pytest.approx(m.t_final / m.t_star)
     lim = paper_run.problem.timeopt
-    assert paper_run.problem.path.length / lim.gripper_speed < m["t_star_gripper"]
+    assert paper_run.problem.path.length / lim.gripper_speed < m.t_star_gripper
 
 
 def test_v0_profile_from_toppra_caps_the_reference_speed_and_batch_agrees():
@@ -91,7 +91,7 @@ def test_v0_profile_from_toppra_caps_the_reference_speed_and_batch_agrees():
     ref = trace.col("sdot") * np.linalg.norm(p.path.derivative(s), axis=-1)
     assert (ref <= np.interp(s, grid, speed) + 1e-12).all()  # exp(-|e|) C <= 1
     m = simulate_batch([p]).metrics.iloc[0]
-    assert m["t_final"] == pytest.approx(trace.info["t_final"], abs=1e-9)
+    assert m.t_final == pytest.approx(trace.info["t_final"], abs=1e-9)
 
 
 def test_time_optimal_report_compares_both_nominal_speeds(paper_run, tmp_path):

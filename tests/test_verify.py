@@ -312,7 +312,7 @@ def test_the_confirming_replay_is_fine_enough_that_the_euler_drift_is_no_violati
     problem = load_problem(PROBLEMS / "fault_capped_sum_trap.toml")
     s0, b0 = 1.5008434044630334, np.array([2.3008434044630333, 0.0])
     coarse = replay_problem(problem, s0, b0, 20.0, 1.0 / STEP)
-    drift = compute_metrics(simulate(coarse), coarse)["bound14_margin"]
+    drift = compute_metrics(simulate(coarse), coarse).bound14_margin
     assert drift < -MARGIN_TOL  # at 20 Hz
     fine = replay(problem, s0, b0)["bound14"]
     assert fine >= -MARGIN_TOL

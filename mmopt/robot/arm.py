@@ -20,7 +20,7 @@ from typing import Literal
 import numpy as np
 
 from mmopt.errors import ConfigError
-from mmopt.geometry import FloatArray
+from mmopt.geometry import FloatArray, clamp
 from mmopt.params import check_choice
 from mmopt.problem import SERVOS
 from mmopt.robot.puma560 import Puma560
@@ -45,7 +45,7 @@ def servo_exact(
     """
     room = qd_max * dt
     want = q_target - q
-    step = np.clip(want, -room, room)
+    step = clamp(want, -room, room)
     return q + step, step / dt, np.any(np.abs(want) > room, axis=-1)
 
 
@@ -74,7 +74,7 @@ def servo_pd(
     for _ in range(n):
         qdd = kp * (q_target - q) - kd * qd
         raw = qd + qdd * h
-        clipped = np.clip(raw, -qd_max, qd_max)
+        clipped = clamp(raw, -qd_max, qd_max)
         limited |= np.any(clipped != raw, axis=-1)
         q = q + 0.5 * (qd + clipped) * h
         qd = clipped
@@ -149,7 +149,7 @@ class PumaArm:
                 self.q, self.qd, self.q_target, self.puma.qd_max, dt, self.kp, self.kd
             )
         self.speed_limited = bool(limited)
-        self.q = np.clip(self.q, self.puma.q_min, self.puma.q_max)
+        self.q = clamp(self.q, self.puma.q_min, self.puma.q_max)
 
     def diagnostics(self) -> dict[str, float]:
         """Per-tick columns for the trace: joints, singularity measures, limits hit."""

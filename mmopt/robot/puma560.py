@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from mmopt.errors import ConfigError, InputError
-from mmopt.geometry import FloatArray
+from mmopt.geometry import FloatArray, clamp
 
 DEG = math.pi / 180.0
 
@@ -187,7 +187,7 @@ class Puma560:
         reachable = (r2 >= d3**2) & (np.abs(K[..., 0]) <= 1.0)
         Xs = _SHOULDER * X  # (..., 4)
         q1 = np.arctan2(p[..., 1], p[..., 0])[..., None] - np.arctan2(-d3, Xs)
-        q3 = _ELBOW * np.arccos(np.clip(K, -1.0, 1.0)) - phi
+        q3 = _ELBOW * np.arccos(clamp(K, -1.0, 1.0)) - phi
         c3, s3 = np.cos(q3), np.sin(q3)
         u = a2 + a3 * c3 - d4 * s3
         v = a3 * s3 + d4 * c3

@@ -13,8 +13,9 @@ Each grid step runs the same code as the scalar simulator (:func:`mmopt.sim.simu
 the Puma 560 :meth:`~mmopt.robot.Puma560.ik_wrist_nearest` and the servos of
 :mod:`mmopt.robot.arm`; there is no loop over cases inside a step. A case leaves the
 arrays when it finishes. Metrics are accumulated as the run goes (no trace is kept), the
-same definitions as :func:`mmopt.sim.metrics.compute_metrics` except the two that need the
-whole trace (:data:`TRACE_ONLY_METRICS`).
+same reducers as :func:`mmopt.sim.metrics.compute_metrics` (:class:`~mmopt.sim.metrics.
+MetricsAccumulator`, one row a block), so the two need the whole trace are None
+(:data:`TRACE_ONLY_METRICS`).
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ import pandas as pd
 
 from mmopt.control.reactive import arm_law, base_law, lift
 from mmopt.errors import ConfigError
-from mmopt.geometry import FloatArray, closest_point_on_segments, rho, spherical_distance
+from mmopt.geometry import FloatArray, clamp, closest_point_on_segments, spherical_distance
 from mmopt.obstacles import (
     Obstacle,
     Offset,
@@ -42,7 +43,13 @@ from mmopt.problem import Problem
 from mmopt.robot.arm import Q_NOMINAL, servo_exact, servo_pd
 from mmopt.robot.puma560 import Puma560
 from mmopt.sim.loop import grid
-from mmopt.sim.metrics import STALL_SPEED, STILL_SPEED
+from mmopt.sim.metrics import (
+    MetricParams,
+    MetricsAccumulator,
+    RunMetrics,
+    Samples,
+    metrics_table,
+)
 from mmopt.sim.platform import base_step
 
 #: Metrics of :func:`~mmopt.sim.metrics.compute_metrics` the batch simulator does not give:
@@ -165,6 +172,7 @@ class CaseStack:
     lag: FloatArray
     accel_max: FloatArray
     v0_peak: FloatArray  # the largest nominal speed [m/s] (bound 15)
+    arm_hz: float  # the arm's rate [Hz] (the metrics count durations in arm ticks)
     v0_grid: FloatArray | None = None  # the toppra profiles, on one grid of s
     v0_table: FloatArray | None = None  # (N, G)
 
@@ -199,6 +207,7 @@ class CaseStack:
             lag=np.array([p.sim.base_lag for p in problems]),
             accel_max=np.array([p.sim.base_accel_max for p in problems]),
             v0_peak=np.array([p.peak_nominal_speed() for p in problems]),
+            arm_hz=p0.rates.arm_hz,
             v0_grid=grid,
             v0_table=table,
         )
@@ -215,6 +224,7 @@ class CaseStack:
             lag=self.lag[keep],
             accel_max=self.accel_max[keep],
             v0_peak=self.v0_peak[keep],
+            arm_hz=self.arm_hz,
             v0_grid=self.v0_grid,
             v0_table=None if self.v0_table is None else self.v0_table[keep],
         )
@@ -260,7 +270,7 @@ class _BatchPuma:
             q, qd, limited = servo_exact(q, x["q_target"], qd_max, dt)
         else:
             q, qd, limited = servo_pd(q, x["qd"], x["q_target"], qd_max, dt, self.kp, self.kd)
-        x["q"] = np.clip(q, self.puma.q_min, self.puma.q_max)
+        x["q"] = clamp(q, self.puma.q_min, self.puma.q_max)
         x["qd"], x["limited"] = qd, limited
 
 
@@ -278,172 +288,59 @@ class _BatchIdeal:
 
 
 # ------------------------------------------------------------------------------- metrics
-_INF = math.inf
-
-
-def _init_metrics(n: int, puma: bool) -> dict[str, np.ndarray]:
-    m = {
-        "m_rows": np.zeros(n),
-        "m_err_max": np.full(n, -_INF),
-        "m_err_max_x": np.zeros(n),
-        "m_err_sum": np.zeros(n),
-        "m_err0": np.zeros(n),
-        "m_clear": np.full(n, _INF),
-        "m_thm21": np.full(n, _INF),
-        "m_thm21_n": np.zeros(n),
-        "m_rho_min": np.full(n, _INF),
-        "m_d_max": np.full(n, -_INF),
-        "m_b14": np.full(n, _INF),
-        "m_b15": np.full(n, _INF),
-        "m_stall_n": np.zeros(n),
-        "m_run": np.zeros(n),
-        "m_run_t": np.zeros(n),
-        "m_run_s": np.zeros(n),
-        "m_long": np.zeros(n),
-        "m_long_t": np.full(n, np.nan),
-        "m_long_s": np.full(n, np.nan),
-        "m_still_n": np.zeros(n),
-        "m_path": np.zeros(n),
-        "m_prev_b": np.zeros((n, 2)),
-        "m_escape_n": np.zeros(n),
-        "m_s": np.zeros(n),
-    }
-    if puma:
-        m |= {
-            "m_sing_shoulder": np.full(n, _INF),
-            "m_sing_elbow": np.full(n, _INF),
-            "m_sing_wrist": np.full(n, _INF),
-            "m_unreach": np.zeros(n),
-            "m_limited_n": np.zeros(n),
-        }
-    return m
-
-
-def _update_metrics(
+def _samples(
     x: dict[str, np.ndarray],
-    cs: CaseStack,
     t: float,
-    s: FloatArray,
     s_dot: FloatArray,
     r_dg: FloatArray,
     r_gb: FloatArray,
     err: FloatArray,
-    escape: np.ndarray,
     arm: Any,
-) -> None:
-    """Fold one recorded row of every active case into its metrics."""
-    b, bv = x["b"], x["bv"]
-    first = x["m_rows"] == 0
-    x["m_rows"] += 1
-    new_max = err > x["m_err_max"]
-    x["m_err_max"] = np.where(new_max, err, x["m_err_max"])
-    x["m_err_max_x"] = np.where(new_max, r_dg[:, 0], x["m_err_max_x"])
-    x["m_err_sum"] += err
-    x["m_err0"] = np.where(first, err, x["m_err0"])
-    p, d = rho(r_gb), spherical_distance(r_gb)
-    x["m_rho_min"] = np.minimum(x["m_rho_min"], p)
-    x["m_d_max"] = np.maximum(x["m_d_max"], d)
-    bands = cs.bands
-    x["m_b14"] = np.minimum(
-        x["m_b14"], np.minimum(p - (bands.r_min - err), (bands.r_max + err) - d)
-    )
-    decay = np.exp(-cs.gamma_c * t)
-    b15 = decay * x["m_err0"] + cs.v0_peak * (1.0 - decay) / cs.gamma_c - err
-    x["m_b15"] = np.minimum(x["m_b15"], b15)
-    if cs.obstacles:
-        offsets = [o.offset(b) for o in cs.obstacles]
-        dist = np.stack([o.distance for o in offsets], axis=-1)
-        k = np.argmin(dist, axis=-1)
-        rows = np.arange(len(b))
-        nearest = dist[rows, k]
-        away = np.stack([o.away for o in offsets], axis=-2)[rows, k, :2]
-        rate = np.einsum("ni,ni->n", bv, away)
-        inside = nearest <= cs.field.r_l
-        x["m_thm21_n"] += inside
-        x["m_thm21"] = np.where(inside, np.minimum(x["m_thm21"], rate), x["m_thm21"])
-        x["m_clear"] = np.minimum(x["m_clear"], nearest)
-    ref_speed = s_dot * np.linalg.norm(cs.path.derivative(s), axis=-1)
-    stalled = ref_speed < STALL_SPEED
-    x["m_stall_n"] += stalled
-    starting = stalled & (x["m_run"] == 0)
-    x["m_run_t"] = np.where(starting, t, x["m_run_t"])
-    x["m_run_s"] = np.where(starting, s, x["m_run_s"])
-    x["m_run"] = np.where(stalled, x["m_run"] + 1, 0.0)
-    longer = x["m_run"] > x["m_long"]
-    x["m_long"] = np.where(longer, x["m_run"], x["m_long"])
-    x["m_long_t"] = np.where(longer, x["m_run_t"], x["m_long_t"])
-    x["m_long_s"] = np.where(longer, x["m_run_s"], x["m_long_s"])
-    x["m_still_n"] += np.hypot(bv[:, 0], bv[:, 1]) < STILL_SPEED
-    step = b - x["m_prev_b"]
-    x["m_path"] += np.where(first, 0.0, np.hypot(step[:, 0], step[:, 1]))
-    x["m_prev_b"] = b.copy()
-    x["m_escape_n"] += escape
-    x["m_s"] = s
-    if "m_unreach" in x:
-        sh, el, wr = arm.puma.singularity_measures(x["q"], r_gb)  # x, y as from the shoulder
-        x["m_sing_shoulder"] = np.minimum(x["m_sing_shoulder"], sh)
-        x["m_sing_elbow"] = np.minimum(x["m_sing_elbow"], el)
-        x["m_sing_wrist"] = np.minimum(x["m_sing_wrist"], wr)
-        x["m_unreach"] = x["unreachable"].copy()
-        x["m_limited_n"] += x["limited"]
-
-
-def _finite(v: float) -> float | None:
-    return float(v) if math.isfinite(v) else None
-
-
-def _metrics_row(m: dict[str, Any], dt: float, s_end: float, has_obstacles: bool) -> dict[str, Any]:
-    """One case's metrics from its accumulators (names and meaning of compute_metrics)."""
-    rows = m["m_rows"]
-    longest = m["m_long"]
-    out: dict[str, Any] = {}
-    if "m_unreach" in m:
-        out |= {
-            "arm_min_singularity_shoulder": float(m["m_sing_shoulder"]),
-            "arm_min_singularity_elbow": float(m["m_sing_elbow"]),
-            "arm_min_singularity_wrist": float(m["m_sing_wrist"]),
-            "arm_ik_unreachable_ticks": int(m["m_unreach"]),
-            "arm_speed_limited_ticks": int(m["m_limited_n"]),
+) -> Samples:
+    """This arm tick of every active case as a block of one row (N, 1)."""
+    arm_rows: dict[str, Any] = {}
+    if isinstance(arm, _BatchPuma):
+        sing = np.stack(arm.puma.singularity_measures(x["q"], r_gb), axis=-1)  # from the shoulder
+        arm_rows = {
+            "sing": sing[:, None],
+            "unreachable": x["unreachable"][:, None],
+            "limited": x["limited"][:, None],
         }
-    return out | {
-        "completed": bool(m["completed"]),
-        "t_final": float(m["t_final"]),
-        "s_final": float(m["m_s"]),
-        "s_end": s_end,
-        "max_tracking_error": float(m["m_err_max"]),
-        "mean_tracking_error": float(m["m_err_sum"] / rows),
-        "max_tracking_error_at_x": float(m["m_err_max_x"]),
-        "min_obstacle_clearance": _finite(m["m_clear"]) if has_obstacles else None,
-        "min_rho_gb": float(m["m_rho_min"]),
-        "max_d_gb": float(m["m_d_max"]),
-        "thm21_margin": _finite(m["m_thm21"]),
-        "thm21_samples": int(m["m_thm21_n"]),
-        "bound14_margin": float(m["m_b14"]),
-        "bound15_margin": float(m["m_b15"]),
-        "stall_time": float(m["m_stall_n"] * dt),
-        "longest_stall": float(longest * dt),
-        "longest_stall_at_t": None if longest == 0 else float(m["m_long_t"]),
-        "longest_stall_at_s": None if longest == 0 else float(m["m_long_s"]),
-        "base_still_fraction": float(m["m_still_n"] / rows),
-        "base_path_length": float(m["m_path"]),
-        "escape_ticks": int(m["m_escape_n"]),
-    }
+    return Samples(
+        t=np.array([t]),
+        s=x["s"][:, None],
+        s_dot=np.asarray(s_dot)[:, None],
+        dg_x=r_dg[:, None, 0],
+        r_gb=r_gb[:, None],
+        b=x["b"][:, None],
+        bv=x["bv"][:, None],
+        err=err[:, None],
+        escape=np.asarray(x["escape"])[:, None],
+        **arm_rows,
+    )
 
 
 # ---------------------------------------------------------------------------------- loop
-@dataclass
+@dataclass(frozen=True)
 class BatchResult:
-    """What :func:`simulate_batch` returns.
+    """What :func:`simulate_batch` returns, one entry per case in the order given.
 
     Attributes:
-        metrics: One row per case, in the order given: ``status`` (``"ok"`` or
-            ``"error"``), ``error`` (the message, or empty) and the metrics.
+        runs: Each case's metrics (None for a case that could not run, or without metrics).
+        errors: Why a case could not run, or ``""``.
         traces: With ``record=True``, one frame per case (columns t, s, sdot, C, b_x, b_y,
             g_x, g_y, g_z, err, one row per arm tick, as the scalar trace's); else empty.
     """
 
-    metrics: pd.DataFrame
-    traces: list[pd.DataFrame]
+    runs: tuple[RunMetrics | None, ...]
+    errors: tuple[str, ...]
+    traces: tuple[pd.DataFrame, ...] = ()
+
+    @property
+    def metrics(self) -> pd.DataFrame:
+        """The columnar form: one row per case, ``status`` (``"ok"`` or ``"error"``),
+        ``error`` and the flat metrics (:meth:`RunMetrics.to_dict`)."""
+        return metrics_table(self.runs, self.errors)
 
 
 _RECORD = ("t", "s", "sdot", "C", "b_x", "b_y", "g_x", "g_y", "g_z", "err")
@@ -472,7 +369,7 @@ def simulate_batch(
         ConfigError: if the problems are not one family.
     """
     if not problems:
-        return BatchResult(pd.DataFrame(), [])
+        return BatchResult((), ())
     cs = CaseStack.of(problems)
     p0 = problems[0]
     n_all = len(problems)
@@ -495,14 +392,13 @@ def simulate_batch(
         "completed": np.zeros(n_all, dtype=bool),
         "t_final": np.full(n_all, t_max),
     }
-    if metrics:
-        x |= _init_metrics(n_all, isinstance(arm, _BatchPuma))
+    acc = MetricsAccumulator(n_all, arm=isinstance(arm, _BatchPuma)) if metrics else None
     noisy = p0.sim.odometry_noise > 0.0
     x["sigma"] = np.array([p.sim.odometry_noise for p in problems])
     rngs = [np.random.default_rng(p.sim.seed) for p in problems] if noisy else []
     noise = np.zeros((n_all, NOISE_BLOCK, 2))
 
-    results: list[dict[str, Any] | None] = [None] * n_all
+    results: list[RunMetrics | None] = [None] * n_all
     errors = {
         int(i): f"start: the arm cannot reach the gripper start {np.round(v, 4).tolist()}"
         for i, v in zip(np.flatnonzero(~ok), (path.position(s) - lift(b))[~ok], strict=True)
@@ -513,16 +409,18 @@ def simulate_batch(
         nonlocal x, cs, rngs, noise
         x = {k: v[keep] for k, v in x.items()}
         cs = cs.take(keep)
+        if acc is not None:
+            acc.take(keep)
         noise = noise[keep]
         if noisy:
             rngs = [r for r, k in zip(rngs, keep, strict=True) if k]
 
     def finish(done: np.ndarray) -> None:
-        if metrics:
+        if acc is not None:
+            prm = MetricParams.of(cs)
             for j in np.flatnonzero(done):
-                m = {k: v[j] for k, v in x.items() if k.startswith("m_")}
-                m |= {"completed": x["completed"][j], "t_final": x["t_final"][j]}
-                results[int(x["idx"][j])] = _metrics_row(m, dt_arm, path.s_end, bool(cs.obstacles))
+                completed, t_final = x["completed"][j], x["t_final"][j]
+                results[int(x["idx"][j])] = acc.result(j, prm, completed, t_final)
         keep_only(~done)
 
     if errors:
@@ -560,8 +458,8 @@ def simulate_batch(
             r_dg = path.position(x["s"])
             b3 = lift(x["b"])
             err = spherical_distance(r_dg - b3 - r_gb)
-            if metrics:
-                _update_metrics(x, cs, t, x["s"], out.s_dot, r_dg, r_gb, err, x["escape"], arm)
+            if acc is not None:
+                acc.update(_samples(x, t, out.s_dot, r_dg, r_gb, err, arm), MetricParams.of(cs))
             if record:
                 row = np.c_[
                     np.full(len(err), t),
@@ -591,17 +489,12 @@ def simulate_batch(
         bar.close()
     finish(np.ones(len(x["idx"]), dtype=bool))
 
-    frame = pd.DataFrame(
-        [
-            {"status": "error", "error": errors[i]}
-            if i in errors
-            else {"status": "ok", "error": ""} | (results[i] or {})
-            for i in range(n_all)
-        ]
-    )
     frames = (
-        [pd.DataFrame(np.array(r).reshape(-1, len(_RECORD)), columns=list(_RECORD)) for r in traces]
+        tuple(
+            pd.DataFrame(np.array(r).reshape(-1, len(_RECORD)), columns=list(_RECORD))
+            for r in traces
+        )
         if record
-        else []
+        else ()
     )
-    return BatchResult(frame, frames)
+    return BatchResult(tuple(results), tuple(errors.get(i, "") for i in range(n_all)), frames)

@@ -40,24 +40,13 @@ def _error_text(err: BaseException) -> str:
     return f"{type(err).__name__}: {err}"
 
 
-def _flat(metrics: dict[str, Any]) -> dict[str, Any]:
-    """Nested metric dicts (``arm_min_singularity``) as ``name_key`` columns."""
-    out: dict[str, Any] = {}
-    for k, v in metrics.items():
-        if isinstance(v, dict):
-            out |= {f"{k}_{kk}": vv for kk, vv in v.items()}
-        else:
-            out[k] = v
-    return out
-
-
 def _scalar_case(problem: Any, controller: str) -> dict[str, Any]:
     from mmopt.experiment import make_controller
     from mmopt.sim import simulate
     from mmopt.sim.metrics import compute_metrics
 
     trace = simulate(problem, make_controller(problem, controller))
-    return {"status": "ok", "error": ""} | _flat(compute_metrics(trace, problem))
+    return {"status": "ok", "error": ""} | compute_metrics(trace, problem).to_dict()
 
 
 def _batch_group(problems: list[Any]) -> list[dict[str, Any]]:

@@ -102,12 +102,12 @@ def replay(
 
     start = replay_problem(problem, s0, b0, horizon, REPLAY_HZ)
     m = compute_metrics(simulate(start), start)
-    clearance = m["min_obstacle_clearance"]
+    clearance = m.min_obstacle_clearance
     return {
         "clearance": None if clearance is None else clearance - problem.field.r_l,
-        "thm21": m["thm21_margin"],
-        "bound14": m["bound14_margin"],
-        "bound15": m["bound15_margin"],
+        "thm21": m.thm21_margin,
+        "bound14": m.bound14_margin,
+        "bound15": m.bound15_margin,
     }
 
 

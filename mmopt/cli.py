@@ -16,7 +16,7 @@ from typing import TextIO
 from mmopt.errors import ConfigError, MmoptError
 
 RESULTS = Path("results")
-CONTROLLERS = ("reactive", "qp")
+CONTROLLERS = ("reactive", "qp")  # mmopt.control.factory.CONTROLLERS, without its imports
 
 
 def _bench(args: argparse.Namespace) -> int:
@@ -180,7 +180,7 @@ def _sweep(args: argparse.Namespace) -> int:
 
 
 def _reproduce(args: argparse.Namespace) -> int:
-    from mmopt.experiment import reproduce
+    from mmopt.reproduce import reproduce
 
     summary = reproduce(Path(args.problems), Path(args.out), progress=not args.quiet)
     print(summary.read_text(encoding="utf-8"))

@@ -20,7 +20,8 @@ from mmopt import laws
 from mmopt.control.qp import VB, QPController, build_qp, solve_qp
 from mmopt.control.reactive import ReactiveController
 from mmopt.errors import SolverFailed
-from mmopt.experiment import RunResult, run_problem, write_json
+from mmopt.experiment import RunResult, run_problem
+from mmopt.io import write_json
 from mmopt.problem import Problem, load_problem
 from mmopt.sim.trace import Trace
 

@@ -5,7 +5,8 @@ returns float64 arrays; vectors have a last axis of 3 and are expressed in the i
 frame at the height of the arm's shoulder. Every finite input gives a finite output; NaN or
 infinity in an input raises :class:`mmopt.InputError` naming the argument.
 
-Notation (DESIGN.md): for a vector r from the base, ``rho(r) = sqrt(x^2 + y^2)`` (distance
+Notation (``docs/reading_of_the_paper.md``, which gives mmopt's reading of every
+equation): for a vector r from the base, ``rho(r) = sqrt(x^2 + y^2)`` (distance
 from the arm's vertical axis), ``d(r) = |r|`` (distance from the shoulder) and
 ``n(r) = (x, y, 0) / rho`` (eq. 1). Where a direction is undefined (a zero vector) the
 laws use :data:`mmopt.geometry.FALLBACK_DIRECTION`, the inertial +x axis.
@@ -67,9 +68,10 @@ def arm_coordination(r_dgb: ArrayLike, bands: Bands, v_max: ArrayLike) -> FloatA
         ``v_ba`` (..., 3), horizontal (z = 0) [m/s].
 
     Departures from the letter of the paper: eq. (2) writes ``||r̂_dgb||``, the norm of a
-    unit vector, where a distance is meant. As DESIGN.md reads it, the lower bands compare
-    with rho and the upper bands with d; where both hold the lower case wins; at rho = 0
-    (direction undefined) n = +x, so the base backs away along -x.
+    unit vector, where a distance is meant. As mmopt reads it
+    (``docs/reading_of_the_paper.md``), the lower bands compare with rho and the upper bands
+    with d; where both hold the lower case wins; at rho = 0 (direction undefined) n = +x, so
+    the base backs away along -x.
     """
     r = as_vectors(r_dgb, "r_dgb")
     v = _positive_array(v_max, "v_max")

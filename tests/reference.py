@@ -1,4 +1,5 @@
-"""Independent scalar implementations of the paper's laws, as DESIGN.md reads them.
+"""Independent scalar implementations of the paper's laws, read as
+docs/reading_of_the_paper.md reads them.
 
 Written case by case with if/else, straight from the equations, sharing no code with
 mmopt.laws: the tests compare the two.

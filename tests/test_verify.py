@@ -207,7 +207,7 @@ def test_bound_search_finds_the_clearance_broken_by_two_close_obstacles():
 
 
 def test_initial_states_behind_a_wall_are_not_admissible():
-    from mmopt.verify.trap import admissible
+    from mmopt.verify.states import admissible
 
     corridor = load_problem(PROBLEMS / "corridor.toml")  # walls at y = -0.95 and y = +0.45
     s0 = np.array([1.0, 1.0, 1.0])

@@ -255,6 +255,21 @@ class MetricParams(NamedTuple):
         )
 
 
+class Margins(NamedTuple):
+    """The properties' margins of N cases (N,) (``>= 0`` where a property held throughout).
+
+    Attributes:
+        clearance: Least distance to an obstacle beyond its R_L [m] (inf without obstacles).
+        thm21: Theorem 2.1 [m/s] (inf where the base never came within R_L).
+        bound14, bound15: Eq. (14) and eq. (15) [m].
+    """
+
+    clearance: FloatArray
+    thm21: FloatArray
+    bound14: FloatArray
+    bound15: FloatArray
+
+
 def _per_case(v: Any) -> Any:
     """A parameter as a column against (N, K) blocks: (N,) -> (N, 1); numbers as they are."""
     a = np.asarray(v, dtype=np.float64)
@@ -435,6 +450,12 @@ class MetricsAccumulator:
         x["long_t"] = np.where(longer, top_t, x["long_t"])
         x["long_s"] = np.where(longer, top_s, x["long_s"])
         x["run"], x["run_t"], x["run_s"] = run, run_t, run_s
+
+    def margins(self, prm: MetricParams) -> Margins:
+        """Every case's margins so far (``>= 0``: held at every row; inf: never measured)."""
+        x = self.x
+        clearance = x["clear"] - prm.r_l if prm.obstacles else np.full(len(x["clear"]), _INF)
+        return Margins(clearance, x["thm21"].copy(), x["b14"].copy(), x["b15"].copy())
 
     def result(
         self,

@@ -41,7 +41,7 @@ def _error_text(err: BaseException) -> str:
 
 
 def _scalar_case(problem: Any, controller: str) -> dict[str, Any]:
-    from mmopt.experiment import make_controller
+    from mmopt.control.factory import make_controller
     from mmopt.sim import simulate
     from mmopt.sim.metrics import compute_metrics
 

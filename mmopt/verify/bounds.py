@@ -23,12 +23,13 @@ from typing import Any
 
 import numpy as np
 
-from mmopt import laws
-from mmopt.obstacles import obstacle_behaviour
+from mmopt.control.reactive import lift
 from mmopt.problem import Problem
 from mmopt.sim.batch import CaseStack
+from mmopt.sim.metrics import MetricParams, MetricsAccumulator, Samples
 from mmopt.verify.search import Batch, CrossEntropy, Evaluation, minimise
-from mmopt.verify.trap import STEP, admissible, loop_rates
+from mmopt.verify.states import admissible, outside
+from mmopt.verify.trap import STEP, loop_rates, step
 
 PROPERTIES = ("clearance", "thm21", "bound14", "bound15")
 HORIZON = 20.0
@@ -49,47 +50,42 @@ MARGIN_TOL = 1e-6
 
 
 def rollout_margins(
-    problem: Problem, s0: np.ndarray, b0: np.ndarray, horizon: float = HORIZON, h: float = STEP
+    problem: Problem | CaseStack,
+    s0: np.ndarray,
+    b0: np.ndarray,
+    horizon: float = HORIZON,
+    h: float = STEP,
 ) -> dict[str, np.ndarray]:
-    """The worst margin of each property over N rollouts from (s0, b0)."""
+    """The worst margin of each property over N rollouts from (s0, b0): the ideal-rate
+    loop (:func:`mmopt.verify.trap.step`) measured by the run metrics' own reducers
+    (:class:`mmopt.sim.metrics.MetricsAccumulator`), one step a block."""
     p = problem
-    v0, gamma = loop_rates(p)  # one per rollout with parameter ranges
-    v_max, bands = p.gains.v_max, p.bands
+    _, gamma = loop_rates(p)  # one per rollout with parameter ranges
     blend = np.asarray(-np.expm1(-gamma * h))[..., None]  # per rollout, or one for all
     s, b = np.array(s0, dtype=np.float64), np.array(b0, dtype=np.float64)
     g = p.path.position(s)
     n = len(s)
-    worst = {k: np.full(n, np.inf) for k in PROPERTIES}
-    e0 = np.zeros(n)
+    prm = MetricParams.of(p)
+    acc = MetricsAccumulator(n)
+    no_escape = np.zeros((n, 1), dtype=bool)
     for k in range(round(horizon / h) + 1):
-        t = k * h
         r_dg = p.path.position(s)
-        r_dgb = r_dg - np.c_[b, np.zeros(n)]
-        e = np.linalg.norm(r_dg - g, axis=-1)
-        r_gb = g - np.c_[b, np.zeros(n)]
-        rho_gb, d_gb = np.hypot(r_gb[:, 0], r_gb[:, 1]), np.linalg.norm(r_gb, axis=-1)
-        worst["bound14"] = np.minimum(
-            worst["bound14"], np.minimum(rho_gb - (bands.r_min - e), bands.r_max + e - d_gb)
+        r_gb = g - lift(b)
+        nxt = step(p, s, b, g, blend, h)
+        sample = Samples(
+            t=np.array([k * h]),
+            s=s[:, None],
+            s_dot=nxt.s_dot[:, None],
+            dg_x=r_dg[:, None, 0],
+            r_gb=r_gb[:, None],
+            b=b[:, None],
+            bv=nxt.v_b[:, None, :2],  # the ideal base moves at its command
+            err=np.linalg.norm(r_dg - g, axis=-1)[:, None],
+            escape=no_escape,
         )
-        decay = np.exp(-gamma * t)
-        worst["bound15"] = np.minimum(worst["bound15"], decay * e0 + v0 * (1 - decay) / gamma - e)
-        v_ba = laws.arm_coordination(r_dgb, bands, v_max)
-        v_bo, clearance = obstacle_behaviour(b, p.obstacles, p.field, v_max)
-        v_b = laws.arbitrate(v_ba, v_bo, v_max, p.escape)
-        if p.obstacles:
-            worst["clearance"] = np.minimum(worst["clearance"], clearance - p.field.r_l)
-            offs = [o.offset(b) for o in p.obstacles]
-            dist = np.stack([o.distance for o in offs], -1)
-            away = np.stack([o.away for o in offs], -2)
-            j = np.argmin(dist, axis=-1)
-            rate = np.einsum("ni,ni->n", v_b[:, :2], away[np.arange(n), j, :2])
-            inside = dist[np.arange(n), j] <= p.field.r_l
-            worst["thm21"] = np.where(inside, np.minimum(worst["thm21"], rate), worst["thm21"])
-        sdot = laws.reference_rate(p.path.derivative(s), r_dg - g, r_dgb, bands, p.nominal_speed(s))
-        s = np.minimum(s + sdot * h, p.path.s_end)
-        g = g + blend * (p.path.position(s) - g)
-        b = b + v_b[:, :2] * h
-    return worst
+        acc.update(sample, prm)
+        s, b, g = nxt.s, nxt.b, nxt.g
+    return acc.margins(prm)._asdict()
 
 
 def replay(
@@ -123,13 +119,6 @@ def search_score(problem: Problem, prop: str, margins: dict[str, np.ndarray]) ->
     return np.where(never, problem.gains.v_max + margins["clearance"], margin)
 
 
-def _outside(problem: Problem | CaseStack, b0: np.ndarray) -> np.ndarray:
-    if not problem.obstacles:
-        return np.ones(len(b0), dtype=bool)
-    _, clearance = obstacle_behaviour(b0, problem.obstacles, problem.field, problem.gains.v_max)
-    return clearance > problem.field.r_l
-
-
 def search_bound(
     problem: Problem,
     prop: str,
@@ -154,7 +143,7 @@ def search_bound(
     )
 
     def admit(loop: Problem | CaseStack, s0: np.ndarray, b0: np.ndarray) -> np.ndarray:
-        return _outside(loop, b0) & admissible(problem, s0, b0)
+        return outside(loop, b0) & admissible(problem, s0, b0)
 
     def evaluate(batch: Batch) -> Evaluation:
         margins = rollout_margins(batch.loop, batch.s0, batch.b0)

@@ -15,6 +15,7 @@ import math
 import numpy as np
 
 from mmopt.problem import Problem
+from mmopt.verify.states import admissible, outside, states
 
 #: Cells along (s0, radius, angle).
 CELLS = (24, 4, 16)
@@ -39,15 +40,11 @@ def visited(problem: Problem, x: np.ndarray) -> np.ndarray:
 
 def admissible_cells(problem: Problem) -> np.ndarray:
     """The cells whose centre is an admissible initial state (boolean grid)."""
-    from mmopt.verify.bounds import _outside
-    from mmopt.verify.search import _states
-    from mmopt.verify.trap import admissible
-
     lo, hi = _bounds(problem)
     axes = [lo[k] + (np.arange(n) + 0.5) * (hi[k] - lo[k]) / n for k, n in enumerate(CELLS)]
     centres = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    s0, b0 = _states(problem, centres)
-    ok = admissible(problem, s0, b0) & _outside(problem, b0)
+    s0, b0 = states(problem, centres)
+    ok = admissible(problem, s0, b0) & outside(problem, b0)
     return ok.reshape(CELLS)
 
 

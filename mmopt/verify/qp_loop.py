@@ -30,7 +30,8 @@ import numpy as np
 
 from mmopt.problem import Problem
 from mmopt.verify.search import Batch, CrossEntropy, Evaluation, minimise
-from mmopt.verify.trap import TRAP_FRACTION, admissible, score
+from mmopt.verify.states import admissible
+from mmopt.verify.trap import TRAP_FRACTION, score
 
 #: Rollout length and its final window [s]: the score is the progress made in the window.
 HORIZON = 15.0

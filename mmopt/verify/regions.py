@@ -135,7 +135,7 @@ def _breakpoints(problem: Problem, dist_g: float, z: float) -> list[float]:
 def _labels(problem: Problem, rho: float, d: float, dist: float) -> tuple[str, str, bool]:
     """Names of the arm's and the obstacle's pieces at a point, and whether C = 0 there."""
     bands, fld = problem.bands, problem.field
-    if rho <= bands.r_lg:  # the lower case wins (eq. 2, as DESIGN.md reads it)
+    if rho <= bands.r_lg:  # the lower case wins (eq. 2; docs/reading_of_the_paper.md)
         arm = "L_sat" if rho <= bands.r_la else "L_ramp"
     elif d <= bands.r_ug:
         arm = "dead"

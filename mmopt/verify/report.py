@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from mmopt.experiment import write_json
+from mmopt.io import write_json
 from mmopt.problem import Problem, load_problem
 from mmopt.verify.bounds import PROPERTIES as BOUND_PROPERTIES
 from mmopt.verify.bounds import search_bound

@@ -1,7 +1,7 @@
 """The cross-entropy method the verifier's rollout searches share.
 
 A sample is an initial state ``(s0, radius, angle)`` of the base about the desired gripper
-(:func:`_states`), followed by one coordinate in [0, 1] per dimension of
+(:func:`mmopt.verify.states.states`), followed by one coordinate in [0, 1] per dimension of
 the problem's ``[verify] ranges`` (:mod:`mmopt.verify.ranges`); with ranges, each sample's
 rollouts use its own parameters, the cases stacked as the batch simulator stacks them
 (:class:`mmopt.sim.batch.CaseStack`). Each round draws a batch, keeps the admissible
@@ -26,6 +26,7 @@ import numpy as np
 from mmopt.problem import Problem
 from mmopt.sim.batch import CaseStack
 from mmopt.verify import coverage, ranges
+from mmopt.verify.states import states
 
 
 def _sample(
@@ -53,19 +54,6 @@ def refit(x: np.ndarray, scores: np.ndarray, elite: int) -> tuple[np.ndarray, np
     top = x[np.argsort(scores)[:elite]]
     floor = np.diag(np.r_[np.diag(COV_FLOOR), np.full(x.shape[1] - 3, 1e-4)])
     return top.mean(axis=0), np.cov(top.T) + floor
-
-
-def _states(problem: Problem, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Initial (s0, b0) from samples (s0, radius, angle). The planar radius is capped at
-    ``sqrt(R_max^2 - z^2)`` so that the start lies inside the upper band (d <= R_max) on a
-    path off the shoulder's height, as it does in the plane."""
-    s0 = x[:, 0]
-    dg = problem.path.position(s0)
-    r_max = problem.bands.r_max
-    cap = np.sqrt(np.maximum(r_max**2 - dg[:, 2] ** 2, 0.0))
-    radius = np.minimum(x[:, 1], cap)
-    b0 = dg[:, :2] - radius[:, None] * np.c_[np.cos(x[:, 2]), np.sin(x[:, 2])]
-    return s0, b0
 
 
 #: What a search rolls out: the problem, or one case per sample (parameter ranges).
@@ -201,7 +189,7 @@ def minimise(
             x = _sample(problem, n - wide, rng, mean, cov, extra)
             if wide:
                 x = np.vstack([x, _sample(problem, wide, rng, None, None, extra)])
-        s0, b0 = _states(problem, x[:, :3])
+        s0, b0 = states(problem, x[:, :3])
         loop: Loop = problem
         if extra:  # each sample its own parameters
             loop = CaseStack.of(ranges.cases(problem, problem.verify_ranges, x[:, 3:]))

@@ -31,8 +31,9 @@ import numpy as np
 from mmopt.problem import Problem
 from mmopt.verify import mirror
 from mmopt.verify.deadlock import symbolic_obstacle_behaviour
-from mmopt.verify.search import _sample, _states
-from mmopt.verify.trap import HORIZON, STEP, TRAP_FRACTION, admissible, replay, score, step
+from mmopt.verify.search import _sample
+from mmopt.verify.states import admissible, states
+from mmopt.verify.trap import HORIZON, STEP, TRAP_FRACTION, replay, score, step
 
 #: Shooting nodes over the horizon.
 NODES = 15
@@ -96,13 +97,13 @@ def interval_function(problem: Problem, steps: int) -> ca.Function:
 def _initial_guess(problem: Problem, x0: np.ndarray, nodes: int, steps: int) -> np.ndarray:
     """A feasible trajectory (6, nodes + 1): the numpy loop rolled out from x0 (3,)."""
     p = problem
-    s, b = _states(p, x0[None])
+    s, b = states(p, x0[None])
     g = p.path.position(s)
     blend = -math.expm1(-p.gains.gamma_continuous(p.rates.arm_hz) * STEP)
     out = [np.r_[s, b[0], g[0]]]
     for _ in range(nodes):
         for _ in range(steps):
-            s, b, g, _ = step(p, s, b, g, blend)
+            s, b, g = step(p, s, b, g, blend)[:3]
         out.append(np.r_[s, b[0], g[0]])
     return np.array(out).T
 
@@ -203,7 +204,7 @@ def search_traps_shooting(
         x0 = _sample(p, 1, rng)
         placed0 = rng.uniform(nlp.lbx[n_z:], nlp.ubx[n_z:]) if nlp.placed else np.zeros(0)
         start = _placed_problem(p, nlp, placed0)
-        s0, b0 = _states(start, x0)
+        s0, b0 = states(start, x0)
         if not admissible(start, s0, b0)[0]:
             used += 1
             continue

@@ -4,7 +4,8 @@ A trap is weaker than an equilibrium (:mod:`mmopt.verify.deadlock`): the base ma
 moving (the escape of eq. 6 kicking it back and forth, say) while the virtual vehicle stays
 put. The search minimises the progress ``s(T) - s(0)`` over a horizon T, over initial
 states ``(s0, b0)`` with the base in the band annulus about the desired gripper, on the
-gripper's side of every wall (:func:`admissible`), and the gripper on the desired point.
+gripper's side of every wall (:func:`mmopt.verify.states.admissible`), and the gripper on
+the desired point.
 
 The closed loop is rolled out for many initial states at once (the numpy laws on arrays:
 ideal rates, the continuous gripper law exactly discretised, an ideal arm): the same
@@ -22,7 +23,7 @@ shooting through the discretised loop (:mod:`mmopt.verify.shooting`).
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -31,12 +32,31 @@ from mmopt.obstacles import obstacle_behaviour
 from mmopt.problem import Problem
 from mmopt.sim.batch import CaseStack
 from mmopt.verify.search import Batch, CrossEntropy, Evaluation, minimise
+from mmopt.verify.states import admissible
 
 HORIZON = 30.0
 STEP = 0.05
 #: A rollout is trapped when its progress along the path over the horizon is below this
 #: fraction of what the horizon allows (v0 T, or the path left if less: see ``score``).
 TRAP_FRACTION = 0.01
+
+
+class Step(NamedTuple):
+    """One Euler step of the ideal-rate loop for N states (:func:`step`).
+
+    Attributes:
+        s, b, g: The path parameters (N,), bases (N, 2) [m] and grippers (N, 3) [m] after it.
+        arc: The arc length the reference moved [m] (N,).
+        v_b: The base command the step applied (N, 3) [m/s] (the ideal base's velocity).
+        s_dot: The virtual vehicle's rate the step applied (N,).
+    """
+
+    s: np.ndarray
+    b: np.ndarray
+    g: np.ndarray
+    arc: np.ndarray
+    v_b: np.ndarray
+    s_dot: np.ndarray
 
 
 def step(
@@ -46,10 +66,10 @@ def step(
     g: np.ndarray,
     blend: float | np.ndarray,
     h: float = STEP,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """One Euler step of the ideal-rate loop for N states: ``(s, b, g, arc)`` after it, with
-    ``arc`` the arc length the reference moved [m]. ``blend`` is the gripper's per-step
-    blend ``1 - exp(-gamma h)`` (the continuous law exactly discretised, an ideal arm)."""
+) -> Step:
+    """One Euler step of the ideal-rate loop for N states (:class:`Step`). ``blend`` is the
+    gripper's per-step blend ``1 - exp(-gamma h)`` (the continuous law exactly discretised,
+    an ideal arm)."""
     p = problem
     v_max = p.gains.v_max
     r_dg = p.path.position(s)
@@ -60,9 +80,9 @@ def step(
     v_b = laws.arbitrate(v_ba, v_bo, v_max, p.escape)
     sdot = laws.reference_rate(dr, r_dg - g, r_dgb, p.bands, p.nominal_speed(s))
     arc = sdot * np.linalg.norm(dr, axis=-1) * h
-    s = np.minimum(s + sdot * h, p.path.s_end)
-    g = g + blend * (p.path.position(s) - g)
-    return s, b + v_b[:, :2] * h, g, arc
+    s_next = np.minimum(s + sdot * h, p.path.s_end)
+    g = g + blend * (p.path.position(s_next) - g)
+    return Step(s_next, b + v_b[:, :2] * h, g, arc, v_b, sdot)
 
 
 def rollout(
@@ -86,7 +106,7 @@ def rollout(
     g = p.path.position(s)
     travelled = np.zeros(len(s))
     for _ in range(round(horizon / h)):
-        s, b, g, arc = step(p, s, b, g, blend, h)
+        s, b, g, arc, _, _ = step(p, s, b, g, blend, h)
         travelled += arc
     return travelled
 
@@ -112,39 +132,6 @@ def score(
     v0, _ = loop_rates(problem)
     allowed = np.minimum(v0 * horizon, _remaining(base or problem, s0))
     return progress / np.maximum(allowed, 1e-9)
-
-
-def _crosses(p: np.ndarray, q: np.ndarray, a: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """Whether segments p-q (n, 2) properly cross the segment a-c (2,)."""
-
-    def orient(u, v, w):
-        return np.sign(
-            (v[..., 0] - u[..., 0]) * (w[..., 1] - u[..., 1])
-            - (v[..., 1] - u[..., 1]) * (w[..., 0] - u[..., 0])
-        )
-
-    return (orient(p, q, a) * orient(p, q, c) < 0) & (orient(a, c, p) * orient(a, c, q) < 0)
-
-
-def admissible(problem: Problem, s0: np.ndarray, b0: np.ndarray) -> np.ndarray:
-    """Initial states whose base sees the desired gripper: no wall (segment, polygon edge)
-    between them. A base on the far side of a wall from the path is not a state the
-    closed loop can be in, and would count as trapped for nothing."""
-    from mmopt.obstacles import PolygonObstacle, SegmentObstacle
-
-    dg = problem.path.position(s0)[:, :2]
-    ok = np.ones(len(s0), dtype=bool)
-    for ob in problem.obstacles:
-        if isinstance(ob, SegmentObstacle):
-            edges = [(ob.start, ob.end)]
-        elif isinstance(ob, PolygonObstacle):
-            v = ob.vertices
-            edges = [(v[i], v[(i + 1) % len(v)]) for i in range(len(v))]
-        else:
-            continue
-        for a, c in edges:
-            ok &= ~_crosses(b0, dg, np.asarray(a), np.asarray(c))
-    return ok
 
 
 def replay(problem: Problem, s0: float, b0: np.ndarray, horizon: float = HORIZON) -> dict[str, Any]:

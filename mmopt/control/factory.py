@@ -1,0 +1,21 @@
+"""The controllers by name: what ``--controller`` and a sweep's ``[run] controller`` choose."""
+
+from __future__ import annotations
+
+from mmopt.control.base import Controller
+from mmopt.control.qp import QPController
+from mmopt.control.reactive import ReactiveController
+from mmopt.errors import ConfigError
+from mmopt.problem import Problem
+
+#: The controllers' names.
+CONTROLLERS: tuple[str, ...] = ("reactive", "qp")
+
+
+def make_controller(problem: Problem, name: str) -> Controller:
+    """The controller called ``name`` (``"reactive"`` or ``"qp"``) for ``problem``."""
+    if name == "reactive":
+        return ReactiveController(problem)
+    if name == "qp":
+        return QPController(problem)
+    raise ConfigError("controller", name, " or ".join(map(repr, CONTROLLERS)))

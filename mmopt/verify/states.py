@@ -1,0 +1,68 @@
+"""The searches' initial states: how a sample becomes one, and which are admissible.
+
+A search samples ``(s0, radius, angle)``: the path parameter, and the base's distance and
+bearing from the desired gripper there (:func:`states`). A state is admissible when its base
+sees the desired gripper past every wall (:func:`admissible`); the bound searches also start
+the base outside every obstacle's R_L (:func:`outside`). The searches
+(:mod:`mmopt.verify.search`) and their coverage (:mod:`mmopt.verify.coverage`) share these.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mmopt.obstacles import PolygonObstacle, SegmentObstacle, obstacle_behaviour
+from mmopt.problem import Problem
+from mmopt.sim.batch import CaseStack
+
+
+def states(problem: Problem, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Initial (s0, b0) from samples (s0, radius, angle). The planar radius is capped at
+    ``sqrt(R_max^2 - z^2)`` so that the start lies inside the upper band (d <= R_max) on a
+    path off the shoulder's height, as it does in the plane."""
+    s0 = x[:, 0]
+    dg = problem.path.position(s0)
+    r_max = problem.bands.r_max
+    cap = np.sqrt(np.maximum(r_max**2 - dg[:, 2] ** 2, 0.0))
+    radius = np.minimum(x[:, 1], cap)
+    b0 = dg[:, :2] - radius[:, None] * np.c_[np.cos(x[:, 2]), np.sin(x[:, 2])]
+    return s0, b0
+
+
+def _crosses(p: np.ndarray, q: np.ndarray, a: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Whether segments p-q (n, 2) properly cross the segment a-c (2,)."""
+
+    def orient(u, v, w):
+        return np.sign(
+            (v[..., 0] - u[..., 0]) * (w[..., 1] - u[..., 1])
+            - (v[..., 1] - u[..., 1]) * (w[..., 0] - u[..., 0])
+        )
+
+    return (orient(p, q, a) * orient(p, q, c) < 0) & (orient(a, c, p) * orient(a, c, q) < 0)
+
+
+def admissible(problem: Problem, s0: np.ndarray, b0: np.ndarray) -> np.ndarray:
+    """Initial states whose base sees the desired gripper: no wall (segment, polygon edge)
+    between them. A base on the far side of a wall from the path is not a state the
+    closed loop can be in, and would count as trapped for nothing."""
+    dg = problem.path.position(s0)[:, :2]
+    ok = np.ones(len(s0), dtype=bool)
+    for ob in problem.obstacles:
+        if isinstance(ob, SegmentObstacle):
+            edges = [(ob.start, ob.end)]
+        elif isinstance(ob, PolygonObstacle):
+            v = ob.vertices
+            edges = [(v[i], v[(i + 1) % len(v)]) for i in range(len(v))]
+        else:
+            continue
+        for a, c in edges:
+            ok &= ~_crosses(b0, dg, np.asarray(a), np.asarray(c))
+    return ok
+
+
+def outside(problem: Problem | CaseStack, b0: np.ndarray) -> np.ndarray:
+    """Initial bases outside every obstacle's R_L (where the bound searches start)."""
+    if not problem.obstacles:
+        return np.ones(len(b0), dtype=bool)
+    _, clearance = obstacle_behaviour(b0, problem.obstacles, problem.field, problem.gains.v_max)
+    return clearance > problem.field.r_l

@@ -94,7 +94,7 @@ def _replay(args: argparse.Namespace) -> int:
     if args.set:
         import tomllib
 
-        from mmopt.verify.ranges import perturb
+        from mmopt.ranges import perturb
 
         for item in args.set:
             field, sep, text = item.partition("=")

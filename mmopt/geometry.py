@@ -63,14 +63,32 @@ def planar_direction(r: FloatArray) -> tuple[FloatArray, FloatArray]:
     """The unit vector ``(x, y, 0) / rho`` of eq. (1), and rho.
 
     Where rho is 0 the direction is undefined; :data:`FALLBACK_DIRECTION` (+x) is returned.
+    The components are scaled by the larger before they are squared, so the direction is a
+    unit vector at every finite magnitude (subnormal ones included, where x / rho is not).
     """
     p = rho(r)
-    safe = np.where(p > 0.0, p, 1.0)
     n = np.zeros(np.broadcast_shapes(r.shape), dtype=np.float64)
-    n[..., 0] = r[..., 0] / safe
-    n[..., 1] = r[..., 1] / safe
-    n = np.where((p > 0.0)[..., None], n, FALLBACK_DIRECTION)
-    return n, p
+    n[..., :2] = unit_planar(r[..., :2], p)
+    return np.where((p > 0.0)[..., None], n, FALLBACK_DIRECTION), p
+
+
+#: Lengths within which ``v / |v|`` is a unit vector to rounding as it stands [m].
+_PLAIN_LENGTHS = (1e-150, 1e150)
+
+
+def unit_planar(v: FloatArray, length: FloatArray | None = None) -> FloatArray:
+    """``v / |v|`` for planar vectors ``v`` (..., 2) (``length``: their lengths, if known);
+    zero where ``v`` is zero. Vectors of extreme magnitude (subnormal, or near overflow) are
+    scaled by their larger component first, so the result is a unit vector at every finite
+    magnitude; the others are divided as they are."""
+    length = np.hypot(v[..., 0], v[..., 1]) if length is None else length
+    lo, hi = _PLAIN_LENGTHS
+    if ((length > lo) & (length < hi)).all():
+        return v / length[..., None]
+    m = np.max(np.abs(v), axis=-1, keepdims=True)
+    scaled = v / np.where(m > 0.0, m, 1.0)
+    norm = np.hypot(scaled[..., 0], scaled[..., 1])[..., None]
+    return scaled / np.where(norm > 0.0, norm, 1.0)
 
 
 def turn_left(v: FloatArray) -> FloatArray:

@@ -24,6 +24,7 @@ from mmopt.geometry import (
     as_vectors,
     closest_point_on_segments,
     polygon_closest_point,
+    unit_planar,
 )
 from mmopt.laws import combine_repulsions, repulsion_from
 from mmopt.params import ObstacleField
@@ -50,9 +51,8 @@ def away_from(points: FloatArray, base: FloatArray) -> Offset:
     """
     delta = base - points
     dist = np.hypot(delta[..., 0], delta[..., 1])
-    safe = np.where(dist > 0.0, dist, 1.0)[..., None]
     away = np.zeros((*dist.shape, 3))
-    away[..., :2] = delta / safe
+    away[..., :2] = unit_planar(delta, dist)
     away = np.where((dist > 0.0)[..., None], away, -FALLBACK_DIRECTION)
     return Offset(dist, away)
 

@@ -25,6 +25,8 @@ ESCAPE_SIDES: tuple[str, ...] = ("left", "right")
 GRIPPER_FORMS: tuple[str, ...] = ("position", "velocity")
 RATE_PROFILES: tuple[str, ...] = ("paper", "ideal")
 V0_PROFILES: tuple[str, ...] = ("constant", "toppra")
+ARMS: tuple[str, ...] = ("puma560", "ideal")
+SERVOS: tuple[str, ...] = ("exact", "pd")  # the Puma's joint servo
 
 
 def check_finite(owner: str, name: str, value: object) -> float:

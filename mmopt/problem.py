@@ -36,6 +36,8 @@ from typing import Any
 from mmopt.errors import ConfigError, ProblemFileError
 from mmopt.obstacles import Obstacle, PointObstacle, PolygonObstacle, SegmentObstacle
 from mmopt.params import (
+    ARMS,
+    SERVOS,
     Bands,
     Escape,
     Gains,
@@ -49,6 +51,7 @@ from mmopt.params import (
     check_positive,
 )
 from mmopt.paths import Path, PolylinePath, SinusoidPath, SplinePath, check_height
+from mmopt.ranges import parse_ranges
 from mmopt.robot.puma560 import QD_MAX, QDD_MAX, Puma560
 
 
@@ -76,10 +79,6 @@ class SimSettings:
             object.__setattr__(self, name, check_non_negative("sim", name, getattr(self, name)))
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ConfigError("sim.seed", self.seed, "a whole number >= 0")
-
-
-ARMS: tuple[str, ...] = ("puma560", "ideal")
-SERVOS: tuple[str, ...] = ("exact", "pd")
 
 
 @dataclass(frozen=True)
@@ -128,7 +127,7 @@ class Problem:
         deliberate: True if the path is meant to break the height restriction.
         source: The file the problem was read from, if any.
         verify_ranges: Parameter ranges and obstacle placements the bound searches may vary
-            (``[verify] ranges``; :mod:`mmopt.verify.ranges`).
+            (``[verify] ranges``; :mod:`mmopt.ranges`).
     """
 
     name: str
@@ -433,8 +432,6 @@ def parse_problem(data: dict[str, Any], file: str = "<problem>") -> Problem:
             **parts,
         )
         if ranges is not None:
-            from mmopt.verify.ranges import parse_ranges
-
             problem = replace(problem, verify_ranges=parse_ranges(ranges, problem))
         return problem
     except ConfigError as err:

@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from mmopt import Bands, ConfigError, Escape, InputError, ObstacleField, laws
+from mmopt.geometry import planar_direction
 
 BANDS = Bands()
 FIELD = ObstacleField()
@@ -345,3 +346,21 @@ def test_non_positive_speed_in_a_law_is_a_config_error(v_max):
         laws.arm_coordination([0.5, 0, 0], BANDS, v_max)
     with pytest.raises(ConfigError, match="gamma"):
         laws.gripper_position_command([0.5, 0, 0], [0.5, 0, 0], 1.0)
+
+
+@given(
+    st.floats(-320, 300),
+    st.floats(-320, 300),
+    st.sampled_from([-1.0, 1.0]),
+    st.sampled_from([-1.0, 1.0]),
+)
+def test_directions_are_unit_and_behaviours_within_v_max_at_every_magnitude(ex, ey, sx, sy):
+    """Subnormal and huge components: the direction is scaled before it is squared."""
+    r = np.array([sx * 10.0**ex, sy * 10.0**ey, 0.0])
+    n, _ = planar_direction(r)
+    assert np.linalg.norm(n) == pytest.approx(1.0, abs=1e-15)
+    for v in (
+        laws.arm_coordination(r, BANDS, V_MAX),
+        laws.obstacle_repulsion(r, FIELD, V_MAX),
+    ):
+        assert np.isfinite(v).all() and np.linalg.norm(v) <= V_MAX * (1 + 1e-15)

@@ -91,7 +91,7 @@ def test_multiple_shooting_finds_the_capped_sum_trap():
 
 
 def test_multiple_shooting_finds_the_stall_next_to_the_saddle_of_eq_6_on_the_paper_problem():
-    from mmopt.verify.ranges import perturb
+    from mmopt.ranges import perturb
     from mmopt.verify.shooting import search_traps_shooting
     from mmopt.verify.trap import replay
 
@@ -110,7 +110,7 @@ def test_multiple_shooting_finds_the_stall_next_to_the_saddle_of_eq_6_on_the_pap
 
 
 def test_multiple_shooting_moves_the_obstacle_within_its_range_and_finds_a_stall_that_ends():
-    from mmopt.verify.ranges import perturb
+    from mmopt.ranges import perturb
     from mmopt.verify.shooting import build_shooting, search_traps_shooting
     from mmopt.verify.trap import replay
 
@@ -252,8 +252,8 @@ def test_qp_loop_search_on_the_paper_problem_is_clean_and_reports_coverage():
 
 
 def test_obstacle_placements_are_search_variables_and_find_the_planted_fault():
+    from mmopt.ranges import perturb
     from mmopt.verify.bounds import replay, search_bound
-    from mmopt.verify.ranges import perturb
 
     problem = load_problem(PROBLEMS / "fault_obstacle_placement.toml")
     assert [r.field for r in problem.verify_ranges] == ["obstacles[0].at", "obstacles[1].at"]

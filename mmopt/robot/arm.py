@@ -21,8 +21,7 @@ import numpy as np
 
 from mmopt.errors import ConfigError
 from mmopt.geometry import FloatArray, clamp
-from mmopt.params import check_choice
-from mmopt.problem import SERVOS
+from mmopt.params import SERVOS, check_choice
 from mmopt.robot.puma560 import Puma560
 
 ServoMode = Literal["exact", "pd"]

@@ -10,7 +10,7 @@ The properties (margins >= 0 where they hold, as in :mod:`mmopt.sim.metrics`):
 Each is searched over initial states (the path parameter and the base about the desired
 gripper, outside R_L and on the gripper's side of every wall, the gripper on the desired
 point), and over the parameter ranges and obstacle placements the problem file allows
-(``[verify] ranges``, :mod:`mmopt.verify.ranges`), by the cross-entropy method on
+(``[verify] ranges``, :mod:`mmopt.ranges`), by the cross-entropy method on
 batched rollouts of the ideal-rate loop (:func:`mmopt.verify.trap.rollout`'s
 discretisation), against uniform random states with the same budget. A violation counts
 only when the simulator, started there, reports the same margin below ``-MARGIN_TOL``.

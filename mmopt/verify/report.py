@@ -35,6 +35,7 @@ import numpy as np
 
 from mmopt.io import write_json
 from mmopt.problem import Problem, load_problem
+from mmopt.ranges import with_values
 from mmopt.verify.bounds import PROPERTIES as BOUND_PROPERTIES
 from mmopt.verify.bounds import search_bound
 from mmopt.verify.coverage import coverage
@@ -42,7 +43,6 @@ from mmopt.verify.deadlock import baseline_annealing, baseline_random, search_eq
 from mmopt.verify.feasibility import path_feasibility
 from mmopt.verify.qp_loop import REPLAY_HORIZON as QP_REPLAY_HORIZON
 from mmopt.verify.qp_loop import search_qp_traps
-from mmopt.verify.ranges import with_values
 from mmopt.verify.regions import enumeration_report
 from mmopt.verify.shooting import build_shooting, search_traps_shooting
 from mmopt.verify.trap import baseline_traps, search_traps

@@ -2,7 +2,7 @@
 
 A sample is an initial state ``(s0, radius, angle)`` of the base about the desired gripper
 (:func:`mmopt.verify.states.states`), followed by one coordinate in [0, 1] per dimension of
-the problem's ``[verify] ranges`` (:mod:`mmopt.verify.ranges`); with ranges, each sample's
+the problem's ``[verify] ranges`` (:mod:`mmopt.ranges`); with ranges, each sample's
 rollouts use its own parameters, the cases stacked as the batch simulator stacks them
 (:class:`mmopt.sim.batch.CaseStack`). Each round draws a batch, keeps the admissible
 samples, evaluates them, asks for a replay of the lowest objective when it passes the
@@ -23,9 +23,10 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from mmopt import ranges
 from mmopt.problem import Problem
 from mmopt.sim.batch import CaseStack
-from mmopt.verify import coverage, ranges
+from mmopt.verify import coverage
 from mmopt.verify.states import states
 
 

@@ -57,7 +57,7 @@ def _path_functions(problem: Problem) -> tuple[ca.Function, ca.Function]:
 def placements(problem: Problem) -> list[tuple[int, Any]]:
     """The point obstacles whose placement the problem's ``[verify] ranges`` let vary, with
     their ranges: ``(obstacle index, Range)``."""
-    from mmopt.verify.ranges import _OBSTACLE
+    from mmopt.ranges import _OBSTACLE
 
     out = []
     for r in problem.verify_ranges:
@@ -177,7 +177,7 @@ def build_shooting(problem: Problem, nodes: int = NODES, horizon: float = HORIZO
 
 def _placed_problem(problem: Problem, nlp: ShootingNLP, values: np.ndarray) -> Problem:
     """``problem`` with the placements ``values`` (2 per placed obstacle) set."""
-    from mmopt.verify.ranges import with_values
+    from mmopt.ranges import with_values
 
     placed = {r.field: values[2 * i : 2 * i + 2].tolist() for i, (_, r) in enumerate(nlp.placed)}
     return with_values(problem, placed)

@@ -44,8 +44,13 @@ def _run(args: argparse.Namespace) -> int:
         f"max tracking error {100 * m.max_tracking_error:.2f} cm; "
         f"error spectrum peak {m.error_spectrum_peak_hz:.2f} Hz"
     )
+    if m.solver_failures:
+        print(f"the QP solver failed on {m.solver_failures} of {m.solver_calls} ticks")
     extra = ", animation.gif" if args.animate else ""
     print(f"wrote {out}/ (trace.parquet, metrics.json, figures{extra})")
+    if m.solver_calls and m.solver_failures == m.solver_calls:
+        print(f"mmopt run: the QP solver failed on every tick ({m.solver_calls})", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -65,6 +70,10 @@ def _verify(args: argparse.Namespace) -> int:
     from mmopt.problem import load_problem
     from mmopt.verify.report import verify
 
+    counts = ("seeds", "budget", "trap_budget", "bound_budget", "qp_budget", "shooting_budget")
+    for name in (*counts, "region_samples"):
+        if getattr(args, name) < 1:
+            raise ConfigError(f"--{name.replace('_', '-')}", getattr(args, name), "a count >= 1")
     problem = load_problem(args.problem)
     out = Path(args.out) if args.out else RESULTS / problem.name / "verify"
     verify(
@@ -90,6 +99,8 @@ def _replay(args: argparse.Namespace) -> int:
     from mmopt.problem import load_problem
     from mmopt.verify.deadlock import REPLAY_HORIZON, replay
 
+    if args.horizon is not None and not args.horizon > 0:
+        raise ConfigError("--horizon", args.horizon, "a positive number of seconds")
     problem = load_problem(args.problem)
     if args.set:
         import tomllib

@@ -55,8 +55,16 @@ def rho(r: FloatArray) -> FloatArray:
 
 
 def spherical_distance(r: FloatArray) -> FloatArray:
-    """Spherical distance ``|r|`` of ``r`` (..., 3) from the origin [m]."""
-    return np.sqrt(np.einsum("...i,...i->...", r, r))
+    """Spherical distance ``|r|`` of ``r`` (..., 3) from the origin [m]; finite for every
+    finite ``r`` (where the squares overflow, ``r`` is scaled by its largest entry first)."""
+    d = np.sqrt(np.einsum("...i,...i->...", r, r))
+    if np.isfinite(d).all():
+        return d
+    m = np.max(np.abs(r), axis=-1)
+    finite = np.isfinite(m)  # an infinite or NaN entry keeps its inf or NaN distance
+    scaled = r / np.where(finite & (m > 0.0), m, 1.0)[..., None]
+    rescaled = m * np.sqrt(np.einsum("...i,...i->...", scaled, scaled))
+    return np.where(np.isfinite(d) | ~finite, d, rescaled)
 
 
 def planar_direction(r: FloatArray) -> tuple[FloatArray, FloatArray]:

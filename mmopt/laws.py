@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
-from mmopt.errors import ConfigError
+from mmopt.errors import ConfigError, InputError
 from mmopt.geometry import (
     FloatArray,
     as_scalars,
@@ -36,6 +36,25 @@ MIN_PATH_SPEED = 1e-12
 _DEFAULT_ESCAPE = Escape()
 
 
+def _batch(**arrays: FloatArray) -> None:
+    """InputError unless the arrays' batch axes (all but the vector axis) broadcast."""
+    shapes = {k: v.shape[:-1] for k, v in arrays.items()}
+    try:
+        np.broadcast_shapes(*shapes.values())
+    except ValueError:
+        shown = ", ".join(f"{k} {v.shape}" for k, v in arrays.items())
+        raise InputError(
+            ", ".join(arrays), f"expected batch axes that broadcast together, got {shown}"
+        ) from None
+
+
+def _finite_result(out: FloatArray, what: str, names: str) -> FloatArray:
+    """``out``, or InputError naming ``names`` where finite inputs overflowed float64."""
+    if not np.isfinite(out).all():
+        raise InputError(names, f"{what} overflows float64 for these (finite) inputs")
+    return out
+
+
 def _positive_array(x: ArrayLike, name: str) -> FloatArray:
     a = as_scalars(x, name)
     if not (a > 0.0).all():
@@ -51,8 +70,10 @@ def arm_coordination_gain(p: FloatArray, d: FloatArray, bands: Bands) -> FloatAr
     1 beyond R_UA. 0 elsewhere (the dead zone). Where a lower and an upper case both hold
     (only above the height restriction) the lower case wins.
     """
-    lower = -clamp((bands.r_lg - p) / (bands.r_lg - bands.r_la), 0.0, 1.0)
-    upper = clamp((d - bands.r_ug) / (bands.r_ua - bands.r_ug), 0.0, 1.0)
+    p, d = as_scalars(p, "rho"), as_scalars(d, "d")
+    with np.errstate(over="ignore"):  # a huge distance saturates the ramp, as it should
+        lower = -clamp((bands.r_lg - p) / (bands.r_lg - bands.r_la), 0.0, 1.0)
+        upper = clamp((d - bands.r_ug) / (bands.r_ua - bands.r_ug), 0.0, 1.0)
     return np.where(p <= bands.r_lg, lower, upper)
 
 
@@ -87,8 +108,9 @@ def obstacle_gain(distance: ArrayLike, field: ObstacleField) -> FloatArray:
     points dist = R_L and dist = R_U out of every case; the ramp is continuous there, so we
     close it on both ends.)
     """
-    dist = np.asarray(distance, dtype=np.float64)
-    return clamp((field.r_u - dist) / (field.r_u - field.r_l), 0.0, 1.0)
+    dist = as_scalars(distance, "distance")
+    with np.errstate(over="ignore"):  # a huge distance saturates the ramp, as it should
+        return clamp((field.r_u - dist) / (field.r_u - field.r_l), 0.0, 1.0)
 
 
 def repulsion_from(
@@ -99,7 +121,8 @@ def repulsion_from(
     The form shared by point obstacles and large ones (walls, polygons: the distance and
     direction from their closest point, Section 2.2).
     """
-    return (obstacle_gain(distance, field) * v_max)[..., None] * away
+    unit = as_vectors(away, "away")
+    return (obstacle_gain(distance, field) * _positive_array(v_max, "v_max"))[..., None] * unit
 
 
 def obstacle_repulsion(r_ob: ArrayLike, field: ObstacleField, v_max: ArrayLike) -> FloatArray:
@@ -148,10 +171,19 @@ def combine_repulsions(
     if field.policy == "nearest":
         k = np.argmin(dist, axis=-1)
         return np.take_along_axis(v, k[..., None, None], axis=-2)[..., 0, :]
-    total = v.sum(axis=-2)
-    norm = spherical_distance(total)
-    scale = np.minimum(1.0, vmax / np.where(norm > 0.0, norm, 1.0))
-    return total * scale[..., None]
+    with np.errstate(over="ignore", invalid="ignore"):
+        total = v.sum(axis=-2)
+        norm = spherical_distance(total)
+        out = total * np.minimum(1.0, vmax / np.where(norm > 0.0, norm, 1.0))[..., None]
+    if np.isfinite(norm).all() and np.isfinite(out).all():
+        return out
+    # Extreme magnitudes (the sum or its norm overflowed): sum the repulsions scaled by the
+    # largest entry m, then cap: total * min(1, V/|total|) = (total/m) * min(m, V/|total/m|).
+    m = np.max(np.abs(v), axis=(-2, -1))
+    unit = np.where(m > 0.0, m, 1.0)
+    scaled = (v / unit[..., None, None]).sum(axis=-2)
+    n = spherical_distance(scaled)
+    return scaled * np.minimum(unit, vmax / np.where(n > 0.0, n, 1.0))[..., None]
 
 
 def escape_condition(
@@ -161,8 +193,11 @@ def escape_condition(
 
     Both equalities are taken within ``escape.tol * V_max``. Returns a boolean array (...).
     """
+    v_ba, v_bo = as_vectors(v_ba, "v_ba"), as_vectors(v_bo, "v_bo")
+    v_max = _positive_array(v_max, "v_max")
+    _batch(v_ba=v_ba, v_bo=v_bo)
     tol = escape.tol * v_max
-    cancel = spherical_distance(v_ba + v_bo) <= tol
+    cancel = spherical_distance(0.5 * v_ba + 0.5 * v_bo) <= 0.5 * tol
     full = np.abs(spherical_distance(v_ba) - v_max) <= tol
     return cancel & full & escape.enabled
 
@@ -190,7 +225,8 @@ def arbitrate(
     a = as_vectors(v_ba, "v_ba")
     b = as_vectors(v_bo, "v_bo")
     v = _positive_array(v_max, "v_max")
-    mean = 0.5 * (a + b)
+    _batch(v_ba=a, v_bo=b)
+    mean = 0.5 * a + 0.5 * b  # halves first: no overflow (the same bits as 0.5 (a + b))
     if not escape.enabled:
         return mean
     hit = escape_condition(a, b, v, escape)
@@ -218,8 +254,9 @@ def coordination_factor(r_dgb: ArrayLike, bands: Bands) -> FloatArray:
     r = as_vectors(r_dgb, "r_dgb")
     p = np.hypot(r[..., 0], r[..., 1])
     d = spherical_distance(r)
-    low = clamp((p - bands.r_min) / (bands.r_lg - bands.r_min), 0.0, 1.0)
-    up = clamp((bands.r_max - d) / (bands.r_max - bands.r_ug), 0.0, 1.0)
+    with np.errstate(over="ignore"):  # a huge distance saturates the ramp, as it should
+        low = clamp((p - bands.r_min) / (bands.r_lg - bands.r_min), 0.0, 1.0)
+        up = clamp((bands.r_max - d) / (bands.r_max - bands.r_ug), 0.0, 1.0)
     return np.minimum(low, up)
 
 
@@ -246,18 +283,24 @@ def reference_rate(
     err = as_vectors(r_g_err, "r_g_err")
     speed = _positive_array(v0, "v0")
     c = coordination_factor(r_dgb, bands)
-    return (
-        speed
-        * np.exp(-spherical_distance(err))
-        * c
-        / np.maximum(spherical_distance(dr), MIN_PATH_SPEED)
-    )
+    _batch(dr_ds=dr, r_g_err=err, r_dgb=np.asarray(r_dgb, dtype=np.float64))
+    with np.errstate(over="ignore"):
+        rate = (
+            speed
+            * np.exp(-spherical_distance(err))
+            * c
+            / np.maximum(spherical_distance(dr), MIN_PATH_SPEED)
+        )
+    return _finite_result(rate, "v0 exp(-|e|) C / |r'|", "v0, dr_ds")
 
 
 def gripper_velocity(r_g_err: ArrayLike, gamma: ArrayLike) -> FloatArray:
     """Eq. (13): the gripper velocity ``v_g = gamma r_g,err`` [m/s], gamma in [1/s]."""
     err = as_vectors(r_g_err, "r_g_err")
-    return _positive_array(gamma, "gamma")[..., None] * err
+    g = _positive_array(gamma, "gamma")
+    with np.errstate(over="ignore"):  # said in words below, for this call's arguments
+        out = g[..., None] * err
+    return _finite_result(out, "gamma r_g,err", "r_g_err, gamma")
 
 
 def gripper_position_command(r_gb: ArrayLike, r_dgb: ArrayLike, gamma: ArrayLike) -> FloatArray:
@@ -280,4 +323,7 @@ def gripper_position_command(r_gb: ArrayLike, r_dgb: ArrayLike, gamma: ArrayLike
     g = _positive_array(gamma, "gamma")
     if not (g < 1.0).all():
         raise ConfigError("gamma", gamma, "a value in (0, 1) for the position form of eq. (13)")
-    return now + g[..., None] * (goal - now)
+    _batch(r_gb=now, r_dgb=goal)
+    with np.errstate(over="ignore", invalid="ignore"):
+        out = now + g[..., None] * (goal - now)
+    return _finite_result(out, "the command", "r_gb, r_dgb")

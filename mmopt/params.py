@@ -299,6 +299,17 @@ class QPSettings:
             raise ConfigError("qp.sides", self.sides, "a whole number >= 4")
         if not isinstance(self.solver, str):
             raise ConfigError("qp.solver", self.solver, "the name of a qpsolvers backend")
+        if self.solver != "osqp":  # osqp is a dependency; another must be installed
+            import qpsolvers  # only here: 0.3 s to import
+
+            if self.solver not in qpsolvers.available_solvers:
+                raise ConfigError(
+                    "qp.solver",
+                    self.solver,
+                    "an installed qpsolvers backend: "
+                    + ", ".join(sorted(qpsolvers.available_solvers))
+                    + " (pip install 'mmopt[qp]' adds daqp, quadprog and clarabel)",
+                )
 
 
 @dataclass(frozen=True)

@@ -364,3 +364,99 @@ def test_directions_are_unit_and_behaviours_within_v_max_at_every_magnitude(ex, 
         laws.obstacle_repulsion(r, FIELD, V_MAX),
     ):
         assert np.isfinite(v).all() and np.linalg.norm(v) <= V_MAX * (1 + 1e-15)
+
+
+# ------------------------------------------------- every finite input, every law: finite, bounded
+magnitude = st.one_of(
+    st.just(0.0),
+    st.builds(lambda e, sign: sign * 10.0**e, st.floats(-320, 308.2), st.sampled_from([-1.0, 1.0])),
+)
+vector = st.tuples(magnitude, magnitude, magnitude).map(np.array)
+planar = st.tuples(magnitude, magnitude, st.just(0.0)).map(np.array)
+positive = st.builds(lambda e: 10.0**e, st.floats(-300, 300))
+
+
+def _norm(v):
+    """|v| without overflow or underflow (numpy's norm squares as it stands)."""
+    m = np.abs(v).max()
+    return 0.0 if m == 0 else m * np.sqrt(np.sum((v / m) ** 2))
+
+
+def _finite_or_overflow(law, *args):
+    """The law's output, or None where it says (InputError) that finite inputs overflowed."""
+    try:
+        out = law(*args)
+    except InputError as err:
+        assert "overflows float64" in str(err)
+        return None
+    assert np.isfinite(out).all()
+    return out
+
+
+@given(vector, planar, planar, st.sampled_from([1e-9, 1e-3]))
+def test_every_finite_input_gives_a_finite_command_within_v_max(r, a, b, tol):
+    escape = Escape(tol=tol)
+    for v in (laws.arm_coordination(r, BANDS, V_MAX), laws.obstacle_repulsion(r, FIELD, V_MAX)):
+        assert np.isfinite(v).all() and _norm(v) <= V_MAX * (1 + 1e-12)
+    v_b = laws.arbitrate(a, b, V_MAX, escape)
+    with np.errstate(over="ignore"):
+        bound = max(_norm(a / 2) + _norm(b / 2), escape.kappa * V_MAX)
+    assert np.isfinite(v_b).all() and _norm(v_b) <= bound * (1 + 1e-12)
+    both = np.stack([a, b])
+    capped = laws.combine_repulsions(both, [1.0, 2.0], ObstacleField(policy="capped_sum"), V_MAX)
+    assert np.isfinite(capped).all() and _norm(capped) <= V_MAX * (1 + 1e-12)
+    with np.errstate(over="ignore"):
+        total = a + b
+    if np.abs(total).max() > 1e-300:  # a sum that is not zero (or overflows)
+        assert np.abs(capped).max() > 0.0  # capped, not lost
+    assert 0.0 <= laws.coordination_factor(r, BANDS) <= 1.0
+
+
+@given(vector, vector, vector, positive, positive, st.floats(1e-6, 1 - 1e-6))
+def test_every_finite_input_gives_a_finite_rate_and_gripper_command(dr, e, r, v0, gamma, blend):
+    rate = _finite_or_overflow(laws.reference_rate, dr, e, r, BANDS, v0)
+    if rate is not None:
+        assert 0.0 <= rate <= v0 / max(_norm(dr), laws.MIN_PATH_SPEED) * (1 + 1e-12)
+    _finite_or_overflow(laws.gripper_velocity, e, gamma)
+    _finite_or_overflow(laws.gripper_position_command, e, r, blend)
+
+
+@pytest.mark.parametrize(
+    "call",
+    [
+        lambda: laws.obstacle_gain(np.nan, FIELD),
+        lambda: laws.repulsion_from(np.array(np.nan), np.array([1.0, 0, 0]), FIELD, V_MAX),
+        lambda: laws.repulsion_from(np.array(0.1), np.array([np.nan, 0, 0]), FIELD, V_MAX),
+        lambda: laws.arm_coordination_gain(np.nan, 0.5, BANDS),
+        lambda: laws.arm_coordination_gain(0.5, np.inf, BANDS),
+        lambda: laws.escape_condition(np.array([np.nan, 0, 0]), np.zeros(3), V_MAX, Escape()),
+    ],
+    ids=[
+        "obstacle_gain",
+        "repulsion_from distance",
+        "repulsion_from away",
+        "gain rho",
+        "gain d",
+        "escape_condition",
+    ],
+)
+def test_nan_or_infinity_into_any_law_is_an_input_error(call):
+    with pytest.raises(InputError, match="finite"):
+        call()
+
+
+@pytest.mark.parametrize(
+    "call",
+    [
+        lambda: laws.arbitrate(np.zeros((2, 3)), np.zeros((3, 3)), V_MAX),
+        lambda: laws.reference_rate(
+            np.ones((2, 3)), np.zeros((3, 3)), np.ones((2, 3)), BANDS, 0.05
+        ),
+        lambda: laws.gripper_position_command(np.zeros((2, 3)), np.zeros((4, 3)), 0.05),
+        lambda: laws.escape_condition(np.zeros((2, 3)), np.zeros((5, 3)), V_MAX, Escape()),
+    ],
+    ids=["arbitrate", "reference_rate", "gripper_position_command", "escape_condition"],
+)
+def test_batch_shapes_that_do_not_broadcast_are_an_input_error(call):
+    with pytest.raises(InputError, match="broadcast"):
+        call()

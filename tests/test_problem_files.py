@@ -83,6 +83,7 @@ BAD = {
     ),
     "an absolute name": (GOOD.replace('name = "ok"', 'name = "/tmp/escaped"'), "name", "letters"),
     "a dot for a name": (GOOD.replace('name = "ok"', 'name = ".."'), "name", "letters"),
+    "a QP solver that is not installed": (GOOD + '[qp]\nsolver = "nope"\n', "qp.solver", "osqp"),
 }
 
 
@@ -166,3 +167,20 @@ def test_run_writes_trace_metrics_and_figures(tmp_path, capsys):
     assert metrics["s_end"] == 1.0
     assert RunMetrics.from_dict(metrics).s_end == 1.0  # metrics.json is the flat form
     assert "completed" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["verify", "--seeds", "0"],
+        ["verify", "--budget", "-5"],
+        ["verify", "--region-samples", "0"],
+        ["replay", "--base", "0", "-0.6", "--s", "0.1", "--horizon", "0"],
+    ],
+    ids=["seeds", "budget", "region samples", "horizon"],
+)
+def test_counts_of_zero_or_below_are_one_line_before_anything_runs(args, capsys):
+    command, *rest = args
+    assert main([command, str(PROBLEMS / "paper_experiment.toml"), *rest]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"mmopt {command}: --")

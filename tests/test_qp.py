@@ -114,6 +114,7 @@ def test_solver_failure_in_the_loop_falls_back_and_is_recorded():
     )
     trace, metrics, controller = run_qp(problem)
     assert controller.failures > 0 and metrics.solver_failures == controller.failures
+    assert metrics.solver_calls == controller.solves > controller.failures
     assert "failed" in controller.last_failure
     held = trace.frame[(trace.col("t") < 0.5)]
     assert (held[["vb_x", "vb_y"]].to_numpy() == 0).all()  # the base held
@@ -135,3 +136,21 @@ def test_crosscheck_writes_its_report(tmp_path, capsys):
     for name in ("crosscheck.md", "base_paths.png", "command_difference.png"):
         assert (tmp_path / "cc" / name).exists()
     assert "| metric |" in capsys.readouterr().out
+
+
+def test_a_run_whose_every_qp_tick_fails_says_so_and_exits_non_zero(tmp_path, capsys, monkeypatch):
+    from mmopt.cli import main
+    from mmopt.control import qp
+
+    def fail(*args, **kwargs):
+        raise SolverFailed(None, None, "osqp", "status: planted failure")
+
+    monkeypatch.setattr(qp, "solve_qp", fail)
+    problem = PROBLEMS / "paper_experiment.toml"
+    short = tmp_path / "short.toml"
+    short.write_text(problem.read_text().replace("t_max = 250.0", "t_max = 2.0"))
+    args = ["run", str(short), "--controller", "qp", "--out", str(tmp_path / "o"), "--quiet"]
+    assert main(args) == 1
+    out, err = capsys.readouterr()
+    assert "the QP solver failed on" in out
+    assert err.strip().splitlines() == [err.strip()] and "failed on every tick" in err

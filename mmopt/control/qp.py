@@ -294,6 +294,7 @@ class QPController(Controller):
         self.puma = self.body.puma
         self.q = Q_NOMINAL.copy()
         self.failures = 0
+        self.solves = 0  # QPs posed (base and arm ticks); failures counts those that failed
         self.last_failure = ""
         self.solve_time = 0.0
         self._x: FloatArray | None = None
@@ -341,6 +342,7 @@ class QPController(Controller):
         if self.record is not None:
             self.record.append(build)
         t0 = time.perf_counter()
+        self.solves += 1
         try:
             sol = solve_qp(build, self.settings.solver, self.settings.eps, self._x)
         except SolverFailed as err:
@@ -375,5 +377,5 @@ class QPController(Controller):
         return ArmCommand(s_dot, min(s + s_dot * dt, self.problem.path.s_end), coordination, target)
 
     def diagnostics(self) -> dict[str, float]:
-        """Per-tick columns for the trace: solver failures so far."""
-        return {"qp_failures": float(self.failures)}
+        """Per-tick columns for the trace: QPs posed and solver failures so far."""
+        return {"qp_solves": float(self.solves), "qp_failures": float(self.failures)}

@@ -120,6 +120,7 @@ class RunMetrics:
             :data:`SPECTRUM_MIN_HZ` [Hz]; needs the whole trace (None without one).
         arm: The arm's joint metrics (None for an ideal arm).
         solver_failures: QP ticks that failed (None for a controller without a solver).
+        solver_calls: QPs the controller posed (None for a controller without a solver).
         t_star, t_final_over_t_star, t_star_gripper, t_final_over_t_star_gripper: The
             time-optimal baselines (:func:`mmopt.timeopt.metrics`), where computed.
         t_star_error: Why the baselines could not be computed, where they could not.
@@ -150,6 +151,7 @@ class RunMetrics:
     error_spectrum_peak_hz: float | None = None
     arm: ArmMetrics | None = None
     solver_failures: int | None = None
+    solver_calls: int | None = None
     t_star: float | None = None
     t_final_over_t_star: float | None = None
     t_star_gripper: float | None = None
@@ -191,6 +193,7 @@ class Samples(NamedTuple):
         unreachable: The arm's count of unreachable IK targets so far, or None.
         limited: Whether a joint speed limit held the servo back, or None.
         solver_failures: The controller's count of failed QP ticks so far, or None.
+        solver_calls: The controller's count of QPs posed so far, or None.
     """
 
     t: FloatArray
@@ -206,6 +209,7 @@ class Samples(NamedTuple):
     unreachable: FloatArray | None = None
     limited: np.ndarray | None = None
     solver_failures: FloatArray | None = None
+    solver_calls: FloatArray | None = None
 
 
 class MetricParams(NamedTuple):
@@ -355,6 +359,7 @@ class MetricsAccumulator:
             }
         if solver:
             x["failures"] = np.zeros(n)
+            x["calls"] = np.zeros(n)
         self.x = x
 
     def take(self, keep: np.ndarray) -> None:
@@ -416,6 +421,8 @@ class MetricsAccumulator:
             x["limited_n"] = x["limited_n"] + _fold(np.asarray(blk.limited), np.sum)
         if "failures" in x and blk.solver_failures is not None:
             x["failures"] = np.maximum(x["failures"], _fold(blk.solver_failures, np.max))
+        if "calls" in x and blk.solver_calls is not None:
+            x["calls"] = np.maximum(x["calls"], _fold(blk.solver_calls, np.max))
 
     def _stalls(self, stalled: np.ndarray, t: FloatArray, s: FloatArray) -> None:
         """Stall time and the longest stall (its length and where it began), carrying the
@@ -496,6 +503,7 @@ class MetricsAccumulator:
             escape_ticks=int(m["escape_n"]),
             arm=arm,
             solver_failures=int(m["failures"]) if "failures" in m else None,
+            solver_calls=int(m["calls"]) if "calls" in m else None,
             **whole_trace,
         )
 
@@ -537,6 +545,8 @@ def trace_samples(trace: Trace) -> Samples:
         }
     if "qp_failures" in f:
         arm["solver_failures"] = one(f["qp_failures"].to_numpy())
+        if "qp_solves" in f:
+            arm["solver_calls"] = one(f["qp_solves"].to_numpy())
     return Samples(
         t=trace.col("t"),
         s=one(trace.col("s")),

@@ -115,6 +115,37 @@ class SegmentObstacle(Obstacle):
         return np.asarray([self.start, self.end])
 
 
+#: The least area of a polygon obstacle [m^2]: one with less has no inside to speak of.
+MIN_POLYGON_AREA = 1e-12
+
+
+def _crossing_edges(v: FloatArray) -> tuple[int, int] | None:
+    """The first two non-adjacent edges of the closed polygon ``v`` (n, 2) that meet."""
+    n = len(v)
+
+    def orient(a: FloatArray, b: FloatArray, c: FloatArray) -> float:
+        return float(np.sign((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])))
+
+    def on(a: FloatArray, b: FloatArray, c: FloatArray) -> bool:  # c on segment a-b, collinear
+        in_x = min(a[0], b[0]) <= c[0] <= max(a[0], b[0])
+        return bool(in_x and min(a[1], b[1]) <= c[1] <= max(a[1], b[1]))
+
+    for i in range(n):
+        p, q = v[i], v[(i + 1) % n]
+        for j in range(i + 2, n):
+            if i == 0 and j == n - 1:
+                continue  # adjacent through the closing edge
+            r, t = v[j], v[(j + 1) % n]
+            o1, o2, o3, o4 = orient(p, q, r), orient(p, q, t), orient(r, t, p), orient(r, t, q)
+            if o1 * o2 < 0 and o3 * o4 < 0:
+                return i, j
+            if (o1 == 0 and on(p, q, r)) or (o2 == 0 and on(p, q, t)):
+                return i, j
+            if (o3 == 0 and on(r, t, p)) or (o4 == 0 and on(r, t, q)):
+                return i, j
+    return None
+
+
 @dataclass(frozen=True)
 class PolygonObstacle(Obstacle):
     """A solid polygon with ``vertices`` [m] (at least 3, either sense).
@@ -130,6 +161,19 @@ class PolygonObstacle(Obstacle):
         if v.ndim != 2 or v.shape[0] < 3 or v.shape[1] != 2 or not np.isfinite(v).all():
             raise ConfigError(
                 "obstacle.vertices", self.vertices, "at least 3 finite points [x, y] in metres"
+            )
+        x, y = v[:, 0], v[:, 1]
+        area = 0.5 * abs(float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)))
+        if area <= MIN_POLYGON_AREA:
+            raise ConfigError(
+                "obstacle.vertices", self.vertices, f"a polygon of area > 0 (it has {area:.3g} m^2)"
+            )
+        if (crossing := _crossing_edges(v)) is not None:
+            i, j = crossing
+            raise ConfigError(
+                "obstacle.vertices",
+                self.vertices,
+                f"a simple polygon (its edges {i} and {j} cross: a bow-tie has no inside)",
             )
         object.__setattr__(self, "vertices", tuple(map(tuple, v.tolist())))
 

@@ -28,10 +28,13 @@ from __future__ import annotations
 
 import math
 import tomllib
+import warnings
 from dataclasses import dataclass, replace
 from dataclasses import field as dc_field
 from pathlib import Path as FilePath
 from typing import Any
+
+import numpy as np
 
 from mmopt.errors import ConfigError, ProblemFileError
 from mmopt.obstacles import Obstacle, PointObstacle, PolygonObstacle, SegmentObstacle
@@ -173,8 +176,6 @@ class Problem:
         """v0 of eq. (10) at path parameters ``s`` [m/s]: ``gains.v0``, or the profile."""
         if self.gains.v0_profile == "constant":
             return self.gains.v0
-        import numpy as np
-
         grid, speed = self.v0_table()
         return np.interp(s, grid, speed)
 
@@ -433,9 +434,31 @@ def parse_problem(data: dict[str, Any], file: str = "<problem>") -> Problem:
         )
         if ranges is not None:
             problem = replace(problem, verify_ranges=parse_ranges(ranges, problem))
+        _check_start(problem, file)
         return problem
     except ConfigError as err:
         raise _in_file(file, err) from None
+
+
+def _check_start(problem: Problem, file: str) -> None:
+    """A file's start inside an obstacle is refused; one within an obstacle's R_L (legal:
+    Theorem 2.1's case) is warned of."""
+    base = np.asarray(problem.base_start, dtype=np.float64)
+    for k, ob in enumerate(problem.obstacles):
+        distance = float(ob.offset(base).distance)
+        if distance <= 0.0:
+            raise ProblemFileError(
+                file,
+                "start.base",
+                list(problem.base_start),
+                f"a base position outside every obstacle (it is inside obstacles[{k}])",
+            )
+        if distance < problem.field.r_l:
+            warnings.warn(
+                f"{file}: start.base = {list(problem.base_start)} is {distance:.3g} m from "
+                f"obstacles[{k}], within its R_L = {problem.field.r_l} m",
+                stacklevel=3,
+            )
 
 
 def read_toml(path: str | FilePath, what: str = "problem file") -> dict[str, Any]:

@@ -183,12 +183,15 @@ def reproduce(
     run at ideal rates; ``results/summary.md`` puts each paper claim beside the
     measured figure. Returns the summary's path.
     """
-
+    files = sorted(problems_dir.glob("*.toml")) if problems_dir.is_dir() else []
+    if not files:
+        what = "a folder of problem files" if problems_dir.is_dir() else "a folder"
+        raise ConfigError("--problems", str(problems_dir), f"{what} (*.toml); there is none")
     results.mkdir(parents=True, exist_ok=True)
     sections = []
     timeopt_rows: list[str] = []
     paper = None
-    for file in sorted(problems_dir.glob("*.toml")):
+    for file in files:
         try:
             res = run_problem(file, results / file.stem / "reactive", progress=progress)
         except ConfigError as err:  # a problem refused on purpose (documented in its file)

@@ -83,6 +83,21 @@ BAD = {
     ),
     "an absolute name": (GOOD.replace('name = "ok"', 'name = "/tmp/escaped"'), "name", "letters"),
     "a dot for a name": (GOOD.replace('name = "ok"', 'name = ".."'), "name", "letters"),
+    "a start inside a polygon": (
+        GOOD + '[[obstacles]]\nkind = "polygon"\nvertices = [[-1, -1], [1, -1], [1, 1], [-1, 1]]\n',
+        "start.base",
+        "inside obstacles[0]",
+    ),
+    "a bow-tie polygon": (
+        GOOD + '[[obstacles]]\nkind = "polygon"\nvertices = [[3, 0], [6, 0], [3, 2], [5, 3]]\n',
+        "obstacle.vertices",
+        "simple polygon",
+    ),
+    "a polygon of no area": (
+        GOOD + '[[obstacles]]\nkind = "polygon"\nvertices = [[3, 0], [4, 0], [5, 0]]\n',
+        "obstacle.vertices",
+        "area > 0",
+    ),
     "a QP solver that is not installed": (GOOD + '[qp]\nsolver = "nope"\n', "qp.solver", "osqp"),
 }
 
@@ -184,3 +199,18 @@ def test_counts_of_zero_or_below_are_one_line_before_anything_runs(args, capsys)
     assert main([command, str(PROBLEMS / "paper_experiment.toml"), *rest]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(f"mmopt {command}: --")
+
+
+def test_a_start_within_r_l_is_legal_and_warned_of(tmp_path):
+    file = tmp_path / "near.toml"
+    file.write_text(GOOD + '[[obstacles]]\nkind = "point"\nat = [0.1, -0.6]\n')
+    with pytest.warns(UserWarning, match="within its R_L"):
+        load_problem(file)
+
+
+def test_reproduce_on_a_folder_without_problem_files_is_one_line(tmp_path, capsys):
+    for folder in (tmp_path / "missing", tmp_path):
+        assert main(["reproduce", "--problems", str(folder), "--out", str(tmp_path / "r")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "--problems" in err[0]
+    assert not (tmp_path / "r").exists()

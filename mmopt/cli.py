@@ -19,10 +19,26 @@ RESULTS = Path("results")
 CONTROLLERS = ("reactive", "qp")  # mmopt.control.factory.CONTROLLERS, without its imports
 
 
+def _out(given: str | None, default: Path) -> Path:
+    """The output folder, made now: one that cannot be a folder is refused before any work."""
+    out = Path(given) if given else default
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        raise ConfigError(
+            "--out", str(out), "a folder (a file of that name is in the way)"
+        ) from None
+    except OSError as err:
+        raise ConfigError(
+            "--out", str(out), f"a folder that can be made ({err.strerror})"
+        ) from None
+    return out
+
+
 def _bench(args: argparse.Namespace) -> int:
     from mmopt.bench import markdown, run_benchmarks
 
-    out = Path(args.out) if args.out else RESULTS / "bench"
+    out = _out(args.out, RESULTS / "bench")
     report = run_benchmarks(out, quick=args.quick, only=args.only)
     print(markdown(report))
     print(f"wrote {out / 'bench.json'} and {out / 'bench.md'}")
@@ -34,7 +50,7 @@ def _run(args: argparse.Namespace) -> int:
     from mmopt.problem import load_problem
 
     problem = load_problem(args.problem)
-    out = Path(args.out) if args.out else RESULTS / problem.name / args.controller
+    out = _out(args.out, RESULTS / problem.name / args.controller)
     res = run_problem(
         problem, out, controller=args.controller, progress=not args.quiet, animate=args.animate
     )
@@ -59,7 +75,7 @@ def _crosscheck(args: argparse.Namespace) -> int:
     from mmopt.problem import load_problem
 
     problem = load_problem(args.problem)
-    out = Path(args.out) if args.out else RESULTS / problem.name / "crosscheck"
+    out = _out(args.out, RESULTS / problem.name / "crosscheck")
     crosscheck(problem, out, progress=not args.quiet)
     print((out / "crosscheck.md").read_text(encoding="utf-8"))
     print(f"wrote {out}/ (crosscheck.md, crosscheck.json, figures, both runs)")
@@ -75,7 +91,7 @@ def _verify(args: argparse.Namespace) -> int:
         if getattr(args, name) < 1:
             raise ConfigError(f"--{name.replace('_', '-')}", getattr(args, name), "a count >= 1")
     problem = load_problem(args.problem)
-    out = Path(args.out) if args.out else RESULTS / problem.name / "verify"
+    out = _out(args.out, RESULTS / problem.name / "verify")
     verify(
         problem,
         out,
@@ -163,7 +179,7 @@ def _timeopt(args: argparse.Namespace) -> int:
     from mmopt.problem import load_problem
 
     problem = load_problem(args.problem)
-    out = Path(args.out) if args.out else RESULTS / problem.name / "timeopt"
+    out = _out(args.out, RESULTS / problem.name / "timeopt")
     run = run_problem(problem, None, figures=False, progress=not args.quiet)
     time_optimal_report(run, out, progress=not args.quiet)
     print((out / "timeopt.md").read_text(encoding="utf-8"))
@@ -175,7 +191,7 @@ def _sweep(args: argparse.Namespace) -> int:
     from mmopt.sweep import load_sweep, run_sweep
 
     sweep = load_sweep(args.sweep)
-    out = Path(args.out) if args.out else RESULTS / "sweeps" / sweep.name
+    out = Path(args.out) if args.out else RESULTS / "sweeps" / sweep.name  # run_sweep checks it
     frame = run_sweep(
         sweep, out, workers=args.workers, scheduler=args.scheduler, progress=not args.quiet
     )

@@ -214,3 +214,14 @@ def test_reproduce_on_a_folder_without_problem_files_is_one_line(tmp_path, capsy
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "--problems" in err[0]
     assert not (tmp_path / "r").exists()
+
+
+def test_an_out_that_cannot_be_a_folder_is_refused_before_the_run(tmp_path, capsys):
+    file = tmp_path / "ok.toml"
+    file.write_text(GOOD.replace("t_max = 5.0", "t_max = 1000.0"))
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    for out in (blocker, blocker / "below"):
+        assert main(["run", str(file), "--out", str(out), "--quiet"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "--out" in err[0] and "a folder" in err[0]

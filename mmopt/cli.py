@@ -55,10 +55,11 @@ def _run(args: argparse.Namespace) -> int:
         problem, out, controller=args.controller, progress=not args.quiet, animate=args.animate
     )
     m = res.metrics
+    peak = m.error_spectrum_peak_hz
     print(
         f"{problem.name}: completed {m.completed} at t = {m.t_final:.1f} s; "
-        f"max tracking error {100 * m.max_tracking_error:.2f} cm; "
-        f"error spectrum peak {m.error_spectrum_peak_hz:.2f} Hz"
+        f"max tracking error {100 * m.max_tracking_error:.2f} cm; error spectrum peak "
+        + ("n/a (too few samples)" if peak is None else f"{peak:.2f} Hz")
     )
     if m.solver_failures:
         print(f"the QP solver failed on {m.solver_failures} of {m.solver_calls} ticks")

@@ -312,6 +312,10 @@ class QPSettings:
                 )
 
 
+#: The finest time-optimal grid a problem may ask for (the default is 400).
+MAX_TIMEOPT_GRID = 100_000
+
+
 @dataclass(frozen=True)
 class TimeOptSettings:
     """Limits of the time-optimal baselines (``[timeopt]`` in a problem; toppra).
@@ -337,3 +341,10 @@ class TimeOptSettings:
         )
         if isinstance(self.grid, bool) or not isinstance(self.grid, int) or self.grid < 10:
             raise ConfigError("timeopt.grid", self.grid, "a whole number >= 10")
+        if self.grid > MAX_TIMEOPT_GRID:
+            raise ConfigError(
+                "timeopt.grid",
+                self.grid,
+                f"at most {MAX_TIMEOPT_GRID} points (toppra's memory and time grow with the "
+                "grid: 1e8 points take 1.5 GiB)",
+            )

@@ -199,14 +199,23 @@ class Problem:
 
 
 # ------------------------------------------------------------------------------------ parsing
-def _is_point(v: Any, dim: int) -> bool:
+#: The largest magnitude a number in a problem file may have (SI units). No length, speed,
+#: gain or duration of this domain comes near it, and below it no product or square the
+#: laws form overflows float64 (1e300 m/s, say, would).
+MAX_MAGNITUDE = 1e9
+
+
+def _plain_number(c: Any) -> bool:
     return (
-        isinstance(v, list)
-        and len(v) == dim
-        and all(
-            isinstance(c, int | float) and not isinstance(c, bool) and math.isfinite(c) for c in v
-        )
+        isinstance(c, int | float)
+        and not isinstance(c, bool)
+        and math.isfinite(c)
+        and abs(c) <= MAX_MAGNITUDE
     )
+
+
+def _is_point(v: Any, dim: int) -> bool:
+    return isinstance(v, list) and len(v) == dim and all(_plain_number(c) for c in v)
 
 
 class _Reader:
@@ -239,6 +248,8 @@ class _Reader:
             raise self.error(key, v, "a number")
         if not math.isfinite(v):
             raise self.error(key, v, "a finite number")
+        if abs(v) > MAX_MAGNITUDE:
+            raise self.error(key, v, f"a number of magnitude <= {MAX_MAGNITUDE:g}")
         return float(v)
 
     def integer(self, key: str) -> int | None:
@@ -274,7 +285,9 @@ class _Reader:
             raise self.error(key, None, f"a list of {shape} points (the key is missing)")
         v = self.table.pop(key)
         if not (isinstance(v, list) and all(_is_point(p, dim) for p in v)):
-            raise self.error(key, v, f"a list of points, each {shape} in finite metres")
+            raise self.error(
+                key, v, f"a list of points, each {shape} in finite metres, |x| <= {MAX_MAGNITUDE:g}"
+            )
         return [[float(c) for c in p] for p in v]
 
     def point(self, key: str, dim: int, required: bool = True) -> list[float] | None:
@@ -286,7 +299,7 @@ class _Reader:
             return None
         v = self.table.pop(key)
         if not _is_point(v, dim):
-            raise self.error(key, v, f"a point {shape} in finite metres")
+            raise self.error(key, v, f"a point {shape} in finite metres, |x| <= {MAX_MAGNITUDE:g}")
         return [float(c) for c in v]
 
     def sub(self, key: str) -> _Reader | None:

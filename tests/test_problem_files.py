@@ -98,6 +98,18 @@ BAD = {
         "obstacle.vertices",
         "area > 0",
     ),
+    "a speed that overflows": (GOOD + "[gains]\nv_max = 1e300\n", "gains.v_max", "magnitude"),
+    "a path that overflows": (GOOD.replace("x1 = 1.0", "x1 = 1e300"), "path.x1", "magnitude"),
+    "a point that overflows": (
+        GOOD.replace("base = [0.0, -0.6]", "base = [1e300, -0.6]"),
+        "start.base",
+        "|x| <=",
+    ),
+    "a time-optimal grid past memory": (
+        GOOD + "[timeopt]\ngrid = 100000000\n",
+        "timeopt.grid",
+        "at most",
+    ),
     "a QP solver that is not installed": (GOOD + '[qp]\nsolver = "nope"\n', "qp.solver", "osqp"),
 }
 
@@ -225,3 +237,18 @@ def test_an_out_that_cannot_be_a_folder_is_refused_before_the_run(tmp_path, caps
         assert main(["run", str(file), "--out", str(out), "--quiet"]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "--out" in err[0] and "a folder" in err[0]
+
+
+def test_a_run_too_long_for_memory_is_refused_with_the_figure(tmp_path, capsys):
+    file = tmp_path / "long.toml"
+    file.write_text(GOOD.replace("t_max = 5.0", "t_max = 1e7"))
+    assert main(["run", str(file), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "sim.t_max" in err[0] and "GiB" in err[0]
+
+
+def test_a_run_too_short_for_a_spectrum_still_reports(tmp_path, capsys):
+    file = tmp_path / "short.toml"
+    file.write_text(GOOD.replace("t_max = 5.0", "t_max = 1e-9"))
+    assert main(["run", str(file), "--out", str(tmp_path / "o"), "--quiet"]) == 0
+    assert "n/a (too few samples)" in capsys.readouterr().out

@@ -10,6 +10,7 @@ the paper's data was collected at the rate of control (65 Hz).
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 
@@ -44,6 +45,27 @@ def grid(problem: Problem) -> tuple[int, int, int, int]:
             "rates", values, f"rates whose least common multiple is <= {MAX_GRID_HZ} Hz"
         )
     return hz, hz // ints[0], hz // ints[1], hz // ints[2]
+
+
+def available_memory() -> int | None:
+    """The memory this machine has free [bytes], where the system says (POSIX)."""
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_memory(need: int, field: str, value: object, what: str) -> None:
+    """ConfigError naming ``field`` if ``need`` bytes exceed the free memory; ``what`` is what
+    was expected instead ("a duration whose trace")."""
+    free = available_memory()
+    if free is not None and need > free:
+        raise ConfigError(
+            field,
+            value,
+            f"{what} fits in memory (it needs {need / 2**30:.1f} GiB, "
+            f"{free / 2**30:.1f} GiB are free)",
+        )
 
 
 def make_arm(problem: Problem) -> Arm:
@@ -89,7 +111,10 @@ def simulate(
     s = problem.s_start
     arm.reset(path.position(s) - np.array([*base.position, 0.0]))
     n_steps = math.ceil(sim.t_max * hz)
-    rows = np.full((n_steps // arm_every + 2, len(COLUMNS)), np.nan)
+    n_rows = n_steps // arm_every + 2
+    need = n_rows * (len(COLUMNS) + 12) * 8  # the rows and the arm's and controller's columns
+    check_memory(need, "sim.t_max", sim.t_max, "a duration whose trace")
+    rows = np.full((n_rows, len(COLUMNS)), np.nan)
     col = {name: i for i, name in enumerate(COLUMNS)}
     r_b_hat = base.position.copy()
     cmd = None

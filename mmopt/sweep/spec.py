@@ -189,6 +189,17 @@ def _value(v: Any) -> bool:
     )
 
 
+def _kind(v: Any) -> str:
+    """What an axis value is: a number, a string, true/false, or a point of n coordinates."""
+    if isinstance(v, bool):
+        return "true/false"
+    if isinstance(v, str):
+        return "string"
+    if isinstance(v, list):
+        return f"point of {len(v)}"
+    return "number"
+
+
 def _axis(file: str, i: int, table: Any) -> Axis:
     where = f"axes[{i}]"
     if not isinstance(table, dict):
@@ -211,6 +222,11 @@ def _axis(file: str, i: int, table: Any) -> Axis:
         if not isinstance(spec, list) or not spec or not all(map(_value, spec)):
             raise ProblemFileError(
                 file, name, spec, "a non-empty list of numbers, strings or points"
+            )
+        kinds_seen = sorted({_kind(v) for v in spec})
+        if len(kinds_seen) > 1:
+            raise ProblemFileError(
+                file, name, spec, f"values of one kind (these mix {', '.join(kinds_seen)})"
             )
         return Axis(field, tuple(spec))
     if not isinstance(spec, dict):

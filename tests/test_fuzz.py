@@ -89,6 +89,15 @@ HOSTILE_VALUES = [
 ]
 
 
+def _fuzz(examples: int):
+    """Hypothesis settings of these tests: a fixed number of examples, no deadline."""
+    return settings(
+        max_examples=examples,
+        deadline=None,
+        suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+    )
+
+
 def _run(tmp_path: Path, text: bytes, command: str = "run") -> tuple[int, list[str]]:
     file = tmp_path / "input.toml"
     file.write_bytes(text)
@@ -115,11 +124,7 @@ def _check(code: int, lines: list[str]) -> None:
     assert len(errors) <= (1 if code == 2 else 0), lines
 
 
-@settings(
-    max_examples=60,
-    deadline=None,
-    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
-)
+@_fuzz(60)
 @given(st.lists(st.tuples(st.sampled_from(FIELDS), st.sampled_from(HOSTILE_VALUES)), max_size=3))
 def test_a_problem_file_mutated_field_by_field(tmp_path_factory, changes):
     tmp_path = tmp_path_factory.mktemp("field")
@@ -130,11 +135,7 @@ def test_a_problem_file_mutated_field_by_field(tmp_path_factory, changes):
     _check(*_run(tmp_path, ("\n".join(lines) + "\n").encode()))
 
 
-@settings(
-    max_examples=60,
-    deadline=None,
-    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
-)
+@_fuzz(60)
 @given(
     st.lists(
         st.tuples(st.integers(0, len(PROBLEM.encode()) - 1), st.integers(0, 255)),
@@ -165,11 +166,7 @@ SWEEP_LINES = SWEEP.splitlines()
 SWEEP_FIELDS = [i for i, line in enumerate(SWEEP_LINES) if " = " in line]
 
 
-@settings(
-    max_examples=40,
-    deadline=None,
-    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
-)
+@_fuzz(40)
 @given(
     st.lists(
         st.tuples(st.sampled_from(SWEEP_FIELDS), st.sampled_from([*HOSTILE_VALUES, '[0.1, "a"]'])),

@@ -292,10 +292,12 @@ def bench_sweep(quick: bool) -> list[Entry]:
     n = len(sweep)
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        frame = run_sweep(sweep, Path(tmp) / "one", workers=1, progress=False, summary=False)
+        frame = run_sweep(
+            sweep, Path(tmp) / "one", workers=1, progress=False, summary=False, confirm=True
+        )
         one = time.perf_counter() - t0
         t0 = time.perf_counter()
-        run_sweep(sweep, Path(tmp) / "two", workers=2, progress=False, summary=False)
+        run_sweep(sweep, Path(tmp) / "two", workers=2, progress=False, summary=False, confirm=True)
         two = time.perf_counter() - t0
     failed = int((frame["status"] != "ok").sum())
     chunks = [list(range(i, min(i + sweep.chunk_size, n))) for i in range(0, n, sweep.chunk_size)]

@@ -194,7 +194,12 @@ def _sweep(args: argparse.Namespace) -> int:
     sweep = load_sweep(args.sweep)
     out = Path(args.out) if args.out else RESULTS / "sweeps" / sweep.name  # run_sweep checks it
     frame = run_sweep(
-        sweep, out, workers=args.workers, scheduler=args.scheduler, progress=not args.quiet
+        sweep,
+        out,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        progress=not args.quiet,
+        confirm=args.yes,
     )
     ok = frame["status"] == "ok"
     print(
@@ -305,6 +310,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--scheduler", metavar="ADDRESS", help="run on this Dask scheduler (tcp://host:8786)"
     )
     swp.add_argument("--quiet", action="store_true", help="no progress bar")
+    swp.add_argument(
+        "--yes", action="store_true", help="start even if the work is estimated above an hour"
+    )
     swp.set_defaults(func=_sweep)
 
     rep = sub.add_parser("reproduce", help="regenerate the canonical results/ from problems/")

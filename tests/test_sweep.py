@@ -188,3 +188,22 @@ def test_local_processes_and_a_dask_cluster_give_the_same_table(tmp_path):
         dask = run_sweep(f, tmp_path / "dask", scheduler=cluster.scheduler_address, progress=False)
     pd.testing.assert_frame_equal(dask, one)
     assert len(list((tmp_path / "dask").glob("cases-*.parquet"))) == 8
+
+
+def test_a_sweep_of_a_million_cases_is_estimated_and_needs_yes(tmp_path, capsys):
+    axes = "".join(
+        f'[[axes]]\nfield = "{f}"\nrange = {{ start = {a}, stop = {b}, num = 100 }}\n'
+        for f, a, b in (
+            ("gains.gamma", 0.03, 0.08),
+            ("gains.v_max", 0.15, 0.3),
+            ("gains.v0", 0.03, 0.06),
+        )
+    )
+    f = _write(tmp_path, axes, name="huge")
+    out = tmp_path / "out"
+    t0 = time.monotonic()
+    assert main(["sweep", str(f), "--out", str(out), "--quiet", "--workers", "2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "1000000 cases estimated at about" in err[0] and "--yes" in err[0]
+    assert time.monotonic() - t0 < 60.0  # a trial, not the sweep
+    assert not out.exists()  # refused before anything was written

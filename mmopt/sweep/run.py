@@ -20,6 +20,7 @@ chunk files, is :mod:`mmopt.sweep.store`.
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from collections import defaultdict
@@ -249,6 +250,75 @@ def _chunks(cases: Iterable[int], size: int) -> list[Task]:
 
 #: How often a chunk the executor failed on is tried again in one run (a new pool each time).
 RETRIES = 2
+#: A sweep with more cases left than this has its cost estimated before it starts.
+ESTIMATE_FROM = 1000
+#: Work estimated above this [s] starts only when asked to (``confirm``, ``--yes``).
+CONFIRM_ABOVE = 3600.0
+#: The estimate's trials: batches of these many cases, over this many simulated seconds.
+TRIAL_SIZES, TRIAL_SECONDS = (8, 64), 4.0
+
+
+def _trial(sweep: Sweep, cases: list[int]) -> tuple[float, float] | None:
+    """Wall time per simulated second of ``cases`` run together, and their mean ``t_max``."""
+    from dataclasses import replace
+
+    trial, durations = [], []
+    for i in cases:
+        try:
+            p = sweep.problem(i)
+        except Exception:
+            continue
+        durations.append(p.sim.t_max)
+        trial.append(replace(p, sim=replace(p.sim, t_max=min(p.sim.t_max, TRIAL_SECONDS))))
+    if not trial:
+        return None
+    t0 = time.perf_counter()
+    try:
+        if sweep.engine == "batch":
+            from mmopt.sim.batch import simulate_batch
+
+            simulate_batch(trial)
+        else:
+            for p in trial:
+                _scalar_case(p, sweep.controller)
+    except Exception:
+        return None
+    simulated = max(p.sim.t_max for p in trial)
+    return (time.perf_counter() - t0) / simulated, sum(durations) / len(durations)
+
+
+def estimate_seconds(sweep: Sweep, cases: list[int], workers: int) -> float | None:
+    """The wall time ``cases`` of ``sweep`` will take on ``workers`` [s], or None if the
+    trials cannot tell. Two trials (:data:`TRIAL_SIZES` cases, :data:`TRIAL_SECONDS`
+    simulated) fit the time of a batch per simulated second as ``a + b N`` (a per-step
+    overhead, a per-case cost), which is then taken for the sweep's chunks over each case's
+    ``t_max`` (a case that finishes early costs less: the estimate leans high)."""
+    chunk = sweep.chunk_size if sweep.engine == "batch" else 1
+    sizes = sorted({min(n, chunk, len(cases)) for n in TRIAL_SIZES})
+    runs = [(n, _trial(sweep, cases[:n])) for n in sizes]
+    if any(r is None for _, r in runs):
+        return None
+    (n1, (t1, t_max)), (n2, (t2, _)) = runs[0], runs[-1]
+    b = (t2 - t1) / (n2 - n1) if n2 > n1 else t2 / n2
+    a = max(t1 - b * n1, 0.0)
+    chunks = math.ceil(len(cases) / chunk)
+    per_chunk = (a + max(b, 0.0) * min(chunk, len(cases))) * t_max
+    if sweep.engine != "batch":
+        per_chunk = t2 / n2 * t_max  # the scalar engine runs its cases one by one
+    return per_chunk * chunks / max(1, workers)
+
+
+def _confirm(sweep: Sweep, cases: list[int], workers: int, confirm: bool) -> None:
+    """Refuse a sweep estimated above :data:`CONFIRM_ABOVE` unless ``confirm``."""
+    if confirm or len(cases) <= ESTIMATE_FROM:
+        return
+    seconds = estimate_seconds(sweep, cases, workers)
+    if seconds is not None and seconds > CONFIRM_ABOVE:
+        raise MmoptError(
+            f"sweep {sweep.name!r}: {len(cases)} cases estimated at about {seconds / 3600:.1f} h "
+            f"on {workers} worker(s) (from a trial of its first cases); run it with --yes to "
+            "start it, or with fewer cases"
+        )
 
 
 def run_sweep(
@@ -259,6 +329,7 @@ def run_sweep(
     scheduler: str | None = None,
     progress: bool = True,
     summary: bool = True,
+    confirm: bool = False,
 ) -> pd.DataFrame:
     """Run the cases of ``sweep`` its directory does not hold yet; return every case.
 
@@ -277,6 +348,8 @@ def run_sweep(
             instead; needs the ``dask`` extra.
         progress: Show a progress bar of cases (tqdm).
         summary: Write ``summary.md`` and its figures when every case is done.
+        confirm: Start even if more than :data:`ESTIMATE_FROM` cases are left and their
+            estimated work (:func:`estimate_seconds`) is above :data:`CONFIRM_ABOVE`.
 
     Returns:
         One row per case (:func:`read_results`).
@@ -284,6 +357,7 @@ def run_sweep(
     Raises:
         SweepLocked: another run is writing to ``out``.
         SweepIncomplete: the executor failed on some chunks every time they were tried.
+        MmoptError: the work left is estimated above an hour and ``confirm`` is not set.
     """
     if not isinstance(sweep, Sweep):
         from mmopt.sweep.spec import load_sweep
@@ -296,6 +370,10 @@ def run_sweep(
         _check_scheduler(scheduler)
     if out.exists() and not out.is_dir():
         raise ConfigError("out", str(out), "a directory (it is a file)")
+    if not confirm:  # before the folder is made: a refused sweep leaves nothing behind
+        done = done_cases(out) if out.is_dir() else set()
+        left = sorted(set(range(len(sweep))) - done)
+        _confirm(sweep, left, workers or os.cpu_count() or 1, confirm)
     with locked(out):
         prepare(sweep, out)
         missing = set(range(len(sweep))) - done_cases(out)

@@ -217,9 +217,18 @@ def reproduce(
             f"(`{file.stem}/crosscheck/crosscheck.md`); verification: feasible path "
             f"{checked['feasible_path']['verdict']}, no deadlock "
             f"{checked['no_deadlock']['verdict']}, no 30 s trap {checked['no_trap']['verdict']}, "
-            "bounds violated: "
+            "bounds violated (searched at ideal rates): "
             + (
                 ", ".join(k for k, v in checked["bounds"].items() if v["verdict"] == "violated")
+                or "none"
+            )
+            + "; broken by the problem's own run at its rates: "
+            + (
+                ", ".join(
+                    f"{k} ({v['own_run']['margin']:.3g})"
+                    for k, v in checked["bounds"].items()
+                    if v["own_run"]["margin"] is not None and v["own_run"]["margin"] < 0
+                )
                 or "none"
             )
             + f" (`{file.stem}/verify/verification.md`)"

@@ -5,6 +5,7 @@ error besides one-line warnings, and nothing written outside its --out."""
 import contextlib
 import io
 import os
+import sys
 from pathlib import Path
 
 import pytest
@@ -190,3 +191,48 @@ def test_sweep_axes_whose_values_mix_types_are_one_line(tmp_path, value):
     text = SWEEP.replace("values = [0.15, 0.2]", f"values = {value}")
     code, lines = _run(tmp_path, text.encode(), command="sweep")
     assert code == 2 and len(lines) == 1, lines
+
+
+def tally(flips: int = 300, seed: int = 0) -> None:
+    """Every single hostile field change and ``flips`` seeded byte mutations, counted by
+    outcome (``python tests/test_fuzz.py --tally``; the closing notes quote it)."""
+    import collections
+    import random
+    import tempfile
+
+    cases = []
+    for i in FIELDS:
+        for value in HOSTILE_VALUES:
+            lines = list(LINES)
+            lines[i] = lines[i].split(" = ")[0] + " = " + value
+            cases.append(("field by field", ("\n".join(lines) + "\n").encode()))
+    rng = random.Random(seed)
+    for _ in range(flips):
+        data = bytearray(PROBLEM.encode())
+        for _ in range(rng.randint(1, 4)):
+            data[rng.randrange(len(data))] = rng.randrange(256)
+        cases.append(("byte by byte", bytes(data)))
+    counts: collections.Counter = collections.Counter()
+    for kind, text in cases:
+        with tempfile.TemporaryDirectory() as tmp:
+            try:
+                code, lines = _run(Path(tmp), text)
+                errors = [line for line in lines if ": warning: " not in line]
+                if code == 0 and not errors:
+                    outcome = "exit 0"
+                elif code == 2 and len(errors) == 1:
+                    outcome = "exit 2, one line"
+                else:
+                    outcome = f"exit {code}, {len(errors)} lines"
+            except AssertionError:
+                outcome = "wrote outside --out"
+            except BaseException as err:  # a traceback
+                outcome = f"raised {type(err).__name__}"
+        counts[kind, outcome] += 1
+    print(f"{len(cases)} inputs")
+    for (kind, outcome), n in sorted(counts.items()):
+        print(f"  {kind}: {outcome}: {n}")
+
+
+if __name__ == "__main__" and sys.argv[1:] == ["--tally"]:
+    tally()

@@ -72,6 +72,11 @@ def test_the_paper_problem_comes_out_clean():
         assert trap["stalls_ending"] == trap["stalls_found"] > 0
     for b in report["properties"]["bounds"].values():
         assert b["verdict"] == "not found within the budget"
+        assert b["loop"].startswith("ideal rates")  # the verdict says which loop it covers
+    # ... and the problem's own run at the paper's rates stands beside it: eq. (15) breaks
+    own = report["properties"]["bounds"]["bound15"]["own_run"]
+    assert own["loop"].startswith("the problem's own rates (arm 65 Hz, base 2 Hz, odometry 5 Hz)")
+    assert own["margin"] == pytest.approx(-5.93e-3, abs=0.05e-3)
     assert d["search"]["successes"] == 0 and sum(d["search"]["evaluations_per_seed"]) >= 3 * 1500
     e = d["enumeration"]
     assert e["verdict"] == "none exists at the sampled s" and e["deadlocks"] == 0

@@ -26,12 +26,38 @@ import numpy as np
 from mmopt.control.reactive import lift
 from mmopt.problem import Problem
 from mmopt.sim.batch import CaseStack
-from mmopt.sim.metrics import MetricParams, MetricsAccumulator, Samples
+from mmopt.sim.loop import simulate
+from mmopt.sim.metrics import (
+    MetricParams,
+    MetricsAccumulator,
+    RunMetrics,
+    Samples,
+    compute_metrics,
+)
 from mmopt.verify.search import Batch, CrossEntropy, Evaluation, minimise
 from mmopt.verify.states import admissible, outside
 from mmopt.verify.trap import STEP, loop_rates, step
 
 PROPERTIES = ("clearance", "thm21", "bound14", "bound15")
+#: The loop these searches cover, as every verdict states it.
+LOOP = (
+    "ideal rates: Euler steps of 1/20 s (violations replayed at 200 Hz), exact odometry, "
+    "no base lag, an ideal arm, the continuous gripper law, the gripper starting on the "
+    "desired point (e(0) = 0)"
+)
+
+
+def own_margins(metrics: RunMetrics, problem: Problem) -> dict[str, float | None]:
+    """A run's margins of the searched properties (``>= 0``: held throughout that run)."""
+    clearance = metrics.min_obstacle_clearance
+    return {
+        "clearance": None if clearance is None else clearance - problem.field.r_l,
+        "thm21": metrics.thm21_margin,
+        "bound14": metrics.bound14_margin,
+        "bound15": metrics.bound15_margin,
+    }
+
+
 HORIZON = 20.0
 #: The share of every cross-entropy batch still drawn uniformly, so that the search keeps
 #: looking elsewhere when its distribution has settled on a near miss.
@@ -92,19 +118,10 @@ def replay(
     problem: Problem, s0: float, b0: np.ndarray, horizon: float = HORIZON
 ) -> dict[str, float | None]:
     """The simulator's margins (every loop at ``REPLAY_HZ``, ideal arm) from (s0, b0)."""
-    from mmopt.sim.loop import simulate
-    from mmopt.sim.metrics import compute_metrics
     from mmopt.verify import replay_problem
 
     start = replay_problem(problem, s0, b0, horizon, REPLAY_HZ)
-    m = compute_metrics(simulate(start), start)
-    clearance = m.min_obstacle_clearance
-    return {
-        "clearance": None if clearance is None else clearance - problem.field.r_l,
-        "thm21": m.thm21_margin,
-        "bound14": m.bound14_margin,
-        "bound15": m.bound15_margin,
-    }
+    return own_margins(compute_metrics(simulate(start), start), problem)
 
 
 def search_score(problem: Problem, prop: str, margins: dict[str, np.ndarray]) -> np.ndarray:

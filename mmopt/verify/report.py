@@ -36,8 +36,11 @@ import numpy as np
 from mmopt.io import write_json
 from mmopt.problem import Problem, load_problem
 from mmopt.ranges import with_values
+from mmopt.sim.loop import simulate
+from mmopt.sim.metrics import compute_metrics
+from mmopt.verify.bounds import LOOP as BOUND_LOOP
 from mmopt.verify.bounds import PROPERTIES as BOUND_PROPERTIES
-from mmopt.verify.bounds import search_bound
+from mmopt.verify.bounds import own_margins, search_bound
 from mmopt.verify.coverage import coverage
 from mmopt.verify.deadlock import baseline_annealing, baseline_random, search_equilibria
 from mmopt.verify.feasibility import path_feasibility
@@ -45,6 +48,7 @@ from mmopt.verify.qp_loop import REPLAY_HORIZON as QP_REPLAY_HORIZON
 from mmopt.verify.qp_loop import search_qp_traps
 from mmopt.verify.regions import enumeration_report
 from mmopt.verify.shooting import build_shooting, search_traps_shooting
+from mmopt.verify.trap import LOOP as TRAP_LOOP
 from mmopt.verify.trap import baseline_traps, search_traps
 from mmopt.verify.trap import replay as trap_replay
 
@@ -210,6 +214,7 @@ def verify(
             if trap_found
             else "not found within the budget"
         ),
+        "loop": TRAP_LOOP,
         "definition": "a state from which the reference moves less than 1 % of v0 T over "
         f"the whole horizon T = 30 s (a stall) and has not moved on {LONG_REPLAY:g} s later "
         "(a trap)",
@@ -240,6 +245,12 @@ def verify(
         "counterexample": qp_hits[0] if qp_hits else None,
         "coverage": qp_cover,
     }
+    own_run = own_margins(compute_metrics(simulate(problem), problem), problem)
+    own_loop = (
+        f"the problem's own rates (arm {problem.rates.arm_hz:g} Hz, base "
+        f"{problem.rates.base_hz:g} Hz, odometry {problem.rates.odometry_hz:g} Hz), its "
+        "own start: one run"
+    )
     bounds = {}
     for prop in BOUND_PROPERTIES:
         ours_b = [
@@ -255,7 +266,9 @@ def verify(
         bounds[prop] = {
             "name": BOUND_NAMES[prop],
             "verdict": "violated" if hits else "not found within the budget",
+            "loop": BOUND_LOOP,
             "worst_margin": min(margins) if margins else None,
+            "own_run": {"loop": own_loop, "margin": own_run[prop]},
             "search": _summary(ours_b),
             "baselines": [_summary(rand_b)],
             "counterexample": hits[0] if hits else None,
@@ -428,15 +441,20 @@ def _markdown(r: dict[str, Any]) -> str:
         "",
         "## Bound-violation searches",
         "",
-        "| property | verdict | worst margin found | ours: success | random: success "
-        "| search space covered |",
-        "|---|---|---|---|---|---|",
+        f"The searches cover one loop: {BOUND_LOOP}. Beside each verdict stands the margin "
+        "of the problem's own run at its own rates (one run, not a search; < 0: broken there).",
+        "",
+        "| property | verdict (ideal rates) | worst margin found | ours: success "
+        "| random: success | search space covered | the problem's own run |",
+        "|---|---|---|---|---|---|---|",
     ]
     for b in r["properties"]["bounds"].values():
         worst = "n/a" if b["worst_margin"] is None else f"{b['worst_margin']:.3g}"
+        own = b["own_run"]["margin"]
+        own_text = "n/a" if own is None else f"{own:.3g}" + (" (**broken**)" if own < 0 else "")
         lines.append(
             f"| {b['name']} | **{b['verdict']}** | {worst} | {b['search']['success']} | "
-            f"{b['baselines'][0]['success']} | {_cover(b['coverage'])} |"
+            f"{b['baselines'][0]['success']} | {_cover(b['coverage'])} | {own_text} |"
         )
         if b["counterexample"] is not None:
             c = b["counterexample"]
@@ -451,12 +469,14 @@ def _markdown(r: dict[str, Any]) -> str:
                     else ""
                 )
                 + f": `mmopt replay {r['source']} --base {c['b'][0]:.17g} {c['b'][1]:.17g} "
-                f"--s {c['s']:.17g} --bounds{sets}` | | | | |"
+                f"--s {c['s']:.17g} --bounds{sets}` | | | | | |"
             )
     t = r["properties"]["no_trap"]
     lines += [
         "",
         "## Trap search against the baseline",
+        "",
+        f"The searches cover one loop: {t['loop']}.",
         "",
         *_method_table(t, "median rollouts (shooting: IPOPT iterations) to the first trap"),
         "",

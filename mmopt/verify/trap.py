@@ -36,6 +36,12 @@ from mmopt.verify.states import admissible
 
 HORIZON = 30.0
 STEP = 0.05
+#: The loop the trap searches cover, as their verdict states it.
+LOOP = (
+    "ideal rates: Euler steps of 1/20 s, exact odometry, no base lag, an ideal arm, the "
+    "continuous gripper law, the gripper starting on the desired point; stalls replayed in "
+    "the simulator at 20 Hz"
+)
 #: A rollout is trapped when its progress along the path over the horizon is below this
 #: fraction of what the horizon allows (v0 T, or the path left if less: see ``score``).
 TRAP_FRACTION = 0.01

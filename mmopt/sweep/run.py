@@ -258,8 +258,9 @@ CONFIRM_ABOVE = 3600.0
 TRIAL_SIZES, TRIAL_SECONDS = (8, 64), 4.0
 
 
-def _trial(sweep: Sweep, cases: list[int]) -> tuple[float, float] | None:
-    """Wall time per simulated second of ``cases`` run together, and their mean ``t_max``."""
+def _trial(sweep: Sweep, cases: list[int]) -> tuple[int, float, float] | None:
+    """How many of ``cases`` ran together, their wall time per simulated second, and their
+    mean ``t_max``; None if none could run."""
     from dataclasses import replace
 
     trial, durations = [], []
@@ -284,7 +285,7 @@ def _trial(sweep: Sweep, cases: list[int]) -> tuple[float, float] | None:
     except Exception:
         return None
     simulated = max(p.sim.t_max for p in trial)
-    return (time.perf_counter() - t0) / simulated, sum(durations) / len(durations)
+    return len(trial), (time.perf_counter() - t0) / simulated, sum(durations) / len(durations)
 
 
 def estimate_seconds(sweep: Sweep, cases: list[int], workers: int) -> float | None:
@@ -293,24 +294,21 @@ def estimate_seconds(sweep: Sweep, cases: list[int], workers: int) -> float | No
     simulated) fit the time of a batch per simulated second as ``a + b N`` (a per-step
     overhead, a per-case cost), which is then taken for the sweep's chunks over each case's
     ``t_max`` (a case that finishes early costs less: the estimate leans high)."""
-    chunk = sweep.chunk_size if sweep.engine == "batch" else 1
+    chunk = sweep.chunk_size if sweep.engine == "batch" else 1  # scalar: one case at a time
     sizes = sorted({min(n, chunk, len(cases)) for n in TRIAL_SIZES})
-    runs = [(n, _trial(sweep, cases[:n])) for n in sizes]
-    if any(r is None for _, r in runs):
+    runs = [_trial(sweep, cases[:n]) for n in sizes]
+    if any(r is None for r in runs):
         return None
-    (n1, (t1, t_max)), (n2, (t2, _)) = runs[0], runs[-1]
-    b = (t2 - t1) / (n2 - n1) if n2 > n1 else t2 / n2
+    (n1, t1, t_max), (n2, t2, _) = runs[0], runs[-1]
+    b = max((t2 - t1) / (n2 - n1), 0.0) if n2 > n1 else t2 / n2
     a = max(t1 - b * n1, 0.0)
-    chunks = math.ceil(len(cases) / chunk)
-    per_chunk = (a + max(b, 0.0) * min(chunk, len(cases))) * t_max
-    if sweep.engine != "batch":
-        per_chunk = t2 / n2 * t_max  # the scalar engine runs its cases one by one
-    return per_chunk * chunks / max(1, workers)
+    per_chunk = (a + b * min(chunk, len(cases))) * t_max
+    return per_chunk * math.ceil(len(cases) / chunk) / max(1, workers)
 
 
-def _confirm(sweep: Sweep, cases: list[int], workers: int, confirm: bool) -> None:
-    """Refuse a sweep estimated above :data:`CONFIRM_ABOVE` unless ``confirm``."""
-    if confirm or len(cases) <= ESTIMATE_FROM:
+def _refuse_if_long(sweep: Sweep, cases: list[int], workers: int) -> None:
+    """Refuse more than :data:`ESTIMATE_FROM` cases estimated above :data:`CONFIRM_ABOVE`."""
+    if len(cases) <= ESTIMATE_FROM:
         return
     seconds = estimate_seconds(sweep, cases, workers)
     if seconds is not None and seconds > CONFIRM_ABOVE:
@@ -373,7 +371,7 @@ def run_sweep(
     if not confirm:  # before the folder is made: a refused sweep leaves nothing behind
         done = done_cases(out) if out.is_dir() else set()
         left = sorted(set(range(len(sweep))) - done)
-        _confirm(sweep, left, workers or os.cpu_count() or 1, confirm)
+        _refuse_if_long(sweep, left, workers or os.cpu_count() or 1)
     with locked(out):
         prepare(sweep, out)
         missing = set(range(len(sweep))) - done_cases(out)

@@ -90,6 +90,14 @@ HOSTILE_VALUES = [
 ]
 
 
+def _mutated(lines: list[str], changes: list[tuple[int, str]]) -> bytes:
+    """The file ``lines`` with line i's value replaced by each (i, value) of ``changes``."""
+    out = list(lines)
+    for i, value in changes:
+        out[i] = f"{out[i].split(' = ')[0]} = {value}"
+    return ("\n".join(out) + "\n").encode()
+
+
 def _fuzz(examples: int):
     """Hypothesis settings of these tests: a fixed number of examples, no deadline."""
     return settings(
@@ -129,11 +137,7 @@ def _check(code: int, lines: list[str]) -> None:
 @given(st.lists(st.tuples(st.sampled_from(FIELDS), st.sampled_from(HOSTILE_VALUES)), max_size=3))
 def test_a_problem_file_mutated_field_by_field(tmp_path_factory, changes):
     tmp_path = tmp_path_factory.mktemp("field")
-    lines = list(LINES)
-    for i, value in changes:
-        key = lines[i].split(" = ")[0]
-        lines[i] = f"{key} = {value}"
-    _check(*_run(tmp_path, ("\n".join(lines) + "\n").encode()))
+    _check(*_run(tmp_path, _mutated(LINES, changes)))
 
 
 @_fuzz(60)
@@ -177,13 +181,7 @@ SWEEP_FIELDS = [i for i, line in enumerate(SWEEP_LINES) if " = " in line]
 )
 def test_a_sweep_file_mutated_field_by_field(tmp_path_factory, changes):
     tmp_path = tmp_path_factory.mktemp("sweep")
-    lines = list(SWEEP_LINES)
-    for i, value in changes:
-        key = lines[i].split(" = ")[0]
-        lines[i] = f"{key} = {value}"
-    text = "\n".join(lines) + "\n"
-    code, lines_out = _run(tmp_path, text.encode(), command="sweep")
-    _check(code, lines_out)
+    _check(*_run(tmp_path, _mutated(SWEEP_LINES, changes), command="sweep"))
 
 
 @pytest.mark.parametrize("value", ['[0.1, "a"]', "[0.1, [1, 2]]", "[true, 0.2]"])
@@ -203,9 +201,7 @@ def tally(flips: int = 300, seed: int = 0) -> None:
     cases = []
     for i in FIELDS:
         for value in HOSTILE_VALUES:
-            lines = list(LINES)
-            lines[i] = lines[i].split(" = ")[0] + " = " + value
-            cases.append(("field by field", ("\n".join(lines) + "\n").encode()))
+            cases.append(("field by field", _mutated(LINES, [(i, value)])))
     rng = random.Random(seed)
     for _ in range(flips):
         data = bytearray(PROBLEM.encode())

@@ -16,11 +16,22 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from importlib import metadata
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from mmopt import laws
+from mmopt import laws, timeopt
+from mmopt.control.qp import QPController, solve_qp
+from mmopt.errors import ConfigError
 from mmopt.params import Bands, Gains
+from mmopt.problem import load_problem
+from mmopt.robot import Puma560
+from mmopt.robot.model import WholeBody
+from mmopt.sim.batch import simulate_batch
+from mmopt.sim.loop import simulate
+from mmopt.sim.metrics import compute_metrics
+from mmopt.sweep.run import run_sweep
+from mmopt.sweep.spec import Axis, Sweep
 
 #: The problem files shipped with mmopt.
 PROBLEMS = Path(__file__).resolve().parent.parent / "problems"
@@ -112,16 +123,50 @@ def bench_laws(quick: bool) -> list[Entry]:
     return entries
 
 
+#: The closed loops as they were before the one engine (a frozen copy, outside the package).
+LEGACY_LOOPS = PROBLEMS.parent / "benchmarks" / "legacy_loops.py"
+
+
+def legacy_loops() -> Any:
+    """The module of :data:`LEGACY_LOOPS`, or None where it is not shipped (an installed
+    wheel has no ``benchmarks/``)."""
+    import importlib.util
+
+    if not LEGACY_LOOPS.exists():
+        return None
+    spec = importlib.util.spec_from_file_location("mmopt_legacy_loops", LEGACY_LOOPS)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 @benchmark("simulator")
 def bench_simulator(quick: bool) -> list[Entry]:
-    """The scalar simulator on the paper's problem: wall time per simulated second."""
+    """The closed loop at N = 1 on the paper's problem (``mmopt run``): wall time per
+    simulated second, against real time, and against the scalar simulator it replaced."""
     from dataclasses import replace
-
-    from mmopt.problem import load_problem
-    from mmopt.sim.loop import simulate
 
     problem = load_problem(PROBLEMS / "paper_experiment.toml")
     entries = []
+    legacy = legacy_loops()
+    if legacy is not None:
+        t_sim = 10.0 if quick else 60.0
+        p = replace(problem, sim=replace(problem.sim, t_max=t_sim))
+        repeats = 1 if quick else 3
+        old = best_time(lambda: legacy.simulate(p), repeats)
+        new = best_time(lambda: simulate(p), repeats)
+        entries.append(
+            Entry.compared(
+                "closed loop at N = 1, paper_experiment at its rates, wall time per simulated "
+                "second",
+                new / t_sim,
+                "s/s",
+                "the scalar simulator before the one engine (benchmarks/legacy_loops.py)",
+                old / t_sim,
+                "at least 1x (no slower)",
+            )
+        )
     for label, p in (
         ("paper rates 65/2/5 Hz", problem),
         ("ideal rates 1 kHz", problem.with_ideal_rates()),
@@ -145,9 +190,6 @@ def bench_simulator(quick: bool) -> list[Entry]:
 def bench_robot(quick: bool) -> list[Entry]:
     """FK, FK + Jacobian and IK per call, each against pinocchio's own FK call."""
     import pinocchio as pin
-
-    from mmopt.robot import Puma560
-    from mmopt.robot.model import WholeBody
 
     puma, body = Puma560(), WholeBody()
     n = 200 if quick else 2000
@@ -183,10 +225,6 @@ def bench_qp(quick: bool) -> list[Entry]:
 
     import qpsolvers
 
-    from mmopt.control.qp import QPController, solve_qp
-    from mmopt.problem import load_problem
-    from mmopt.sim.loop import simulate
-
     problem = load_problem(PROBLEMS / "paper_experiment.toml")
     problem = replace(problem, sim=replace(problem.sim, t_max=5.0 if quick else 30.0))
     record: list = []
@@ -215,7 +253,6 @@ def bench_verifier(quick: bool) -> list[Entry]:
     """Closed-loop evaluations (v_b and C at a state, eq. 2-6 and 12): numpy against CasADi."""
     import casadi as ca
 
-    from mmopt.problem import load_problem
     from mmopt.verify.deadlock import residual_function, residual_numpy
 
     problem = load_problem(PROBLEMS / "paper_experiment.toml")
@@ -259,8 +296,6 @@ def _bench_sweep_spec(n: int, quick: bool):
     """``n`` cases of the paper's problem (gamma x V_max x obstacle x base start)."""
     import tomllib
 
-    from mmopt.sweep.spec import Axis, Sweep
-
     base = tomllib.loads((PROBLEMS / "paper_experiment.toml").read_text(encoding="utf-8"))
     if quick:  # the first 0.6 m of the path: the benchmark still runs, in seconds
         base["path"]["x1"] = 0.6
@@ -283,11 +318,6 @@ def bench_sweep(quick: bool) -> list[Entry]:
     import tempfile
     import tracemalloc
 
-    from mmopt.sim.batch import simulate_batch
-    from mmopt.sim.loop import simulate
-    from mmopt.sim.metrics import compute_metrics
-    from mmopt.sweep.run import run_sweep
-
     sweep = _bench_sweep_spec(256 if quick else 10_000, quick)
     n = len(sweep)
     with tempfile.TemporaryDirectory() as tmp:
@@ -301,6 +331,22 @@ def bench_sweep(quick: bool) -> list[Entry]:
         two = time.perf_counter() - t0
     failed = int((frame["status"] != "ok").sum())
     chunks = [list(range(i, min(i + sweep.chunk_size, n))) for i in range(0, n, sweep.chunk_size)]
+    entries = []
+    legacy = legacy_loops()
+    if legacy is not None:  # the batch loop before the one engine, the same chunks
+        first = [sweep.problem(i) for i in chunks[0]]
+        old = best_time(lambda: legacy.simulate_batch(first), 1 if quick else 2)
+        new = best_time(lambda: simulate_batch(first), 1 if quick else 2)
+        entries.append(
+            Entry.compared(
+                f"closed loop at N = {len(first)} (one sweep chunk), with metrics, per case",
+                new / len(first) * 1e3,
+                "ms",
+                "the batch simulator before the one engine (benchmarks/legacy_loops.py)",
+                old / len(first) * 1e3,
+                "at least 1x (no slower)",
+            )
+        )
     t0 = time.perf_counter()
     for chunk in chunks:  # the laws alone on the same arrays: no metrics, no storage
         simulate_batch([sweep.problem(i) for i in chunk], metrics=False)
@@ -318,6 +364,7 @@ def bench_sweep(quick: bool) -> list[Entry]:
     what = f"{n:,} cases of paper_experiment{' (quick: 0.6 m of path)' if quick else ''}"
     per_case = one / n
     return [
+        *entries,
         Entry(f"sweep of {what}, 1 worker, wall time ({failed} failed)", one, "s"),
         Entry.compared(
             f"sweep of {what}, 1 worker, per case",
@@ -355,10 +402,6 @@ def bench_sweep(quick: bool) -> list[Entry]:
 def bench_timeopt(quick: bool) -> list[Entry]:
     """The toppra baselines of the paper's run: time per retiming, against the run itself."""
     from dataclasses import replace
-
-    from mmopt import timeopt
-    from mmopt.problem import load_problem
-    from mmopt.sim.loop import simulate
 
     problem = load_problem(PROBLEMS / "paper_experiment.toml")
     if quick:
@@ -427,8 +470,6 @@ def run_benchmarks(
     names = only or list(_REGISTRY)
     unknown = [n for n in names if n not in _REGISTRY]
     if unknown:
-        from mmopt.errors import ConfigError
-
         raise ConfigError("bench", unknown, "one of " + ", ".join(_REGISTRY))
     entries: list[Entry] = []
     for name in names:

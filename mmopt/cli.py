@@ -13,10 +13,22 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TextIO
 
+from mmopt.bench import markdown, run_benchmarks
+from mmopt.control.factory import CONTROLLERS
+from mmopt.crosscheck import crosscheck
 from mmopt.errors import ConfigError, MmoptError
+from mmopt.experiment import run_problem, time_optimal_report
+from mmopt.problem import load_problem
+from mmopt.ranges import perturb
+from mmopt.sweep import load_sweep, run_sweep
+from mmopt.verify.bounds import replay as replay_bounds
+from mmopt.verify.qp_loop import REPLAY_HORIZON as QP_HORIZON
+from mmopt.verify.qp_loop import REPLAY_WINDOW as QP_WINDOW
+from mmopt.verify.qp_loop import replay as replay_qp
+from mmopt.verify.rollouts import LOOPS
+from mmopt.verify.trap import replay as replay_trap
 
 RESULTS = Path("results")
-CONTROLLERS = ("reactive", "qp")  # mmopt.control.factory.CONTROLLERS, without its imports
 
 
 def _out(given: str | None, default: Path) -> Path:
@@ -36,8 +48,6 @@ def _out(given: str | None, default: Path) -> Path:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from mmopt.bench import markdown, run_benchmarks
-
     out = _out(args.out, RESULTS / "bench")
     report = run_benchmarks(out, quick=args.quick, only=args.only)
     print(markdown(report))
@@ -46,9 +56,6 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from mmopt.experiment import run_problem
-    from mmopt.problem import load_problem
-
     problem = load_problem(args.problem)
     out = _out(args.out, RESULTS / problem.name / args.controller)
     res = run_problem(
@@ -72,9 +79,6 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _crosscheck(args: argparse.Namespace) -> int:
-    from mmopt.crosscheck import crosscheck
-    from mmopt.problem import load_problem
-
     problem = load_problem(args.problem)
     out = _out(args.out, RESULTS / problem.name / "crosscheck")
     crosscheck(problem, out, progress=not args.quiet)
@@ -84,7 +88,6 @@ def _crosscheck(args: argparse.Namespace) -> int:
 
 
 def _verify(args: argparse.Namespace) -> int:
-    from mmopt.problem import load_problem
     from mmopt.verify.report import verify
 
     counts = ("seeds", "budget", "trap_budget", "bound_budget", "qp_budget", "shooting_budget")
@@ -113,7 +116,6 @@ def _verify(args: argparse.Namespace) -> int:
 def _replay(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from mmopt.problem import load_problem
     from mmopt.verify.deadlock import REPLAY_HORIZON, replay
 
     if args.horizon is not None and not args.horizon > 0:
@@ -121,8 +123,6 @@ def _replay(args: argparse.Namespace) -> int:
     problem = load_problem(args.problem)
     if args.set:
         import tomllib
-
-        from mmopt.ranges import perturb
 
         for item in args.set:
             field, sep, text = item.partition("=")
@@ -135,20 +135,19 @@ def _replay(args: argparse.Namespace) -> int:
                     f"--set {field}", text, "a TOML value (a number or [x, y])"
                 ) from None
             problem = perturb(problem, field.strip(), value)
-    if args.bounds:
-        from mmopt.verify.bounds import replay as replay_bounds
 
-        margins = replay_bounds(problem, args.s, np.array(args.base))
+    loop = LOOPS[args.loop]
+    gripper = None if args.gripper is None else np.array(args.gripper)
+    if args.bounds:
+        margins = replay_bounds(problem, loop, args.s, np.array(args.base), gripper)
         shown = ", ".join(
             f"{k} {'n/a' if v is None else format(v, '.3g')}" for k, v in margins.items()
         )
-        print(f"margins over the bound searches' horizon at ideal rates (< 0: broken): {shown}")
+        print(f"margins over the bound searches' horizon at {loop.title} (< 0: broken): {shown}")
         return 0
+    if gripper is not None:
+        raise ConfigError("--gripper", args.gripper, "--bounds with it (a bound replay)")
     if args.controller == "qp":
-        from mmopt.verify.qp_loop import REPLAY_HORIZON as QP_HORIZON
-        from mmopt.verify.qp_loop import REPLAY_WINDOW as QP_WINDOW
-        from mmopt.verify.qp_loop import replay as replay_qp
-
         rep = replay_qp(problem, args.s, np.array(args.base))
         verdict = "a deadlock of the QP loop" if rep["confirmed"] else "no deadlock"
         print(
@@ -163,22 +162,18 @@ def _replay(args: argparse.Namespace) -> int:
         verdict = "a deadlock" if rep["confirmed"] else "no deadlock"
         horizon = REPLAY_HORIZON
     else:
-        from mmopt.verify.trap import replay as replay_trap
-
-        rep = replay_trap(problem, args.s, np.array(args.base), args.horizon)
+        rep = replay_trap(problem, loop, args.s, np.array(args.base), args.horizon)
         verdict = "a trap" if rep["confirmed"] else "no trap"
         horizon = args.horizon
+    where = "ideal rates" if args.horizon is None else loop.title
     print(
-        f"over {horizon:g} s at ideal rates: the reference advanced {rep['progress']:.3g}, the "
+        f"over {horizon:g} s at {where}: the reference advanced {rep['progress']:.3g}, the "
         f"base moved {rep['base_motion']:.3g} m: {verdict}"
     )
     return 0
 
 
 def _timeopt(args: argparse.Namespace) -> int:
-    from mmopt.experiment import run_problem, time_optimal_report
-    from mmopt.problem import load_problem
-
     problem = load_problem(args.problem)
     out = _out(args.out, RESULTS / problem.name / "timeopt")
     run = run_problem(problem, None, figures=False, progress=not args.quiet)
@@ -189,8 +184,6 @@ def _timeopt(args: argparse.Namespace) -> int:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from mmopt.sweep import load_sweep, run_sweep
-
     sweep = load_sweep(args.sweep)
     out = Path(args.out) if args.out else RESULTS / "sweeps" / sweep.name  # run_sweep checks it
     frame = run_sweep(
@@ -280,6 +273,20 @@ def build_parser() -> argparse.ArgumentParser:
     rpl.add_argument("--base", type=float, nargs=2, required=True, metavar=("X", "Y"))
     rpl.add_argument("--s", type=float, required=True, help="the path parameter")
     rpl.add_argument("--horizon", type=float, help="replay as a trap over this horizon [s]")
+    rpl.add_argument(
+        "--loop",
+        default="ideal_rates",
+        choices=("paper_rates", "ideal_rates"),
+        help="the loop of a trap or bound replay: the problem's own rates, or ideal rates "
+        "(the default)",
+    )
+    rpl.add_argument(
+        "--gripper",
+        type=float,
+        nargs=3,
+        metavar=("X", "Y", "Z"),
+        help="the gripper's start [m] (a bound replay; default: on the desired point)",
+    )
     rpl.add_argument(
         "--controller", default="reactive", choices=CONTROLLERS, help="qp: the QP controller"
     )

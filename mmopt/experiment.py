@@ -9,12 +9,14 @@ from typing import Any
 
 import numpy as np
 
+from mmopt import timeopt
 from mmopt.control.factory import make_controller
+from mmopt.errors import MmoptError
 from mmopt.geometry import spherical_distance
 from mmopt.io import write_json
 from mmopt.problem import Problem, load_problem
 from mmopt.sim.loop import simulate
-from mmopt.sim.metrics import RunMetrics, compute_metrics
+from mmopt.sim.metrics import STILL_SPEED, RunMetrics, compute_metrics, runs_of
 from mmopt.sim.trace import Trace
 
 
@@ -60,9 +62,6 @@ def run_problem(
     metrics = compute_metrics(trace, problem)
     optima = None
     if baselines:
-        from mmopt import timeopt
-        from mmopt.errors import MmoptError
-
         try:
             optima = {
                 "whole_body": timeopt.whole_body(trace, problem),
@@ -115,7 +114,6 @@ def time_optimal_report(run: RunResult, out: Path, progress: bool = False) -> di
 
     import matplotlib.pyplot as plt
 
-    from mmopt import timeopt
     from mmopt.plots import fig_timeopt
 
     problem = run.problem
@@ -196,8 +194,6 @@ def paper_observations(
     - ``max_error``: the largest tracking error [m], where (x), and the base's clearance
       to the nearest obstacle then.
     """
-    from mmopt.sim.metrics import STILL_SPEED, runs_of
-
     b = trace.xyz("b")
     r_dgb = trace.xyz("dg") - np.c_[b, np.zeros(len(b))]
     d = spherical_distance(r_dgb)

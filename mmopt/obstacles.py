@@ -64,8 +64,28 @@ def _point2(value: ArrayLike, field: str) -> FloatArray:
     return a
 
 
+def _assembled(cls: type[Obstacle], **fields: FloatArray) -> Obstacle:
+    """An obstacle of kind ``cls`` with ``fields`` set as they are (the stacked positions of
+    obstacles each validated when built), past ``__post_init__``."""
+    obj = object.__new__(cls)
+    for name, value in fields.items():
+        object.__setattr__(obj, name, value)
+    return obj
+
+
 class Obstacle(ABC):
-    """An obstacle in the plane."""
+    """An obstacle in the plane; for N cases at once, its :meth:`stack`."""
+
+    @classmethod
+    def stack(cls, column: Sequence[Obstacle]) -> Obstacle:
+        """Obstacle k of N cases as one obstacle of this kind whose positions are (N, ...)
+        arrays (:meth:`offset` then takes (N, 2) bases, one per case). Kinds that cannot
+        differ between the cases of a batch (polygons) return the first, unchanged."""
+        return column[0]
+
+    def take(self, keep: np.ndarray) -> Obstacle:
+        """The cases ``keep`` (an index array or a mask) of a :meth:`stack`."""
+        return self
 
     @abstractmethod
     def offset(self, base: FloatArray) -> Offset:
@@ -91,6 +111,13 @@ class PointObstacle(Obstacle):
     def outline(self) -> FloatArray:
         return np.asarray([self.at])
 
+    @classmethod
+    def stack(cls, column: Sequence[Obstacle]) -> Obstacle:
+        return _assembled(cls, at=np.array([o.at for o in column]))  # type: ignore[attr-defined]
+
+    def take(self, keep: np.ndarray) -> Obstacle:
+        return _assembled(type(self), at=np.asarray(self.at)[keep])
+
 
 @dataclass(frozen=True)
 class SegmentObstacle(Obstacle):
@@ -113,6 +140,19 @@ class SegmentObstacle(Obstacle):
 
     def outline(self) -> FloatArray:
         return np.asarray([self.start, self.end])
+
+    @classmethod
+    def stack(cls, column: Sequence[Obstacle]) -> Obstacle:
+        return _assembled(
+            cls,
+            start=np.array([o.start for o in column]),  # type: ignore[attr-defined]
+            end=np.array([o.end for o in column]),  # type: ignore[attr-defined]
+        )
+
+    def take(self, keep: np.ndarray) -> Obstacle:
+        return _assembled(
+            type(self), start=np.asarray(self.start)[keep], end=np.asarray(self.end)[keep]
+        )
 
 
 #: The least area of a polygon obstacle [m^2]: one with less has no inside to speak of.

@@ -9,11 +9,16 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from itertools import pairwise
-from typing import Literal
+from typing import Any, Literal, TypeVar
+
+import numpy as np
 
 from mmopt.errors import ConfigError
+
+T = TypeVar("T")
 
 ObstaclePolicy = Literal["nearest", "capped_sum"]
 EscapeSide = Literal["left", "right"]
@@ -84,6 +89,46 @@ def _coerce_floats(obj: object, owner: str, names: tuple[str, ...], positive: bo
     check = check_positive if positive else check_finite
     for name in names:
         object.__setattr__(obj, name, check(owner, name, getattr(obj, name)))
+
+
+def _assemble(cls: type[T], values: dict[str, Any]) -> T:
+    """An instance of the frozen dataclass ``cls`` with ``values`` as its fields, built
+    without ``__init__``: for values already validated one case at a time."""
+    obj = object.__new__(cls)
+    for name, value in values.items():
+        object.__setattr__(obj, name, value)
+    return obj
+
+
+def stack(items: Sequence[T], owner: str) -> T:
+    """N validated parameter sets (``Bands``, ``Gains``, ...) as one of the same class whose
+    numeric fields are (N,) arrays, its other fields shared: what the laws take for N cases
+    at once (they broadcast their parameters).
+
+    Raises:
+        ConfigError: if a non-numeric field differs between the items (``owner.field``).
+    """
+    values: dict[str, Any] = {}
+    for f in fields(items[0]):  # type: ignore[arg-type]
+        column = [getattr(it, f.name) for it in items]
+        if all(isinstance(v, float) for v in column):
+            values[f.name] = np.array(column, dtype=np.float64)
+        elif any(v != column[0] for v in column):
+            raise ConfigError(
+                f"{owner}.{f.name}", column, "the same value in every case of a batch"
+            )
+        else:
+            values[f.name] = column[0]
+    return _assemble(type(items[0]), values)
+
+
+def take(stacked: T, keep: Any) -> T:
+    """The cases ``keep`` (an index array or a mask) of a :func:`stack`."""
+    values = {f.name: getattr(stacked, f.name) for f in fields(stacked)}  # type: ignore[arg-type]
+    return _assemble(
+        type(stacked),
+        {k: v[keep] if isinstance(v, np.ndarray) else v for k, v in values.items()},
+    )
 
 
 @dataclass(frozen=True)

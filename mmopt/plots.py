@@ -17,6 +17,8 @@ from matplotlib.figure import Figure
 from mmopt.geometry import rho, spherical_distance
 from mmopt.obstacles import PointObstacle
 from mmopt.problem import Problem
+from mmopt.robot.model import BASE_RADIUS
+from mmopt.robot.puma560 import Puma560
 from mmopt.sim.metrics import error_spectrum
 from mmopt.sim.trace import Trace
 
@@ -194,9 +196,6 @@ def animate_run(
     path and the obstacles with their R_L and R_U circles.
     """
     from matplotlib.animation import FuncAnimation, PillowWriter
-
-    from mmopt.robot.model import BASE_RADIUS
-    from mmopt.robot.puma560 import Puma560
 
     t = trace.col("t")
     step = max(1, round(seconds_per_frame * float(trace.info["rates_hz"]["arm"])))

@@ -56,6 +56,8 @@ from mmopt.params import (
 from mmopt.paths import Path, PolylinePath, SinusoidPath, SplinePath, check_height
 from mmopt.ranges import parse_ranges
 from mmopt.robot.puma560 import QD_MAX, QDD_MAX, Puma560
+from mmopt.robot.workspace import check_bands
+from mmopt.timeopt import gripper_profile
 
 
 @dataclass(frozen=True)
@@ -127,6 +129,8 @@ class Problem:
         obstacles: The obstacles in the plane.
         base_start: The base's starting position [x, y] [m].
         s_start: The starting path parameter.
+        gripper_start: The gripper's start [x, y, z] [m] (z from the shoulder's height, as
+            r_dg), or None: on the desired point r_dg(s_start) (zero tracking error).
         deliberate: True if the path is meant to break the height restriction.
         source: The file the problem was read from, if any.
         verify_ranges: Parameter ranges and obstacle placements the bound searches may vary
@@ -144,6 +148,7 @@ class Problem:
     obstacles: tuple[Obstacle, ...] = ()
     base_start: tuple[float, float] = (0.0, -0.6)
     s_start: float = 0.0
+    gripper_start: tuple[float, float, float] | None = None
     sim: SimSettings = dc_field(default_factory=SimSettings)
     robot: RobotSettings = dc_field(default_factory=RobotSettings)
     qp: QPSettings = dc_field(default_factory=QPSettings)
@@ -157,8 +162,6 @@ class Problem:
         check_name("name", self.name)
         check_height(self.path, self.bands, self.deliberate)
         if self.robot.arm == "puma560":
-            from mmopt.robot.workspace import check_bands
-
             check_bands(self.bands)
         if not 0.0 <= self.s_start < self.path.s_end:
             raise ConfigError("start.s", self.s_start, f"a value in [0, {self.path.s_end:.4g})")
@@ -167,8 +170,6 @@ class Problem:
         """The toppra speed profile (s grid, v0 [m/s]) of ``gains.v0_profile = "toppra"``,
         computed on first use (:func:`mmopt.timeopt.gripper_profile`)."""
         if not self._v0_table:
-            from mmopt.timeopt import gripper_profile
-
             self._v0_table.append(gripper_profile(self))
         return self._v0_table[0]
 
@@ -434,6 +435,8 @@ def parse_problem(data: dict[str, Any], file: str = "<problem>") -> Problem:
             parts["base_start"] = tuple(base)
         if (s := r.number("s")) is not None:
             parts["s_start"] = s
+        if (gripper := r.point("gripper", 3, required=False)) is not None:
+            parts["gripper_start"] = tuple(gripper)
         r.done()
     top.done()
     try:

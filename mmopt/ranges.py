@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from mmopt.errors import ConfigError
+from mmopt.obstacles import PointObstacle
 
 #: The fields a range may vary: a parameter object's numeric fields, and point obstacles.
 SECTIONS = ("bands", "field", "gains", "escape")
@@ -53,8 +54,6 @@ def perturb(problem: Any, field: str, value: Any) -> Any:
     Raises:
         ConfigError: if the field cannot be varied or the value is invalid for it.
     """
-    from mmopt.obstacles import PointObstacle
-
     m = _OBSTACLE.match(field)
     if m is not None:
         k = int(m.group(1))

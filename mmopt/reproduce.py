@@ -19,6 +19,7 @@ from mmopt.robot.workspace import reach, workspace_grid
 from mmopt.sim.metrics import RunMetrics
 from mmopt.sweep import load_sweep, run_sweep
 from mmopt.verify.report import verify
+from mmopt.verify.rollouts import LOOPS
 
 #: The paper-rate problem behind the canonical results.
 PAPER_PROBLEM = "paper_experiment.toml"
@@ -216,12 +217,8 @@ def reproduce(
             f"{100 * qp['max_tracking_error']:.2f} cm, solver failures {qp['solver_failures']} "
             f"(`{file.stem}/crosscheck/crosscheck.md`); verification: feasible path "
             f"{checked['feasible_path']['verdict']}, no deadlock "
-            f"{checked['no_deadlock']['verdict']}, no 30 s trap {checked['no_trap']['verdict']}, "
-            "bounds violated (searched at ideal rates): "
-            + (
-                ", ".join(k for k, v in checked["bounds"].items() if v["verdict"] == "violated")
-                or "none"
-            )
+            f"{checked['no_deadlock']['verdict']}, "
+            + _loop_verdicts(checked)
             + "; broken by the problem's own run at its rates: "
             + (
                 ", ".join(
@@ -273,3 +270,18 @@ def reproduce(
     summary = results / "summary.md"
     summary.write_text("\n".join(text), encoding="utf-8")
     return summary
+
+
+def _loop_verdicts(checked: dict) -> str:
+    """Each loop's trap verdict and bounds violated, e.g. "at the problem's rates: no 30 s
+    trap not found..., bounds violated: bound15; at ideal rates: ..."."""
+    parts = []
+    for key, loop in LOOPS.items():
+        trap = checked["no_trap"]["loops"][key]["verdict"]
+        broken = [
+            k for k, v in checked["bounds"].items() if v["loops"][key]["verdict"] == "violated"
+        ]
+        parts.append(
+            f"at {loop.title}: no 30 s trap {trap}, bounds violated {', '.join(broken) or 'none'}"
+        )
+    return "; ".join(parts)

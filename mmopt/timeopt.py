@@ -30,6 +30,7 @@ import numpy as np
 
 from mmopt.errors import MmoptError
 from mmopt.geometry import FloatArray
+from mmopt.robot.model import BASE_ACCEL_MAX
 
 #: Sides of the polygon circumscribing an acceleration disc.
 POLYGON_SIDES = 16
@@ -186,8 +187,6 @@ def whole_body(trace: Any, problem: Any) -> TimeOptimal:
     Needs a trace of the Puma 560 (columns ``q1``-``q3``); with the ideal arm, the base's
     path alone is retimed.
     """
-    from mmopt.robot.model import BASE_ACCEL_MAX
-
     frame = trace.frame
     cols = ["b_x", "b_y"] + [c for c in ("q1", "q2", "q3") if c in frame]
     u, pts, s_run = _configuration_parameter(

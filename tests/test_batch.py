@@ -42,7 +42,10 @@ def _agree(cases):
     """Every case's batch trace and metrics equal its scalar run's, to TOL."""
     result = simulate_batch(cases, record=True)
     assert (result.metrics["status"] == "ok").all()
-    for case, frame, (_, row) in zip(cases, result.traces, result.metrics.iterrows(), strict=True):
+    for case, batch_trace, (_, row) in zip(
+        cases, result.traces, result.metrics.iterrows(), strict=True
+    ):
+        frame = batch_trace.frame
         trace = simulate(case)
         assert len(trace) == len(frame), case.name
         for col in frame.columns:

@@ -1,6 +1,7 @@
 """The layers import one way: the import-linter contract in pyproject.toml holds, and no
 import of mmopt's own modules is inside a cycle."""
 
+import ast
 import subprocess
 import sys
 from pathlib import Path
@@ -15,3 +16,58 @@ def test_the_layers_contract_holds():
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "1 kept, 0 broken" in proc.stdout
+
+
+#: Packages heavy enough to import only where used (docs/architecture.md).
+HEAVY = {"casadi", "dask", "distributed", "matplotlib", "toppra"}
+
+
+def _imports(tree: ast.Module, top_level: bool) -> list[tuple[str, int]]:
+    """(module, line) of the imports at module level, or of those inside functions."""
+    out = []
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.Import | ast.ImportFrom):
+            continue
+        if (node.col_offset == 0) != top_level:
+            continue
+        if isinstance(node, ast.ImportFrom) and node.module:
+            names = [node.module]
+            if node.module == "mmopt":
+                names = [f"mmopt.{a.name}" for a in node.names]
+        else:
+            names = [a.name for a in node.names]  # type: ignore[union-attr]
+        out += [(n, node.lineno) for n in names]
+    return out
+
+
+def _module_name(path: Path) -> str:
+    parts = path.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def test_mmopt_modules_are_imported_inside_functions_only_when_they_are_heavy():
+    files = {_module_name(p): p for p in (ROOT / "mmopt").rglob("*.py")}
+    trees = {m: ast.parse(p.read_text(encoding="utf-8")) for m, p in files.items()}
+    tops = {m: [n for n, _ in _imports(t, top_level=True)] for m, t in trees.items()}
+
+    def resolve(name: str) -> str | None:
+        while name and name not in files:
+            name = name.rpartition(".")[0]
+        return name or None
+
+    heavy: dict[str, bool] = {}
+
+    def is_heavy(m: str, seen: frozenset[str] = frozenset()) -> bool:
+        if m not in heavy:
+            direct = any(n.split(".")[0] in HEAVY for n in tops[m])
+            own = {r for n in tops[m] if n.startswith("mmopt") and (r := resolve(n))}
+            heavy[m] = direct or any(is_heavy(r, seen | {m}) for r in own - seen - {m})
+        return heavy[m]
+
+    offenders = [
+        f"{files[m].relative_to(ROOT)}:{line} imports {name} inside a function"
+        for m, tree in trees.items()
+        for name, line in _imports(tree, top_level=False)
+        if name.startswith("mmopt") and (r := resolve(name)) and not is_heavy(r)
+    ]
+    assert not offenders, "\n".join(offenders)

@@ -10,9 +10,9 @@ import pytest
 from mmopt import ConfigError, PointObstacle, Rates
 from mmopt.experiment import paper_observations
 from mmopt.problem import load_problem
-from mmopt.sim import COLUMNS, HolonomicBase, Trace, simulate
-from mmopt.sim.loop import grid
+from mmopt.sim import COLUMNS, Schedule, Trace, simulate
 from mmopt.sim.metrics import compute_metrics, error_spectrum
+from mmopt.sim.platform import base_step
 
 PROBLEMS = Path(__file__).resolve().parent.parent / "problems"
 
@@ -51,7 +51,7 @@ def test_trace_and_metrics_carry_the_design_names(paper, tmp_path):
 
 def test_paper_rates_sample_at_65_hz_on_a_130_hz_grid(paper):
     problem, trace, _ = paper
-    assert grid(problem) == (130, 2, 65, 26)
+    assert Schedule.of(problem) == Schedule(130, 2, 65, 26)
     np.testing.assert_allclose(np.diff(trace.col("t")), 1 / 65, atol=1e-12)
     # The controller's base estimate changes only at the odometry's 5 Hz samples.
     changes = trace.col("t")[1:][np.any(np.diff(trace.xyz("bhat"), axis=0) != 0, axis=1)]
@@ -151,27 +151,27 @@ def test_odometry_noise_is_seeded():
 def test_rates_must_be_whole_hertz():
     base = load_problem(PROBLEMS / "paper_experiment.toml")
     with pytest.raises(ConfigError, match=r"rates\.arm_hz"):
-        grid(replace(base, rates=Rates(arm_hz=65.5)))
+        Schedule.of(replace(base, rates=Rates(arm_hz=65.5)))
 
 
 def test_base_lag_is_integrated_exactly():
-    base = HolonomicBase(np.zeros(2), lag=0.5)
+    position, velocity = np.zeros(2), np.zeros(2)
     cmd = np.array([0.2, -0.1])
     for _ in range(100):
-        base.step(cmd, 0.01)
+        position, velocity = base_step(position, velocity, cmd, 0.01, lag=0.5)
     t = 1.0
     want_v = cmd * (1 - math.exp(-t / 0.5))
     want_p = cmd * (t - 0.5 * (1 - math.exp(-t / 0.5)))
-    np.testing.assert_allclose(base.velocity, want_v, rtol=1e-12)
-    np.testing.assert_allclose(base.position, want_p, rtol=1e-12)
+    np.testing.assert_allclose(velocity, want_v, rtol=1e-12)
+    np.testing.assert_allclose(position, want_p, rtol=1e-12)
 
 
 def test_base_acceleration_limit():
-    base = HolonomicBase(np.zeros(2), accel_max=0.1)
+    position, velocity = np.zeros(2), np.zeros(2)
     for _ in range(10):
-        base.step(np.array([0.2, 0.0]), 0.1)
-    np.testing.assert_allclose(base.velocity, [0.1, 0.0])
-    np.testing.assert_allclose(base.position, [0.05, 0.0])
+        position, velocity = base_step(position, velocity, np.array([0.2, 0.0]), 0.1, 0.0, 0.1)
+    np.testing.assert_allclose(velocity, [0.1, 0.0])
+    np.testing.assert_allclose(position, [0.05, 0.0])
 
 
 def test_infeasible_path_stalls_and_says_where():

@@ -22,6 +22,8 @@ from mmopt.errors import SweepLocked
 from mmopt.sweep import read_results, run_sweep
 from mmopt.sweep.store import LOCK, MANIFEST, locked
 
+#: The tests share heavy module fixtures: one xdist worker runs them all.
+pytestmark = pytest.mark.xdist_group("sweep_faults")
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "problems" / "paper_experiment.toml"
 

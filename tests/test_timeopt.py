@@ -13,6 +13,8 @@ from mmopt.problem import load_problem
 from mmopt.sim import simulate
 from mmopt.sim.batch import simulate_batch
 
+#: The tests share heavy module fixtures: one xdist worker runs them all.
+pytestmark = pytest.mark.xdist_group("timeopt_paper_run")
 PROBLEMS = Path(__file__).resolve().parent.parent / "problems"
 
 

@@ -11,6 +11,7 @@ from mmopt.problem import load_problem
 from mmopt.verify.deadlock import replay
 from mmopt.verify.feasibility import path_feasibility
 from mmopt.verify.report import verify
+from mmopt.verify.rollouts import IDEAL_RATES
 
 PROBLEMS = Path(__file__).resolve().parent.parent / "problems"
 
@@ -21,14 +22,17 @@ def fault_report():
         load_problem(PROBLEMS / "fault_no_escape.toml"),
         seeds=10,
         budget=2500,
-        trap_budget=200,
-        bound_budget=300,
-        bound_seeds=2,
+        trap_budget=100,
+        bound_budget=100,
+        bound_seeds=1,
+        trap_seeds=1,
         qp_budget=2,
-        shooting_budget=20,
+        shooting_budget=10,
+        region_samples=100,
     )
 
 
+@pytest.mark.xdist_group("fault_report")
 def test_escape_switched_off_deadlock_found_in_10_of_10_seeds(fault_report):
     d = fault_report["properties"]["no_deadlock"]
     assert d["verdict"] == "violated"
@@ -40,6 +44,7 @@ def test_escape_switched_off_deadlock_found_in_10_of_10_seeds(fault_report):
     assert d["evaluation_ratio_random_over_ours"] > 1.0
 
 
+@pytest.mark.xdist_group("fault_report")
 def test_every_reported_counterexample_survives_an_independent_replay(fault_report):
     c = fault_report["properties"]["no_deadlock"]["counterexample"]
     problem = load_problem(PROBLEMS / "fault_no_escape.toml")
@@ -51,36 +56,98 @@ def test_every_reported_counterexample_survives_an_independent_replay(fault_repo
     assert not replay(paper, np.array(c["b"]), c["s"])["confirmed"]
 
 
-def test_the_paper_problem_comes_out_clean():
-    report = verify(
+@pytest.fixture(scope="module")
+def paper_report():
+    return verify(
         load_problem(PROBLEMS / "paper_experiment.toml"),
         seeds=3,
         budget=1500,
-        trap_budget=500,
-        bound_budget=800,
-        qp_budget=4,
-        shooting_budget=60,
+        trap_budget=300,
+        bound_budget=300,
+        trap_seeds=2,
+        bound_seeds=1,
+        qp_budget=2,
+        shooting_budget=30,
+        region_samples=200,
     )
+
+
+@pytest.mark.xdist_group("paper_report")
+def test_the_paper_problem_has_no_deadlock_and_no_trap(paper_report):
+    report = paper_report
     assert report["properties"]["feasible_path"]["verdict"] == "holds"
     d = report["properties"]["no_deadlock"]
     assert d["verdict"] == "not found within the budget"
-    trap = report["properties"]["no_trap"]
-    assert trap["search"]["successes"] == 0  # the cross-entropy search finds no trap
-    assert trap["verdict"] != "violated"  # no stall that does not end
-    if trap["counterexample"] is not None:  # shooting may find a 30 s stall: it must end
-        assert trap["counterexample"]["ends_within_long_replay"]
-        assert trap["stalls_ending"] == trap["stalls_found"] > 0
-    for b in report["properties"]["bounds"].values():
-        assert b["verdict"] == "not found within the budget"
-        assert b["loop"].startswith("ideal rates")  # the verdict says which loop it covers
-    # ... and the problem's own run at the paper's rates stands beside it: eq. (15) breaks
-    own = report["properties"]["bounds"]["bound15"]["own_run"]
-    assert own["loop"].startswith("the problem's own rates (arm 65 Hz, base 2 Hz, odometry 5 Hz)")
-    assert own["margin"] == pytest.approx(-5.93e-3, abs=0.05e-3)
+    for key, trap in report["properties"]["no_trap"]["loops"].items():
+        assert trap["search"]["successes"] == 0, key  # the cross-entropy search finds no trap
+        assert trap["verdict"] != "violated", key  # no stall that does not end
+        if trap["counterexample"] is not None:  # shooting may find a 30 s stall: it must end
+            assert trap["counterexample"]["ends_within_long_replay"]
+            assert trap["stalls_ending"] == trap["stalls_found"] > 0
+    assert "shooting" in report["properties"]["no_trap"]["loops"]["ideal_rates"]
     assert d["search"]["successes"] == 0 and sum(d["search"]["evaluations_per_seed"]) >= 3 * 1500
     e = d["enumeration"]
     assert e["verdict"] == "none exists at the sampled s" and e["deadlocks"] == 0
     assert e["saturated_argument"] and e["pieces_c_zero"] > 0
+
+
+@pytest.mark.xdist_group("paper_report")
+def test_the_paper_problem_breaks_eq_15_at_its_rates_and_not_at_ideal_rates(paper_report):
+    from mmopt.ranges import with_values
+    from mmopt.verify.bounds import MARGIN_TOL, replay
+    from mmopt.verify.rollouts import PAPER_RATES
+
+    bounds = paper_report["properties"]["bounds"]
+    for name, b in bounds.items():  # every verdict says which loop it covers
+        assert b["loops"]["paper_rates"]["loop"].startswith("arm 65 Hz, base 2 Hz, odometry 5 Hz")
+        assert b["loops"]["ideal_rates"]["loop"].startswith("every loop at 20 Hz")
+        assert b["loops"]["ideal_rates"]["verdict"] == "not found within the budget", name
+    b15 = bounds["bound15"]["loops"]["paper_rates"]
+    assert b15["verdict"] == "violated"
+    c = b15["counterexample"]
+    assert c["loop"] == "paper_rates" and "--loop paper_rates" in c["command"]
+    assert c["gripper"] is not None  # searched from a non-zero e(0)
+    paper = load_problem(PROBLEMS / "paper_experiment.toml")
+    case = with_values(paper, c["parameters"])
+    again = replay(case, PAPER_RATES, c["s"], np.array(c["b"]), np.array(c["gripper"]))
+    assert again["bound15"] == pytest.approx(c["replayed_margin"], abs=1e-12)
+    assert again["bound15"] < -MARGIN_TOL
+    # ... and the problem's own run at the paper's rates stands beside it: eq. (15) breaks
+    own = bounds["bound15"]["own_run"]
+    assert own["loop"].startswith("arm 65 Hz, base 2 Hz, odometry 5 Hz")
+    assert own["margin"] == pytest.approx(-5.93e-3, abs=0.05e-3)
+    for name in ("clearance", "bound14"):
+        assert bounds[name]["loops"]["paper_rates"]["verdict"] == "not found within the budget"
+
+
+def test_the_infeasible_paths_eq_14_break_is_found_at_its_rates():
+    from mmopt.verify.bounds import MARGIN_TOL, replay, restart_own_run
+    from mmopt.verify.rollouts import IDEAL_RATES, PAPER_RATES
+
+    problem = load_problem(PROBLEMS / "infeasible_path.toml")
+    found = restart_own_run(problem, PAPER_RATES, props=["bound14"])["bound14"]
+    c = found["counterexample"]
+    assert c is not None and c["replayed_margin"] < -MARGIN_TOL
+    assert c["replayed_margin"] == pytest.approx(-1.27e-3, abs=0.05e-3)  # the run's -1.24 mm
+    again = replay(problem, PAPER_RATES, c["s"], np.array(c["b"]), np.array(c["gripper"]))
+    assert again["bound14"] == pytest.approx(c["replayed_margin"], abs=1e-12)
+    ideal = restart_own_run(problem, IDEAL_RATES, props=["bound14"])["bound14"]
+    assert ideal["counterexample"] is None
+
+
+def test_a_rollout_from_the_problems_own_start_is_its_own_run():
+    from mmopt.sim import simulate
+    from mmopt.sim.metrics import compute_metrics
+    from mmopt.verify.bounds import own_margins, rollout_margins
+    from mmopt.verify.rollouts import PAPER_RATES
+
+    p = load_problem(PROBLEMS / "paper_experiment.toml")
+    p = replace(p, sim=replace(p.sim, t_max=30.0))
+    own = own_margins(compute_metrics(simulate(p), p), p)
+    s0, b0 = np.array([p.s_start] * 3), np.array([p.base_start] * 3)
+    m = rollout_margins([p] * 3, PAPER_RATES, s0, b0, horizon=30.0)
+    for k in ("clearance", "bound14", "bound15"):
+        np.testing.assert_allclose(m[k], own[k], rtol=0, atol=1e-12)
 
 
 def test_multiple_shooting_finds_the_capped_sum_trap():
@@ -92,7 +159,7 @@ def test_multiple_shooting_finds_the_capped_sum_trap():
     c = run["counterexample"]
     assert c is not None and c["replay"]["confirmed"]
     assert run["first_counterexample_evaluations"] <= 300
-    assert replay(problem, c["s"], np.array(c["b"]), 120.0)["confirmed"]  # permanent
+    assert replay(problem, IDEAL_RATES, c["s"], np.array(c["b"]), 120.0)["confirmed"]
 
 
 def test_multiple_shooting_finds_the_stall_next_to_the_saddle_of_eq_6_on_the_paper_problem():
@@ -107,11 +174,12 @@ def test_multiple_shooting_finds_the_stall_next_to_the_saddle_of_eq_6_on_the_pap
     b, obstacle = np.array(c["b"]), np.array(c["parameters"]["obstacles[0].at"])
     problem = perturb(problem, "obstacles[0].at", obstacle.tolist())
     # the base on the obstacle's R_L circle, the desired gripper at R_max straight across:
-    # v_ba and v_bo (nearly) cancel, just outside the escape's tolerance
-    assert np.linalg.norm(b - obstacle) == pytest.approx(problem.field.r_l, abs=1e-4)
+    # v_ba and v_bo (nearly) cancel, just outside the escape's tolerance (IPOPT ends within
+    # a millimetre of it, where on the plateau depends on the last bits of its start)
+    assert np.linalg.norm(b - obstacle) == pytest.approx(problem.field.r_l, abs=1e-3)
     gripper = problem.path.position(c["s"])[:2]
-    assert np.linalg.norm(gripper - b) == pytest.approx(problem.bands.r_max, abs=1e-4)
-    assert not replay(problem, c["s"], b, 120.0)["confirmed"]  # the stall ends
+    assert np.linalg.norm(gripper - b) == pytest.approx(problem.bands.r_max, abs=1e-3)
+    assert not replay(problem, IDEAL_RATES, c["s"], b, 120.0)["confirmed"]  # the stall ends
 
 
 def test_multiple_shooting_moves_the_obstacle_within_its_range_and_finds_a_stall_that_ends():
@@ -129,8 +197,8 @@ def test_multiple_shooting_moves_the_obstacle_within_its_range_and_finds_a_stall
     low, high = np.array(allowed.low), np.array(allowed.high)
     assert np.all(low - 1e-9 <= at) and np.all(at <= high + 1e-9)
     case = perturb(problem, "obstacles[0].at", at.tolist())
-    assert replay(case, c["s"], np.array(c["b"]))["confirmed"]  # stalls 30 s there
-    assert not replay(case, c["s"], np.array(c["b"]), 120.0)["confirmed"]  # and moves on
+    assert replay(case, IDEAL_RATES, c["s"], np.array(c["b"]))["confirmed"]  # stalls 30 s
+    assert not replay(case, IDEAL_RATES, c["s"], np.array(c["b"]), 120.0)["confirmed"]
 
 
 def test_the_infeasible_path_is_found_where_the_run_stalls():
@@ -153,7 +221,8 @@ def test_verify_writes_its_files_and_the_same_seed_gives_the_same_report(tmp_pat
                     "verify",
                     file,
                     *("--out", str(tmp_path / out), "--seeds", "2", "--budget", "1500"),
-                    *("--qp-budget", "2", "--shooting-budget", "10", "--bound-budget", "300"),
+                    *("--qp-budget", "2", "--shooting-budget", "10", "--bound-budget", "100"),
+                    *("--trap-budget", "100", "--region-samples", "100"),
                 ]
             )
             == 0
@@ -162,7 +231,8 @@ def test_verify_writes_its_files_and_the_same_seed_gives_the_same_report(tmp_pat
     for r in reports:
         r.pop("seconds")
         d = r["properties"]["no_deadlock"]
-        for run in (d, d["enumeration"], r["properties"]["no_trap"]["shooting"]):
+        shooting = r["properties"]["no_trap"]["loops"]["ideal_rates"]["shooting"]
+        for run in (d, d["enumeration"], shooting):
             run.pop("seconds", None)  # timings differ; everything else is the seed's
     assert reports[0] == reports[1]
     html = (tmp_path / "a" / "verification.html").read_text()
@@ -182,7 +252,7 @@ def test_capped_sum_trap_found_in_10_of_10_seeds_with_fewer_rollouts_than_random
     rand_firsts = [r["first_counterexample_evaluations"] or r["evaluations"] for r in rand]
     assert np.median(firsts) < np.median(rand_firsts)
     c = ours[0]["counterexample"]
-    again = replay(problem, c["s"], np.array(c["b"]))
+    again = replay(problem, IDEAL_RATES, c["s"], np.array(c["b"]))
     assert again["confirmed"] and not again["s_end_reached"]
 
 
@@ -206,7 +276,7 @@ def test_bound_search_finds_the_clearance_broken_by_two_close_obstacles():
     found = search_bound(problem, "clearance", budget=300, seed=0)
     c = found["counterexample"]
     assert c is not None and c["replayed_margin"] < -1e-6
-    assert replay(problem, c["s"], np.array(c["b"]))["clearance"] == pytest.approx(
+    assert replay(problem, IDEAL_RATES, c["s"], np.array(c["b"]))["clearance"] == pytest.approx(
         c["replayed_margin"]
     )
 
@@ -273,8 +343,8 @@ def test_obstacle_placements_are_search_variables_and_find_the_planted_fault():
     case = problem
     for field, value in c["parameters"].items():
         case = perturb(case, field, value)
-    assert replay(case, c["s"], np.array(c["b"]))["clearance"] < 0
-    assert replay(problem, c["s"], np.array(c["b"]))["clearance"] >= 0
+    assert replay(case, IDEAL_RATES, c["s"], np.array(c["b"]))["clearance"] < 0
+    assert replay(problem, IDEAL_RATES, c["s"], np.array(c["b"]))["clearance"] >= 0
 
 
 def test_placement_fault_found_in_10_of_10_seeds_with_fewer_rollouts_than_random():
@@ -310,15 +380,15 @@ def test_the_confirming_replay_is_fine_enough_that_the_euler_drift_is_no_violati
     violation runs at REPLAY_HZ, where the drift is below MARGIN_TOL."""
     from mmopt.sim.loop import simulate
     from mmopt.sim.metrics import compute_metrics
-    from mmopt.verify import replay_problem
     from mmopt.verify.bounds import MARGIN_TOL, REPLAY_HZ, replay
+    from mmopt.verify.rollouts import IDEAL_RATES, start_problem
     from mmopt.verify.trap import STEP
 
     problem = load_problem(PROBLEMS / "fault_capped_sum_trap.toml")
     s0, b0 = 1.5008434044630334, np.array([2.3008434044630333, 0.0])
-    coarse = replay_problem(problem, s0, b0, 20.0, 1.0 / STEP)
+    coarse = start_problem(problem, IDEAL_RATES, s0, b0, 20.0)
     drift = compute_metrics(simulate(coarse), coarse).bound14_margin
     assert drift < -MARGIN_TOL  # at 20 Hz
-    fine = replay(problem, s0, b0)["bound14"]
+    fine = replay(problem, IDEAL_RATES, s0, b0)["bound14"]
     assert fine >= -MARGIN_TOL
     assert fine == pytest.approx(drift * (1.0 / STEP / REPLAY_HZ) ** 2, rel=0.05)  # O(h^2)

@@ -48,6 +48,8 @@ from mmopt.errors import SolverFailed
 from mmopt.geometry import FloatArray
 from mmopt.params import QPSettings
 from mmopt.problem import Problem
+from mmopt.robot.arm import Q_NOMINAL
+from mmopt.robot.model import WholeBody
 from mmopt.robot.puma560 import Q_MAX, Q_MIN
 
 #: A solution counts as accurate when no constraint or bound is broken by more than this.
@@ -285,9 +287,6 @@ class QPController(Controller):
     def __init__(
         self, problem: Problem, settings: QPSettings | None = None, record: list | None = None
     ) -> None:
-        from mmopt.robot.arm import Q_NOMINAL
-        from mmopt.robot.model import WholeBody
-
         self.problem = problem
         self.settings = problem.qp if settings is None else settings
         self.body = WholeBody(problem.robot.puma())

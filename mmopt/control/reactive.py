@@ -3,9 +3,10 @@
 :func:`base_law` and :func:`arm_law` are the controller's two ticks as pure vectorised
 functions: they take the path parameters (N,), base estimates (N, 2) and gripper
 measurements (N, 3) of any number of cases at once, and parameters that are either one
-problem's or stacked per case (:mod:`mmopt.sim.batch`). :class:`ReactiveController` is the
-same two functions for one case, behind the :class:`~mmopt.control.base.Controller`
-interface the scalar simulator uses, so the scalar and the batch simulators run one law.
+problem's or stacked per case (:class:`mmopt.sim.cases.CaseStack`).
+:class:`ReactiveController` is the same two functions behind the
+:class:`~mmopt.control.base.Controller` interface, for one case and, in its batch forms,
+for the N cases the closed loop (:mod:`mmopt.sim.engine`) runs.
 """
 
 from __future__ import annotations
@@ -100,3 +101,21 @@ class ReactiveController(Controller):
         return ArmCommand(
             float(out.s_dot), float(out.s_next), float(out.coordination), out.r_gb_target
         )
+
+    def base_batch(
+        self, cases: Any, s: FloatArray, r_b_hat: FloatArray, r_gb: FloatArray
+    ) -> BaseCommand:
+        """:func:`base_law` of the loop's cases, vectorised (any N)."""
+        return base_law(cases, s, r_b_hat)
+
+    def arm_batch(
+        self,
+        cases: Any,
+        s: FloatArray,
+        r_b_hat: FloatArray,
+        r_gb: FloatArray,
+        v_b: FloatArray,
+        dt: float,
+    ) -> ArmCommand:
+        """:func:`arm_law` of the loop's cases, vectorised (any N)."""
+        return arm_law(cases, s, r_b_hat, r_gb, v_b, dt)

@@ -5,8 +5,9 @@ height, Section 6) goes through the closed-form position IK to targets for joint
 branch nearest the current configuration; the wrist joints hold their angles (the paper
 controls the wrist centre's position only). A joint servo then tracks the targets over the
 tick: ``"exact"`` reaches them within the tick unless a joint speed limit stops it short;
-``"pd"`` runs a 1 kHz PD loop per joint with its speed limited. The gripper's position is
-pinocchio's forward kinematics of the joints reached (independent of the IK's algebra).
+``"pd"`` runs a 1 kHz PD loop per joint with its speed limited. The gripper's position is the
+forward kinematics of the joints reached (independent of the IK's algebra; equal to
+pinocchio's, ``tests/test_robot.py``).
 A target out of reach or outside the joint limits, and configurations near a singularity,
 are recorded, never crashed into: an unreachable target leaves the joint targets where
 they were.
@@ -19,7 +20,6 @@ from typing import Literal
 
 import numpy as np
 
-from mmopt.errors import ConfigError
 from mmopt.geometry import FloatArray, clamp
 from mmopt.params import SERVOS, check_choice
 from mmopt.robot.puma560 import Puma560
@@ -81,13 +81,18 @@ def servo_pd(
 
 
 class PumaArm:
-    """The Puma 560 behind the simulator's :class:`~mmopt.sim.arm.Arm` interface.
+    """The Puma 560 behind the simulator's :class:`~mmopt.sim.arm.Arm` interface, for N
+    cases at once (one arm per case; every array has the cases as its first axis).
 
     Args:
         puma: The arm's kinematics.
         servo: ``"exact"`` or ``"pd"`` (a 1 kHz PD loop, gains ``kp`` [1/s^2], ``kd`` [1/s]).
         kp, kd: PD gains; the defaults give a critically damped loop at 100 rad/s.
         q_nominal: Where the initial IK branch is chosen (nearest to it).
+
+    State after :meth:`reset`: ``q``, ``qd``, ``q_target`` (N, 6) [rad, rad/s], the count
+    of unreachable targets so far ``unreachable`` (N,) and whether a joint speed limit held
+    the last tick back ``speed_limited`` (N,).
     """
 
     def __init__(
@@ -100,65 +105,68 @@ class PumaArm:
     ) -> None:
         check_choice("robot", "servo", servo, SERVOS)
         self.puma = Puma560() if puma is None else puma
-        from mmopt.robot.model import WholeBody
-
-        self.body = WholeBody(self.puma)
-        self._origin = np.array([0.0, 0.0, self.body.mount_height]) + self.puma.shoulder
         self.servo = servo
         self.kp, self.kd = kp, kd
         self.q_nominal = np.asarray(q_nominal, dtype=np.float64)
-        self.q = self.q_nominal.copy()
-        self.qd = np.zeros(6)
+        self.q = self.q_nominal[None].copy()
+        self.qd = np.zeros((1, 6))
         self.q_target = self.q.copy()
-        self.unreachable = 0
-        self.speed_limited = False
+        self.unreachable = np.zeros(1)
+        self.speed_limited = np.zeros(1, dtype=bool)
+        self._wrist = self.puma.wrist_centre(self.q)  # of the joints now, kept with them
 
-    # ----------------------------------------------------------------------------------
-    def _joint_targets(self, r_gb: FloatArray, q_ref: FloatArray) -> FloatArray | None:
-        p = self.puma.shoulder + np.asarray(r_gb, dtype=np.float64)
-        q123, ok = self.puma.ik_wrist_nearest(p[None], q_ref[None])
-        return np.r_[q123[0], q_ref[3:]] if ok[0] else None
-
-    def reset(self, r_gb: FloatArray) -> None:
-        q = self._joint_targets(r_gb, self.q_nominal)
-        if q is None:
-            raise ConfigError(
-                "start",
-                np.asarray(r_gb).round(4).tolist(),
-                "a gripper start the Puma 560 can reach",
-            )
-        self.q, self.q_target, self.qd = q, q.copy(), np.zeros(6)
-        self.unreachable = 0
+    def reset(self, r_gb: FloatArray) -> np.ndarray:
+        """Place each gripper at ``r_gb`` (N, 3) from the base [m] on the IK branch nearest
+        ``q_nominal``; returns which the arm can reach (N,) (the others keep ``q_nominal``)."""
+        r_gb = np.atleast_2d(np.asarray(r_gb, dtype=np.float64))
+        q_ref = np.tile(self.q_nominal, (len(r_gb), 1))
+        q123, ok = self.puma.ik_wrist_nearest(self.puma.shoulder + r_gb, q_ref)
+        self.q = np.c_[q123, q_ref[:, 3:]]
+        self.qd = np.zeros_like(self.q)
+        self.q_target = self.q.copy()
+        self.unreachable = np.zeros(len(r_gb))
+        self.speed_limited = np.zeros(len(r_gb), dtype=bool)
+        self._wrist = self.puma.wrist_centre(self.q)
+        return ok
 
     def measure(self) -> FloatArray:
-        """The wrist centre from the shoulder, by pinocchio's forward kinematics [m]."""
-        T = self.body.fk(self.body.configuration(np.zeros(3), self.q))
-        return T[:3, 3] - self._origin
+        """The wrist centres from the shoulder (N, 3) [m]: the forward kinematics of the
+        joints reached (:meth:`Puma560.wrist_centre`, pinocchio's to 1e-9 in the tests)."""
+        return self._wrist - self.puma.shoulder
 
     def command(self, r_gb_target: FloatArray, dt: float) -> None:
-        target = self._joint_targets(r_gb_target, self.q)
-        if target is None:
-            self.unreachable += 1
-        else:
-            self.q_target = target
+        """Joint targets by IK nearest the joints now (held where a target is out of
+        reach, and counted), then one tick of the servo, the joints clamped to limits."""
+        q = self.q
+        q123, ok = self.puma.ik_wrist_nearest(self.puma.shoulder + r_gb_target, q)
+        self.unreachable = self.unreachable + ~ok
+        self.q_target = np.where(ok[:, None], np.c_[q123, q[:, 3:]], self.q_target)
         if self.servo == "exact":
-            self.q, self.qd, limited = servo_exact(self.q, self.q_target, self.puma.qd_max, dt)
+            q, self.qd, limited = servo_exact(q, self.q_target, self.puma.qd_max, dt)
         else:
-            self.q, self.qd, limited = servo_pd(
-                self.q, self.qd, self.q_target, self.puma.qd_max, dt, self.kp, self.kd
+            q, self.qd, limited = servo_pd(
+                q, self.qd, self.q_target, self.puma.qd_max, dt, self.kp, self.kd
             )
-        self.speed_limited = bool(limited)
-        self.q = clamp(self.q, self.puma.q_min, self.puma.q_max)
+        self.speed_limited = np.asarray(limited)
+        self.q = clamp(q, self.puma.q_min, self.puma.q_max)
+        self._wrist = self.puma.wrist_centre(self.q)
 
-    def diagnostics(self) -> dict[str, float]:
-        """Per-tick columns for the trace: joints, singularity measures, limits hit."""
-        s = self.puma.singularity(self.q)
-        out = {f"q{i + 1}": float(v) for i, v in enumerate(self.q)}
+    def take(self, keep: np.ndarray) -> None:
+        """Keep the arms of the cases ``keep`` (an index array or a mask)."""
+        self.q, self.qd, self.q_target = self.q[keep], self.qd[keep], self.q_target[keep]
+        self.unreachable, self.speed_limited = self.unreachable[keep], self.speed_limited[keep]
+        self._wrist = self._wrist[keep]
+
+    def diagnostics(self) -> dict[str, FloatArray]:
+        """Per-tick columns (N,) for the trace and the metrics: joints, singularity
+        measures, unreachable targets so far, whether a speed limit acted."""
+        shoulder, elbow, wrist = self.puma.singularity_measures(self.q, self._wrist)
+        out = {f"q{i + 1}": self.q[:, i] for i in range(6)}
         out.update(
-            sing_shoulder=s.shoulder,
-            sing_elbow=s.elbow,
-            sing_wrist=s.wrist,
-            ik_unreachable=float(self.unreachable),
-            joint_speed_limited=float(self.speed_limited),
+            sing_shoulder=shoulder,
+            sing_elbow=elbow,
+            sing_wrist=wrist,
+            ik_unreachable=self.unreachable.astype(np.float64),
+            joint_speed_limited=self.speed_limited.astype(np.float64),
         )
         return out

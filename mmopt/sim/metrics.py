@@ -46,6 +46,9 @@ STILL_SPEED = 1e-3
 #: The error spectrum's peak is sought above this frequency [Hz], past the path's own
 #: slow variation.
 SPECTRUM_MIN_HZ = 1.0
+#: The metrics only a whole trace gives (a median, a periodogram); a run measured tick by
+#: tick without one (the sweeps, the verifier's rollouts) reports them as None.
+TRACE_ONLY_METRICS = ("median_tracking_error", "error_spectrum_peak_hz")
 
 
 def error_spectrum(
@@ -210,6 +213,15 @@ class Samples(NamedTuple):
     limited: np.ndarray | None = None
     solver_failures: FloatArray | None = None
     solver_calls: FloatArray | None = None
+
+    @classmethod
+    def one_row(cls, t: float, **columns: Any) -> Samples:
+        """A block of one row per case from the cases' values at time ``t`` [s], each
+        (N, ...) (None for an absent one)."""
+        return cls(
+            t=np.array([t]),
+            **{k: None if v is None else np.asarray(v)[:, None] for k, v in columns.items()},
+        )
 
 
 class MetricParams(NamedTuple):

@@ -52,27 +52,3 @@ def base_step(
         return position + 0.5 * (velocity + v1) * h, v1
     lagv = lag[..., None]
     return position + v_cmd * h + (velocity - v_cmd) * lagv * (1.0 - decay), v1
-
-
-class HolonomicBase:
-    """A holonomic base driven by velocity commands (the XR4000 translates freely).
-
-    Args:
-        position: Start position (2,) [m].
-        lag: Time constant of a first-order lag from command to velocity [s]; 0 for none.
-        accel_max: Acceleration limit [m/s^2]; 0 for none.
-
-    Each step is :func:`base_step`.
-    """
-
-    def __init__(self, position: FloatArray, lag: float = 0.0, accel_max: float = 0.0) -> None:
-        self.position = np.array(position, dtype=np.float64)
-        self.velocity = np.zeros(2)
-        self.lag = lag
-        self.accel_max = accel_max
-
-    def step(self, v_cmd: FloatArray, h: float) -> None:
-        """Advance by ``h`` [s] under the command ``v_cmd`` (2,) [m/s]."""
-        self.position, self.velocity = base_step(
-            self.position, self.velocity, np.asarray(v_cmd), h, self.lag, self.accel_max
-        )

@@ -30,9 +30,14 @@ from typing import Any, NamedTuple
 
 import pandas as pd
 
+from mmopt.control.factory import make_controller
 from mmopt.errors import ConfigError, MmoptError, SweepIncomplete
-from mmopt.sweep.spec import Sweep
+from mmopt.sim import simulate
+from mmopt.sim.batch import family_key, simulate_batch
+from mmopt.sim.metrics import compute_metrics
+from mmopt.sweep.spec import Sweep, load_sweep
 from mmopt.sweep.store import done_cases, locked, prepare, read_results, write_chunk
+from mmopt.sweep.summary import write_summary
 
 RESULTS = Path("results") / "sweeps"
 
@@ -42,18 +47,12 @@ def _error_text(err: BaseException) -> str:
 
 
 def _scalar_case(problem: Any, controller: str) -> dict[str, Any]:
-    from mmopt.control.factory import make_controller
-    from mmopt.sim import simulate
-    from mmopt.sim.metrics import compute_metrics
-
     trace = simulate(problem, make_controller(problem, controller))
     return {"status": "ok", "error": ""} | compute_metrics(trace, problem).to_dict()
 
 
 def _batch_group(problems: list[Any]) -> list[dict[str, Any]]:
     """One family through the batch simulator; if it raises, each case alone."""
-    from mmopt.sim.batch import simulate_batch
-
     try:
         return simulate_batch(problems).metrics.to_dict("records")
     except Exception:
@@ -71,8 +70,6 @@ def run_chunk(sweep: Sweep, cases: list[int]) -> pd.DataFrame:
 
     Never raises for a case: a failure is a row with ``status = "error"`` and the message.
     """
-    from mmopt.sim.batch import family_key
-
     rows: dict[int, dict[str, Any]] = {i: {"case": i, **sweep.columns(i)} for i in cases}
     families: dict[Any, list[tuple[int, Any]]] = defaultdict(list)
     for i in cases:
@@ -276,8 +273,6 @@ def _trial(sweep: Sweep, cases: list[int]) -> tuple[int, float, float] | None:
     t0 = time.perf_counter()
     try:
         if sweep.engine == "batch":
-            from mmopt.sim.batch import simulate_batch
-
             simulate_batch(trial)
         else:
             for p in trial:
@@ -358,8 +353,6 @@ def run_sweep(
         MmoptError: the work left is estimated above an hour and ``confirm`` is not set.
     """
     if not isinstance(sweep, Sweep):
-        from mmopt.sweep.spec import load_sweep
-
         sweep = load_sweep(sweep)
     out = Path(out) if out is not None else RESULTS / sweep.name
     if workers is not None and (isinstance(workers, bool) or workers < 1):
@@ -414,7 +407,5 @@ def run_sweep(
             )
         frame = read_results(out)
         if summary and len(frame) == len(sweep):
-            from mmopt.sweep.summary import write_summary
-
             write_summary(sweep, frame, out)
     return frame

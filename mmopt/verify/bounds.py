@@ -8,43 +8,46 @@ The properties (margins >= 0 where they hold, as in :mod:`mmopt.sim.metrics`):
 - ``bound15``: eq. (15) with v0, ``|e(t)| <= exp(-gamma t)|e(0)| + v0 (1 - exp(-gamma t))/gamma``.
 
 Each is searched over initial states (the path parameter and the base about the desired
-gripper, outside R_L and on the gripper's side of every wall, the gripper on the desired
-point), and over the parameter ranges and obstacle placements the problem file allows
-(``[verify] ranges``, :mod:`mmopt.ranges`), by the cross-entropy method on
-batched rollouts of the ideal-rate loop (:func:`mmopt.verify.trap.rollout`'s
-discretisation), against uniform random states with the same budget. A violation counts
-only when the simulator, started there, reports the same margin below ``-MARGIN_TOL``.
+gripper, outside R_L and on the gripper's side of every wall; the gripper on the desired
+point, except for eq. (15), whose search starts it up to ``GRIPPER_OFFSET`` off it per axis:
+the bound as the paper states it, from e(0)), and over the parameter ranges and obstacle
+placements the problem file allows (``[verify] ranges``, :mod:`mmopt.ranges`), by the
+cross-entropy method on batched rollouts of each loop the verifier covers
+(:mod:`mmopt.verify.rollouts`), against uniform random states with the same budget. A
+violation counts only when one run of the same loop from there (at ``REPLAY_HZ`` for the
+ideal rates) reports the same margin below ``-MARGIN_TOL``.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any
+from collections.abc import Sequence
+from typing import Any, NamedTuple
 
 import numpy as np
 
-from mmopt.control.reactive import lift
 from mmopt.problem import Problem
-from mmopt.sim.batch import CaseStack
+from mmopt.sim.cases import CaseStack
 from mmopt.sim.loop import simulate
-from mmopt.sim.metrics import (
-    MetricParams,
-    MetricsAccumulator,
-    RunMetrics,
-    Samples,
-    compute_metrics,
+from mmopt.sim.metrics import RunMetrics, compute_metrics
+from mmopt.sim.observers import MetricsObserver
+from mmopt.sim.trace import Trace
+from mmopt.verify.rollouts import IDEAL_RATES, Loop, own_run_starts, rollout, start_problem
+from mmopt.verify.search import (
+    Admit,
+    Batch,
+    Confirm,
+    CrossEntropy,
+    Evaluate,
+    Evaluation,
+    evaluate_starts,
+    minimise,
 )
-from mmopt.verify.search import Batch, CrossEntropy, Evaluation, minimise
 from mmopt.verify.states import admissible, outside
-from mmopt.verify.trap import STEP, loop_rates, step
 
 PROPERTIES = ("clearance", "thm21", "bound14", "bound15")
-#: The loop these searches cover, as every verdict states it.
-LOOP = (
-    "ideal rates: Euler steps of 1/20 s (violations replayed at 200 Hz), exact odometry, "
-    "no base lag, an ideal arm, the continuous gripper law, the gripper starting on the "
-    "desired point (e(0) = 0)"
-)
+#: How far off the desired point, per axis, the eq. (15) search may start the gripper [m].
+GRIPPER_OFFSET = 0.05
 
 
 def own_margins(metrics: RunMetrics, problem: Problem) -> dict[str, float | None]:
@@ -76,51 +79,33 @@ MARGIN_TOL = 1e-6
 
 
 def rollout_margins(
-    problem: Problem | CaseStack,
+    problems: Sequence[Problem],
+    loop: Loop,
     s0: np.ndarray,
     b0: np.ndarray,
+    gripper: np.ndarray | None = None,
     horizon: float = HORIZON,
-    h: float = STEP,
 ) -> dict[str, np.ndarray]:
-    """The worst margin of each property over N rollouts from (s0, b0): the ideal-rate
-    loop (:func:`mmopt.verify.trap.step`) measured by the run metrics' own reducers
-    (:class:`mmopt.sim.metrics.MetricsAccumulator`), one step a block."""
-    p = problem
-    _, gamma = loop_rates(p)  # one per rollout with parameter ranges
-    blend = np.asarray(-np.expm1(-gamma * h))[..., None]  # per rollout, or one for all
-    s, b = np.array(s0, dtype=np.float64), np.array(b0, dtype=np.float64)
-    g = p.path.position(s)
-    n = len(s)
-    prm = MetricParams.of(p)
-    acc = MetricsAccumulator(n)
-    no_escape = np.zeros((n, 1), dtype=bool)
-    for k in range(round(horizon / h) + 1):
-        r_dg = p.path.position(s)
-        r_gb = g - lift(b)
-        nxt = step(p, s, b, g, blend, h)
-        sample = Samples(
-            t=np.array([k * h]),
-            s=s[:, None],
-            s_dot=nxt.s_dot[:, None],
-            dg_x=r_dg[:, None, 0],
-            r_gb=r_gb[:, None],
-            b=b[:, None],
-            bv=nxt.v_b[:, None, :2],  # the ideal base moves at its command
-            err=np.linalg.norm(r_dg - g, axis=-1)[:, None],
-            escape=no_escape,
-        )
-        acc.update(sample, prm)
-        s, b, g = nxt.s, nxt.b, nxt.g
-    return acc.margins(prm)._asdict()
+    """The worst margin of each property over N rollouts of ``loop`` from (s0, b0,
+    gripper), measured by the run metrics' own reducers; inf where the arm cannot take the
+    start (not a state the loop can be in)."""
+    measured = MetricsObserver(len(s0))
+    rollout(problems, loop, s0, b0, horizon, [measured], gripper)
+    return measured.margins
 
 
 def replay(
-    problem: Problem, s0: float, b0: np.ndarray, horizon: float = HORIZON
+    problem: Problem,
+    loop: Loop,
+    s0: float,
+    b0: np.ndarray,
+    gripper: np.ndarray | None = None,
+    horizon: float = HORIZON,
 ) -> dict[str, float | None]:
-    """The simulator's margins (every loop at ``REPLAY_HZ``, ideal arm) from (s0, b0)."""
-    from mmopt.verify import replay_problem
-
-    start = replay_problem(problem, s0, b0, horizon, REPLAY_HZ)
+    """The margins of one run of ``loop`` from (s0, b0, gripper) (ideal rates: every loop
+    at ``REPLAY_HZ``)."""
+    hz = REPLAY_HZ if loop.ideal_hz is not None else None
+    start = start_problem(problem, loop, s0, b0, horizon, gripper, hz)
     return own_margins(compute_metrics(simulate(start), start), problem)
 
 
@@ -136,6 +121,40 @@ def search_score(problem: Problem, prop: str, margins: dict[str, np.ndarray]) ->
     return np.where(never, problem.gains.v_max + margins["clearance"], margin)
 
 
+class _Search(NamedTuple):
+    admit: Admit
+    evaluate: Evaluate
+    confirm: Confirm
+
+
+def _search(problem: Problem, prop: str, loop: Loop) -> _Search:
+    """What a search for a violation of ``prop`` in ``loop`` admits, evaluates, confirms."""
+
+    def admit(cases: CaseStack, s0: np.ndarray, b0: np.ndarray) -> np.ndarray:
+        return outside(cases, b0) & admissible(problem, s0, b0)
+
+    def evaluate(batch: Batch) -> Evaluation:
+        margins = rollout_margins(batch.problems, loop, batch.s0, batch.b0, batch.gripper)
+        return Evaluation(margins[prop], search_score(problem, prop, margins), margins[prop])
+
+    def confirm(batch: Batch, k: int, margin: np.ndarray) -> dict[str, Any] | None:
+        gripper = None if batch.gripper is None else batch.gripper[k]
+        rep = replay(batch.problems[k], loop, float(batch.s0[k]), batch.b0[k], gripper)
+        if rep[prop] is None or rep[prop] >= -MARGIN_TOL:
+            return None
+        return {
+            "s": float(batch.s0[k]),
+            "b": batch.b0[k].tolist(),
+            "gripper": None if gripper is None else gripper.tolist(),
+            "parameters": batch.parameters(problem, k),
+            "loop": loop.key,
+            "margin": float(margin[k]),
+            "replayed_margin": rep[prop],
+        }
+
+    return _Search(admit, evaluate, confirm)
+
+
 def search_bound(
     problem: Problem,
     prop: str,
@@ -144,9 +163,10 @@ def search_bound(
     batch: int = 100,
     elite: int = 10,
     method: str = "cross-entropy",
+    loop: Loop = IDEAL_RATES,
 ) -> dict[str, Any]:
-    """Minimise the worst margin of ``prop`` over initial states and the problem's
-    ``[verify] ranges`` (module docstring; :mod:`mmopt.verify.search`).
+    """Minimise the worst margin of ``prop`` in ``loop`` over initial states and the
+    problem's ``[verify] ranges`` (module docstring; :mod:`mmopt.verify.search`).
 
     ``method="random"`` is the baseline: uniform states, same budget, no refits.
     """
@@ -157,27 +177,9 @@ def search_bound(
         stall_batches=STALL_BATCHES,
         stall_gain=STALL_GAIN,
         explore=EXPLORE,
+        gripper_offset=GRIPPER_OFFSET if prop == "bound15" else 0.0,
     )
-
-    def admit(loop: Problem | CaseStack, s0: np.ndarray, b0: np.ndarray) -> np.ndarray:
-        return outside(loop, b0) & admissible(problem, s0, b0)
-
-    def evaluate(batch: Batch) -> Evaluation:
-        margins = rollout_margins(batch.loop, batch.s0, batch.b0)
-        return Evaluation(margins[prop], search_score(problem, prop, margins), margins[prop])
-
-    def confirm(batch: Batch, k: int, margin: np.ndarray) -> dict[str, Any] | None:
-        rep = replay(batch.case(problem, k), float(batch.s0[k]), batch.b0[k])
-        if rep[prop] is None or rep[prop] >= -MARGIN_TOL:
-            return None
-        return {
-            "s": float(batch.s0[k]),
-            "b": batch.b0[k].tolist(),
-            "parameters": batch.parameters(problem, k),
-            "margin": float(margin[k]),
-            "replayed_margin": rep[prop],
-        }
-
+    admit, evaluate, confirm = _search(problem, prop, loop)
     out = minimise(problem, budget, seed, settings, admit, evaluate, -MARGIN_TOL, confirm)
     method_name = (
         "cross-entropy search over rollouts"
@@ -185,4 +187,32 @@ def search_bound(
         else "uniform random initial states"
     )
     worst = out.best if math.isfinite(out.best) else None
-    return out.result(method_name, seed, property=prop, worst_margin=worst)
+    return out.result(method_name, seed, property=prop, loop=loop.key, worst_margin=worst)
+
+
+def restart_own_run(
+    problem: Problem,
+    loop: Loop,
+    trace: Trace | None = None,
+    props: Sequence[str] = PROPERTIES,
+) -> dict[str, dict[str, Any]]:
+    """The problem's own run in ``loop`` restarted from its states every second or so
+    (:func:`mmopt.verify.rollouts.own_run_starts`), each rollout a candidate violation of
+    every property in ``props`` over the searches' horizon (``trace``: that run, if already
+    run). The rollouts are run once for all the properties; each property's result is as
+    :func:`search_bound`'s."""
+    s0, b0, gripper = own_run_starts(problem, loop, trace)
+    margins = rollout_margins([problem] * len(s0), loop, s0, b0, gripper)
+    out = {}
+    for prop in props:
+        _, _, confirm = _search(problem, prop, loop)
+
+        def evaluate(batch: Batch, prop: str = prop) -> Evaluation:
+            score = search_score(problem, prop, margins)
+            return Evaluation(margins[prop], score, margins[prop])
+
+        found = evaluate_starts(problem, s0, b0, gripper, evaluate, -MARGIN_TOL, confirm)
+        worst = found.best if math.isfinite(found.best) else None
+        method = f"restarts of the problem's own run ({len(s0)} states)"
+        out[prop] = found.result(method, 0, property=prop, loop=loop.key, worst_margin=worst)
+    return out

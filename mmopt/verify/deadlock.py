@@ -29,9 +29,11 @@ import casadi as ca
 import numpy as np
 
 from mmopt import laws
-from mmopt.obstacles import obstacle_behaviour
+from mmopt.obstacles import PointObstacle, PolygonObstacle, SegmentObstacle, obstacle_behaviour
 from mmopt.problem import Problem
+from mmopt.sim.loop import simulate
 from mmopt.verify import mirror
+from mmopt.verify.rollouts import IDEAL_RATES, start_problem
 
 ZERO = 1e-14
 REPLAY_HORIZON = 20.0
@@ -54,8 +56,6 @@ def REACH_SLACK_MAX(problem: Problem) -> float:
 def _symbolic_obstacles(b, problem: Problem, at: dict | None = None):
     """Per obstacle, (distance, repulsion) as CasADi expressions of the base position b;
     ``at`` maps a point obstacle's index to a symbolic position replacing its own."""
-    from mmopt.obstacles import PointObstacle, PolygonObstacle, SegmentObstacle
-
     v_max = problem.gains.v_max
     out = []
     segments = []
@@ -166,10 +166,7 @@ def replay(problem: Problem, b: np.ndarray, s: float) -> dict[str, Any]:
     """Run the exact numpy simulator from base ``b`` at path parameter ``s`` (gripper on the
     desired point, ideal rates, ideal arm: the laws' closed loop as the theorems state it);
     how far the reference and the base moved."""
-    from mmopt.sim.loop import simulate
-    from mmopt.verify import replay_problem
-
-    trace = simulate(replay_problem(problem, s, b, REPLAY_HORIZON, REPLAY_HZ))
+    trace = simulate(start_problem(problem, IDEAL_RATES, s, b, REPLAY_HORIZON, hz=REPLAY_HZ))
     progress = float(trace.col("s")[-1] - s)
     motion = float(np.hypot(*(trace.xyz("b")[-1] - b)))
     return {

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import casadi as ca
 
+from mmopt.laws import MIN_PATH_SPEED
 from mmopt.params import Bands, Escape, ObstacleField
 
 #: Guard under square roots and denominators.
@@ -85,8 +86,6 @@ def coordination_factor(r_dgb, bands: Bands):
 
 def reference_rate(dr_ds, r_g_err, r_dgb, bands: Bands, v0: float):
     """Eq. (10), as :func:`mmopt.laws.reference_rate`."""
-    from mmopt.laws import MIN_PATH_SPEED
-
     speed = ca.fmax(_norm(dr_ds), MIN_PATH_SPEED)
     err = ca.if_else(ca.dot(r_g_err, r_g_err) > TINY, _norm(r_g_err), 0.0)
     return v0 * ca.exp(-err) * coordination_factor(r_dgb, bands) / speed

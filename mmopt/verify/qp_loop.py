@@ -28,7 +28,11 @@ from typing import Any
 
 import numpy as np
 
+from mmopt.control.qp import QPController, obstacle_margin
+from mmopt.obstacles import obstacle_behaviour
 from mmopt.problem import Problem
+from mmopt.sim.cases import CaseStack
+from mmopt.sim.loop import simulate
 from mmopt.verify.search import Batch, CrossEntropy, Evaluation, minimise
 from mmopt.verify.states import admissible
 from mmopt.verify.trap import TRAP_FRACTION, score
@@ -54,9 +58,6 @@ def _rollout(
     """The QP controller's loop from (s0, b0) for ``horizon``: the trace, the controller,
     the arc length travelled in the final ``window`` and its fraction of what the window
     allows (:func:`mmopt.verify.trap.score`)."""
-    from mmopt.control.qp import QPController
-    from mmopt.sim.loop import simulate
-
     p = replace(
         problem,
         base_start=(float(b0[0]), float(b0[1])),
@@ -75,7 +76,7 @@ def _rollout(
     )
     if trace.info["completed"]:
         return trace, ctrl, travelled, math.inf  # finished: no trap
-    fraction = float(score(problem, s_late[:1], np.array([travelled]), window)[0])
+    fraction = float(score([problem], s_late[:1], np.array([travelled]), window)[0])
     return trace, ctrl, travelled, fraction
 
 
@@ -86,9 +87,6 @@ def _fast_solver() -> str | None:
 
 
 def _inside_qp_set(problem: Problem, b0: np.ndarray) -> np.ndarray:
-    from mmopt.control.qp import obstacle_margin
-    from mmopt.obstacles import obstacle_behaviour
-
     if not problem.obstacles:
         return np.ones(len(b0), dtype=bool)
     _, clearance = obstacle_behaviour(b0, problem.obstacles, problem.field, problem.gains.v_max)
@@ -136,7 +134,7 @@ def search_qp_traps(
         ranges=False,
     )
 
-    def admit(loop: Problem, s0: np.ndarray, b0: np.ndarray) -> np.ndarray:
+    def admit(cases: CaseStack, s0: np.ndarray, b0: np.ndarray) -> np.ndarray:
         # a start at the end is no problem to run
         return admissible(problem, s0, b0) & _inside_qp_set(problem, b0) & (s0 < problem.path.s_end)
 

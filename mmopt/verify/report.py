@@ -38,17 +38,22 @@ from mmopt.problem import Problem, load_problem
 from mmopt.ranges import with_values
 from mmopt.sim.loop import simulate
 from mmopt.sim.metrics import compute_metrics
-from mmopt.verify.bounds import LOOP as BOUND_LOOP
+from mmopt.verify.bounds import (
+    GRIPPER_OFFSET,
+    REPLAY_HZ,
+    own_margins,
+    restart_own_run,
+    search_bound,
+)
 from mmopt.verify.bounds import PROPERTIES as BOUND_PROPERTIES
-from mmopt.verify.bounds import own_margins, search_bound
 from mmopt.verify.coverage import coverage
 from mmopt.verify.deadlock import baseline_annealing, baseline_random, search_equilibria
 from mmopt.verify.feasibility import path_feasibility
 from mmopt.verify.qp_loop import REPLAY_HORIZON as QP_REPLAY_HORIZON
 from mmopt.verify.qp_loop import search_qp_traps
 from mmopt.verify.regions import enumeration_report
+from mmopt.verify.rollouts import LOOPS, PAPER_RATES, Loop, replay_command
 from mmopt.verify.shooting import build_shooting, search_traps_shooting
-from mmopt.verify.trap import LOOP as TRAP_LOOP
 from mmopt.verify.trap import baseline_traps, search_traps
 from mmopt.verify.trap import replay as trap_replay
 
@@ -116,6 +121,103 @@ def _summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+#: Seeds of the searches at the problem's rates, at most (each rollout runs the arm, base
+#: and odometry loops on the multi-rate grid: several times an ideal-rate rollout's cost).
+PAPER_RATE_SEEDS = 3
+
+
+def _loop_seeds(key: str, seeds: int) -> int:
+    return min(seeds, PAPER_RATE_SEEDS) if key == PAPER_RATES.key else seeds
+
+
+def _trap_verdict(
+    problem: Problem, loop: Loop, seeds: int, budget: int, shooting_budget: int, step: _Progress
+) -> dict[str, Any]:
+    """The trap searches in ``loop`` (multiple shooting too at ideal rates), each stall
+    found replayed for ``LONG_REPLAY`` to tell a long stall from a trap."""
+    traps = [step(search_traps(problem, budget, seed, loop=loop)) for seed in range(seeds)]
+    rand = [step(baseline_traps(problem, budget, seed, loop=loop)) for seed in range(seeds)]
+    cover = coverage(problem, [r.pop("visited") for r in traps + rand])
+    shots: list[dict[str, Any]] = []
+    if loop.ideal_hz is not None:
+        nlp = build_shooting(problem)
+        shots = [
+            step(search_traps_shooting(problem, shooting_budget, seed, nlp))
+            for seed in range(seeds)
+        ]
+    found = [t["counterexample"] for t in traps + shots if t["counterexample"] is not None]
+    for c in found:  # a stall that long may still end: say whether it does
+        later = trap_replay(_case(problem, c), loop, c["s"], np.array(c["b"]), LONG_REPLAY)
+        c["ends_within_long_replay"] = not later["confirmed"]
+        c["long_replay_s"] = LONG_REPLAY
+        c["replay"]["command"] = replay_command(
+            problem, loop, c["s"], c["b"], None, _sets(c), " --horizon 30"
+        )
+    permanent = [c for c in found if not c["ends_within_long_replay"]]
+    t_ours, t_rand = _summary(traps), _summary(rand)
+    ratio = None
+    if t_ours["median_evaluations_to_first"] is not None:
+        base = t_rand["median_evaluations_to_first"] or traps[0]["evaluations"]
+        ratio = base / t_ours["median_evaluations_to_first"]
+    out = {
+        "verdict": "violated"
+        if permanent
+        else (
+            f"long stalls only (each ends within {LONG_REPLAY:g} s)"
+            if found
+            else "not found within the budget"
+        ),
+        "loop": loop.describe(problem),
+        "seeds": seeds,
+        "search": t_ours,
+        "baselines": [t_rand],
+        "evaluation_ratio_random_over_ours": ratio,
+        "counterexample": (permanent or found or [None])[0],
+        "stalls_found": len(found),
+        "stalls_ending": len(found) - len(permanent),
+        "coverage": cover,
+    }
+    if shots:
+        out["shooting"] = _summary(shots) | {"seconds": sum(s["seconds"] for s in shots)}
+    return out
+
+
+def _bound_verdict(
+    problem: Problem,
+    prop: str,
+    loop: Loop,
+    seeds: int,
+    budget: int,
+    restarts: dict[str, Any],
+    step: _Progress,
+) -> dict[str, Any]:
+    """The searches for a violation of ``prop`` in ``loop``: cross-entropy, the random
+    baseline, and ``restarts``, the problem's own run restarted (:func:`restart_own_run`)."""
+    ours = [step(search_bound(problem, prop, budget, seed, loop=loop)) for seed in range(seeds)]
+    rand = [
+        step(search_bound(problem, prop, budget, seed, method="random", loop=loop))
+        for seed in range(seeds)
+    ]
+    runs = [*ours, *rand, restarts]
+    cover = coverage(problem, [x.pop("visited") for x in runs])
+    hits = [x["counterexample"] for x in runs if x["counterexample"] is not None]
+    for c in hits:
+        c["command"] = replay_command(
+            problem, loop, c["s"], c["b"], c.get("gripper"), _sets(c), " --bounds"
+        )
+    margins = [x["worst_margin"] for x in runs if x["worst_margin"] is not None]
+    return {
+        "verdict": "violated" if hits else "not found within the budget",
+        "loop": loop.describe(problem, REPLAY_HZ if loop.ideal_hz is not None else None),
+        "seeds": seeds,
+        "worst_margin": min(margins) if margins else None,
+        "search": _summary(ours),
+        "baselines": [_summary(rand), _summary([restarts])],
+        "counterexample": hits[0] if hits else None,
+        "coverage": cover,
+    }
+
+
 def verify(
     problem: Problem | str | Path,
     out: Path | None = None,
@@ -126,6 +228,7 @@ def verify(
     qp_budget: int = 16,
     shooting_budget: int = 300,
     bound_seeds: int | None = None,
+    trap_seeds: int | None = None,
     region_samples: int = 1000,
     progress: bool = False,
 ) -> dict[str, Any]:
@@ -133,15 +236,17 @@ def verify(
 
     ``budget`` is the deadlock search's objective evaluations per seed, ``trap_budget`` the
     trap search's rollouts per seed, ``bound_budget`` the bound searches' rollouts per seed
-    over ``bound_seeds`` seeds (default: ``seeds``), and ``qp_budget`` the QP-loop trap
-    search's rollouts per seed (over at most ``QP_SEEDS`` seeds: each rollout is a
-    simulation with the QP controller),
+    over ``bound_seeds`` seeds (default: ``seeds``; the trap searches over ``trap_seeds``,
+    likewise; at the problem's rates at most ``PAPER_RATE_SEEDS`` of them), and
+    ``qp_budget`` the QP-loop trap search's rollouts per seed (over at most ``QP_SEEDS``
+    seeds: each rollout is a simulation with the QP controller),
     ``region_samples`` the path parameters at which the region enumeration is exact.
     ``progress`` shows a bar (tqdm) of the searches run.
     """
     if not isinstance(problem, Problem):
         problem = load_problem(problem)
     bound_seeds = seeds if bound_seeds is None else bound_seeds
+    trap_seeds = seeds if trap_seeds is None else trap_seeds
     t0 = time.perf_counter()
     feas = path_feasibility(problem)
     feasible = {
@@ -155,11 +260,10 @@ def verify(
         else None,
     }
     qp_seeds = min(seeds, QP_SEEDS)
-    step = _Progress(
-        6 * seeds + 1 + 2 * qp_seeds + 2 * len(BOUND_PROPERTIES) * bound_seeds,
-        problem.name,
-        progress,
-    )
+    n_trap = sum(2 * _loop_seeds(k, trap_seeds) for k in LOOPS) + trap_seeds  # + shooting
+    n_bound = sum(2 * _loop_seeds(k, bound_seeds) for k in LOOPS) * len(BOUND_PROPERTIES)
+    n_bound += len(LOOPS)  # the own run restarted, once a loop
+    step = _Progress(3 * seeds + 1 + n_trap + 2 * qp_seeds + n_bound, problem.name, progress)
     ours = [step(search_equilibria(problem, budget, seed)) for seed in range(seeds)]
     rand = [step(baseline_random(problem, budget, seed)) for seed in range(seeds)]
     anneal = [step(baseline_annealing(problem, budget, seed)) for seed in range(seeds)]
@@ -188,44 +292,18 @@ def verify(
         + regions["failing_replay"],
         "enumeration": regions,
     }
-    traps = [step(search_traps(problem, trap_budget, seed)) for seed in range(seeds)]
-    trap_rand = [step(baseline_traps(problem, trap_budget, seed)) for seed in range(seeds)]
-    trap_cover = coverage(problem, [r.pop("visited") for r in traps + trap_rand])
-    nlp = build_shooting(problem)
-    shots = [
-        step(search_traps_shooting(problem, shooting_budget, seed, nlp)) for seed in range(seeds)
-    ]
-    t_ours, t_rand = _summary(traps), _summary(trap_rand)
-    trap_found = [t["counterexample"] for t in traps + shots if t["counterexample"] is not None]
-    for c in trap_found:  # a stall that long may still end: say whether it does
-        later = trap_replay(_case(problem, c), c["s"], np.array(c["b"]), LONG_REPLAY)
-        c["ends_within_long_replay"] = not later["confirmed"]
-        c["long_replay_s"] = LONG_REPLAY
-    permanent = [c for c in trap_found if not c["ends_within_long_replay"]]
-    trap_ratio = None
-    if t_ours["median_evaluations_to_first"] is not None:
-        base = t_rand["median_evaluations_to_first"] or traps[0]["evaluations"]
-        trap_ratio = base / t_ours["median_evaluations_to_first"]
+    own_trace = simulate(problem)
+    own_run = own_margins(compute_metrics(own_trace, problem), problem)
+    loop_seeds = {key: _loop_seeds(key, trap_seeds) for key in LOOPS}
+    bound_loop_seeds = {key: _loop_seeds(key, bound_seeds) for key in LOOPS}
     trap = {
-        "verdict": "violated"
-        if permanent
-        else (
-            f"long stalls only (each ends within {LONG_REPLAY:g} s)"
-            if trap_found
-            else "not found within the budget"
-        ),
-        "loop": TRAP_LOOP,
         "definition": "a state from which the reference moves less than 1 % of v0 T over "
         f"the whole horizon T = 30 s (a stall) and has not moved on {LONG_REPLAY:g} s later "
         "(a trap)",
-        "search": t_ours,
-        "shooting": _summary(shots) | {"seconds": sum(s["seconds"] for s in shots)},
-        "baselines": [t_rand],
-        "evaluation_ratio_random_over_ours": trap_ratio,
-        "counterexample": (permanent or trap_found or [None])[0],
-        "stalls_found": len(trap_found),
-        "stalls_ending": len(trap_found) - len(permanent),
-        "coverage": trap_cover,
+        "loops": {
+            key: _trap_verdict(problem, loop, loop_seeds[key], trap_budget, shooting_budget, step)
+            for key, loop in LOOPS.items()
+        },
     }
     qp_ours = [step(search_qp_traps(problem, qp_budget, seed)) for seed in range(qp_seeds)]
     qp_rand = [
@@ -245,34 +323,28 @@ def verify(
         "counterexample": qp_hits[0] if qp_hits else None,
         "coverage": qp_cover,
     }
-    own_run = own_margins(compute_metrics(simulate(problem), problem), problem)
-    own_loop = (
-        f"the problem's own rates (arm {problem.rates.arm_hz:g} Hz, base "
-        f"{problem.rates.base_hz:g} Hz, odometry {problem.rates.odometry_hz:g} Hz), its "
-        "own start: one run"
-    )
+    own_loop = PAPER_RATES.describe(problem) + "; the problem's own start: one run"
+    restarts = {
+        key: step(restart_own_run(problem, loop, own_trace if loop.ideal_hz is None else None))
+        for key, loop in LOOPS.items()
+    }
     bounds = {}
     for prop in BOUND_PROPERTIES:
-        ours_b = [
-            step(search_bound(problem, prop, bound_budget, seed)) for seed in range(bound_seeds)
-        ]
-        rand_b = [
-            step(search_bound(problem, prop, bound_budget, seed, method="random"))
-            for seed in range(bound_seeds)
-        ]
-        cover = coverage(problem, [x.pop("visited") for x in ours_b + rand_b])
-        hits = [x["counterexample"] for x in ours_b + rand_b if x["counterexample"] is not None]
-        margins = [x["worst_margin"] for x in ours_b + rand_b if x["worst_margin"] is not None]
         bounds[prop] = {
             "name": BOUND_NAMES[prop],
-            "verdict": "violated" if hits else "not found within the budget",
-            "loop": BOUND_LOOP,
-            "worst_margin": min(margins) if margins else None,
             "own_run": {"loop": own_loop, "margin": own_run[prop]},
-            "search": _summary(ours_b),
-            "baselines": [_summary(rand_b)],
-            "counterexample": hits[0] if hits else None,
-            "coverage": cover,
+            "loops": {
+                key: _bound_verdict(
+                    problem,
+                    prop,
+                    loop,
+                    bound_loop_seeds[key],
+                    bound_budget,
+                    restarts[key][prop],
+                    step,
+                )
+                for key, loop in LOOPS.items()
+            },
         }
     report = {
         "problem": problem.name,
@@ -392,10 +464,12 @@ def _markdown(r: dict[str, Any]) -> str:
         f"| no deadlock (Theorem 4.3) | **{d['verdict']}** | seeds {len(d['seeds'])}, budget "
         f"{d['budget_per_seed']} evaluations each; region enumeration: "
         f"{d['enumeration']['verdict']} ({d['enumeration']['s_samples']} values of s) |",
-        "| no trap (Theorem 4.3: s_dot never stays 0) | "
-        f"**{r['properties']['no_trap']['verdict']}** | "
-        f"{r['properties']['no_trap']['definition']}; initial states tried in "
-        f"{_cover(r['properties']['no_trap']['coverage'])} |",
+        *(
+            f"| no trap (Theorem 4.3: s_dot never stays 0), {LOOPS[key].title} | "
+            f"**{t['verdict']}** | {r['properties']['no_trap']['definition']}; initial states "
+            f"tried in {_cover(t['coverage'])} |"
+            for key, t in r["properties"]["no_trap"]["loops"].items()
+        ),
         "| no trap of the QP controller's loop | "
         f"**{r['properties']['no_qp_trap']['verdict']}** | "
         f"{r['properties']['no_qp_trap']['definition']}; least progress fraction "
@@ -441,72 +515,86 @@ def _markdown(r: dict[str, Any]) -> str:
         "",
         "## Bound-violation searches",
         "",
-        f"The searches cover one loop: {BOUND_LOOP}. Beside each verdict stands the margin "
-        "of the problem's own run at its own rates (one run, not a search; < 0: broken there).",
+        "Each property is searched in two loops: "
+        + "; ".join(
+            f"**{LOOPS[k].title}** ({v['loop']})"
+            for k, v in next(iter(r["properties"]["bounds"].values()))["loops"].items()
+        )
+        + ". Eq. (15) is searched from initial tracking errors up to "
+        f"{GRIPPER_OFFSET * 100:g} cm per axis. Beside each verdict stands the margin of the "
+        "problem's own run at its own rates (one run, not a search; < 0: broken there).",
         "",
-        "| property | verdict (ideal rates) | worst margin found | ours: success "
-        "| random: success | search space covered | the problem's own run |",
-        "|---|---|---|---|---|---|---|",
+        "| property | loop | verdict | worst margin found | ours: success "
+        "| random: success | own run restarted | search space covered | the problem's own run |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for b in r["properties"]["bounds"].values():
-        worst = "n/a" if b["worst_margin"] is None else f"{b['worst_margin']:.3g}"
         own = b["own_run"]["margin"]
         own_text = "n/a" if own is None else f"{own:.3g}" + (" (**broken**)" if own < 0 else "")
-        lines.append(
-            f"| {b['name']} | **{b['verdict']}** | {worst} | {b['search']['success']} | "
-            f"{b['baselines'][0]['success']} | {_cover(b['coverage'])} | {own_text} |"
-        )
-        if b["counterexample"] is not None:
-            c = b["counterexample"]
-            params = c.get("parameters") or {}
-            sets = _sets(c)
+        for key, v in b["loops"].items():
+            worst = "n/a" if v["worst_margin"] is None else f"{v['worst_margin']:.3g}"
             lines.append(
-                f"| | replayed margin {c['replayed_margin']:.3g} from s = {c['s']:.6g}, base "
-                f"({c['b'][0]:.6g}, {c['b'][1]:.6g})"
-                + (
-                    f", with {', '.join(f'{k} = {_toml(v)}' for k, v in params.items())}"
-                    if params
-                    else ""
-                )
-                + f": `mmopt replay {r['source']} --base {c['b'][0]:.17g} {c['b'][1]:.17g} "
-                f"--s {c['s']:.17g} --bounds{sets}` | | | | | |"
+                f"| {b['name']} | {LOOPS[key].title} | **{v['verdict']}** | {worst} | "
+                f"{v['search']['success']} | {v['baselines'][0]['success']} | "
+                f"{v['baselines'][1]['success']} | {_cover(v['coverage'])} | {own_text} |"
             )
-    t = r["properties"]["no_trap"]
-    lines += [
-        "",
-        "## Trap search against the baseline",
-        "",
-        f"The searches cover one loop: {t['loop']}.",
-        "",
-        *_method_table(t, "median rollouts (shooting: IPOPT iterations) to the first trap"),
-        "",
-        "One rollout and one IPOPT iteration each evaluate the loop over the whole horizon "
-        f"once; the shooting search took {t['shooting']['seconds']:.0f} s in all.",
-    ]
-    if t["evaluation_ratio_random_over_ours"] is not None:
-        lines += ["", f"Rollouts, random over ours: {t['evaluation_ratio_random_over_ours']:.2f}x."]
-    if t["counterexample"] is not None:
-        c, rep = t["counterexample"], t["counterexample"]["replay"]
+            c = v["counterexample"]
+            if c is not None:
+                params = c.get("parameters") or {}
+                grip = c.get("gripper")
+                lines.append(
+                    f"| | | replayed margin {c['replayed_margin']:.3g} from s = {c['s']:.6g}, "
+                    f"base ({c['b'][0]:.6g}, {c['b'][1]:.6g})"
+                    + ("" if grip is None else f", gripper ({', '.join(f'{g:.4g}' for g in grip)})")
+                    + (
+                        f", with {', '.join(f'{k} = {_toml(x)}' for k, x in params.items())}"
+                        if params
+                        else ""
+                    )
+                    + f": `{c['command']}` | | | | | | |"
+                )
+    for key, t in r["properties"]["no_trap"]["loops"].items():
         lines += [
             "",
-            f"Trap (replayed): s = {c['s']:.6g}, base at ({c['b'][0]:.6g}, {c['b'][1]:.6g}) m"
-            + "".join(f", {k} = {_toml(v)}" for k, v in (c.get("parameters") or {}).items())
-            + "; "
-            f"the simulator advanced the reference {rep['progress']:.3g} m in 30 s while the base "
-            f"moved {rep['base_motion']:.3g} m.",
-            f"Replay it: `mmopt replay {r['source']} --base {c['b'][0]:.17g} {c['b'][1]:.17g} "
-            f"--s {c['s']:.17g} --horizon 30{_sets(c)}`",
+            f"## Trap search against the baseline: {LOOPS[key].title}",
             "",
-            f"Replayed for {c['long_replay_s']:g} s, the stall "
-            + (
-                "ends: a long stall, not a permanent trap."
-                if c["ends_within_long_replay"]
-                else "does not end within that time."
-            ),
+            f"The loop: {t['loop']}; {t['seeds']} seeds.",
             "",
-            f"Stalls of 30 s found over all seeds and methods: {t['stalls_found']}, of which "
-            f"{t['stalls_ending']} end within {c['long_replay_s']:g} s.",
+            *_method_table(t, "median rollouts (shooting: IPOPT iterations) to the first trap"),
         ]
+        if "shooting" in t:
+            lines += [
+                "",
+                "One rollout and one IPOPT iteration each evaluate the loop over the whole "
+                f"horizon once; the shooting search took {t['shooting']['seconds']:.0f} s in all.",
+            ]
+        if t["evaluation_ratio_random_over_ours"] is not None:
+            lines += [
+                "",
+                f"Rollouts, random over ours: {t['evaluation_ratio_random_over_ours']:.2f}x.",
+            ]
+        if t["counterexample"] is not None:
+            c, rep = t["counterexample"], t["counterexample"]["replay"]
+            lines += [
+                "",
+                f"Trap (replayed): s = {c['s']:.6g}, base at ({c['b'][0]:.6g}, "
+                f"{c['b'][1]:.6g}) m"
+                + "".join(f", {k} = {_toml(v)}" for k, v in (c.get("parameters") or {}).items())
+                + "; "
+                f"the loop advanced the reference {rep['progress']:.3g} m in 30 s while the "
+                f"base moved {rep['base_motion']:.3g} m.",
+                f"Replay it: `{rep['command']}`",
+                "",
+                f"Replayed for {c['long_replay_s']:g} s, the stall "
+                + (
+                    "ends: a long stall, not a permanent trap."
+                    if c["ends_within_long_replay"]
+                    else "does not end within that time."
+                ),
+                "",
+                f"Stalls of 30 s found over all seeds and methods: {t['stalls_found']}, of "
+                f"which {t['stalls_ending']} end within {c['long_replay_s']:g} s.",
+            ]
     lines += [
         "",
         f"Candidates that failed their replay (not counted): {d['candidates_failing_replay']}.",

@@ -2,9 +2,11 @@
 
 A sample is an initial state ``(s0, radius, angle)`` of the base about the desired gripper
 (:func:`mmopt.verify.states.states`), followed by one coordinate in [0, 1] per dimension of
-the problem's ``[verify] ranges`` (:mod:`mmopt.ranges`); with ranges, each sample's
-rollouts use its own parameters, the cases stacked as the batch simulator stacks them
-(:class:`mmopt.sim.batch.CaseStack`). Each round draws a batch, keeps the admissible
+the problem's ``[verify] ranges`` (:mod:`mmopt.ranges`), then, for a search that starts the
+gripper off the desired point (``CrossEntropy.gripper_offset``), three in [-1, 1]: the
+gripper's offset per axis in units of that offset. With ranges, each sample's rollouts use
+its own parameters, the cases stacked as the closed loop stacks them
+(:class:`mmopt.sim.cases.CaseStack`). Each round draws a batch, keeps the admissible
 samples, evaluates them, asks for a replay of the lowest objective when it passes the
 threshold, and refits a Gaussian to the elite (:func:`refit`). The random
 baseline is the same loop without refits.
@@ -25,7 +27,7 @@ import numpy as np
 
 from mmopt import ranges
 from mmopt.problem import Problem
-from mmopt.sim.batch import CaseStack
+from mmopt.sim.cases import CaseStack
 from mmopt.verify import coverage
 from mmopt.verify.states import states
 
@@ -37,11 +39,14 @@ def _sample(
     mean: np.ndarray | None = None,
     cov: np.ndarray | None = None,
     extra: int = 0,
+    gripper: bool = False,
 ) -> np.ndarray:
-    """Initial states (n, 3 + extra): (s0, radius, angle) of the base about the desired
-    gripper, then ``extra`` coordinates in [0, 1] (parameter ranges, :mod:`.ranges`)."""
-    lo = np.r_[problem.s_start, problem.bands.r_min, -math.pi, np.zeros(extra)]
-    hi = np.r_[problem.path.s_end, problem.bands.r_max, math.pi, np.ones(extra)]
+    """Initial states (n, 3 + extra [+ 3]): (s0, radius, angle) of the base about the
+    desired gripper, ``extra`` coordinates in [0, 1] (parameter ranges, :mod:`.ranges`),
+    and with ``gripper`` the gripper's offset per axis in [-1, 1]."""
+    g = 3 if gripper else 0
+    lo = np.r_[problem.s_start, problem.bands.r_min, -math.pi, np.zeros(extra), -np.ones(g)]
+    hi = np.r_[problem.path.s_end, problem.bands.r_max, math.pi, np.ones(extra), np.ones(g)]
     x = rng.uniform(lo, hi, (n, len(lo))) if mean is None else rng.multivariate_normal(mean, cov, n)
     return np.clip(x, lo, hi)
 
@@ -55,10 +60,6 @@ def refit(x: np.ndarray, scores: np.ndarray, elite: int) -> tuple[np.ndarray, np
     top = x[np.argsort(scores)[:elite]]
     floor = np.diag(np.r_[np.diag(COV_FLOOR), np.full(x.shape[1] - 3, 1e-4)])
     return top.mean(axis=0), np.cov(top.T) + floor
-
-
-#: What a search rolls out: the problem, or one case per sample (parameter ranges).
-Loop = Problem | CaseStack
 
 
 @dataclass(frozen=True)
@@ -79,6 +80,8 @@ class CrossEntropy:
             draws at most ``max_draws`` times its budget).
         max_draws: See ``count_rejected``.
         ranges: Whether the problem's ``[verify] ranges`` are search dimensions.
+        gripper_offset: The largest offset of the gripper's start from the desired point
+            per axis [m]; 0: every rollout starts with zero tracking error.
     """
 
     batch: int = 100
@@ -91,28 +94,36 @@ class CrossEntropy:
     count_rejected: bool = True
     max_draws: int | None = None
     ranges: bool = True
+    gripper_offset: float = 0.0
 
 
 @dataclass(frozen=True)
 class Batch:
-    """The admissible samples of one round: samples ``x``, states, and their loop."""
+    """The admissible samples of one round.
+
+    Attributes:
+        x: The samples (module docstring).
+        s0, b0: Their initial path parameters (N,) and bases (N, 2) [m].
+        problems: Each sample's problem (its ranges' values set; the problem itself
+            without ranges).
+        cases: The problems stacked (:class:`~mmopt.sim.cases.CaseStack`).
+        gripper: The grippers' starts (N, 3) [m], or None: on the desired points.
+        extra: How many of ``x``'s coordinates are ranges.
+    """
 
     x: np.ndarray
     s0: np.ndarray
     b0: np.ndarray
-    loop: Loop
-
-    def case(self, problem: Problem, k: int) -> Problem:
-        """Sample ``k``'s own problem (the ranges' values set)."""
-        if not isinstance(self.loop, CaseStack):
-            return problem
-        return ranges.cases(problem, problem.verify_ranges, self.x[k : k + 1, 3:])[0]
+    problems: list[Problem]
+    cases: CaseStack
+    gripper: np.ndarray | None = None
+    extra: int = 0
 
     def parameters(self, problem: Problem, k: int) -> dict[str, Any]:
         """Sample ``k``'s values of the ranges, by field (empty without ranges)."""
-        if not isinstance(self.loop, CaseStack):
+        if not self.extra:
             return {}
-        return ranges.values(problem.verify_ranges, self.x[k, 3:])
+        return ranges.values(problem.verify_ranges, self.x[k, 3 : 3 + self.extra])
 
 
 @dataclass(frozen=True)
@@ -151,8 +162,8 @@ class Evaluation(NamedTuple):
 
 
 Evaluate = Callable[[Batch], Evaluation]
-#: ``admit(loop, s0, b0) -> mask`` of admissible samples.
-Admit = Callable[[Loop, np.ndarray, np.ndarray], np.ndarray]
+#: ``admit(cases, s0, b0) -> mask`` of admissible samples.
+Admit = Callable[[CaseStack, np.ndarray, np.ndarray], np.ndarray]
 #: ``confirm(batch, k, detail) -> counterexample dict, or None`` (the replay refuted it).
 Confirm = Callable[[Batch, int, Any], dict[str, Any] | None]
 
@@ -183,25 +194,39 @@ def minimise(
             mean = cov = None
             fits = 0
         n = min(cfg.batch, budget - used) if cfg.count_rejected else cfg.batch
+        grip = cfg.gripper_offset > 0.0
         if mean is None:
-            x = _sample(problem, n, rng, None, None, extra)
+            x = _sample(problem, n, rng, None, None, extra, grip)
         else:
             wide = round(cfg.explore * n)  # a share stays uniform
-            x = _sample(problem, n - wide, rng, mean, cov, extra)
+            x = _sample(problem, n - wide, rng, mean, cov, extra, grip)
             if wide:
-                x = np.vstack([x, _sample(problem, wide, rng, None, None, extra)])
+                x = np.vstack([x, _sample(problem, wide, rng, None, None, extra, grip)])
         s0, b0 = states(problem, x[:, :3])
-        loop: Loop = problem
+        gripper = None
+        if grip:
+            gripper = problem.path.position(s0) + cfg.gripper_offset * x[:, -3:]
+        problems = [problem] * len(x)
         if extra:  # each sample its own parameters
-            loop = CaseStack.of(ranges.cases(problem, problem.verify_ranges, x[:, 3:]))
-        keep = admit(loop, s0, b0)
+            problems = ranges.cases(problem, problem.verify_ranges, x[:, 3 : 3 + extra])
+        cases = CaseStack.of(problems)
+        keep = admit(cases, s0, b0)
         drawn += len(x)
         if not cfg.count_rejected:  # at most the rollouts the budget has left
             keep &= np.cumsum(keep) <= budget - used
         used += len(x) if cfg.count_rejected else int(keep.sum())
         if not keep.any():
             continue
-        batch = Batch(x[keep], s0[keep], b0[keep], loop.take(keep) if extra else loop)
+        kept = np.flatnonzero(keep)
+        batch = Batch(
+            x[keep],
+            s0[keep],
+            b0[keep],
+            [problems[k] for k in kept],
+            cases.take(keep),
+            None if gripper is None else gripper[keep],
+            extra,
+        )
         objective, rank, detail = evaluate(batch)
         tried |= coverage.visited(problem, batch.x[:, :3])
         k = int(np.argmin(objective))
@@ -225,3 +250,37 @@ def minimise(
             mean, cov = refit(batch.x, rank, cfg.elite)
             fits += 1
     return Outcome(used, drawn, best, found, tried, time.perf_counter() - t0)
+
+
+def state_samples(problem: Problem, s0: np.ndarray, b0: np.ndarray) -> np.ndarray:
+    """The samples (n, 3) ``(s0, radius, angle)`` of given states (:func:`states`' inverse
+    within the cap): where they sit in the searched space (its coverage)."""
+    dg = problem.path.position(s0)[:, :2]
+    d = dg - b0
+    return np.c_[s0, np.hypot(d[:, 0], d[:, 1]), np.arctan2(d[:, 1], d[:, 0])]
+
+
+def evaluate_starts(
+    problem: Problem,
+    s0: np.ndarray,
+    b0: np.ndarray,
+    gripper: np.ndarray | None,
+    evaluate: Evaluate,
+    threshold: float,
+    confirm: Confirm,
+) -> Outcome:
+    """Evaluate given starts (the problem's own run restarted, say) in one batch, the
+    problem's own parameters; confirm the lowest objective if it passes ``threshold``."""
+    t0 = time.perf_counter()
+    x = state_samples(problem, s0, b0)
+    problems = [problem] * len(s0)
+    batch = Batch(x, s0, b0, problems, CaseStack.of(problems), gripper)
+    objective, _, detail = evaluate(batch)
+    k = int(np.argmin(objective))
+    found = None
+    if objective[k] < threshold:
+        found = confirm(batch, k, detail)
+        if found is not None:
+            found["evaluations"] = len(s0)
+    tried = coverage.visited(problem, x)
+    return Outcome(len(s0), len(s0), float(objective[k]), found, tried, time.perf_counter() - t0)

@@ -2,20 +2,20 @@
 
 The decision variables are the closed loop's state ``z = (s, b_x, b_y, g_x, g_y, g_z)`` at
 ``nodes + 1`` shooting nodes over the horizon T; between nodes the state follows the
-discretised loop of :func:`mmopt.verify.trap.rollout` (the same Euler steps of ``STEP``,
-the CasADi mirror of the laws, :mod:`mmopt.verify.mirror`), imposed as equality
-constraints. The initial node is constrained as the trap search's states are: the gripper
-on the desired point, the base in the band annulus about it (R_min <= rho <= R_max) and
-outside every point obstacle's R_L. The desired path enters as a CasADi B-spline
-interpolant of the path sampled on a fine grid (exact for the path's own values at the
-grid, C2 between).
+discretised closed loop at ideal rates (:data:`mmopt.verify.rollouts.IDEAL_RATES`: the
+same Euler steps of ``STEP``, the CasADi mirror of the laws, :mod:`mmopt.verify.mirror`),
+imposed as equality constraints. The initial node is constrained as the trap search's
+states are: the gripper on the desired point, the base in the band annulus about it
+(R_min <= rho <= R_max) and outside every point obstacle's R_L. The desired path enters as
+a CasADi B-spline interpolant of the path sampled on a fine grid (exact for the path's own
+values at the grid, C2 between).
 
-IPOPT starts from a numpy rollout of a random admissible state (a feasible trajectory), one
-start per restart, seeded. The loop is piecewise smooth (clips and switches), so IPOPT
-finds local minima on its plateaus; every solution's initial state is replayed in the exact
-simulator (:func:`mmopt.verify.trap.replay`) and counts only if trapped there. The cost is
-counted in loop evaluations: each IPOPT iteration evaluates the whole horizon once, as one
-rollout of the cross-entropy search does.
+IPOPT starts from a run of that loop from a random admissible state (a feasible
+trajectory), one start per restart, seeded. The loop is piecewise smooth (clips and
+switches), so IPOPT finds local minima on its plateaus; every solution's initial state is
+replayed in the closed loop at ideal rates (:func:`mmopt.verify.trap.replay`) and counts
+only if trapped there. The cost is counted in loop evaluations: each IPOPT iteration
+evaluates the whole horizon once, as one rollout of the cross-entropy search does.
 """
 
 from __future__ import annotations
@@ -28,12 +28,16 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from mmopt.obstacles import PointObstacle
 from mmopt.problem import Problem
+from mmopt.ranges import _OBSTACLE, with_values
+from mmopt.sim.loop import simulate
 from mmopt.verify import mirror
 from mmopt.verify.deadlock import symbolic_obstacle_behaviour
+from mmopt.verify.rollouts import IDEAL_RATES, start_problem
 from mmopt.verify.search import _sample
 from mmopt.verify.states import admissible, states
-from mmopt.verify.trap import HORIZON, STEP, TRAP_FRACTION, replay, score, step
+from mmopt.verify.trap import HORIZON, STEP, TRAP_FRACTION, replay, score
 
 #: Shooting nodes over the horizon.
 NODES = 15
@@ -57,8 +61,6 @@ def _path_functions(problem: Problem) -> tuple[ca.Function, ca.Function]:
 def placements(problem: Problem) -> list[tuple[int, Any]]:
     """The point obstacles whose placement the problem's ``[verify] ranges`` let vary, with
     their ranges: ``(obstacle index, Range)``."""
-    from mmopt.ranges import _OBSTACLE
-
     out = []
     for r in problem.verify_ranges:
         m = _OBSTACLE.match(r.field)
@@ -95,17 +97,14 @@ def interval_function(problem: Problem, steps: int) -> ca.Function:
 
 
 def _initial_guess(problem: Problem, x0: np.ndarray, nodes: int, steps: int) -> np.ndarray:
-    """A feasible trajectory (6, nodes + 1): the numpy loop rolled out from x0 (3,)."""
-    p = problem
-    s, b = states(p, x0[None])
-    g = p.path.position(s)
-    blend = -math.expm1(-p.gains.gamma_continuous(p.rates.arm_hz) * STEP)
-    out = [np.r_[s, b[0], g[0]]]
-    for _ in range(nodes):
-        for _ in range(steps):
-            s, b, g = step(p, s, b, g, blend)[:3]
-        out.append(np.r_[s, b[0], g[0]])
-    return np.array(out).T
+    """A feasible trajectory (6, nodes + 1): the closed loop at ideal rates (one run,
+    :mod:`mmopt.verify.rollouts`) from x0 (3,), its state every ``steps`` ticks (the last
+    state held where the run ends at the path's end)."""
+    s, b = states(problem, x0[None])
+    run = simulate(start_problem(problem, IDEAL_RATES, float(s[0]), b[0], nodes * steps * STEP))
+    rows = run.frame[["s", "b_x", "b_y", "g_x", "g_y", "g_z"]].to_numpy()
+    at = np.minimum(np.arange(nodes + 1) * steps, len(rows) - 1)
+    return rows[at].T
 
 
 @dataclass(frozen=True)
@@ -129,8 +128,6 @@ def build_shooting(problem: Problem, nodes: int = NODES, horizon: float = HORIZO
     trap search's states (gripper on the desired point, base in the band annulus and
     outside every point obstacle's R_L), the placements within their ranges, progress
     ``s(T) - s(0)`` minimised."""
-    from mmopt.obstacles import PointObstacle
-
     p = problem
     steps = max(1, round(horizon / nodes / STEP))
     F = interval_function(p, steps)
@@ -177,8 +174,6 @@ def build_shooting(problem: Problem, nodes: int = NODES, horizon: float = HORIZO
 
 def _placed_problem(problem: Problem, nlp: ShootingNLP, values: np.ndarray) -> Problem:
     """``problem`` with the placements ``values`` (2 per placed obstacle) set."""
-    from mmopt.ranges import with_values
-
     placed = {r.field: values[2 * i : 2 * i + 2].tolist() for i, (_, r) in enumerate(nlp.placed)}
     return with_values(problem, placed)
 
@@ -229,10 +224,10 @@ def search_traps_shooting(
         ):
             continue  # at the path's end (IPOPT's bound tolerance), or not a valid start
         progress = float(z[0, -1] - z[0, 0])
-        fraction = float(score(p, np.array([s_start]), np.array([max(progress, 0.0)]))[0])
+        fraction = float(score([p], np.array([s_start]), np.array([max(progress, 0.0)]))[0])
         best = min(best, fraction)
         if fraction < TRAP_FRACTION:
-            rep = replay(case, s_start, b_start)
+            rep = replay(case, IDEAL_RATES, s_start, b_start)
             if rep["confirmed"]:
                 found = {"s": s_start, "b": b_start.tolist()}
                 if nlp.placed:

@@ -13,7 +13,7 @@ import numpy as np
 
 from mmopt.obstacles import PolygonObstacle, SegmentObstacle, obstacle_behaviour
 from mmopt.problem import Problem
-from mmopt.sim.batch import CaseStack
+from mmopt.sim.cases import CaseStack
 
 
 def states(problem: Problem, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,333 @@
+"""The closed loop, once (Section 5): N cases of one family on the multi-rate grid.
+
+Time advances on a grid of step ``h = 1 / lcm(arm_hz, base_hz, odometry_hz)`` so that
+every loop's ticks fall on grid points (the paper's 65, 2 and 5 Hz give h = 1/130 s). At a
+grid point the loops run in the order: odometry sample, base command, arm tick; then each
+base moves for h under the command in force (:func:`mmopt.sim.platform.base_step`: its lag
+and acceleration limit). The N cases of one family (:mod:`mmopt.sim.cases`) advance
+together as (N, ...) arrays, with no loop over cases inside a step: the controller's batch
+forms (:meth:`mmopt.control.base.Controller.base_batch`, ``arm_batch``), the arms' (the
+Puma 560's vectorised IK and servo, or ideal positioners, :mod:`mmopt.sim.arm`), each
+case's odometry noise from its own seeded generator. A case leaves the arrays at the arm
+tick after its reference reaches the path's end.
+
+``mmopt run`` is this loop at N = 1 (:func:`mmopt.sim.loop.simulate`), the sweeps at N
+(:func:`mmopt.sim.batch.simulate_batch`), the verifier's rollouts at N
+(:mod:`mmopt.verify.rollouts`), at the problem's own rates or at ideal rates (the problem
+as :meth:`~mmopt.problem.Problem.with_ideal_rates` states it: another schedule, the same
+loop). What the loop shows goes to observers, at every arm tick (:class:`Tick`) and when
+cases finish (:class:`Finish`): the metrics and the trace (:mod:`mmopt.sim.observers`), the
+verifier's progress.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import NamedTuple, Protocol
+
+import numpy as np
+
+from mmopt.control.base import ArmCommand, BaseCommand, Controller
+from mmopt.control.reactive import ReactiveController, lift
+from mmopt.errors import ConfigError
+from mmopt.geometry import FloatArray, spherical_distance
+from mmopt.problem import Problem
+from mmopt.robot.arm import PumaArm
+from mmopt.sim.arm import Arm, IdealArm
+from mmopt.sim.cases import CaseStack
+from mmopt.sim.platform import base_step
+
+#: The finest time grid the loop accepts [Hz].
+MAX_GRID_HZ = 100_000
+#: Odometry ticks of noise drawn at a time per case (each case keeps its own generator,
+#: seeded with its problem's seed; a block of draws is the same numbers as one at a time).
+NOISE_BLOCK = 256
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """The multi-rate grid: its rate [Hz] and each loop's period in grid steps."""
+
+    hz: int
+    arm_every: int
+    base_every: int
+    odometry_every: int
+
+    @classmethod
+    def of(cls, problem: Problem) -> Schedule:
+        """The grid of ``problem``'s ``[rates]``.
+
+        Raises:
+            ConfigError: if a rate is not a whole number of hertz or the grid would be
+                finer than :data:`MAX_GRID_HZ`.
+        """
+        rates = problem.rates
+        values = {
+            "arm_hz": rates.arm_hz,
+            "base_hz": rates.base_hz,
+            "odometry_hz": rates.odometry_hz,
+        }
+        for name, v in values.items():
+            if v != round(v):
+                raise ConfigError(f"rates.{name}", v, "a whole number of hertz")
+        ints = [round(v) for v in values.values()]
+        hz = math.lcm(*ints)
+        if hz > MAX_GRID_HZ:
+            raise ConfigError(
+                "rates", values, f"rates whose least common multiple is <= {MAX_GRID_HZ} Hz"
+            )
+        return cls(hz, hz // ints[0], hz // ints[1], hz // ints[2])
+
+    @property
+    def h(self) -> float:
+        """The grid step [s]."""
+        return 1.0 / self.hz
+
+    @property
+    def dt_arm(self) -> float:
+        """The arm tick [s]."""
+        return self.arm_every / self.hz
+
+    @property
+    def period(self) -> float:
+        """How often the three loops' ticks fall together again [s] (1 s for the paper's)."""
+        return math.lcm(self.arm_every, self.base_every, self.odometry_every) / self.hz
+
+    def arm_ticks(self, t_max: float) -> int:
+        """How many arm ticks a run of ``t_max`` [s] has at most."""
+        return math.ceil(t_max * self.hz) // self.arm_every + 1
+
+
+class Start(NamedTuple):
+    """Where N cases start.
+
+    Attributes:
+        s: Path parameters (N,).
+        b: Bases (N, 2) [m].
+        r_g: Grippers (N, 3) [m], or None: each on its desired point r_dg(s).
+    """
+
+    s: FloatArray
+    b: FloatArray
+    r_g: FloatArray | None = None
+
+    @classmethod
+    def of(cls, problems: Sequence[Problem]) -> Start:
+        """The problems' own starts (``s_start``, ``base_start``, ``gripper_start``)."""
+        s = np.array([p.s_start for p in problems], dtype=np.float64)
+        r_g = None
+        if any(p.gripper_start is not None for p in problems):
+            on_path = problems[0].path.position(s)
+            r_g = np.array(
+                [
+                    on_path[i] if p.gripper_start is None else p.gripper_start
+                    for i, p in enumerate(problems)
+                ],
+                dtype=np.float64,
+            )
+        return cls(s, np.array([p.base_start for p in problems], dtype=np.float64), r_g)
+
+
+class Tick(NamedTuple):
+    """One arm tick of the active cases (M of the N), as the observers see it.
+
+    Attributes:
+        t: The time [s].
+        idx: The active cases' indices among the N (M,).
+        cases: Their stacked parameters.
+        s: The path parameters at the tick (M,).
+        arm: The arm tick's outcome (eq. 10-13): s_dot, s_next, C, the gripper command.
+        base: The base command in force (eq. 2-6).
+        r_dg, r_gb: Desired gripper (M, 3), gripper from the base measured (M, 3) [m].
+        b, b_hat, bv: Bases, as odometry reports them, base velocities (M, 2) [m, m/s].
+        err: Tracking errors |r_dg - r_g| (M,) [m].
+        diagnostics: The arm's and the controller's per-tick columns, each (M,).
+    """
+
+    t: float
+    idx: np.ndarray
+    cases: CaseStack
+    s: FloatArray
+    arm: ArmCommand
+    base: BaseCommand
+    r_dg: FloatArray
+    r_gb: FloatArray
+    b: FloatArray
+    b_hat: FloatArray
+    bv: FloatArray
+    err: FloatArray
+    diagnostics: dict[str, FloatArray]
+
+
+class Finish(NamedTuple):
+    """Cases leaving the loop, told to the observers before they leave.
+
+    Attributes:
+        done: Which of the active cases finish (mask (M,)).
+        idx: Their indices among the N (D,).
+        cases: The active cases' stacked parameters (all M).
+        completed: Whether each reached the path's end (D,).
+        t_final: When it did, or the time limit (D,) [s].
+    """
+
+    done: np.ndarray
+    idx: np.ndarray
+    cases: CaseStack
+    completed: np.ndarray
+    t_final: FloatArray
+
+
+class Observer(Protocol):
+    """What the loop reports to: every arm tick, and every case's end."""
+
+    def tick(self, tick: Tick) -> None: ...
+
+    def finish(self, finish: Finish) -> None:
+        """The cases ``finish.done`` end; after this call they leave the active arrays."""
+        ...
+
+
+class LoopEnd(NamedTuple):
+    """How each of the N cases ended.
+
+    Attributes:
+        completed: The reference reached the path's end (N,).
+        t_final: When it did, or the time limit [s] (N,).
+        reachable: The arm could take the gripper's start (N,); a case it could not never ran.
+        r_gb0: The grippers' starts from the bases (N, 3) [m] (the unreachable ones' too).
+    """
+
+    completed: np.ndarray
+    t_final: FloatArray
+    reachable: np.ndarray
+    r_gb0: FloatArray
+
+
+def make_arm(problem: Problem) -> Arm:
+    """The arm a problem asks for (``[robot] arm``): the Puma 560 or an ideal positioner."""
+    if problem.robot.arm == "ideal":
+        return IdealArm()
+    return PumaArm(problem.robot.puma(), servo=problem.robot.servo)  # type: ignore[arg-type]
+
+
+def run(
+    cases: CaseStack,
+    start: Start,
+    *,
+    controller: Controller | None = None,
+    arm: Arm | None = None,
+    observers: Sequence[Observer] = (),
+    t_max: float | None = None,
+    progress: str | None = None,
+) -> LoopEnd:
+    """Run the closed loop of ``cases`` from ``start`` until each case's reference reaches
+    the path's end or ``t_max`` passes (module docstring).
+
+    Args:
+        cases: The cases (:meth:`CaseStack.of`).
+        start: Their starts.
+        controller: Defaults to the paper's (:class:`~mmopt.control.ReactiveController`).
+        arm: Defaults to the family's (:func:`make_arm`).
+        observers: Told every arm tick and every case's end.
+        t_max: The time limit [s]; defaults to the family's ``sim.t_max``.
+        progress: A progress bar (tqdm) of simulated time with this label, after 2 s.
+    """
+    p0 = cases.first
+    schedule = Schedule.of(p0)
+    t_max = p0.sim.t_max if t_max is None else t_max
+    controller = ReactiveController(p0) if controller is None else controller
+    arm = make_arm(p0) if arm is None else arm
+    h, dt_arm, hz = schedule.h, schedule.dt_arm, schedule.hz
+    path = cases.path
+    n_all = len(cases)
+
+    s = np.array(start.s, dtype=np.float64)
+    b = np.array(start.b, dtype=np.float64)
+    r_g = path.position(s) if start.r_g is None else np.asarray(start.r_g, dtype=np.float64)
+    r_gb0 = r_g - lift(b)
+    reachable = np.asarray(arm.reset(r_gb0), dtype=bool)
+    idx = np.arange(n_all)
+    bv = np.zeros((n_all, 2))
+    b_hat = b.copy()
+    completed = np.zeros(n_all, dtype=bool)
+    t_final = np.full(n_all, t_max)
+    done_all, t_all = completed.copy(), t_final.copy()
+    noisy = bool(np.any(cases.noise > 0.0))
+    rngs = [np.random.default_rng(seed) for seed in cases.seeds] if noisy else []
+    noise = np.zeros((n_all, NOISE_BLOCK, 2))
+    cmd: BaseCommand | None = None
+
+    def keep_only(keep: np.ndarray) -> None:
+        nonlocal idx, cases, s, b, bv, b_hat, completed, t_final, noise, rngs, cmd
+        idx, cases, s, b, bv = idx[keep], cases.take(keep), s[keep], b[keep], bv[keep]
+        b_hat, completed, t_final, noise = b_hat[keep], completed[keep], t_final[keep], noise[keep]
+        arm.take(keep)
+        if noisy:
+            rngs = [r for r, k in zip(rngs, keep, strict=True) if k]
+        if cmd is not None:
+            cmd = BaseCommand(*(np.asarray(v)[keep] for v in cmd))
+
+    def finish(done: np.ndarray) -> None:
+        end = Finish(done, idx[done], cases, completed[done], t_final[done])
+        done_all[end.idx], t_all[end.idx] = end.completed, end.t_final
+        for o in observers:
+            o.finish(end)
+        keep_only(~done)
+
+    if not reachable.all():
+        keep_only(reachable)
+
+    bar = None
+    if progress is not None:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=round(t_max), unit="s simulated", desc=progress, delay=2.0)
+    for n in range(math.ceil(t_max * hz) + 1):
+        if not len(idx):
+            break
+        t = n * h
+        if n % schedule.odometry_every == 0:
+            b_hat = b.copy()
+            if noisy:
+                k = (n // schedule.odometry_every) % NOISE_BLOCK
+                if k == 0:
+                    noise = np.stack(
+                        [
+                            r.normal(0.0, sigma, (NOISE_BLOCK, 2))
+                            for r, sigma in zip(rngs, cases.noise, strict=True)
+                        ]
+                    )
+                b_hat = b + noise[:, k]
+        if n % schedule.base_every == 0:
+            cmd = controller.base_batch(cases, s, b_hat, arm.measure())
+        assert cmd is not None
+        if n % schedule.arm_every == 0:
+            r_gb = arm.measure()
+            out = controller.arm_batch(cases, s, b_hat, r_gb, cmd.v_b, dt_arm)
+            r_dg = path.position(s)
+            err = spherical_distance(r_dg - lift(b) - r_gb)
+            if observers:
+                diagnostics = arm.diagnostics() | controller.diagnostics_batch()
+                tick = Tick(t, idx, cases, s, out, cmd, r_dg, r_gb, b, b_hat, bv, err, diagnostics)
+                for o in observers:
+                    o.tick(tick)
+            was_done = completed.copy()
+            s = np.where(was_done, s, out.s_next)
+            arm.command(out.r_gb_target, dt_arm)
+            newly = ~was_done & (s >= path.s_end)
+            completed = completed | newly
+            t_final = np.where(newly, t + dt_arm, t_final)
+            if was_done.any():
+                finish(was_done)
+                if not len(idx):
+                    break
+        b, bv = base_step(b, bv, cmd.v_b[:, :2], h, cases.lag, cases.accel_max)
+        if bar is not None and n % hz == 0:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    if len(idx):
+        finish(np.ones(len(idx), dtype=bool))
+    return LoopEnd(done_all, t_all, reachable, r_gb0)

@@ -1,0 +1,171 @@
+"""What watches the closed loop (:mod:`mmopt.sim.engine`): the metrics and the trace.
+
+:class:`MetricsObserver` folds every arm tick of the N cases into the run metrics' one set
+of reducers (:class:`~mmopt.sim.metrics.MetricsAccumulator`, one row a block) and keeps
+each case's :class:`~mmopt.sim.metrics.RunMetrics` and margins when it finishes; no trace
+is kept, so the two metrics that need the whole signal are None
+(:data:`~mmopt.sim.metrics.TRACE_ONLY_METRICS`). :class:`TraceRecorder` keeps every arm
+tick of every case as a :class:`~mmopt.sim.trace.Trace`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from mmopt.geometry import spherical_distance
+from mmopt.obstacles import obstacle_behaviour
+from mmopt.problem import Problem
+from mmopt.sim.engine import Finish, Tick
+from mmopt.sim.metrics import (
+    MetricParams,
+    MetricsAccumulator,
+    RunMetrics,
+    Samples,
+)
+from mmopt.sim.trace import COLUMNS, Trace
+
+#: The trace's columns as :meth:`TraceRecorder.tick` fills them (its slots, in order).
+_SLOTS = tuple(COLUMNS)
+#: The arm's per-tick columns the metrics read, in the order of ``Samples.sing``.
+SINGULARITY_COLUMNS = ("sing_shoulder", "sing_elbow", "sing_wrist")
+
+
+def tick_samples(tick: Tick) -> Samples:
+    """An arm tick of the active cases as a block of one row each (M, 1)."""
+    d = tick.diagnostics
+    extra: dict[str, Any] = {}
+    if "sing_elbow" in d:
+        extra = {
+            "sing": np.stack([d[c] for c in SINGULARITY_COLUMNS], axis=-1),
+            "unreachable": d["ik_unreachable"],
+            "limited": d["joint_speed_limited"] > 0.0,
+        }
+    if "qp_failures" in d:
+        extra["solver_failures"] = d["qp_failures"]
+        extra["solver_calls"] = d.get("qp_solves")
+    return Samples.one_row(
+        tick.t,
+        s=tick.s,
+        s_dot=tick.arm.s_dot,
+        dg_x=tick.r_dg[:, 0],
+        r_gb=tick.r_gb,
+        b=tick.b,
+        bv=tick.bv,
+        err=tick.err,
+        escape=tick.base.escape,
+        **extra,
+    )
+
+
+class MetricsObserver:
+    """The run metrics of N cases, folded tick by tick (module docstring).
+
+    Attributes:
+        runs: Each case's metrics once it has finished (None before, or if it never ran).
+        margins: Each case's margins of the searched properties when it finished, as
+            :class:`~mmopt.sim.metrics.Margins` arrays (N,) (inf for a case never run).
+    """
+
+    def __init__(self, n: int) -> None:
+        self._n = n
+        self._acc: MetricsAccumulator | None = None
+        self.runs: list[RunMetrics | None] = [None] * n
+        self.margins = {k: np.full(n, np.inf) for k in ("clearance", "thm21", "bound14", "bound15")}
+
+    def tick(self, tick: Tick) -> None:
+        blk = tick_samples(tick)
+        if self._acc is None:  # the first tick says what the arm and controller report
+            self._acc = MetricsAccumulator(
+                len(tick.idx), arm=blk.sing is not None, solver=blk.solver_failures is not None
+            )
+        self._acc.update(blk, MetricParams.of(tick.cases))
+
+    def finish(self, finish: Finish) -> None:
+        acc = self._acc
+        if acc is None:
+            return
+        prm = MetricParams.of(finish.cases)
+        local = np.flatnonzero(finish.done)
+        for j, i, completed, t_final in zip(
+            local, finish.idx, finish.completed, finish.t_final, strict=True
+        ):
+            self.runs[int(i)] = acc.result(int(j), prm, bool(completed), float(t_final))
+        for name, value in acc.margins(prm)._asdict().items():
+            self.margins[name][finish.idx] = value[finish.done]
+        acc.take(~finish.done)
+
+
+class TraceRecorder:
+    """Every arm tick of N cases, as one :class:`~mmopt.sim.trace.Trace` per case.
+
+    Args:
+        problems: The cases' problems (their obstacles give the ``clearance`` column).
+    """
+
+    def __init__(self, problems: Sequence[Problem]) -> None:
+        self.problems = list(problems)
+        self._blocks: list[tuple[np.ndarray, np.ndarray]] = []
+        self._extra: list[str] | None = None
+
+    def tick(self, tick: Tick) -> None:
+        if self._extra is None:
+            self._extra = list(tick.diagnostics)
+        a, c = tick.arm, tick.base
+        block = np.empty((len(tick.idx), len(_SLOTS) + len(self._extra)))
+        block[:, 0] = tick.t
+        block[:, 1] = tick.s
+        block[:, 2] = a.s_dot
+        block[:, 3] = a.coordination
+        block[:, 4:7] = tick.r_dg
+        block[:, 7:9] = tick.b + tick.r_gb[:, :2]
+        block[:, 9] = tick.r_gb[:, 2]
+        block[:, 10:12] = tick.b
+        block[:, 12:14] = tick.b_hat
+        block[:, 14:16] = c.v_b[:, :2]
+        block[:, 16:18] = c.v_ba[:, :2]
+        block[:, 18:20] = c.v_bo[:, :2]
+        block[:, 20] = c.escape
+        block[:, 21:23] = tick.bv
+        block[:, 23] = tick.err
+        seen = tick.r_dg - tick.r_gb
+        seen[:, :2] -= tick.b_hat
+        block[:, 24] = spherical_distance(seen)
+        block[:, 25] = np.nan  # clearance: at the end, from the bases
+        for k, name in enumerate(self._extra, start=len(_SLOTS)):
+            block[:, k] = tick.diagnostics[name]
+        self._blocks.append((tick.idx, block))
+
+    def finish(self, finish: Finish) -> None:
+        pass
+
+    def traces(self, info: Sequence[dict[str, Any]]) -> list[Trace]:
+        """The cases' traces, ``info[i]`` each's description."""
+        import pandas as pd
+
+        names = list(COLUMNS) + (self._extra or [])
+        width = len(names)
+        if self._blocks:
+            idx = np.concatenate([i for i, _ in self._blocks])
+            rows = np.concatenate([r for _, r in self._blocks])
+        else:
+            idx, rows = np.zeros(0, dtype=int), np.zeros((0, width))
+        order = np.argsort(idx, kind="stable")
+        idx, rows = idx[order], rows[order]
+        bounds = np.searchsorted(idx, np.arange(len(self.problems) + 1))
+        clear = names.index("clearance")
+        out = []
+        for i, problem in enumerate(self.problems):
+            block = rows[bounds[i] : bounds[i + 1]].copy()
+            _, block[:, clear] = obstacle_behaviour(
+                block[:, names.index("b_x") : names.index("b_y") + 1],
+                problem.obstacles,
+                problem.field,
+                problem.gains.v_max,
+            )
+            frame = pd.DataFrame(block, columns=names)
+            frame["escape"] = frame["escape"].astype(bool)
+            out.append(Trace(frame, dict(info[i])))
+        return out

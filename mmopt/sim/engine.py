@@ -313,13 +313,16 @@ def run(
                 tick = Tick(t, idx, cases, s, out, cmd, r_dg, r_gb, b, b_hat, bv, err, diagnostics)
                 for o in observers:
                     o.tick(tick)
-            was_done = completed.copy()
-            s = np.where(was_done, s, out.s_next)
+            was_done = completed  # a case that has ended runs this last tick, then leaves
+            ending = bool(was_done.any())
+            s = np.where(was_done, s, out.s_next) if ending else out.s_next
             arm.command(out.r_gb_target, dt_arm)
-            newly = ~was_done & (s >= path.s_end)
-            completed = completed | newly
-            t_final = np.where(newly, t + dt_arm, t_final)
-            if was_done.any():
+            reached = s >= path.s_end
+            if reached.any():
+                newly = reached & ~was_done
+                completed = was_done | newly
+                t_final = np.where(newly, t + dt_arm, t_final)
+            if ending:
                 finish(was_done)
                 if not len(idx):
                     break

@@ -463,9 +463,24 @@ def machine() -> dict[str, object]:
     }
 
 
-def run_benchmarks(
-    out: Path, quick: bool = False, only: list[str] | None = None
-) -> dict[str, object]:
+@dataclass(frozen=True)
+class BenchReport:
+    """What ``mmopt bench`` measured: the machine, the variant, every entry."""
+
+    machine: dict[str, Any]
+    quick: bool
+    entries: tuple[Entry, ...]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The form written to ``bench.json``."""
+        return {
+            "machine": self.machine,
+            "quick": self.quick,
+            "benchmarks": [asdict(e) for e in self.entries],
+        }
+
+
+def run_benchmarks(out: Path, quick: bool = False, only: list[str] | None = None) -> BenchReport:
     """Run the registered benchmarks (or ``only`` those), write bench.json and bench.md."""
     names = only or list(_REGISTRY)
     unknown = [n for n in names if n not in _REGISTRY]
@@ -474,33 +489,31 @@ def run_benchmarks(
     entries: list[Entry] = []
     for name in names:
         entries.extend(_REGISTRY[name](quick))
-    report = {"machine": machine(), "quick": quick, "benchmarks": [asdict(e) for e in entries]}
+    report = BenchReport(machine(), quick, tuple(entries))
     out.mkdir(parents=True, exist_ok=True)
-    (out / "bench.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+    (out / "bench.json").write_text(json.dumps(report.to_dict(), indent=2) + "\n", encoding="utf-8")
     (out / "bench.md").write_text(markdown(report), encoding="utf-8")
     return report
 
 
-def markdown(report: dict[str, object]) -> str:
+def markdown(report: BenchReport) -> str:
     """The report as a Markdown page: the machine, then one table row per entry."""
-    m = report["machine"]
-    assert isinstance(m, dict)
+    m = report.machine
     lines = [
         "# mmopt bench",
         "",
         f"- CPU: {m['cpu']} ({m['cores']} cores), {m['platform']}, Python {m['python']}",
         "- Packages: " + ", ".join(f"{k} {v}" for k, v in m["packages"].items()),
-        f"- Variant: {'quick' if report['quick'] else 'full'}",
+        f"- Variant: {'quick' if report.quick else 'full'}",
         "",
         "| benchmark | value | unit | baseline | baseline value | ratio | aim |",
         "|---|---:|---|---|---:|---:|---|",
     ]
-    for e in report["benchmarks"]:  # type: ignore[union-attr]
-        base = e["baseline"] or ""
-        bv = "" if e["baseline_value"] is None else f"{e['baseline_value']:.4g}"
-        ratio = "" if e["ratio"] is None else f"{e['ratio']:.3g}x"
-        aim = e.get("aim") or ""
+    for e in report.entries:
+        bv = "" if e.baseline_value is None else f"{e.baseline_value:.4g}"
+        ratio = "" if e.ratio is None else f"{e.ratio:.3g}x"
         lines.append(
-            f"| {e['name']} | {e['value']:.4g} | {e['unit']} | {base} | {bv} | {ratio} | {aim} |"
+            f"| {e.name} | {e.value:.4g} | {e.unit} | {e.baseline or ''} | {bv} | {ratio} "
+            f"| {e.aim or ''} |"
         )
     return "\n".join(lines) + "\n"

@@ -11,6 +11,7 @@ where the two differ most are listed with what each controller was doing there.
 
 from __future__ import annotations
 
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +24,7 @@ from mmopt.errors import SolverFailed
 from mmopt.experiment import RunResult, run_problem
 from mmopt.io import write_json
 from mmopt.problem import Problem, load_problem
+from mmopt.sim.metrics import RunMetrics
 from mmopt.sim.trace import Trace
 
 #: Metrics set side by side, with their units.
@@ -41,6 +43,149 @@ COMPARED = {
 }
 
 
+@dataclass(frozen=True)
+class Sample:
+    """Both controllers' base commands at one state of the reactive run.
+
+    Attributes:
+        t: The state's time in the run [s]; ``x_dg`` the desired gripper's x there [m].
+        v_reactive, v_qp: The two base commands (x, y) [m/s] (NaN where the QP failed).
+        difference: |v_reactive - v_qp| [m/s] (NaN where the QP failed).
+        reactive_in_qp_set: Whether the reactive command satisfies the QP's base rows.
+        violation: By how much it does not, at most over the rows [m/s] (0 inside).
+        arm_gain: The arm-coordination gain of eq. (2) there (-1 to 1).
+        obstacle_push: |v_bo| [m/s]; ``escape`` whether eq. (6) made the command.
+        qp_active: The QP's active rows (joint rows left out), or why it failed.
+    """
+
+    t: float
+    x_dg: float
+    v_reactive: tuple[float, float]
+    v_qp: tuple[float, float]
+    difference: float
+    reactive_in_qp_set: bool
+    violation: float
+    arm_gain: float
+    obstacle_push: float
+    escape: bool
+    qp_active: tuple[str, ...]
+
+    def why(self) -> str:
+        """A one-line account of what each controller was doing here."""
+        parts = []
+        g = self.arm_gain
+        if g == 0.0:
+            parts.append("reactive: dead zone (no arm coordination)")
+        elif abs(g) == 1.0:
+            parts.append(f"reactive: arm coordination at full speed ({'in' if g < 0 else 'out'})")
+        else:
+            parts.append(f"reactive: arm-coordination ramp (gain {g:+.2f})")
+        if self.obstacle_push > 0:
+            parts.append(f"obstacle push {self.obstacle_push:.3f} m/s")
+        if self.escape:
+            parts.append("eq. (6) escape")
+        active = [a for a in self.qp_active if not a.startswith("speed")]
+        speed_bound = any(a.startswith("speed") for a in self.qp_active)
+        qp = "QP: " + (", ".join(active) if active else "no barrier active")
+        if speed_bound:
+            qp += ", at the speed limit"
+        outside = "" if self.reactive_in_qp_set else " | reactive command outside the QP's set"
+        return "; ".join(parts) + " | " + qp + outside
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self) | {"why": self.why()}
+
+
+@dataclass(frozen=True)
+class Pointwise:
+    """The pointwise comparison (module docstring) over the sampled states.
+
+    Attributes:
+        samples: Every sampled state, in the run's order.
+        largest: The five where the two commands differ most (the QP solved).
+    """
+
+    samples: tuple[Sample, ...]
+    largest: tuple[Sample, ...]
+
+    @property
+    def fraction_inside_qp_set(self) -> float:
+        """Share of the states where the reactive command lies in the QP's set."""
+        return float(np.mean([r.reactive_in_qp_set for r in self.samples]))
+
+    @property
+    def worst_violation(self) -> float:
+        """The largest excursion of the reactive command from the QP's set [m/s]."""
+        return float(max(r.violation for r in self.samples))
+
+    @property
+    def failed(self) -> tuple[Sample, ...]:
+        """The states where the QP had no solution."""
+        return tuple(r for r in self.samples if not np.isfinite(r.difference))
+
+    @property
+    def median_difference(self) -> float | None:
+        """The median |v_reactive - v_qp| where the QP was solved [m/s]."""
+        solved = [r.difference for r in self.samples if np.isfinite(r.difference)]
+        return float(np.median(solved)) if solved else None
+
+    @property
+    def qp_infeasible_x(self) -> tuple[float, float] | None:
+        """The range of x_dg over the states the QP could not solve [m]."""
+        failed = self.failed
+        return (min(r.x_dg for r in failed), max(r.x_dg for r in failed)) if failed else None
+
+    def to_dict(self, samples: bool = False) -> dict[str, Any]:
+        """The summary figures, the largest differences, and with ``samples`` every state."""
+        x = self.qp_infeasible_x
+        out = {
+            "fraction_inside_qp_set": self.fraction_inside_qp_set,
+            "worst_violation": self.worst_violation,
+            "median_difference": self.median_difference,
+            "qp_infeasible_samples": len(self.failed),
+            "qp_infeasible_x": None if x is None else list(x),
+            "largest": [r.to_dict() for r in self.largest],
+        }
+        return out | ({"samples": [r.to_dict() for r in self.samples]} if samples else {})
+
+
+@dataclass(frozen=True)
+class Crosscheck:
+    """What ``mmopt crosscheck`` found.
+
+    Attributes:
+        problem: The problem's name.
+        runs: Each controller's run metrics (``"reactive"``, ``"qp"``).
+        base_efforts: Each run's base effort [m^2/s] (:func:`base_effort`).
+        pointwise: Both commands on states of the reactive run.
+        figures: The figure files written, by name.
+    """
+
+    problem: str
+    runs: dict[str, RunMetrics]
+    base_efforts: dict[str, float]
+    pointwise: Pointwise
+    figures: tuple[str, ...]
+
+    def side(self, controller: str) -> dict[str, Any]:
+        """The compared metrics (:data:`COMPARED`) of one controller's run."""
+        m = self.runs[controller].to_dict() | {"base_effort": self.base_efforts[controller]}
+        m["solver_failures"] = m["solver_failures"] or 0  # the reactive controller solves none
+        return {k: m.get(k) for k in COMPARED}
+
+    def to_dict(self, samples: bool = False) -> dict[str, Any]:
+        """The flat form written to ``crosscheck.json`` (``samples``: every state too)."""
+        out = {
+            "problem": self.problem,
+            "side_by_side": {name: self.side(name) for name in self.runs},
+            "pointwise": self.pointwise.to_dict(),
+            "figures": list(self.figures),
+        }
+        if samples:
+            out["samples"] = [r.to_dict() for r in self.pointwise.samples]
+        return out
+
+
 def base_effort(trace: Trace) -> float:
     """The integral of the squared base speed over the run [m^2/s]."""
     dt = 1.0 / float(trace.info["rates_hz"]["arm"])
@@ -55,7 +200,7 @@ def _row_state(trace: Trace, i: int) -> tuple[float, np.ndarray, np.ndarray]:
     return float(f.s), b_hat, r_gb
 
 
-def pointwise(trace: Trace, problem: Problem, samples: int = 200) -> dict[str, Any]:
+def pointwise(trace: Trace, problem: Problem, samples: int = 200) -> Pointwise:
     """Both base commands on ``samples`` states of a (reactive) trace; see the module doc."""
     reactive = ReactiveController(problem)
     qp = QPController(problem)
@@ -86,67 +231,28 @@ def pointwise(trace: Trace, problem: Problem, samples: int = 200) -> dict[str, A
             laws.arm_coordination_gain(np.float64(rho), np.linalg.norm(r_dgb), problem.bands)
         )
         rows.append(
-            {
-                "t": float(trace.col("t")[i]),
-                "x_dg": float(state.r_dg[0]),
-                "v_reactive": cmd.v_b[:2].tolist(),
-                "v_qp": np.asarray(v_qp).tolist(),
-                "difference": float(np.linalg.norm(cmd.v_b[:2] - v_qp)),
-                "reactive_in_qp_set": violation <= 1e-9,
-                "violation": violation,
-                "arm_gain": gain,
-                "obstacle_push": float(np.linalg.norm(cmd.v_bo[:2])),
-                "escape": bool(cmd.escape),
-                "qp_active": [a for a in active if not a.startswith("joint")],
-            }
+            Sample(
+                t=float(trace.col("t")[i]),
+                x_dg=float(state.r_dg[0]),
+                v_reactive=(float(cmd.v_b[0]), float(cmd.v_b[1])),
+                v_qp=(float(v_qp[0]), float(v_qp[1])),
+                difference=float(np.linalg.norm(cmd.v_b[:2] - v_qp)),
+                reactive_in_qp_set=violation <= 1e-9,
+                violation=violation,
+                arm_gain=gain,
+                obstacle_push=float(np.linalg.norm(cmd.v_bo[:2])),
+                escape=bool(cmd.escape),
+                qp_active=tuple(a for a in active if not a.startswith("joint")),
+            )
         )
-    diffs = np.array([r["difference"] for r in rows])
+    diffs = np.array([r.difference for r in rows])
     solved = np.flatnonzero(np.isfinite(diffs))
     order = solved[np.argsort(-diffs[solved])][:5]
-    failed = [r for r in rows if not np.isfinite(r["difference"])]
-    inside = [r["reactive_in_qp_set"] for r in rows]
-    return {
-        "samples": rows,
-        "fraction_inside_qp_set": float(np.mean(inside)),
-        "worst_violation": float(max(r["violation"] for r in rows)),
-        "median_difference": float(np.median(diffs[solved])) if len(solved) else None,
-        "qp_infeasible_samples": len(failed),
-        "qp_infeasible_x": [min(r["x_dg"] for r in failed), max(r["x_dg"] for r in failed)]
-        if failed
-        else None,
-        "largest": [dict(rows[k], why=_why(rows[k])) for k in order],
-    }
-
-
-def _why(row: dict[str, Any]) -> str:
-    """A one-line account of what each controller was doing at a sample."""
-    parts = []
-    g = row["arm_gain"]
-    if g == 0.0:
-        parts.append("reactive: dead zone (no arm coordination)")
-    elif abs(g) == 1.0:
-        parts.append(f"reactive: arm coordination at full speed ({'in' if g < 0 else 'out'})")
-    else:
-        parts.append(f"reactive: arm-coordination ramp (gain {g:+.2f})")
-    if row["obstacle_push"] > 0:
-        parts.append(f"obstacle push {row['obstacle_push']:.3f} m/s")
-    if row["escape"]:
-        parts.append("eq. (6) escape")
-    active = [a for a in row["qp_active"] if not a.startswith("speed")]
-    speed_bound = any(a.startswith("speed") for a in row["qp_active"])
-    qp = "QP: " + (", ".join(active) if active else "no barrier active")
-    if speed_bound:
-        qp += ", at the speed limit"
-    return (
-        "; ".join(parts)
-        + " | "
-        + qp
-        + ("" if row["reactive_in_qp_set"] else " | reactive command outside the QP's set")
-    )
+    return Pointwise(tuple(rows), tuple(rows[k] for k in order))
 
 
 def _figure(
-    runs: dict[str, RunResult], point: dict[str, Any], problem: Problem, out: Path
+    runs: dict[str, RunResult], point: Pointwise, problem: Problem, out: Path
 ) -> list[Path]:
     import matplotlib.pyplot as plt
 
@@ -171,15 +277,13 @@ def _figure(
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(9, 3.4))
-    x = [r["x_dg"] for r in point["samples"]]
-    ax.plot(
-        x, [r["difference"] for r in point["samples"]], ".-", lw=0.8, label="|v_reactive - v_qp|"
-    )
-    bad = [r for r in point["samples"] if not r["reactive_in_qp_set"]]
+    x = [r.x_dg for r in point.samples]
+    ax.plot(x, [r.difference for r in point.samples], ".-", lw=0.8, label="|v_reactive - v_qp|")
+    bad = [r for r in point.samples if not r.reactive_in_qp_set]
     if bad:
         ax.plot(
-            [r["x_dg"] for r in bad],
-            [r["difference"] for r in bad],
+            [r.x_dg for r in bad],
+            [r.difference for r in bad],
             "rx",
             label="reactive outside the QP's set",
         )
@@ -196,9 +300,9 @@ def _figure(
 
 def crosscheck(
     problem: Problem | str | Path, out: Path, samples: int = 200, progress: bool = False
-) -> dict[str, Any]:
+) -> Crosscheck:
     """Run both controllers on ``problem``, compare them, write ``out/crosscheck.{md,json}``
-    and figures; returns the report as a dict."""
+    and figures; returns what was found (:class:`Crosscheck`)."""
     if not isinstance(problem, Problem):
         problem = load_problem(problem)
     out.mkdir(parents=True, exist_ok=True)
@@ -206,21 +310,17 @@ def crosscheck(
         name: run_problem(problem, out / name, figures=False, progress=progress, controller=name)
         for name in ("reactive", "qp")
     }
-    side = {}
-    for name, res in runs.items():
-        m = dict(res.metrics.to_dict(), base_effort=base_effort(res.trace))
-        m["solver_failures"] = m["solver_failures"] or 0  # the reactive controller solves none
-        side[name] = {k: m.get(k) for k in COMPARED}
     point = pointwise(runs["reactive"].trace, problem, samples)
     figures = _figure(runs, point, problem, out)
-    report = {
-        "problem": problem.name,
-        "side_by_side": side,
-        "pointwise": {k: v for k, v in point.items() if k != "samples"},
-        "figures": [f.name for f in figures],
-    }
-    write_json(out / "crosscheck.json", dict(report, samples=point["samples"]))
-    (out / "crosscheck.md").write_text(_markdown(report, problem), encoding="utf-8")
+    report = Crosscheck(
+        problem=problem.name,
+        runs={name: res.metrics for name, res in runs.items()},
+        base_efforts={name: base_effort(res.trace) for name, res in runs.items()},
+        pointwise=point,
+        figures=tuple(f.name for f in figures),
+    )
+    write_json(out / "crosscheck.json", report.to_dict(samples=True))
+    (out / "crosscheck.md").write_text(_markdown(report), encoding="utf-8")
     return report
 
 
@@ -232,10 +332,12 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
-def _markdown(report: dict[str, Any], problem: Problem) -> str:
-    side, point = report["side_by_side"], report["pointwise"]
+def _markdown(report: Crosscheck) -> str:
+    """The report as Markdown."""
+    point = report.pointwise
+    side = {name: report.side(name) for name in report.runs}
     lines = [
-        f"# Cross-check: `{problem.name}`",
+        f"# Cross-check: `{report.problem}`",
         "",
         "The paper's reactive controller and the QP whole-body controller, same problem, same "
         "simulator (`mmopt crosscheck`).",
@@ -250,23 +352,19 @@ def _markdown(report: dict[str, Any], problem: Problem) -> str:
         "## Pointwise, on states of the reactive run",
         "",
         f"- The reactive base command lies inside the QP's feasible set at "
-        f"{100 * point['fraction_inside_qp_set']:.1f} % of the sampled states (worst violation "
-        f"{point['worst_violation']:.3g} m/s: the QP's obstacle margin is wider than R_L).",
+        f"{100 * point.fraction_inside_qp_set:.1f} % of the sampled states (worst violation "
+        f"{point.worst_violation:.3g} m/s: the QP's obstacle margin is wider than R_L).",
         "- Median difference of the two base commands where the QP could be solved: "
-        + (
-            "n/a"
-            if point["median_difference"] is None
-            else f"{point['median_difference']:.4f} m/s."
-        ),
+        + ("n/a" if point.median_difference is None else f"{point.median_difference:.4f} m/s."),
         "- The QP had no solution at {} of the states ({}): the reactive run visits states "
         "inside the QP's obstacle margin, from which no admissible base velocity restores it "
         "within one base period.".format(
-            point["qp_infeasible_samples"],
+            len(point.failed),
             "none"
-            if point["qp_infeasible_x"] is None
-            else "desired gripper x {:.2f} to {:.2f} m".format(*point["qp_infeasible_x"]),
+            if point.qp_infeasible_x is None
+            else "desired gripper x {:.2f} to {:.2f} m".format(*point.qp_infeasible_x),
         )
-        if point["qp_infeasible_samples"]
+        if point.failed
         else "- The QP could be solved at every sampled state.",
         "",
         "Where they differ most:",
@@ -274,9 +372,9 @@ def _markdown(report: dict[str, Any], problem: Problem) -> str:
         "| t [s] | x_dg [m] | reactive v_b [m/s] | QP v_b [m/s] | why |",
         "|---:|---:|---|---|---|",
     ]
-    for r in point["largest"]:
-        vr = ", ".join(f"{v:+.3f}" for v in r["v_reactive"])
-        vq = ", ".join(f"{v:+.3f}" for v in r["v_qp"])
-        lines.append(f"| {r['t']:.1f} | {r['x_dg']:.2f} | ({vr}) | ({vq}) | {r['why']} |")
-    lines += ["", "Figures: " + ", ".join(f"`{f}`" for f in report["figures"]), ""]
+    for r in point.largest:
+        vr = ", ".join(f"{v:+.3f}" for v in r.v_reactive)
+        vq = ", ".join(f"{v:+.3f}" for v in r.v_qp)
+        lines.append(f"| {r.t:.1f} | {r.x_dg:.2f} | ({vr}) | ({vq}) | {r.why()} |")
+    lines += ["", "Figures: " + ", ".join(f"`{f}`" for f in report.figures), ""]
     return "\n".join(lines)

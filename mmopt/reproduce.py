@@ -205,7 +205,7 @@ def reproduce(
         checked = verify(res.problem, results / file.stem / "verify", progress=progress)[
             "properties"
         ]
-        qp = cross["side_by_side"]["qp"]
+        qp = cross.side("qp")
         m = res.metrics
         sections.append(
             f"- `{file.name}` ({res.trace.info['arm']}): completed {m.completed}, "

@@ -8,7 +8,9 @@ tables and heatmaps; with one numeric axis, the same against it.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -70,6 +72,82 @@ def _markdown(table: pd.DataFrame, digits: int = 4) -> str:
     return "\n".join([head, rule, *body])
 
 
+@dataclass(frozen=True)
+class SweepSummary:
+    """What a finished sweep's table says, computed once (:func:`summarise`) and drawn by
+    :func:`write_summary`.
+
+    Attributes:
+        name, description, base, engine, controller: The sweep's own.
+        cases, ran, completed: How many cases there were, ran, completed the path.
+        axes: Each axis: its field, how many values, the first and the last.
+        spread: Min, median and max of each metric over the cases that ran (a table).
+        plane_axes: The (x, y) columns of the plane, or None.
+        planes: The metrics over that plane, worst case over the other axes (tables).
+        line_axis: The one numeric axis, where there is just one, or None.
+        failed: The failed cases' numbers and errors.
+    """
+
+    name: str
+    description: str
+    base: str
+    engine: str
+    controller: str
+    cases: int
+    ran: int
+    completed: int
+    axes: tuple[tuple[str, int, Any, Any], ...]
+    spread: pd.DataFrame | None
+    plane_axes: tuple[str, str] | None
+    planes: dict[str, pd.DataFrame]
+    line_axis: str | None
+    failed: tuple[tuple[Any, str], ...]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The summary's figures (the tables as nested dicts)."""
+        return {
+            "name": self.name,
+            "cases": self.cases,
+            "ran": self.ran,
+            "completed": self.completed,
+            "axes": [list(a) for a in self.axes],
+            "spread": None if self.spread is None else self.spread.to_dict(),
+            "plane_axes": self.plane_axes,
+            "planes": {k: v.to_dict() for k, v in self.planes.items()},
+            "failed": [list(f) for f in self.failed],
+        }
+
+
+def summarise(sweep: Sweep, frame: pd.DataFrame) -> SweepSummary:
+    """The summary of a sweep's table (:class:`SweepSummary`)."""
+    ok = frame[frame["status"] == "ok"]
+    spread_cols = [c for c in SPREAD if c in ok and ok[c].notna().any()]
+    spread = None
+    if spread_cols:
+        spread = ok[spread_cols].astype(float).describe().loc[["min", "50%", "max"]].T
+        spread.index.name = "metric"
+    axes = numeric_axes(sweep, frame)
+    plane_axes = (axes[1], axes[0]) if len(axes) >= 2 and len(ok) else None
+    planes = plane_tables(frame, *plane_axes) if plane_axes else {}
+    failed = frame[frame["status"] != "ok"]
+    return SweepSummary(
+        name=sweep.name,
+        description=sweep.description.strip(),
+        base=Path(sweep.base_source).name,
+        engine=sweep.engine,
+        controller=sweep.controller,
+        cases=len(frame),
+        ran=len(ok),
+        completed=int(ok["completed"].astype(bool).sum()) if "completed" in ok else 0,
+        axes=tuple((a.field, len(a.values), a.values[0], a.values[-1]) for a in sweep.axes),
+        spread=spread,
+        plane_axes=plane_axes,
+        planes=planes,
+        line_axis=axes[0] if len(axes) == 1 and len(ok) else None,
+        failed=tuple(zip(failed["case"], failed["error"].astype(str), strict=True)),
+    )
+
+
 def write_summary(sweep: Sweep, frame: pd.DataFrame, out: Path) -> Path:
     """Write ``summary.md`` (and ``plane.png`` or ``line.png``) for a finished sweep."""
     import matplotlib
@@ -79,55 +157,48 @@ def write_summary(sweep: Sweep, frame: pd.DataFrame, out: Path) -> Path:
 
     from mmopt.plots import fig_sweep_line, fig_sweep_plane
 
-    ok = frame[frame["status"] == "ok"]
-    completed = int(ok["completed"].astype(bool).sum()) if "completed" in ok else 0
+    s = summarise(sweep, frame)
     lines = [
-        f"# Sweep {sweep.name}",
+        f"# Sweep {s.name}",
         "",
-        sweep.description.strip(),
+        s.description,
         "",
-        f"Base problem `{Path(sweep.base_source).name}`, engine `{sweep.engine}`, controller "
-        f"`{sweep.controller}`. {len(frame)} cases: {len(ok)} ran, "
-        f"{len(frame) - len(ok)} failed, {completed} completed the path.",
+        f"Base problem `{s.base}`, engine `{s.engine}`, controller `{s.controller}`. "
+        f"{s.cases} cases: {s.ran} ran, {s.cases - s.ran} failed, {s.completed} completed "
+        "the path.",
         "",
         "| axis | values | from | to |",
         "|---|---|---|---|",
     ]
-    for axis in sweep.axes:
-        first, last = axis.values[0], axis.values[-1]
-        lines.append(f"| `{axis.field}` | {len(axis.values)} | {first} | {last} |")
-    spread = [c for c in SPREAD if c in ok and ok[c].notna().any()]
-    if spread:
-        table = ok[spread].astype(float).describe().loc[["min", "50%", "max"]].T
-        table.index.name = "metric"
-        lines += ["", "## Spread over the cases that ran", "", _markdown(table)]
-    axes = numeric_axes(sweep, frame)
+    for field, count, first, last in s.axes:
+        lines.append(f"| `{field}` | {count} | {first} | {last} |")
+    if s.spread is not None:
+        lines += ["", "## Spread over the cases that ran", "", _markdown(s.spread)]
     figure = None
-    if len(axes) >= 2 and len(ok):
-        x, y = axes[1], axes[0]
-        tables = plane_tables(frame, x, y)
-        for name, table in tables.items():
+    if s.plane_axes is not None:
+        x, y = s.plane_axes
+        for name, table in s.planes.items():
             lines += ["", f"## {name} over {y} x {x}", "", _markdown(table)]
-        if tables:
-            fig = fig_sweep_plane(tables, x, y, f"{sweep.name}: worst case over the other axes")
+        if s.planes:
+            fig = fig_sweep_plane(s.planes, x, y, f"{s.name}: worst case over the other axes")
             figure = out / "plane.png"
             fig.savefig(figure, dpi=110)
             plt.close(fig)
-    elif len(axes) == 1 and len(ok):
+    elif s.line_axis is not None:
+        ok = frame[frame["status"] == "ok"]
         metrics = {c: w for c, w in WORST.items() if c in ok and ok[c].notna().any()}
-        fig = fig_sweep_line(ok, axes[0], metrics, sweep.name)
+        fig = fig_sweep_line(ok, s.line_axis, metrics, s.name)
         figure = out / "line.png"
         fig.savefig(figure, dpi=110)
         plt.close(fig)
     if figure is not None:
         lines += ["", f"![{figure.stem}]({figure.name})"]
-    failed = frame[frame["status"] != "ok"]
-    if len(failed):
+    if s.failed:
         lines += ["", "## Failed cases", "", "| case | error |", "|---|---|"]
-        for _, row in failed.head(20).iterrows():
-            lines.append(f"| {row['case']} | {str(row['error']).replace('|', '/')} |")
-        if len(failed) > 20:
-            lines.append(f"| ... | {len(failed) - 20} more |")
+        for case, error in s.failed[:20]:
+            lines.append(f"| {case} | {error.replace('|', '/')} |")
+        if len(s.failed) > 20:
+            lines.append(f"| ... | {len(s.failed) - 20} more |")
     path = out / "summary.md"
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return path

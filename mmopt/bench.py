@@ -314,7 +314,7 @@ def _bench_sweep_spec(n: int, quick: bool):
 @benchmark("sweep")
 def bench_sweep(quick: bool) -> list[Entry]:
     """A sweep of the paper's problem at the paper's rates over its full duration: wall time,
-    memory per case, against the scalar simulator, the bare loop, and one worker."""
+    memory per case, against single runs (``mmopt run``'s), the bare loop, and one worker."""
     import tempfile
     import tracemalloc
 
@@ -370,7 +370,7 @@ def bench_sweep(quick: bool) -> list[Entry]:
             f"sweep of {what}, 1 worker, per case",
             per_case * 1e3,
             "ms",
-            f"scalar simulator, {len(sample)} of the cases one by one",
+            f"single runs (N = 1, with a trace), {len(sample)} of the cases one by one",
             scalar * 1e3,
             "at least 200x",
         ),
@@ -391,7 +391,7 @@ def bench_sweep(quick: bool) -> list[Entry]:
             "at least 1.8x",
         ),
         Entry(
-            f"batch simulator memory per case (tracemalloc peak over {len(chunks[0])} cases)",
+            f"sweep chunk memory per case (tracemalloc peak over {len(chunks[0])} cases)",
             peak / len(chunks[0]) / 1024,
             "KiB",
         ),
@@ -412,7 +412,7 @@ def bench_timeopt(quick: bool) -> list[Entry]:
     grid = problem.timeopt.grid
     whole = best_time(lambda: timeopt.whole_body(trace, problem), 1 if quick else 3)
     grip = best_time(lambda: timeopt.gripper_alone(problem), 1 if quick else 3)
-    label = f"the run it retimes (scalar simulator, {trace.info['t_final']:.0f} s simulated)"
+    label = f"the run it retimes (one run, {trace.info['t_final']:.0f} s simulated)"
     return [
         Entry.compared(
             f"toppra, whole-body path of the paper's run ({grid} grid points), per retiming",

@@ -10,7 +10,7 @@ A problem file may allow the verifier to search over more than initial states::
 
 Each range adds dimensions to the bound searches (:mod:`mmopt.verify.bounds`): a sample is
 an initial state and a value in every range; its rollouts use that case's parameters (the
-cases stacked as the batch simulator stacks them), and a counterexample is replayed with
+cases stacked as the closed loop stacks them), and a counterexample is replayed with
 them and reported with them (``mmopt replay ... --set gains.v_max=0.2``).
 """
 

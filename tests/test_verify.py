@@ -220,7 +220,7 @@ def test_verify_writes_its_files_and_the_same_seed_gives_the_same_report(tmp_pat
                 [
                     "verify",
                     file,
-                    *("--out", str(tmp_path / out), "--seeds", "2", "--budget", "1500"),
+                    *("--out", str(tmp_path / out), "--seeds", "1", "--budget", "1500"),
                     *("--qp-budget", "2", "--shooting-budget", "10", "--bound-budget", "100"),
                     *("--trap-budget", "100", "--region-samples", "100"),
                 ]

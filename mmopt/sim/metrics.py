@@ -4,7 +4,7 @@ A run's metrics are a :class:`RunMetrics` (frozen; :meth:`RunMetrics.to_dict` is
 form written to ``metrics.json`` and to the sweeps' columns). They are folded by one set of
 reducers, :class:`MetricsAccumulator`, from blocks of recorded rows (:class:`Samples`,
 shaped (cases, rows)): :func:`compute_metrics` folds a whole trace as one block, and the
-batch simulator folds each arm tick of N cases as it goes (one row a block), so a trace
+closed loop folds each arm tick of N cases as it goes (one row a block), so a trace
 and a batch run are measured by the same arithmetic. Two metrics need the whole error
 signal (a median, a periodogram): only a trace gives them, a run without one reports None.
 

@@ -1,8 +1,8 @@
 """Running a sweep: chunks of cases on local processes or a Dask cluster, resumable results.
 
 The cases are cut into chunks of ``chunk_size`` consecutive case numbers. Each chunk runs
-where the executor puts it (:func:`run_chunk`: the batch simulator per problem family, or
-the scalar simulator case by case) and comes back as a table, which the calling process
+where the executor puts it (:func:`run_chunk`: the closed loop at N per problem family, or
+one run per case with a trace) and comes back as a table, which the calling process
 writes as one Parquet file, ``cases-<first>-<last>.parquet``, atomically (written aside,
 then renamed). Run again, a sweep reads which cases its directory already holds and does
 only the others, so an interrupted sweep, run again, gives the same table as an
@@ -52,7 +52,7 @@ def _scalar_case(problem: Any, controller: str) -> dict[str, Any]:
 
 
 def _batch_group(problems: list[Any]) -> list[dict[str, Any]]:
-    """One family through the batch simulator; if it raises, each case alone."""
+    """One family through the closed loop at N; if it raises, each case alone."""
     try:
         return simulate_batch(problems).metrics.to_dict("records")
     except Exception:

@@ -233,6 +233,13 @@ def run(
         observers: Told every arm tick and every case's end.
         t_max: The time limit [s]; defaults to the family's ``sim.t_max``.
         progress: A progress bar (tqdm) of simulated time with this label, after 2 s.
+
+    Returns:
+        How each case ended (:class:`LoopEnd`); a case whose gripper start the arm cannot
+        take is never run (``reachable`` False).
+
+    Raises:
+        ConfigError: if the family's rates make no grid (:meth:`Schedule.of`).
     """
     p0 = cases.first
     schedule = Schedule.of(p0)

@@ -19,6 +19,7 @@ from mmopt.robot.workspace import reach, workspace_grid
 from mmopt.sim.metrics import RunMetrics
 from mmopt.sweep import load_sweep, run_sweep
 from mmopt.verify.report import verify
+from mmopt.verify.results import Verification
 from mmopt.verify.rollouts import LOOPS
 
 #: The paper-rate problem behind the canonical results.
@@ -202,9 +203,7 @@ def reproduce(
         cross = crosscheck(res.problem, results / file.stem / "crosscheck", progress=progress)
         topt = time_optimal_report(res, results / file.stem / "timeopt", progress=progress)
         timeopt_rows.append(_timeopt_row(file.stem, topt))
-        checked = verify(res.problem, results / file.stem / "verify", progress=progress)[
-            "properties"
-        ]
+        checked = verify(res.problem, results / file.stem / "verify", progress=progress)
         qp = cross.side("qp")
         m = res.metrics
         sections.append(
@@ -216,15 +215,14 @@ def reproduce(
             f"{qp['completed']}, t_final {qp['t_final']:.1f} s, max error "
             f"{100 * qp['max_tracking_error']:.2f} cm, solver failures {qp['solver_failures']} "
             f"(`{file.stem}/crosscheck/crosscheck.md`); verification: feasible path "
-            f"{checked['feasible_path']['verdict']}, no deadlock "
-            f"{checked['no_deadlock']['verdict']}, "
+            f"{checked.feasible_path.verdict}, no deadlock {checked.no_deadlock.verdict}, "
             + _loop_verdicts(checked)
             + "; broken by the problem's own run at its rates: "
             + (
                 ", ".join(
-                    f"{k} ({v['own_run']['margin']:.3g})"
-                    for k, v in checked["bounds"].items()
-                    if v["own_run"]["margin"] is not None and v["own_run"]["margin"] < 0
+                    f"{k} ({v.own_run.margin:.3g})"
+                    for k, v in checked.bounds.items()
+                    if v.own_run.margin is not None and v.own_run.margin < 0
                 )
                 or "none"
             )
@@ -272,15 +270,13 @@ def reproduce(
     return summary
 
 
-def _loop_verdicts(checked: dict) -> str:
+def _loop_verdicts(checked: Verification) -> str:
     """Each loop's trap verdict and bounds violated, e.g. "at the problem's rates: no 30 s
     trap not found..., bounds violated: bound15; at ideal rates: ..."."""
     parts = []
     for key, loop in LOOPS.items():
-        trap = checked["no_trap"]["loops"][key]["verdict"]
-        broken = [
-            k for k, v in checked["bounds"].items() if v["loops"][key]["verdict"] == "violated"
-        ]
+        trap = checked.no_trap[key].verdict
+        broken = [k for k, v in checked.bounds.items() if v.loops[key].verdict == "violated"]
         parts.append(
             f"at {loop.title}: no 30 s trap {trap}, bounds violated {', '.join(broken) or 'none'}"
         )

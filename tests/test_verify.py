@@ -34,19 +34,19 @@ def fault_report():
 
 @pytest.mark.xdist_group("fault_report")
 def test_escape_switched_off_deadlock_found_in_10_of_10_seeds(fault_report):
-    d = fault_report["properties"]["no_deadlock"]
-    assert d["verdict"] == "violated"
-    assert d["search"]["successes"] == 10
-    rand = d["baselines"][0]
-    assert rand["method"] == "uniform random sampling"
-    ours = d["search"]["median_evaluations_to_first"]
-    assert ours < (rand["median_evaluations_to_first"] or d["budget_per_seed"])
-    assert d["evaluation_ratio_random_over_ours"] > 1.0
+    d = fault_report.no_deadlock
+    assert d.verdict == "violated"
+    assert d.search.successes == 10
+    rand = d.baselines[0]
+    assert rand.method == "uniform random sampling"
+    ours = d.search.median_evaluations_to_first
+    assert ours < (rand.median_evaluations_to_first or d.budget_per_seed)
+    assert d.evaluation_ratio_random_over_ours > 1.0
 
 
 @pytest.mark.xdist_group("fault_report")
 def test_every_reported_counterexample_survives_an_independent_replay(fault_report):
-    c = fault_report["properties"]["no_deadlock"]["counterexample"]
+    c = fault_report.no_deadlock.counterexample
     problem = load_problem(PROBLEMS / "fault_no_escape.toml")
     again = replay(problem, np.array(c["b"]), c["s"])
     assert again["confirmed"] and again["progress"] < 1e-6 and again["base_motion"] < 1e-9
@@ -75,18 +75,19 @@ def paper_report():
 @pytest.mark.xdist_group("paper_report")
 def test_the_paper_problem_has_no_deadlock_and_no_trap(paper_report):
     report = paper_report
-    assert report["properties"]["feasible_path"]["verdict"] == "holds"
-    d = report["properties"]["no_deadlock"]
-    assert d["verdict"] == "not found within the budget"
-    for key, trap in report["properties"]["no_trap"]["loops"].items():
-        assert trap["search"]["successes"] == 0, key  # the cross-entropy search finds no trap
-        assert trap["verdict"] != "violated", key  # no stall that does not end
-        if trap["counterexample"] is not None:  # shooting may find a 30 s stall: it must end
-            assert trap["counterexample"]["ends_within_long_replay"]
-            assert trap["stalls_ending"] == trap["stalls_found"] > 0
-    assert "shooting" in report["properties"]["no_trap"]["loops"]["ideal_rates"]
-    assert d["search"]["successes"] == 0 and sum(d["search"]["evaluations_per_seed"]) >= 3 * 1500
-    e = d["enumeration"]
+    assert report.feasible_path.verdict == "holds"
+    d = report.no_deadlock
+    assert d.verdict == "not found within the budget"
+    for key, trap in report.no_trap.items():
+        assert trap.search.successes == 0, key  # the cross-entropy search finds no trap
+        assert trap.verdict != "violated", key  # no stall that does not end
+        if trap.counterexample is not None:  # shooting may find a 30 s stall: it must end
+            assert trap.counterexample["ends_within_long_replay"]
+            assert trap.stalls_ending == trap.stalls_found > 0
+    assert report.no_trap["ideal_rates"].shooting is not None
+    assert report.no_trap["paper_rates"].shooting is None
+    assert d.search.successes == 0 and sum(d.search.evaluations_per_seed) >= 3 * 1500
+    e = d.enumeration
     assert e["verdict"] == "none exists at the sampled s" and e["deadlocks"] == 0
     assert e["saturated_argument"] and e["pieces_c_zero"] > 0
 
@@ -97,14 +98,14 @@ def test_the_paper_problem_breaks_eq_15_at_its_rates_and_not_at_ideal_rates(pape
     from mmopt.verify.bounds import MARGIN_TOL, replay
     from mmopt.verify.rollouts import PAPER_RATES
 
-    bounds = paper_report["properties"]["bounds"]
+    bounds = paper_report.bounds
     for name, b in bounds.items():  # every verdict says which loop it covers
-        assert b["loops"]["paper_rates"]["loop"].startswith("arm 65 Hz, base 2 Hz, odometry 5 Hz")
-        assert b["loops"]["ideal_rates"]["loop"].startswith("every loop at 20 Hz")
-        assert b["loops"]["ideal_rates"]["verdict"] == "not found within the budget", name
-    b15 = bounds["bound15"]["loops"]["paper_rates"]
-    assert b15["verdict"] == "violated"
-    c = b15["counterexample"]
+        assert b.loops["paper_rates"].loop.startswith("arm 65 Hz, base 2 Hz, odometry 5 Hz")
+        assert b.loops["ideal_rates"].loop.startswith("every loop at 20 Hz")
+        assert b.loops["ideal_rates"].verdict == "not found within the budget", name
+    b15 = bounds["bound15"].loops["paper_rates"]
+    assert b15.verdict == "violated"
+    c = b15.counterexample
     assert c["loop"] == "paper_rates" and "--loop paper_rates" in c["command"]
     assert c["gripper"] is not None  # searched from a non-zero e(0)
     paper = load_problem(PROBLEMS / "paper_experiment.toml")
@@ -113,11 +114,14 @@ def test_the_paper_problem_breaks_eq_15_at_its_rates_and_not_at_ideal_rates(pape
     assert again["bound15"] == pytest.approx(c["replayed_margin"], abs=1e-12)
     assert again["bound15"] < -MARGIN_TOL
     # ... and the problem's own run at the paper's rates stands beside it: eq. (15) breaks
-    own = bounds["bound15"]["own_run"]
-    assert own["loop"].startswith("arm 65 Hz, base 2 Hz, odometry 5 Hz")
-    assert own["margin"] == pytest.approx(-5.93e-3, abs=0.05e-3)
+    own = bounds["bound15"].own_run
+    assert own.loop.startswith("arm 65 Hz, base 2 Hz, odometry 5 Hz")
+    assert own.margin == pytest.approx(-5.93e-3, abs=0.05e-3)
     for name in ("clearance", "bound14"):
-        assert bounds[name]["loops"]["paper_rates"]["verdict"] == "not found within the budget"
+        assert bounds[name].loops["paper_rates"].verdict == "not found within the budget"
+    # the JSON form holds the same
+    flat = paper_report.to_dict()["properties"]["bounds"]["bound15"]["loops"]["paper_rates"]
+    assert flat["verdict"] == "violated" and flat["search"]["success"] == b15.search.success
 
 
 def test_the_infeasible_paths_eq_14_break_is_found_at_its_rates():
@@ -322,7 +326,7 @@ def test_qp_loop_search_on_the_paper_problem_is_clean_and_reports_coverage():
     paper = load_problem(PROBLEMS / "paper_experiment.toml")
     run = search_qp_traps(paper, budget=8, seed=0)
     assert run["counterexample"] is None and run["evaluations"] == 8
-    c = coverage(paper, [run.pop("visited")])
+    c = coverage(paper, [run["visited"]])
     assert 0 < c["covered_cells"] <= 8 and 0 < c["fraction"] < 1
 
 

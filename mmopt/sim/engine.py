@@ -336,7 +336,9 @@ def run(
         b, bv = base_step(b, bv, cmd.v_b[:, :2], h, cases.lag, cases.accel_max)
         if bar is not None and n % hz == 0:
             bar.update(1)
-    if bar is not None:
+    if bar is not None:  # every case ended before t_max: the bar ends where they did
+        bar.total = bar.n
+        bar.refresh()
         bar.close()
     if len(idx):
         finish(np.ones(len(idx), dtype=bool))

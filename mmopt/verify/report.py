@@ -27,6 +27,7 @@ from __future__ import annotations
 import base64
 import io
 import time
+from collections.abc import Sequence
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -52,6 +53,17 @@ from mmopt.verify.feasibility import path_feasibility
 from mmopt.verify.qp_loop import REPLAY_HORIZON as QP_REPLAY_HORIZON
 from mmopt.verify.qp_loop import search_qp_traps
 from mmopt.verify.regions import enumeration_report
+from mmopt.verify.results import (
+    BoundProperty,
+    BoundVerdict,
+    Deadlock,
+    Feasibility,
+    MethodSummary,
+    OwnRun,
+    QPTrapVerdict,
+    TrapVerdict,
+    Verification,
+)
 from mmopt.verify.rollouts import LOOPS, PAPER_RATES, Loop, replay_command
 from mmopt.verify.shooting import build_shooting, search_traps_shooting
 from mmopt.verify.trap import baseline_traps, search_traps
@@ -109,18 +121,6 @@ class _Progress:
         return result
 
 
-def _summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
-    firsts = [r["first_counterexample_evaluations"] for r in runs]
-    hits = [f for f in firsts if f is not None]
-    return {
-        "method": runs[0]["method"],
-        "success": f"{len(hits)}/{len(runs)}",
-        "successes": len(hits),
-        "median_evaluations_to_first": float(np.median(hits)) if hits else None,
-        "evaluations_per_seed": [r["evaluations"] for r in runs],
-    }
-
-
 #: Seeds of the searches at the problem's rates, at most (each rollout runs the arm, base
 #: and odometry loops on the multi-rate grid: several times an ideal-rate rollout's cost).
 PAPER_RATE_SEEDS = 3
@@ -132,12 +132,12 @@ def _loop_seeds(key: str, seeds: int) -> int:
 
 def _trap_verdict(
     problem: Problem, loop: Loop, seeds: int, budget: int, shooting_budget: int, step: _Progress
-) -> dict[str, Any]:
+) -> TrapVerdict:
     """The trap searches in ``loop`` (multiple shooting too at ideal rates), each stall
     found replayed for ``LONG_REPLAY`` to tell a long stall from a trap."""
     traps = [step(search_traps(problem, budget, seed, loop=loop)) for seed in range(seeds)]
     rand = [step(baseline_traps(problem, budget, seed, loop=loop)) for seed in range(seeds)]
-    cover = coverage(problem, [r.pop("visited") for r in traps + rand])
+    cover = coverage(problem, [r["visited"] for r in traps + rand])
     shots: list[dict[str, Any]] = []
     if loop.ideal_hz is not None:
         nlp = build_shooting(problem)
@@ -154,32 +154,30 @@ def _trap_verdict(
             problem, loop, c["s"], c["b"], None, _sets(c), " --horizon 30"
         )
     permanent = [c for c in found if not c["ends_within_long_replay"]]
-    t_ours, t_rand = _summary(traps), _summary(rand)
+    t_ours, t_rand = MethodSummary.of(traps), MethodSummary.of(rand)
     ratio = None
-    if t_ours["median_evaluations_to_first"] is not None:
-        base = t_rand["median_evaluations_to_first"] or traps[0]["evaluations"]
-        ratio = base / t_ours["median_evaluations_to_first"]
-    out = {
-        "verdict": "violated"
-        if permanent
-        else (
-            f"long stalls only (each ends within {LONG_REPLAY:g} s)"
-            if found
-            else "not found within the budget"
-        ),
-        "loop": loop.describe(problem),
-        "seeds": seeds,
-        "search": t_ours,
-        "baselines": [t_rand],
-        "evaluation_ratio_random_over_ours": ratio,
-        "counterexample": (permanent or found or [None])[0],
-        "stalls_found": len(found),
-        "stalls_ending": len(found) - len(permanent),
-        "coverage": cover,
-    }
-    if shots:
-        out["shooting"] = _summary(shots) | {"seconds": sum(s["seconds"] for s in shots)}
-    return out
+    if t_ours.median_evaluations_to_first is not None:
+        base = t_rand.median_evaluations_to_first or traps[0]["evaluations"]
+        ratio = base / t_ours.median_evaluations_to_first
+    if permanent:
+        verdict = "violated"
+    elif found:
+        verdict = f"long stalls only (each ends within {LONG_REPLAY:g} s)"
+    else:
+        verdict = "not found within the budget"
+    return TrapVerdict(
+        verdict=verdict,
+        loop=loop.describe(problem),
+        seeds=seeds,
+        search=t_ours,
+        baselines=(t_rand,),
+        evaluation_ratio_random_over_ours=ratio,
+        counterexample=(permanent or found or [None])[0],
+        stalls_found=len(found),
+        stalls_ending=len(found) - len(permanent),
+        coverage=cover,
+        shooting=MethodSummary.of(shots, timed=True) if shots else None,
+    )
 
 
 def _bound_verdict(
@@ -190,7 +188,7 @@ def _bound_verdict(
     budget: int,
     restarts: dict[str, Any],
     step: _Progress,
-) -> dict[str, Any]:
+) -> BoundVerdict:
     """The searches for a violation of ``prop`` in ``loop``: cross-entropy, the random
     baseline, and ``restarts``, the problem's own run restarted (:func:`restart_own_run`)."""
     ours = [step(search_bound(problem, prop, budget, seed, loop=loop)) for seed in range(seeds)]
@@ -199,23 +197,23 @@ def _bound_verdict(
         for seed in range(seeds)
     ]
     runs = [*ours, *rand, restarts]
-    cover = coverage(problem, [x.pop("visited") for x in runs])
+    cover = coverage(problem, [x["visited"] for x in runs])
     hits = [x["counterexample"] for x in runs if x["counterexample"] is not None]
     for c in hits:
         c["command"] = replay_command(
             problem, loop, c["s"], c["b"], c.get("gripper"), _sets(c), " --bounds"
         )
     margins = [x["worst_margin"] for x in runs if x["worst_margin"] is not None]
-    return {
-        "verdict": "violated" if hits else "not found within the budget",
-        "loop": loop.describe(problem, REPLAY_HZ if loop.ideal_hz is not None else None),
-        "seeds": seeds,
-        "worst_margin": min(margins) if margins else None,
-        "search": _summary(ours),
-        "baselines": [_summary(rand), _summary([restarts])],
-        "counterexample": hits[0] if hits else None,
-        "coverage": cover,
-    }
+    return BoundVerdict(
+        verdict="violated" if hits else "not found within the budget",
+        loop=loop.describe(problem, REPLAY_HZ if loop.ideal_hz is not None else None),
+        seeds=seeds,
+        worst_margin=min(margins) if margins else None,
+        search=MethodSummary.of(ours),
+        baselines=(MethodSummary.of(rand), MethodSummary.of([restarts])),
+        counterexample=hits[0] if hits else None,
+        coverage=cover,
+    )
 
 
 def verify(
@@ -231,7 +229,7 @@ def verify(
     trap_seeds: int | None = None,
     region_samples: int = 1000,
     progress: bool = False,
-) -> dict[str, Any]:
+) -> Verification:
     """Check the properties of the module docstring; write the report files into ``out``.
 
     ``budget`` is the deadlock search's objective evaluations per seed, ``trap_budget`` the
@@ -249,16 +247,16 @@ def verify(
     trap_seeds = seeds if trap_seeds is None else trap_seeds
     t0 = time.perf_counter()
     feas = path_feasibility(problem)
-    feasible = {
-        "verdict": "holds" if feas.feasible else "violated",
-        "definition": "F(s) non-empty at every sampled s and consecutive sets overlap",
-        "samples": len(feas.s),
-        "grid_step": feas.step,
-        "least_cells": int(feas.cells.min()),
-        "failures_s": [float(feas.failures.min()), float(feas.failures.max())]
+    feasible = Feasibility(
+        verdict="holds" if feas.feasible else "violated",
+        definition="F(s) non-empty at every sampled s and consecutive sets overlap",
+        samples=len(feas.s),
+        grid_step=feas.step,
+        least_cells=int(feas.cells.min()),
+        failures_s=(float(feas.failures.min()), float(feas.failures.max()))
         if len(feas.failures)
         else None,
-    }
+    )
     qp_seeds = min(seeds, QP_SEEDS)
     n_trap = sum(2 * _loop_seeds(k, trap_seeds) for k in LOOPS) + trap_seeds  # + shooting
     n_bound = sum(2 * _loop_seeds(k, bound_seeds) for k in LOOPS) * len(BOUND_PROPERTIES)
@@ -271,58 +269,58 @@ def verify(
     counterexamples = [c for r in ours for c in r["counterexamples"]]
     if regions["counterexample"] is not None:
         counterexamples.append(regions["counterexample"])
-    s_ours, s_rand, s_anneal = _summary(ours), _summary(rand), _summary(anneal)
+    s_ours, s_rand = MethodSummary.of(ours), MethodSummary.of(rand)
     ratio = None
-    if s_ours["median_evaluations_to_first"] is not None:
+    if s_ours.median_evaluations_to_first is not None:
         # A baseline that never found one is credited with its whole budget (a lower bound).
-        base = s_rand["median_evaluations_to_first"] or budget
-        ratio = base / s_ours["median_evaluations_to_first"]
-    deadlock = {
-        "verdict": "violated" if counterexamples else "not found within the budget",
-        "budget_per_seed": budget,
-        "seeds": list(range(seeds)),
-        "search": s_ours,
-        "baselines": [s_rand, s_anneal],
-        "evaluation_ratio_random_over_ours": ratio,
-        "best_baseline_residual": min(r["best_residual"] for r in rand + anneal),
-        "counterexample": counterexamples[0] if counterexamples else None,
-        "candidates_failing_replay": sum(
+        base = s_rand.median_evaluations_to_first or budget
+        ratio = base / s_ours.median_evaluations_to_first
+    deadlock = Deadlock(
+        verdict="violated" if counterexamples else "not found within the budget",
+        budget_per_seed=budget,
+        seeds=tuple(range(seeds)),
+        search=s_ours,
+        baselines=(s_rand, MethodSummary.of(anneal)),
+        evaluation_ratio_random_over_ours=ratio,
+        best_baseline_residual=min(r["best_residual"] for r in rand + anneal),
+        counterexample=counterexamples[0] if counterexamples else None,
+        candidates_failing_replay=sum(
             len(r["candidates"]) - len(r["counterexamples"]) for r in ours
         )
         + regions["failing_replay"],
-        "enumeration": regions,
-    }
+        enumeration=regions,
+    )
     own_trace = simulate(problem)
     own_run = own_margins(compute_metrics(own_trace, problem), problem)
     loop_seeds = {key: _loop_seeds(key, trap_seeds) for key in LOOPS}
     bound_loop_seeds = {key: _loop_seeds(key, bound_seeds) for key in LOOPS}
-    trap = {
-        "definition": "a state from which the reference moves less than 1 % of v0 T over "
+    trap_definition = (
+        "a state from which the reference moves less than 1 % of v0 T over "
         f"the whole horizon T = 30 s (a stall) and has not moved on {LONG_REPLAY:g} s later "
-        "(a trap)",
-        "loops": {
-            key: _trap_verdict(problem, loop, loop_seeds[key], trap_budget, shooting_budget, step)
-            for key, loop in LOOPS.items()
-        },
+        "(a trap)"
+    )
+    traps = {
+        key: _trap_verdict(problem, loop, loop_seeds[key], trap_budget, shooting_budget, step)
+        for key, loop in LOOPS.items()
     }
     qp_ours = [step(search_qp_traps(problem, qp_budget, seed)) for seed in range(qp_seeds)]
     qp_rand = [
         step(search_qp_traps(problem, qp_budget, seed, method="random")) for seed in range(qp_seeds)
     ]
-    qp_cover = coverage(problem, [r.pop("visited") for r in qp_ours + qp_rand])
+    qp_cover = coverage(problem, [r["visited"] for r in qp_ours + qp_rand])
     qp_hits = [r["counterexample"] for r in qp_ours + qp_rand if r["counterexample"] is not None]
-    qp_loop = {
-        "verdict": "violated" if qp_hits else "not found within the budget",
-        "definition": "a state inside the QP's constraints from which the QP controller's "
+    qp_loop = QPTrapVerdict(
+        verdict="violated" if qp_hits else "not found within the budget",
+        definition="a state inside the QP's constraints from which the QP controller's "
         "loop comes to a stop: over the last 10 s of a "
         f"{QP_REPLAY_HORIZON:g} s replay (the problem's solver) the reference advances less "
         "than 1 % of what those 10 s allow",
-        "search": _summary(qp_ours),
-        "baselines": [_summary(qp_rand)],
-        "best_score": min(r["best_score"] for r in qp_ours + qp_rand),
-        "counterexample": qp_hits[0] if qp_hits else None,
-        "coverage": qp_cover,
-    }
+        search=MethodSummary.of(qp_ours),
+        baselines=(MethodSummary.of(qp_rand),),
+        best_score=min(r["best_score"] for r in qp_ours + qp_rand),
+        counterexample=qp_hits[0] if qp_hits else None,
+        coverage=qp_cover,
+    )
     own_loop = PAPER_RATES.describe(problem) + "; the problem's own start: one run"
     restarts = {
         key: step(restart_own_run(problem, loop, own_trace if loop.ideal_hz is None else None))
@@ -330,10 +328,10 @@ def verify(
     }
     bounds = {}
     for prop in BOUND_PROPERTIES:
-        bounds[prop] = {
-            "name": BOUND_NAMES[prop],
-            "own_run": {"loop": own_loop, "margin": own_run[prop]},
-            "loops": {
+        bounds[prop] = BoundProperty(
+            name=BOUND_NAMES[prop],
+            own_run=OwnRun(own_loop, own_run[prop]),
+            loops={
                 key: _bound_verdict(
                     problem,
                     prop,
@@ -345,25 +343,25 @@ def verify(
                 )
                 for key, loop in LOOPS.items()
             },
-        }
-    report = {
-        "problem": problem.name,
-        "source": problem.source,
-        "properties": {
-            "feasible_path": feasible,
-            "no_deadlock": deadlock,
-            "no_trap": trap,
-            "no_qp_trap": qp_loop,
-            "bounds": bounds,
-        },
-        "not_yet_searched": NOT_YET
-        + [f"in the region enumeration: {x}" for x in regions["not_covered"]],
-        "seconds": time.perf_counter() - t0,
-        "versions": _versions(),
-    }
+        )
+    report = Verification(
+        problem=problem.name,
+        source=problem.source,
+        feasible_path=feasible,
+        no_deadlock=deadlock,
+        trap_definition=trap_definition,
+        no_trap=traps,
+        no_qp_trap=qp_loop,
+        bounds=bounds,
+        not_yet_searched=tuple(
+            NOT_YET + [f"in the region enumeration: {x}" for x in regions["not_covered"]]
+        ),
+        seconds=time.perf_counter() - t0,
+        versions=_versions(),
+    )
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-        write_json(out / "verification.json", report)
+        write_json(out / "verification.json", report.to_dict())
         md = _markdown(report)
         (out / "verification.md").write_text(md, encoding="utf-8")
         (out / "verification.html").write_text(
@@ -372,17 +370,12 @@ def verify(
     return report
 
 
-def _method_table(prop: dict[str, Any], cost: str) -> list[str]:
+def _method_table(methods: Sequence[MethodSummary], cost: str) -> list[str]:
     """Markdown rows: each method's success over the seeds and its median cost."""
     rows = [f"| method | success over seeds | {cost} |", "|---|---|---|"]
-    methods = [
-        prop["search"],
-        *([prop["shooting"]] if "shooting" in prop else []),
-        *prop["baselines"],
-    ]
     for s in methods:
-        med = s["median_evaluations_to_first"]
-        rows.append(f"| {s['method']} | {s['success']} | {'-' if med is None else f'{med:.0f}'} |")
+        med = s.median_evaluations_to_first
+        rows.append(f"| {s.method} | {s.success} | {'-' if med is None else f'{med:.0f}'} |")
     return rows
 
 
@@ -443,58 +436,55 @@ def _enumeration_lines(e: dict[str, Any]) -> list[str]:
     return lines
 
 
-def _markdown(r: dict[str, Any]) -> str:
-    f, d = r["properties"]["feasible_path"], r["properties"]["no_deadlock"]
+def _markdown(r: Verification) -> str:
+    f, d, qp = r.feasible_path, r.no_deadlock, r.no_qp_trap
     lines = [
-        f"# Verification: `{r['problem']}`",
+        f"# Verification: `{r.problem}`",
         "",
-        f"Written by `mmopt verify {r['source']}`; packages "
-        + ", ".join(f"{k} {v}" for k, v in r["versions"].items())
-        + f"; {r['seconds']:.1f} s.",
+        f"Written by `mmopt verify {r.source}`; packages "
+        + ", ".join(f"{k} {v}" for k, v in r.versions.items())
+        + f"; {r.seconds:.1f} s.",
         "",
         "| property | verdict | details |",
         "|---|---|---|",
-        f"| feasible path ({f['definition']}) | **{f['verdict']}** | "
+        f"| feasible path ({f.definition}) | **{f.verdict}** | "
         + (
-            f"least free cells {f['least_cells']} on a {f['grid_step']} m grid"
-            if f["failures_s"] is None
-            else "fails for s in [{:.3f}, {:.3f}]".format(*f["failures_s"])
+            f"least free cells {f.least_cells} on a {f.grid_step} m grid"
+            if f.failures_s is None
+            else "fails for s in [{:.3f}, {:.3f}]".format(*f.failures_s)
         )
         + " |",
-        f"| no deadlock (Theorem 4.3) | **{d['verdict']}** | seeds {len(d['seeds'])}, budget "
-        f"{d['budget_per_seed']} evaluations each; region enumeration: "
-        f"{d['enumeration']['verdict']} ({d['enumeration']['s_samples']} values of s) |",
+        f"| no deadlock (Theorem 4.3) | **{d.verdict}** | seeds {len(d.seeds)}, budget "
+        f"{d.budget_per_seed} evaluations each; region enumeration: "
+        f"{d.enumeration['verdict']} ({d.enumeration['s_samples']} values of s) |",
         *(
             f"| no trap (Theorem 4.3: s_dot never stays 0), {LOOPS[key].title} | "
-            f"**{t['verdict']}** | {r['properties']['no_trap']['definition']}; initial states "
-            f"tried in {_cover(t['coverage'])} |"
-            for key, t in r["properties"]["no_trap"]["loops"].items()
+            f"**{t.verdict}** | {r.trap_definition}; initial states "
+            f"tried in {_cover(t.coverage)} |"
+            for key, t in r.no_trap.items()
         ),
-        "| no trap of the QP controller's loop | "
-        f"**{r['properties']['no_qp_trap']['verdict']}** | "
-        f"{r['properties']['no_qp_trap']['definition']}; least progress fraction "
-        f"{r['properties']['no_qp_trap']['best_score']:.3g}; states tried in "
-        f"{_cover(r['properties']['no_qp_trap']['coverage'])} |",
+        f"| no trap of the QP controller's loop | **{qp.verdict}** | {qp.definition}; least "
+        f"progress fraction {qp.best_score:.3g}; states tried in {_cover(qp.coverage)} |",
         "",
         "## Deadlock search against the baselines",
         "",
-        *_method_table(d, "median evaluations to the first counterexample"),
+        *_method_table((d.search, *d.baselines), "median evaluations to the first counterexample"),
     ]
-    if d["evaluation_ratio_random_over_ours"] is not None:
+    if d.evaluation_ratio_random_over_ours is not None:
         lines += [
             "",
             "Evaluations, random sampling over ours: "
-            f"{d['evaluation_ratio_random_over_ours']:.2f}x "
+            f"{d.evaluation_ratio_random_over_ours:.2f}x "
             "(a baseline that found nothing is credited with its whole budget).",
         ]
     lines += [
         "",
-        f"Best residual any baseline reached: {d['best_baseline_residual']:.3g} "
+        f"Best residual any baseline reached: {d.best_baseline_residual:.3g} "
         "(a deadlock is a zero; every zero is replayed before it counts).",
         "",
-        *_enumeration_lines(d["enumeration"]),
+        *_enumeration_lines(d.enumeration),
     ]
-    c = d["counterexample"]
+    c = d.counterexample
     if c is not None:
         rep = c["replay"]
         lines += [
@@ -517,8 +507,8 @@ def _markdown(r: dict[str, Any]) -> str:
         "",
         "Each property is searched in two loops: "
         + "; ".join(
-            f"**{LOOPS[k].title}** ({v['loop']})"
-            for k, v in next(iter(r["properties"]["bounds"].values()))["loops"].items()
+            f"**{LOOPS[k].title}** ({v.loop})"
+            for k, v in next(iter(r.bounds.values())).loops.items()
         )
         + ". Eq. (15) is searched from initial tracking errors up to "
         f"{GRIPPER_OFFSET * 100:g} cm per axis. Beside each verdict stands the margin of the "
@@ -528,17 +518,17 @@ def _markdown(r: dict[str, Any]) -> str:
         "| random: success | own run restarted | search space covered | the problem's own run |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
-    for b in r["properties"]["bounds"].values():
-        own = b["own_run"]["margin"]
+    for b in r.bounds.values():
+        own = b.own_run.margin
         own_text = "n/a" if own is None else f"{own:.3g}" + (" (**broken**)" if own < 0 else "")
-        for key, v in b["loops"].items():
-            worst = "n/a" if v["worst_margin"] is None else f"{v['worst_margin']:.3g}"
+        for key, v in b.loops.items():
+            worst = "n/a" if v.worst_margin is None else f"{v.worst_margin:.3g}"
             lines.append(
-                f"| {b['name']} | {LOOPS[key].title} | **{v['verdict']}** | {worst} | "
-                f"{v['search']['success']} | {v['baselines'][0]['success']} | "
-                f"{v['baselines'][1]['success']} | {_cover(v['coverage'])} | {own_text} |"
+                f"| {b.name} | {LOOPS[key].title} | **{v.verdict}** | {worst} | "
+                f"{v.search.success} | {v.baselines[0].success} | "
+                f"{v.baselines[1].success} | {_cover(v.coverage)} | {own_text} |"
             )
-            c = v["counterexample"]
+            c = v.counterexample
             if c is not None:
                 params = c.get("parameters") or {}
                 grip = c.get("gripper")
@@ -553,28 +543,30 @@ def _markdown(r: dict[str, Any]) -> str:
                     )
                     + f": `{c['command']}` | | | | | | |"
                 )
-    for key, t in r["properties"]["no_trap"]["loops"].items():
+    for key, t in r.no_trap.items():
         lines += [
             "",
             f"## Trap search against the baseline: {LOOPS[key].title}",
             "",
-            f"The loop: {t['loop']}; {t['seeds']} seeds.",
+            f"The loop: {t.loop}; {t.seeds} seeds.",
             "",
-            *_method_table(t, "median rollouts (shooting: IPOPT iterations) to the first trap"),
+            *_method_table(
+                t.methods(), "median rollouts (shooting: IPOPT iterations) to the first trap"
+            ),
         ]
-        if "shooting" in t:
+        if t.shooting is not None:
             lines += [
                 "",
                 "One rollout and one IPOPT iteration each evaluate the loop over the whole "
-                f"horizon once; the shooting search took {t['shooting']['seconds']:.0f} s in all.",
+                f"horizon once; the shooting search took {t.shooting.seconds:.0f} s in all.",
             ]
-        if t["evaluation_ratio_random_over_ours"] is not None:
+        if t.evaluation_ratio_random_over_ours is not None:
             lines += [
                 "",
-                f"Rollouts, random over ours: {t['evaluation_ratio_random_over_ours']:.2f}x.",
+                f"Rollouts, random over ours: {t.evaluation_ratio_random_over_ours:.2f}x.",
             ]
-        if t["counterexample"] is not None:
-            c, rep = t["counterexample"], t["counterexample"]["replay"]
+        if t.counterexample is not None:
+            c, rep = t.counterexample, t.counterexample["replay"]
             lines += [
                 "",
                 f"Trap (replayed): s = {c['s']:.6g}, base at ({c['b'][0]:.6g}, "
@@ -592,16 +584,16 @@ def _markdown(r: dict[str, Any]) -> str:
                     else "does not end within that time."
                 ),
                 "",
-                f"Stalls of 30 s found over all seeds and methods: {t['stalls_found']}, of "
-                f"which {t['stalls_ending']} end within {c['long_replay_s']:g} s.",
+                f"Stalls of 30 s found over all seeds and methods: {t.stalls_found}, of "
+                f"which {t.stalls_ending} end within {c['long_replay_s']:g} s.",
             ]
     lines += [
         "",
-        f"Candidates that failed their replay (not counted): {d['candidates_failing_replay']}.",
+        f"Candidates that failed their replay (not counted): {d.candidates_failing_replay}.",
         "",
         "## Not yet searched",
         "",
-        *[f"- {x}" for x in r["not_yet_searched"]],
+        *[f"- {x}" for x in r.not_yet_searched],
         "",
     ]
     return "\n".join(lines)

@@ -19,16 +19,9 @@ from mmopt.geometry import spherical_distance
 from mmopt.obstacles import obstacle_behaviour
 from mmopt.problem import Problem
 from mmopt.sim.engine import Finish, Tick
-from mmopt.sim.metrics import (
-    MetricParams,
-    MetricsAccumulator,
-    RunMetrics,
-    Samples,
-)
+from mmopt.sim.metrics import Margins, MetricParams, MetricsAccumulator, RunMetrics, Samples
 from mmopt.sim.trace import COLUMNS, Trace
 
-#: The trace's columns as :meth:`TraceRecorder.tick` fills them (its slots, in order).
-_SLOTS = tuple(COLUMNS)
 #: The arm's per-tick columns the metrics read, in the order of ``Samples.sing``.
 SINGULARITY_COLUMNS = ("sing_shoulder", "sing_elbow", "sing_wrist")
 
@@ -73,7 +66,7 @@ class MetricsObserver:
         self._n = n
         self._acc: MetricsAccumulator | None = None
         self.runs: list[RunMetrics | None] = [None] * n
-        self.margins = {k: np.full(n, np.inf) for k in ("clearance", "thm21", "bound14", "bound15")}
+        self.margins = {k: np.full(n, np.inf) for k in Margins._fields}
 
     def tick(self, tick: Tick) -> None:
         blk = tick_samples(tick)
@@ -114,7 +107,7 @@ class TraceRecorder:
         if self._extra is None:
             self._extra = list(tick.diagnostics)
         a, c = tick.arm, tick.base
-        block = np.empty((len(tick.idx), len(_SLOTS) + len(self._extra)))
+        block = np.empty((len(tick.idx), len(COLUMNS) + len(self._extra)))
         block[:, 0] = tick.t
         block[:, 1] = tick.s
         block[:, 2] = a.s_dot
@@ -134,7 +127,7 @@ class TraceRecorder:
         seen[:, :2] -= tick.b_hat
         block[:, 24] = spherical_distance(seen)
         block[:, 25] = np.nan  # clearance: at the end, from the bases
-        for k, name in enumerate(self._extra, start=len(_SLOTS)):
+        for k, name in enumerate(self._extra, start=len(COLUMNS)):
             block[:, k] = tick.diagnostics[name]
         self._blocks.append((tick.idx, block))
 

@@ -145,14 +145,13 @@ def legacy_loops() -> Any:
 def bench_simulator(quick: bool) -> list[Entry]:
     """The closed loop at N = 1 on the paper's problem (``mmopt run``): wall time per
     simulated second, against real time, and against the scalar simulator it replaced."""
-    from dataclasses import replace
 
     problem = load_problem(PROBLEMS / "paper_experiment.toml")
     entries = []
     legacy = legacy_loops()
     if legacy is not None:
         t_sim = 10.0 if quick else 60.0
-        p = replace(problem, sim=replace(problem.sim, t_max=t_sim))
+        p = problem.with_fields({"sim.t_max": t_sim})
         repeats = 1 if quick else 3
         old = best_time(lambda: legacy.simulate(p), repeats)
         new = best_time(lambda: simulate(p), repeats)
@@ -172,7 +171,7 @@ def bench_simulator(quick: bool) -> list[Entry]:
         ("ideal rates 1 kHz", problem.with_ideal_rates()),
     ):
         t_sim = 10.0 if quick else (60.0 if p is problem else 20.0)
-        p = replace(p, sim=replace(p.sim, t_max=t_sim))
+        p = p.with_fields({"sim.t_max": t_sim})
         wall = best_time(lambda p=p: simulate(p), 1 if quick else 3)
         entries.append(
             Entry.compared(
@@ -221,12 +220,11 @@ def bench_robot(quick: bool) -> list[Entry]:
 @benchmark("qp")
 def bench_qp(quick: bool) -> list[Entry]:
     """One tick's QP per installed backend, on ticks recorded from the paper's problem."""
-    from dataclasses import replace
 
     import qpsolvers
 
     problem = load_problem(PROBLEMS / "paper_experiment.toml")
-    problem = replace(problem, sim=replace(problem.sim, t_max=5.0 if quick else 30.0))
+    problem = problem.with_fields({"sim.t_max": 5.0 if quick else 30.0})
     record: list = []
     simulate(problem, controller=QPController(problem, record=record))
     ticks = record[:: max(1, len(record) // (50 if quick else 400))]
@@ -401,11 +399,9 @@ def bench_sweep(quick: bool) -> list[Entry]:
 @benchmark("timeopt")
 def bench_timeopt(quick: bool) -> list[Entry]:
     """The toppra baselines of the paper's run: time per retiming, against the run itself."""
-    from dataclasses import replace
-
     problem = load_problem(PROBLEMS / "paper_experiment.toml")
     if quick:
-        problem = replace(problem, path=replace(problem.path, x1=0.6))
+        problem = problem.with_fields({"path.x1": 0.6})
     t0 = time.perf_counter()
     trace = simulate(problem)
     run = time.perf_counter() - t0

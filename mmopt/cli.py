@@ -19,7 +19,6 @@ from mmopt.crosscheck import crosscheck
 from mmopt.errors import ConfigError, MmoptError
 from mmopt.experiment import run_problem, time_optimal_report
 from mmopt.problem import load_problem
-from mmopt.ranges import perturb
 from mmopt.sweep import load_sweep, run_sweep
 from mmopt.verify.bounds import replay as replay_bounds
 from mmopt.verify.qp_loop import REPLAY_HORIZON as QP_HORIZON
@@ -124,6 +123,7 @@ def _replay(args: argparse.Namespace) -> int:
     if args.set:
         import tomllib
 
+        settings = {}
         for item in args.set:
             field, sep, text = item.partition("=")
             if not sep:
@@ -134,7 +134,8 @@ def _replay(args: argparse.Namespace) -> int:
                 raise ConfigError(
                     f"--set {field}", text, "a TOML value (a number or [x, y])"
                 ) from None
-            problem = perturb(problem, field.strip(), value)
+            settings[field.strip()] = value
+        problem = problem.with_fields(settings)
 
     loop = LOOPS[args.loop]
     gripper = None if args.gripper is None else np.array(args.gripper)

@@ -110,7 +110,6 @@ def time_optimal_report(run: RunResult, out: Path, progress: bool = False) -> di
     runs the same problem with ``gains.v0_profile = "toppra"``, and writes ``timeopt.md``,
     ``timeopt.json`` and ``timeopt.png`` (s(t) of both runs beside the optima) into ``out``.
     """
-    from dataclasses import replace
 
     import matplotlib.pyplot as plt
 
@@ -121,7 +120,7 @@ def time_optimal_report(run: RunResult, out: Path, progress: bool = False) -> di
         whole, grip = run.optima["whole_body"], run.optima["gripper"]
     else:
         whole, grip = timeopt.whole_body(run.trace, problem), timeopt.gripper_alone(problem)
-    profiled = replace(problem, gains=replace(problem.gains, v0_profile="toppra"))
+    profiled = problem.with_fields({"gains.v0_profile": "toppra"})
     alt = run_problem(profiled, None, figures=False, progress=progress)
     out.mkdir(parents=True, exist_ok=True)
     fig = fig_timeopt(

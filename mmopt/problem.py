@@ -29,7 +29,8 @@ from __future__ import annotations
 import math
 import tomllib
 import warnings
-from dataclasses import dataclass, replace
+from collections.abc import Mapping
+from dataclasses import dataclass, fields, replace
 from dataclasses import field as dc_field
 from pathlib import Path as FilePath
 from typing import Any
@@ -37,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from mmopt.errors import ConfigError, ProblemFileError
+from mmopt.fields import set_field
 from mmopt.obstacles import Obstacle, PointObstacle, PolygonObstacle, SegmentObstacle
 from mmopt.params import (
     ARMS,
@@ -186,17 +188,86 @@ class Problem:
             return self.gains.v0
         return float(max(self.v0_table()[1]))
 
+    def with_fields(self, settings: Mapping[str, Any]) -> Problem:
+        """This problem with each field of ``settings`` set, parsed and validated as its file
+        would be: ``problem.with_fields({"gains.v_max": 0.25, "obstacles[0].at": [1, -0.2]})``.
+
+        Field paths are :mod:`mmopt.fields`'s, the problem file's own keys.
+
+        Raises:
+            ProblemFileError: naming the field and what was expected, if a path leads
+                nowhere or a value makes the problem invalid.
+        """
+        data = self.to_data()
+        file = self.source or "<problem>"
+        for field, value in settings.items():
+            set_field(data, field, value, file)
+        return parse_problem(data, file)
+
+    def to_data(self) -> dict[str, Any]:
+        """The problem as a problem file's data (what :func:`read_toml` gives), every
+        section written out: ``parse_problem(p.to_data()) == p``. Made afresh from the
+        fields, so a problem changed with :func:`dataclasses.replace` writes its changes."""
+        data: dict[str, Any] = {"name": self.name}
+        if self.description:
+            data["description"] = self.description
+        for key in ("bands", "field", "gains", "escape", "rates", "robot", "qp", "timeopt"):
+            data[key] = _table(getattr(self, key))
+        data["sim"] = _table(self.sim)
+        path = _PATH_KINDS[type(self.path)]
+        data["path"] = {"kind": path, **_table(self.path)}
+        if self.deliberate:
+            data["path"]["deliberate"] = True
+        data["obstacles"] = [_obstacle_data(o) for o in self.obstacles]
+        data["start"] = {"base": list(self.base_start), "s": self.s_start}
+        if self.gripper_start is not None:
+            data["start"]["gripper"] = list(self.gripper_start)
+        if self.verify_ranges:
+            data["verify"] = {"ranges": [r.to_data() for r in self.verify_ranges]}
+        return data
+
     def with_ideal_rates(self, hz: float = 1000.0) -> Problem:
         """The problem as the theorems state it: every loop at ``hz``, exact odometry, a base
         whose velocity is its command (no lag, no acceleration limit), and the gripper law
         in its continuous form with the continuous equivalent of this problem's gain."""
-        gamma_c = self.gains.gamma_continuous(self.rates.arm_hz)
-        return replace(
-            self,
-            rates=Rates(profile="ideal", arm_hz=hz, base_hz=hz, odometry_hz=hz),
-            gains=replace(self.gains, gamma=gamma_c, gripper="velocity"),
-            sim=replace(self.sim, odometry_noise=0.0, base_lag=0.0, base_accel_max=0.0),
+        return self.with_fields(
+            {
+                "rates": {"profile": "ideal", "arm_hz": hz, "base_hz": hz, "odometry_hz": hz},
+                "gains.gamma": self.gains.gamma_continuous(self.rates.arm_hz),
+                "gains.gripper": "velocity",
+                "sim.odometry_noise": 0.0,
+                "sim.base_lag": 0.0,
+                "sim.base_accel_max": 0.0,
+            }
         )
+
+
+# ------------------------------------------------------------------------------------ writing
+_PATH_KINDS = {SinusoidPath: "sinusoid", PolylinePath: "polyline", SplinePath: "spline"}
+
+
+def _plain(v: Any) -> Any:
+    """A field's value as TOML data: tuples (points, point lists) as lists."""
+    return [_plain(x) for x in v] if isinstance(v, tuple | list) else v
+
+
+def _table(obj: Any) -> dict[str, Any]:
+    """A section's dataclass as its table: each init field, unset ones (None) left out."""
+    return {
+        f.name: _plain(getattr(obj, f.name))
+        for f in fields(obj)
+        if f.init and getattr(obj, f.name) is not None
+    }
+
+
+def _obstacle_data(o: Obstacle) -> dict[str, Any]:
+    if isinstance(o, PointObstacle):
+        return {"kind": "point", "at": list(o.at)}
+    if isinstance(o, SegmentObstacle):
+        return {"kind": "segment", "from": list(o.start), "to": list(o.end)}
+    if isinstance(o, PolygonObstacle):
+        return {"kind": "polygon", "vertices": _plain(o.vertices)}
+    raise TypeError(f"no problem-file form for {type(o).__name__}")
 
 
 # ------------------------------------------------------------------------------------ parsing
@@ -377,8 +448,15 @@ def _read_obstacle(r: _Reader) -> Obstacle:
     raise r.error("kind", kind, "one of 'point', 'segment', 'polygon'")
 
 
-def parse_problem(data: dict[str, Any], file: str = "<problem>") -> Problem:
-    """A validated Problem from the parsed TOML ``data`` (``file`` names it in errors)."""
+def parse_problem(
+    data: dict[str, Any], file: str = "<problem>", *, ranges: tuple | None = None
+) -> Problem:
+    """A validated Problem from the parsed TOML ``data`` (``file`` names it in errors).
+
+    ``ranges``, if given, are the problem's ``verify_ranges`` instead of its ``[verify]``
+    section, and a start near an obstacle is not warned of: the verifier's own cases of an
+    already checked problem (:func:`mmopt.ranges.cases`).
+    """
     top = _Reader(file, "", data)
     name = top.string("name", required=True)
     description = top.string("description") or ""
@@ -425,10 +503,10 @@ def parse_problem(data: dict[str, Any], file: str = "<problem>") -> Problem:
     parts["obstacles"] = tuple(
         _read_obstacle(_Reader(file, f"obstacles[{i}]", o)) for i, o in enumerate(obstacles)
     )
-    ranges = None
+    items = None
     if (r := top.sub("verify")) is not None:
         if r._take("ranges"):
-            ranges = r.table.pop("ranges")
+            items = r.table.pop("ranges")
         r.done()
     if (r := top.sub("start")) is not None:
         if (base := r.point("base", 2, required=False)) is not None:
@@ -449,8 +527,10 @@ def parse_problem(data: dict[str, Any], file: str = "<problem>") -> Problem:
             **parts,
         )
         if ranges is not None:
-            problem = replace(problem, verify_ranges=parse_ranges(ranges, problem))
+            return replace(problem, verify_ranges=ranges)
         _check_start(problem, file)
+        if items is not None:  # each range's ends checked on the problem without them
+            problem = replace(problem, verify_ranges=parse_ranges(items, problem))
         return problem
     except ConfigError as err:
         raise _in_file(file, err) from None

@@ -9,15 +9,16 @@ A problem file may allow the verifier to search over more than initial states::
     ]
 
 Each range adds dimensions to the bound searches (:mod:`mmopt.verify.bounds`): a sample is
-an initial state and a value in every range; its rollouts use that case's parameters (the
-cases stacked as the closed loop stacks them), and a counterexample is replayed with
-them and reported with them (``mmopt replay ... --set gains.v_max=0.2``).
+an initial state and a value in every range; its rollouts use that case's parameters (set
+with :func:`mmopt.fields.set_field`, as sweep axes and ``replay --set`` are; the cases
+stacked as the closed loop stacks them), and a counterexample is replayed with them and
+reported with them (``mmopt replay ... --set gains.v_max=0.2``).
 """
 
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -38,6 +39,12 @@ class Range:
     low: tuple[float, ...]
     high: tuple[float, ...]
 
+    def to_data(self) -> dict[str, Any]:
+        """The range as its entry of ``[verify] ranges``."""
+        point = self.dims > 1 or _OBSTACLE.match(self.field)
+        low, high = (list(self.low), list(self.high)) if point else (self.low[0], self.high[0])
+        return {"field": self.field, "low": low, "high": high}
+
     @property
     def dims(self) -> int:
         return len(self.low)
@@ -48,28 +55,24 @@ class Range:
         return float(v[0]) if self.dims == 1 and not _OBSTACLE.match(self.field) else v.tolist()
 
 
-def perturb(problem: Any, field: str, value: Any) -> Any:
-    """``problem`` with ``field`` set to ``value`` (a supported field, see the module).
+def check_field(problem: Any, field: str, value: Any) -> None:
+    """Refuse a ``field`` a range may not vary (see the module) for ``problem``.
 
     Raises:
-        ConfigError: if the field cannot be varied or the value is invalid for it.
+        ConfigError: if the field is not a numeric parameter or a point obstacle's position.
     """
     m = _OBSTACLE.match(field)
     if m is not None:
         k = int(m.group(1))
         if k >= len(problem.obstacles) or not isinstance(problem.obstacles[k], PointObstacle):
             raise ConfigError(field, value, "the position of one of the problem's point obstacles")
-        obstacles = list(problem.obstacles)
-        obstacles[k] = PointObstacle(tuple(value))
-        return replace(problem, obstacles=tuple(obstacles))
+        return
     section, _, name = field.partition(".")
     if section not in SECTIONS or not hasattr(getattr(problem, section), name):
         known = ", ".join(f"{s}.<name>" for s in SECTIONS)
         raise ConfigError(field, value, f"one of {known}, obstacles[i].at")
-    params = getattr(problem, section)
-    if not isinstance(getattr(params, name), float):
+    if not isinstance(getattr(getattr(problem, section), name), float):
         raise ConfigError(field, value, "a numeric parameter")
-    return replace(problem, **{section: replace(params, **{name: float(value)})})
 
 
 def parse_ranges(items: Any, problem: Any) -> tuple[Range, ...]:
@@ -96,7 +99,8 @@ def parse_ranges(items: Any, problem: Any) -> tuple[Range, ...]:
         r = Range(str(item["field"]), tuple(map(float, low)), tuple(map(float, high)))
         for u in (0.0, 1.0):  # both ends must make a valid problem
             try:
-                perturb(problem, r.field, r.value(np.full(r.dims, u)))
+                check_field(problem, r.field, r.value(np.full(r.dims, u)))
+                problem.with_fields({r.field: r.value(np.full(r.dims, u))})
             except ConfigError as err:
                 raise ConfigError(f"{where}.field", r.field, f"a valid range ({err})") from None
         out.append(r)
@@ -106,18 +110,6 @@ def parse_ranges(items: Any, problem: Any) -> tuple[Range, ...]:
 def dims(ranges: tuple[Range, ...]) -> int:
     """Search dimensions the ranges add."""
     return sum(r.dims for r in ranges)
-
-
-def cases(problem: Any, ranges: tuple[Range, ...], u: np.ndarray) -> list[Any]:
-    """One problem per row of ``u`` (n, dims) in [0, 1], the ranges' values set."""
-    return [with_values(problem, values(ranges, row)) for row in np.asarray(u)]
-
-
-def with_values(problem: Any, settings: dict[str, Any]) -> Any:
-    """``problem`` with each field of ``settings`` set to its value (:func:`perturb`)."""
-    for field, value in settings.items():
-        problem = perturb(problem, field, value)
-    return problem
 
 
 def values(ranges: tuple[Range, ...], u: np.ndarray) -> dict[str, Any]:

@@ -9,7 +9,7 @@ import pytest
 
 from mmopt import ProblemFileError
 from mmopt.cli import main
-from mmopt.problem import load_problem
+from mmopt.problem import load_problem, parse_problem
 from mmopt.sim.metrics import RunMetrics
 
 PROBLEMS = Path(__file__).resolve().parent.parent / "problems"
@@ -252,3 +252,50 @@ def test_a_run_too_short_for_a_spectrum_still_reports(tmp_path, capsys):
     file.write_text(GOOD.replace("t_max = 5.0", "t_max = 1e-9"))
     assert main(["run", str(file), "--out", str(tmp_path / "o"), "--quiet"]) == 0
     assert "n/a (too few samples)" in capsys.readouterr().out
+
+
+def test_with_fields_sets_any_key_of_the_file_and_validates_it_as_the_file_would():
+    paper = load_problem(PROBLEMS / "paper_experiment.toml")
+    changed = paper.with_fields(
+        {"gains.v_max": 0.25, "obstacles[0].at": [1.0, -0.2], "start.s": 0.1, "sim.t_max": 9.0}
+    )
+    assert changed.gains.v_max == 0.25 and changed.sim.t_max == 9.0
+    assert changed.obstacles[0].at == (1.0, -0.2) and changed.s_start == 0.1
+    assert paper.gains.v_max != 0.25  # the original is untouched
+    assert changed.with_fields({}) == changed
+    with pytest.raises(ProblemFileError, match=r"gains\.v_max.*positive"):
+        paper.with_fields({"gains.v_max": -1.0})
+    with pytest.raises(ProblemFileError, match=r"gains\.nope.*known key"):
+        paper.with_fields({"gains.nope": 1.0})
+    with pytest.raises(ProblemFileError, match=r"obstacles\[5\]\.at.*index below 1"):
+        paper.with_fields({"obstacles[5].at": [0.0, 0.0]})
+    with pytest.raises(ProblemFileError, match=r"names like"):
+        paper.with_fields({"gains..v_max": 0.2})
+
+
+def test_the_ideal_rates_problem_is_the_file_with_those_fields_set():
+    paper = load_problem(PROBLEMS / "paper_experiment.toml")
+    ideal = paper.with_ideal_rates(250.0)
+    assert (ideal.rates.arm_hz, ideal.rates.base_hz, ideal.rates.odometry_hz) == (250.0,) * 3
+    assert ideal.gains.gripper == "velocity"
+    assert ideal.gains.gamma == pytest.approx(paper.gains.gamma_continuous(paper.rates.arm_hz))
+    assert (ideal.sim.odometry_noise, ideal.sim.base_lag, ideal.sim.base_accel_max) == (0, 0, 0)
+    assert ideal.with_fields({}) == ideal  # its data says what it is
+
+
+@pytest.mark.parametrize("file", sorted(PROBLEMS.glob("*.toml")), ids=lambda f: f.stem)
+def test_a_problem_written_as_data_parses_back_to_itself(file):
+    problem = load_problem(file)
+    again = parse_problem(problem.to_data(), str(file))
+    assert again == problem and again.verify_ranges == problem.verify_ranges
+
+
+def test_with_fields_keeps_what_dataclasses_replace_changed():
+    from dataclasses import replace
+
+    from mmopt import ObstacleField
+
+    paper = load_problem(PROBLEMS / "paper_experiment.toml")
+    changed = replace(paper, field=ObstacleField(policy="capped_sum"))
+    assert changed.with_fields({"gains.v_max": 0.25}).field.policy == "capped_sum"
+    assert changed.with_ideal_rates().field.policy == "capped_sum"

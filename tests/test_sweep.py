@@ -5,6 +5,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pandas as pd
@@ -12,6 +13,7 @@ import pytest
 
 from mmopt.cli import main
 from mmopt.errors import ProblemFileError
+from mmopt.problem import parse_problem
 from mmopt.sweep import load_sweep, read_results, run_sweep
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -60,6 +62,10 @@ random = { low = [0.8, -0.4], high = [1.2, 0.0], n = 2, seed = 7 }
     assert load_sweep(f).axes[2].values == sweep.axes[2].values  # the seed fixes the draws
     problem = sweep.problem(5)
     assert problem.gains.v_max == 0.3 and problem.obstacles[0].at == tuple(p["obstacles[0].at"])
+    # a sweep case is its base problem with the case's fields set, as anywhere else
+    base = parse_problem(sweep.base, sweep.base_source)
+    same = base.with_fields({**p, "name": problem.name})
+    assert replace(problem, source=None) == replace(same, source=None)
     cols = sweep.columns(5)
     assert set(cols) == {"gains.gamma", "gains.v_max", "obstacles[0].at.x", "obstacles[0].at.y"}
 

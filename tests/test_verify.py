@@ -94,7 +94,6 @@ def test_the_paper_problem_has_no_deadlock_and_no_trap(paper_report):
 
 @pytest.mark.xdist_group("paper_report")
 def test_the_paper_problem_breaks_eq_15_at_its_rates_and_not_at_ideal_rates(paper_report):
-    from mmopt.ranges import with_values
     from mmopt.verify.bounds import MARGIN_TOL, replay
     from mmopt.verify.rollouts import PAPER_RATES
 
@@ -109,7 +108,7 @@ def test_the_paper_problem_breaks_eq_15_at_its_rates_and_not_at_ideal_rates(pape
     assert c["loop"] == "paper_rates" and "--loop paper_rates" in c["command"]
     assert c["gripper"] is not None  # searched from a non-zero e(0)
     paper = load_problem(PROBLEMS / "paper_experiment.toml")
-    case = with_values(paper, c["parameters"])
+    case = paper.with_fields(c["parameters"])
     again = replay(case, PAPER_RATES, c["s"], np.array(c["b"]), np.array(c["gripper"]))
     assert again["bound15"] == pytest.approx(c["replayed_margin"], abs=1e-12)
     assert again["bound15"] < -MARGIN_TOL
@@ -167,7 +166,6 @@ def test_multiple_shooting_finds_the_capped_sum_trap():
 
 
 def test_multiple_shooting_finds_the_stall_next_to_the_saddle_of_eq_6_on_the_paper_problem():
-    from mmopt.ranges import perturb
     from mmopt.verify.shooting import search_traps_shooting
     from mmopt.verify.trap import replay
 
@@ -176,7 +174,7 @@ def test_multiple_shooting_finds_the_stall_next_to_the_saddle_of_eq_6_on_the_pap
     assert c is not None and c["replay"]["confirmed"]  # the reference stalls for 30 s
     # (the problem lets the verifier move the obstacle by up to 0.1 m: where it put it)
     b, obstacle = np.array(c["b"]), np.array(c["parameters"]["obstacles[0].at"])
-    problem = perturb(problem, "obstacles[0].at", obstacle.tolist())
+    problem = problem.with_fields({"obstacles[0].at": obstacle.tolist()})
     # the base on the obstacle's R_L circle, the desired gripper at R_max straight across:
     # v_ba and v_bo (nearly) cancel, just outside the escape's tolerance (IPOPT ends within
     # a millimetre of it, where on the plateau depends on the last bits of its start)
@@ -187,7 +185,6 @@ def test_multiple_shooting_finds_the_stall_next_to_the_saddle_of_eq_6_on_the_pap
 
 
 def test_multiple_shooting_moves_the_obstacle_within_its_range_and_finds_a_stall_that_ends():
-    from mmopt.ranges import perturb
     from mmopt.verify.shooting import build_shooting, search_traps_shooting
     from mmopt.verify.trap import replay
 
@@ -200,7 +197,7 @@ def test_multiple_shooting_moves_the_obstacle_within_its_range_and_finds_a_stall
     _, allowed = nlp.placed[0]
     low, high = np.array(allowed.low), np.array(allowed.high)
     assert np.all(low - 1e-9 <= at) and np.all(at <= high + 1e-9)
-    case = perturb(problem, "obstacles[0].at", at.tolist())
+    case = problem.with_fields({"obstacles[0].at": at.tolist()})
     assert replay(case, IDEAL_RATES, c["s"], np.array(c["b"]))["confirmed"]  # stalls 30 s
     assert not replay(case, IDEAL_RATES, c["s"], np.array(c["b"]), 120.0)["confirmed"]
 
@@ -331,7 +328,6 @@ def test_qp_loop_search_on_the_paper_problem_is_clean_and_reports_coverage():
 
 
 def test_obstacle_placements_are_search_variables_and_find_the_planted_fault():
-    from mmopt.ranges import perturb
     from mmopt.verify.bounds import replay, search_bound
 
     problem = load_problem(PROBLEMS / "fault_obstacle_placement.toml")
@@ -346,7 +342,7 @@ def test_obstacle_placements_are_search_variables_and_find_the_planted_fault():
     # the counterexample replays with its parameters, and not without them
     case = problem
     for field, value in c["parameters"].items():
-        case = perturb(case, field, value)
+        case = case.with_fields({field: value})
     assert replay(case, IDEAL_RATES, c["s"], np.array(c["b"]))["clearance"] < 0
     assert replay(problem, IDEAL_RATES, c["s"], np.array(c["b"]))["clearance"] >= 0
 

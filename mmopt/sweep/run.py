@@ -258,7 +258,6 @@ TRIAL_SIZES, TRIAL_SECONDS = (8, 64), 4.0
 def _trial(sweep: Sweep, cases: list[int]) -> tuple[int, float, float] | None:
     """How many of ``cases`` ran together, their wall time per simulated second, and their
     mean ``t_max``; None if none could run."""
-    from dataclasses import replace
 
     trial, durations = [], []
     for i in cases:
@@ -267,7 +266,7 @@ def _trial(sweep: Sweep, cases: list[int]) -> tuple[int, float, float] | None:
         except Exception:
             continue
         durations.append(p.sim.t_max)
-        trial.append(replace(p, sim=replace(p.sim, t_max=min(p.sim.t_max, TRIAL_SECONDS))))
+        trial.append(p.with_fields({"sim.t_max": min(p.sim.t_max, TRIAL_SECONDS)}))
     if not trial:
         return None
     t0 = time.perf_counter()

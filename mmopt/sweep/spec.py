@@ -37,7 +37,6 @@ import copy
 import hashlib
 import json
 import math
-import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -45,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from mmopt.errors import ConfigError, ProblemFileError
+from mmopt.fields import set_field
 from mmopt.params import check_name
 from mmopt.problem import Problem, parse_problem, read_toml
 
@@ -52,7 +52,6 @@ ENGINES = ("batch", "scalar")
 CONTROLLERS = ("reactive", "qp")
 #: Cases per chunk unless the file says otherwise.
 CHUNK_SIZE = 200
-_FIELD = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)(\[(\d+)\])?$")
 
 
 @dataclass(frozen=True)
@@ -131,7 +130,7 @@ class Sweep:
         """
         data = copy.deepcopy(self.base)
         for field, value in self.parameters(i).items():
-            set_field(data, field, value, self.source)
+            set_field(data, field, value, self.source, "axes.field")
         data["name"] = f"{self.name}-{i:05d}"
         return parse_problem(data, f"{self.source} case {i}")
 
@@ -144,36 +143,6 @@ class Sweep:
             "controller": self.controller,
         }
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
-
-
-def set_field(data: dict[str, Any], field: str, value: Any, file: str = "<sweep>") -> None:
-    """Set ``field`` (``"section.key"``, ``"obstacles[0].at"``) of problem data in place."""
-    parts = field.split(".")
-    node: Any = data
-    for depth, part in enumerate(parts):
-        m = _FIELD.match(part)
-        if m is None:
-            raise ProblemFileError(
-                file, "axes.field", field, "names like gains.v_max or obstacles[0].at"
-            )
-        key, index = m.group(1), m.group(3)
-        last = depth == len(parts) - 1
-        if index is not None:
-            items = node.get(key) if isinstance(node, dict) else None
-            if not isinstance(items, list) or int(index) >= len(items):
-                n = len(items) if isinstance(items, list) else 0
-                raise ProblemFileError(
-                    file, "axes.field", field, f"an index below {n}, the base problem's {key}"
-                )
-            if last:
-                items[int(index)] = value
-            node = items[int(index)]
-        elif last:
-            node[key] = value
-        else:
-            node = node.setdefault(key, {})
-            if not isinstance(node, dict):
-                raise ProblemFileError(file, "axes.field", field, f"{key} to be a table")
 
 
 # ------------------------------------------------------------------------------- parsing
@@ -359,7 +328,7 @@ def _check_fields(sweep: Sweep) -> None:
     for i, axis in enumerate(sweep.axes):
         data = copy.deepcopy(sweep.base)
         try:
-            set_field(data, axis.field, axis.values[0], sweep.source)
+            set_field(data, axis.field, axis.values[0], sweep.source, f"axes[{i}].field")
         except ProblemFileError as err:
             raise ProblemFileError(
                 sweep.source, f"axes[{i}].field", axis.field, err.expected

@@ -58,14 +58,13 @@ def _rollout(
     """The QP controller's loop from (s0, b0) for ``horizon``: the trace, the controller,
     the arc length travelled in the final ``window`` and its fraction of what the window
     allows (:func:`mmopt.verify.trap.score`)."""
-    p = replace(
-        problem,
+    p = problem if solver is None else problem.with_fields({"qp.solver": solver})
+    p = replace(  # a run from another state, not another problem file: no re-parse
+        p,
         base_start=(float(b0[0]), float(b0[1])),
         s_start=float(s0),
-        sim=replace(problem.sim, t_max=horizon, odometry_noise=0.0),
+        sim=replace(p.sim, t_max=horizon, odometry_noise=0.0),
     )
-    if solver is not None:
-        p = replace(p, qp=replace(p.qp, solver=solver))
     ctrl = QPController(p)
     trace = simulate(p, controller=ctrl)
     t, s = trace.col("t"), trace.col("s")

@@ -36,7 +36,6 @@ import numpy as np
 
 from mmopt.io import write_json
 from mmopt.problem import Problem, load_problem
-from mmopt.ranges import with_values
 from mmopt.sim.loop import simulate
 from mmopt.sim.metrics import compute_metrics
 from mmopt.verify.bounds import (
@@ -381,7 +380,7 @@ def _method_table(methods: Sequence[MethodSummary], cost: str) -> list[str]:
 
 def _case(problem: Problem, c: dict[str, Any]) -> Problem:
     """The problem a counterexample lives in: ``problem`` with its ``parameters`` set."""
-    return with_values(problem, c.get("parameters") or {})
+    return problem.with_fields(c.get("parameters") or {})
 
 
 def _sets(c: dict[str, Any]) -> str:

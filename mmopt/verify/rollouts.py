@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from mmopt.problem import Problem, RobotSettings
+from mmopt.problem import Problem
 from mmopt.sim.cases import CaseStack
 from mmopt.sim.engine import Finish, LoopEnd, Observer, Schedule, Start, Tick, run
 from mmopt.sim.loop import simulate
@@ -56,8 +56,7 @@ class Loop:
         """``problem`` as this loop runs it (at ``hz`` instead of ``ideal_hz`` if given)."""
         if self.ideal_hz is None:
             return problem
-        ideal = problem.with_ideal_rates(hz or self.ideal_hz)
-        return replace(ideal, robot=RobotSettings(arm="ideal"))
+        return problem.with_ideal_rates(hz or self.ideal_hz).with_fields({"robot.arm": "ideal"})
 
     def describe(self, problem: Problem, replay_hz: float | None = None) -> str:
         """The loop in words, with ``problem``'s rates: what a verdict covers."""

@@ -17,6 +17,7 @@ The searches differ only in what they evaluate and confirm (:mod:`.trap`, :mod:`
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from collections.abc import Callable
@@ -26,10 +27,25 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from mmopt import ranges
-from mmopt.problem import Problem
+from mmopt.fields import set_field
+from mmopt.problem import Problem, parse_problem
 from mmopt.sim.cases import CaseStack
 from mmopt.verify import coverage
 from mmopt.verify.states import states
+
+
+def range_cases(problem: Problem, u: np.ndarray) -> list[Problem]:
+    """One problem per row of ``u`` (n, dims) in [0, 1]: the values of ``problem``'s ranges
+    there set (:func:`mmopt.fields.set_field`). Each case keeps ``problem``'s ranges: it is
+    a sample of the search, not a new problem file."""
+    file, base = problem.source or "<problem>", problem.to_data()
+    out = []
+    for row in np.asarray(u):
+        data = copy.deepcopy(base)
+        for field, value in ranges.values(problem.verify_ranges, row).items():
+            set_field(data, field, value, file)
+        out.append(parse_problem(data, file, ranges=problem.verify_ranges))
+    return out
 
 
 def _sample(
@@ -208,7 +224,7 @@ def minimise(
             gripper = problem.path.position(s0) + cfg.gripper_offset * x[:, -3:]
         problems = [problem] * len(x)
         if extra:  # each sample its own parameters
-            problems = ranges.cases(problem, problem.verify_ranges, x[:, 3 : 3 + extra])
+            problems = range_cases(problem, x[:, 3 : 3 + extra])
         cases = CaseStack.of(problems)
         keep = admit(cases, s0, b0)
         drawn += len(x)

@@ -30,7 +30,7 @@ import numpy as np
 
 from mmopt.obstacles import PointObstacle
 from mmopt.problem import Problem
-from mmopt.ranges import _OBSTACLE, with_values
+from mmopt.ranges import _OBSTACLE
 from mmopt.sim.loop import simulate
 from mmopt.verify import mirror
 from mmopt.verify.deadlock import symbolic_obstacle_behaviour
@@ -175,7 +175,7 @@ def build_shooting(problem: Problem, nodes: int = NODES, horizon: float = HORIZO
 def _placed_problem(problem: Problem, nlp: ShootingNLP, values: np.ndarray) -> Problem:
     """``problem`` with the placements ``values`` (2 per placed obstacle) set."""
     placed = {r.field: values[2 * i : 2 * i + 2].tolist() for i, (_, r) in enumerate(nlp.placed)}
-    return with_values(problem, placed)
+    return problem.with_fields(placed)
 
 
 def search_traps_shooting(

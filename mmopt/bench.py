@@ -12,7 +12,7 @@ import json
 import os
 import platform
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from importlib import metadata
 from pathlib import Path
@@ -88,11 +88,18 @@ def benchmark(name: str) -> Callable[[Benchmark], Benchmark]:
 
 def best_time(fn: Callable[[], object], repeats: int) -> float:
     """The least wall time [s] of ``repeats`` calls of ``fn``."""
-    best = float("inf")
+    return best_times([fn], repeats)[0]
+
+
+def best_times(fns: Sequence[Callable[[], object]], repeats: int) -> list[float]:
+    """The least wall time [s] of each of ``fns`` over ``repeats`` rounds, each round
+    calling every one in turn: a side-by-side ratio sees the same drift in the machine."""
+    best = [float("inf")] * len(fns)
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
+        for k, fn in enumerate(fns):
+            t0 = time.perf_counter()
+            fn()
+            best[k] = min(best[k], time.perf_counter() - t0)
     return best
 
 
@@ -152,9 +159,7 @@ def bench_simulator(quick: bool) -> list[Entry]:
     if legacy is not None:
         t_sim = 10.0 if quick else 60.0
         p = problem.with_fields({"sim.t_max": t_sim})
-        repeats = 1 if quick else 3
-        old = best_time(lambda: legacy.simulate(p), repeats)
-        new = best_time(lambda: simulate(p), repeats)
+        old, new = best_times([lambda: legacy.simulate(p), lambda: simulate(p)], 1 if quick else 3)
         entries.append(
             Entry.compared(
                 "closed loop at N = 1, paper_experiment at its rates, wall time per simulated "
@@ -333,8 +338,9 @@ def bench_sweep(quick: bool) -> list[Entry]:
     legacy = legacy_loops()
     if legacy is not None:  # the batch loop before the one engine, the same chunks
         first = [sweep.problem(i) for i in chunks[0]]
-        old = best_time(lambda: legacy.simulate_batch(first), 1 if quick else 2)
-        new = best_time(lambda: simulate_batch(first), 1 if quick else 2)
+        old, new = best_times(
+            [lambda: legacy.simulate_batch(first), lambda: simulate_batch(first)], 1 if quick else 3
+        )
         entries.append(
             Entry.compared(
                 f"closed loop at N = {len(first)} (one sweep chunk), with metrics, per case",

@@ -7,6 +7,7 @@ standard error, never a traceback.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import warnings
 from collections.abc import Sequence
@@ -209,7 +210,9 @@ def _sweep(args: argparse.Namespace) -> int:
 def _reproduce(args: argparse.Namespace) -> int:
     from mmopt.reproduce import reproduce
 
-    summary = reproduce(Path(args.problems), Path(args.out), progress=not args.quiet)
+    summary = reproduce(
+        Path(args.problems), Path(args.out), progress=not args.quiet, workers=args.workers
+    )
     print(summary.read_text(encoding="utf-8"))
     print(f"wrote {summary}")
     return 0
@@ -327,6 +330,12 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--problems", default="problems", help="folder of problem files")
     rep.add_argument("--out", default=str(RESULTS), help="results folder (default results)")
     rep.add_argument("--quiet", action="store_true", help="no progress bars")
+    rep.add_argument(
+        "--workers",
+        type=int,
+        default=max(1, min(2, os.cpu_count() or 1)),
+        help="problems reproduced at once, in local processes (default: 2, or 1 on one core)",
+    )
     rep.set_defaults(func=_reproduce)
 
     bench = sub.add_parser("bench", help="run the speed benchmarks, write results/bench/")

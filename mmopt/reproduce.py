@@ -4,6 +4,7 @@ runs measured (``results/summary.md``)."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -169,85 +170,119 @@ def _sweep_section(sweeps_dir: Path, results: Path, progress: bool) -> list[str]
     return [*lines, ""]
 
 
+@dataclass(frozen=True)
+class ProblemOutcome:
+    """What one problem file adds to ``results/summary.md``.
+
+    Attributes:
+        file: The problem file's name.
+        section: Its line of "Every problem".
+        timeopt_row: Its row of the time-optimal table (None if refused).
+        claims: The paper's claims table, for the paper's problem (else None).
+        name: The problem's name (its results folder).
+        bands: Its bands (the robot section draws the paper's).
+    """
+
+    file: str
+    section: str
+    timeopt_row: str | None = None
+    claims: str | None = None
+    name: str | None = None
+    bands: Bands | None = None
+
+
+def reproduce_problem(
+    file: Path, results: Path, ideal_hz: float = 1000.0, progress: bool = False
+) -> ProblemOutcome:
+    """One problem file's canonical results: its run in ``results/<name>/reactive/``, its
+    cross-check, time-optimal baselines and verification beside it, and, for the paper's
+    problem, its run at ideal rates and the paper's claims."""
+    try:
+        res = run_problem(file, results / file.stem / "reactive", progress=progress)
+    except ConfigError as err:  # a problem refused on purpose (documented in its file)
+        return ProblemOutcome(file.name, f"- `{file.name}`: refused: {err}")
+    cross = crosscheck(res.problem, results / file.stem / "crosscheck", progress=progress)
+    topt = time_optimal_report(res, results / file.stem / "timeopt", progress=progress)
+    checked = verify(res.problem, results / file.stem / "verify", progress=progress)
+    qp = cross.side("qp")
+    m = res.metrics
+    section = (
+        f"- `{file.name}` ({res.trace.info['arm']}): completed {m.completed}, "
+        f"t_final {m.t_final:.1f} s, "
+        f"max error {100 * m.max_tracking_error:.2f} cm, min clearance "
+        + ("n/a" if m.min_obstacle_clearance is None else f"{m.min_obstacle_clearance:.3f} m")
+        + f", longest stall {m.longest_stall:.1f} s; QP controller: completed "
+        f"{qp['completed']}, t_final {qp['t_final']:.1f} s, max error "
+        f"{100 * qp['max_tracking_error']:.2f} cm, solver failures {qp['solver_failures']} "
+        f"(`{file.stem}/crosscheck/crosscheck.md`); verification: feasible path "
+        f"{checked.feasible_path.verdict}, no deadlock {checked.no_deadlock.verdict}, "
+        + _loop_verdicts(checked)
+        + "; broken by the problem's own run at its rates: "
+        + (
+            ", ".join(
+                f"{k} ({v.own_run.margin:.3g})"
+                for k, v in checked.bounds.items()
+                if v.own_run.margin is not None and v.own_run.margin < 0
+            )
+            or "none"
+        )
+        + f" (`{file.stem}/verify/verification.md`)"
+    )
+    claims = None
+    if file.name == PAPER_PROBLEM:
+        ideal = run_problem(
+            res.problem.with_ideal_rates(ideal_hz),
+            results / res.problem.name / "reactive_ideal",
+            progress=progress,
+        )
+        obs = paper_observations(res.trace, res.problem)
+        write_json(results / res.problem.name / "observations.json", obs)
+        claims = _claims_table(obs, res.metrics, ideal.metrics, ideal_hz, res.problem)
+    return ProblemOutcome(
+        file.name,
+        section,
+        _timeopt_row(file.stem, topt),
+        claims,
+        res.problem.name,
+        res.problem.bands,
+    )
+
+
 def reproduce(
     problems_dir: Path = Path("problems"),
     results: Path = Path("results"),
     ideal_hz: float = 1000.0,
     progress: bool = False,
+    workers: int = 1,
 ) -> Path:
     """Regenerate the canonical results: every problem file, and the paper's claims.
 
-    Each ``problems/*.toml`` is run into ``results/<name>/reactive/``, cross-checked
-    against the QP controller in ``results/<name>/crosscheck/``, set against its
-    time-optimal baselines in ``results/<name>/timeopt/`` and verified in
-    ``results/<name>/verify/``; every sweep file of ``sweeps/`` (beside ``problems_dir``)
-    is run into ``results/sweeps/<name>/``; the paper's problem is also
-    run at ideal rates; ``results/summary.md`` puts each paper claim beside the
-    measured figure. Returns the summary's path.
+    Each ``problems/*.toml`` is reproduced by :func:`reproduce_problem`, ``workers`` of them
+    at once in local processes; every sweep file of ``sweeps/`` (beside ``problems_dir``)
+    is run into ``results/sweeps/<name>/``; ``results/summary.md`` puts each paper claim
+    beside the measured figure. Returns the summary's path.
     """
     files = sorted(problems_dir.glob("*.toml")) if problems_dir.is_dir() else []
     if not files:
         what = "a folder of problem files" if problems_dir.is_dir() else "a folder"
         raise ConfigError("--problems", str(problems_dir), f"{what} (*.toml); there is none")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ConfigError("--workers", workers, "a whole number >= 1")
     results.mkdir(parents=True, exist_ok=True)
-    sections = []
-    timeopt_rows: list[str] = []
-    paper = None
-    for file in files:
-        try:
-            res = run_problem(file, results / file.stem / "reactive", progress=progress)
-        except ConfigError as err:  # a problem refused on purpose (documented in its file)
-            sections.append(f"- `{file.name}`: refused: {err}")
-            continue
-
-        cross = crosscheck(res.problem, results / file.stem / "crosscheck", progress=progress)
-        topt = time_optimal_report(res, results / file.stem / "timeopt", progress=progress)
-        timeopt_rows.append(_timeopt_row(file.stem, topt))
-        checked = verify(res.problem, results / file.stem / "verify", progress=progress)
-        qp = cross.side("qp")
-        m = res.metrics
-        sections.append(
-            f"- `{file.name}` ({res.trace.info['arm']}): completed {m.completed}, "
-            f"t_final {m.t_final:.1f} s, "
-            f"max error {100 * m.max_tracking_error:.2f} cm, min clearance "
-            + ("n/a" if m.min_obstacle_clearance is None else f"{m.min_obstacle_clearance:.3f} m")
-            + f", longest stall {m.longest_stall:.1f} s; QP controller: completed "
-            f"{qp['completed']}, t_final {qp['t_final']:.1f} s, max error "
-            f"{100 * qp['max_tracking_error']:.2f} cm, solver failures {qp['solver_failures']} "
-            f"(`{file.stem}/crosscheck/crosscheck.md`); verification: feasible path "
-            f"{checked.feasible_path.verdict}, no deadlock {checked.no_deadlock.verdict}, "
-            + _loop_verdicts(checked)
-            + "; broken by the problem's own run at its rates: "
-            + (
-                ", ".join(
-                    f"{k} ({v.own_run.margin:.3g})"
-                    for k, v in checked.bounds.items()
-                    if v.own_run.margin is not None and v.own_run.margin < 0
-                )
-                or "none"
-            )
-            + f" (`{file.stem}/verify/verification.md`)"
-        )
-        if file.name == PAPER_PROBLEM:
-            paper = res
+    outcomes = _each_problem(files, results, ideal_hz, progress, workers)
+    paper = next((o for o in outcomes if o.claims is not None), None)
     text = ["# mmopt results", "", "Regenerated by `mmopt reproduce`.", ""]
     if paper is not None:
-        ideal_problem = paper.problem.with_ideal_rates(ideal_hz)
-        ideal = run_problem(
-            ideal_problem, results / paper.problem.name / "reactive_ideal", progress=progress
-        )
-        obs = paper_observations(paper.trace, paper.problem)
-        write_json(results / paper.problem.name / "observations.json", obs)
         text += [
             f"## The paper's experiment (`problems/{PAPER_PROBLEM}`)",
             "",
-            _claims_table(obs, paper.metrics, ideal.metrics, ideal_hz, paper.problem),
+            paper.claims,
             "",
-            f"Figures: `{paper.problem.name}/reactive/` (paper rates) and "
-            f"`{paper.problem.name}/reactive_ideal/` (ideal rates).",
+            f"Figures: `{paper.name}/reactive/` (paper rates) and "
+            f"`{paper.name}/reactive_ideal/` (ideal rates).",
             "",
         ]
-    text += ["## Every problem", "", *sections, ""]
+    text += ["## Every problem", "", *(o.section for o in outcomes), ""]
     text += [
         "## Time-optimal baselines (toppra)",
         "",
@@ -260,14 +295,42 @@ def reproduce(
         "| v0(s): T_final [s] | max error [cm] (const / v0(s)) "
         "| eq. (14) margin [m] (const / v0(s)) | eq. (15) margin [m] (const / v0(s)) |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
-        *timeopt_rows,
+        *(o.timeopt_row for o in outcomes if o.timeopt_row is not None),
         "",
     ]
-    text += _robot_section(results, paper.problem.bands if paper is not None else None)
+    text += _robot_section(results, paper.bands if paper is not None else None)
     text += _sweep_section(problems_dir.parent / "sweeps", results, progress)
     summary = results / "summary.md"
     summary.write_text("\n".join(text), encoding="utf-8")
     return summary
+
+
+def _each_problem(
+    files: list[Path], results: Path, ideal_hz: float, progress: bool, workers: int
+) -> list[ProblemOutcome]:
+    """:func:`reproduce_problem` of each file, in the files' order; ``workers`` > 1 runs
+    them in that many local processes (each problem's own bars off, one bar of problems)."""
+    if workers == 1 or len(files) == 1:
+        return [reproduce_problem(f, results, ideal_hz, progress) for f in files]
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=min(workers, len(files)), mp_context=ctx) as pool:
+        futures = [pool.submit(reproduce_problem, f, results, ideal_hz, False) for f in files]
+        bar = None
+        if progress:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=len(files), unit="problem", desc="reproduce")
+        out = []
+        for fut in futures:
+            out.append(fut.result())
+            if bar is not None:
+                bar.update()
+        if bar is not None:
+            bar.close()
+    return out
 
 
 def _loop_verdicts(checked: Verification) -> str:

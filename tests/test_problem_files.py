@@ -228,6 +228,20 @@ def test_reproduce_on_a_folder_without_problem_files_is_one_line(tmp_path, capsy
     assert not (tmp_path / "r").exists()
 
 
+def test_reproduce_runs_problems_in_processes_in_the_files_order(tmp_path):
+    from mmopt.reproduce import _each_problem
+
+    text = (PROBLEMS / "height_violation.toml").read_text().replace("deliberate = true\n", "")
+    files = []
+    for name in ("b", "a", "c"):  # refused at load: each outcome says so, in the given order
+        files.append(tmp_path / f"{name}.toml")
+        files[-1].write_text(text)
+    one = _each_problem(files, tmp_path / "r", 1000.0, False, workers=1)
+    two = _each_problem(files, tmp_path / "r", 1000.0, False, workers=2)
+    assert one == two and [o.file for o in two] == ["b.toml", "a.toml", "c.toml"]
+    assert all("refused" in o.section and "height restriction" in o.section for o in two)
+
+
 def test_an_out_that_cannot_be_a_folder_is_refused_before_the_run(tmp_path, capsys):
     file = tmp_path / "ok.toml"
     file.write_text(GOOD.replace("t_max = 5.0", "t_max = 1000.0"))

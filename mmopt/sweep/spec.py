@@ -37,6 +37,7 @@ import copy
 import hashlib
 import json
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -265,7 +266,8 @@ def load_sweep(path: str | Path) -> Sweep:
     base = data.get("base")
     if not isinstance(base, str):
         raise ProblemFileError(file, "base", base, "the base problem file's path (a string)")
-    base_path = (path.parent / base).resolve()
+    # as the sweep file's path is given (relative stays relative: manifests name no machine)
+    base_path = Path(os.path.normpath(path.parent / base))
     base_data = read_toml(base_path, "base problem file")
     run = data.get("run", {})
     if not isinstance(run, dict):

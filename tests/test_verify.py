@@ -48,12 +48,13 @@ def test_escape_switched_off_deadlock_found_in_10_of_10_seeds(fault_report):
 def test_every_reported_counterexample_survives_an_independent_replay(fault_report):
     c = fault_report.no_deadlock.counterexample
     problem = load_problem(PROBLEMS / "fault_no_escape.toml")
-    again = replay(problem, np.array(c["b"]), c["s"])
+    again = replay(problem, np.array(c.b), c.s)
     assert again["confirmed"] and again["progress"] < 1e-6 and again["base_motion"] < 1e-9
-    assert c["s"] < problem.path.s_end
+    assert c.confirmed and again["progress"] == c.progress and c.s < problem.path.s_end
+    assert c.to_dict()["replay"]["command"] == c.command  # the JSON form keeps the record
     # With the escape on, the same state is no deadlock.
     paper = load_problem(PROBLEMS / "paper_experiment.toml")
-    assert not replay(paper, np.array(c["b"]), c["s"])["confirmed"]
+    assert not replay(paper, np.array(c.b), c.s)["confirmed"]
 
 
 @pytest.fixture(scope="module")
@@ -82,14 +83,14 @@ def test_the_paper_problem_has_no_deadlock_and_no_trap(paper_report):
         assert trap.search.successes == 0, key  # the cross-entropy search finds no trap
         assert trap.verdict != "violated", key  # no stall that does not end
         if trap.counterexample is not None:  # shooting may find a 30 s stall: it must end
-            assert trap.counterexample["ends_within_long_replay"]
+            assert trap.counterexample.ends_within_long_replay
             assert trap.stalls_ending == trap.stalls_found > 0
     assert report.no_trap["ideal_rates"].shooting is not None
     assert report.no_trap["paper_rates"].shooting is None
     assert d.search.successes == 0 and sum(d.search.evaluations_per_seed) >= 3 * 1500
     e = d.enumeration
-    assert e["verdict"] == "none exists at the sampled s" and e["deadlocks"] == 0
-    assert e["saturated_argument"] and e["pieces_c_zero"] > 0
+    assert e.verdict == "none exists at the sampled s" and e.deadlocks == 0
+    assert e.saturated_argument and e.pieces_c_zero > 0 and e.counterexample is None
 
 
 @pytest.mark.xdist_group("paper_report")
@@ -105,12 +106,12 @@ def test_the_paper_problem_breaks_eq_15_at_its_rates_and_not_at_ideal_rates(pape
     b15 = bounds["bound15"].loops["paper_rates"]
     assert b15.verdict == "violated"
     c = b15.counterexample
-    assert c["loop"] == "paper_rates" and "--loop paper_rates" in c["command"]
-    assert c["gripper"] is not None  # searched from a non-zero e(0)
+    assert c.loop == "paper_rates" and "--loop paper_rates" in c.command
+    assert c.gripper is not None  # searched from a non-zero e(0)
     paper = load_problem(PROBLEMS / "paper_experiment.toml")
-    case = paper.with_fields(c["parameters"])
-    again = replay(case, PAPER_RATES, c["s"], np.array(c["b"]), np.array(c["gripper"]))
-    assert again["bound15"] == pytest.approx(c["replayed_margin"], abs=1e-12)
+    case = paper.with_fields(c.parameters)
+    again = replay(case, PAPER_RATES, c.s, np.array(c.b), np.array(c.gripper))
+    assert again["bound15"] == pytest.approx(c.replayed_margin, abs=1e-12)
     assert again["bound15"] < -MARGIN_TOL
     # ... and the problem's own run at the paper's rates stands beside it: eq. (15) breaks
     own = bounds["bound15"].own_run
@@ -324,7 +325,7 @@ def test_qp_loop_search_on_the_paper_problem_is_clean_and_reports_coverage():
     run = search_qp_traps(paper, budget=8, seed=0)
     assert run["counterexample"] is None and run["evaluations"] == 8
     c = coverage(paper, [run["visited"]])
-    assert 0 < c["covered_cells"] <= 8 and 0 < c["fraction"] < 1
+    assert 0 < c.covered_cells <= 8 and 0 < c.fraction < 1
 
 
 def test_obstacle_placements_are_search_variables_and_find_the_planted_fault():

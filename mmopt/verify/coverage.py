@@ -15,6 +15,7 @@ import math
 import numpy as np
 
 from mmopt.problem import Problem
+from mmopt.verify.results import Coverage
 from mmopt.verify.states import admissible, outside, states
 
 #: Cells along (s0, radius, angle).
@@ -48,7 +49,7 @@ def admissible_cells(problem: Problem) -> np.ndarray:
     return ok.reshape(CELLS)
 
 
-def coverage(problem: Problem, grids: list[np.ndarray]) -> dict[str, float | int]:
+def coverage(problem: Problem, grids: list[np.ndarray]) -> Coverage:
     """The share of admissible cells the union of ``grids`` (from :func:`visited`) covers."""
     allowed = admissible_cells(problem)
     union = np.zeros(CELLS, dtype=bool)
@@ -56,11 +57,11 @@ def coverage(problem: Problem, grids: list[np.ndarray]) -> dict[str, float | int
         union |= g
     n = int(allowed.sum())
     hit = int((union & allowed).sum())
-    return {
-        "cells": int(np.prod(CELLS)),
-        "grid": "x".join(map(str, CELLS)),
-        "axes": "s0, radius, angle",
-        "admissible_cells": n,
-        "covered_cells": hit,
-        "fraction": hit / n if n else 0.0,
-    }
+    return Coverage(
+        cells=int(np.prod(CELLS)),
+        grid="x".join(map(str, CELLS)),
+        axes="s0, radius, angle",
+        admissible_cells=n,
+        covered_cells=hit,
+        fraction=hit / n if n else 0.0,
+    )

@@ -53,13 +53,19 @@ from mmopt.verify.qp_loop import REPLAY_HORIZON as QP_REPLAY_HORIZON
 from mmopt.verify.qp_loop import search_qp_traps
 from mmopt.verify.regions import enumeration_report
 from mmopt.verify.results import (
+    BoundCounterexample,
     BoundProperty,
     BoundVerdict,
+    Coverage,
     Deadlock,
+    DeadlockCounterexample,
+    Enumeration,
     Feasibility,
     MethodSummary,
     OwnRun,
+    QPTrapCounterexample,
     QPTrapVerdict,
+    TrapCounterexample,
     TrapVerdict,
     Verification,
 )
@@ -144,15 +150,20 @@ def _trap_verdict(
             step(search_traps_shooting(problem, shooting_budget, seed, nlp))
             for seed in range(seeds)
         ]
-    found = [t["counterexample"] for t in traps + shots if t["counterexample"] is not None]
-    for c in found:  # a stall that long may still end: say whether it does
+    found = []
+    for t in traps + shots:  # a stall that long may still end: say whether it does
+        if (c := t["counterexample"]) is None:
+            continue
         later = trap_replay(_case(problem, c), loop, c["s"], np.array(c["b"]), LONG_REPLAY)
-        c["ends_within_long_replay"] = not later["confirmed"]
-        c["long_replay_s"] = LONG_REPLAY
-        c["replay"]["command"] = replay_command(
-            problem, loop, c["s"], c["b"], None, _sets(c), " --horizon 30"
+        command = replay_command(problem, loop, c["s"], c["b"], None, _sets(c), " --horizon 30")
+        found.append(
+            TrapCounterexample.of(
+                c
+                | {"ends_within_long_replay": not later["confirmed"], "long_replay_s": LONG_REPLAY}
+                | {"replay": c["replay"] | {"command": command}}
+            )
         )
-    permanent = [c for c in found if not c["ends_within_long_replay"]]
+    permanent = [c for c in found if not c.ends_within_long_replay]
     t_ours, t_rand = MethodSummary.of(traps), MethodSummary.of(rand)
     ratio = None
     if t_ours.median_evaluations_to_first is not None:
@@ -197,11 +208,18 @@ def _bound_verdict(
     ]
     runs = [*ours, *rand, restarts]
     cover = coverage(problem, [x["visited"] for x in runs])
-    hits = [x["counterexample"] for x in runs if x["counterexample"] is not None]
-    for c in hits:
-        c["command"] = replay_command(
-            problem, loop, c["s"], c["b"], c.get("gripper"), _sets(c), " --bounds"
+    hits = [
+        BoundCounterexample.of(
+            c
+            | {
+                "command": replay_command(
+                    problem, loop, c["s"], c["b"], c.get("gripper"), _sets(c), " --bounds"
+                )
+            }
         )
+        for c in (x["counterexample"] for x in runs)
+        if c is not None
+    ]
     margins = [x["worst_margin"] for x in runs if x["worst_margin"] is not None]
     return BoundVerdict(
         verdict="violated" if hits else "not found within the budget",
@@ -264,10 +282,10 @@ def verify(
     ours = [step(search_equilibria(problem, budget, seed)) for seed in range(seeds)]
     rand = [step(baseline_random(problem, budget, seed)) for seed in range(seeds)]
     anneal = [step(baseline_annealing(problem, budget, seed)) for seed in range(seeds)]
-    regions = step(enumeration_report(problem, region_samples))
-    counterexamples = [c for r in ours for c in r["counterexamples"]]
-    if regions["counterexample"] is not None:
-        counterexamples.append(regions["counterexample"])
+    regions = Enumeration.of(step(enumeration_report(problem, region_samples)))
+    counterexamples = [DeadlockCounterexample.of(c) for r in ours for c in r["counterexamples"]]
+    if regions.counterexample is not None:
+        counterexamples.append(regions.counterexample)
     s_ours, s_rand = MethodSummary.of(ours), MethodSummary.of(rand)
     ratio = None
     if s_ours.median_evaluations_to_first is not None:
@@ -286,7 +304,7 @@ def verify(
         candidates_failing_replay=sum(
             len(r["candidates"]) - len(r["counterexamples"]) for r in ours
         )
-        + regions["failing_replay"],
+        + regions.failing_replay,
         enumeration=regions,
     )
     own_trace = simulate(problem)
@@ -307,7 +325,11 @@ def verify(
         step(search_qp_traps(problem, qp_budget, seed, method="random")) for seed in range(qp_seeds)
     ]
     qp_cover = coverage(problem, [r["visited"] for r in qp_ours + qp_rand])
-    qp_hits = [r["counterexample"] for r in qp_ours + qp_rand if r["counterexample"] is not None]
+    qp_hits = [
+        QPTrapCounterexample.of(r["counterexample"])
+        for r in qp_ours + qp_rand
+        if r["counterexample"] is not None
+    ]
     qp_loop = QPTrapVerdict(
         verdict="violated" if qp_hits else "not found within the budget",
         definition="a state inside the QP's constraints from which the QP controller's "
@@ -353,7 +375,7 @@ def verify(
         no_qp_trap=qp_loop,
         bounds=bounds,
         not_yet_searched=tuple(
-            NOT_YET + [f"in the region enumeration: {x}" for x in regions["not_covered"]]
+            NOT_YET + [f"in the region enumeration: {x}" for x in regions.not_covered]
         ),
         seconds=time.perf_counter() - t0,
         versions=_versions(),
@@ -395,37 +417,36 @@ def _toml(v: Any) -> str:
     return f"{v:.17g}"
 
 
-def _cover(c: dict[str, Any]) -> str:
+def _cover(c: Coverage) -> str:
     return (
-        f"{100 * c['fraction']:.1f} % of the {c['admissible_cells']} admissible cells of a "
-        f"{c['grid']} grid over ({c['axes']})"
+        f"{100 * c.fraction:.1f} % of the {c.admissible_cells} admissible cells of a "
+        f"{c.grid} grid over ({c.axes})"
     )
 
 
-def _enumeration_lines(e: dict[str, Any]) -> list[str]:
+def _enumeration_lines(e: Enumeration) -> list[str]:
     """Markdown of the region enumeration's result."""
     lines = [
         "### Region enumeration",
         "",
-        f"**{e['verdict']}**: at {e['s_samples']} values of s, {e['lines']} cancelling lines cut "
-        f"into {e['pieces']} pieces ({e['pieces_c_zero']} with C = 0, each solved in closed "
-        f"form); {e['candidates']} candidates checked with the exact laws, {e['deadlocks']} "
-        f"deadlocks; {e['seconds']:.1f} s.",
+        f"**{e.verdict}**: at {e.s_samples} values of s, {e.lines} cancelling lines cut "
+        f"into {e.pieces} pieces ({e.pieces_c_zero} with C = 0, each solved in closed "
+        f"form); {e.candidates} candidates checked with the exact laws, {e.deadlocks} "
+        f"deadlocks; {e.seconds:.1f} s.",
     ]
-    if e["deadlocks_by_region"]:
+    if e.deadlocks_by_region:
         lines += ["", "| kind, region | deadlocks |", "|---|---|"]
-        lines += [f"| {k} | {n} |" for k, n in e["deadlocks_by_region"].items()]
-    if e["replayed"]:
+        lines += [f"| {k} | {n} |" for k, n in e.deadlocks_by_region.items()]
+    if e.replayed:
         lines.append("")
-    for c in e["replayed"]:
-        rep = c["replay"]
+    for c in e.replayed:
         lines.append(
-            f"- {c['kind']} {c['region']} at s = {c['s']:.6g}, base ({c['b'][0]:.6g}, "
-            f"{c['b'][1]:.6g}): replay {'confirms' if rep['confirmed'] else 'refutes'} it "
-            f"(progress {rep['progress']:.3g}, base motion {rep['base_motion']:.3g} m): "
-            f"`{rep['command']}`"
+            f"- {c.kind} {c.region} at s = {c.s:.6g}, base ({c.b[0]:.6g}, "
+            f"{c.b[1]:.6g}): replay {'confirms' if c.confirmed else 'refutes'} it "
+            f"(progress {c.progress:.3g}, base motion {c.base_motion:.3g} m): "
+            f"`{c.command}`"
         )
-    if e["saturated_argument"]:
+    if e.saturated_argument:
         lines += [
             "",
             "The height restriction holds and the escape is on: wherever C = 0, "
@@ -455,7 +476,7 @@ def _markdown(r: Verification) -> str:
         + " |",
         f"| no deadlock (Theorem 4.3) | **{d.verdict}** | seeds {len(d.seeds)}, budget "
         f"{d.budget_per_seed} evaluations each; region enumeration: "
-        f"{d.enumeration['verdict']} ({d.enumeration['s_samples']} values of s) |",
+        f"{d.enumeration.verdict} ({d.enumeration.s_samples} values of s) |",
         *(
             f"| no trap (Theorem 4.3: s_dot never stays 0), {LOOPS[key].title} | "
             f"**{t.verdict}** | {r.trap_definition}; initial states "
@@ -485,20 +506,19 @@ def _markdown(r: Verification) -> str:
     ]
     c = d.counterexample
     if c is not None:
-        rep = c["replay"]
         lines += [
             "",
             "### Counterexample (replayed in the numpy simulator)",
             "",
-            f"- s = {c['s']:.6g}, base at ({c['b'][0]:.6g}, {c['b'][1]:.6g}) m, "
+            f"- s = {c.s:.6g}, base at ({c.b[0]:.6g}, {c.b[1]:.6g}) m, "
             + (
-                f"residual {c['residual']:.3g}"
-                if "residual" in c
-                else f"found by the region enumeration ({c['kind']}, {c['region']})"
+                f"residual {c.residual:.3g}"
+                if c.residual is not None
+                else f"found by the region enumeration ({c.kind}, {c.region})"
             ),
-            f"- replay: {rep['progress']:.3g} progress in s and {rep['base_motion']:.3g} m of "
+            f"- replay: {c.progress:.3g} progress in s and {c.base_motion:.3g} m of "
             "base motion over 20 s at ideal rates",
-            f"- replay it: `{rep['command']}`",
+            f"- replay it: `{c.command}`",
         ]
     lines += [
         "",
@@ -529,18 +549,17 @@ def _markdown(r: Verification) -> str:
             )
             c = v.counterexample
             if c is not None:
-                params = c.get("parameters") or {}
-                grip = c.get("gripper")
+                params, grip = c.parameters, c.gripper
                 lines.append(
-                    f"| | | replayed margin {c['replayed_margin']:.3g} from s = {c['s']:.6g}, "
-                    f"base ({c['b'][0]:.6g}, {c['b'][1]:.6g})"
+                    f"| | | replayed margin {c.replayed_margin:.3g} from s = {c.s:.6g}, "
+                    f"base ({c.b[0]:.6g}, {c.b[1]:.6g})"
                     + ("" if grip is None else f", gripper ({', '.join(f'{g:.4g}' for g in grip)})")
                     + (
                         f", with {', '.join(f'{k} = {_toml(x)}' for k, x in params.items())}"
                         if params
                         else ""
                     )
-                    + f": `{c['command']}` | | | | | | |"
+                    + f": `{c.command}` | | | | | | |"
                 )
     for key, t in r.no_trap.items():
         lines += [
@@ -565,26 +584,25 @@ def _markdown(r: Verification) -> str:
                 f"Rollouts, random over ours: {t.evaluation_ratio_random_over_ours:.2f}x.",
             ]
         if t.counterexample is not None:
-            c, rep = t.counterexample, t.counterexample["replay"]
+            c = t.counterexample
             lines += [
                 "",
-                f"Trap (replayed): s = {c['s']:.6g}, base at ({c['b'][0]:.6g}, "
-                f"{c['b'][1]:.6g}) m"
-                + "".join(f", {k} = {_toml(v)}" for k, v in (c.get("parameters") or {}).items())
+                f"Trap (replayed): s = {c.s:.6g}, base at ({c.b[0]:.6g}, {c.b[1]:.6g}) m"
+                + "".join(f", {k} = {_toml(v)}" for k, v in c.parameters.items())
                 + "; "
-                f"the loop advanced the reference {rep['progress']:.3g} m in 30 s while the "
-                f"base moved {rep['base_motion']:.3g} m.",
-                f"Replay it: `{rep['command']}`",
+                f"the loop advanced the reference {c.progress:.3g} m in 30 s while the "
+                f"base moved {c.base_motion:.3g} m.",
+                f"Replay it: `{c.command}`",
                 "",
-                f"Replayed for {c['long_replay_s']:g} s, the stall "
+                f"Replayed for {c.long_replay_s:g} s, the stall "
                 + (
                     "ends: a long stall, not a permanent trap."
-                    if c["ends_within_long_replay"]
+                    if c.ends_within_long_replay
                     else "does not end within that time."
                 ),
                 "",
                 f"Stalls of 30 s found over all seeds and methods: {t.stalls_found}, of "
-                f"which {t.stalls_ending} end within {c['long_replay_s']:g} s.",
+                f"which {t.stalls_ending} end within {c.long_replay_s:g} s.",
             ]
     lines += [
         "",
@@ -598,7 +616,7 @@ def _markdown(r: Verification) -> str:
     return "\n".join(lines)
 
 
-def _figure(problem: Problem, feas, counterexamples: list[dict[str, Any]]) -> str:
+def _figure(problem: Problem, feas, counterexamples: list[DeadlockCounterexample]) -> str:
     """A PNG (base64) of the path, obstacles, feasibility failures and counterexamples."""
     import matplotlib.pyplot as plt
 
@@ -612,9 +630,9 @@ def _figure(problem: Problem, feas, counterexamples: list[dict[str, Any]]) -> st
         bad = problem.path.position(feas.failures)
         ax.plot(bad[:, 0], bad[:, 1], "r.", label="infeasible s")
     for c in counterexamples[:5]:
-        dg = problem.path.position(c["s"])
-        ax.plot(*c["b"], "ks")
-        ax.plot([c["b"][0], dg[0]], [c["b"][1], dg[1]], "k--", lw=0.8)
+        dg = problem.path.position(c.s)
+        ax.plot(*c.b, "ks")
+        ax.plot([c.b[0], dg[0]], [c.b[1], dg[1]], "k--", lw=0.8)
     if counterexamples:
         ax.plot([], [], "ks--", label="deadlock: base, desired gripper")
     _draw_obstacles(ax, problem)

@@ -2,14 +2,19 @@
 
 :func:`mmopt.verify.report.verify` builds a :class:`Verification`; the renderers (Markdown,
 HTML) and ``mmopt reproduce`` read its attributes; :meth:`Verification.to_dict` is the form
-written to ``verification.json``. A counterexample, and the region enumeration's account,
-stay plain records (``dict``): leaves, each as its search wrote it.
+written to ``verification.json``. Counterexamples are typed too, one class per kind
+(:class:`DeadlockCounterexample`, :class:`TrapCounterexample`, :class:`BoundCounterexample`,
+:class:`QPTrapCounterexample`), made from the record their search wrote (:meth:`of`), whose
+JSON form they keep (``to_dict``); so are the region enumeration's account
+(:class:`Enumeration`) and a search's coverage (:class:`Coverage`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import copy
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, fields
+from dataclasses import field as dc_field
 from typing import Any
 
 import numpy as np
@@ -30,6 +35,219 @@ def _plain(obj: Any) -> dict[str, Any]:
             v = list(v)
         out[f.name] = v
     return out
+
+
+@dataclass(frozen=True, kw_only=True)
+class Counterexample:
+    """A confirmed violation: the state it starts from and the command that replays it.
+
+    Attributes:
+        s: The path parameter it starts at.
+        b: The base's start (x, y) [m].
+        command: The one-line ``mmopt replay ...`` that shows it.
+        parameters: The ``[verify] ranges`` values it needs, by field path (none: the
+            problem's own).
+        record: Its search's record, as written to ``verification.json`` (:meth:`to_dict`).
+    """
+
+    s: float
+    b: tuple[float, float]
+    command: str
+    parameters: Mapping[str, Any] = dc_field(default_factory=dict)
+    record: Mapping[str, Any] = dc_field(default_factory=dict, repr=False, compare=False)
+
+    @staticmethod
+    def _common(record: Mapping[str, Any], command: str) -> dict[str, Any]:
+        return {
+            "s": float(record["s"]),
+            "b": (float(record["b"][0]), float(record["b"][1])),
+            "command": command,
+            "parameters": dict(record.get("parameters") or {}),
+            "record": copy.deepcopy(dict(record)),
+        }
+
+    def to_dict(self) -> dict[str, Any]:
+        return copy.deepcopy(dict(self.record))
+
+
+@dataclass(frozen=True, kw_only=True)
+class DeadlockCounterexample(Counterexample):
+    """A deadlock (eq. 5 and eq. 6 both zero), found by the search or the enumeration.
+
+    Attributes:
+        residual: The search's objective there (None: found by the region enumeration).
+        kind, region: The enumeration's piece (None: found by the search).
+        confirmed: Whether the replay (20 s at ideal rates) shows it.
+        progress: The replay's progress in s. base_motion: its base motion [m].
+    """
+
+    residual: float | None
+    kind: str | None
+    region: str | None
+    confirmed: bool
+    progress: float
+    base_motion: float
+
+    @classmethod
+    def of(cls, record: Mapping[str, Any]) -> DeadlockCounterexample:
+        rep = record["replay"]
+        return cls(
+            **cls._common(record, rep["command"]),
+            residual=record.get("residual"),
+            kind=record.get("kind"),
+            region=record.get("region"),
+            confirmed=bool(rep["confirmed"]),
+            progress=float(rep["progress"]),
+            base_motion=float(rep["base_motion"]),
+        )
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrapCounterexample(Counterexample):
+    """A state from which the loop stalls for the trap horizon (30 s).
+
+    Attributes:
+        loop: The loop's key. progress: the replay's arc length travelled in 30 s [m].
+        base_motion: The replay's base motion [m].
+        ends_within_long_replay: Whether the stall ends within ``long_replay_s``.
+    """
+
+    loop: str
+    progress: float
+    base_motion: float
+    ends_within_long_replay: bool
+    long_replay_s: float
+
+    @classmethod
+    def of(cls, record: Mapping[str, Any]) -> TrapCounterexample:
+        rep = record["replay"]
+        return cls(
+            **cls._common(record, rep["command"]),
+            loop=rep["loop"],
+            progress=float(rep["progress"]),
+            base_motion=float(rep["base_motion"]),
+            ends_within_long_replay=bool(record["ends_within_long_replay"]),
+            long_replay_s=float(record["long_replay_s"]),
+        )
+
+
+@dataclass(frozen=True, kw_only=True)
+class BoundCounterexample(Counterexample):
+    """A start from which a bound breaks.
+
+    Attributes:
+        loop: The loop's key. gripper: the gripper's start [m] (None: on the desired point).
+        margin: The search's margin there; replayed_margin: the replay's (< 0: broken).
+    """
+
+    loop: str
+    gripper: tuple[float, float, float] | None
+    margin: float
+    replayed_margin: float
+
+    @classmethod
+    def of(cls, record: Mapping[str, Any]) -> BoundCounterexample:
+        g = record.get("gripper")
+        return cls(
+            **cls._common(record, record["command"]),
+            loop=record["loop"],
+            gripper=None if g is None else tuple(float(v) for v in g),
+            margin=float(record["margin"]),
+            replayed_margin=float(record["replayed_margin"]),
+        )
+
+
+@dataclass(frozen=True, kw_only=True)
+class QPTrapCounterexample(Counterexample):
+    """A state from which the QP controller's loop comes to a stop.
+
+    Attributes:
+        score: The search's progress fraction; fraction_of_allowed: the replay's.
+        base_motion: The replay's base motion [m]; solver_failures: its solver failures.
+    """
+
+    score: float
+    fraction_of_allowed: float
+    base_motion: float
+    solver_failures: int
+
+    @classmethod
+    def of(cls, record: Mapping[str, Any]) -> QPTrapCounterexample:
+        rep = record["replay"]
+        return cls(
+            **cls._common(record, rep["command"]),
+            score=float(record["score"]),
+            fraction_of_allowed=float(rep["fraction_of_allowed"]),
+            base_motion=float(rep["base_motion"]),
+            solver_failures=int(rep["solver_failures"]),
+        )
+
+
+@dataclass(frozen=True)
+class Coverage:
+    """The share of the admissible initial-state cells a search's states fell in
+    (:func:`mmopt.verify.coverage.coverage`)."""
+
+    cells: int
+    grid: str
+    axes: str
+    admissible_cells: int
+    covered_cells: int
+    fraction: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class Enumeration:
+    """The region enumeration's account (:func:`mmopt.verify.regions.enumeration_report`).
+
+    Attributes:
+        verdict: ``"violated"`` or ``"none exists at the sampled s"``.
+        s_samples: The path parameters it is exact at.
+        lines, pieces, pieces_c_zero: The cancelling lines and the pieces they cut.
+        candidates: Candidates checked with the exact laws; deadlocks: those that are.
+        deadlocks_by_region: Their count by "kind region".
+        replayed: One deadlock per region, replayed.
+        failing_replay: Those whose replay refutes them.
+        saturated_argument: Whether C = 0 forces |v_ba| = V_max (no deadlock at C = 0).
+        not_covered: What it does not cover.
+        seconds: Its wall time [s].
+    """
+
+    method: str
+    verdict: str
+    s_samples: int
+    lines: int
+    pieces: int
+    pieces_c_zero: int
+    candidates: int
+    deadlocks: int
+    deadlocks_by_region: Mapping[str, int]
+    replayed: tuple[DeadlockCounterexample, ...]
+    failing_replay: int
+    saturated_argument: bool
+    not_covered: tuple[str, ...]
+    seconds: float
+
+    @property
+    def counterexample(self) -> DeadlockCounterexample | None:
+        """The first replayed deadlock its replay confirms."""
+        return next((c for c in self.replayed if c.confirmed), None)
+
+    @classmethod
+    def of(cls, record: Mapping[str, Any]) -> Enumeration:
+        kw = {f.name: record[f.name] for f in fields(cls) if f.name != "replayed"}
+        kw["not_covered"] = tuple(kw["not_covered"])
+        kw["deadlocks_by_region"] = dict(kw["deadlocks_by_region"])
+        return cls(**kw, replayed=tuple(DeadlockCounterexample.of(c) for c in record["replayed"]))
+
+    def to_dict(self) -> dict[str, Any]:
+        out = _plain(self)
+        out["replayed"] = [c.to_dict() for c in self.replayed]
+        c = self.counterexample
+        return out | {"counterexample": None if c is None else c.to_dict()}
 
 
 @dataclass(frozen=True)
@@ -109,9 +327,9 @@ class Deadlock:
     baselines: tuple[MethodSummary, ...]
     evaluation_ratio_random_over_ours: float | None
     best_baseline_residual: float
-    counterexample: dict[str, Any] | None
+    counterexample: DeadlockCounterexample | None
     candidates_failing_replay: int
-    enumeration: dict[str, Any]
+    enumeration: Enumeration
 
     def to_dict(self) -> dict[str, Any]:
         return _plain(self)
@@ -133,10 +351,10 @@ class TrapVerdict:
     search: MethodSummary
     baselines: tuple[MethodSummary, ...]
     evaluation_ratio_random_over_ours: float | None
-    counterexample: dict[str, Any] | None
+    counterexample: TrapCounterexample | None
     stalls_found: int
     stalls_ending: int
-    coverage: dict[str, Any]
+    coverage: Coverage
     shooting: MethodSummary | None = None
 
     def methods(self) -> tuple[MethodSummary, ...]:
@@ -159,8 +377,8 @@ class QPTrapVerdict:
     search: MethodSummary
     baselines: tuple[MethodSummary, ...]
     best_score: float
-    counterexample: dict[str, Any] | None
-    coverage: dict[str, Any]
+    counterexample: QPTrapCounterexample | None
+    coverage: Coverage
 
     def to_dict(self) -> dict[str, Any]:
         return _plain(self)
@@ -180,8 +398,8 @@ class BoundVerdict:
     worst_margin: float | None
     search: MethodSummary
     baselines: tuple[MethodSummary, ...]
-    counterexample: dict[str, Any] | None
-    coverage: dict[str, Any]
+    counterexample: BoundCounterexample | None
+    coverage: Coverage
 
     def to_dict(self) -> dict[str, Any]:
         return _plain(self)

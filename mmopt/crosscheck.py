@@ -18,7 +18,14 @@ from typing import Any
 import numpy as np
 
 from mmopt import laws
-from mmopt.control.qp import VB, QPController, build_qp, solve_qp
+from mmopt.control.qp import (
+    VB,
+    JointPositionLimit,
+    ObstacleBarrier,
+    QPController,
+    SpeedPolygon,
+    solve_qp,
+)
 from mmopt.control.reactive import ReactiveController
 from mmopt.errors import SolverFailed
 from mmopt.experiment import RunResult, run_problem
@@ -55,7 +62,9 @@ class Sample:
         violation: By how much it does not, at most over the rows [m/s] (0 inside).
         arm_gain: The arm-coordination gain of eq. (2) there (-1 to 1).
         obstacle_push: |v_bo| [m/s]; ``escape`` whether eq. (6) made the command.
-        qp_active: The QP's active rows (joint rows left out), or why it failed.
+        qp_active: The QP's active barrier rows (joint and speed rows left out), or why
+            it failed.
+        qp_at_speed_limit: Whether a row of the speed polygon is active.
     """
 
     t: float
@@ -69,6 +78,7 @@ class Sample:
     obstacle_push: float
     escape: bool
     qp_active: tuple[str, ...]
+    qp_at_speed_limit: bool = False
 
     def why(self) -> str:
         """A one-line account of what each controller was doing here."""
@@ -84,10 +94,9 @@ class Sample:
             parts.append(f"obstacle push {self.obstacle_push:.3f} m/s")
         if self.escape:
             parts.append("eq. (6) escape")
-        active = [a for a in self.qp_active if not a.startswith("speed")]
-        speed_bound = any(a.startswith("speed") for a in self.qp_active)
+        active = self.qp_active
         qp = "QP: " + (", ".join(active) if active else "no barrier active")
-        if speed_bound:
+        if self.qp_at_speed_limit:
             qp += ", at the speed limit"
         outside = "" if self.reactive_in_qp_set else " | reactive command outside the QP's set"
         return "; ".join(parts) + " | " + qp + outside
@@ -210,10 +219,8 @@ def pointwise(trace: Trace, problem: Problem, samples: int = 200) -> Pointwise:
         s, b_hat, r_gb = _row_state(trace, i)
         cmd = reactive.base_command(s, b_hat, r_gb)
         state = qp._state(s, b_hat, r_gb, np.zeros(3), 1.0 / problem.rates.arm_hz, hold)
-        build = build_qp(state, problem, qp.settings, qp.puma.qd_max)
-        base_rows = [
-            k for k, name in enumerate(build.rows) if name.startswith(("obstacle", "speed"))
-        ]
+        build = qp.build(state)
+        base_rows = build.rows_of(ObstacleBarrier, SpeedPolygon)
         x = np.zeros(build.problem.P.shape[0])
         x[VB] = cmd.v_b[:2]
         G, h = build.problem.G[base_rows], build.problem.h[base_rows]
@@ -222,9 +229,16 @@ def pointwise(trace: Trace, problem: Problem, samples: int = 200) -> Pointwise:
             sol = solve_qp(build, qp.settings.solver, qp.settings.eps)
             v_qp = sol.x[VB]
             slack = build.problem.h - build.problem.G @ sol.x
-            active = [build.rows[k] for k in np.flatnonzero(slack < 1e-7)]
+            tight = [(k, build.limit_of_row(k)) for k in np.flatnonzero(slack < 1e-7)]
+            active = [
+                build.rows[k]
+                for k, lim in tight
+                if not isinstance(lim, JointPositionLimit | SpeedPolygon)
+            ]
+            at_speed = any(isinstance(lim, SpeedPolygon) for _, lim in tight)
         except SolverFailed as err:
             v_qp, active = np.full(2, np.nan), [f"solver failed: {err.status}"]
+            at_speed = False
         r_dgb = state.r_dg - np.r_[b_hat, 0.0]
         rho = float(np.hypot(r_dgb[0], r_dgb[1]))
         gain = float(
@@ -242,7 +256,8 @@ def pointwise(trace: Trace, problem: Problem, samples: int = 200) -> Pointwise:
                 arm_gain=gain,
                 obstacle_push=float(np.linalg.norm(cmd.v_bo[:2])),
                 escape=bool(cmd.escape),
-                qp_active=tuple(a for a in active if not a.startswith("joint")),
+                qp_active=tuple(active),
+                qp_at_speed_limit=at_speed,
             )
         )
     diffs = np.array([r.difference for r in rows])

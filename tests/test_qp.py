@@ -142,7 +142,7 @@ def test_crosscheck_writes_its_report(tmp_path, capsys):
 
 def test_a_run_whose_every_qp_tick_fails_says_so_and_exits_non_zero(tmp_path, capsys, monkeypatch):
     from mmopt.cli import main
-    from mmopt.control import qp
+    from mmopt.control.qp import controller as qp
 
     def fail(*args, **kwargs):
         raise SolverFailed(None, None, "osqp", "status: planted failure")
@@ -156,3 +156,43 @@ def test_a_run_whose_every_qp_tick_fails_says_so_and_exits_non_zero(tmp_path, ca
     out, err = capsys.readouterr()
     assert "the QP solver failed on" in out
     assert err.strip().splitlines() == [err.strip()] and "failed on every tick" in err
+
+
+def test_the_qp_is_built_from_its_limits_and_names_each_row_by_its_limit(ticks):
+    from mmopt.control.qp import JointPositionLimit, ObstacleBarrier, SpeedPolygon, UpperBand
+
+    base_tick = next(b for b in ticks if b.rows_of(SpeedPolygon).size)
+    rows = base_tick.rows
+    assert [rows[k] for k in base_tick.rows_of(ObstacleBarrier)] == ["obstacle[0]"]
+    assert [rows[k] for k in base_tick.rows_of(SpeedPolygon)] == [f"speed[{k}]" for k in range(16)]
+    assert len(base_tick.rows_of(JointPositionLimit)) == 12
+    assert isinstance(base_tick.limit_of_row(0), UpperBand) and rows[0] == "band_upper"
+    arm_tick = next(b for b in ticks if not b.rows_of(SpeedPolygon).size)
+    assert not arm_tick.rows_of(ObstacleBarrier).size  # the base is held at arm ticks
+
+
+def test_a_limit_of_ones_own_is_a_few_lines_and_holds_in_the_loop():
+    from mmopt.control.qp import VB, Constraint, Limit, default_limits
+
+    class SlowSideways(Limit):
+        """The base's sideways speed at most 2 cm/s, at base ticks."""
+
+        name = "slow_sideways"
+
+        def constraint(self, state):
+            if state.hold is None:
+                return None
+            G = np.zeros((2, 10))
+            G[:, VB.start + 1] = (1.0, -1.0)
+            return Constraint(G, np.array([0.02, 0.02]))
+
+    problem = load_problem(PROBLEMS / "paper_experiment.toml").with_fields({"sim.t_max": 15.0})
+    plain = simulate(problem, controller=QPController(problem))
+    record: list = []
+    limits = [*default_limits(problem, problem.qp, QPController(problem).puma.qd_max)]
+    ctrl = QPController(problem, record=record, limits=[*limits, SlowSideways()])
+    trace = simulate(problem, controller=ctrl)
+    assert ctrl.failures == 0
+    assert np.abs(plain.col("vb_y")).max() > 0.05  # without it the base moves sideways faster
+    assert np.abs(trace.col("vb_y")).max() <= 0.02 + CHECK_TOL
+    assert any("slow_sideways[1]" in b.rows for b in record)

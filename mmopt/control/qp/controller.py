@@ -1,0 +1,154 @@
+"""The QP whole-body velocity controller (qpsolvers; OSQP by default), stating the paper's
+requirements as hard constraints, behind the same interface as the reactive controller.
+
+Each tick poses one QP (:mod:`.build`) over ``x = (v_b, yaw_rate, q_dot, s_dot)``
+(:mod:`.state`): the tasks' objective (:mod:`.tasks`) under the limits (:mod:`.limits`).
+Base commands are taken at base ticks (the base is a variable then); at arm ticks the base
+velocity is the command in force (held), and the arm and the virtual vehicle are solved for.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from mmopt import laws
+from mmopt.control.base import ArmCommand, BaseCommand, Controller
+from mmopt.control.qp.build import QPBuild, build_qp, held_variables
+from mmopt.control.qp.limits import Limit, default_limits
+from mmopt.control.qp.solve import solve_qp
+from mmopt.control.qp.state import QD, SDOT, VB, QPState
+from mmopt.control.qp.tasks import Task, default_tasks
+from mmopt.errors import SolverFailed
+from mmopt.geometry import FloatArray
+from mmopt.params import QPSettings
+from mmopt.problem import Problem
+from mmopt.robot.arm import Q_NOMINAL
+from mmopt.robot.model import WholeBody
+
+
+class QPController(Controller):
+    """The QP controller behind the same interface as the reactive one.
+
+    ``tasks`` and ``limits`` default to :func:`~mmopt.control.qp.tasks.default_tasks` and
+    :func:`~mmopt.control.qp.limits.default_limits`; a limit of one's own is added to the
+    latter (``limits=[*default_limits(problem, settings, qd_max), MyLimit()]``).
+    ``record``, if a list, collects every QP built (for tests and reports). The controller
+    keeps its own estimate of the arm's joints (the IK branch of the
+    measured wrist centre nearest the last estimate), whose pinocchio Jacobian enters the
+    QP. The gripper command is the wrist centre the QP's joint speeds reach to first order,
+    ``r_gb + J_arm q_dot dt``. On a solver failure it falls back safely: the base command
+    becomes zero, the reference stops, the arm holds; the count is in the trace.
+    """
+
+    def __init__(
+        self,
+        problem: Problem,
+        settings: QPSettings | None = None,
+        record: list | None = None,
+        tasks: Sequence[Task] | None = None,
+        limits: Sequence[Limit] | None = None,
+    ) -> None:
+        self.problem = problem
+        self.settings = problem.qp if settings is None else settings
+        self.body = WholeBody(problem.robot.puma())
+        self.puma = self.body.puma
+        self.tasks = list(default_tasks(self.settings) if tasks is None else tasks)
+        self.limits = list(
+            default_limits(problem, self.settings, self.puma.qd_max) if limits is None else limits
+        )
+        self.q = Q_NOMINAL.copy()
+        self.failures = 0
+        self.solves = 0  # QPs posed (base and arm ticks); failures counts those that failed
+        self.last_failure = ""
+        self.solve_time = 0.0
+        self._x: FloatArray | None = None
+        self.record = record  # if a list, every QPBuild solved is appended to it
+
+    def _joints(self, r_gb: FloatArray) -> FloatArray:
+        q123, ok = self.puma.ik_wrist_nearest((self.puma.shoulder + r_gb)[None], self.q[None])
+        if ok[0]:
+            self.q = np.r_[q123[0], self.q[3:]]
+        return self.q
+
+    def _state(
+        self,
+        s: float,
+        r_b_hat: FloatArray,
+        r_gb: FloatArray,
+        v_b: FloatArray,
+        dt: float,
+        hold: float | None,
+    ) -> QPState:
+        p = self.problem
+        q = self._joints(r_gb)
+        J = self.body.jacobian(self.body.configuration(np.zeros(3), q))[:3, 3:]
+        r_dg = p.path.position(s)
+        offsets = tuple(
+            (float(o.distance), o.away[:2]) for o in (ob.offset(r_b_hat) for ob in p.obstacles)
+        )
+        return QPState(
+            dt=dt,
+            hold=hold,
+            r_dg=r_dg,
+            dr_ds=p.path.derivative(s),
+            r_gb=np.asarray(r_gb, dtype=np.float64),
+            e=r_dg - np.r_[r_b_hat, 0.0] - r_gb,
+            q=q,
+            J_arm=J,
+            b_hat=np.asarray(r_b_hat, dtype=np.float64),
+            v_b=np.asarray(v_b[:2], dtype=np.float64),
+            offsets=offsets,
+            v0=float(p.nominal_speed(s)),
+        )
+
+    def build(self, state: QPState) -> QPBuild:
+        """The QP of ``state``: this controller's tasks and limits (:func:`build_qp`)."""
+        return build_qp(
+            state, self.tasks, self.limits, held_variables(state, self.settings.yaw_rate_max)
+        )
+
+    def _solve(self, state: QPState) -> FloatArray | None:
+        build = self.build(state)
+        if self.record is not None:
+            self.record.append(build)
+        t0 = time.perf_counter()
+        self.solves += 1
+        try:
+            sol = solve_qp(build, self.settings.solver, self.settings.eps, self._x)
+        except SolverFailed as err:
+            self.failures += 1
+            self.last_failure = str(err)
+            return None
+        finally:
+            self.solve_time += time.perf_counter() - t0
+        self._x = sol.x
+        return sol.x
+
+    def base_command(self, s: float, r_b_hat: FloatArray, r_gb: FloatArray) -> BaseCommand:
+        p = self.problem
+        hold = 1.0 / p.rates.base_hz
+        state = self._state(s, r_b_hat, r_gb, np.zeros(3), 1.0 / p.rates.arm_hz, hold)
+        x = self._solve(state)
+        v = np.zeros(3) if x is None else np.r_[x[VB], 0.0]  # fallback: hold the base
+        nan = np.full(3, np.nan)  # the QP has no separate behaviours
+        return BaseCommand(v, nan, nan, False)
+
+    def arm_command(
+        self, s: float, r_b_hat: FloatArray, r_gb: FloatArray, v_b: FloatArray, dt: float
+    ) -> ArmCommand:
+        state = self._state(s, r_b_hat, r_gb, v_b, dt, None)
+        x = self._solve(state)
+        r_dgb = state.r_dg - np.r_[r_b_hat, 0.0]
+        coordination = float(laws.coordination_factor(r_dgb, self.problem.bands))
+        if x is None:  # safe fallback: the reference stops, the arm holds
+            return ArmCommand(0.0, s, coordination, state.r_gb.copy())
+        s_dot = float(x[SDOT])
+        target = state.r_gb + (state.J_arm @ x[QD]) * dt
+        return ArmCommand(s_dot, min(s + s_dot * dt, self.problem.path.s_end), coordination, target)
+
+    def diagnostics(self) -> dict[str, float]:
+        """Per-tick columns for the trace: QPs posed and solver failures so far."""
+        return {"qp_solves": float(self.solves), "qp_failures": float(self.failures)}

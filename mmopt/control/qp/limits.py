@@ -1,0 +1,241 @@
+"""The QP controller's limits: the paper's requirements as constraints, one object each.
+
+A :class:`Limit` gives, at a tick, its rows ``G x <= h`` as a :class:`Constraint` (None
+when it does not apply at this tick: the base's limits at arm ticks, where the base
+velocity is the command in force) and bounds on the variables as a :class:`Box`. Each
+barrier ``g`` (>= 0 where the requirement holds) may shrink by at most ``alpha dt`` of
+itself per tick, ``g_next >= (1 - alpha dt) g``, linearised at the current state:
+
+- :class:`UpperBand`, ``d(r_gb) <= R_max``: through the tangent plane of a sphere shrunk
+  by ``delta^2 / (2 R_max)``, delta the most the gripper can move in a tick, so that the
+  true (curved) bound holds, not only its linearisation;
+- :class:`LowerBand`, ``rho(r_gb) >= R_min``: through the tangent plane (outside a
+  cylinder a tangent half-space is exact);
+- :class:`JointPositionLimit`: the Puma's joint ranges;
+- :class:`ObstacleBarrier`, one per obstacle: its R_L from its closest point (walls and
+  polygons too) plus a margin for what the controller cannot see
+  (:func:`obstacle_margin`); the base command is held for a base period, over which the
+  straight-line motion must keep the half-plane;
+- :class:`SpeedPolygon`: ``|v_b| <= V_max`` as a polygon inside the disc;
+- :class:`JointSpeedLimit`, :class:`YawRateLimit`, :class:`ProgressLimit`: bounds on the
+  joint speeds, the yaw rate, and ``0 <= s_dot <= v0 / |r'_dg|``.
+
+A limit of one's own is a subclass with a ``name`` and a ``constraint``; pass it to
+:class:`~mmopt.control.qp.controller.QPController` with the others (notebook 03).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from mmopt import laws
+from mmopt.control.qp.state import N_VARS, QD, SDOT, VB, YAW, QPState
+from mmopt.geometry import FloatArray
+from mmopt.params import QPSettings
+from mmopt.problem import Problem
+from mmopt.robot.puma560 import Q_MAX, Q_MIN
+
+
+class Constraint(NamedTuple):
+    """Rows ``G x <= h``: G (m, n), h (m,)."""
+
+    G: FloatArray
+    h: FloatArray
+
+
+class Box(NamedTuple):
+    """Bounds ``lower <= x <= upper`` (n,) each, -inf/inf where a limit leaves a variable."""
+
+    lower: FloatArray
+    upper: FloatArray
+
+    @classmethod
+    def on(cls, index: int | slice, lower: FloatArray | float, upper: FloatArray | float) -> Box:
+        """A box on the variables ``index`` only."""
+        lo, hi = np.full(N_VARS, -np.inf), np.full(N_VARS, np.inf)
+        lo[index], hi[index] = lower, upper
+        return cls(lo, hi)
+
+
+class Limit:
+    """A requirement of the QP: rows, variable bounds, or both, at each tick. A subclass
+    overrides :meth:`constraint`, :meth:`box` or both."""
+
+    #: The limit's name; its rows are named ``name`` or ``name[k]`` in a built QP.
+    name: str = "limit"
+
+    def constraint(self, state: QPState) -> Constraint | None:
+        """The limit's rows at ``state`` (None: none at this tick)."""
+        return None
+
+    def box(self, state: QPState) -> Box | None:
+        """The limit's bounds on the variables at ``state`` (None: none)."""
+        return None
+
+
+def _row(index: int | slice, coeffs: FloatArray | float) -> FloatArray:
+    c = np.zeros((1, N_VARS))
+    c[0, index] = coeffs
+    return c
+
+
+class UpperBand(Limit):
+    """The spherical upper band ``d(r_gb) <= R_max`` (module docstring).
+
+    Args:
+        r_max: R_max [m]. alpha: the barrier's rate [1/s].
+        qd_max: The joint speed limits [rad/s] (the most the gripper moves in a tick).
+        yaw_rate_max: The yaw-rate bound [rad/s].
+    """
+
+    name = "band_upper"
+
+    def __init__(self, r_max: float, alpha: float, qd_max: FloatArray, yaw_rate_max: float):
+        self.r_max, self.alpha = r_max, alpha
+        self.qd_norm, self.yaw_rate_max = float(np.linalg.norm(qd_max)), yaw_rate_max
+
+    def constraint(self, state: QPState) -> Constraint:
+        r = state.r_gb
+        d = float(np.linalg.norm(r))
+        speed = np.linalg.norm(state.J_arm, 2) * self.qd_norm + self.yaw_rate_max * d
+        delta = speed * state.dt
+        r_eff = self.r_max - delta**2 / (2.0 * self.r_max)
+        return Constraint(_row(QD, (r / d) @ state.J_arm), np.array([self.alpha * (r_eff - d)]))
+
+
+class LowerBand(Limit):
+    """The cylindrical lower band ``rho(r_gb) >= R_min`` (module docstring)."""
+
+    name = "band_lower"
+
+    def __init__(self, r_min: float, alpha: float) -> None:
+        self.r_min, self.alpha = r_min, alpha
+
+    def constraint(self, state: QPState) -> Constraint:
+        r = state.r_gb
+        rho = float(math.hypot(r[0], r[1]))
+        n = np.array([r[0] / rho, r[1] / rho, 0.0])
+        return Constraint(_row(QD, -n @ state.J_arm), np.array([self.alpha * (rho - self.r_min)]))
+
+
+class JointPositionLimit(Limit):
+    """The Puma's joint ranges, as barriers: rows ``joint<j>_max``, ``joint<j>_min``."""
+
+    name = "joint"
+
+    def __init__(self, alpha: float, q_min: FloatArray = Q_MIN, q_max: FloatArray = Q_MAX):
+        self.alpha = alpha
+        self.q_min, self.q_max = np.asarray(q_min), np.asarray(q_max)
+        G = np.zeros((12, N_VARS))
+        G[0::2, QD] = np.eye(6)
+        G[1::2, QD] = -np.eye(6)
+        self._G = G
+        self.rows = tuple(f"joint{j + 1}_{end}" for j in range(6) for end in ("max", "min"))
+
+    def constraint(self, state: QPState) -> Constraint:
+        h = np.empty(12)
+        h[0::2] = self.alpha * (self.q_max - state.q)
+        h[1::2] = self.alpha * (state.q - self.q_min)
+        return Constraint(self._G, h)
+
+
+def obstacle_margin(problem: Problem) -> float:
+    """The margin added to R_L for what the controller cannot see [m]: the odometry's age
+    (V_max / odometry_hz), the base's velocity lag (2 V_max base_lag) and three standard
+    deviations of the odometry noise."""
+    v = problem.gains.v_max
+    return (
+        v / problem.rates.odometry_hz
+        + 2.0 * v * problem.sim.base_lag
+        + 3.0 * problem.sim.odometry_noise
+    )
+
+
+class ObstacleBarrier(Limit):
+    """Obstacle ``index`` kept beyond ``r_l + margin`` [m] by the base, at base ticks
+    (module docstring): ``-away . v_b <= min(alpha, 1/T_hold) (distance - r_l - margin)``."""
+
+    def __init__(self, index: int, r_l: float, margin: float, alpha: float) -> None:
+        self.index, self.r_l, self.margin, self.alpha = index, r_l, margin, alpha
+        self.name = f"obstacle[{index}]"
+
+    def constraint(self, state: QPState) -> Constraint | None:
+        if state.hold is None:
+            return None
+        dist, away = state.offsets[self.index]
+        rate = min(self.alpha, 1.0 / state.hold)
+        return Constraint(_row(VB, -away), np.array([rate * (dist - self.r_l - self.margin)]))
+
+
+class SpeedPolygon(Limit):
+    """``|v_b| <= V_max``: a polygon of ``sides`` inside the disc at base ticks (rows
+    ``speed[k]``), and the box ``|v_bx|, |v_by| <= V_max`` always."""
+
+    name = "speed"
+
+    def __init__(self, v_max: float, sides: int) -> None:
+        self.v_max, self.sides = v_max, sides
+        angles = [2.0 * math.pi * (k + 0.5) / sides for k in range(sides)]
+        G = np.zeros((sides, N_VARS))
+        G[:, VB] = [(math.cos(t), math.sin(t)) for t in angles]
+        self._G, self._h = G, np.full(sides, v_max * math.cos(math.pi / sides))
+        self.rows = tuple(f"speed[{k}]" for k in range(sides))
+
+    def constraint(self, state: QPState) -> Constraint | None:
+        return None if state.hold is None else Constraint(self._G, self._h)
+
+    def box(self, state: QPState) -> Box:
+        return Box.on(VB, -self.v_max, self.v_max)
+
+
+class JointSpeedLimit(Limit):
+    """``|q_dot| <= qd_max`` [rad/s]."""
+
+    name = "joint_speed"
+
+    def __init__(self, qd_max: FloatArray) -> None:
+        self._box = Box.on(QD, -np.asarray(qd_max), np.asarray(qd_max))
+
+    def box(self, state: QPState) -> Box:
+        return self._box
+
+
+class YawRateLimit(Limit):
+    """``|yaw_rate| <= yaw_rate_max`` [rad/s]."""
+
+    name = "yaw_rate"
+
+    def __init__(self, yaw_rate_max: float) -> None:
+        self._box = Box.on(YAW, -yaw_rate_max, yaw_rate_max)
+
+    def box(self, state: QPState) -> Box:
+        return self._box
+
+
+class ProgressLimit(Limit):
+    """``0 <= s_dot <= v0 / |r'_dg|``: the reference at most at eq. (10)'s nominal speed."""
+
+    name = "progress"
+
+    def box(self, state: QPState) -> Box:
+        speed = float(np.linalg.norm(state.dr_ds))
+        return Box.on(SDOT, 0.0, state.v0 / max(speed, laws.MIN_PATH_SPEED))
+
+
+def default_limits(problem: Problem, settings: QPSettings, qd_max: FloatArray) -> list[Limit]:
+    """The controller's limits for ``problem`` (module docstring), in the QP's row order."""
+    a = settings.alpha
+    margin = obstacle_margin(problem)
+    return [
+        UpperBand(problem.bands.r_max, a, qd_max, settings.yaw_rate_max),
+        LowerBand(problem.bands.r_min, a),
+        JointPositionLimit(a),
+        *(ObstacleBarrier(k, problem.field.r_l, margin, a) for k in range(len(problem.obstacles))),
+        SpeedPolygon(problem.gains.v_max, settings.sides),
+        JointSpeedLimit(qd_max),
+        YawRateLimit(settings.yaw_rate_max),
+        ProgressLimit(),
+    ]

@@ -1,0 +1,91 @@
+"""Solving one tick's QP: qpsolvers' backends, the solution checked against every row.
+
+``solve_qp`` is thin: it converts the problem for the sparse backends, asks for the
+tolerance of ``[qp] eps`` and raises :class:`mmopt.SolverFailed`, carrying the problem and
+the solver's answer, when the solver fails or its answer breaks a constraint by more than
+:data:`CHECK_TOL`.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any
+
+import numpy as np
+import qpsolvers
+
+from mmopt.control.qp.build import QPBuild
+from mmopt.errors import SolverFailed
+from mmopt.geometry import FloatArray
+
+#: A solution counts as accurate when no constraint or bound is broken by more than this.
+CHECK_TOL = 1e-6
+
+
+#: Backends that take sparse matrices (the problem is converted for them).
+SPARSE_SOLVERS = frozenset({"osqp", "clarabel", "scs", "piqp", "highs"})
+
+
+def max_violation(build: QPBuild, x: FloatArray) -> float:
+    """The largest amount by which ``x`` breaks a constraint or bound of ``build``."""
+    p = build.problem
+    worst = float(np.max(p.G @ x - p.h, initial=0.0))
+    worst = max(worst, float(np.max(p.lb - x, initial=0.0)), float(np.max(x - p.ub, initial=0.0)))
+    if p.A is not None:
+        worst = max(worst, float(np.max(np.abs(p.A @ x - p.b), initial=0.0)))
+    return worst
+
+
+def _solver_options(solver: str, eps: float) -> dict[str, Any]:
+    if solver == "osqp":
+        return {"eps_abs": eps, "eps_rel": eps, "polishing": True, "max_iter": 200_000}
+    if solver == "clarabel":
+        return {"tol_gap_abs": eps, "tol_gap_rel": eps, "tol_feas": eps}
+    return {}
+
+
+def solve_qp(
+    build: QPBuild, solver: str = "osqp", eps: float = 1e-9, initvals: FloatArray | None = None
+):
+    """Solve ``build``; raise :class:`SolverFailed` if the solver fails or is inaccurate.
+
+    Returns the qpsolvers Solution (``.x`` the optimum).
+    """
+    problem = build.problem
+    if solver in SPARSE_SOLVERS:
+        from scipy.sparse import csc_matrix
+
+        problem = qpsolvers.Problem(
+            csc_matrix(problem.P),
+            problem.q,
+            csc_matrix(problem.G),
+            problem.h,
+            csc_matrix(problem.A),
+            problem.b,
+            problem.lb,
+            problem.ub,
+        )
+    options = _solver_options(solver, eps)
+    try:
+        with warnings.catch_warnings():  # a failure is reported below, as SolverFailed
+            warnings.simplefilter("ignore", UserWarning)
+            # OSQP announces a future change of its own default; it does not concern us.
+            warnings.simplefilter("ignore", PendingDeprecationWarning)
+            sol = qpsolvers.solve_problem(problem, solver=solver, initvals=initvals, **options)
+    except Exception as err:  # a backend's own error: report it as ours, with the problem
+        status = f"raised {type(err).__name__}: {err}"
+        raise SolverFailed(build.problem, None, solver, status) from err
+    if not sol.found or sol.x is None:
+        raise SolverFailed(build.problem, sol, solver, _status(sol))
+    worst = max_violation(build, sol.x)
+    if worst > CHECK_TOL:
+        status = f"inaccurate: a constraint broken by {worst:.3g}"
+        raise SolverFailed(build.problem, sol, solver, status)
+    return sol
+
+
+def _status(sol) -> str:
+    info = sol.extras.get("info") if isinstance(sol.extras, dict) else None
+    if info is not None and hasattr(info, "status"):
+        return f"status {info.status!r} after {getattr(info, 'iter', '?')} iterations"
+    return "no solution found"

@@ -1,0 +1,103 @@
+"""The QP controller's objective, one task per term.
+
+A :class:`Task` gives its term of the cost ``1/2 x' H x + c' x`` at a tick as an
+:class:`Objective`; the QP's objective is their sum. The controller's tasks
+(:func:`default_tasks`):
+
+    w_track |v_g(x) - (r'_dg s_dot + k_p e)|^2      gripper tracking (:class:`GripperTracking`)
+    w_base |v_b|^2 + w_arm |q_dot|^2                 regularisation (:class:`Regularisation`)
+    - w_progress |r'_dg| s_dot                      progress along the path (:class:`Progress`)
+
+``v_g = v_b + yaw_rate z x r_gb + J_arm q_dot`` is the gripper's velocity.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import NamedTuple
+
+import numpy as np
+
+from mmopt.control.qp.state import N_VARS, QD, SDOT, VB, YAW, QPState
+from mmopt.geometry import FloatArray
+from mmopt.params import QPSettings
+
+
+class Objective(NamedTuple):
+    """A cost term ``1/2 x' H x + c' x``: H (n, n), c (n,)."""
+
+    H: FloatArray
+    c: FloatArray
+
+
+class Task(ABC):
+    """A term of the QP's objective."""
+
+    #: The task's name, as reports show it.
+    name: str = "task"
+
+    @abstractmethod
+    def objective(self, state: QPState) -> Objective:
+        """The task's term at ``state``."""
+
+
+class GripperTracking(Task):
+    """``w |v_g - r'_dg s_dot - k_p e|^2``: the gripper follows the reference's velocity
+    along the path, corrected by ``k_p`` times its error [1/s]."""
+
+    name = "gripper tracking"
+
+    def __init__(self, weight: float, k_p: float) -> None:
+        self.weight, self.k_p = float(weight), float(k_p)
+
+    def objective(self, state: QPState) -> Objective:
+        r = state.r_gb
+        M = np.zeros((3, N_VARS))  # v_g - r'_dg s_dot = M x
+        M[:2, VB] = np.eye(2)
+        M[:, YAW] = (-r[1], r[0], 0.0)
+        M[:, QD] = state.J_arm
+        M[:, SDOT] = -state.dr_ds
+        return Objective(
+            2.0 * self.weight * M.T @ M, -2.0 * self.weight * M.T @ (self.k_p * state.e)
+        )
+
+
+class Regularisation(Task):
+    """``w_base (|v_b|^2 + yaw_rate^2) + w_arm |q_dot|^2`` (and a 1e-9 on s_dot, so the
+    Hessian is positive definite)."""
+
+    name = "regularisation"
+
+    def __init__(self, w_base: float, w_arm: float) -> None:
+        reg = np.zeros(N_VARS)
+        reg[VB] = w_base
+        reg[YAW] = w_base
+        reg[QD] = w_arm
+        reg[SDOT] = 1e-9
+        self._H = 2.0 * np.diag(reg)
+
+    def objective(self, state: QPState) -> Objective:
+        return Objective(self._H, np.zeros(N_VARS))
+
+
+class Progress(Task):
+    """``- w |r'_dg| s_dot``: progress along the path rewarded (never forced)."""
+
+    name = "progress"
+
+    def __init__(self, weight: float) -> None:
+        self.weight = float(weight)
+
+    def objective(self, state: QPState) -> Objective:
+        c = np.zeros(N_VARS)
+        c[SDOT] = -self.weight * float(np.linalg.norm(state.dr_ds))
+        return Objective(np.zeros((N_VARS, N_VARS)), c)
+
+
+def default_tasks(settings: QPSettings) -> list[Task]:
+    """The controller's tasks with the weights of ``[qp]``."""
+    return [
+        GripperTracking(settings.w_track, settings.k_p),
+        Regularisation(settings.w_base, settings.w_arm),
+        Progress(settings.w_progress),
+    ]

@@ -24,7 +24,7 @@ from mmopt import laws, timeopt
 from mmopt.control.qp import QPController, solve_qp
 from mmopt.errors import ConfigError
 from mmopt.params import Bands, Gains
-from mmopt.problem import load_problem
+from mmopt.problem import Problem, load_problem
 from mmopt.robot import Puma560
 from mmopt.robot.model import WholeBody
 from mmopt.sim.batch import simulate_batch
@@ -222,32 +222,182 @@ def bench_robot(quick: bool) -> list[Entry]:
     return [Entry.compared(name, per_call(fn), "us", label, baseline) for name, fn in rows]
 
 
-@benchmark("qp")
-def bench_qp(quick: bool) -> list[Entry]:
-    """One tick's QP per installed backend, on ticks recorded from the paper's problem."""
-
-    import qpsolvers
-
+def _qp_ticks(quick: bool) -> tuple[Problem, QPController, list, dict[str, float]]:
+    """The paper's problem run by the QP controller, every tick's QP recorded and each
+    tick timed from entry to return of base_command/arm_command, and by part: the joints
+    and Jacobian (kinematics), the QP's build, OSQP's solve (each per tick, [us])."""
     problem = load_problem(PROBLEMS / "paper_experiment.toml")
     problem = problem.with_fields({"sim.t_max": 5.0 if quick else 30.0})
     record: list = []
-    simulate(problem, controller=QPController(problem, record=record))
+    ctrl = QPController(problem, record=record)
+    spent = {"tick": 0.0, "kinematics": 0.0, "build": 0.0, "solve": 0.0}
+
+    def timed(part: str, fn: Callable) -> Callable:
+        def wrapper(*args: Any) -> Any:
+            t0 = time.perf_counter()
+            try:
+                return fn(*args)
+            finally:
+                spent[part] += time.perf_counter() - t0
+
+        return wrapper
+
+    ctrl._state = timed("kinematics", ctrl._state)
+    ctrl.build = timed("build", ctrl.build)
+    if ctrl._osqp is not None:
+        ctrl._osqp.solve = timed("solve", ctrl._osqp.solve)
+    ctrl.base_command = timed("tick", ctrl.base_command)
+    ctrl.arm_command = timed("tick", ctrl.arm_command)
+    simulate(problem, controller=ctrl)
+    per_tick = {k: v / ctrl.solves * 1e6 for k, v in spent.items()}
+    return problem, ctrl, record, per_tick
+
+
+def _pink_tick(problem: Problem, ticks: int, solver: str) -> float | None:
+    """pink's ``solve_ik`` plus integration on mmopt's 9-DOF WholeBody model [us per tick]:
+    a flange position task along the paper's path, a posture task, configuration and
+    velocity limits, at the arm's rate. None if pink or the solver is not installed."""
+    try:
+        import pink
+        import pinocchio as pin
+        from pink.limits import ConfigurationLimit, VelocityLimit
+        from pink.tasks import FrameTask, PostureTask
+    except ImportError:
+        return None
+    import qpsolvers
+
+    if solver not in qpsolvers.available_solvers:
+        return None
+    from mmopt.robot.arm import Q_NOMINAL
+    from mmopt.robot.model import FLANGE, WholeBody
+
+    body = WholeBody(problem.robot.puma())
+    model = body.model
+    model.velocityLimit[:] = np.r_[0.2, 0.2, 0.5, body.puma.qd_max]
+    q0 = body.configuration(
+        np.array([problem.base_start[0], problem.base_start[1], 0.0]), Q_NOMINAL
+    )
+    config = pink.Configuration(model, model.createData(), q0)
+    frame = FrameTask(FLANGE, position_cost=1.0, orientation_cost=0.0)
+    posture = PostureTask(cost=1e-3)
+    posture.set_target(q0)
+    limits = [ConfigurationLimit(model), VelocityLimit(model)]
+    dt = 1.0 / problem.rates.arm_hz
+    start = config.get_transform_frame_to_world(FLANGE)
+    s = np.linspace(0.0, 0.3, ticks)
+    offsets = problem.path.position(s) - problem.path.position(s[:1])
+    t0 = time.perf_counter()
+    for k in range(ticks):
+        frame.set_target(pin.SE3(start.rotation, start.translation + offsets[k]))
+        v = pink.solve_ik(config, [frame, posture], dt, solver=solver, limits=limits)
+        config.integrate_inplace(v, dt)
+    return (time.perf_counter() - t0) / ticks * 1e6
+
+
+def _bare_osqp(builds: list) -> Callable[[], None]:
+    """A bare ``osqp`` update-and-solve loop over recorded QPs: their data in OSQP's form
+    computed beforehand, one solver per structure, as OSQP's own examples do."""
+    from mmopt.control.qp.osqp_solver import EPS, _stacked, _Structure
+
+    settings = {"eps_abs": EPS, "eps_rel": EPS, "polishing": True, "warm_starting": True}
+    settings |= {"max_iter": 200_000, "verbose": False}
+    data, solvers = [], {}
+    for b in builds:
+        P, q, A, low, up = _stacked(b)
+        key = (b.rows, A.shape, tuple(np.flatnonzero(b.problem.A.any(axis=0))))
+        if key not in solvers:
+            solvers[key] = _Structure((P, q, A, low, up), settings)
+        st = solvers[key]
+        data.append((st.solver, q, low, up, P[st.p_idx], A[st.a_idx]))
+
+    def run() -> None:
+        for solver, q, low, up, px, ax in data:
+            solver.update(q=q, l=low, u=up, Px=px, Ax=ax)
+            solver.solve(raise_error=False)
+
+    return run
+
+
+@benchmark("qp")
+def bench_qp(quick: bool) -> list[Entry]:
+    """The QP controller's tick (whole and by part) against pink's on the same model; the
+    warm OSQP path against qpsolvers' OSQP and a bare osqp loop on recorded QPs; OSQP's
+    tolerance against the accuracy gate; the other backends."""
+    import qpsolvers
+
+    from mmopt.control.qp import CHECK_TOL, max_violation
+    from mmopt.control.qp.osqp_solver import OSQPSolver
+
+    problem, _, record, part = _qp_ticks(quick)
+    entries = [
+        Entry(f"QP controller tick, {k} (per tick, OSQP warm)", v, "us") for k, v in part.items()
+    ]
+    for solver in ("quadprog", "daqp"):
+        pink_us = _pink_tick(problem, 200 if quick else 2000, solver)
+        if pink_us is not None:
+            entries.append(
+                Entry.compared(
+                    "QP controller tick, whole (kinematics, build, solve)",
+                    part["tick"],
+                    "us",
+                    f"pink solve_ik + integrate, {solver}, same WholeBody model",
+                    pink_us,
+                    "at least 2x (a tick at most half of pink's)",
+                )
+            )
     ticks = record[:: max(1, len(record) // (50 if quick else 400))]
+    label = f"{len(ticks)} recorded ticks"
+    exact = "daqp" if "daqp" in qpsolvers.available_solvers else "quadprog"
+    truth = [solve_qp(b, exact).x for b in ticks]
 
-    def per_tick(solver: str) -> float:
-        return (
-            best_time(lambda: [solve_qp(b, solver, problem.qp.eps) for b in ticks], 3)
-            / len(ticks)
-            * 1e6
+    def warm(eps: float | None) -> tuple[float, float, float, int]:
+        solver = OSQPSolver(eps)
+        for b in ticks:  # set the structures up first: the controller does so once
+            solver.solve(b)
+        t = best_time(lambda: [solver.solve(b) for b in ticks], 3) / len(ticks) * 1e6
+        results = [solver.solve(b) for b in ticks]
+        worst = max(max_violation(b, r.x) for b, r in zip(ticks, results, strict=True))
+        diff = max(float(np.abs(r.x - x).max()) for r, x in zip(results, truth, strict=True))
+        return t, worst, diff, sum(r.fallback for r in results)
+
+    ours = warm(None)[0]
+    via = best_time(lambda: [solve_qp(b, "osqp") for b in ticks], 3) / len(ticks) * 1e6
+    bare_run = _bare_osqp(ticks)
+    bare_run()
+    bare = best_time(bare_run, 3) / len(ticks) * 1e6
+    name = f"QP solve, OSQP kept warm (default eps, polished; {label})"
+    entries += [
+        Entry.compared(
+            name, ours, "us", "qpsolvers.solve_qp(solver='osqp'), eps 1e-9", via, "at least 5x"
+        ),
+        Entry.compared(
+            name,
+            ours,
+            "us",
+            "bare osqp update-and-solve of the same QPs",
+            bare,
+            "at least 0.77x (at most 1.3x the bare loop)",
+        ),
+    ]
+    for eps in (1e-3, 1e-5, 1e-7, 1e-9):
+        t, w, d, fb = warm(eps)
+        gate = "meets" if w <= CHECK_TOL and d <= CHECK_TOL else "misses"
+        entries.append(
+            Entry(
+                f"QP solve, OSQP warm at eps {eps:g}: worst violation {w:.1e}, worst difference "
+                f"from {exact} {d:.1e}, {fb} fallbacks ({gate} the 1e-6 gate)",
+                t,
+                "us",
+            )
         )
-
-    osqp = per_tick("osqp")
-    label = f"eps {problem.qp.eps:g}, {len(ticks)} recorded ticks"
-    entries = [Entry(f"QP per tick, osqp (the default; {label})", osqp, "us")]
-    for name in ("daqp", "quadprog", "clarabel", "proxqp", "piqp"):
-        if name in qpsolvers.available_solvers:
-            t = per_tick(name)
-            entries.append(Entry.compared(f"QP per tick, {name} ({label})", t, "us", "osqp", osqp))
+    for solver in ("daqp", "quadprog", "clarabel", "proxqp", "piqp"):
+        if solver in qpsolvers.available_solvers:
+            t = best_time(lambda s=solver: [solve_qp(b, s) for b in ticks], 3) / len(ticks) * 1e6
+            entries.append(
+                Entry.compared(
+                    f"QP solve, {solver} via qpsolvers ({label})", t, "us", "OSQP kept warm", ours
+                )
+            )
     return entries
 
 

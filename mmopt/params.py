@@ -314,7 +314,9 @@ class QPSettings:
             shrink by at most ``alpha dt`` of itself per tick.
         sides: Sides of the polygon inside the disc |v_b| <= V_max.
         solver: The qpsolvers backend (``"osqp"`` by default).
-        eps: Absolute and relative tolerance asked of the solver.
+        eps: Absolute and relative tolerance asked of the solver; None: the one the
+            accuracy gate chose (OSQP: 1e-5 with polishing, 1e-9 where polishing fails,
+            :mod:`mmopt.control.qp.osqp_solver`; the other backends 1e-9).
         yaw_rate_max: Bound on the base's yaw rate [rad/s]; 0 holds the yaw, as the
             paper's controller does (the simulated base does not turn).
     """
@@ -327,13 +329,13 @@ class QPSettings:
     alpha: float = 2.0
     sides: int = 16
     solver: str = "osqp"
-    eps: float = 1e-9
+    eps: float | None = None
     yaw_rate_max: float = 0.0
 
     def __post_init__(self) -> None:
-        _coerce_floats(
-            self, "qp", ("w_track", "k_p", "w_base", "w_arm", "alpha", "eps"), positive=True
-        )
+        _coerce_floats(self, "qp", ("w_track", "k_p", "w_base", "w_arm", "alpha"), positive=True)
+        if self.eps is not None:
+            object.__setattr__(self, "eps", check_positive("qp", "eps", self.eps))
         object.__setattr__(
             self, "w_progress", check_non_negative("qp", "w_progress", self.w_progress)
         )

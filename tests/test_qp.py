@@ -142,12 +142,12 @@ def test_crosscheck_writes_its_report(tmp_path, capsys):
 
 def test_a_run_whose_every_qp_tick_fails_says_so_and_exits_non_zero(tmp_path, capsys, monkeypatch):
     from mmopt.cli import main
-    from mmopt.control.qp import controller as qp
+    from mmopt.control.qp.osqp_solver import OSQPSolver
 
     def fail(*args, **kwargs):
         raise SolverFailed(None, None, "osqp", "status: planted failure")
 
-    monkeypatch.setattr(qp, "solve_qp", fail)
+    monkeypatch.setattr(OSQPSolver, "solve", fail)
     problem = PROBLEMS / "paper_experiment.toml"
     short = tmp_path / "short.toml"
     short.write_text(problem.read_text().replace("t_max = 250.0", "t_max = 2.0"))
@@ -196,3 +196,31 @@ def test_a_limit_of_ones_own_is_a_few_lines_and_holds_in_the_loop():
     assert np.abs(plain.col("vb_y")).max() > 0.05  # without it the base moves sideways faster
     assert np.abs(trace.col("vb_y")).max() <= 0.02 + CHECK_TOL
     assert any("slow_sideways[1]" in b.rows for b in record)
+
+
+def test_osqp_kept_warm_agrees_with_an_exact_solver_and_keeps_one_solver_per_structure(
+    paper_run, ticks
+):
+    from mmopt.control.qp.osqp_solver import OSQPSolver
+
+    warm = OSQPSolver()
+    for build in ticks:
+        res = warm.solve(build)
+        assert max_violation(build, res.x) <= CHECK_TOL
+        assert np.abs(res.x - solve_qp(build, EXACT).x).max() <= 1e-6
+        assert res.iterations > 0 and res.solve_time > 0
+    assert len(warm._structures) == 2  # base ticks and arm ticks, each set up once
+    # the run's own solver did the same, and its trace shows OSQP's iterations and time
+    _, trace, _, controller, _ = paper_run
+    assert len(controller._osqp._structures) == 2
+    assert trace.col("qp_iterations").min() >= 1 and trace.col("qp_solve_us").max() > 0
+
+
+def test_an_inaccurate_osqp_answer_is_solved_again_at_the_tight_tolerance(ticks):
+    from mmopt.control.qp.osqp_solver import OSQPSolver
+
+    loose = OSQPSolver(eps=1e-3, polishing=False)  # ADMM alone misses the 1e-6 gate
+    results = [loose.solve(b) for b in ticks]
+    assert sum(r.fallback for r in results) > 0
+    for build, r in zip(ticks, results, strict=True):
+        assert max_violation(build, r.x) <= CHECK_TOL

@@ -18,6 +18,7 @@ from mmopt import laws
 from mmopt.control.base import ArmCommand, BaseCommand, Controller
 from mmopt.control.qp.build import QPBuild, build_qp, held_variables
 from mmopt.control.qp.limits import Limit, default_limits
+from mmopt.control.qp.osqp_solver import OSQPSolver
 from mmopt.control.qp.solve import solve_qp
 from mmopt.control.qp.state import QD, SDOT, VB, QPState
 from mmopt.control.qp.tasks import Task, default_tasks
@@ -65,6 +66,11 @@ class QPController(Controller):
         self.last_failure = ""
         self.solve_time = 0.0
         self._x: FloatArray | None = None
+        # OSQP kept warm (one solver object per QP structure); other backends via qpsolvers
+        self._osqp = OSQPSolver(self.settings.eps) if self.settings.solver == "osqp" else None
+        self.iterations = 0  # the last solve's OSQP iterations and solve time [s]
+        self.backend_time = 0.0
+        self.fallbacks = 0  # solves OSQP repeated at its fallback tolerance
         self.record = record  # if a list, every QPBuild solved is appended to it
 
     def _joints(self, r_gb: FloatArray) -> FloatArray:
@@ -117,15 +123,20 @@ class QPController(Controller):
         t0 = time.perf_counter()
         self.solves += 1
         try:
-            sol = solve_qp(build, self.settings.solver, self.settings.eps, self._x)
+            if self._osqp is not None:
+                res = self._osqp.solve(build)
+                x, self.iterations, self.backend_time = res.x, res.iterations, res.solve_time
+                self.fallbacks += res.fallback
+            else:
+                x = solve_qp(build, self.settings.solver, self.settings.eps, self._x).x
         except SolverFailed as err:
             self.failures += 1
             self.last_failure = str(err)
             return None
         finally:
             self.solve_time += time.perf_counter() - t0
-        self._x = sol.x
-        return sol.x
+        self._x = x
+        return x
 
     def base_command(self, s: float, r_b_hat: FloatArray, r_gb: FloatArray) -> BaseCommand:
         p = self.problem
@@ -150,5 +161,9 @@ class QPController(Controller):
         return ArmCommand(s_dot, min(s + s_dot * dt, self.problem.path.s_end), coordination, target)
 
     def diagnostics(self) -> dict[str, float]:
-        """Per-tick columns for the trace: QPs posed and solver failures so far."""
-        return {"qp_solves": float(self.solves), "qp_failures": float(self.failures)}
+        """Per-tick columns for the trace: QPs posed and solver failures so far, and with
+        OSQP the last solve's iterations and OSQP's own solve time [us]."""
+        out = {"qp_solves": float(self.solves), "qp_failures": float(self.failures)}
+        if self._osqp is not None:
+            out |= {"qp_iterations": float(self.iterations), "qp_solve_us": 1e6 * self.backend_time}
+        return out

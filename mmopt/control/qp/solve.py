@@ -44,13 +44,23 @@ def _solver_options(solver: str, eps: float) -> dict[str, Any]:
     return {}
 
 
+#: The tolerance asked of a backend through qpsolvers when none is given.
+EPS = 1e-9
+
+
 def solve_qp(
-    build: QPBuild, solver: str = "osqp", eps: float = 1e-9, initvals: FloatArray | None = None
+    build: QPBuild,
+    solver: str = "osqp",
+    eps: float | None = None,
+    initvals: FloatArray | None = None,
 ):
-    """Solve ``build``; raise :class:`SolverFailed` if the solver fails or is inaccurate.
+    """Solve ``build`` through qpsolvers (set up afresh: the controller keeps OSQP warm
+    itself, :mod:`.osqp_solver`); raise :class:`SolverFailed` if the solver fails or is
+    inaccurate. ``eps`` defaults to :data:`EPS`.
 
     Returns the qpsolvers Solution (``.x`` the optimum).
     """
+    eps = EPS if eps is None else eps
     problem = build.problem
     if solver in SPARSE_SOLVERS:
         from scipy.sparse import csc_matrix

@@ -4,6 +4,7 @@ runs measured (``results/summary.md``)."""
 
 from __future__ import annotations
 
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -150,7 +151,9 @@ def _robot_section(results: Path, bands) -> list[str]:
 
 
 def _sweep_section(sweeps_dir: Path, results: Path, progress: bool) -> list[str]:
-    """Run every sweep file of ``sweeps_dir`` into ``results/sweeps/<name>/`` (resumable)."""
+    """Run every sweep file of ``sweeps_dir`` afresh into ``results/sweeps/<name>/``: into a
+    folder beside it, which replaces the old one once the sweep has run (a sweep folder
+    resumes what it holds, and the canonical results are regenerated, not resumed)."""
 
     files = sorted(sweeps_dir.glob("*.toml"))
     if not files:
@@ -159,7 +162,13 @@ def _sweep_section(sweeps_dir: Path, results: Path, progress: bool) -> list[str]
     for file in files:
         sweep = load_sweep(file)
         out = results / "sweeps" / sweep.name
-        frame = run_sweep(sweep, out, progress=progress)
+        fresh = out.with_name(f".{out.name}.reproducing")
+        if fresh.exists():  # left by an interrupted reproduce
+            shutil.rmtree(fresh)
+        frame = run_sweep(sweep, fresh, progress=progress)
+        if out.exists():
+            shutil.rmtree(out)
+        fresh.rename(out)
         ok = frame[frame["status"] == "ok"]
         lines.append(
             f"- `{file.name}`: {len(frame)} cases, {len(ok)} ran, "

@@ -213,3 +213,26 @@ def test_a_sweep_of_a_million_cases_is_estimated_and_needs_yes(tmp_path, capsys)
     assert len(err) == 1 and "1000000 cases estimated at about" in err[0] and "--yes" in err[0]
     assert time.monotonic() - t0 < 60.0  # a trial, not the sweep
     assert not out.exists()  # refused before anything was written
+
+
+def test_reproduce_runs_each_sweep_afresh_even_when_its_base_problem_changed(tmp_path):
+    from mmopt.reproduce import _sweep_section
+
+    base = tmp_path / "base.toml"
+    text = PAPER.read_text(encoding="utf-8").replace("t_max = 250.0", "t_max = 2.0")
+    base.write_text(text, encoding="utf-8")
+    sweeps = tmp_path / "sweeps"
+    sweeps.mkdir()
+    (sweeps / "tiny.toml").write_text(
+        f'name = "tiny"\nbase = "{base.as_posix()}"\n'
+        '[[axes]]\nfield = "gains.v_max"\nvalues = [0.15, 0.2]\n',
+        encoding="utf-8",
+    )
+    results = tmp_path / "results"
+    first = _sweep_section(sweeps, results, progress=False)
+    assert "2 cases, 2 ran" in first[2]
+    base.write_text(text.replace("t_max = 2.0", "t_max = 3.0"), encoding="utf-8")  # new digest
+    again = _sweep_section(sweeps, results, progress=False)
+    assert "2 cases, 2 ran" in again[2]
+    assert _frame(results / "sweeps" / "tiny")["t_final"].max() == pytest.approx(3.0, abs=0.05)
+    assert not list((results / "sweeps").glob(".*"))  # nothing left beside it

@@ -105,15 +105,19 @@ def test_an_infeasible_qp_raises_with_the_problem_and_the_status(ticks):
     assert "failed" in str(info.value)
 
 
-def test_solver_failure_in_the_loop_falls_back_and_is_recorded():
+def test_solver_failure_in_the_loop_falls_back_and_is_recorded(monkeypatch):
     problem = load_problem(PROBLEMS / "paper_experiment.toml")
     # The base starts on the obstacle: no admissible base velocity gets it clear of the
-    # margin within one base period, so the base QP is infeasible.
+    # margin within one base period, so the base QP is infeasible. The recovery QP answers
+    # it; without the recovery, the tick falls back.
     from mmopt import PointObstacle
 
     problem = replace(
         problem, obstacles=(PointObstacle((0.0, -0.57)),), sim=replace(problem.sim, t_max=3.0)
     )
+    _, _, recovered = run_qp(problem)
+    assert recovered.failures == 0 and recovered.recoveries > 0
+    monkeypatch.setattr(QPController, "_recover", lambda self, build: None)
     trace, metrics, controller = run_qp(problem)
     assert controller.failures > 0 and metrics.solver_failures == controller.failures
     assert metrics.solver_calls == controller.solves > controller.failures
@@ -148,6 +152,7 @@ def test_a_run_whose_every_qp_tick_fails_says_so_and_exits_non_zero(tmp_path, ca
         raise SolverFailed(None, None, "osqp", "status: planted failure")
 
     monkeypatch.setattr(OSQPSolver, "solve", fail)
+    monkeypatch.setattr(QPController, "_recover", lambda self, build: None)
     problem = PROBLEMS / "paper_experiment.toml"
     short = tmp_path / "short.toml"
     short.write_text(problem.read_text().replace("t_max = 250.0", "t_max = 2.0"))
@@ -224,3 +229,61 @@ def test_an_inaccurate_osqp_answer_is_solved_again_at_the_tight_tolerance(ticks)
     assert sum(r.fallback for r in results) > 0
     for build, r in zip(ticks, results, strict=True):
         assert max_violation(build, r.x) <= CHECK_TOL
+
+
+def _outside_cases():
+    """A base start inside an obstacle's R_L, and a base boxed in by four walls within
+    R_L plus the controller's margin: states outside the QP's constraints."""
+    p = load_problem(PROBLEMS / "paper_experiment.toml")
+    x, y = p.base_start
+    inside = [{"kind": "point", "at": [x + 0.2, y]}]
+    corners = [(-1, -1), (1, -1), (1, 1), (-1, 1)]
+    walls = [
+        {
+            "kind": "segment",
+            "from": [x + 0.45 * a[0], y + 0.45 * a[1]],
+            "to": [x + 0.45 * b[0], y + 0.45 * b[1]],
+        }
+        for a, b in zip(corners, corners[1:] + corners[:1], strict=True)
+    ]
+    with pytest.warns(UserWarning, match="within its R_L"):
+        first = p.with_fields({"obstacles": inside, "verify": {}, "sim.t_max": 8.0})
+    return {
+        "inside R_L": first,
+        "boxed in": p.with_fields({"obstacles": walls, "verify": {}, "sim.t_max": 8.0}),
+    }
+
+
+def _time_to(trace, clearance: float) -> float:
+    t, c = trace.col("t"), trace.col("clearance")
+    return float(t[np.argmax(c >= clearance)]) if (c >= clearance).any() else np.inf
+
+
+def test_a_state_outside_the_constraints_is_recovered_at_least_as_fast_as_the_reactive_law():
+    cases = _outside_cases()
+    # inside an obstacle's R_L (0.2 m from it): R_L regained, and sooner than the laws do
+    problem = cases["inside R_L"]
+    ctrl = QPController(problem)
+    qp, reactive = simulate(problem, controller=ctrl), simulate(problem)
+    assert ctrl.failures == 0 and ctrl.recoveries > 0
+    assert qp.col("qp_recoveries")[-1] == ctrl.recoveries  # the trace marks recovery ticks
+    t_qp, t_rx = _time_to(qp, problem.field.r_l), _time_to(reactive, problem.field.r_l)
+    assert t_qp <= t_rx < np.inf  # measured: 0.92 s against the laws' 1.48 s
+    # boxed in by four walls 0.45 m away (inside R_L + margin, outside R_L): no longer
+    # held still; the base moves, within R_L of no wall
+    problem = cases["boxed in"]
+    ctrl = QPController(problem)
+    qp = simulate(problem, controller=ctrl)
+    assert ctrl.failures == 0 and ctrl.recoveries > 0
+    assert qp.col("clearance").min() >= problem.field.r_l
+    assert qp.col("s")[-1] > 0.05  # the reference advanced
+
+
+def test_the_recovery_qp_is_the_qp_where_the_qp_has_a_solution(ticks):
+    from mmopt.control.qp.recovery import recovery_qp
+
+    for build in ticks[::5]:
+        relaxed, soft = recovery_qp(build)
+        x = solve_qp(relaxed, EXACT).x
+        assert np.abs(x[:10] - solve_qp(build, EXACT).x).max() <= 1e-6  # an exact penalty
+        assert np.all(x[10:] <= 1e-8)  # no slack taken

@@ -19,6 +19,7 @@ from mmopt.control.base import ArmCommand, BaseCommand, Controller
 from mmopt.control.qp.build import QPBuild, build_qp, held_variables
 from mmopt.control.qp.limits import Limit, default_limits
 from mmopt.control.qp.osqp_solver import OSQPSolver
+from mmopt.control.qp.recovery import recovery_qp
 from mmopt.control.qp.solve import solve_qp
 from mmopt.control.qp.state import QD, SDOT, VB, QPState
 from mmopt.control.qp.tasks import Task, default_tasks
@@ -41,7 +42,9 @@ class QPController(Controller):
     measured wrist centre nearest the last estimate), whose pinocchio Jacobian enters the
     QP. The gripper command is the wrist centre the QP's joint speeds reach to first order,
     ``r_gb + J_arm q_dot dt``. On a solver failure it falls back safely: the base command
-    becomes zero, the reference stops, the arm holds; the count is in the trace.
+    becomes zero, the reference stops, the arm holds; the count is in the trace. A QP
+    without a solution (a state outside its constraints) is first answered by the recovery
+    QP (:mod:`.recovery`), which drives the robot back inside; those ticks are counted too.
     """
 
     def __init__(
@@ -71,6 +74,7 @@ class QPController(Controller):
         self.iterations = 0  # the last solve's OSQP iterations and solve time [s]
         self.backend_time = 0.0
         self.fallbacks = 0  # solves OSQP repeated at its fallback tolerance
+        self.recoveries = 0  # ticks outside the constraints, answered by the recovery QP
         self.record = record  # if a list, every QPBuild solved is appended to it
 
     def _joints(self, r_gb: FloatArray) -> FloatArray:
@@ -130,13 +134,29 @@ class QPController(Controller):
             else:
                 x = solve_qp(build, self.settings.solver, self.settings.eps, self._x).x
         except SolverFailed as err:
-            self.failures += 1
-            self.last_failure = str(err)
-            return None
+            x = self._recover(build)
+            if x is None:
+                self.failures += 1
+                self.last_failure = str(err)
+                return None
         finally:
             self.solve_time += time.perf_counter() - t0
         self._x = x
         return x
+
+    def _recover(self, build: QPBuild) -> FloatArray | None:
+        """The recovery QP's answer for a QP without a solution (:mod:`.recovery`), or
+        None if it has none either (the tick then falls back: hold still)."""
+        relaxed, soft = recovery_qp(build)
+        if not len(soft):
+            return None
+        solver = self.settings.solver
+        try:
+            sol = solve_qp(relaxed, solver, None if solver == "osqp" else self.settings.eps)
+        except SolverFailed:
+            return None
+        self.recoveries += 1
+        return sol.x[: build.problem.P.shape[0]]
 
     def base_command(self, s: float, r_b_hat: FloatArray, r_gb: FloatArray) -> BaseCommand:
         p = self.problem
@@ -161,9 +181,10 @@ class QPController(Controller):
         return ArmCommand(s_dot, min(s + s_dot * dt, self.problem.path.s_end), coordination, target)
 
     def diagnostics(self) -> dict[str, float]:
-        """Per-tick columns for the trace: QPs posed and solver failures so far, and with
-        OSQP the last solve's iterations and OSQP's own solve time [us]."""
+        """Per-tick columns for the trace: QPs posed, solver failures and recovery QPs so
+        far, and with OSQP the last solve's iterations and OSQP's own solve time [us]."""
         out = {"qp_solves": float(self.solves), "qp_failures": float(self.failures)}
+        out["qp_recoveries"] = float(self.recoveries)
         if self._osqp is not None:
             out |= {"qp_iterations": float(self.iterations), "qp_solve_us": 1e6 * self.backend_time}
         return out

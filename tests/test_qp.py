@@ -283,7 +283,7 @@ def test_the_recovery_qp_is_the_qp_where_the_qp_has_a_solution(ticks):
     from mmopt.control.qp.recovery import recovery_qp
 
     for build in ticks[::5]:
-        relaxed, soft = recovery_qp(build)
+        relaxed, _ = recovery_qp(build)
         x = solve_qp(relaxed, EXACT).x
         assert np.abs(x[:10] - solve_qp(build, EXACT).x).max() <= 1e-6  # an exact penalty
         assert np.all(x[10:] <= 1e-8)  # no slack taken

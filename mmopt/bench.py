@@ -21,12 +21,14 @@ from typing import Any
 import numpy as np
 
 from mmopt import laws, timeopt
-from mmopt.control.qp import QPController, solve_qp
+from mmopt.control.qp import CHECK_TOL, QPController, max_violation, solve_qp
+from mmopt.control.qp.osqp_solver import EPS, OSQPSolver, WarmStructure, osqp_form
 from mmopt.errors import ConfigError
 from mmopt.params import Bands, Gains
 from mmopt.problem import Problem, load_problem
 from mmopt.robot import Puma560
-from mmopt.robot.model import WholeBody
+from mmopt.robot.arm import Q_NOMINAL
+from mmopt.robot.model import FLANGE, WholeBody
 from mmopt.sim.batch import simulate_batch
 from mmopt.sim.loop import simulate
 from mmopt.sim.metrics import compute_metrics
@@ -268,8 +270,6 @@ def _pink_tick(problem: Problem, ticks: int, solver: str) -> float | None:
 
     if solver not in qpsolvers.available_solvers:
         return None
-    from mmopt.robot.arm import Q_NOMINAL
-    from mmopt.robot.model import FLANGE, WholeBody
 
     body = WholeBody(problem.robot.puma())
     model = body.model
@@ -297,16 +297,15 @@ def _pink_tick(problem: Problem, ticks: int, solver: str) -> float | None:
 def _bare_osqp(builds: list) -> Callable[[], None]:
     """A bare ``osqp`` update-and-solve loop over recorded QPs: their data in OSQP's form
     computed beforehand, one solver per structure, as OSQP's own examples do."""
-    from mmopt.control.qp.osqp_solver import EPS, _stacked, _Structure
 
     settings = {"eps_abs": EPS, "eps_rel": EPS, "polishing": True, "warm_starting": True}
     settings |= {"max_iter": 200_000, "verbose": False}
     data, solvers = [], {}
     for b in builds:
-        P, q, A, low, up = _stacked(b)
+        P, q, A, low, up = osqp_form(b)
         key = (b.rows, A.shape, tuple(np.flatnonzero(b.problem.A.any(axis=0))))
         if key not in solvers:
-            solvers[key] = _Structure((P, q, A, low, up), settings)
+            solvers[key] = WarmStructure((P, q, A, low, up), settings)
         st = solvers[key]
         data.append((st.solver, q, low, up, P[st.p_idx], A[st.a_idx]))
 
@@ -324,9 +323,6 @@ def bench_qp(quick: bool) -> list[Entry]:
     warm OSQP path against qpsolvers' OSQP and a bare osqp loop on recorded QPs; OSQP's
     tolerance against the accuracy gate; the other backends."""
     import qpsolvers
-
-    from mmopt.control.qp import CHECK_TOL, max_violation
-    from mmopt.control.qp.osqp_solver import OSQPSolver
 
     problem, _, record, part = _qp_ticks(quick)
     entries = [

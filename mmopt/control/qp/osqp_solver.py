@@ -44,8 +44,9 @@ class OSQPResult(NamedTuple):
     fallback: bool
 
 
-class _Structure:
-    """One QP structure's solver and where P's and A's values sit in its CSC data."""
+class WarmStructure:
+    """One QP structure's ``osqp.OSQP``, set up once from ``stacked`` (:func:`osqp_form`),
+    and where P's and A's values sit in its CSC data (``p_idx``, ``a_idx``)."""
 
     def __init__(self, stacked: tuple[FloatArray, ...], settings: dict[str, Any]) -> None:
         import osqp
@@ -71,7 +72,7 @@ class _Structure:
         self.solver.update(q=q, l=low, u=up, Px=P[self.p_idx], Ax=A[self.a_idx])
 
 
-def _stacked(build: QPBuild) -> tuple[FloatArray, ...]:
+def osqp_form(build: QPBuild) -> tuple[FloatArray, ...]:
     """``build`` in OSQP's form ``l <= A x <= u`` with ``A = [G; A_eq; I]``."""
     p = build.problem
     n = p.P.shape[0]
@@ -99,16 +100,16 @@ class OSQPSolver:
             "max_iter": 200_000,
             "verbose": False,
         }
-        self._structures: dict[tuple, _Structure] = {}
+        self._structures: dict[tuple, WarmStructure] = {}
 
     def solve(self, build: QPBuild) -> OSQPResult:
         """Solve ``build``; raise :class:`SolverFailed` if OSQP fails or its answer breaks a
         constraint by more than ``CHECK_TOL`` even at :data:`EPS_FALLBACK`."""
-        stacked = _stacked(build)
+        stacked = osqp_form(build)
         key = (build.rows, build.problem.b.shape[0], build.problem.A.tobytes())
         s = self._structures.get(key)
         if s is None:
-            s = self._structures[key] = _Structure(stacked, self.settings)
+            s = self._structures[key] = WarmStructure(stacked, self.settings)
         s.update(stacked)
         res = s.solver.solve(raise_error=False)
         iters, seconds, fallback = int(res.info.iter), float(res.info.solve_time), False

@@ -4,15 +4,29 @@ Everything mmopt raises on purpose derives from :class:`MmoptError`. Errors abou
 caller gave derive from the built-in the caller would catch for it as well
 (:class:`ConfigError` and :class:`InputError` are ``ValueError`` s), so
 ``except ValueError`` keeps working for code that does not know mmopt.
+
+Every one pickles with the arguments it was made with, so an error raised in a worker
+process (a sweep's, ``mmopt reproduce``'s) reaches the parent as itself.
 """
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 
 class MmoptError(Exception):
     """Base class of every exception mmopt raises on purpose."""
+
+    def __new__(cls, *args: Any, **kwargs: Any) -> MmoptError:
+        self = super().__new__(cls, *args)
+        self._made_with = (args, kwargs)  # for pickling: the subclasses' own arguments
+        return self
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        args, kwargs = getattr(self, "_made_with", (self.args, {}))
+        make = functools.partial(type(self), **kwargs) if kwargs else type(self)
+        return (make, args)
 
 
 class ConfigError(MmoptError, ValueError):

@@ -131,3 +131,29 @@ def test_rates_profiles_and_overrides():
 def test_parameters_are_frozen():
     with pytest.raises(AttributeError):
         Bands().r_min = 0.1  # type: ignore[misc]
+
+
+def test_every_mmopt_error_pickles_as_itself():
+    """A worker process's error reaches the parent whole (sweeps, reproduce)."""
+    import pickle
+
+    from mmopt.errors import (
+        ConfigError,
+        InputError,
+        ProblemFileError,
+        SolverFailed,
+        SweepIncomplete,
+        SweepLocked,
+    )
+
+    for err in (
+        ConfigError("gains.v_max", -1.0, "a positive number"),
+        ProblemFileError("p.toml", "gains.v_max", -1.0, "a positive number"),
+        InputError("r", "holds NaN"),
+        SolverFailed(None, None, "osqp", "primal infeasible"),
+        SweepLocked("out", "pid 12"),
+        SweepIncomplete("out", 2, 8, 3, "BrokenProcessPool"),
+    ):
+        again = pickle.loads(pickle.dumps(err))
+        assert type(again) is type(err) and str(again) == str(err)
+        assert again.__dict__.keys() >= {k for k in err.__dict__ if k != "_made_with"}

@@ -5,6 +5,7 @@ runs measured (``results/summary.md``)."""
 from __future__ import annotations
 
 import shutil
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -314,13 +315,25 @@ def reproduce(
     return summary
 
 
+def _or_failure(file: Path, outcome: Callable[[], ProblemOutcome]) -> ProblemOutcome:
+    """``outcome()``, or, if it raises, a section that says what failed: one problem's
+    failure is recorded in the summary and the others go on."""
+    try:
+        return outcome()
+    except Exception as err:
+        return ProblemOutcome(file.name, f"- `{file.name}`: failed: {type(err).__name__}: {err}")
+
+
 def _each_problem(
     files: list[Path], results: Path, ideal_hz: float, progress: bool, workers: int
 ) -> list[ProblemOutcome]:
     """:func:`reproduce_problem` of each file, in the files' order; ``workers`` > 1 runs
     them in that many local processes (each problem's own bars off, one bar of problems)."""
     if workers == 1 or len(files) == 1:
-        return [reproduce_problem(f, results, ideal_hz, progress) for f in files]
+        return [
+            _or_failure(f, lambda f=f: reproduce_problem(f, results, ideal_hz, progress))
+            for f in files
+        ]
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
@@ -333,8 +346,8 @@ def _each_problem(
 
             bar = tqdm(total=len(files), unit="problem", desc="reproduce")
         out = []
-        for fut in futures:
-            out.append(fut.result())
+        for f, fut in zip(files, futures, strict=True):
+            out.append(_or_failure(f, fut.result))
             if bar is not None:
                 bar.update()
         if bar is not None:

@@ -242,6 +242,21 @@ def test_reproduce_runs_problems_in_processes_in_the_files_order(tmp_path):
     assert all("refused" in o.section and "height restriction" in o.section for o in two)
 
 
+def test_reproduce_records_a_problem_that_fails_and_goes_on(tmp_path, monkeypatch):
+    from mmopt import reproduce as rep
+
+    def boom(file, *args):
+        if file.name == "a.toml":
+            raise rep.ConfigError("verify", 1, "a planted failure")
+        return rep.ProblemOutcome(file.name, f"- `{file.name}`: fine")
+
+    monkeypatch.setattr(rep, "reproduce_problem", boom)
+    files = [tmp_path / "a.toml", tmp_path / "b.toml"]
+    out = rep._each_problem(files, tmp_path, 1000.0, False, workers=1)
+    assert "failed: ConfigError" in out[0].section and "planted" in out[0].section
+    assert out[1].section == "- `b.toml`: fine"
+
+
 def test_an_out_that_cannot_be_a_folder_is_refused_before_the_run(tmp_path, capsys):
     file = tmp_path / "ok.toml"
     file.write_text(GOOD.replace("t_max = 5.0", "t_max = 1000.0"))

@@ -22,7 +22,13 @@ import numpy as np
 
 from mmopt import laws, timeopt
 from mmopt.control.qp import CHECK_TOL, QPController, max_violation, solve_qp
-from mmopt.control.qp.osqp_solver import EPS, OSQPSolver, WarmStructure, osqp_form
+from mmopt.control.qp.osqp_solver import (
+    EPS,
+    OSQPSolver,
+    WarmStructure,
+    osqp_form,
+    structure_key,
+)
 from mmopt.errors import ConfigError
 from mmopt.params import Bands, Gains
 from mmopt.problem import Problem, load_problem
@@ -303,7 +309,7 @@ def _bare_osqp(builds: list) -> Callable[[], None]:
     data, solvers = [], {}
     for b in builds:
         P, q, A, low, up = osqp_form(b)
-        key = (b.rows, A.shape, tuple(np.flatnonzero(b.problem.A.any(axis=0))))
+        key = structure_key(b)
         if key not in solvers:
             solvers[key] = WarmStructure((P, q, A, low, up), settings)
         st = solvers[key]

@@ -82,6 +82,11 @@ def osqp_form(build: QPBuild) -> tuple[FloatArray, ...]:
     return p.P, p.q, A, low, up
 
 
+def structure_key(build: QPBuild) -> tuple:
+    """What fixes a QP's structure: its named rows and which variables it holds."""
+    return (build.rows, build.problem.A.tobytes())
+
+
 class OSQPSolver:
     """A warm OSQP for a controller's QPs (module docstring).
 
@@ -106,7 +111,7 @@ class OSQPSolver:
         """Solve ``build``; raise :class:`SolverFailed` if OSQP fails or its answer breaks a
         constraint by more than ``CHECK_TOL`` even at :data:`EPS_FALLBACK`."""
         stacked = osqp_form(build)
-        key = (build.rows, build.problem.b.shape[0], build.problem.A.tobytes())
+        key = structure_key(build)
         s = self._structures.get(key)
         if s is None:
             s = self._structures[key] = WarmStructure(stacked, self.settings)

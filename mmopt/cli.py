@@ -19,6 +19,7 @@ from mmopt.control.factory import CONTROLLERS
 from mmopt.crosscheck import crosscheck
 from mmopt.errors import ConfigError, MmoptError
 from mmopt.experiment import run_problem, time_optimal_report
+from mmopt.parallel import check_scheduler
 from mmopt.problem import load_problem
 from mmopt.sweep import load_sweep, run_sweep
 from mmopt.verify.bounds import replay as replay_bounds
@@ -91,9 +92,12 @@ def _verify(args: argparse.Namespace) -> int:
     from mmopt.verify.report import verify
 
     counts = ("seeds", "budget", "trap_budget", "bound_budget", "qp_budget", "shooting_budget")
-    for name in (*counts, "region_samples"):
-        if getattr(args, name) < 1:
-            raise ConfigError(f"--{name.replace('_', '-')}", getattr(args, name), "a count >= 1")
+    for name in (*counts, "region_samples", "workers"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            raise ConfigError(f"--{name.replace('_', '-')}", value, "a count >= 1")
+    if args.scheduler is not None:
+        check_scheduler(args.scheduler)
     problem = load_problem(args.problem)
     out = _out(args.out, RESULTS / problem.name / "verify")
     verify(
@@ -106,9 +110,12 @@ def _verify(args: argparse.Namespace) -> int:
         qp_budget=args.qp_budget,
         shooting_budget=args.shooting_budget,
         region_samples=args.region_samples,
-        progress=True,
+        progress=not args.quiet,
+        workers=args.workers,
+        scheduler=args.scheduler,
     )
-    print((out / "verification.md").read_text(encoding="utf-8"))
+    if not args.quiet:
+        print((out / "verification.md").read_text(encoding="utf-8"))
     print(f"wrote {out}/ (verification.md, verification.html, verification.json)")
     return 0
 
@@ -270,6 +277,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=1000,
         help="values of s at which the region enumeration is exact (default 1000)",
     )
+    ver.add_argument(
+        "--workers", type=int, help="local processes for the searches (default: the cores)"
+    )
+    ver.add_argument(
+        "--scheduler", metavar="ADDRESS", help="run the searches on this Dask scheduler"
+    )
+    ver.add_argument("--quiet", action="store_true", help="no progress bar, no report printed")
     ver.set_defaults(func=_verify)
 
     rpl = sub.add_parser("replay", help="replay a state in the simulator (verification reports)")

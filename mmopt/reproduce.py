@@ -213,7 +213,8 @@ def reproduce_problem(
         return ProblemOutcome(file.name, f"- `{file.name}`: refused: {err}")
     cross = crosscheck(res.problem, results / file.stem / "crosscheck", progress=progress)
     topt = time_optimal_report(res, results / file.stem / "timeopt", progress=progress)
-    checked = verify(res.problem, results / file.stem / "verify", progress=progress)
+    # One process per problem: ``mmopt reproduce --workers`` runs the problems side by side.
+    checked = verify(res.problem, results / file.stem / "verify", progress=progress, workers=1)
     qp = cross.side("qp")
     m = res.metrics
     section = (

@@ -29,6 +29,7 @@ def fault_report():
         qp_budget=2,
         shooting_budget=10,
         region_samples=100,
+        workers=1,
     )
 
 
@@ -393,3 +394,24 @@ def test_the_confirming_replay_is_fine_enough_that_the_euler_drift_is_no_violati
     fine = replay(problem, IDEAL_RATES, s0, b0)["bound14"]
     assert fine >= -MARGIN_TOL
     assert fine == pytest.approx(drift * (1.0 / STEP / REPLAY_HZ) ** 2, rel=0.05)  # O(h^2)
+
+
+def _untimed(x):
+    """``x`` without its wall times (every key that names seconds of compute)."""
+    if isinstance(x, dict):
+        return {k: _untimed(v) for k, v in x.items() if "seconds" not in k and k != "versions"}
+    if isinstance(x, list):
+        return [_untimed(v) for v in x]
+    return x
+
+
+@pytest.mark.slow
+def test_the_searches_in_processes_give_the_report_they_give_in_one():
+    """A seed of each search per job on two local processes: the same report, to the bit,
+    as the searches one after another in this process."""
+    problem = load_problem(PROBLEMS / "fault_capped_sum_trap.toml")
+    budgets = dict(seeds=1, budget=200, trap_budget=40, bound_budget=40, qp_budget=1)
+    budgets |= dict(shooting_budget=5, region_samples=20)
+    one = verify(problem, workers=1, **budgets).to_dict()
+    two = verify(problem, workers=2, **budgets).to_dict()
+    assert _untimed(two) == _untimed(one)

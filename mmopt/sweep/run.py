@@ -12,10 +12,10 @@ raises) is a row with ``status = "error"`` and the message, and the sweep goes o
 
 An executor's failure is not a case's: a local worker killed, a Dask worker lost, a
 cluster gone. It records nothing; the chunk is tried again with a new pool, and what still
-fails is left for the next run (:class:`~mmopt.errors.SweepIncomplete`). Local workers
-leave Ctrl-C to the sweep's process, which stops them, and end themselves when that
-process is gone (killed with -9 included). The directory itself, its lock, manifest and
-chunk files, is :mod:`mmopt.sweep.store`.
+fails is left for the next run (:class:`~mmopt.errors.SweepIncomplete`). The executors are
+:mod:`mmopt.parallel`'s: local workers leave Ctrl-C to the sweep's process, which stops
+them, and end themselves when that process is gone (killed with -9 included). The
+directory itself, its lock, manifest and chunk files, is :mod:`mmopt.sweep.store`.
 """
 
 from __future__ import annotations
@@ -24,14 +24,16 @@ import math
 import os
 import time
 from collections import defaultdict
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Iterable
+from contextlib import closing
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import pandas as pd
 
 from mmopt.control.factory import make_controller
 from mmopt.errors import ConfigError, MmoptError, SweepIncomplete
+from mmopt.parallel import Job, check_scheduler, check_workers, executor
 from mmopt.sim import simulate
 from mmopt.sim.batch import family_key, simulate_batch
 from mmopt.sim.metrics import compute_metrics
@@ -92,146 +94,8 @@ def run_chunk(sweep: Sweep, cases: list[int]) -> pd.DataFrame:
     return pd.DataFrame([rows[i] for i in cases])
 
 
-# ------------------------------------------------------------------------------ executors
+# ------------------------------------------------------------------------------ chunks
 Task = list[int]
-
-
-class Outcome(NamedTuple):
-    """What an executor made of one chunk: its table, or the executor's own failure.
-
-    Attributes:
-        task: The chunk's case numbers.
-        frame: The chunk's table (:func:`run_chunk`; case failures are rows in it), or None
-            if the executor failed to run the chunk (a worker died, the cluster went away).
-        seconds: The time the chunk took [s].
-        failure: The executor's failure, when ``frame`` is None.
-    """
-
-    task: Task
-    frame: pd.DataFrame | None
-    seconds: float = 0.0
-    failure: BaseException | None = None
-
-
-Executor = Callable[[Sweep, list[Task]], Iterator[Outcome]]
-
-
-def _timed(sweep: Sweep, task: Task) -> tuple[pd.DataFrame, float]:
-    t0 = time.perf_counter()
-    frame = run_chunk(sweep, task)
-    return frame, time.perf_counter() - t0
-
-
-def _in_process(sweep: Sweep, tasks: list[Task]) -> Iterator[Outcome]:
-    for task in tasks:
-        try:
-            frame, seconds = _timed(sweep, task)
-        except Exception as err:  # run_chunk records case errors itself: not the case's
-            yield Outcome(task, None, failure=err)
-            continue
-        yield Outcome(task, frame, seconds)
-
-
-#: How often a local worker checks that the sweep's process is still there [s].
-WATCH_PARENT_EVERY = 0.5
-
-
-def _watch_parent(parent: int) -> None:
-    """End this worker when the process that started it is gone (killed, even with -9)."""
-    while True:
-        time.sleep(WATCH_PARENT_EVERY)
-        if os.getppid() != parent:
-            os._exit(1)
-
-
-def _worker_init(parent: int) -> None:
-    """Set up a local worker: the parent handles Ctrl-C, and the worker dies with it."""
-    import signal
-    import threading
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
-
-
-def _local_processes(workers: int) -> Executor:
-    def run(sweep: Sweep, tasks: list[Task]) -> Iterator[Outcome]:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
-        ctx = multiprocessing.get_context("spawn")
-        pool = ProcessPoolExecutor(
-            max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(),)
-        )
-        finished = False
-        try:
-            futures = {pool.submit(_timed, sweep, t): t for t in tasks}
-            for fut in as_completed(futures):
-                try:
-                    frame, seconds = fut.result()
-                except Exception as err:  # the pool broke (a worker died): not the case's
-                    yield Outcome(futures[fut], None, failure=err)
-                    continue
-                yield Outcome(futures[fut], frame, seconds)
-            finished = True
-        finally:
-            if not finished:  # interrupted (Ctrl-C) or abandoned: stop the workers now
-                # ProcessPoolExecutor has no public way to end busy workers before 3.14.
-                for proc in list(getattr(pool, "_processes", {}).values()):
-                    proc.terminate()
-            pool.shutdown(wait=True, cancel_futures=True)
-
-    return run
-
-
-#: Dask address schemes :func:`run_sweep` accepts.
-DASK_SCHEMES = ("tcp", "tls", "inproc", "ucx", "ws", "wss")
-DASK_CONNECT_TIMEOUT = 10.0
-
-
-def _check_scheduler(address: str) -> str:
-    """``address`` if it has the form of a Dask scheduler's address, else ConfigError."""
-    import re
-
-    match = re.fullmatch(r"([a-z]+)://([^\s/:]+|\[[0-9a-fA-F:]+\])(:\d{1,5})?", address)
-    if match is None or match.group(1) not in DASK_SCHEMES:
-        raise ConfigError(
-            "--scheduler",
-            address,
-            "a Dask scheduler's address, SCHEME://HOST:PORT with SCHEME one of "
-            + ", ".join(DASK_SCHEMES)
-            + " (e.g. tcp://127.0.0.1:8786)",
-        )
-    return address
-
-
-def _dask(address: str) -> Executor:
-    try:
-        from distributed import Client, as_completed
-    except ImportError:
-        raise MmoptError(
-            "the Dask backend needs dask.distributed: pip install 'mmopt[dask]'"
-        ) from None
-
-    def run(sweep: Sweep, tasks: list[Task]) -> Iterator[Outcome]:
-        try:
-            client = Client(address, timeout=DASK_CONNECT_TIMEOUT)
-        except (OSError, TimeoutError) as err:
-            raise MmoptError(
-                f"--scheduler {address}: no Dask scheduler answered within "
-                f"{DASK_CONNECT_TIMEOUT:g} s ({type(err).__name__}: {err})"
-            ) from None
-        with client:
-            futures = {client.submit(_timed, sweep, t, pure=False): tuple(t) for t in tasks}
-            for fut in as_completed(futures):
-                task = list(futures[fut])
-                try:
-                    frame, seconds = fut.result()
-                except Exception as err:  # a worker died, or the cluster went away
-                    yield Outcome(task, None, failure=err)
-                    continue
-                yield Outcome(task, frame, seconds)
-
-    return run
 
 
 def _chunks(cases: Iterable[int], size: int) -> list[Task]:
@@ -354,10 +218,9 @@ def run_sweep(
     if not isinstance(sweep, Sweep):
         sweep = load_sweep(sweep)
     out = Path(out) if out is not None else RESULTS / sweep.name
-    if workers is not None and (isinstance(workers, bool) or workers < 1):
-        raise ConfigError("workers", workers, "a whole number >= 1")
+    check_workers(workers)
     if scheduler is not None:
-        _check_scheduler(scheduler)
+        check_scheduler(scheduler)
     if out.exists() and not out.is_dir():
         raise ConfigError("out", str(out), "a directory (it is a file)")
     if not confirm:  # before the folder is made: a refused sweep leaves nothing behind
@@ -368,12 +231,7 @@ def run_sweep(
         prepare(sweep, out)
         missing = set(range(len(sweep))) - done_cases(out)
         tasks = _chunks(missing, sweep.chunk_size)
-        if scheduler is not None:
-            executor = _dask(scheduler)
-        else:
-            n = workers or os.cpu_count() or 1
-            n = min(n, max(1, len(tasks)))
-            executor = _in_process if n == 1 else _local_processes(n)
+        run = executor(workers, scheduler, len(tasks))
         bar = None
         if progress and tasks:
             from tqdm.auto import tqdm
@@ -385,14 +243,19 @@ def run_sweep(
         try:
             for _ in range(1 + RETRIES):
                 failed: list[Task] = []
-                for outcome in executor(sweep, tasks):
-                    if outcome.frame is None:
-                        failed.append(outcome.task)
-                        failure = outcome.failure
-                        continue
-                    write_chunk(out, sweep, outcome.task, outcome.frame, outcome.seconds)
-                    if bar is not None:
-                        bar.update(len(outcome.task))
+                # A chunk's cases never raise (run_chunk records them): a failure here is
+                # the executor's (a worker killed, a cluster gone), and the chunk is retried.
+                jobs = [Job(run_chunk, (sweep, task)) for task in tasks]
+                with closing(run(jobs)) as each:
+                    for done in each:
+                        task = tasks[done.index]
+                        if done.failure is not None:
+                            failed.append(task)
+                            failure = done.failure
+                            continue
+                        write_chunk(out, sweep, task, done.value, done.seconds)
+                        if bar is not None:
+                            bar.update(len(task))
                 tasks = failed
                 if not tasks:
                     break

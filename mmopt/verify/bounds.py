@@ -127,14 +127,25 @@ class _Search(NamedTuple):
     confirm: Confirm
 
 
-def _search(problem: Problem, prop: str, loop: Loop) -> _Search:
-    """What a search for a violation of ``prop`` in ``loop`` admits, evaluates, confirms."""
+#: Rollouts' margins by their samples (``Batch.x``'s bytes): what searches drawing the
+#: same samples share (:func:`baseline_bounds`).
+Rollouts = dict[bytes, dict[str, np.ndarray]]
+
+
+def _search(problem: Problem, prop: str, loop: Loop, shared: Rollouts | None = None) -> _Search:
+    """What a search for a violation of ``prop`` in ``loop`` admits, evaluates, confirms
+    (``shared``: the rollouts of samples drawn before, reused, and this search's added)."""
 
     def admit(cases: CaseStack, s0: np.ndarray, b0: np.ndarray) -> np.ndarray:
         return outside(cases, b0) & admissible(problem, s0, b0)
 
     def evaluate(batch: Batch) -> Evaluation:
-        margins = rollout_margins(batch.problems, loop, batch.s0, batch.b0, batch.gripper)
+        key = batch.x.tobytes()
+        margins = None if shared is None else shared.get(key)
+        if margins is None:
+            margins = rollout_margins(batch.problems, loop, batch.s0, batch.b0, batch.gripper)
+            if shared is not None:
+                shared[key] = margins
         return Evaluation(margins[prop], search_score(problem, prop, margins), margins[prop])
 
     def confirm(batch: Batch, k: int, margin: np.ndarray) -> dict[str, Any] | None:
@@ -164,11 +175,14 @@ def search_bound(
     elite: int = 10,
     method: str = "cross-entropy",
     loop: Loop = IDEAL_RATES,
+    shared: Rollouts | None = None,
 ) -> dict[str, Any]:
     """Minimise the worst margin of ``prop`` in ``loop`` over initial states and the
     problem's ``[verify] ranges`` (module docstring; :mod:`mmopt.verify.search`).
 
     ``method="random"`` is the baseline: uniform states, same budget, no refits.
+    ``shared``: rollouts to reuse where this search draws the same samples
+    (:func:`baseline_bounds`).
     """
     settings = CrossEntropy(
         batch=batch,
@@ -179,7 +193,7 @@ def search_bound(
         explore=EXPLORE,
         gripper_offset=GRIPPER_OFFSET if prop == "bound15" else 0.0,
     )
-    admit, evaluate, confirm = _search(problem, prop, loop)
+    admit, evaluate, confirm = _search(problem, prop, loop, shared)
     out = minimise(problem, budget, seed, settings, admit, evaluate, -MARGIN_TOL, confirm)
     method_name = (
         "cross-entropy search over rollouts"
@@ -188,6 +202,24 @@ def search_bound(
     )
     worst = out.best if math.isfinite(out.best) else None
     return out.result(method_name, seed, property=prop, loop=loop.key, worst_margin=worst)
+
+
+def baseline_bounds(
+    problem: Problem,
+    budget: int = 1000,
+    seed: int = 0,
+    loop: Loop = IDEAL_RATES,
+    props: Sequence[str] = PROPERTIES,
+) -> dict[str, dict[str, Any]]:
+    """The random baseline of each property in ``props`` (:func:`search_bound` with
+    ``method="random"``), by property. With one seed, the baselines that start the gripper
+    on the desired point draw the same samples: their rollouts are run once and shared,
+    and each result is what its search alone gives."""
+    shared: Rollouts = {}
+    return {
+        prop: search_bound(problem, prop, budget, seed, method="random", loop=loop, shared=shared)
+        for prop in props
+    }
 
 
 def restart_own_run(

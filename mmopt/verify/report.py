@@ -35,12 +35,15 @@ from typing import Any
 import numpy as np
 
 from mmopt.io import write_json
+from mmopt.parallel import Finished, Job, run_all
 from mmopt.problem import Problem, load_problem
 from mmopt.sim.loop import simulate
 from mmopt.sim.metrics import compute_metrics
+from mmopt.sim.trace import Trace
 from mmopt.verify.bounds import (
     GRIPPER_OFFSET,
     REPLAY_HZ,
+    baseline_bounds,
     own_margins,
     restart_own_run,
     search_bound,
@@ -70,7 +73,7 @@ from mmopt.verify.results import (
     Verification,
 )
 from mmopt.verify.rollouts import LOOPS, PAPER_RATES, Loop, replay_command
-from mmopt.verify.shooting import build_shooting, search_traps_shooting
+from mmopt.verify.shooting import search_traps_shooting
 from mmopt.verify.trap import baseline_traps, search_traps
 from mmopt.verify.trap import replay as trap_replay
 
@@ -109,7 +112,7 @@ def _versions() -> dict[str, str]:
 
 
 class _Progress:
-    """A tqdm bar of the searches done (or nothing); ``step(x)`` ticks it and returns x."""
+    """A tqdm bar of the searches done (or nothing); ``step(finished)`` ticks it."""
 
     def __init__(self, total: int, name: str, enabled: bool) -> None:
         self.bar = None
@@ -118,12 +121,11 @@ class _Progress:
 
             self.bar = tqdm(total=total, unit="search", desc=f"verify {name}", leave=False)
 
-    def __call__(self, result: Any) -> Any:
+    def __call__(self, finished: Finished) -> None:
         if self.bar is not None:
             self.bar.update()
             if self.bar.n >= self.bar.total:
                 self.bar.close()
-        return result
 
 
 #: Seeds of the searches at the problem's rates, at most (each rollout runs the arm, base
@@ -136,20 +138,17 @@ def _loop_seeds(key: str, seeds: int) -> int:
 
 
 def _trap_verdict(
-    problem: Problem, loop: Loop, seeds: int, budget: int, shooting_budget: int, step: _Progress
+    problem: Problem,
+    loop: Loop,
+    seeds: int,
+    traps: list[dict[str, Any]],
+    rand: list[dict[str, Any]],
+    shots: list[dict[str, Any]],
 ) -> TrapVerdict:
-    """The trap searches in ``loop`` (multiple shooting too at ideal rates), each stall
-    found replayed for ``LONG_REPLAY`` to tell a long stall from a trap."""
-    traps = [step(search_traps(problem, budget, seed, loop=loop)) for seed in range(seeds)]
-    rand = [step(baseline_traps(problem, budget, seed, loop=loop)) for seed in range(seeds)]
+    """The verdict of the trap searches in ``loop`` (``traps``, the random baseline
+    ``rand`` and multiple shooting ``shots``, a result per seed), each stall found
+    replayed for ``LONG_REPLAY`` to tell a long stall from a trap."""
     cover = coverage(problem, [r["visited"] for r in traps + rand])
-    shots: list[dict[str, Any]] = []
-    if loop.ideal_hz is not None:
-        nlp = build_shooting(problem)
-        shots = [
-            step(search_traps_shooting(problem, shooting_budget, seed, nlp))
-            for seed in range(seeds)
-        ]
     found = []
     for t in traps + shots:  # a stall that long may still end: say whether it does
         if (c := t["counterexample"]) is None:
@@ -195,17 +194,13 @@ def _bound_verdict(
     prop: str,
     loop: Loop,
     seeds: int,
-    budget: int,
+    ours: list[dict[str, Any]],
+    rand: list[dict[str, Any]],
     restarts: dict[str, Any],
-    step: _Progress,
 ) -> BoundVerdict:
-    """The searches for a violation of ``prop`` in ``loop``: cross-entropy, the random
-    baseline, and ``restarts``, the problem's own run restarted (:func:`restart_own_run`)."""
-    ours = [step(search_bound(problem, prop, budget, seed, loop=loop)) for seed in range(seeds)]
-    rand = [
-        step(search_bound(problem, prop, budget, seed, method="random", loop=loop))
-        for seed in range(seeds)
-    ]
+    """The verdict of the searches for a violation of ``prop`` in ``loop``: cross-entropy
+    ``ours`` and the random baseline ``rand`` (a result per seed), and ``restarts``, the
+    problem's own run restarted (:func:`restart_own_run`)."""
     runs = [*ours, *rand, restarts]
     cover = coverage(problem, [x["visited"] for x in runs])
     hits = [
@@ -233,6 +228,53 @@ def _bound_verdict(
     )
 
 
+def _jobs(
+    problem: Problem,
+    seeds: int,
+    budget: int,
+    region_samples: int,
+    loop_seeds: dict[str, int],
+    trap_budget: int,
+    shooting_budget: int,
+    qp_seeds: int,
+    qp_budget: int,
+    bound_loop_seeds: dict[str, int],
+    bound_budget: int,
+    own_trace: Trace,
+) -> dict[tuple[Any, ...] | str, Job]:
+    """Every search of :func:`verify`, a seed each, by name, the longest first (the
+    searches in the problem's loop, then the bound searches, ...), so that the workers
+    end together."""
+    p = problem
+    jobs: dict[tuple[Any, ...] | str, Job] = {}
+    for key in sorted(LOOPS, key=lambda k: LOOPS[k].ideal_hz is not None):
+        loop = LOOPS[key]
+        for seed in range(bound_loop_seeds[key]):
+            for prop in BOUND_PROPERTIES:
+                jobs["bound", key, prop, seed] = Job(
+                    search_bound, (p, prop, bound_budget, seed), {"loop": loop}
+                )
+            jobs["bound random", key, seed] = Job(baseline_bounds, (p, bound_budget, seed, loop))
+        for seed in range(loop_seeds[key]):
+            jobs["trap", key, seed] = Job(search_traps, (p, trap_budget, seed), {"loop": loop})
+            jobs["trap random", key, seed] = Job(
+                baseline_traps, (p, trap_budget, seed), {"loop": loop}
+            )
+            if loop.ideal_hz is not None:
+                jobs["shooting", key, seed] = Job(search_traps_shooting, (p, shooting_budget, seed))
+        own = own_trace if loop.ideal_hz is None else None
+        jobs["restarts", key] = Job(restart_own_run, (p, loop, own))
+    for seed in range(qp_seeds):
+        jobs["qp", seed] = Job(search_qp_traps, (p, qp_budget, seed))
+        jobs["qp random", seed] = Job(search_qp_traps, (p, qp_budget, seed), {"method": "random"})
+    for seed in range(seeds):
+        jobs["deadlock", seed] = Job(search_equilibria, (p, budget, seed))
+        jobs["deadlock random", seed] = Job(baseline_random, (p, budget, seed))
+        jobs["deadlock annealing", seed] = Job(baseline_annealing, (p, budget, seed))
+    jobs["regions"] = Job(enumeration_report, (p, region_samples))
+    return jobs
+
+
 def verify(
     problem: Problem | str | Path,
     out: Path | None = None,
@@ -246,6 +288,8 @@ def verify(
     trap_seeds: int | None = None,
     region_samples: int = 1000,
     progress: bool = False,
+    workers: int | None = None,
+    scheduler: str | None = None,
 ) -> Verification:
     """Check the properties of the module docstring; write the report files into ``out``.
 
@@ -257,6 +301,10 @@ def verify(
     seeds: each rollout is a simulation with the QP controller),
     ``region_samples`` the path parameters at which the region enumeration is exact.
     ``progress`` shows a bar (tqdm) of the searches run.
+
+    The searches, a seed each, run in ``workers`` local processes (default: the machine's
+    cores; 1: in this process) or on the Dask cluster at ``scheduler``
+    (:mod:`mmopt.parallel`); the report is the same either way.
     """
     if not isinstance(problem, Problem):
         problem = load_problem(problem)
@@ -275,14 +323,29 @@ def verify(
         else None,
     )
     qp_seeds = min(seeds, QP_SEEDS)
-    n_trap = sum(2 * _loop_seeds(k, trap_seeds) for k in LOOPS) + trap_seeds  # + shooting
-    n_bound = sum(2 * _loop_seeds(k, bound_seeds) for k in LOOPS) * len(BOUND_PROPERTIES)
-    n_bound += len(LOOPS)  # the own run restarted, once a loop
-    step = _Progress(3 * seeds + 1 + n_trap + 2 * qp_seeds + n_bound, problem.name, progress)
-    ours = [step(search_equilibria(problem, budget, seed)) for seed in range(seeds)]
-    rand = [step(baseline_random(problem, budget, seed)) for seed in range(seeds)]
-    anneal = [step(baseline_annealing(problem, budget, seed)) for seed in range(seeds)]
-    regions = Enumeration.of(step(enumeration_report(problem, region_samples)))
+    loop_seeds = {key: _loop_seeds(key, trap_seeds) for key in LOOPS}
+    bound_loop_seeds = {key: _loop_seeds(key, bound_seeds) for key in LOOPS}
+    own_trace = simulate(problem)
+    jobs = _jobs(
+        problem,
+        seeds,
+        budget,
+        region_samples,
+        loop_seeds,
+        trap_budget,
+        shooting_budget,
+        qp_seeds,
+        qp_budget,
+        bound_loop_seeds,
+        bound_budget,
+        own_trace,
+    )
+    step = _Progress(len(jobs), problem.name, progress)
+    done = dict(zip(jobs, run_all(list(jobs.values()), workers, scheduler, step), strict=True))
+    ours = [done["deadlock", seed] for seed in range(seeds)]
+    rand = [done["deadlock random", seed] for seed in range(seeds)]
+    anneal = [done["deadlock annealing", seed] for seed in range(seeds)]
+    regions = Enumeration.of(done["regions"])
     counterexamples = [DeadlockCounterexample.of(c) for r in ours for c in r["counterexamples"]]
     if regions.counterexample is not None:
         counterexamples.append(regions.counterexample)
@@ -307,23 +370,25 @@ def verify(
         + regions.failing_replay,
         enumeration=regions,
     )
-    own_trace = simulate(problem)
     own_run = own_margins(compute_metrics(own_trace, problem), problem)
-    loop_seeds = {key: _loop_seeds(key, trap_seeds) for key in LOOPS}
-    bound_loop_seeds = {key: _loop_seeds(key, bound_seeds) for key in LOOPS}
     trap_definition = (
         "a state from which the reference moves less than 1 % of v0 T over "
         f"the whole horizon T = 30 s (a stall) and has not moved on {LONG_REPLAY:g} s later "
         "(a trap)"
     )
     traps = {
-        key: _trap_verdict(problem, loop, loop_seeds[key], trap_budget, shooting_budget, step)
+        key: _trap_verdict(
+            problem,
+            loop,
+            loop_seeds[key],
+            [done["trap", key, seed] for seed in range(loop_seeds[key])],
+            [done["trap random", key, seed] for seed in range(loop_seeds[key])],
+            [done[k] for seed in range(loop_seeds[key]) if (k := ("shooting", key, seed)) in done],
+        )
         for key, loop in LOOPS.items()
     }
-    qp_ours = [step(search_qp_traps(problem, qp_budget, seed)) for seed in range(qp_seeds)]
-    qp_rand = [
-        step(search_qp_traps(problem, qp_budget, seed, method="random")) for seed in range(qp_seeds)
-    ]
+    qp_ours = [done["qp", seed] for seed in range(qp_seeds)]
+    qp_rand = [done["qp random", seed] for seed in range(qp_seeds)]
     qp_cover = coverage(problem, [r["visited"] for r in qp_ours + qp_rand])
     qp_hits = [
         QPTrapCounterexample.of(r["counterexample"])
@@ -343,10 +408,6 @@ def verify(
         coverage=qp_cover,
     )
     own_loop = PAPER_RATES.describe(problem) + "; the problem's own start: one run"
-    restarts = {
-        key: step(restart_own_run(problem, loop, own_trace if loop.ideal_hz is None else None))
-        for key, loop in LOOPS.items()
-    }
     bounds = {}
     for prop in BOUND_PROPERTIES:
         bounds[prop] = BoundProperty(
@@ -358,9 +419,12 @@ def verify(
                     prop,
                     loop,
                     bound_loop_seeds[key],
-                    bound_budget,
-                    restarts[key][prop],
-                    step,
+                    [done["bound", key, prop, seed] for seed in range(bound_loop_seeds[key])],
+                    [
+                        done["bound random", key, seed][prop]
+                        for seed in range(bound_loop_seeds[key])
+                    ],
+                    done["restarts", key][prop],
                 )
                 for key, loop in LOOPS.items()
             },

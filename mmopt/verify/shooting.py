@@ -20,6 +20,7 @@ evaluates the whole horizon once, as one rollout of the cross-entropy search doe
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from dataclasses import dataclass
@@ -178,6 +179,19 @@ def _placed_problem(problem: Problem, nlp: ShootingNLP, values: np.ndarray) -> P
     return problem.with_fields(placed)
 
 
+#: The NLPs built in this process, by problem (its data, :meth:`Problem.to_data`): the
+#: seeds of one problem run in one worker build its NLP once.
+_BUILT: dict[str, ShootingNLP] = {}
+
+
+def shooting_nlp(problem: Problem) -> ShootingNLP:
+    """The problem's :func:`build_shooting`, built once per process."""
+    key = json.dumps(problem.to_data(), sort_keys=True, default=str)
+    if key not in _BUILT:
+        _BUILT[key] = build_shooting(problem)
+    return _BUILT[key]
+
+
 def search_traps_shooting(
     problem: Problem,
     budget: int = 3000,
@@ -187,10 +201,10 @@ def search_traps_shooting(
     """Multiple-shooting trap search (module docstring), restarted until ``budget`` loop
     evaluations (IPOPT iterations) are spent or a trap is confirmed, over initial states
     and the obstacle placements the problem's ``[verify] ranges`` allow. ``nlp`` is the
-    problem's :func:`build_shooting` (built here if not given; build it once for many
-    seeds)."""
+    problem's :func:`build_shooting` (default: :func:`shooting_nlp`, built once per
+    process)."""
     p = problem
-    nlp = build_shooting(p) if nlp is None else nlp
+    nlp = shooting_nlp(p) if nlp is None else nlp
     n_z = 6 * (nlp.nodes + 1)
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()

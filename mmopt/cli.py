@@ -100,7 +100,7 @@ def _verify(args: argparse.Namespace) -> int:
         check_scheduler(args.scheduler)
     problem = load_problem(args.problem)
     out = _out(args.out, RESULTS / problem.name / "verify")
-    verify(
+    report = verify(
         problem,
         out,
         seeds=args.seeds,
@@ -117,6 +117,10 @@ def _verify(args: argparse.Namespace) -> int:
     if not args.quiet:
         print((out / "verification.md").read_text(encoding="utf-8"))
     print(f"wrote {out}/ (verification.md, verification.html, verification.json)")
+    violated = report.violated()
+    if args.fail_on == "violated" and violated:
+        print(f"violated: {', '.join(violated)}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -173,6 +177,7 @@ def _replay(args: argparse.Namespace) -> int:
     else:
         rep = replay_trap(problem, loop, args.s, np.array(args.base), args.horizon)
         verdict = "a trap" if rep["confirmed"] else "no trap"
+        verdict += f" (longest stall {rep['longest_stall']:.1f} s)"
         horizon = args.horizon
     where = "ideal rates" if args.horizon is None else loop.title
     print(
@@ -284,6 +289,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--scheduler", metavar="ADDRESS", help="run the searches on this Dask scheduler"
     )
     ver.add_argument("--quiet", action="store_true", help="no progress bar, no report printed")
+    ver.add_argument(
+        "--fail-on",
+        choices=("violated", "never"),
+        default="never",
+        help="exit 1 when a verdict is violated (for CI), or never (default)",
+    )
     ver.set_defaults(func=_verify)
 
     rpl = sub.add_parser("replay", help="replay a state in the simulator (verification reports)")

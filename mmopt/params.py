@@ -319,6 +319,11 @@ class QPSettings:
             :mod:`mmopt.control.qp.osqp_solver`; the other backends 1e-9).
         yaw_rate_max: Bound on the base's yaw rate [rad/s]; 0 holds the yaw, as the
             paper's controller does (the simulated base does not turn).
+        base_lag: The base's velocity lag the controller allows for in its obstacle
+            margin [s] (:func:`mmopt.control.qp.limits.obstacle_margin`).
+        odometry_noise: The odometry noise (one standard deviation) it allows for there
+            [m]. Both are the controller's own assumptions: ``[sim]`` holds the plant's
+            truth, which a controller cannot know, and the QP controller does not read it.
     """
 
     w_track: float = 1.0
@@ -331,9 +336,13 @@ class QPSettings:
     solver: str = "osqp"
     eps: float | None = None
     yaw_rate_max: float = 0.0
+    base_lag: float = 0.0
+    odometry_noise: float = 0.0
 
     def __post_init__(self) -> None:
         _coerce_floats(self, "qp", ("w_track", "k_p", "w_base", "w_arm", "alpha"), positive=True)
+        for name in ("base_lag", "odometry_noise"):
+            object.__setattr__(self, name, check_non_negative("qp", name, getattr(self, name)))
         if self.eps is not None:
             object.__setattr__(self, "eps", check_positive("qp", "eps", self.eps))
         object.__setattr__(

@@ -19,7 +19,8 @@ Sections (all but ``[path]`` optional, paper values by default)::
     [start]      base = [x, y], s = 0.0
     [sim]        t_max, seed, odometry_noise, base_lag, base_accel_max
     [robot]      arm = "puma560" | "ideal", servo = "exact" | "pd"
-    [qp]         w_track, k_p, w_progress, w_base, w_arm, alpha, sides, solver, eps, yaw_rate_max
+    [qp]         w_track, k_p, w_progress, w_base, w_arm, alpha, sides, solver, eps, yaw_rate_max,
+                 base_lag, odometry_noise
     [timeopt]    gripper_speed, gripper_accel, base_accel, grid     # toppra baselines
     [verify]     ranges = [{field, low, high}, ...]    # searched by the bound searches
 """
@@ -479,6 +480,7 @@ def parse_problem(
             parts[key] = r.build(cls, **kw)
     if (r := top.sub("qp")) is not None:
         nums = ("w_track", "k_p", "w_progress", "w_base", "w_arm", "alpha", "eps", "yaw_rate_max")
+        nums += ("base_lag", "odometry_noise")
         kw = r.kwargs(numbers=nums, strings=("solver",))
         if (sides := r.integer("sides")) is not None:
             kw["sides"] = sides

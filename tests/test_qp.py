@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import qpsolvers
 
-from mmopt import SolverFailed
+from mmopt import ConfigError, SolverFailed
 from mmopt.control.qp import CHECK_TOL, SDOT, QPController, max_violation, solve_qp
 from mmopt.problem import load_problem
 from mmopt.sim import simulate
@@ -287,3 +287,33 @@ def test_the_recovery_qp_is_the_qp_where_the_qp_has_a_solution(ticks):
         x = solve_qp(relaxed, EXACT).x
         assert np.abs(x[:10] - solve_qp(build, EXACT).x).max() <= 1e-6  # an exact penalty
         assert np.all(x[10:] <= 1e-8)  # no slack taken
+
+
+def test_the_obstacle_margin_is_the_controllers_own_assumption_not_the_plants_truth():
+    from mmopt.control.qp import obstacle_margin
+
+    paper = load_problem(PROBLEMS / "paper_experiment.toml")
+    assert paper.qp.base_lag == paper.sim.base_lag == 0.5  # the file assumes what it simulates
+    margin = obstacle_margin(paper)
+    v = paper.gains.v_max
+    assert margin == pytest.approx(v / paper.rates.odometry_hz + 2.0 * v * 0.5)
+    # the plant changes, the controller's assumption does not: nor does its margin
+    plant = paper.with_fields({"sim.base_lag": 0.0, "sim.odometry_noise": 0.01})
+    assert obstacle_margin(plant) == margin
+    assumed = paper.with_fields({"qp.base_lag": 0.0, "qp.odometry_noise": 0.01})
+    assert obstacle_margin(assumed) == pytest.approx(v / paper.rates.odometry_hz + 0.03)
+    with pytest.raises(ConfigError, match=r"qp\.base_lag"):
+        paper.with_fields({"qp.base_lag": -1.0})
+
+
+def test_the_upper_bands_closed_form_spectral_norm_is_the_svds():
+    from mmopt.control.qp.limits import spectral_norm
+
+    rng = np.random.default_rng(7)
+    cases = [rng.normal(size=(3, 6)) * rng.uniform(0.0, 3.0, (3, 1)) for _ in range(500)]
+    rank_one = np.outer([1.0, 2.0, -1.0], rng.normal(size=6))
+    twice = rng.normal(size=(3, 6))
+    twice[2] = twice[1]  # a repeated singular value's neighbourhood
+    cases += [np.zeros((3, 6)), np.eye(3, 6), rank_one, twice]
+    for J in cases:
+        assert spectral_norm(J) == pytest.approx(np.linalg.norm(J, 2), rel=1e-12, abs=1e-15)

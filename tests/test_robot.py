@@ -4,6 +4,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from mmopt import InputError
 from mmopt.robot import Puma560
@@ -229,3 +231,19 @@ def test_bands_outside_the_workspace_are_refused_saying_by_how_much(kwargs, fiel
     with pytest.raises(ConfigError, match=field) as info:
         check_bands(Bands(**kwargs))
     assert by in str(info.value)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    p=st.tuples(*(st.floats(-1.0, 1.0),) * 2, st.floats(-0.3, 1.6)),
+    ref=st.tuples(*(st.floats(-3.0, 3.0),) * 3),
+)
+def test_the_scalar_wrist_ik_is_the_vectorised_one(p, ref):
+    """ik_wrist_nearest_one (a controller's tick) chooses what ik_wrist_nearest chooses."""
+    puma = Puma560()
+    q, ok = puma.ik_wrist_nearest(np.array([p]), np.array([ref]))
+    q1, ok1 = puma.ik_wrist_nearest_one(p, ref)
+    assert ok1 == ok[0]
+    np.testing.assert_allclose(q1, q[0], rtol=0.0, atol=1e-12)
+    if ok1:  # and it places the wrist centre there
+        np.testing.assert_allclose(puma.wrist_centre(np.r_[q1, 0, 0, 0]), p, atol=1e-9)

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mmopt.errors import ConfigError
 from mmopt.problem import load_problem
 from mmopt.verify.deadlock import replay
 from mmopt.verify.feasibility import path_feasibility
@@ -164,7 +165,8 @@ def test_multiple_shooting_finds_the_capped_sum_trap():
     c = run["counterexample"]
     assert c is not None and c["replay"]["confirmed"]
     assert run["first_counterexample_evaluations"] <= 300
-    assert replay(problem, IDEAL_RATES, c["s"], np.array(c["b"]), 120.0)["confirmed"]
+    later = replay(problem, IDEAL_RATES, c["s"], np.array(c["b"]), 120.0)
+    assert later["confirmed"] and later["longest_stall"] > 90.0  # stuck, after its approach
 
 
 def test_multiple_shooting_finds_the_stall_next_to_the_saddle_of_eq_6_on_the_paper_problem():
@@ -183,7 +185,9 @@ def test_multiple_shooting_finds_the_stall_next_to_the_saddle_of_eq_6_on_the_pap
     assert np.linalg.norm(b - obstacle) == pytest.approx(problem.field.r_l, abs=1e-3)
     gripper = problem.path.position(c["s"])[:2]
     assert np.linalg.norm(gripper - b) == pytest.approx(problem.bands.r_max, abs=1e-3)
-    assert not replay(problem, IDEAL_RATES, c["s"], b, 120.0)["confirmed"]  # the stall ends
+    later = replay(problem, IDEAL_RATES, c["s"], b, 120.0)
+    assert not later["confirmed"]  # the stall ends, and its length is measured
+    assert 30.0 <= later["longest_stall"] < 120.0
 
 
 def test_multiple_shooting_moves_the_obstacle_within_its_range_and_finds_a_stall_that_ends():
@@ -217,7 +221,8 @@ def test_verify_writes_its_files_and_the_same_seed_gives_the_same_report(tmp_pat
     from mmopt.cli import main
 
     file = str(PROBLEMS / "fault_no_escape.toml")
-    for out in ("a", "b"):
+    # The second run gates on its verdicts, as CI would: the planted deadlock fails it.
+    for out, gate, code in (("a", "never", 0), ("b", "violated", 1)):
         assert (
             main(
                 [
@@ -225,11 +230,15 @@ def test_verify_writes_its_files_and_the_same_seed_gives_the_same_report(tmp_pat
                     file,
                     *("--out", str(tmp_path / out), "--seeds", "1", "--budget", "1500"),
                     *("--qp-budget", "2", "--shooting-budget", "10", "--bound-budget", "100"),
-                    *("--trap-budget", "100", "--region-samples", "100"),
+                    *("--trap-budget", "100", "--region-samples", "100", "--fail-on", gate),
                 ]
             )
-            == 0
+            == code
         )
+    assert "violated: no_deadlock" in capsys.readouterr().err
+    for bad in (("--seeds", "0"), ("--bound-budget", "-1"), ("--workers", "0")):
+        assert main(["verify", file, *bad]) == 2
+        assert f"{bad[0]} = {bad[1]}: expected a count >= 1" in capsys.readouterr().err
     reports = [json.loads((tmp_path / o / "verification.json").read_text()) for o in ("a", "b")]
     for r in reports:
         r.pop("seconds")
@@ -245,11 +254,12 @@ def test_verify_writes_its_files_and_the_same_seed_gives_the_same_report(tmp_pat
 
 
 def test_capped_sum_trap_found_in_10_of_10_seeds_with_fewer_rollouts_than_random():
-    from mmopt.verify.trap import baseline_traps, replay, search_traps
+    from mmopt.verify.trap import replay, search_traps_together
 
     problem = load_problem(PROBLEMS / "fault_capped_sum_trap.toml")
-    ours = [search_traps(problem, seed=k) for k in range(10)]
-    rand = [baseline_traps(problem, seed=k) for k in range(10)]
+    found = search_traps_together(problem, seeds=range(10))
+    ours = [found["cross-entropy", k] for k in range(10)]
+    rand = [found["random", k] for k in range(10)]
     assert all(r["counterexample"] is not None for r in ours)
     firsts = [r["first_counterexample_evaluations"] for r in ours]
     rand_firsts = [r["first_counterexample_evaluations"] or r["evaluations"] for r in rand]
@@ -350,12 +360,13 @@ def test_obstacle_placements_are_search_variables_and_find_the_planted_fault():
 
 
 def test_placement_fault_found_in_10_of_10_seeds_with_fewer_rollouts_than_random():
-    from mmopt.verify.bounds import search_bound
+    from mmopt.verify.bounds import search_bounds
 
     problem = load_problem(PROBLEMS / "fault_obstacle_placement.toml")
     budget = 2000
-    ours = [search_bound(problem, "clearance", budget, seed) for seed in range(10)]
-    rand = [search_bound(problem, "clearance", budget, seed, method="random") for seed in range(10)]
+    found = search_bounds(problem, budget, range(10), props=["clearance"])
+    ours = [found["clearance", "cross-entropy", seed] for seed in range(10)]
+    rand = [found["clearance", "random", seed] for seed in range(10)]
     firsts = [r["first_counterexample_evaluations"] for r in ours]
     assert all(f is not None for f in firsts)
     rand_firsts = [r["first_counterexample_evaluations"] or budget for r in rand]
@@ -415,3 +426,37 @@ def test_the_searches_in_processes_give_the_report_they_give_in_one():
     one = verify(problem, workers=1, **budgets).to_dict()
     two = verify(problem, workers=2, **budgets).to_dict()
     assert _untimed(two) == _untimed(one)
+
+
+def test_searches_run_in_step_give_what_each_gives_alone():
+    """minimise_together: one closed loop a round for many searches (seeds, methods,
+    properties), and each search's result the one it gives alone, to the bit."""
+    from mmopt.verify.bounds import search_bound, search_bounds
+    from mmopt.verify.rollouts import PAPER_RATES
+    from mmopt.verify.trap import baseline_traps, search_traps, search_traps_together
+
+    problem = load_problem(PROBLEMS / "fault_capped_sum_trap.toml")  # ranges: a problem a sample
+    props = ["clearance", "bound15"]  # bound15 starts the gripper off the desired point
+    together = search_bounds(problem, 200, [0, 1], PAPER_RATES, props)
+    assert len(together) == 8
+    for (prop, method, seed), r in together.items():
+        alone = search_bound(problem, prop, 200, seed, method=method, loop=PAPER_RATES)
+        assert _same(r, alone)
+    traps = search_traps_together(problem, 200, [0, 1])
+    for (method, seed), r in traps.items():
+        alone = (search_traps if method == "cross-entropy" else baseline_traps)(problem, 200, seed)
+        assert _same(r, alone)
+    with pytest.raises(ConfigError, match="method"):
+        search_bounds(problem, 10, [0], methods=["annealing"])
+
+
+def _same(a, b) -> bool:
+    """Two search results equal but for their wall times (arrays compared exactly)."""
+    if isinstance(a, dict):
+        keep = [k for k in a if "seconds" not in k]
+        return keep == [k for k in b if "seconds" not in k] and all(_same(a[k], b[k]) for k in keep)
+    if isinstance(a, list | tuple):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    if isinstance(a, np.ndarray):
+        return np.array_equal(a, b)
+    return a == b

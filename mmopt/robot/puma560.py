@@ -97,6 +97,9 @@ def dh_transform(theta: FloatArray, d: float, a: float, alpha: float) -> FloatAr
 #: The four branches of :meth:`Puma560.wrist_branches`: shoulder and elbow signs.
 _SHOULDER = np.array([1.0, 1.0, -1.0, -1.0])
 _ELBOW = np.array([1.0, -1.0, 1.0, -1.0])
+#: (shoulder, elbow) of the four branches, in :data:`_SHOULDER`, :data:`_ELBOW`'s order.
+_BRANCHES = tuple(zip(_SHOULDER.tolist(), _ELBOW.tolist(), strict=True))
+_TURN = 2.0 * math.pi
 
 
 def _limits(values: Sequence[float], field: str, what: str) -> FloatArray:
@@ -250,6 +253,45 @@ class Puma560:
         q = np.stack([np.take_along_axis(sol, best, axis=-1)[..., 0] for sol in sols], axis=-1)
         ok = valid.any(axis=-1)
         return np.where(ok[..., None], q, q_ref[..., :3]), ok
+
+    def ik_wrist_nearest_one(
+        self, p: Sequence[float], q_ref: Sequence[float]
+    ) -> tuple[tuple[float, float, float], bool]:
+        """:meth:`ik_wrist_nearest` for one wrist centre ``p`` (3,) [m], in scalar
+        arithmetic: the same branches, turns and choice, without an array's overhead (a
+        controller's tick). Returns joints 1-3 [rad] (``q_ref``'s where there is no
+        solution) and whether a valid solution exists."""
+        d1, d3, d4 = float(self.d[0]), float(self.d[2]), float(self.d[3])
+        a2, a3 = float(self.a[1]), float(self.a[2])
+        x, y, z = float(p[0]), float(p[1]), float(p[2])
+        ref = (float(q_ref[0]), float(q_ref[1]), float(q_ref[2]))
+        r2 = x**2 + y**2
+        Y = z - d1
+        X = math.sqrt(max(r2 - d3**2, 0.0))
+        K = (X**2 + Y**2 - a2**2 - a3**2 - d4**2) / (2.0 * a2 * math.hypot(a3, d4))
+        if not (r2 >= d3**2 and abs(K) <= 1.0):
+            return ref, False
+        phi, heading, bend = math.atan2(d4, a3), math.atan2(y, x), math.acos(K)
+        lo = [float(v) - 1e-12 for v in self.q_min[:3]]
+        hi = [float(v) + 1e-12 for v in self.q_max[:3]]
+        best, least = ref, math.inf
+        for shoulder, elbow in _BRANCHES:
+            Xs = shoulder * X
+            q3 = elbow * bend - phi
+            c3, s3 = math.cos(q3), math.sin(q3)
+            u, v = a2 + a3 * c3 - d4 * s3, a3 * s3 + d4 * c3
+            raw = (heading - math.atan2(-d3, Xs), math.atan2(Y, Xs) - math.atan2(v, u), q3)
+            sol, move, valid = [], 0.0, True
+            for j in range(3):
+                w = raw[j] - _TURN if raw[j] > math.pi else raw[j]
+                w = w + _TURN if w <= -math.pi else w
+                q = w + _TURN * math.ceil((lo[j] - w) / _TURN)  # the least turn reaching lo
+                valid = valid and q <= hi[j]
+                move = max(move, abs(q - ref[j]))
+                sol.append(q)
+            if valid and move < least:  # ties to the first
+                best, least = (sol[0], sol[1], sol[2]), move
+        return best, least < math.inf
 
     def ik(self, T: ArrayLike, within_limits: bool = True) -> FloatArray:
         """Every joint solution (k, 6) reaching the flange pose ``T`` (4, 4) [rad].

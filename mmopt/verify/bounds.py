@@ -34,14 +34,18 @@ from mmopt.sim.observers import MetricsObserver
 from mmopt.sim.trace import Trace
 from mmopt.verify.rollouts import IDEAL_RATES, Loop, own_run_starts, rollout, start_problem
 from mmopt.verify.search import (
+    METHODS,
     Admit,
     Batch,
     Confirm,
     CrossEntropy,
-    Evaluate,
     Evaluation,
+    Judge,
+    Measure,
+    Minimisation,
+    check_methods,
     evaluate_starts,
-    minimise,
+    minimise_together,
 )
 from mmopt.verify.states import admissible, outside
 
@@ -123,29 +127,18 @@ def search_score(problem: Problem, prop: str, margins: dict[str, np.ndarray]) ->
 
 class _Search(NamedTuple):
     admit: Admit
-    evaluate: Evaluate
+    judge: Judge
     confirm: Confirm
 
 
-#: Rollouts' margins by their samples (``Batch.x``'s bytes): what searches drawing the
-#: same samples share (:func:`baseline_bounds`).
-Rollouts = dict[bytes, dict[str, np.ndarray]]
-
-
-def _search(problem: Problem, prop: str, loop: Loop, shared: Rollouts | None = None) -> _Search:
-    """What a search for a violation of ``prop`` in ``loop`` admits, evaluates, confirms
-    (``shared``: the rollouts of samples drawn before, reused, and this search's added)."""
+def _search(problem: Problem, prop: str, loop: Loop) -> _Search:
+    """What a search for a violation of ``prop`` in ``loop`` admits, how it judges its
+    rollouts' margins (:func:`measure`), what it confirms."""
 
     def admit(cases: CaseStack, s0: np.ndarray, b0: np.ndarray) -> np.ndarray:
         return outside(cases, b0) & admissible(problem, s0, b0)
 
-    def evaluate(batch: Batch) -> Evaluation:
-        key = batch.x.tobytes()
-        margins = None if shared is None else shared.get(key)
-        if margins is None:
-            margins = rollout_margins(batch.problems, loop, batch.s0, batch.b0, batch.gripper)
-            if shared is not None:
-                shared[key] = margins
+    def judge(batch: Batch, margins: dict[str, np.ndarray]) -> Evaluation:
         return Evaluation(margins[prop], search_score(problem, prop, margins), margins[prop])
 
     def confirm(batch: Batch, k: int, margin: np.ndarray) -> dict[str, Any] | None:
@@ -163,7 +156,82 @@ def _search(problem: Problem, prop: str, loop: Loop, shared: Rollouts | None = N
             "replayed_margin": rep[prop],
         }
 
-    return _Search(admit, evaluate, confirm)
+    return _Search(admit, judge, confirm)
+
+
+def measure(loop: Loop) -> Measure:
+    """The bound searches' measure in ``loop``: every property's margin of each rollout
+    (:func:`rollout_margins`)."""
+
+    def run(
+        problems: Sequence[Problem], s0: np.ndarray, b0: np.ndarray, gripper: np.ndarray | None
+    ) -> dict[str, np.ndarray]:
+        return rollout_margins(problems, loop, s0, b0, gripper)
+
+    return run
+
+
+def _minimisation(
+    problem: Problem,
+    prop: str,
+    budget: int,
+    seed: int,
+    method: str,
+    loop: Loop,
+    batch: int,
+    elite: int,
+) -> tuple[Minimisation, Judge]:
+    settings = CrossEntropy(
+        batch=batch,
+        elite=elite,
+        uniform=method != "cross-entropy",
+        stall_batches=STALL_BATCHES,
+        stall_gain=STALL_GAIN,
+        explore=EXPLORE,
+        gripper_offset=GRIPPER_OFFSET if prop == "bound15" else 0.0,
+    )
+    admit, judge, confirm = _search(problem, prop, loop)
+    return Minimisation(problem, budget, seed, settings, admit, -MARGIN_TOL, confirm), judge
+
+
+def search_bounds(
+    problem: Problem,
+    budget: int = 1000,
+    seeds: Sequence[int] = (0,),
+    loop: Loop = IDEAL_RATES,
+    props: Sequence[str] = PROPERTIES,
+    methods: Sequence[str] = tuple(METHODS),
+    batch: int = 100,
+    elite: int = 10,
+) -> dict[tuple[str, str, int], dict[str, Any]]:
+    """Minimise the worst margin of each property in ``props`` in ``loop`` over initial
+    states and the problem's ``[verify] ranges`` (module docstring;
+    :mod:`mmopt.verify.search`), by each method and seed: the results by
+    ``(prop, method, seed)``.
+
+    ``"cross-entropy"`` is the search, ``"random"`` the baseline: uniform states, the same
+    budget, no refits. All run in step (:func:`~mmopt.verify.search.minimise_together`):
+    their rollouts are one closed loop a round, and each result is what the search gives
+    alone (:func:`search_bound`).
+    """
+    keys = [
+        (prop, method, seed)
+        for seed in seeds
+        for prop in props
+        for method in check_methods(methods)
+    ]
+    searches = [
+        _minimisation(problem, prop, budget, seed, method, loop, batch, elite)
+        for prop, method, seed in keys
+    ]
+    outcomes = minimise_together(searches, measure(loop))
+    out = {}
+    for (prop, method, seed), o in zip(keys, outcomes, strict=True):
+        worst = o.best if math.isfinite(o.best) else None
+        out[prop, method, seed] = o.result(
+            METHODS[method], seed, property=prop, loop=loop.key, worst_margin=worst
+        )
+    return out
 
 
 def search_bound(
@@ -175,51 +243,10 @@ def search_bound(
     elite: int = 10,
     method: str = "cross-entropy",
     loop: Loop = IDEAL_RATES,
-    shared: Rollouts | None = None,
 ) -> dict[str, Any]:
-    """Minimise the worst margin of ``prop`` in ``loop`` over initial states and the
-    problem's ``[verify] ranges`` (module docstring; :mod:`mmopt.verify.search`).
-
-    ``method="random"`` is the baseline: uniform states, same budget, no refits.
-    ``shared``: rollouts to reuse where this search draws the same samples
-    (:func:`baseline_bounds`).
-    """
-    settings = CrossEntropy(
-        batch=batch,
-        elite=elite,
-        uniform=method != "cross-entropy",
-        stall_batches=STALL_BATCHES,
-        stall_gain=STALL_GAIN,
-        explore=EXPLORE,
-        gripper_offset=GRIPPER_OFFSET if prop == "bound15" else 0.0,
-    )
-    admit, evaluate, confirm = _search(problem, prop, loop, shared)
-    out = minimise(problem, budget, seed, settings, admit, evaluate, -MARGIN_TOL, confirm)
-    method_name = (
-        "cross-entropy search over rollouts"
-        if method == "cross-entropy"
-        else "uniform random initial states"
-    )
-    worst = out.best if math.isfinite(out.best) else None
-    return out.result(method_name, seed, property=prop, loop=loop.key, worst_margin=worst)
-
-
-def baseline_bounds(
-    problem: Problem,
-    budget: int = 1000,
-    seed: int = 0,
-    loop: Loop = IDEAL_RATES,
-    props: Sequence[str] = PROPERTIES,
-) -> dict[str, dict[str, Any]]:
-    """The random baseline of each property in ``props`` (:func:`search_bound` with
-    ``method="random"``), by property. With one seed, the baselines that start the gripper
-    on the desired point draw the same samples: their rollouts are run once and shared,
-    and each result is what its search alone gives."""
-    shared: Rollouts = {}
-    return {
-        prop: search_bound(problem, prop, budget, seed, method="random", loop=loop, shared=shared)
-        for prop in props
-    }
+    """One search of :func:`search_bounds`: ``prop`` by ``method`` from ``seed``."""
+    found = search_bounds(problem, budget, [seed], loop, [prop], [method], batch, elite)
+    return found[prop, method, seed]
 
 
 def restart_own_run(
@@ -237,11 +264,10 @@ def restart_own_run(
     margins = rollout_margins([problem] * len(s0), loop, s0, b0, gripper)
     out = {}
     for prop in props:
-        _, _, confirm = _search(problem, prop, loop)
+        _, judge, confirm = _search(problem, prop, loop)
 
-        def evaluate(batch: Batch, prop: str = prop) -> Evaluation:
-            score = search_score(problem, prop, margins)
-            return Evaluation(margins[prop], score, margins[prop])
+        def evaluate(batch: Batch, judge: Judge = judge) -> Evaluation:
+            return judge(batch, margins)
 
         found = evaluate_starts(problem, s0, b0, gripper, evaluate, -MARGIN_TOL, confirm)
         worst = found.best if math.isfinite(found.best) else None

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import base64
 import io
+import os
 import time
 from collections.abc import Sequence
 from importlib import metadata
@@ -35,18 +36,17 @@ from typing import Any
 import numpy as np
 
 from mmopt.io import write_json
-from mmopt.parallel import Finished, Job, run_all
+from mmopt.parallel import Finished, Job, check_workers, run_all
 from mmopt.problem import Problem, load_problem
 from mmopt.sim.loop import simulate
-from mmopt.sim.metrics import compute_metrics
+from mmopt.sim.metrics import STALL_SPEED, compute_metrics
 from mmopt.sim.trace import Trace
 from mmopt.verify.bounds import (
     GRIPPER_OFFSET,
     REPLAY_HZ,
-    baseline_bounds,
     own_margins,
     restart_own_run,
-    search_bound,
+    search_bounds,
 )
 from mmopt.verify.bounds import PROPERTIES as BOUND_PROPERTIES
 from mmopt.verify.coverage import coverage
@@ -74,8 +74,8 @@ from mmopt.verify.results import (
 )
 from mmopt.verify.rollouts import LOOPS, PAPER_RATES, Loop, replay_command
 from mmopt.verify.shooting import search_traps_shooting
-from mmopt.verify.trap import baseline_traps, search_traps
 from mmopt.verify.trap import replay as trap_replay
+from mmopt.verify.trap import search_traps_together
 
 NOT_YET = [
     "bound violations by multiple shooting (the trap search has it; the bound searches are "
@@ -154,15 +154,20 @@ def _trap_verdict(
         if (c := t["counterexample"]) is None:
             continue
         later = trap_replay(_case(problem, c), loop, c["s"], np.array(c["b"]), LONG_REPLAY)
-        command = replay_command(problem, loop, c["s"], c["b"], None, _sets(c), " --horizon 30")
+        # The replay command runs the long replay: it prints the verdict ("a trap", or "no
+        # trap" for a stall that ends) and the stall's length.
+        more = f" --horizon {LONG_REPLAY:g}"
+        command = replay_command(problem, loop, c["s"], c["b"], None, _sets(c), more)
         found.append(
             TrapCounterexample.of(
                 c
                 | {"ends_within_long_replay": not later["confirmed"], "long_replay_s": LONG_REPLAY}
+                | {"stall_s": later["longest_stall"]}
                 | {"replay": c["replay"] | {"command": command}}
             )
         )
     permanent = [c for c in found if not c.ends_within_long_replay]
+    longest = max(found, key=lambda c: c.stall_s, default=None)
     t_ours, t_rand = MethodSummary.of(traps), MethodSummary.of(rand)
     ratio = None
     if t_ours.median_evaluations_to_first is not None:
@@ -181,10 +186,11 @@ def _trap_verdict(
         search=t_ours,
         baselines=(t_rand,),
         evaluation_ratio_random_over_ours=ratio,
-        counterexample=(permanent or found or [None])[0],
+        counterexample=permanent[0] if permanent else longest,
         stalls_found=len(found),
         stalls_ending=len(found) - len(permanent),
         coverage=cover,
+        longest_stall_s=None if longest is None else longest.stall_s,
         shooting=MethodSummary.of(shots, timed=True) if shots else None,
     )
 
@@ -228,6 +234,11 @@ def _bound_verdict(
     )
 
 
+def _cut(seeds: int, parts: int) -> list[list[int]]:
+    """Seeds 0 .. seeds - 1 in at most ``parts`` runs of consecutive seeds."""
+    return [c.tolist() for c in np.array_split(np.arange(seeds), min(parts, seeds)) if len(c)]
+
+
 def _jobs(
     problem: Problem,
     seeds: int,
@@ -241,26 +252,22 @@ def _jobs(
     bound_loop_seeds: dict[str, int],
     bound_budget: int,
     own_trace: Trace,
+    parts: int,
 ) -> dict[tuple[Any, ...] | str, Job]:
-    """Every search of :func:`verify`, a seed each, by name, the longest first (the
-    searches in the problem's loop, then the bound searches, ...), so that the workers
-    end together."""
+    """Every search of :func:`verify` by name, the longest first (the searches in the
+    problem's loop, then ...), so that the workers end together. The rollout searches of a
+    loop run in step (:func:`~mmopt.verify.search.minimise_together`: one closed loop for
+    many searches' rounds), their seeds cut into ``parts`` jobs; the others a seed a job."""
     p = problem
     jobs: dict[tuple[Any, ...] | str, Job] = {}
     for key in sorted(LOOPS, key=lambda k: LOOPS[k].ideal_hz is not None):
         loop = LOOPS[key]
-        for seed in range(bound_loop_seeds[key]):
-            for prop in BOUND_PROPERTIES:
-                jobs["bound", key, prop, seed] = Job(
-                    search_bound, (p, prop, bound_budget, seed), {"loop": loop}
-                )
-            jobs["bound random", key, seed] = Job(baseline_bounds, (p, bound_budget, seed, loop))
-        for seed in range(loop_seeds[key]):
-            jobs["trap", key, seed] = Job(search_traps, (p, trap_budget, seed), {"loop": loop})
-            jobs["trap random", key, seed] = Job(
-                baseline_traps, (p, trap_budget, seed), {"loop": loop}
-            )
-            if loop.ideal_hz is not None:
+        for i, part in enumerate(_cut(bound_loop_seeds[key], parts)):
+            jobs["bounds", key, i] = Job(search_bounds, (p, bound_budget, part, loop))
+        for i, part in enumerate(_cut(loop_seeds[key], parts)):
+            jobs["traps", key, i] = Job(search_traps_together, (p, trap_budget, part, loop))
+        if loop.ideal_hz is not None:
+            for seed in range(loop_seeds[key]):
                 jobs["shooting", key, seed] = Job(search_traps_shooting, (p, shooting_budget, seed))
         own = own_trace if loop.ideal_hz is None else None
         jobs["restarts", key] = Job(restart_own_run, (p, loop, own))
@@ -339,9 +346,12 @@ def verify(
         bound_loop_seeds,
         bound_budget,
         own_trace,
+        parts=1 if workers == 1 else max(2, check_workers(workers) or os.cpu_count() or 1),
     )
     step = _Progress(len(jobs), problem.name, progress)
     done = dict(zip(jobs, run_all(list(jobs.values()), workers, scheduler, step), strict=True))
+    for name in [k for k in done if k[0] in ("bounds", "traps")]:  # by search and seed
+        done |= {(name[0], name[1], *k): v for k, v in done.pop(name).items()}
     ours = [done["deadlock", seed] for seed in range(seeds)]
     rand = [done["deadlock random", seed] for seed in range(seeds)]
     anneal = [done["deadlock annealing", seed] for seed in range(seeds)]
@@ -381,8 +391,8 @@ def verify(
             problem,
             loop,
             loop_seeds[key],
-            [done["trap", key, seed] for seed in range(loop_seeds[key])],
-            [done["trap random", key, seed] for seed in range(loop_seeds[key])],
+            [done["traps", key, "cross-entropy", seed] for seed in range(loop_seeds[key])],
+            [done["traps", key, "random", seed] for seed in range(loop_seeds[key])],
             [done[k] for seed in range(loop_seeds[key]) if (k := ("shooting", key, seed)) in done],
         )
         for key, loop in LOOPS.items()
@@ -408,6 +418,7 @@ def verify(
         coverage=qp_cover,
     )
     own_loop = PAPER_RATES.describe(problem) + "; the problem's own start: one run"
+    seeds_of = bound_loop_seeds
     bounds = {}
     for prop in BOUND_PROPERTIES:
         bounds[prop] = BoundProperty(
@@ -419,11 +430,8 @@ def verify(
                     prop,
                     loop,
                     bound_loop_seeds[key],
-                    [done["bound", key, prop, seed] for seed in range(bound_loop_seeds[key])],
-                    [
-                        done["bound random", key, seed][prop]
-                        for seed in range(bound_loop_seeds[key])
-                    ],
+                    [done["bounds", key, prop, "cross-entropy", n] for n in range(seeds_of[key])],
+                    [done["bounds", key, prop, "random", n] for n in range(seeds_of[key])],
                     done["restarts", key][prop],
                 )
                 for key, loop in LOOPS.items()
@@ -658,15 +666,17 @@ def _markdown(r: Verification) -> str:
                 f"base moved {c.base_motion:.3g} m.",
                 f"Replay it: `{c.command}`",
                 "",
-                f"Replayed for {c.long_replay_s:g} s, the stall "
+                f"Replayed for {c.long_replay_s:g} s (the command above), the stall "
                 + (
-                    "ends: a long stall, not a permanent trap."
+                    f"ends: a long stall, not a permanent trap. The reference stood still "
+                    f"(slower than {STALL_SPEED:g} m/s) for {c.stall_s:.1f} s."
                     if c.ends_within_long_replay
                     else "does not end within that time."
                 ),
                 "",
                 f"Stalls of 30 s found over all seeds and methods: {t.stalls_found}, of "
-                f"which {t.stalls_ending} end within {c.long_replay_s:g} s.",
+                f"which {t.stalls_ending} end within {c.long_replay_s:g} s; the longest "
+                f"lasts {t.longest_stall_s:.1f} s (the one above).",
             ]
     lines += [
         "",

@@ -110,6 +110,8 @@ class TrapCounterexample(Counterexample):
         loop: The loop's key. progress: the replay's arc length travelled in 30 s [m].
         base_motion: The replay's base motion [m].
         ends_within_long_replay: Whether the stall ends within ``long_replay_s``.
+        stall_s: The longest stall of the ``long_replay_s`` replay [s] (the run metrics'
+            ``longest_stall``); equal to ``long_replay_s`` when it never ends there.
     """
 
     loop: str
@@ -117,6 +119,7 @@ class TrapCounterexample(Counterexample):
     base_motion: float
     ends_within_long_replay: bool
     long_replay_s: float
+    stall_s: float
 
     @classmethod
     def of(cls, record: Mapping[str, Any]) -> TrapCounterexample:
@@ -128,6 +131,7 @@ class TrapCounterexample(Counterexample):
             base_motion=float(rep["base_motion"]),
             ends_within_long_replay=bool(record["ends_within_long_replay"]),
             long_replay_s=float(record["long_replay_s"]),
+            stall_s=float(record["stall_s"]),
         )
 
 
@@ -341,7 +345,8 @@ class TrapVerdict:
 
     Attributes:
         loop: The loop in words, with the problem's rates.
-        counterexample: A permanent trap if one was found, else the first long stall.
+        counterexample: A permanent trap if one was found, else the longest stall.
+        longest_stall_s: The longest stall of any stall found, replayed [s] (None: none).
         shooting: Multiple shooting's runs (ideal rates only).
     """
 
@@ -355,6 +360,7 @@ class TrapVerdict:
     stalls_found: int
     stalls_ending: int
     coverage: Coverage
+    longest_stall_s: float | None = None
     shooting: MethodSummary | None = None
 
     def methods(self) -> tuple[MethodSummary, ...]:
@@ -451,6 +457,22 @@ class Verification:
     not_yet_searched: tuple[str, ...]
     seconds: float
     versions: dict[str, str]
+
+    def verdicts(self) -> dict[str, str]:
+        """Every verdict by name (``no_trap/paper_rates``, ``bounds/bound15/ideal_rates``)."""
+        out = {
+            "feasible_path": self.feasible_path.verdict,
+            "no_deadlock": self.no_deadlock.verdict,
+        }
+        out |= {f"no_trap/{k}": v.verdict for k, v in self.no_trap.items()}
+        out["no_qp_trap"] = self.no_qp_trap.verdict
+        for name, b in self.bounds.items():
+            out |= {f"bounds/{name}/{k}": v.verdict for k, v in b.loops.items()}
+        return out
+
+    def violated(self) -> list[str]:
+        """The names of the verdicts that are "violated" (:meth:`verdicts`)."""
+        return [k for k, v in self.verdicts().items() if v == "violated"]
 
     def to_dict(self) -> dict[str, Any]:
         """The form written to ``verification.json``."""

@@ -20,13 +20,14 @@ from __future__ import annotations
 import copy
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
 
 from mmopt import ranges
+from mmopt.errors import ConfigError
 from mmopt.fields import set_field
 from mmopt.problem import Problem, parse_problem
 from mmopt.sim.cases import CaseStack
@@ -184,6 +185,145 @@ Admit = Callable[[CaseStack, np.ndarray, np.ndarray], np.ndarray]
 Confirm = Callable[[Batch, int, Any], dict[str, Any] | None]
 
 
+#: The rollout searches' methods, by name: the search and the uniform random baseline.
+METHODS = {
+    "cross-entropy": "cross-entropy search over rollouts",
+    "random": "uniform random initial states",
+}
+
+
+def check_methods(methods: Sequence[str]) -> Sequence[str]:
+    """``methods`` if each is one of :data:`METHODS`, else ConfigError."""
+    for method in methods:
+        if method not in METHODS:
+            raise ConfigError("method", method, "one of " + ", ".join(map(repr, METHODS)))
+    return methods
+
+
+#: ``measure(problems, s0, b0, gripper) -> arrays by name``: what the rollouts of N starts
+#: measured, case by case (margins, progress); many searches' starts measured at once.
+Measure = Callable[
+    [Sequence[Problem], np.ndarray, np.ndarray, np.ndarray | None], dict[str, np.ndarray]
+]
+#: ``judge(batch, measured) -> Evaluation``: a search's evaluation of its own batch from
+#: what its rollouts measured (:data:`Measure`, sliced to the batch).
+Judge = Callable[[Batch, dict[str, np.ndarray]], Evaluation]
+
+
+class Minimisation:
+    """One search of :func:`minimise`, a round at a time: :meth:`next_batch` draws the
+    round's admissible samples, :meth:`take` takes their evaluation (replays the best if it
+    passes the threshold, refits). :func:`minimise_together` runs many in step, their
+    rollouts measured together."""
+
+    def __init__(
+        self,
+        problem: Problem,
+        budget: int,
+        seed: int,
+        settings: CrossEntropy,
+        admit: Admit,
+        threshold: float,
+        confirm: Confirm,
+    ) -> None:
+        self.problem, self.budget, self.cfg = problem, budget, settings
+        self.admit, self.threshold, self.confirm = admit, threshold, confirm
+        self.rng = np.random.default_rng(seed)
+        self.t0 = time.perf_counter()
+        self.extra = ranges.dims(problem.verify_ranges) if settings.ranges else 0
+        self.mean: np.ndarray | None = None
+        self.cov: np.ndarray | None = None
+        self.used = self.drawn = self.fits = self.stale = 0
+        self.best = self.run_best = math.inf
+        self.found: dict[str, Any] | None = None
+        self.tried = np.zeros(coverage.CELLS, dtype=bool)
+        self.done = False
+
+    def _budget_left(self) -> bool:
+        cfg = self.cfg
+        return self.used < self.budget and (
+            cfg.max_draws is None or self.drawn < cfg.max_draws * self.budget
+        )
+
+    def next_batch(self) -> Batch | None:
+        """The next round's admissible samples (rounds with none are drawn and counted,
+        as the budget says); None when the search is done."""
+        cfg, problem, extra = self.cfg, self.problem, self.extra
+        while not self.done and self._budget_left():
+            if cfg.restart_every is not None and self.fits == cfg.restart_every:
+                self.mean = self.cov = None
+                self.fits = 0
+            n = min(cfg.batch, self.budget - self.used) if cfg.count_rejected else cfg.batch
+            grip = cfg.gripper_offset > 0.0
+            if self.mean is None:
+                x = _sample(problem, n, self.rng, None, None, extra, grip)
+            else:
+                wide = round(cfg.explore * n)  # a share stays uniform
+                x = _sample(problem, n - wide, self.rng, self.mean, self.cov, extra, grip)
+                if wide:
+                    x = np.vstack([x, _sample(problem, wide, self.rng, None, None, extra, grip)])
+            s0, b0 = states(problem, x[:, :3])
+            gripper = None
+            if grip:
+                gripper = problem.path.position(s0) + cfg.gripper_offset * x[:, -3:]
+            problems = [problem] * len(x)
+            if extra:  # each sample its own parameters
+                problems = range_cases(problem, x[:, 3 : 3 + extra])
+            cases = CaseStack.of(problems)
+            keep = self.admit(cases, s0, b0)
+            self.drawn += len(x)
+            if not cfg.count_rejected:  # at most the rollouts the budget has left
+                keep &= np.cumsum(keep) <= self.budget - self.used
+            self.used += len(x) if cfg.count_rejected else int(keep.sum())
+            if not keep.any():
+                continue
+            kept = np.flatnonzero(keep)
+            return Batch(
+                x[keep],
+                s0[keep],
+                b0[keep],
+                [problems[k] for k in kept],
+                cases.take(keep),
+                None if gripper is None else gripper[keep],
+                extra,
+            )
+        self.done = True
+        return None
+
+    def take(self, batch: Batch, evaluation: Evaluation) -> None:
+        """The round's evaluation: replay the lowest objective if it passes the threshold
+        (the search ends on a confirmed one), then refit, restart or go on."""
+        cfg = self.cfg
+        objective, rank, detail = evaluation
+        self.tried |= coverage.visited(self.problem, batch.x[:, :3])
+        k = int(np.argmin(objective))
+        self.best = min(self.best, float(objective[k]))
+        if objective[k] < self.threshold:
+            found = self.confirm(batch, k, detail)
+            if found is not None:
+                found["evaluations"] = self.used
+                self.found, self.done = found, True
+                return
+        if cfg.uniform:
+            return
+        if cfg.stall_batches is not None:
+            low = float(np.min(rank))
+            self.stale = 0 if low < self.run_best - cfg.stall_gain else self.stale + 1
+            self.run_best = min(self.run_best, low)
+            if self.stale >= cfg.stall_batches:  # settled on a near miss: start afresh
+                self.mean = self.cov = None
+                self.run_best, self.stale = math.inf, 0
+                return
+        if np.isfinite(rank).sum() >= cfg.elite:
+            self.mean, self.cov = refit(batch.x, rank, cfg.elite)
+            self.fits += 1
+
+    def outcome(self) -> Outcome:
+        """What the search spent and found."""
+        seconds = time.perf_counter() - self.t0
+        return Outcome(self.used, self.drawn, self.best, self.found, self.tried, seconds)
+
+
 def minimise(
     problem: Problem,
     budget: int,
@@ -196,76 +336,55 @@ def minimise(
 ) -> Outcome:
     """Minimise the objective over samples until ``budget`` evaluations are spent or a
     sample below ``threshold`` is confirmed (the module docstring)."""
-    cfg = settings
-    rng = np.random.default_rng(seed)
-    t0 = time.perf_counter()
-    extra = ranges.dims(problem.verify_ranges) if cfg.ranges else 0
-    mean = cov = None
-    used = drawn = fits = stale = 0
-    best = run_best = math.inf
-    found = None
-    tried = np.zeros(coverage.CELLS, dtype=bool)
-    while used < budget and (cfg.max_draws is None or drawn < cfg.max_draws * budget):
-        if cfg.restart_every is not None and fits == cfg.restart_every:
-            mean = cov = None
-            fits = 0
-        n = min(cfg.batch, budget - used) if cfg.count_rejected else cfg.batch
-        grip = cfg.gripper_offset > 0.0
-        if mean is None:
-            x = _sample(problem, n, rng, None, None, extra, grip)
-        else:
-            wide = round(cfg.explore * n)  # a share stays uniform
-            x = _sample(problem, n - wide, rng, mean, cov, extra, grip)
-            if wide:
-                x = np.vstack([x, _sample(problem, wide, rng, None, None, extra, grip)])
-        s0, b0 = states(problem, x[:, :3])
-        gripper = None
-        if grip:
-            gripper = problem.path.position(s0) + cfg.gripper_offset * x[:, -3:]
-        problems = [problem] * len(x)
-        if extra:  # each sample its own parameters
-            problems = range_cases(problem, x[:, 3 : 3 + extra])
-        cases = CaseStack.of(problems)
-        keep = admit(cases, s0, b0)
-        drawn += len(x)
-        if not cfg.count_rejected:  # at most the rollouts the budget has left
-            keep &= np.cumsum(keep) <= budget - used
-        used += len(x) if cfg.count_rejected else int(keep.sum())
-        if not keep.any():
-            continue
-        kept = np.flatnonzero(keep)
-        batch = Batch(
-            x[keep],
-            s0[keep],
-            b0[keep],
-            [problems[k] for k in kept],
-            cases.take(keep),
-            None if gripper is None else gripper[keep],
-            extra,
-        )
-        objective, rank, detail = evaluate(batch)
-        tried |= coverage.visited(problem, batch.x[:, :3])
-        k = int(np.argmin(objective))
-        best = min(best, float(objective[k]))
-        if objective[k] < threshold:
-            found = confirm(batch, k, detail)
-            if found is not None:
-                found["evaluations"] = used
-                break
-        if cfg.uniform:
-            continue
-        if cfg.stall_batches is not None:
-            low = float(np.min(rank))
-            stale = 0 if low < run_best - cfg.stall_gain else stale + 1
-            run_best = min(run_best, low)
-            if stale >= cfg.stall_batches:  # settled on a near miss: start afresh
-                mean = cov = None
-                run_best, stale = math.inf, 0
+    search = Minimisation(problem, budget, seed, settings, admit, threshold, confirm)
+    while (batch := search.next_batch()) is not None:
+        search.take(batch, evaluate(batch))
+    return search.outcome()
+
+
+def minimise_together(
+    searches: Sequence[tuple[Minimisation, Judge]], measure: Measure
+) -> list[Outcome]:
+    """Run ``searches`` (each with its judge) in step: each round, every search still
+    going draws its batch, the batches are measured in one call of ``measure`` (the
+    closed loop at the sum of their sizes; a batch drawn twice, as baselines of one seed
+    draw it, measured once; batches that start the gripper off the desired point apart
+    from those that do not), and each search takes its own slice. Each search's outcome
+    is what :func:`minimise` gives it alone: its samples and choices depend on its own
+    batches only."""
+    while True:
+        batches = {
+            i: b for i, (search, _) in enumerate(searches) if (b := search.next_batch()) is not None
+        }
+        if not batches:
+            break
+        for with_gripper in (False, True):
+            members = [i for i, b in batches.items() if (b.gripper is not None) == with_gripper]
+            if not members:
                 continue
-        if np.isfinite(rank).sum() >= cfg.elite:
-            mean, cov = refit(batch.x, rank, cfg.elite)
-            fits += 1
-    return Outcome(used, drawn, best, found, tried, time.perf_counter() - t0)
+            first: dict[tuple, int] = {}  # each distinct batch's first search
+            for i in members:
+                first.setdefault(_key(batches[i]), i)
+            unique = [batches[i] for i in first.values()]
+            measured = measure(
+                [p for b in unique for p in b.problems],
+                np.concatenate([b.s0 for b in unique]),
+                np.concatenate([b.b0 for b in unique]),
+                np.concatenate([b.gripper for b in unique]) if with_gripper else None,
+            )
+            ends = np.cumsum([0] + [len(b.s0) for b in unique])
+            where = {key: slice(ends[j], ends[j + 1]) for j, key in enumerate(first)}
+            for i in members:
+                rows = where[_key(batches[i])]
+                search, judge = searches[i]
+                mine = {k: v[rows] for k, v in measured.items()}
+                search.take(batches[i], judge(batches[i], mine))
+    return [search.outcome() for search, _ in searches]
+
+
+def _key(batch: Batch) -> tuple:
+    """What makes two batches the same starts: their samples (which fix the rest)."""
+    return batch.x.shape, batch.x.tobytes()
 
 
 def state_samples(problem: Problem, s0: np.ndarray, b0: np.ndarray) -> np.ndarray:

@@ -30,9 +30,20 @@ import numpy as np
 from mmopt.problem import Problem
 from mmopt.sim.cases import CaseStack
 from mmopt.sim.loop import simulate
+from mmopt.sim.metrics import compute_metrics
 from mmopt.verify.rollouts import IDEAL_RATES, IDEAL_SEARCH_HZ, Loop, Progress, start_problem
 from mmopt.verify.rollouts import rollout as run_rollouts
-from mmopt.verify.search import Batch, CrossEntropy, Evaluation, minimise
+from mmopt.verify.search import (
+    METHODS,
+    Batch,
+    CrossEntropy,
+    Evaluation,
+    Judge,
+    Measure,
+    Minimisation,
+    check_methods,
+    minimise_together,
+)
 from mmopt.verify.states import admissible
 
 HORIZON = 30.0
@@ -79,8 +90,10 @@ def score(
 def replay(
     problem: Problem, loop: Loop, s0: float, b0: np.ndarray, horizon: float = HORIZON
 ) -> dict[str, Any]:
-    """One run of ``loop`` from (s0, b0) over ``horizon``: trapped or not."""
-    trace = simulate(start_problem(problem, loop, s0, b0, horizon))
+    """One run of ``loop`` from (s0, b0) over ``horizon``: trapped or not, and its longest
+    stall [s] (the run metrics' ``longest_stall``: the reference slower than ``STALL_SPEED``)."""
+    start = start_problem(problem, loop, s0, b0, horizon)
+    trace = simulate(start)
     s = trace.col("s")
     travelled = float(np.sum(np.diff(s) * np.linalg.norm(problem.path.derivative(s[:-1]), axis=-1)))
     fraction = float(score([problem], np.array([s0]), np.array([travelled]), horizon)[0])
@@ -90,15 +103,16 @@ def replay(
         "s_end_reached": bool(trace.info["completed"]),
         "confirmed": fraction < TRAP_FRACTION and not trace.info["completed"],
         "base_motion": float(np.hypot(*(trace.xyz("b")[-1] - b0))),
+        "longest_stall": compute_metrics(trace, start).longest_stall,
         "loop": loop.key,
     }
 
 
 def _trap_search(
-    problem: Problem, loop: Loop, budget: int, seed: int, settings: CrossEntropy, method: str
-) -> dict[str, Any]:
-    def evaluate(batch: Batch) -> Evaluation:
-        progress = rollout(batch.problems, loop, batch.s0, batch.b0)
+    problem: Problem, loop: Loop, budget: int, seed: int, settings: CrossEntropy
+) -> tuple[Minimisation, Judge]:
+    def judge(batch: Batch, measured: dict[str, np.ndarray]) -> Evaluation:
+        progress = measured["progress"]
         scores = score(batch.problems, batch.s0, progress)
         return Evaluation(scores, scores, progress)
 
@@ -113,8 +127,46 @@ def _trap_search(
     def admit(cases: CaseStack, s0: np.ndarray, b0: np.ndarray) -> np.ndarray:
         return admissible(problem, s0, b0)
 
-    out = minimise(problem, budget, seed, settings, admit, evaluate, TRAP_FRACTION, confirm)
-    return out.result(method, seed, loop=loop.key, best_score=out.best)
+    search = Minimisation(problem, budget, seed, settings, admit, TRAP_FRACTION, confirm)
+    return search, judge
+
+
+def measure(loop: Loop) -> Measure:
+    """The trap searches' measure in ``loop``: each rollout's progress (:func:`rollout`)."""
+
+    def run(
+        problems: Sequence[Problem], s0: np.ndarray, b0: np.ndarray, gripper: np.ndarray | None
+    ) -> dict[str, np.ndarray]:
+        return {"progress": rollout(problems, loop, s0, b0)}
+
+    return run
+
+
+def search_traps_together(
+    problem: Problem,
+    budget: int = 3000,
+    seeds: Sequence[int] = (0,),
+    loop: Loop = IDEAL_RATES,
+    methods: Sequence[str] = tuple(METHODS),
+    batch: int = 100,
+    elite: int = 10,
+    rounds: int = 5,
+) -> dict[tuple[str, int], dict[str, Any]]:
+    """The trap searches by each method and seed, in step
+    (:func:`~mmopt.verify.search.minimise_together`: one closed loop a round), by
+    ``(method, seed)``: ``"cross-entropy"`` (:func:`search_traps`) and ``"random"``
+    (:func:`baseline_traps`). Each result is what the search gives alone."""
+    settings = {
+        "cross-entropy": CrossEntropy(batch=batch, elite=elite, restart_every=rounds),
+        "random": CrossEntropy(uniform=True),
+    }
+    keys = [(method, seed) for seed in seeds for method in check_methods(methods)]
+    searches = [_trap_search(problem, loop, budget, seed, settings[m]) for m, seed in keys]
+    outcomes = minimise_together(searches, measure(loop))
+    return {
+        (m, seed): o.result(METHODS[m], seed, loop=loop.key, best_score=o.best)
+        for (m, seed), o in zip(keys, outcomes, strict=True)
+    }
 
 
 def search_traps(
@@ -129,13 +181,14 @@ def search_traps(
     """The cross-entropy search (module docstring); ``budget`` rollouts in all, restarted
     from the uniform distribution every ``rounds`` refits; over the problem's
     ``[verify] ranges`` too (:mod:`mmopt.verify.search`)."""
-    settings = CrossEntropy(batch=batch, elite=elite, restart_every=rounds)
-    return _trap_search(problem, loop, budget, seed, settings, "cross-entropy search over rollouts")
+    found = search_traps_together(
+        problem, budget, [seed], loop, ["cross-entropy"], batch, elite, rounds
+    )
+    return found["cross-entropy", seed]
 
 
 def baseline_traps(
     problem: Problem, budget: int = 3000, seed: int = 0, loop: Loop = IDEAL_RATES
 ) -> dict[str, Any]:
     """Uniform random initial states (and range values), the same budget of rollouts."""
-    settings = CrossEntropy(uniform=True)
-    return _trap_search(problem, loop, budget, seed, settings, "uniform random initial states")
+    return search_traps_together(problem, budget, [seed], loop, ["random"])["random", seed]

@@ -78,9 +78,11 @@ class QPController(Controller):
         self.record = record  # if a list, every QPBuild solved is appended to it
 
     def _joints(self, r_gb: FloatArray) -> FloatArray:
-        q123, ok = self.puma.ik_wrist_nearest((self.puma.shoulder + r_gb)[None], self.q[None])
-        if ok[0]:
-            self.q = np.r_[q123[0], self.q[3:]]
+        d1 = float(self.puma.d[0])  # the wrist centre in the arm's frame: r_gb above the shoulder
+        wrist = (float(r_gb[0]), float(r_gb[1]), float(r_gb[2]) + d1)
+        q123, ok = self.puma.ik_wrist_nearest_one(wrist, self.q)
+        if ok:
+            self.q = np.array([*q123, *self.q[3:]])
         return self.q
 
     def _state(

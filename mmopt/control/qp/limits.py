@@ -82,6 +82,23 @@ def _row(index: int | slice, coeffs: FloatArray | float) -> FloatArray:
     return c
 
 
+def spectral_norm(J: FloatArray) -> float:
+    """The largest singular value of ``J`` (3, n): the square root of the largest
+    eigenvalue of the symmetric 3x3 ``J J'``, in closed form (Smith's trigonometric
+    formula; what ``np.linalg.norm(J, 2)`` gives, without an SVD each tick)."""
+    (a, b, c), (_, d, e), (_, _, f) = (J @ J.T).tolist()
+    off = b * b + c * c + e * e
+    if off == 0.0:
+        return math.sqrt(max(a, d, f, 0.0))
+    mean = (a + d + f) / 3.0
+    spread = math.sqrt(((a - mean) ** 2 + (d - mean) ** 2 + (f - mean) ** 2 + 2.0 * off) / 6.0)
+    a, d, f = (a - mean) / spread, (d - mean) / spread, (f - mean) / spread
+    b, c, e = b / spread, c / spread, e / spread
+    half_det = (a * (d * f - e * e) - b * (b * f - e * c) + c * (b * e - d * c)) / 2.0
+    angle = math.acos(min(1.0, max(-1.0, half_det))) / 3.0
+    return math.sqrt(max(mean + 2.0 * spread * math.cos(angle), 0.0))
+
+
 class UpperBand(Limit):
     """The spherical upper band ``d(r_gb) <= R_max`` (module docstring).
 
@@ -100,7 +117,7 @@ class UpperBand(Limit):
     def constraint(self, state: QPState) -> Constraint:
         r = state.r_gb
         d = float(np.linalg.norm(r))
-        speed = np.linalg.norm(state.J_arm, 2) * self.qd_norm + self.yaw_rate_max * d
+        speed = spectral_norm(state.J_arm) * self.qd_norm + self.yaw_rate_max * d
         delta = speed * state.dt
         r_eff = self.r_max - delta**2 / (2.0 * self.r_max)
         return Constraint(_row(QD, (r / d) @ state.J_arm), np.array([self.alpha * (r_eff - d)]))
@@ -144,14 +161,11 @@ class JointPositionLimit(Limit):
 
 def obstacle_margin(problem: Problem) -> float:
     """The margin added to R_L for what the controller cannot see [m]: the odometry's age
-    (V_max / odometry_hz), the base's velocity lag (2 V_max base_lag) and three standard
-    deviations of the odometry noise."""
-    v = problem.gains.v_max
-    return (
-        v / problem.rates.odometry_hz
-        + 2.0 * v * problem.sim.base_lag
-        + 3.0 * problem.sim.odometry_noise
-    )
+    (V_max / odometry_hz), the base's velocity lag it assumes (2 V_max ``[qp] base_lag``)
+    and three standard deviations of the odometry noise it assumes
+    (``[qp] odometry_noise``). Never the simulator's ``[sim]``: the plant's truth."""
+    v, qp = problem.gains.v_max, problem.qp
+    return v / problem.rates.odometry_hz + 2.0 * v * qp.base_lag + 3.0 * qp.odometry_noise
 
 
 class ObstacleBarrier(Limit):

@@ -55,8 +55,9 @@ class Entry:
         unit: Its unit.
         baseline: What it was compared with in the same run, if anything.
         baseline_value: The baseline's measurement, in ``unit``.
-        ratio: ``baseline_value / value`` (above 1: mmopt's way is faster).
+        ratio: ``baseline_value / value`` (above 1: mmopt's way is faster, or smaller).
         aim: The target an issue sets for the ratio, in words, if any.
+        at_least: The ratio that target asks for, at least.
     """
 
     name: str
@@ -66,6 +67,7 @@ class Entry:
     baseline_value: float | None = None
     ratio: float | None = None
     aim: str | None = None
+    at_least: float | None = None
 
     @classmethod
     def compared(
@@ -75,9 +77,23 @@ class Entry:
         unit: str,
         baseline: str,
         baseline_value: float,
-        aim: str | None = None,
+        at_least: float | None = None,
+        why: str = "",
     ) -> Entry:
-        return cls(name, value, unit, baseline, baseline_value, baseline_value / value, aim)
+        """An entry measured against ``baseline`` in the same run; ``at_least``: the ratio
+        aimed at (``why``: the aim in the issue's words)."""
+        aim = None
+        if at_least is not None:
+            aim = f"at least {at_least:g}x" + (f" ({why})" if why else "")
+        ratio = baseline_value / value
+        return cls(name, value, unit, baseline, baseline_value, ratio, aim, at_least)
+
+    @property
+    def met(self) -> bool | None:
+        """Whether the ratio meets its aim (None without one)."""
+        if self.at_least is None or self.ratio is None:
+            return None
+        return self.ratio >= self.at_least
 
 
 Benchmark = Callable[[bool], list[Entry]]
@@ -176,7 +192,8 @@ def bench_simulator(quick: bool) -> list[Entry]:
                 "s/s",
                 "the scalar simulator before the one engine (benchmarks/legacy_loops.py)",
                 old / t_sim,
-                "at least 1x (no slower)",
+                at_least=1.0,
+                why="no slower",
             )
         )
     for label, p in (
@@ -344,7 +361,8 @@ def bench_qp(quick: bool) -> list[Entry]:
                     "us",
                     f"pink solve_ik + integrate, {solver}, same WholeBody model",
                     pink_us,
-                    "at least 2x (a tick at most half of pink's)",
+                    at_least=2.0,
+                    why="a tick at most half of pink's",
                 )
             )
     ticks = record[:: max(1, len(record) // (50 if quick else 400))]
@@ -370,7 +388,7 @@ def bench_qp(quick: bool) -> list[Entry]:
     name = f"QP solve, OSQP kept warm (default eps, polished; {label})"
     entries += [
         Entry.compared(
-            name, ours, "us", "qpsolvers.solve_qp(solver='osqp'), eps 1e-9", via, "at least 5x"
+            name, ours, "us", "qpsolvers.solve_qp(solver='osqp'), eps 1e-9", via, at_least=5.0
         ),
         Entry.compared(
             name,
@@ -378,7 +396,8 @@ def bench_qp(quick: bool) -> list[Entry]:
             "us",
             "bare osqp update-and-solve of the same QPs",
             bare,
-            "at least 0.77x (at most 1.3x the bare loop)",
+            at_least=1 / 1.3,
+            why="at most 1.3x the bare loop",
         ),
     ]
     for eps in (1e-3, 1e-5, 1e-7, 1e-9):
@@ -500,7 +519,8 @@ def bench_sweep(quick: bool) -> list[Entry]:
                 "ms",
                 "the batch simulator before the one engine (benchmarks/legacy_loops.py)",
                 old / len(first) * 1e3,
-                "at least 1x (no slower)",
+                at_least=1.0,
+                why="no slower",
             )
         )
     t0 = time.perf_counter()
@@ -528,7 +548,7 @@ def bench_sweep(quick: bool) -> list[Entry]:
             "ms",
             f"single runs (N = 1, with a trace), {len(sample)} of the cases one by one",
             scalar * 1e3,
-            "at least 200x",
+            at_least=200.0,
         ),
         Entry.compared(
             f"sweep of {what}, 1 worker, per case (metrics, Parquet)",
@@ -536,7 +556,8 @@ def bench_sweep(quick: bool) -> list[Entry]:
             "ms",
             "bare batch loop (laws and plant, no metrics or storage)",
             bare / n * 1e3,
-            "at least 0.5x (within 2x)",
+            at_least=0.5,
+            why="within 2x",
         ),
         Entry.compared(
             f"sweep of {what}, 2 workers, wall time",
@@ -544,7 +565,7 @@ def bench_sweep(quick: bool) -> list[Entry]:
             "s",
             "1 worker",
             one,
-            "at least 1.8x",
+            at_least=1.8,
         ),
         Entry(
             f"sweep chunk memory per case (tracemalloc peak over {len(chunks[0])} cases)",
@@ -634,20 +655,41 @@ class BenchReport:
         }
 
 
-def run_benchmarks(out: Path, quick: bool = False, only: list[str] | None = None) -> BenchReport:
-    """Run the registered benchmarks (or ``only`` those), write bench.json and bench.md."""
+def run_benchmarks(
+    out: Path, quick: bool = False, only: list[str] | None = None, progress: bool = False
+) -> BenchReport:
+    """Run the registered benchmarks (or ``only`` those), write bench.json and bench.md;
+    ``progress`` shows a bar of the benchmarks, named as each starts (tqdm)."""
     names = only or list(_REGISTRY)
     unknown = [n for n in names if n not in _REGISTRY]
     if unknown:
         raise ConfigError("bench", unknown, "one of " + ", ".join(_REGISTRY))
     entries: list[Entry] = []
-    for name in names:
-        entries.extend(_REGISTRY[name](quick))
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(names), unit="benchmark", desc="bench", leave=False)
+    try:
+        for name in names:
+            if bar is not None:
+                bar.set_postfix_str(name)
+            entries.extend(_REGISTRY[name](quick))
+            if bar is not None:
+                bar.update()
+    finally:
+        if bar is not None:
+            bar.close()
     report = BenchReport(machine(), quick, tuple(entries))
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench.json").write_text(json.dumps(report.to_dict(), indent=2) + "\n", encoding="utf-8")
     (out / "bench.md").write_text(markdown(report), encoding="utf-8")
     return report
+
+
+def _cell(text: str) -> str:
+    """``text`` fit for a Markdown table cell (a ``|`` escaped)."""
+    return text.replace("|", "\\|")
 
 
 def markdown(report: BenchReport) -> str:
@@ -660,14 +702,17 @@ def markdown(report: BenchReport) -> str:
         "- Packages: " + ", ".join(f"{k} {v}" for k, v in m["packages"].items()),
         f"- Variant: {'quick' if report.quick else 'full'}",
         "",
-        "| benchmark | value | unit | baseline | baseline value | ratio | aim |",
-        "|---|---:|---|---|---:|---:|---|",
+        "Ratio: the baseline's value over mmopt's (above 1: mmopt is faster, or smaller).",
+        "",
+        "| benchmark | value | unit | baseline | baseline value | ratio | aim | met |",
+        "|---|---:|---|---|---:|---:|---|---|",
     ]
     for e in report.entries:
         bv = "" if e.baseline_value is None else f"{e.baseline_value:.4g}"
         ratio = "" if e.ratio is None else f"{e.ratio:.3g}x"
+        met = {None: "", True: "yes", False: "**no**"}[e.met]
         lines.append(
-            f"| {e.name} | {e.value:.4g} | {e.unit} | {e.baseline or ''} | {bv} | {ratio} "
-            f"| {e.aim or ''} |"
+            f"| {_cell(e.name)} | {e.value:.4g} | {e.unit} | {_cell(e.baseline or '')} | {bv} "
+            f"| {ratio} | {_cell(e.aim or '')} | {met} |"
         )
     return "\n".join(lines) + "\n"

@@ -50,8 +50,9 @@ def _out(given: str | None, default: Path) -> Path:
 
 def _bench(args: argparse.Namespace) -> int:
     out = _out(args.out, RESULTS / "bench")
-    report = run_benchmarks(out, quick=args.quick, only=args.only)
-    print(markdown(report))
+    report = run_benchmarks(out, quick=args.quick, only=args.only, progress=not args.quiet)
+    if not args.quiet:
+        print(markdown(report))
     print(f"wrote {out / 'bench.json'} and {out / 'bench.md'}")
     return 0
 
@@ -230,11 +231,21 @@ def _reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("mmopt")
+    except metadata.PackageNotFoundError:  # run from a source tree not installed
+        return "(not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mmopt",
         description="Reactive mobile manipulation: run, verify and compare the paper's controller.",
     )
+    parser.add_argument("--version", action="version", version=f"mmopt {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     run = sub.add_parser("run", help="simulate a problem file, write trace, metrics and figures")
@@ -369,6 +380,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--quick", action="store_true", help="small sizes, to check the benchmarks run"
     )
     bench.add_argument("--only", nargs="+", metavar="NAME", help="run only these benchmarks")
+    bench.add_argument("--quiet", action="store_true", help="no progress bar, no table printed")
     bench.set_defaults(func=_bench)
     return parser
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import shutil
 from collections.abc import Callable
+from contextlib import closing
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -16,6 +17,7 @@ from mmopt.crosscheck import crosscheck
 from mmopt.errors import ConfigError
 from mmopt.experiment import paper_observations, run_problem, time_optimal_report
 from mmopt.io import write_json
+from mmopt.parallel import Job, executor
 from mmopt.params import Bands
 from mmopt.problem import Problem
 from mmopt.robot.workspace import reach, workspace_grid
@@ -328,32 +330,29 @@ def _or_failure(file: Path, outcome: Callable[[], ProblemOutcome]) -> ProblemOut
 def _each_problem(
     files: list[Path], results: Path, ideal_hz: float, progress: bool, workers: int
 ) -> list[ProblemOutcome]:
-    """:func:`reproduce_problem` of each file, in the files' order; ``workers`` > 1 runs
-    them in that many local processes (each problem's own bars off, one bar of problems)."""
-    if workers == 1 or len(files) == 1:
-        return [
-            _or_failure(f, lambda f=f: reproduce_problem(f, results, ideal_hz, progress))
-            for f in files
-        ]
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
+    """:func:`reproduce_problem` of each file, in the files' order, in ``workers`` local
+    processes (:mod:`mmopt.parallel`; 1: in this process, with each problem's own bars;
+    else one bar of problems). A problem that fails is a section that says what failed."""
+    workers = min(workers, len(files))
+    own_bars = progress and workers == 1
+    jobs = [Job(reproduce_problem, (f, results, ideal_hz, own_bars)) for f in files]
+    bar = None
+    if progress and not own_bars:
+        from tqdm.auto import tqdm
 
-    ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=min(workers, len(files)), mp_context=ctx) as pool:
-        futures = [pool.submit(reproduce_problem, f, results, ideal_hz, False) for f in files]
-        bar = None
-        if progress:
-            from tqdm.auto import tqdm
-
-            bar = tqdm(total=len(files), unit="problem", desc="reproduce")
-        out = []
-        for f, fut in zip(files, futures, strict=True):
-            out.append(_or_failure(f, fut.result))
-            if bar is not None:
-                bar.update()
+        bar = tqdm(total=len(files), unit="problem", desc="reproduce")
+    out: list[ProblemOutcome | None] = [None] * len(files)
+    try:
+        with closing(executor(workers, None, len(jobs))(jobs)) as each:
+            for done in each:
+                f = files[done.index]
+                out[done.index] = _or_failure(f, done.result)
+                if bar is not None:
+                    bar.update()
+    finally:
         if bar is not None:
             bar.close()
-    return out
+    return [o for o in out if o is not None]
 
 
 def _loop_verdicts(checked: Verification) -> str:

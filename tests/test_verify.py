@@ -241,7 +241,7 @@ def test_verify_writes_its_files_and_the_same_seed_gives_the_same_report(tmp_pat
         assert f"{bad[0]} = {bad[1]}: expected a count >= 1" in capsys.readouterr().err
     reports = [json.loads((tmp_path / o / "verification.json").read_text()) for o in ("a", "b")]
     for r in reports:
-        r.pop("seconds")
+        r.pop("seconds"), r.pop("search_seconds")
         d = r["properties"]["no_deadlock"]
         shooting = r["properties"]["no_trap"]["loops"]["ideal_rates"]["shooting"]
         for run in (d, d["enumeration"], shooting):
@@ -410,7 +410,8 @@ def test_the_confirming_replay_is_fine_enough_that_the_euler_drift_is_no_violati
 def _untimed(x):
     """``x`` without its wall times (every key that names seconds of compute)."""
     if isinstance(x, dict):
-        return {k: _untimed(v) for k, v in x.items() if "seconds" not in k and k != "versions"}
+        skip = ("versions", "workers")
+        return {k: _untimed(v) for k, v in x.items() if "seconds" not in k and k not in skip}
     if isinstance(x, list):
         return [_untimed(v) for v in x]
     return x

@@ -234,6 +234,13 @@ def _bound_verdict(
     )
 
 
+def _group(name: tuple[Any, ...] | str) -> str:
+    """A job's search, its loop named if it has one: "bounds paper_rates", "deadlock"."""
+    if isinstance(name, str):
+        return name
+    return " ".join(str(x) for x in name[:2] if isinstance(x, str))
+
+
 def _cut(seeds: int, parts: int) -> list[list[int]]:
     """Seeds 0 .. seeds - 1 in at most ``parts`` runs of consecutive seeds."""
     return [c.tolist() for c in np.array_split(np.arange(seeds), min(parts, seeds)) if len(c)]
@@ -348,7 +355,15 @@ def verify(
         own_trace,
         parts=1 if workers == 1 else max(2, check_workers(workers) or os.cpu_count() or 1),
     )
-    step = _Progress(len(jobs), problem.name, progress)
+    spent: dict[str, float] = {}
+
+    def step(finished: Finished) -> None:
+        group = _group(names[finished.index])
+        spent[group] = spent.get(group, 0.0) + finished.seconds
+        bar(finished)
+
+    names = list(jobs)
+    bar = _Progress(len(jobs), problem.name, progress)
     done = dict(zip(jobs, run_all(list(jobs.values()), workers, scheduler, step), strict=True))
     for name in [k for k in done if k[0] in ("bounds", "traps")]:  # by search and seed
         done |= {(name[0], name[1], *k): v for k, v in done.pop(name).items()}
@@ -450,6 +465,8 @@ def verify(
             NOT_YET + [f"in the region enumeration: {x}" for x in regions.not_covered]
         ),
         seconds=time.perf_counter() - t0,
+        search_seconds=dict(sorted(spent.items(), key=lambda kv: -kv[1])),
+        workers=1 if workers == 1 or len(jobs) == 1 else (workers or os.cpu_count() or 1),
         versions=_versions(),
     )
     if out is not None:
@@ -535,7 +552,14 @@ def _markdown(r: Verification) -> str:
         "",
         f"Written by `mmopt verify {r.source}`; packages "
         + ", ".join(f"{k} {v}" for k, v in r.versions.items())
-        + f"; {r.seconds:.1f} s.",
+        + f"; {r.seconds:.1f} s on {r.workers} process{'es' if r.workers > 1 else ''}"
+        + (
+            f" ({sum(r.search_seconds.values()):.0f} s of searches: "
+            + ", ".join(f"{k} {v:.0f} s" for k, v in r.search_seconds.items())
+            + ")."
+            if r.search_seconds
+            else "."
+        ),
         "",
         "| property | verdict | details |",
         "|---|---|---|",

@@ -444,6 +444,9 @@ class Verification:
         bounds: Each bound property (``clearance``, ``thm21``, ``bound14``, ``bound15``).
         not_yet_searched: What the searches do not cover yet.
         seconds: The whole verification's wall time [s].
+        search_seconds: The searches' own time, by search and loop, summed over their jobs
+            [s] (run on ``workers`` processes: their sum over the wall time is the speed-up).
+        workers: How many processes ran the searches (1: this process).
     """
 
     problem: str
@@ -457,6 +460,8 @@ class Verification:
     not_yet_searched: tuple[str, ...]
     seconds: float
     versions: dict[str, str]
+    search_seconds: dict[str, float] = dc_field(default_factory=dict)
+    workers: int = 1
 
     def verdicts(self) -> dict[str, str]:
         """Every verdict by name (``no_trap/paper_rates``, ``bounds/bound15/ideal_rates``)."""
@@ -491,5 +496,7 @@ class Verification:
             },
             "not_yet_searched": list(self.not_yet_searched),
             "seconds": self.seconds,
+            "search_seconds": self.search_seconds,
+            "workers": self.workers,
             "versions": self.versions,
         }

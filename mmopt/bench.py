@@ -30,6 +30,7 @@ from mmopt.control.qp.osqp_solver import (
     structure_key,
 )
 from mmopt.errors import ConfigError
+from mmopt.io import cell
 from mmopt.params import Bands, Gains
 from mmopt.problem import Problem, load_problem
 from mmopt.robot import Puma560
@@ -687,11 +688,6 @@ def run_benchmarks(
     return report
 
 
-def _cell(text: str) -> str:
-    """``text`` fit for a Markdown table cell (a ``|`` escaped)."""
-    return text.replace("|", "\\|")
-
-
 def markdown(report: BenchReport) -> str:
     """The report as a Markdown page: the machine, then one table row per entry."""
     m = report.machine
@@ -712,7 +708,7 @@ def markdown(report: BenchReport) -> str:
         ratio = "" if e.ratio is None else f"{e.ratio:.3g}x"
         met = {None: "", True: "yes", False: "**no**"}[e.met]
         lines.append(
-            f"| {_cell(e.name)} | {e.value:.4g} | {e.unit} | {_cell(e.baseline or '')} | {bv} "
-            f"| {ratio} | {_cell(e.aim or '')} | {met} |"
+            f"| {cell(e.name)} | {e.value:.4g} | {e.unit} | {cell(e.baseline or '')} | {bv} "
+            f"| {ratio} | {cell(e.aim or '')} | {met} |"
         )
     return "\n".join(lines) + "\n"

@@ -29,7 +29,7 @@ from mmopt.control.qp import (
 from mmopt.control.reactive import ReactiveController
 from mmopt.errors import SolverFailed
 from mmopt.experiment import RunResult, run_problem
-from mmopt.io import write_json
+from mmopt.io import cell, write_json
 from mmopt.problem import Problem, load_problem
 from mmopt.sim.metrics import RunMetrics
 from mmopt.sim.trace import Trace
@@ -390,6 +390,6 @@ def _markdown(report: Crosscheck) -> str:
     for r in point.largest:
         vr = ", ".join(f"{v:+.3f}" for v in r.v_reactive)
         vq = ", ".join(f"{v:+.3f}" for v in r.v_qp)
-        lines.append(f"| {r.t:.1f} | {r.x_dg:.2f} | ({vr}) | ({vq}) | {r.why()} |")
+        lines.append(f"| {r.t:.1f} | {r.x_dg:.2f} | ({vr}) | ({vq}) | {cell(r.why())} |")
     lines += ["", "Figures: " + ", ".join(f"`{f}`" for f in report.figures), ""]
     return "\n".join(lines)

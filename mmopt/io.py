@@ -1,5 +1,6 @@
 """Writing results: JSON with non-finite numbers as null (the one place mmopt writes JSON
-reports; Parquet tables are written by the trace and the sweep store)."""
+reports; Parquet tables are written by the trace and the sweep store), and text made fit
+for the Markdown reports' table cells."""
 
 from __future__ import annotations
 
@@ -22,3 +23,8 @@ def write_json(path: Path, data: Any) -> None:
         return x
 
     path.write_text(json.dumps(clean(data), indent=2) + "\n", encoding="utf-8")
+
+
+def cell(text: object) -> str:
+    """``text`` fit for a Markdown table cell: a ``|`` escaped, a line break a space."""
+    return str(text).replace("|", "\\|").replace("\n", " ")

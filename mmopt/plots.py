@@ -24,14 +24,29 @@ from mmopt.sim.trace import Trace
 
 
 def _draw_obstacles(ax, problem: Problem) -> None:
+    """The obstacles, point obstacles with their R_L and R_U circles, each kind named once
+    in the legend."""
+    named: set[str] = set()
+
+    def label(text: str) -> str:
+        if text in named:
+            return "_nolegend_"
+        named.add(text)
+        return text
+
+    f = problem.field
     for ob in problem.obstacles:
         pts = ob.outline()
         if isinstance(ob, PointObstacle):
-            ax.plot(*pts[0], "kx")
-            for r, style in ((problem.field.r_l, "-"), (problem.field.r_u, "--")):
-                ax.add_patch(plt.Circle(pts[0], r, fill=False, ls=style, color="0.3"))
+            ax.plot(*pts[0], "kx", label=label("point obstacle"))
+            for r, style, name in ((f.r_l, "-", "R_L"), (f.r_u, "--", "R_U")):
+                ax.add_patch(
+                    plt.Circle(
+                        pts[0], r, fill=False, ls=style, color="0.3", label=label(f"{name} {r:g} m")
+                    )
+                )
         else:
-            ax.plot(pts[:, 0], pts[:, 1], "k-", lw=2.5)
+            ax.plot(pts[:, 0], pts[:, 1], "k-", lw=2.5, label=label("wall"))
 
 
 def fig_paths(trace: Trace, problem: Problem, links: int = 40) -> Figure:
@@ -41,20 +56,21 @@ def fig_paths(trace: Trace, problem: Problem, links: int = 40) -> Figure:
     curve = problem.path.position(s)
     g, b = trace.xyz("g"), trace.xyz("b")
     idx = np.linspace(0, len(trace) - 1, links).astype(int)
-    for i in idx:
-        ax.plot([g[i, 0], b[i, 0]], [g[i, 1], b[i, 1]], color="0.75", lw=0.6)
+    for n, i in enumerate(idx):
+        link = f"base to gripper, {links} instants" if n == 0 else "_nolegend_"
+        ax.plot([g[i, 0], b[i, 0]], [g[i, 1], b[i, 1]], color="0.75", lw=0.6, label=link)
     ax.plot(
         curve[:, 0], curve[:, 1], color="C0", lw=2.5, alpha=0.35, label="gripper curve $r_{dg}(s)$"
     )
     ax.plot(g[:, 0], g[:, 1], color="C0", lw=0.8, label="gripper $r_g$")
     ax.plot(b[:, 0], b[:, 1], color="C3", lw=1.2, label="base $r_b$")
-    ax.plot(*b[0, :2], "o", color="C3", ms=4)
+    ax.plot(*b[0, :2], "o", color="C3", ms=4, label="base start")
     _draw_obstacles(ax, problem)
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.set_title(f"{problem.name}: paths (cf. the paper's Fig. 5)")
-    ax.legend(loc="best", fontsize=8)
+    ax.set_title("Paths of the gripper and the base, seen from above (cf. the paper's Fig. 5)")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
     fig.tight_layout()
     return fig
 
@@ -68,13 +84,21 @@ def fig_distance(trace: Trace, problem: Problem) -> Figure:
     ax.axhspan(bands.r_lg, bands.r_ug, color="C2", alpha=0.15, label="dead zone (R_LG, R_UG)")
     for name in ("r_min", "r_la", "r_lg", "r_ug", "r_ua", "r_max"):
         ax.axhline(getattr(bands, name), color="0.5", lw=0.6, ls=":")
-        ax.text(dg[-1, 0], getattr(bands, name), f" {name}", va="center", fontsize=7)
-    ax.plot(dg[:, 0], spherical_distance(r_dgb), color="C0", label="d($r_{dgb}$)")
-    ax.plot(dg[:, 0], rho(r_dgb), color="C1", lw=0.8, ls="--", label="rho($r_{dgb}$)")
+        ax.text(
+            1.005,
+            getattr(bands, name),
+            name.upper(),
+            transform=ax.get_yaxis_transform(),
+            va="center",
+            fontsize=7,
+        )
+    # d drawn wide and light, rho thin and dark over it: where they coincide both show
+    ax.plot(dg[:, 0], spherical_distance(r_dgb), color="C0", lw=2.5, alpha=0.45, label="d [m]")
+    ax.plot(dg[:, 0], rho(r_dgb), color="C1", lw=0.8, ls="--", label="rho [m]")
     ax.set_xlabel("x of the desired gripper [m]")
-    ax.set_ylabel("distance [m]")
-    ax.set_title("desired gripper to base (cf. Fig. 6)")
-    ax.legend(loc="lower right", fontsize=8)
+    ax.set_ylabel("distance, desired gripper to base [m]")
+    ax.set_title("Distance of the desired gripper from the base, and the bands (cf. Fig. 6)")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.08, 1.0), fontsize=8, frameon=False)
     fig.tight_layout()
     return fig
 
@@ -83,18 +107,31 @@ def fig_error(trace: Trace, problem: Problem) -> Figure:
     """Fig. 7: the tracking error against x of the desired gripper."""
     fig, ax = plt.subplots(figsize=(9, 3.2))
     x = trace.col("dg_x")
-    ax.plot(x, 100 * trace.col("err"), lw=0.8, label="|r_dg - r_g| (true)")
+    # The error seen through the odometry is a sawtooth at the odometry's rate (it jumps at
+    # each sample): drawn as its range over each odometry period, light, under the true error.
+    hz = problem.rates.odometry_hz
+    period = np.floor(trace.col("t") * hz + 1e-9).astype(int)
+    seen = pd.DataFrame({"p": period, "x": x, "e": 100 * trace.col("err_seen")}).groupby("p")
+    lo, hi, xm = seen["e"].min(), seen["e"].max(), seen["x"].mean()
+    ax.fill_between(
+        xm,
+        lo,
+        hi,
+        color="C1",
+        alpha=0.3,
+        lw=0,
+        zorder=1,
+        label=f"|r_dgb - r_gb| seen through the odometry: its range in each 1/{hz:g} s [cm]",
+    )
     ax.plot(
-        x,
-        100 * trace.col("err_seen"),
-        lw=0.6,
-        alpha=0.7,
-        label="|r_dgb - r_gb| (seen via odometry)",
+        x, 100 * trace.col("err"), lw=1.1, color="C0", zorder=3, label="|r_dg - r_g|, true [cm]"
     )
     ax.set_xlabel("x of the desired gripper [m]")
     ax.set_ylabel("tracking error [cm]")
-    ax.set_title("tracking error (cf. Fig. 7)")
-    ax.legend(fontsize=8)
+    ax.set_title("Tracking error of the gripper (cf. Fig. 7)")
+    top = float(np.nanmax([np.nanmax(hi), np.nanmax(100 * trace.col("err"))]))
+    ax.set_ylim(0.0, 1.35 * top if top > 0 else 1.0)  # room for the legend above the curves
+    ax.legend(fontsize=8, loc="upper right")
     fig.tight_layout()
     return fig
 

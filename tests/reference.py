@@ -24,10 +24,19 @@ def arm_gain(x, y, z, b):
     return 0.0
 
 
+def _unit_xy(x, y, zero=(1.0, 0.0)):
+    """(x, y) / |(x, y)|, scaled first so that a subnormal vector still has unit length."""
+    m = max(abs(x), abs(y))
+    if m == 0.0:
+        return zero
+    x, y = x / m, y / m
+    rho = math.hypot(x, y)
+    return x / rho, y / rho
+
+
 def arm_coordination(r, b, v_max):
     x, y, z = map(float, r)
-    rho = math.hypot(x, y)
-    n = (x / rho, y / rho, 0.0) if rho > 0 else (1.0, 0.0, 0.0)
+    n = _unit_xy(x, y)
     g = arm_gain(x, y, z, b)
     return np.array([g * v_max * n[0], g * v_max * n[1], 0.0])
 
@@ -41,7 +50,7 @@ def obstacle_repulsion(r, f, v_max):
         g = (f.r_u - dist) / (f.r_u - f.r_l)
     else:
         g = 0.0
-    u = (x / dist, y / dist) if dist > 0 else (1.0, 0.0)
+    u = _unit_xy(x, y)
     return np.array([-g * v_max * u[0], -g * v_max * u[1], 0.0])
 
 

@@ -250,6 +250,9 @@ def test_verify_writes_its_files_and_the_same_seed_gives_the_same_report(tmp_pat
     html = (tmp_path / "a" / "verification.html").read_text()
     assert "data:image/png;base64," in html
     assert reports[0]["properties"]["no_deadlock"]["verdict"] in html
+    # the Markdown rendered: real tables, bold verdicts, no Markdown source left
+    assert "<table>" in html and "<strong>" in html
+    assert "|---|" not in html and "**" not in html
     assert "Not yet searched" in (tmp_path / "a" / "verification.md").read_text()
 
 

@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from mmopt.htmlpage import render_page
 from mmopt.io import write_json
 from mmopt.parallel import Finished, Job, check_workers, run_all
 from mmopt.problem import Problem, load_problem
@@ -716,41 +717,36 @@ def _markdown(r: Verification) -> str:
 
 def _figure(problem: Problem, feas, counterexamples: list[DeadlockCounterexample]) -> str:
     """A PNG (base64) of the path, obstacles, feasibility failures and counterexamples."""
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     from mmopt.plots import _draw_obstacles
 
-    fig, ax = plt.subplots(figsize=(8, 4))
+    fig = Figure(figsize=(9, 4), layout="constrained")
+    ax = fig.subplots()
     s = np.linspace(0, problem.path.s_end, 500)
     curve = problem.path.position(s)
     ax.plot(curve[:, 0], curve[:, 1], color="C0", label="desired gripper path")
     if len(feas.failures):
         bad = problem.path.position(feas.failures)
-        ax.plot(bad[:, 0], bad[:, 1], "r.", label="infeasible s")
+        ax.plot(bad[:, 0], bad[:, 1], "r.", label="infeasible s (no admissible base)")
     for c in counterexamples[:5]:
         dg = problem.path.position(c.s)
         ax.plot(*c.b, "ks")
         ax.plot([c.b[0], dg[0]], [c.b[1], dg[1]], "k--", lw=0.8)
     if counterexamples:
-        ax.plot([], [], "ks--", label="deadlock: base, desired gripper")
+        ax.plot([], [], "ks--", label="deadlock: base, to its desired gripper")
     _draw_obstacles(ax, problem)
     ax.set_aspect("equal")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title("The path, the obstacles and what the verifier found, seen from above")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
     return base64.b64encode(buf.getvalue()).decode()
 
 
 def _html(markdown: str, png: str) -> str:
-    import html
-
-    body = html.escape(markdown)
-    return (
-        "<!doctype html><html><head><meta charset='utf-8'><title>mmopt verification</title>"
-        "<style>body{font-family:sans-serif;max-width:60em;margin:2em auto}"
-        "pre{white-space:pre-wrap}</style></head><body>"
-        f"<img alt='path, obstacles, counterexamples' src='data:image/png;base64,{png}'>"
-        f"<pre>{body}</pre></body></html>\n"
-    )
+    """verification.html: the Markdown report rendered, its figure above it."""
+    caption = "The desired path, the obstacles (R_L, R_U), infeasible s and deadlocks found"
+    return render_page("mmopt verification", markdown, [(caption, png)])

@@ -22,6 +22,7 @@ from mmopt.experiment import run_problem, time_optimal_report
 from mmopt.parallel import check_scheduler
 from mmopt.problem import load_problem
 from mmopt.sweep import load_sweep, run_sweep
+from mmopt.sweep.store import done_cases
 from mmopt.verify.bounds import replay as replay_bounds
 from mmopt.verify.qp_loop import REPLAY_HORIZON as QP_HORIZON
 from mmopt.verify.qp_loop import REPLAY_WINDOW as QP_WINDOW
@@ -29,6 +30,9 @@ from mmopt.verify.qp_loop import replay as replay_qp
 from mmopt.verify.rollouts import LOOPS
 from mmopt.verify.trap import replay as replay_trap
 
+#: Where the commands write by default: a scratch folder that git ignores. Only
+#: ``mmopt reproduce`` (or an explicit ``--out results/...``) writes the canonical results/.
+RUNS = Path("runs")
 RESULTS = Path("results")
 
 
@@ -49,7 +53,7 @@ def _out(given: str | None, default: Path) -> Path:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    out = _out(args.out, RESULTS / "bench")
+    out = _out(args.out, RUNS / "bench")
     report = run_benchmarks(out, quick=args.quick, only=args.only, progress=not args.quiet)
     if not args.quiet:
         print(markdown(report))
@@ -59,7 +63,7 @@ def _bench(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     problem = load_problem(args.problem)
-    out = _out(args.out, RESULTS / problem.name / args.controller)
+    out = _out(args.out, RUNS / problem.name / args.controller)
     res = run_problem(
         problem, out, controller=args.controller, progress=not args.quiet, animate=args.animate
     )
@@ -82,7 +86,7 @@ def _run(args: argparse.Namespace) -> int:
 
 def _crosscheck(args: argparse.Namespace) -> int:
     problem = load_problem(args.problem)
-    out = _out(args.out, RESULTS / problem.name / "crosscheck")
+    out = _out(args.out, RUNS / problem.name / "crosscheck")
     crosscheck(problem, out, progress=not args.quiet)
     print((out / "crosscheck.md").read_text(encoding="utf-8"))
     print(f"wrote {out}/ (crosscheck.md, crosscheck.json, figures, both runs)")
@@ -100,7 +104,7 @@ def _verify(args: argparse.Namespace) -> int:
     if args.scheduler is not None:
         check_scheduler(args.scheduler)
     problem = load_problem(args.problem)
-    out = _out(args.out, RESULTS / problem.name / "verify")
+    out = _out(args.out, RUNS / problem.name / "verify")
     report = verify(
         problem,
         out,
@@ -190,7 +194,7 @@ def _replay(args: argparse.Namespace) -> int:
 
 def _timeopt(args: argparse.Namespace) -> int:
     problem = load_problem(args.problem)
-    out = _out(args.out, RESULTS / problem.name / "timeopt")
+    out = _out(args.out, RUNS / problem.name / "timeopt")
     run = run_problem(problem, None, figures=False, progress=not args.quiet)
     time_optimal_report(run, out, progress=not args.quiet)
     print((out / "timeopt.md").read_text(encoding="utf-8"))
@@ -200,7 +204,8 @@ def _timeopt(args: argparse.Namespace) -> int:
 
 def _sweep(args: argparse.Namespace) -> int:
     sweep = load_sweep(args.sweep)
-    out = Path(args.out) if args.out else RESULTS / "sweeps" / sweep.name  # run_sweep checks it
+    out = Path(args.out) if args.out else RUNS / "sweeps" / sweep.name  # run_sweep checks it
+    before = done_cases(out) if out.is_dir() else set()
     frame = run_sweep(
         sweep,
         out,
@@ -210,8 +215,10 @@ def _sweep(args: argparse.Namespace) -> int:
         confirm=args.yes,
     )
     ok = frame["status"] == "ok"
+    reused = len(before & set(range(len(sweep))))
     print(
-        f"{sweep.name}: {len(frame)} cases, {int(ok.sum())} ran, {int((~ok).sum())} failed; "
+        f"{sweep.name}: {len(frame)} cases: {len(frame) - reused} ran, {reused} reused from "
+        f"an earlier run; {int(ok.sum())} ok, {int((~ok).sum())} failed; "
         f"results in {out}/ (cases-*.parquet, summary.md)"
     )
     if not ok.all():
@@ -253,20 +260,20 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--controller", default="reactive", choices=CONTROLLERS, help="reactive (default) or qp"
     )
-    run.add_argument("--out", help="output folder (default results/<problem>/<controller>)")
+    run.add_argument("--out", help="output folder (default runs/<problem>/<controller>)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.add_argument("--animate", action="store_true", help="also write animation.gif")
     run.set_defaults(func=_run)
 
     cross = sub.add_parser("crosscheck", help="both controllers on a problem, compared")
     cross.add_argument("problem", help="a problem file (TOML)")
-    cross.add_argument("--out", help="output folder (default results/<problem>/crosscheck)")
+    cross.add_argument("--out", help="output folder (default runs/<problem>/crosscheck)")
     cross.add_argument("--quiet", action="store_true", help="no progress bars")
     cross.set_defaults(func=_crosscheck)
 
     ver = sub.add_parser("verify", help="search for deadlocks, check feasibility, write a report")
     ver.add_argument("problem", help="a problem file (TOML)")
-    ver.add_argument("--out", help="output folder (default results/<problem>/verify)")
+    ver.add_argument("--out", help="output folder (default runs/<problem>/verify)")
     ver.add_argument("--seeds", type=int, default=10, help="seeds of every search (default 10)")
     ver.add_argument("--budget", type=int, default=4000, help="evaluations per seed (default 4000)")
     ver.add_argument(
@@ -345,13 +352,13 @@ def build_parser() -> argparse.ArgumentParser:
         "timeopt", help="time-optimal baselines (toppra) of a run, and the v0(s) option"
     )
     top.add_argument("problem", help="a problem file (TOML)")
-    top.add_argument("--out", help="output folder (default results/<problem>/timeopt)")
+    top.add_argument("--out", help="output folder (default runs/<problem>/timeopt)")
     top.add_argument("--quiet", action="store_true", help="no progress bars")
     top.set_defaults(func=_timeopt)
 
     swp = sub.add_parser("sweep", help="run a parameter sweep (resumable), write a Parquet table")
     swp.add_argument("sweep", help="a sweep file (TOML)")
-    swp.add_argument("--out", help="output folder (default results/sweeps/<name>)")
+    swp.add_argument("--out", help="output folder (default runs/sweeps/<name>)")
     swp.add_argument("--workers", type=int, help="local processes (default: the machine's cores)")
     swp.add_argument(
         "--scheduler", metavar="ADDRESS", help="run on this Dask scheduler (tcp://host:8786)"
@@ -374,8 +381,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rep.set_defaults(func=_reproduce)
 
-    bench = sub.add_parser("bench", help="run the speed benchmarks, write results/bench/")
-    bench.add_argument("--out", help="output folder (default results/bench)")
+    bench = sub.add_parser("bench", help="run the speed benchmarks, write runs/bench/")
+    bench.add_argument("--out", help="output folder (default runs/bench)")
     bench.add_argument(
         "--quick", action="store_true", help="small sizes, to check the benchmarks run"
     )

@@ -328,3 +328,15 @@ def test_with_fields_keeps_what_dataclasses_replace_changed():
     changed = replace(paper, field=ObstacleField(policy="capped_sum"))
     assert changed.with_fields({"gains.v_max": 0.25}).field.policy == "capped_sum"
     assert changed.with_ideal_rates().field.policy == "capped_sum"
+
+
+def test_commands_write_under_runs_by_default_and_never_the_canonical_results(
+    tmp_path, monkeypatch, capsys
+):
+    file = tmp_path / "ok.toml"
+    file.write_text(GOOD)
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", str(file), "--quiet"]) == 0
+    assert (tmp_path / "runs" / "ok" / "reactive" / "metrics.json").is_file()
+    assert not (tmp_path / "results").exists()
+    assert "runs/ok/reactive" in capsys.readouterr().out

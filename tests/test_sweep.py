@@ -236,3 +236,21 @@ def test_reproduce_runs_each_sweep_afresh_even_when_its_base_problem_changed(tmp
     assert "2 cases, 2 ran" in again[2]
     assert _frame(results / "sweeps" / "tiny")["t_final"].max() == pytest.approx(3.0, abs=0.05)
     assert not list((results / "sweeps").glob(".*"))  # nothing left beside it
+
+
+def test_a_sweep_run_again_says_what_it_reused(tmp_path, capsys):
+
+    base = tmp_path / "base.toml"
+    text = PAPER.read_text(encoding="utf-8").replace("t_max = 250.0", "t_max = 2.0")
+    base.write_text(text, encoding="utf-8")
+    file = tmp_path / "tiny.toml"
+    file.write_text(
+        f'name = "tiny"\nbase = "{base.as_posix()}"\n'
+        '[[axes]]\nfield = "gains.v_max"\nvalues = [0.15, 0.2]\n',
+        encoding="utf-8",
+    )
+    out = ["--out", str(tmp_path / "out"), "--workers", "1", "--quiet"]
+    assert main(["sweep", str(file), *out]) == 0
+    assert "2 cases: 2 ran, 0 reused" in capsys.readouterr().out
+    assert main(["sweep", str(file), *out]) == 0
+    assert "2 cases: 0 ran, 2 reused" in capsys.readouterr().out

@@ -41,7 +41,9 @@ from mmopt.sweep.spec import Sweep, load_sweep
 from mmopt.sweep.store import done_cases, locked, prepare, read_results, write_chunk
 from mmopt.sweep.summary import write_summary
 
-RESULTS = Path("results") / "sweeps"
+#: A sweep's default folder (``runs/``, which git ignores; ``mmopt reproduce`` writes the
+#: canonical ``results/sweeps/``).
+RESULTS = Path("runs") / "sweeps"
 
 
 def _error_text(err: BaseException) -> str:
@@ -198,7 +200,7 @@ def run_sweep(
 
     Args:
         sweep: A :class:`~mmopt.sweep.Sweep` or a sweep file.
-        out: The results directory; default ``results/sweeps/<name>/``.
+        out: The results directory; default ``runs/sweeps/<name>/``.
         workers: Local processes (default: the machine's cores; 1 runs in this process).
         scheduler: A Dask scheduler's address (``tcp://host:8786``) to run the chunks on
             instead; needs the ``dask`` extra.

@@ -334,6 +334,40 @@ def fig_sweep_line(frame: pd.DataFrame, x: str, metrics: dict[str, str], title: 
     return fig
 
 
+def fig_sweep_lines(
+    frame: pd.DataFrame, x: str, y: str, metrics: dict[str, str], title: str
+) -> Figure:
+    """Metrics of a sweep against an axis ``x`` that spans decades (a log scale), one line
+    per value of the axis ``y`` (worst case over any other axis).
+
+    Args:
+        frame: The sweep's results (the cases that ran).
+        x, y: The two axes' columns.
+        metrics: Column -> ``"max"`` or ``"min"``: which way is worse for it.
+        title: The figure's title.
+    """
+    fig, axes = plt.subplots(
+        1, len(metrics), figsize=(4.2 * len(metrics), 3.6), squeeze=False, layout="constrained"
+    )
+    for ax, (col, worst) in zip(axes[0], metrics.items(), strict=True):
+        table = frame.pivot_table(index=x, columns=y, values=col, aggfunc=worst)
+        for value in table.columns:
+            ax.plot(
+                table.index,
+                table[value].to_numpy(dtype=float),
+                "o-",
+                ms=3,
+                label=f"{y} = {value:g}",
+            )
+        ax.set_xscale("log")
+        ax.set_xlabel(x)
+        ax.set_title(f"{col} ({worst} over the other axes)", fontsize=9)
+        ax.grid(alpha=0.3, which="both")
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle(title, fontsize=10)
+    return fig
+
+
 def fig_timeopt(
     trace: Trace, problem: Problem, optima: dict[str, object], runs: dict[str, Trace]
 ) -> Figure:

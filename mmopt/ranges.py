@@ -18,6 +18,7 @@ reported with them (``mmopt replay ... --set gains.v_max=0.2``).
 from __future__ import annotations
 
 import re
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -97,10 +98,12 @@ def parse_ranges(items: Any, problem: Any) -> tuple[Range, ...]:
         if not ok:
             raise ConfigError(f"{where}.low", [item["low"], item["high"]], "numbers low <= high")
         r = Range(str(item["field"]), tuple(map(float, low)), tuple(map(float, high)))
-        for u in (0.0, 1.0):  # both ends must make a valid problem
+        for u in (0.0, 1.0):  # both ends must make a valid problem (its warnings are the file's)
             try:
                 check_field(problem, r.field, r.value(np.full(r.dims, u)))
-                problem.with_fields({r.field: r.value(np.full(r.dims, u))})
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", UserWarning)
+                    problem.with_fields({r.field: r.value(np.full(r.dims, u))})
             except ConfigError as err:
                 raise ConfigError(f"{where}.field", r.field, f"a valid range ({err})") from None
         out.append(r)

@@ -23,6 +23,9 @@ from mmopt.problem import Problem
 from mmopt.robot.workspace import reach, workspace_grid
 from mmopt.sim.metrics import RunMetrics
 from mmopt.sweep import load_sweep, run_sweep
+from mmopt.verify.escape import escape_study
+from mmopt.verify.escape import figure as escape_figure
+from mmopt.verify.escape import markdown as escape_markdown
 from mmopt.verify.report import verify
 from mmopt.verify.results import Verification
 from mmopt.verify.rollouts import LOOPS
@@ -201,6 +204,7 @@ class ProblemOutcome:
     claims: str | None = None
     name: str | None = None
     bands: Bands | None = None
+    escape: str | None = None
 
 
 def reproduce_problem(
@@ -241,7 +245,7 @@ def reproduce_problem(
         )
         + f" (`{file.stem}/verify/verification.md`)"
     )
-    claims = None
+    claims = escape = None
     if file.name == PAPER_PROBLEM:
         ideal = run_problem(
             res.problem.with_ideal_rates(ideal_hz),
@@ -251,6 +255,7 @@ def reproduce_problem(
         obs = paper_observations(res.trace, res.problem)
         write_json(results / res.problem.name / "observations.json", obs)
         claims = _claims_table(obs, res.metrics, ideal.metrics, ideal_hz, res.problem)
+        escape = _escape_section(res.problem, results / res.problem.name / "escape")
     return ProblemOutcome(
         file.name,
         section,
@@ -258,6 +263,33 @@ def reproduce_problem(
         claims,
         res.problem.name,
         res.problem.bands,
+        escape,
+    )
+
+
+def _escape_section(problem: Problem, out: Path) -> str:
+    """The escape's stalls against its tolerance (:mod:`mmopt.verify.escape`), written into
+    ``out``, and its conclusion for ``results/summary.md``."""
+    study = escape_study(problem, workers=1)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "escape.json", study.to_dict())
+    (out / "escape.md").write_text(escape_markdown(study), encoding="utf-8")
+    escape_figure(study).savefig(out / "escape.png", dpi=110)
+    rows = ", ".join(
+        f"tol {t:g}: {study.longest(t, 'paper_rates'):.0f} s" for t in study.tolerances
+    )
+    need = study.needed("paper_rates")
+    return (
+        f"The longest stall found by eq. (6)'s saddle at the problem's rates ({study.seeds} "
+        f"shooting seeds per tolerance, each replayed {study.long_replay_s:g} s): {rows}. "
+        + (
+            f"To leave within {study.within_s:g} s the paper's robot needs `[escape] tol` "
+            f">= {need:g} of V_max (no longer stall found from there on); the default, 1e-9, "
+            "is the paper's exact cancellation."
+            if need is not None
+            else f"No tolerance studied keeps every stall found under {study.within_s:g} s."
+        )
+        + f" (`{out.parent.name}/escape/escape.md`, figure `escape.png`)"
     )
 
 
@@ -295,6 +327,8 @@ def reproduce(
             f"`{paper.name}/reactive_ideal/` (ideal rates).",
             "",
         ]
+        if paper.escape is not None:
+            text += ["### The escape's stalls", "", paper.escape, ""]
     text += ["## Every problem", "", *(o.section for o in outcomes), ""]
     text += [
         "## Time-optimal baselines (toppra)",

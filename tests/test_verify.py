@@ -464,3 +464,21 @@ def _same(a, b) -> bool:
     if isinstance(a, np.ndarray):
         return np.array_equal(a, b)
     return a == b
+
+
+@pytest.mark.slow
+def test_the_escape_study_measures_the_saddles_stall_and_the_tolerance_that_ends_it(capsys):
+    import shlex
+
+    from mmopt.cli import main
+    from mmopt.verify.escape import escape_study, markdown
+
+    paper = load_problem(PROBLEMS / "paper_experiment.toml")
+    study = escape_study(paper, (1e-9, 1e-2), seeds=1, budget=300, workers=1)
+    assert study.longest(1e-9, "paper_rates") > 30.0  # the default: over a minute by the saddle
+    assert study.longest(1e-2, "paper_rates") == 0.0  # a wider cone: none found
+    assert study.needed("paper_rates") == 1e-2
+    assert "from tol = 0.01 on" in markdown(study)
+    stall = next(x for x in study.stalls if x.found)
+    assert main(shlex.split(stall.command)[1:]) == 0  # its replay prints the stall it measured
+    assert f"longest stall {stall.stall_s['paper_rates']:.1f} s" in capsys.readouterr().out

@@ -22,6 +22,7 @@ WORST: dict[str, str] = {
     "t_final": "max",
     "bound14_margin": "min",
     "min_obstacle_clearance": "min",
+    "longest_stall": "max",
 }
 SPREAD = (
     "t_final",
@@ -32,12 +33,14 @@ SPREAD = (
     "min_obstacle_clearance",
     "thm21_margin",
     "stall_time",
+    "longest_stall",
 )
 
 
 def numeric_axes(sweep: Sweep, frame: pd.DataFrame) -> list[str]:
-    """The result columns of the sweep's axes that hold numbers (points give x and y)."""
-    cols = [c for a in sweep.axes for c in a.columns()]
+    """The result columns of the sweep's axes that hold numbers (points give x and y),
+    those of axes with more than one value (an axis of one value fixes a field)."""
+    cols = [c for a in sweep.axes if len(a.values) > 1 for c in a.columns()]
     return [c for c in cols if c in frame and pd.api.types.is_numeric_dtype(frame[c])]
 
 
@@ -150,12 +153,9 @@ def summarise(sweep: Sweep, frame: pd.DataFrame) -> SweepSummary:
 
 def write_summary(sweep: Sweep, frame: pd.DataFrame, out: Path) -> Path:
     """Write ``summary.md`` (and ``plane.png`` or ``line.png``) for a finished sweep."""
-    import matplotlib
+    import matplotlib.pyplot as plt  # no backend chosen here: a notebook keeps its own
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from mmopt.plots import fig_sweep_line, fig_sweep_plane
+    from mmopt.plots import fig_sweep_line, fig_sweep_lines, fig_sweep_plane
 
     s = summarise(sweep, frame)
     lines = [
@@ -184,6 +184,17 @@ def write_summary(sweep: Sweep, frame: pd.DataFrame, out: Path) -> Path:
             figure = out / "plane.png"
             fig.savefig(figure, dpi=110)
             plt.close(fig)
+            for a, b in ((x, y), (y, x)):
+                values = frame[a].dropna().astype(float)
+                if len(values) and values.min() > 0 and values.max() / values.min() >= 100:
+                    # an axis over decades: each metric against it, a line per value of b
+                    ok = frame[frame["status"] == "ok"]
+                    metrics = {c: w for c, w in WORST.items() if c in ok and ok[c].notna().any()}
+                    fig = fig_sweep_lines(ok, a, b, metrics, f"{s.name}: against {a}")
+                    fig.savefig(out / "lines.png", dpi=110)
+                    plt.close(fig)
+                    lines += ["", "![lines](lines.png)"]
+                    break
     elif s.line_axis is not None:
         ok = frame[frame["status"] == "ok"]
         metrics = {c: w for c, w in WORST.items() if c in ok and ok[c].notna().any()}

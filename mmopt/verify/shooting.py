@@ -37,7 +37,7 @@ from mmopt.verify import mirror
 from mmopt.verify.deadlock import symbolic_obstacle_behaviour
 from mmopt.verify.rollouts import IDEAL_RATES, start_problem
 from mmopt.verify.search import _sample
-from mmopt.verify.states import admissible, states
+from mmopt.verify.states import admissible, in_band, states
 from mmopt.verify.trap import HORIZON, STEP, TRAP_FRACTION, replay, score
 
 #: Shooting nodes over the horizon.
@@ -232,11 +232,13 @@ def search_traps_shooting(
         used += max(int(nlp.solver.stats()["iter_count"]), 1)
         starts += 1
         s_start, b_start = float(np.clip(z[0, 0], p.s_start, p.path.s_end)), z[1:3, 0]
+        s_b = (np.array([s_start]), b_start[None])
         if (
             s_start >= p.path.s_end - 1e-6
-            or not admissible(case, np.array([s_start]), b_start[None])[0]
-        ):
-            continue  # at the path's end (IPOPT's bound tolerance), or not a valid start
+            or not admissible(case, *s_b)[0]
+            or not in_band(case, *s_b)[0]
+        ):  # at the path's end (IPOPT's bound tolerance), or not a valid start (an
+            continue  # iterate short of convergence may leave the band annulus)
         progress = float(z[0, -1] - z[0, 0])
         fraction = float(score([p], np.array([s_start]), np.array([max(progress, 0.0)]))[0])
         best = min(best, fraction)

@@ -60,6 +60,16 @@ def admissible(problem: Problem, s0: np.ndarray, b0: np.ndarray) -> np.ndarray:
     return ok
 
 
+def in_band(problem: Problem, s0: np.ndarray, b0: np.ndarray, tol: float = 1e-6) -> np.ndarray:
+    """Initial states whose base lies in the band annulus about the desired gripper, as
+    :func:`states` makes them (to ``tol`` [m]): what an optimiser's last iterate, which
+    need not be feasible, must also satisfy to count as a start."""
+    dg = problem.path.position(s0)
+    radius = np.hypot(*(dg[:, :2] - b0).T)
+    cap = np.sqrt(np.maximum(problem.bands.r_max**2 - dg[:, 2] ** 2, 0.0))
+    return (radius >= problem.bands.r_min - tol) & (radius <= cap + tol)
+
+
 def outside(problem: Problem | CaseStack, b0: np.ndarray) -> np.ndarray:
     """Initial bases outside every obstacle's R_L (where the bound searches start)."""
     if not problem.obstacles:

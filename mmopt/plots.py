@@ -295,22 +295,55 @@ def fig_sweep_plane(
         x_label, y_label: The two axes' fields.
         title: The figure's title.
     """
-    fig, axes = plt.subplots(1, len(tables), figsize=(4.6 * len(tables), 3.9), squeeze=False)
+    fig, axes = plt.subplots(
+        1, len(tables), figsize=(4.8 * len(tables), 4.0), squeeze=False, layout="constrained"
+    )
     for ax, (name, table) in zip(axes[0], tables.items(), strict=True):
         values = table.to_numpy(dtype=float)
         im = ax.imshow(values, origin="lower", aspect="auto", cmap="viridis")
         ax.set_xticks(range(table.shape[1]), [f"{v:.3g}" for v in table.columns], fontsize=7)
         ax.set_yticks(range(table.shape[0]), [f"{v:.3g}" for v in table.index], fontsize=7)
-        ax.set_xlabel(x_label)
-        ax.set_ylabel(y_label)
+        ax.set_xlabel(with_unit(x_label))
+        ax.set_ylabel(with_unit(y_label))
         ax.set_title(name, fontsize=9)
         for (r, c), v in np.ndenumerate(values):
-            if np.isfinite(v) and values.size <= 64:
-                ax.text(c, r, f"{v:.3g}", ha="center", va="center", fontsize=6, color="w")
-        fig.colorbar(im, ax=ax, shrink=0.85)
+            if np.isfinite(v) and values.size <= 64:  # dark text on light cells, and back
+                red, green, blue, _ = im.cmap(im.norm(v))
+                light = 0.299 * red + 0.587 * green + 0.114 * blue > 0.5
+                ink = "k" if light else "w"
+                ax.text(c, r, f"{v:.3g}", ha="center", va="center", fontsize=6, color=ink)
+        bar = fig.colorbar(im, ax=ax, shrink=0.85)
+        bar.set_label(with_unit(name.split(" (")[0]), fontsize=8)
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
     return fig
+
+
+#: Units of the fields and metrics the figures name on their axes.
+UNITS = {
+    "gains.v_max": "m/s",
+    "gains.v0": "m/s",
+    "field.r_l": "m",
+    "field.r_u": "m",
+    "sim.base_lag": "s",
+    "sim.odometry_noise": "m",
+    "escape.tol": "of V_max",
+    "escape.kappa": "of V_max",
+    "t_final": "s",
+    "bound14_margin": "m",
+    "bound15_margin": "m",
+    "min_obstacle_clearance": "m",
+    "max_tracking_error": "m",
+    "longest_stall": "s",
+    "stall_time": "s",
+}
+
+
+def with_unit(name: str) -> str:
+    """An axis label: a field or metric with its unit in brackets (positions in m)."""
+    unit = UNITS.get(name)
+    if unit is None and (name.endswith((".x", ".y")) and ("at" in name or "base" in name)):
+        unit = "m"
+    return f"{name} [{unit}]" if unit else name
 
 
 def fig_sweep_line(frame: pd.DataFrame, x: str, metrics: dict[str, str], title: str) -> Figure:
@@ -326,7 +359,8 @@ def fig_sweep_line(frame: pd.DataFrame, x: str, metrics: dict[str, str], title: 
     for ax, (col, worst) in zip(axes[0], metrics.items(), strict=True):
         series = frame.groupby(x)[col].agg(worst)
         ax.plot(series.index, series.to_numpy(dtype=float), "o-", ms=3)
-        ax.set_xlabel(x)
+        ax.set_xlabel(with_unit(x))
+        ax.set_ylabel(with_unit(col), fontsize=8)
         ax.set_title(f"{col} ({worst} over the other axes)", fontsize=9)
         ax.grid(alpha=0.3)
     fig.suptitle(title, fontsize=10)
@@ -360,7 +394,8 @@ def fig_sweep_lines(
                 label=f"{y} = {value:g}",
             )
         ax.set_xscale("log")
-        ax.set_xlabel(x)
+        ax.set_xlabel(with_unit(x))
+        ax.set_ylabel(with_unit(col), fontsize=8)
         ax.set_title(f"{col} ({worst} over the other axes)", fontsize=9)
         ax.grid(alpha=0.3, which="both")
     axes[0][0].legend(fontsize=7)

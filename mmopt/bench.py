@@ -30,6 +30,7 @@ from mmopt.control.qp.osqp_solver import (
     structure_key,
 )
 from mmopt.errors import ConfigError
+from mmopt.htmlpage import write_page
 from mmopt.io import cell
 from mmopt.params import Bands, Gains
 from mmopt.problem import Problem, load_problem
@@ -684,7 +685,9 @@ def run_benchmarks(
     report = BenchReport(machine(), quick, tuple(entries))
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench.json").write_text(json.dumps(report.to_dict(), indent=2) + "\n", encoding="utf-8")
-    (out / "bench.md").write_text(markdown(report), encoding="utf-8")
+    md = markdown(report)
+    (out / "bench.md").write_text(md, encoding="utf-8")
+    write_page(out / "bench.html", "mmopt bench", md)
     return report
 
 

@@ -29,6 +29,7 @@ from mmopt.control.qp import (
 from mmopt.control.reactive import ReactiveController
 from mmopt.errors import SolverFailed
 from mmopt.experiment import RunResult, run_problem
+from mmopt.htmlpage import write_page
 from mmopt.io import cell, write_json
 from mmopt.problem import Problem, load_problem
 from mmopt.sim.metrics import RunMetrics
@@ -335,7 +336,14 @@ def crosscheck(
         figures=tuple(f.name for f in figures),
     )
     write_json(out / "crosscheck.json", report.to_dict(samples=True))
-    (out / "crosscheck.md").write_text(_markdown(report), encoding="utf-8")
+    md = _markdown(report)
+    (out / "crosscheck.md").write_text(md, encoding="utf-8")
+    write_page(
+        out / "crosscheck.html",
+        f"mmopt cross-check: {problem.name}",
+        md,
+        [(f.stem, f) for f in figures],
+    )
     return report
 
 

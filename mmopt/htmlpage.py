@@ -7,7 +7,9 @@ same text rendered, not a second report, so the two never disagree.
 
 from __future__ import annotations
 
+import base64
 from collections.abc import Sequence
+from pathlib import Path
 
 import jinja2
 from markdown_it import MarkdownIt
@@ -52,8 +54,22 @@ for (const el of document.querySelectorAll("code")) {
 )
 
 
-def render_page(title: str, markdown: str, figures: Sequence[tuple[str, str]] = ()) -> str:
-    """The HTML page of a report: ``markdown`` rendered (CommonMark with tables), under the
-    ``figures`` (each ``(caption, PNG as base64)``), titled ``title``."""
+def render_page(title: str, markdown: str, figures: Sequence[tuple[str, str | Path]] = ()) -> str:
+    """The HTML page of a report: ``markdown`` rendered (CommonMark with tables; images
+    it links stay links, relative to the page), under the ``figures`` (each ``(caption,
+    PNG)``, the PNG as base64 or a file, embedded), titled ``title``."""
     body = MarkdownIt("commonmark", {"html": False}).enable("table").render(markdown)
-    return _TEMPLATE.render(title=title, body=jinja2.filters.Markup(body), figures=figures)
+    shown = [(caption, png if isinstance(png, str) else _base64(png)) for caption, png in figures]
+    return _TEMPLATE.render(title=title, body=jinja2.filters.Markup(body), figures=shown)
+
+
+def write_page(
+    path: Path, title: str, markdown: str, figures: Sequence[tuple[str, str | Path]] = ()
+) -> Path:
+    """Write :func:`render_page` to ``path``; returns it."""
+    path.write_text(render_page(title, markdown, figures), encoding="utf-8")
+    return path
+
+
+def _base64(path: Path) -> str:
+    return base64.b64encode(Path(path).read_bytes()).decode()

@@ -16,6 +16,7 @@ import numpy as np
 from mmopt.crosscheck import crosscheck
 from mmopt.errors import ConfigError
 from mmopt.experiment import paper_observations, run_problem, time_optimal_report
+from mmopt.htmlpage import write_page
 from mmopt.io import write_json
 from mmopt.parallel import Job, executor
 from mmopt.params import Bands
@@ -349,7 +350,25 @@ def reproduce(
     text += _sweep_section(problems_dir.parent / "sweeps", results, progress)
     summary = results / "summary.md"
     summary.write_text("\n".join(text), encoding="utf-8")
+    write_page(results / "index.html", "mmopt results", _linked("\n".join(text), results))
     return summary
+
+
+def _linked(markdown: str, results: Path) -> str:
+    """``markdown`` with each file or folder it names in backticks (``paper/verify/x.md``)
+    made a link, to the page's HTML twin where there is one: the index of ``results``."""
+    import re
+
+    def link(match: re.Match[str]) -> str:
+        name = match.group(1)
+        target = results / name
+        if not target.exists():
+            return match.group(0)
+        html = target.with_suffix(".html")
+        shown = html if target.suffix == ".md" and html.exists() else target
+        return f"[`{name}`]({shown.relative_to(results).as_posix()})"
+
+    return re.sub(r"`([\w.-]+(?:/[\w.-]*)+)`", link, markdown)
 
 
 def _or_failure(file: Path, outcome: Callable[[], ProblemOutcome]) -> ProblemOutcome:

@@ -139,8 +139,16 @@ def test_crosscheck_writes_its_report(tmp_path, capsys):
     assert set(report["side_by_side"]) == {"reactive", "qp"}
     assert 0.0 <= report["pointwise"]["fraction_inside_qp_set"] <= 1.0
     assert len(report["samples"]) == 200 and report["pointwise"]["largest"]
-    for name in ("crosscheck.md", "base_paths.png", "command_difference.png"):
+    for name in ("crosscheck.md", "crosscheck.html", "base_paths.png", "command_difference.png"):
         assert (tmp_path / "cc" / name).exists()
+    page = (tmp_path / "cc" / "crosscheck.html").read_text()
+    assert "<table>" in page and page.count("data:image/png;base64,") == 2
+    import re
+
+    md = (tmp_path / "cc" / "crosscheck.md").read_text()
+    for block in re.findall(r"(?:^\|.*\n)+", md, flags=re.M):  # every table well formed:
+        bars = {len(re.findall(r"(?<!\\)\|", row)) for row in block.splitlines()}
+        assert len(bars) == 1, block  # each row as many cells as its header (| escaped)
     assert "| metric |" in capsys.readouterr().out
 
 

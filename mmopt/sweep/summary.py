@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from mmopt.htmlpage import write_page
 from mmopt.sweep.spec import Sweep
 
 #: The summary's metrics and which way is worse for each.
@@ -212,4 +213,5 @@ def write_summary(sweep: Sweep, frame: pd.DataFrame, out: Path) -> Path:
             lines.append(f"| ... | {len(s.failed) - 20} more |")
     path = out / "summary.md"
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    write_page(out / "summary.html", f"mmopt sweep: {s.name}", "\n".join(lines) + "\n")
     return path

@@ -191,3 +191,20 @@ def test_every_problem_file_loads(file):
     problem = load_problem(PROBLEMS / file)
     assert problem.name == Path(file).stem
     assert problem.description.strip()
+
+
+def test_a_subclass_of_the_reactive_controller_is_run_through_its_own_methods():
+    """The loop calls a controller's batch forms; the reactive controller's are its
+    vectorised laws, but a subclass that overrides the scalar method is served by it."""
+    from mmopt.control.reactive import ReactiveController
+
+    class StandStill(ReactiveController):
+        def base_command(self, s, r_b_hat, r_gb):
+            cmd = super().base_command(s, r_b_hat, r_gb)
+            return cmd._replace(v_b=np.zeros(3))
+
+    problem = load_problem(PROBLEMS / "paper_experiment.toml").with_fields({"sim.t_max": 5.0})
+    moved = simulate(problem)
+    held = simulate(problem, StandStill(problem))
+    assert np.ptp(moved.col("b_x")) > 1e-3
+    assert np.ptp(held.col("b_x")) == 0.0 and np.ptp(held.col("b_y")) == 0.0

@@ -105,7 +105,10 @@ class ReactiveController(Controller):
     def base_batch(
         self, cases: Any, s: FloatArray, r_b_hat: FloatArray, r_gb: FloatArray
     ) -> BaseCommand:
-        """:func:`base_law` of the loop's cases, vectorised (any N)."""
+        """:func:`base_law` of the loop's cases, vectorised (any N); a subclass that
+        overrides :meth:`base_command` (and not this) is served through it, one case."""
+        if type(self).base_command is not ReactiveController.base_command:
+            return super().base_batch(cases, s, r_b_hat, r_gb)
         return base_law(cases, s, r_b_hat)
 
     def arm_batch(
@@ -117,5 +120,8 @@ class ReactiveController(Controller):
         v_b: FloatArray,
         dt: float,
     ) -> ArmCommand:
-        """:func:`arm_law` of the loop's cases, vectorised (any N)."""
+        """:func:`arm_law` of the loop's cases, vectorised (any N); a subclass that
+        overrides :meth:`arm_command` (and not this) is served through it, one case."""
+        if type(self).arm_command is not ReactiveController.arm_command:
+            return super().arm_batch(cases, s, r_b_hat, r_gb, v_b, dt)
         return arm_law(cases, s, r_b_hat, r_gb, v_b, dt)

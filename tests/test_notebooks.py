@@ -1,5 +1,7 @@
-"""Every notebook in notebooks/ runs top to bottom (nbclient), as python-control does in CI."""
+"""Every notebook in notebooks/ runs top to bottom (nbclient), as python-control does in CI,
+and every cell that draws shows its figure."""
 
+import re
 from pathlib import Path
 
 import nbformat
@@ -24,3 +26,14 @@ def test_notebook_runs(path):
         if o.output_type == "error"
     ]
     assert not errors
+    # A cell that draws (a figure function of mmopt.plots, pyplot) must show an image: a
+    # backend chosen behind the notebook's back (matplotlib.use) would leave it empty.
+    draws = re.compile(r"\bfig_\w+\(|plt\.subplots|\.plot\(|\.imshow\(")
+    blank = [
+        k
+        for k, c in enumerate(nb.cells)
+        if c.cell_type == "code"
+        and draws.search(c.source)
+        and not any("image/png" in o.get("data", {}) for o in c.get("outputs", []))
+    ]
+    assert not blank, f"cells {blank} of {path.name} draw but show no figure"

@@ -254,3 +254,22 @@ def test_a_scheduler_that_does_not_answer_is_one_line(sweep_file, tmp_path, caps
     assert main([*args, "--scheduler", f"tcp://127.0.0.1:{port}"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no Dask scheduler answered" in err[0]
+
+
+@pytest.mark.slow
+def test_rows_an_earlier_mmopt_wrote_for_a_broken_pool_are_run_again(sweep_file, whole, tmp_path):
+    """An executor's failure recorded as a case's error row (as mmopt once did) is no
+    result: the rerun runs those cases again, and a case's result wins over such a row."""
+    from mmopt.sweep import load_sweep
+    from mmopt.sweep.store import done_cases, write_chunk
+
+    out = tmp_path / "out"
+    run_sweep(sweep_file, out, workers=1, progress=False, summary=False)
+    sweep = load_sweep(sweep_file)
+    lost = "BrokenProcessPool: A process in the process pool was terminated abruptly"
+    for cases in ([2], [5, 6]):  # [5, 6]: a second row for case 6 beside its result
+        poisoned = whole[whole["case"].isin(cases)].copy()
+        poisoned["status"], poisoned["error"] = "error", lost
+        write_chunk(out, sweep, cases, poisoned, 0.0)
+    assert done_cases(out) == set(range(8)) - {2}  # 5 and 6 have their results too
+    _rerun_is_whole(sweep_file, out, whole)

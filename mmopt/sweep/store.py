@@ -170,20 +170,36 @@ def _readable(files: list[Path], columns: list[str] | None) -> Iterator[pd.DataF
         yield frame
 
 
+#: How an executor's failure reads when an earlier mmopt recorded it as a case's error row
+#: (it no longer does): such a row is not a result, and its case is run again.
+EXECUTOR_FAILURES = ("BrokenProcessPool", "KilledWorker", "CommClosedError", "CancelledError")
+
+
+def _executor_failure(frame: pd.DataFrame) -> pd.Series:
+    """The rows that record an executor's failure, not the case's own."""
+    if "status" not in frame or "error" not in frame:
+        return pd.Series(False, index=frame.index)
+    error = frame["error"].fillna("").astype(str)
+    return (frame["status"] != "ok") & error.str.startswith(EXECUTOR_FAILURES)
+
+
 def read_results(out: str | Path) -> pd.DataFrame:
-    """Every case a sweep directory holds, once each, sorted by case number."""
+    """Every case a sweep directory holds, once each, sorted by case number (a case's
+    result before an executor's failure recorded for it)."""
     files = sorted(Path(out).glob(CHUNKS))
     frames = list(_readable(files, None))
     if not frames:
         return pd.DataFrame()
     frame = pd.concat(frames, ignore_index=True)
-    frame = frame.sort_values("case", kind="stable").drop_duplicates("case", keep="first")
-    return frame.reset_index(drop=True)
+    frame = frame.assign(_failed=_executor_failure(frame))
+    frame = frame.sort_values(["case", "_failed"], kind="stable").drop_duplicates("case")
+    return frame.drop(columns="_failed").reset_index(drop=True)
 
 
 def done_cases(out: Path) -> set[int]:
-    """The case numbers ``out``'s readable chunk files hold."""
+    """The case numbers ``out``'s readable chunk files hold a result for (not counting a
+    row that records an executor's failure: that case is run again)."""
     done: set[int] = set()
-    for frame in _readable(sorted(out.glob(CHUNKS)), ["case"]):
-        done |= set(frame["case"].tolist())
+    for frame in _readable(sorted(out.glob(CHUNKS)), None):
+        done |= set(frame.loc[~_executor_failure(frame), "case"].tolist())
     return done

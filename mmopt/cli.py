@@ -12,12 +12,11 @@ import sys
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TextIO
 
 from mmopt.bench import markdown, run_benchmarks
 from mmopt.control.factory import CONTROLLERS
 from mmopt.crosscheck import crosscheck
-from mmopt.errors import ConfigError, MmoptError
+from mmopt.errors import ConfigError, MmoptError, one_line_warnings, warning_prefix
 from mmopt.experiment import run_problem, time_optimal_report
 from mmopt.parallel import check_scheduler
 from mmopt.problem import load_problem
@@ -392,26 +391,10 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _one_line_warnings(command: str) -> None:
-    """Show warnings as ``mmopt COMMAND: warning: ...``, one line each, not Python's two."""
-
-    def show(
-        message: Warning | str,
-        category: type[Warning],
-        filename: str,
-        lineno: int,
-        file: TextIO | None = None,
-        line: str | None = None,
-    ) -> None:
-        print(f"mmopt {command}: warning: {message}", file=file or sys.stderr)
-
-    warnings.showwarning = show
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    shown = warnings.showwarning
-    _one_line_warnings(args.command)
+    prefix = warning_prefix()
+    shown = one_line_warnings(f"mmopt {args.command}")
     try:
         return int(args.func(args))
     except MmoptError as err:
@@ -421,6 +404,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"mmopt {args.command}: interrupted", file=sys.stderr)
         return 130
     finally:
+        one_line_warnings(prefix)
         warnings.showwarning = shown
 
 

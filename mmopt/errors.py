@@ -129,3 +129,32 @@ class SweepIncomplete(MmoptError):
             f"{tries} times ({failure}); nothing of theirs was recorded, run the sweep "
             "again to retry them"
         )
+
+
+#: The prefix warnings are shown with, one line each (:func:`one_line_warnings`), or None.
+_WARNING_PREFIX: list[str | None] = [None]
+
+
+def one_line_warnings(prefix: str | None) -> Any:
+    """Show warnings as ``PREFIX: warning: ...``, one line each, not Python's two (file,
+    line, source); local workers started afterwards do the same (:mod:`mmopt.parallel`).
+    None only forgets the prefix (restore ``warnings.showwarning`` with what this returned).
+    Returns the previous ``warnings.showwarning``."""
+    import sys
+    import warnings
+
+    previous = warnings.showwarning
+    _WARNING_PREFIX[0] = prefix
+    if prefix is None:
+        return previous
+
+    def show(message, category, filename, lineno, file=None, line=None) -> None:
+        print(f"{prefix}: warning: {message}", file=file or sys.stderr)
+
+    warnings.showwarning = show
+    return previous
+
+
+def warning_prefix() -> str | None:
+    """The prefix :func:`one_line_warnings` set (None: Python's own format)."""
+    return _WARNING_PREFIX[0]

@@ -21,7 +21,7 @@ from contextlib import closing
 from dataclasses import dataclass, field
 from typing import Any
 
-from mmopt.errors import ConfigError, MmoptError
+from mmopt.errors import ConfigError, MmoptError, one_line_warnings, warning_prefix
 
 
 @dataclass(frozen=True)
@@ -99,13 +99,16 @@ def _watch_parent(parent: int) -> None:
             os._exit(1)
 
 
-def _worker_init(parent: int) -> None:
-    """Set up a local worker: the parent handles Ctrl-C, and the worker dies with it."""
+def _worker_init(parent: int, prefix: str | None = None) -> None:
+    """Set up a local worker: the parent handles Ctrl-C, the worker dies with it, and it
+    shows warnings as the parent does (``prefix``: one line each)."""
     import signal
     import threading
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
+    if prefix is not None:
+        one_line_warnings(prefix)
 
 
 def local_processes(workers: int) -> Executor:
@@ -117,7 +120,10 @@ def local_processes(workers: int) -> Executor:
 
         ctx = multiprocessing.get_context("spawn")
         pool = ProcessPoolExecutor(
-            max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(),)
+            max_workers=workers,
+            mp_context=ctx,
+            initializer=_worker_init,
+            initargs=(os.getpid(), warning_prefix()),
         )
         finished = False
         try:

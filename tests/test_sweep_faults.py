@@ -273,3 +273,15 @@ def test_rows_an_earlier_mmopt_wrote_for_a_broken_pool_are_run_again(sweep_file,
         write_chunk(out, sweep, cases, poisoned, 0.0)
     assert done_cases(out) == set(range(8)) - {2}  # 5 and 6 have their results too
     _rerun_is_whole(sweep_file, out, whole)
+
+
+def test_a_workers_warnings_are_one_line_each_as_the_commands_are(tmp_path):
+    """The escape sweep starts on an obstacle's R_L circle, so each case warns; its
+    workers show those warnings as the command does, one line each."""
+    sweep = ROOT / "sweeps" / "escape_tolerance.toml"
+    cmd = [sys.executable, "-m", "mmopt.cli", "sweep", str(sweep), "--workers", "2"]
+    cmd += ["--out", str(tmp_path / "out"), "--quiet"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert done.returncode == 0, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert lines and all(x.startswith("mmopt sweep: warning: ") for x in lines), lines[:4]

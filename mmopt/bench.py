@@ -468,6 +468,43 @@ def bench_verifier(quick: bool) -> list[Entry]:
     return entries
 
 
+@benchmark("searches")
+def bench_searches(quick: bool) -> list[Entry]:
+    """The verifier's rollout searches in step (one closed loop a round for every seed,
+    method and property) against the same searches one after another, on the paper's
+    problem in each loop: the same results (tests/test_verify.py), side by side."""
+    from mmopt.verify.bounds import search_bound, search_bounds
+    from mmopt.verify.rollouts import LOOPS
+
+    problem = load_problem(PROBLEMS / "paper_experiment.toml")
+    budget, seeds = (100, [0]) if quick else (300, [0, 1, 2])
+    entries = []
+    for loop in LOOPS.values():
+        keys = list(search_bounds(problem, 10, seeds, loop))  # every search, warmed up
+
+        def alone(keys=keys, loop=loop) -> None:
+            for prop, method, seed in keys:
+                search_bound(problem, prop, budget, seed, method=method, loop=loop)
+
+        def together(loop=loop) -> None:
+            search_bounds(problem, budget, seeds, loop)
+
+        n = len(keys)
+        one, both = best_times([alone, together], 1)
+        entries.append(
+            Entry.compared(
+                f"bound searches at {loop.title}: {n} searches ({len(seeds)} seeds x 4 "
+                f"properties x 2 methods, {budget} rollouts each) in step",
+                both,
+                "s",
+                "the same searches one after another",
+                one,
+                at_least=2.0,
+            )
+        )
+    return entries
+
+
 def _bench_sweep_spec(n: int, quick: bool):
     """``n`` cases of the paper's problem (gamma x V_max x obstacle x base start)."""
     import tomllib

@@ -19,6 +19,7 @@ def test_bench_quick_writes_json_and_markdown(tmp_path, capsys):
         "QP solve, OSQP kept warm",
         "sweep of",
         "closed-loop evaluation",
+        "bound searches at",
         "toppra",
     ):
         assert any(topic in n for n in names), topic
@@ -27,6 +28,9 @@ def test_bench_quick_writes_json_and_markdown(tmp_path, capsys):
         if e["baseline"] is not None:
             assert e["ratio"] == e["baseline_value"] / e["value"]
     assert "| benchmark |" in (tmp_path / "bench.md").read_text()
+    assert "<table>" in (tmp_path / "bench.html").read_text()
+    for e in report["benchmarks"]:  # an aim says whether it was met
+        assert (e["at_least"] is None) == (e["aim"] is None)
 
 
 def test_bench_unknown_name_exits_2_with_one_line(tmp_path, capsys):

@@ -482,3 +482,16 @@ def test_the_escape_study_measures_the_saddles_stall_and_the_tolerance_that_ends
     stall = next(x for x in study.stalls if x.found)
     assert main(shlex.split(stall.command)[1:]) == 0  # its replay prints the stall it measured
     assert f"longest stall {stall.stall_s['paper_rates']:.1f} s" in capsys.readouterr().out
+
+
+def test_a_search_never_starts_at_the_paths_end():
+    """A refitted Gaussian clipped to the box would put samples exactly on s_end, which no
+    problem may start at: the replay of such a candidate raised (two_obstacles)."""
+    from mmopt.verify.search import _sample
+
+    problem = load_problem(PROBLEMS / "two_obstacles.toml")
+    rng = np.random.default_rng(0)
+    mean = np.array([problem.path.s_end, 0.6, 0.0])
+    x = _sample(problem, 200, rng, mean, np.diag([1.0, 1e-4, 1e-4]))
+    assert (x[:, 0] < problem.path.s_end).all() and (x[:, 0] >= problem.s_start).all()
+    assert x[:, 0].max() == np.nextafter(problem.path.s_end, 0.0)  # clipped, just short

@@ -63,7 +63,10 @@ def _sample(
     and with ``gripper`` the gripper's offset per axis in [-1, 1]."""
     g = 3 if gripper else 0
     lo = np.r_[problem.s_start, problem.bands.r_min, -math.pi, np.zeros(extra), -np.ones(g)]
-    hi = np.r_[problem.path.s_end, problem.bands.r_max, math.pi, np.ones(extra), np.ones(g)]
+    # s0 short of the path's end: a start there is no problem (start.s < s_end), and a
+    # refitted Gaussian clipped to the box would put samples exactly on it
+    s_top = np.nextafter(problem.path.s_end, -np.inf)
+    hi = np.r_[s_top, problem.bands.r_max, math.pi, np.ones(extra), np.ones(g)]
     x = rng.uniform(lo, hi, (n, len(lo))) if mean is None else rng.multivariate_normal(mean, cov, n)
     return np.clip(x, lo, hi)
 

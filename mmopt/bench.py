@@ -42,6 +42,8 @@ from mmopt.sim.loop import simulate
 from mmopt.sim.metrics import compute_metrics
 from mmopt.sweep.run import run_sweep
 from mmopt.sweep.spec import Axis, Sweep
+from mmopt.verify.bounds import search_bound, search_bounds
+from mmopt.verify.rollouts import LOOPS
 
 #: The problem files shipped with mmopt.
 PROBLEMS = Path(__file__).resolve().parent.parent / "problems"
@@ -473,9 +475,6 @@ def bench_searches(quick: bool) -> list[Entry]:
     """The verifier's rollout searches in step (one closed loop a round for every seed,
     method and property) against the same searches one after another, on the paper's
     problem in each loop: the same results (tests/test_verify.py), side by side."""
-    from mmopt.verify.bounds import search_bound, search_bounds
-    from mmopt.verify.rollouts import LOOPS
-
     problem = load_problem(PROBLEMS / "paper_experiment.toml")
     budget, seeds = (100, [0]) if quick else (300, [0, 1, 2])
     entries = []

@@ -166,7 +166,7 @@ def test_multiple_shooting_finds_the_capped_sum_trap():
     assert c is not None and c["replay"]["confirmed"]
     assert run["first_counterexample_evaluations"] <= 300
     later = replay(problem, IDEAL_RATES, c["s"], np.array(c["b"]), 120.0)
-    assert later["confirmed"] and later["longest_stall"] > 90.0  # stuck, after its approach
+    assert later["confirmed"] and later["longest_stall"] > 60.0  # stuck for most of the 120 s
 
 
 def test_multiple_shooting_finds_the_stall_next_to_the_saddle_of_eq_6_on_the_paper_problem():

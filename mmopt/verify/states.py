@@ -22,11 +22,15 @@ def states(problem: Problem, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     path off the shoulder's height, as it does in the plane."""
     s0 = x[:, 0]
     dg = problem.path.position(s0)
-    r_max = problem.bands.r_max
-    cap = np.sqrt(np.maximum(r_max**2 - dg[:, 2] ** 2, 0.0))
-    radius = np.minimum(x[:, 1], cap)
+    radius = np.minimum(x[:, 1], _cap(problem, dg))
     b0 = dg[:, :2] - radius[:, None] * np.c_[np.cos(x[:, 2]), np.sin(x[:, 2])]
     return s0, b0
+
+
+def _cap(problem: Problem, dg: np.ndarray) -> np.ndarray:
+    """The largest planar distance (n,) of a base from desired grippers ``dg`` (n, 3) that
+    keeps it inside the upper band, ``sqrt(R_max^2 - z^2)`` [m]."""
+    return np.sqrt(np.maximum(problem.bands.r_max**2 - dg[:, 2] ** 2, 0.0))
 
 
 def _crosses(p: np.ndarray, q: np.ndarray, a: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -66,8 +70,7 @@ def in_band(problem: Problem, s0: np.ndarray, b0: np.ndarray, tol: float = 1e-6)
     need not be feasible, must also satisfy to count as a start."""
     dg = problem.path.position(s0)
     radius = np.hypot(*(dg[:, :2] - b0).T)
-    cap = np.sqrt(np.maximum(problem.bands.r_max**2 - dg[:, 2] ** 2, 0.0))
-    return (radius >= problem.bands.r_min - tol) & (radius <= cap + tol)
+    return (radius >= problem.bands.r_min - tol) & (radius <= _cap(problem, dg) + tol)
 
 
 def outside(problem: Problem | CaseStack, b0: np.ndarray) -> np.ndarray:

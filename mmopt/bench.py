@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from mmopt import laws, timeopt
-from mmopt.control.qp import CHECK_TOL, QPController, max_violation, solve_qp
+from mmopt.control.qp import CHECK_TOL, QPController, free_form, max_violation, solve_qp
 from mmopt.control.qp.osqp_solver import (
     EPS,
     OSQPSolver,
@@ -323,14 +323,16 @@ def _pink_tick(problem: Problem, ticks: int, solver: str) -> float | None:
 
 def _bare_osqp(builds: list) -> Callable[[], None]:
     """A bare ``osqp`` update-and-solve loop over recorded QPs: their data in OSQP's form
-    computed beforehand, one solver per structure, as OSQP's own examples do."""
+    (over the free variables, as the controller poses them) computed beforehand, one
+    solver per structure, as OSQP's own examples do."""
 
     settings = {"eps_abs": EPS, "eps_rel": EPS, "polishing": True, "warm_starting": True}
     settings |= {"max_iter": 200_000, "verbose": False}
     data, solvers = [], {}
     for b in builds:
-        P, q, A, low, up = osqp_form(b)
-        key = structure_key(b)
+        free = free_form(b)
+        P, q, A, low, up = osqp_form(free)
+        key = structure_key(b, free)
         if key not in solvers:
             solvers[key] = WarmStructure((P, q, A, low, up), settings)
         st = solvers[key]

@@ -8,7 +8,14 @@ import pytest
 import qpsolvers
 
 from mmopt import ConfigError, SolverFailed
-from mmopt.control.qp import CHECK_TOL, SDOT, QPController, max_violation, solve_qp
+from mmopt.control.qp import (
+    CHECK_TOL,
+    SDOT,
+    QPController,
+    free_form,
+    max_violation,
+    solve_qp,
+)
 from mmopt.problem import load_problem
 from mmopt.sim import simulate
 from mmopt.sim.metrics import compute_metrics
@@ -227,6 +234,41 @@ def test_osqp_kept_warm_agrees_with_an_exact_solver_and_keeps_one_solver_per_str
     _, trace, _, controller, _ = paper_run
     assert len(controller._osqp._structures) == 2
     assert trace.col("qp_iterations").min() >= 1 and trace.col("qp_solve_us").max() > 0
+
+
+def test_the_free_form_is_the_qp_over_the_variables_a_tick_leaves_free(ticks):
+    # The held variables substituted: the free form's optimum, expanded, is the full QP's
+    # (both solved exactly), and a row left without a free variable is set aside, its
+    # constant checked.
+    arm_ticks = 0
+    for build in ticks:
+        free = free_form(build)
+        assert set(free.free).isdisjoint(build.held) and len(free.free) + len(build.held) == 10
+        arm_ticks += len(free.free) == 4
+        p = qpsolvers.Problem(free.P, free.q, free.G, free.h, lb=free.lower, ub=free.upper)
+        y = qpsolvers.solve_problem(p, solver=EXACT).x
+        x = free.expand(y)
+        assert np.array_equal(x[list(build.held)], build.problem.b)
+        assert np.abs(x - solve_qp(build, EXACT).x).max() <= 1e-9
+        assert len(free.h) == sum(free.kept) < len(build.problem.h)  # the wrist joints' rows
+        assert free.slack_set_aside >= 0.0
+    assert arm_ticks > 0
+    build = ticks[-1]
+    p = build.problem
+    wrist = build.rows.index("joint4_max")  # a row of a held variable only
+    h = p.h.copy()
+    h[wrist] = -1.0
+    broken = type(build)(
+        qpsolvers.Problem(p.P, p.q, p.G, h, p.A, p.b, p.lb, p.ub),
+        build.rows,
+        build.blocks,
+        build.held,
+    )
+    assert free_form(broken).slack_set_aside == -1.0
+    from mmopt.control.qp.osqp_solver import OSQPSolver
+
+    with pytest.raises(SolverFailed, match="held variables"):
+        OSQPSolver().solve(broken)
 
 
 def test_an_inaccurate_osqp_answer_is_solved_again_at_the_tight_tolerance(ticks):

@@ -189,6 +189,15 @@ def test_pinocchio_jacobian_matches_finite_differences(body):
             np.testing.assert_allclose(J[3:, i], ang, atol=1e-7)
 
 
+def test_the_arm_jacobian_is_the_whole_bodys_arm_block_at_the_origin(body):
+    # the QP controller's per-tick form: rows 0-2, the arm's columns, the base at (0, 0, 0)
+    rng = np.random.default_rng(6)
+    for _ in range(200):
+        q = rng.uniform(PUMA.q_min, PUMA.q_max)
+        full = body.jacobian(body.configuration(np.zeros(3), q))
+        np.testing.assert_array_equal(body.arm_jacobian(q), full[:3, 3:])
+
+
 # ------------------------------------------------------------------------------ workspace
 def test_analytic_reach_bounds_every_configuration(configs):
     from mmopt.robot.workspace import reach

@@ -117,6 +117,18 @@ class WholeBody:
         pin.framesForwardKinematics(self.model, self.data, q)
         return self.data.oMf[self.flange_id].homogeneous.copy()
 
+    def arm_jacobian(self, q_arm: FloatArray) -> FloatArray:
+        """The flange's linear Jacobian over the arm's joints (3, 6) [m/rad], in the arm
+        base's axes: :meth:`jacobian`'s rows 0-2, columns 3-8 with the base at the origin,
+        for finite joints ``q_arm`` (6,) (not checked: a controller's tick)."""
+        cfg = np.empty(10)
+        cfg[:4] = (0.0, 0.0, 1.0, 0.0)
+        cfg[4:] = q_arm
+        J = pin.computeFrameJacobian(
+            self.model, self.data, cfg, self.flange_id, pin.LOCAL_WORLD_ALIGNED
+        )
+        return J[:3, 3:]
+
     def jacobian(self, q: ArrayLike) -> FloatArray:
         """The flange's Jacobian (6, 9): linear then angular velocity in the world's axes.
 

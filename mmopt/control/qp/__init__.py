@@ -6,7 +6,7 @@ and solved by :func:`solve_qp` (OSQP by default; any qpsolvers backend). The REA
 section shows the objects; notebook 03 adds a limit of its own.
 """
 
-from mmopt.control.qp.build import QPBuild, build_qp, held_variables
+from mmopt.control.qp.build import FreeForm, QPBuild, build_qp, free_form, held_variables
 from mmopt.control.qp.controller import QPController
 from mmopt.control.qp.limits import (
     Box,
@@ -44,6 +44,7 @@ __all__ = [
     "YAW",
     "Box",
     "Constraint",
+    "FreeForm",
     "GripperTracking",
     "JointPositionLimit",
     "JointSpeedLimit",
@@ -64,6 +65,7 @@ __all__ = [
     "build_qp",
     "default_limits",
     "default_tasks",
+    "free_form",
     "held_variables",
     "max_violation",
     "obstacle_margin",

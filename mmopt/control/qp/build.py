@@ -4,12 +4,18 @@
 intersects their boxes; variables held this tick (``held``) become equalities (some
 backends fail on lb == ub). The :class:`QPBuild` names every row and says which limit
 each came from (:meth:`QPBuild.rows_of`), so reports pick rows by limit, not by name.
+
+:func:`free_form` is the same QP over the variables the tick leaves free (the held ones
+substituted, the rows they leave without a free variable checked and set aside): what
+the warm OSQP solves, a QP of 4 variables at arm ticks instead of 10.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from functools import cache
+from typing import NamedTuple
 
 import numpy as np
 import qpsolvers
@@ -17,6 +23,7 @@ import qpsolvers
 from mmopt.control.qp.limits import Limit
 from mmopt.control.qp.state import N_VARS, QPState
 from mmopt.control.qp.tasks import Task
+from mmopt.geometry import FloatArray
 
 #: The bound a held variable's box is opened to (its equality holds it).
 OPEN = 1e3
@@ -30,11 +37,14 @@ class QPBuild:
         problem: The qpsolvers problem ``min 1/2 x'Px + q'x, Gx <= h, Ax = b, lb <= x <= ub``.
         rows: Name of each row of G (e.g. ``"band_upper"``, ``"obstacle[0]"``).
         blocks: Each limit with rows this tick and the slice of G they fill.
+        held: The variables held this tick, in the order of the equalities ``A x = b``
+            (each row of A is the unit row of its variable).
     """
 
     problem: qpsolvers.Problem
     rows: tuple[str, ...]
     blocks: tuple[tuple[Limit, slice], ...] = ()
+    held: tuple[int, ...] = ()
 
     def rows_of(self, *kinds: type[Limit]) -> np.ndarray:
         """The indices of G's rows that limits of ``kinds`` made."""
@@ -58,28 +68,103 @@ def build_qp(
     q = np.zeros(N_VARS)
     for task in tasks:
         term = task.objective(state)
-        P = P + term.H
-        q = q + term.c
+        P += term.H
+        q += term.c
     Gs, hs, names, blocks = [], [], [], []
     lb, ub = np.full(N_VARS, -np.inf), np.full(N_VARS, np.inf)
+    start = 0
     for lim in limits:
         if (con := lim.constraint(state)) is not None:
-            start = sum(len(h) for h in hs)
+            m = len(con.h)
             Gs.append(con.G)
             hs.append(con.h)
-            names += _row_names(lim, len(con.h))
-            blocks.append((lim, slice(start, start + len(con.h))))
+            names += _row_names(lim, m)
+            blocks.append((lim, slice(start, start + m)))
+            start += m
         if (box := lim.box(state)) is not None:
-            lb, ub = np.maximum(lb, box.lower), np.minimum(ub, box.upper)
-    held = dict(held or {})
-    for i in held:
-        lb[i], ub[i] = -OPEN, OPEN
-    A = np.zeros((len(held), N_VARS))
-    A[np.arange(len(held)), list(held)] = 1.0
+            np.maximum(lb, box.lower, out=lb)
+            np.minimum(ub, box.upper, out=ub)
+    held = {} if held is None else held
+    index = tuple(held)
+    lb[list(index)], ub[list(index)] = -OPEN, OPEN
     G = np.concatenate(Gs) if Gs else np.zeros((0, N_VARS))
     h = np.concatenate(hs) if hs else np.zeros(0)
-    qp = qpsolvers.Problem(P, q, G, h, A, np.array(list(held.values()), dtype=float), lb, ub)
-    return QPBuild(qp, tuple(names), tuple(blocks))
+    b = np.fromiter(held.values(), dtype=np.float64, count=len(index))
+    qp = qpsolvers.Problem(P, q, G, h, _unit_rows(index), b, lb, ub)
+    return QPBuild(qp, tuple(names), tuple(blocks), index)
+
+
+def _unit_rows(index: tuple[int, ...]) -> np.ndarray:
+    return _units(index).copy()
+
+
+@cache
+def _units(index: tuple[int, ...]) -> np.ndarray:
+    A = np.zeros((len(index), N_VARS))
+    A[np.arange(len(index)), list(index)] = 1.0
+    return A
+
+
+class FreeForm(NamedTuple):
+    """A built QP over the variables its tick leaves free (:func:`free_form`).
+
+    ``min 1/2 y'Py + q'y, G y <= h, lower <= y <= upper`` over ``y = x[free]``; ``kept``
+    marks the rows of the full G that have a free variable (the others, constant, are
+    ``slack_set_aside`` from breaking: negative if the QP has no solution). ``x_held``
+    is x with the held values and zeros at ``free`` (:meth:`expand`).
+    """
+
+    P: FloatArray
+    q: FloatArray
+    G: FloatArray
+    h: FloatArray
+    lower: FloatArray
+    upper: FloatArray
+    free: np.ndarray
+    kept: tuple[bool, ...]
+    x_held: FloatArray
+    slack_set_aside: float
+
+    def expand(self, y: FloatArray) -> FloatArray:
+        """The full x of a free solution ``y``."""
+        x = self.x_held.copy()
+        x[self.free] = y
+        return x
+
+
+@cache
+def _split(index: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """The free variables of a tick holding ``index``, and the held ones, as indices."""
+    free = np.array([i for i in range(N_VARS) if i not in index], dtype=np.intp)
+    free.flags.writeable = False
+    return free, np.array(index, dtype=np.intp)
+
+
+def free_form(build: QPBuild) -> FreeForm:
+    """``build`` over its free variables: the held ones substituted into the objective
+    and the rows, and the rows left without a free variable set aside."""
+    p = build.problem
+    f, k = _split(build.held)
+    x_held = np.zeros(N_VARS)
+    x_held[k] = p.b
+    P_f = p.P[f]
+    G_f = p.G[:, f]
+    h = p.h - p.G[:, k] @ p.b
+    has_free = G_f.any(axis=1)
+    kept = tuple(has_free.tolist())
+    slack = np.inf if all(kept) else float(h[~has_free].min())
+    return FreeForm(
+        P_f[:, f],
+        p.q[f] + P_f[:, k] @ p.b,
+        G_f[has_free],
+        h[has_free],
+        p.lb[f],
+        p.ub[f],
+        f,
+        kept,
+        x_held,
+        slack,
+    )
 
 
 def _row_names(lim: Limit, n: int) -> list[str]:

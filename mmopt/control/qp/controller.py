@@ -9,6 +9,7 @@ velocity is the command in force (held), and the arm and the virtual vehicle are
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 
@@ -96,8 +97,11 @@ class QPController(Controller):
     ) -> QPState:
         p = self.problem
         q = self._joints(r_gb)
-        J = self.body.jacobian(self.body.configuration(np.zeros(3), q))[:3, 3:]
-        r_dg = p.path.position(s)
+        r_dg, dr_ds = p.path.position(s), p.path.derivative(s)
+        b_hat = np.array([r_b_hat[0], r_b_hat[1]], dtype=np.float64)
+        r_gb = np.asarray(r_gb, dtype=np.float64)
+        e = r_dg - r_gb
+        e[:2] -= b_hat
         offsets = tuple(
             (float(o.distance), o.away[:2]) for o in (ob.offset(r_b_hat) for ob in p.obstacles)
         )
@@ -105,15 +109,16 @@ class QPController(Controller):
             dt=dt,
             hold=hold,
             r_dg=r_dg,
-            dr_ds=p.path.derivative(s),
-            r_gb=np.asarray(r_gb, dtype=np.float64),
-            e=r_dg - np.r_[r_b_hat, 0.0] - r_gb,
+            dr_ds=dr_ds,
+            r_gb=r_gb,
+            e=e,
             q=q,
-            J_arm=J,
-            b_hat=np.asarray(r_b_hat, dtype=np.float64),
-            v_b=np.asarray(v_b[:2], dtype=np.float64),
+            J_arm=self.body.arm_jacobian(q),
+            b_hat=b_hat,
+            v_b=np.array([v_b[0], v_b[1]], dtype=np.float64),
             offsets=offsets,
             v0=float(p.nominal_speed(s)),
+            path_speed=math.hypot(dr_ds[0], dr_ds[1], dr_ds[2]),
         )
 
     def build(self, state: QPState) -> QPBuild:
@@ -174,7 +179,7 @@ class QPController(Controller):
     ) -> ArmCommand:
         state = self._state(s, r_b_hat, r_gb, v_b, dt, None)
         x = self._solve(state)
-        r_dgb = state.r_dg - np.r_[r_b_hat, 0.0]
+        r_dgb = state.e + state.r_gb  # r_dg - (b_hat, 0)
         coordination = float(laws.coordination_factor(r_dgb, self.problem.bands))
         if x is None:  # safe fallback: the reference stops, the arm holds
             return ArmCommand(0.0, s, coordination, state.r_gb.copy())

@@ -116,7 +116,7 @@ class UpperBand(Limit):
 
     def constraint(self, state: QPState) -> Constraint:
         r = state.r_gb
-        d = float(np.linalg.norm(r))
+        d = math.hypot(r[0], r[1], r[2])
         speed = spectral_norm(state.J_arm) * self.qd_norm + self.yaw_rate_max * d
         delta = speed * state.dt
         r_eff = self.r_max - delta**2 / (2.0 * self.r_max)
@@ -196,13 +196,14 @@ class SpeedPolygon(Limit):
         G = np.zeros((sides, N_VARS))
         G[:, VB] = [(math.cos(t), math.sin(t)) for t in angles]
         self._G, self._h = G, np.full(sides, v_max * math.cos(math.pi / sides))
+        self._box = Box.on(VB, -v_max, v_max)
         self.rows = tuple(f"speed[{k}]" for k in range(sides))
 
     def constraint(self, state: QPState) -> Constraint | None:
         return None if state.hold is None else Constraint(self._G, self._h)
 
     def box(self, state: QPState) -> Box:
-        return Box.on(VB, -self.v_max, self.v_max)
+        return self._box
 
 
 class JointSpeedLimit(Limit):
@@ -235,8 +236,7 @@ class ProgressLimit(Limit):
     name = "progress"
 
     def box(self, state: QPState) -> Box:
-        speed = float(np.linalg.norm(state.dr_ds))
-        return Box.on(SDOT, 0.0, state.v0 / max(speed, laws.MIN_PATH_SPEED))
+        return Box.on(SDOT, 0.0, state.v0 / max(state.path_speed, laws.MIN_PATH_SPEED))
 
 
 def default_limits(problem: Problem, settings: QPSettings, qd_max: FloatArray) -> list[Limit]:

@@ -32,6 +32,7 @@ class QPState(NamedTuple):
         v_b: The base command in force (2,) [m/s] (used when the base is fixed).
         offsets: Per obstacle, (distance [m], unit away direction (2,)).
         v0: The nominal speed of eq. (10) here [m/s] (the cap on progress).
+        path_speed: ``|r'_dg(s)|`` [m per unit of s].
     """
 
     dt: float
@@ -46,3 +47,4 @@ class QPState(NamedTuple):
     v_b: FloatArray
     offsets: tuple[tuple[float, FloatArray], ...]
     v0: float
+    path_speed: float

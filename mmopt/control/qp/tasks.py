@@ -52,14 +52,17 @@ class GripperTracking(Task):
 
     def objective(self, state: QPState) -> Objective:
         r = state.r_gb
-        M = np.zeros((3, N_VARS))  # v_g - r'_dg s_dot = M x
-        M[:2, VB] = np.eye(2)
-        M[:, YAW] = (-r[1], r[0], 0.0)
+        M = _BASE_MAP.copy()  # v_g - r'_dg s_dot = M x
+        M[0, YAW], M[1, YAW] = -r[1], r[0]
         M[:, QD] = state.J_arm
         M[:, SDOT] = -state.dr_ds
-        return Objective(
-            2.0 * self.weight * M.T @ M, -2.0 * self.weight * M.T @ (self.k_p * state.e)
-        )
+        w = 2.0 * self.weight
+        return Objective(w * (M.T @ M), (-w * self.k_p) * (M.T @ state.e))
+
+
+#: The base velocity's part of the gripper velocity map (the rest is filled per tick).
+_BASE_MAP = np.zeros((3, N_VARS))
+_BASE_MAP[:2, VB] = np.eye(2)
 
 
 class Regularisation(Task):
@@ -90,7 +93,7 @@ class Progress(Task):
 
     def objective(self, state: QPState) -> Objective:
         c = np.zeros(N_VARS)
-        c[SDOT] = -self.weight * float(np.linalg.norm(state.dr_ds))
+        c[SDOT] = -self.weight * state.path_speed
         return Objective(np.zeros((N_VARS, N_VARS)), c)
 
 

@@ -64,7 +64,12 @@ def _run(args: argparse.Namespace) -> int:
     problem = load_problem(args.problem)
     out = _out(args.out, RUNS / problem.name / args.controller)
     res = run_problem(
-        problem, out, controller=args.controller, progress=not args.quiet, animate=args.animate
+        problem,
+        out,
+        controller=args.controller,
+        progress=not args.quiet,
+        animate=args.animate,
+        replay3d=args.replay3d,
     )
     m = res.metrics
     peak = m.error_spectrum_peak_hz
@@ -75,7 +80,9 @@ def _run(args: argparse.Namespace) -> int:
     )
     if m.solver_failures:
         print(f"the QP solver failed on {m.solver_failures} of {m.solver_calls} ticks")
-    extra = ", animation.gif" if args.animate else ""
+    extra = (", animation.gif" if args.animate else "") + (
+        ", replay3d.html" if args.replay3d else ""
+    )
     print(f"wrote {out}/ (trace.parquet, metrics.json, figures{extra})")
     if m.solver_calls and m.solver_failures == m.solver_calls:
         print(f"mmopt run: the QP solver failed on every tick ({m.solver_calls})", file=sys.stderr)
@@ -262,6 +269,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", help="output folder (default runs/<problem>/<controller>)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.add_argument("--animate", action="store_true", help="also write animation.gif")
+    run.add_argument(
+        "--replay3d",
+        action="store_true",
+        help="also write replay3d.html, the run in 3D in the browser (the replay extra)",
+    )
     run.set_defaults(func=_run)
 
     cross = sub.add_parser("crosscheck", help="both controllers on a problem, compared")

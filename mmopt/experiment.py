@@ -15,6 +15,7 @@ from mmopt.errors import MmoptError
 from mmopt.geometry import spherical_distance
 from mmopt.io import write_json
 from mmopt.problem import Problem, load_problem
+from mmopt.replay3d import write_replay
 from mmopt.sim.loop import simulate
 from mmopt.sim.metrics import STILL_SPEED, RunMetrics, compute_metrics, runs_of
 from mmopt.sim.trace import Trace
@@ -48,13 +49,15 @@ def run_problem(
     animate: bool = False,
     controller: str = "reactive",
     baselines: bool = True,
+    replay3d: bool = False,
 ) -> RunResult:
     """Simulate a problem with the ``"reactive"`` or ``"qp"`` controller; write its files
     if ``out`` is given. With ``baselines``, the metrics gain the time-optimal T* and
     T_final / T* (:func:`mmopt.timeopt.metrics`).
 
     Writes ``trace.parquet``, ``metrics.json``, (with ``figures``) the PNGs of
-    :mod:`mmopt.plots` and (with ``animate``) ``animation.gif`` into ``out``.
+    :mod:`mmopt.plots`, (with ``animate``) ``animation.gif`` and (with ``replay3d``)
+    ``replay3d.html``, the run in 3D in the browser (:mod:`mmopt.replay3d`), into ``out``.
     """
     if not isinstance(problem, Problem):
         problem = load_problem(problem)
@@ -79,6 +82,8 @@ def run_problem(
             from mmopt.plots import save_run_figures
 
             save_run_figures(trace, problem, out)
+        if replay3d:
+            write_replay(problem, trace, out / "replay3d.html")
         if animate:
             from mmopt.plots import animate_run
 

@@ -48,6 +48,12 @@ for (const el of document.querySelectorAll("code")) {
     setTimeout(() => el.classList.remove("copied"), 800);
   });
 }
+// Once loaded, the page says how many of its figures loaded (what a browser test reads).
+window.addEventListener("load", () => {
+  const imgs = [...document.images];
+  const loaded = imgs.filter((im) => im.complete && im.naturalWidth > 0).length;
+  document.body.dataset.figures = `${loaded}/${imgs.length}`;
+});
 </script>
 </body></html>
 """

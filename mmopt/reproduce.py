@@ -215,7 +215,12 @@ def reproduce_problem(
     cross-check, time-optimal baselines and verification beside it, and, for the paper's
     problem, its run at ideal rates and the paper's claims."""
     try:
-        res = run_problem(file, results / file.stem / "reactive", progress=progress)
+        res = run_problem(
+            file,
+            results / file.stem / "reactive",
+            progress=progress,
+            replay3d=file.name == PAPER_PROBLEM,
+        )
     except ConfigError as err:  # a problem refused on purpose (documented in its file)
         return ProblemOutcome(file.name, f"- `{file.name}`: refused: {err}")
     cross = crosscheck(res.problem, results / file.stem / "crosscheck", progress=progress)
@@ -325,7 +330,8 @@ def reproduce(
             paper.claims,
             "",
             f"Figures: `{paper.name}/reactive/` (paper rates) and "
-            f"`{paper.name}/reactive_ideal/` (ideal rates).",
+            f"`{paper.name}/reactive_ideal/` (ideal rates). The run in 3D, in the browser: "
+            f"`{paper.name}/reactive/replay3d.html`.",
             "",
         ]
         if paper.escape is not None:

@@ -1,10 +1,18 @@
 """The reports' HTML pages: their Markdown rendered, figures embedded, paths linked."""
 
 import base64
+from pathlib import Path
 
+import pytest
+from browser import Elements, dom, near, screenshot
+
+from mmopt import InputError
 from mmopt.htmlpage import render_page, write_page
 from mmopt.io import cell
+from mmopt.problem import load_problem
+from mmopt.replay3d import COLOURS, replay_html, write_replay
 from mmopt.reproduce import _linked
+from mmopt.sim import simulate
 
 PNG = base64.b64decode(
     "iVBORw0KGgoAAAANSUhEUgAAAAEAAAABCAYAAAAfFcSJAAAADUlEQVR42mNk+M9QDwADhgGAWjR9awAAAABJRU5ErkJggg=="
@@ -41,3 +49,71 @@ def test_the_results_index_links_what_exists_to_its_html_twin(tmp_path):
     assert "[`paper/verify/verification.md`](paper/verify/verification.html)" in text
     assert "[`paper/reactive/`](paper/reactive)" in text
     assert "`gone/x.md`," in text and text.endswith("`name`")
+
+
+# ------------------------------------------------------------------ in headless Chromium
+RESULTS = Path(__file__).resolve().parent.parent / "results"
+PROBLEMS = RESULTS.parent / "problems"
+
+
+def _figure(tmp_path: Path) -> Path:
+    import matplotlib.figure
+
+    fig = matplotlib.figure.Figure(figsize=(2, 1.5))
+    fig.add_subplot().plot([0, 1], [0, 1])
+    fig.savefig(tmp_path / "fig.png")
+    return tmp_path / "fig.png"
+
+
+def test_a_report_page_in_chromium_has_its_tables_and_its_figures_load(tmp_path):
+    md = "# Report\n\n| a | b |\n|---|---|\n| 1 | 2 |\n\n`mmopt run p.toml`\n"
+    page = write_page(tmp_path / "p.html", "t", md, [("a figure", _figure(tmp_path))])
+    seen = Elements(dom(page, tmp_path / "profile"))
+    assert seen.tags.get("table") == 1 and seen.tags.get("td") == 2
+    assert seen.body.get("data-figures") == "1/1"
+
+
+@pytest.mark.parametrize(
+    "page", ["paper_experiment/verify/verification.html", "index.html"], ids=["verify", "index"]
+)
+def test_the_committed_reports_open_in_chromium_with_tables_figures_and_live_links(page, tmp_path):
+    path = RESULTS / page
+    if not path.exists():
+        pytest.skip(f"results/{page} is written by mmopt reproduce")
+    seen = Elements(dom(path, tmp_path / "profile"))
+    assert seen.tags.get("table", 0) >= 1
+    loaded, total = seen.body["data-figures"].split("/")
+    assert loaded == total
+    local = [h for h in seen.links if not h.startswith(("http:", "https:", "#", "data:"))]
+    missing = [h for h in local if not (path.parent / h).exists()]
+    assert not missing, f"{page} links to files that do not exist: {missing}"
+    shot = screenshot(path, tmp_path / "page.png", tmp_path / "profile")
+    assert shot.std() > 0.05  # drawn, not a blank page
+
+
+@pytest.fixture(scope="module")
+def short_run():
+    problem = load_problem(PROBLEMS / "paper_experiment.toml").with_fields({"sim.t_max": 3.0})
+    return problem, simulate(problem)
+
+
+def test_a_3d_replay_is_one_file_the_same_byte_for_byte(short_run, tmp_path):
+    problem, trace = short_run
+    a = write_replay(problem, trace, tmp_path / "a.html").read_bytes()
+    b = write_replay(problem, trace, tmp_path / "b.html").read_bytes()
+    assert a == b
+    text = a.decode()
+    assert "<script src" not in text and "http" not in text.split("<script>")[0]
+    ideal = problem.with_fields({"robot.arm": "ideal", "sim.t_max": 0.5})
+    with pytest.raises(InputError, match="ideal arm"):
+        replay_html(ideal, simulate(ideal))
+
+
+def test_the_3d_replay_in_chromium_shows_the_robot(short_run, tmp_path):
+    problem, trace = short_run
+    page = write_replay(problem, trace, tmp_path / "replay3d.html")
+    seen = Elements(dom(page, tmp_path / "profile"))
+    assert int(seen.body["data-replay-commands"]) > 20  # every scene command was handled
+    shot = screenshot(page, tmp_path / "replay3d.png", tmp_path / "profile")
+    assert near(shot, COLOURS["base"], 0.2) > 500  # the XR4000 base
+    assert near(shot, COLOURS["link"], 0.15) > 200  # the Puma's links

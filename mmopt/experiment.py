@@ -3,6 +3,7 @@ metrics, its time-optimal baselines, and what the paper's figures show of it."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -17,7 +18,14 @@ from mmopt.io import write_json
 from mmopt.problem import Problem, load_problem
 from mmopt.replay3d import write_replay
 from mmopt.sim.loop import simulate
-from mmopt.sim.metrics import STILL_SPEED, RunMetrics, compute_metrics, runs_of
+from mmopt.sim.metrics import (
+    SPECTRUM_MIN_HZ,
+    STILL_SPEED,
+    RunMetrics,
+    compute_metrics,
+    error_spectrum,
+    runs_of,
+)
 from mmopt.sim.trace import Trace
 
 
@@ -230,3 +238,69 @@ def paper_observations(
         "max_error_x": float(x[k]),
         "max_error_clearance": float(clearance[k]),
     }
+
+
+#: The base lags [s] the spectrum's peak is measured against (the paper's problem: 0.5 s).
+LAGS = (0.0, 0.05, 0.1, 0.25, 0.5, 1.0)
+
+
+@dataclass(frozen=True)
+class SpectrumAtLag:
+    """The paper's run at one base lag: its error spectrum and where its peak is.
+
+    Attributes:
+        lag: ``[sim] base_lag`` [s].
+        peak_hz: The spectrum's main peak above :data:`~mmopt.sim.metrics.SPECTRUM_MIN_HZ`.
+        odometry_power: The power at the odometry's rate [m^2/Hz].
+        floor_power: The power at the bottom of the searched band (1 Hz) [m^2/Hz]: in the
+            paper's problem the line of the 1 s period that the 2 Hz base commands and the
+            5 Hz odometry have in common.
+        max_error: The largest tracking error [m].
+        f, power: The spectrum [Hz], [m^2/Hz].
+    """
+
+    lag: float
+    peak_hz: float
+    odometry_power: float
+    floor_power: float
+    max_error: float
+    f: np.ndarray
+    power: np.ndarray
+
+    def to_dict(self) -> dict[str, float]:
+        return {
+            "lag_s": self.lag,
+            "peak_hz": self.peak_hz,
+            "odometry_power": self.odometry_power,
+            "floor_power": self.floor_power,
+            "max_error_m": self.max_error,
+        }
+
+
+def spectrum_against_lag(
+    problem: Problem, lags: Sequence[float] = LAGS, progress: bool = False
+) -> list[SpectrumAtLag]:
+    """What the error spectrum's peak rests on: ``problem`` run at each base lag of
+    ``lags`` (``[sim] base_lag``), its spectrum, peak, and the power at the odometry's
+    rate and at the band's floor (1 Hz)."""
+    out = []
+    for lag in lags:
+        p = problem.with_fields({"sim.base_lag": float(lag)})
+        trace = simulate(p, progress=progress)
+        f, power, peak = error_spectrum(trace)
+
+        def at(hz: float, f: np.ndarray = f, power: np.ndarray = power) -> float:
+            return float(power[np.argmin(np.abs(f - hz))])
+
+        out.append(
+            SpectrumAtLag(
+                float(lag),
+                float(peak),
+                at(p.rates.odometry_hz),
+                at(SPECTRUM_MIN_HZ),
+                float(trace.col("err").max()),
+                f,
+                power,
+            )
+        )
+    return out

@@ -7,7 +7,9 @@ figures take result tables.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -153,6 +155,30 @@ def fig_spectrum(trace: Trace, problem: Problem) -> Figure:
     ax.set_ylabel("power [m$^2$/Hz]")
     ax.set_title("spectrum of the tracking error")
     ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def fig_spectrum_against_lag(runs: Sequence[Any], odometry_hz: float) -> Figure:
+    """The error spectra of one problem at several base lags (each a
+    :class:`~mmopt.experiment.SpectrumAtLag`), their peaks marked, and where the peak is
+    against the lag."""
+    fig, (ax, side) = plt.subplots(1, 2, figsize=(9.5, 3.4), gridspec_kw={"width_ratios": [2.2, 1]})
+    for k, r in enumerate(runs):
+        keep = r.f > 0
+        ax.semilogy(r.f[keep], r.power[keep], lw=0.7, color=f"C{k}", label=f"lag {r.lag:g} s")
+        i = int(np.argmin(np.abs(r.f - r.peak_hz)))
+        ax.plot([r.f[i]], [r.power[i]], "o", ms=4, color=f"C{k}")
+    ax.axvline(odometry_hz, color="k", ls="--", lw=0.7, label=f"odometry {odometry_hz:g} Hz")
+    ax.set_xlim(0.0, 3.0 * odometry_hz)
+    ax.set_xlabel("frequency [Hz]")
+    ax.set_ylabel("power [m$^2$/Hz]")
+    ax.set_title("spectrum of the tracking error (dots: the peak above 1 Hz)", fontsize=9)
+    ax.legend(fontsize=7, ncol=2)
+    side.plot([r.lag for r in runs], [r.peak_hz for r in runs], "o-", color="C3")
+    side.set_xlabel("[sim] base_lag [s]")
+    side.set_ylabel("peak frequency [Hz]")
+    side.set_title("where the peak is", fontsize=9)
     fig.tight_layout()
     return fig
 

@@ -5,7 +5,7 @@ runs measured (``results/summary.md``)."""
 from __future__ import annotations
 
 import shutil
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from contextlib import closing
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,7 +15,13 @@ import numpy as np
 
 from mmopt.crosscheck import crosscheck
 from mmopt.errors import ConfigError
-from mmopt.experiment import paper_observations, run_problem, time_optimal_report
+from mmopt.experiment import (
+    SpectrumAtLag,
+    paper_observations,
+    run_problem,
+    spectrum_against_lag,
+    time_optimal_report,
+)
 from mmopt.htmlpage import write_page
 from mmopt.io import write_json
 from mmopt.parallel import Job, executor
@@ -63,8 +69,36 @@ def _margins(m: RunMetrics) -> str:
     )
 
 
+def _lag_sentence(lags: Sequence[SpectrumAtLag], problem: Problem) -> str:
+    """What the spectrum's peak rests on, from the runs at several base lags."""
+    odo = problem.rates.odometry_hz
+    peaks = ", ".join(f"{r.lag:g} s: {r.peak_hz:.2f} Hz" for r in lags)
+    line = [r.odometry_power for r in lags]
+    elsewhere = [r for r in lags if abs(r.peak_hz - odo) > 0.1]
+    because = (
+        " Where the peak is elsewhere, the line at the band's floor, 1 Hz, is stronger: the "
+        "2 Hz base commands and the 5 Hz odometry repeat together every 1 s, and the base's "
+        "velocity steps, which the lag smooths, feed that line: "
+        + ", ".join(f"{r.floor_power:.1e} at lag {r.lag:g} s" for r in elsewhere)
+        + "."
+        if elsewhere
+        else ""
+    )
+    return (
+        f"It rests on the base's velocity lag (`[sim] base_lag` = {problem.sim.base_lag:g} s): "
+        f"the peak at each lag is {peaks}. The odometry's {odo:g} Hz line has about the same "
+        f"power at every lag ({min(line):.2e} to {max(line):.2e} m^2/Hz).{because} "
+        f"(`{problem.name}/spectrum_lag/spectrum_lag.png`)"
+    )
+
+
 def _claims_table(
-    obs: dict[str, Any], metrics: RunMetrics, ideal: RunMetrics, ideal_hz: float, problem: Problem
+    obs: dict[str, Any],
+    metrics: RunMetrics,
+    ideal: RunMetrics,
+    ideal_hz: float,
+    problem: Problem,
+    lags: Sequence[SpectrumAtLag],
 ) -> str:
     f = problem.field
     rows = [
@@ -102,7 +136,8 @@ def _claims_table(
         ),
         (
             "Section 6: the error spectrum has its major peak at 5 Hz (the odometry)",
-            f"peak at {metrics.error_spectrum_peak_hz:.2f} Hz (sought above 1 Hz)",
+            f"peak at {metrics.error_spectrum_peak_hz:.2f} Hz (sought above 1 Hz). "
+            + _lag_sentence(lags, problem),
         ),
         (
             "Theorem 2.1, eq. (14), eq. (15) (ideal rates: every loop at "
@@ -260,7 +295,8 @@ def reproduce_problem(
         )
         obs = paper_observations(res.trace, res.problem)
         write_json(results / res.problem.name / "observations.json", obs)
-        claims = _claims_table(obs, res.metrics, ideal.metrics, ideal_hz, res.problem)
+        lags = _spectrum_lag(res.problem, results / res.problem.name / "spectrum_lag", progress)
+        claims = _claims_table(obs, res.metrics, ideal.metrics, ideal_hz, res.problem, lags)
         escape = _escape_section(res.problem, results / res.problem.name / "escape")
     return ProblemOutcome(
         file.name,
@@ -271,6 +307,19 @@ def reproduce_problem(
         res.problem.bands,
         escape,
     )
+
+
+def _spectrum_lag(problem: Problem, out: Path, progress: bool) -> list[SpectrumAtLag]:
+    """The error spectrum against the base lag (:func:`spectrum_against_lag`), written
+    into ``out`` (JSON and a figure)."""
+    from mmopt.plots import fig_spectrum_against_lag
+
+    runs = spectrum_against_lag(problem, progress=progress)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "spectrum_lag.json", [r.to_dict() for r in runs])
+    fig = fig_spectrum_against_lag(runs, problem.rates.odometry_hz)
+    fig.savefig(out / "spectrum_lag.png", dpi=110)
+    return runs
 
 
 def _escape_section(problem: Problem, out: Path) -> str:

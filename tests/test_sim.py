@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mmopt import ConfigError, PointObstacle, Rates
-from mmopt.experiment import paper_observations
+from mmopt.experiment import paper_observations, spectrum_against_lag
 from mmopt.problem import load_problem
 from mmopt.sim import COLUMNS, Schedule, Trace, simulate
 from mmopt.sim.metrics import compute_metrics, error_spectrum
@@ -109,6 +109,17 @@ def test_paper_error_spectrum_peaks_at_the_odometry_rate(paper):
     f, p, _ = error_spectrum(trace)
     at5 = p[np.argmin(np.abs(f - 5.0))]
     assert at5 > 10 * np.median(p[f > 1.0])
+
+
+def test_the_5_hz_peak_rests_on_the_base_lag_not_on_the_odometry_line(paper):
+    # The odometry's line is there with or without a lag; without one, the 1 Hz line (the
+    # 1 s period common to the 2 Hz base commands and the 5 Hz odometry) is stronger.
+    problem = paper[0].with_fields({"sim.t_max": 60.0})
+    none, lagged = spectrum_against_lag(problem, (0.0, 0.5))
+    assert lagged.peak_hz == pytest.approx(5.0, abs=0.05)
+    assert none.peak_hz == pytest.approx(1.0, abs=0.1)
+    assert 0.5 < none.odometry_power / lagged.odometry_power < 2.0
+    assert none.floor_power > none.odometry_power > lagged.floor_power
 
 
 def test_ideal_rates_keep_theorem_2_1_and_bounds_14_15_at_every_sample(ideal):

@@ -225,7 +225,7 @@ def _sweep(args: argparse.Namespace) -> int:
     print(
         f"{sweep.name}: {len(frame)} cases: {len(frame) - reused} ran, {reused} reused from "
         f"an earlier run; {int(ok.sum())} ok, {int((~ok).sum())} failed; "
-        f"results in {out}/ (cases-*.parquet, summary.md)"
+        f"results in {out}/ (cases/*.parquet, summary.md)"
     )
     if not ok.all():
         errors = frame.loc[~ok, "error"].value_counts()

@@ -110,6 +110,36 @@ def test_bad_sweep_file_on_the_command_line_is_one_line_exit_2(tmp_path, capsys)
 
 
 # --------------------------------------------------------------------------- running
+def test_a_sweeps_cases_read_with_one_read_parquet_and_an_old_layout_moves_in(tmp_path):
+    f = _write(
+        tmp_path,
+        SHORT
+        + """
+[run]
+chunk_size = 1
+[[axes]]
+field = "bands.r_la"
+values = [0.45, 0.6]        # the second case fails: its chunk holds an error row
+""",
+    )
+    out = tmp_path / "out"
+    frame = run_sweep(f, out, workers=1, progress=False)
+    cases = pd.read_parquet(out / "cases").sort_values("case").reset_index(drop=True)
+    assert list(cases["case"]) == [0, 1] and list(cases["status"]) == ["ok", "error"]
+    assert cases["t_final"].iloc[0] == frame["t_final"].iloc[0]
+    # a folder an earlier mmopt wrote (chunks beside the manifest) is read, then moved in
+    for chunk in (out / "cases").iterdir():
+        os.replace(chunk, out / chunk.name)
+    (out / "cases").rmdir()
+    assert list(read_results(out)["case"]) == [0, 1]
+    again = run_sweep(f, out, workers=1, progress=False)
+    assert list(again["case"]) == [0, 1]
+    assert sorted(p.name for p in (out / "cases").iterdir()) == sorted(
+        f"cases-{k:06d}-{k:06d}.parquet" for k in (0, 1)
+    )
+    assert not list(out.glob("cases-*.parquet"))
+
+
 def test_a_failing_case_is_recorded_and_the_sweep_goes_on(tmp_path):
     f = _write(
         tmp_path,
@@ -159,14 +189,14 @@ def test_interrupted_sweep_run_again_gives_the_same_table_doing_only_what_is_mis
     cmd = [sys.executable, "-m", "mmopt.cli", "sweep", str(f), "--out", str(out)]
     proc = subprocess.Popen([*cmd, "--workers", "1", "--quiet"], env=env, cwd=ROOT)
     deadline = time.monotonic() + 240
-    while len(list(out.glob("cases-*.parquet"))) < 3 and time.monotonic() < deadline:
+    while len(list((out / "cases").glob("cases-*.parquet"))) < 3 and time.monotonic() < deadline:
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    before = {p.name: p.stat().st_mtime_ns for p in out.glob("cases-*.parquet")}
+    before = {p.name: p.stat().st_mtime_ns for p in (out / "cases").glob("cases-*.parquet")}
     assert 3 <= len(before) < 8, "the kill should land halfway"
     again = run_sweep(f, out, workers=1, progress=False)
-    after = {p.name: p.stat().st_mtime_ns for p in out.glob("cases-*.parquet")}
+    after = {p.name: p.stat().st_mtime_ns for p in (out / "cases").glob("cases-*.parquet")}
     assert {k: after[k] for k in before} == before  # nothing redone
     assert len(after) == 8  # nothing lost
     pd.testing.assert_frame_equal(again, whole)
@@ -193,7 +223,7 @@ def test_local_processes_and_a_dask_cluster_give_the_same_table(tmp_path):
     ) as cluster:
         dask = run_sweep(f, tmp_path / "dask", scheduler=cluster.scheduler_address, progress=False)
     pd.testing.assert_frame_equal(dask, one)
-    assert len(list((tmp_path / "dask").glob("cases-*.parquet"))) == 8
+    assert len(list((tmp_path / "dask" / "cases").glob("cases-*.parquet"))) == 8
 
 
 def test_a_sweep_of_a_million_cases_is_estimated_and_needs_yes(tmp_path, capsys):

@@ -96,7 +96,7 @@ def _wait_for(predicate, timeout: float, what: str) -> None:
 
 
 def _chunks(out: Path) -> int:
-    return len(list(out.glob("cases-*.parquet")))
+    return len(list((out / "cases").glob("cases-*.parquet")))
 
 
 def _midway(proc: subprocess.Popen, out: Path) -> list[psutil.Process]:
@@ -202,7 +202,7 @@ def test_two_sweeps_into_one_folder_one_is_refused(sweep_file, whole, tmp_path, 
 def test_a_truncated_chunk_is_moved_aside_and_run_again(sweep_file, whole, tmp_path):
     out = tmp_path / "out"
     run_sweep(sweep_file, out, workers=1, progress=False, summary=False)
-    chunk = sorted(out.glob("cases-*.parquet"))[3]
+    chunk = sorted((out / "cases").glob("cases-*.parquet"))[3]
     chunk.write_bytes(chunk.read_bytes()[:100])
     with pytest.warns(UserWarning, match="could not be read"):
         again = run_sweep(sweep_file, out, workers=1, progress=False, summary=False)

@@ -3,8 +3,12 @@
 One directory holds one sweep's results::
 
     manifest.json                      what sweep this is (its digest: base problem, axes, engine)
-    cases-000000-000011.parquet        one file per finished chunk, one row per case
+    cases/cases-000000-000011.parquet  one file per finished chunk, one row per case
     .lock                              held (``flock``) by the one run writing here
+
+``pd.read_parquet(folder / "cases")`` reads every case (the summary files sit beside
+``cases/``, not in it). Chunk files an earlier mmopt wrote beside the manifest are moved
+into ``cases/`` when a run opens the directory, and read where they are until then.
 
 Chunk files are written aside and renamed, so a killed run leaves whole files or none. A
 run holds the lock for as long as it writes; a second run into the same directory is
@@ -13,7 +17,8 @@ released by a process that dies, however it dies.
 
 A damaged directory is repaired where nothing can be lost and refused where something
 could: a chunk file that cannot be read is moved aside (``*.parquet.damaged``) and its
-cases are run again; a case held by two chunk files is read once; a manifest that cannot
+cases are run again (it is moved beside ``cases/``, out of the way of a reader of the
+folder); a case held by two chunk files is read once; a manifest that cannot
 be read is rewritten if every chunk file carries this sweep's digest, and refused otherwise.
 """
 
@@ -35,7 +40,24 @@ from mmopt.sweep.spec import Sweep
 MANIFEST = "manifest.json"
 LOCK = ".lock"
 CHUNKS = "cases-*.parquet"
+CASES = "cases"
 DAMAGED = ".damaged"
+
+
+def chunk_files(out: Path) -> list[Path]:
+    """The chunk files of the sweep directory ``out`` (those of ``cases/``, and any an
+    earlier mmopt left beside the manifest)."""
+    out = Path(out)
+    return sorted((out / CASES).glob(CHUNKS)) + sorted(out.glob(CHUNKS))
+
+
+def _move_into_cases(out: Path) -> None:
+    """Chunk files beside the manifest (an earlier mmopt's layout) moved into ``cases/``."""
+    legacy = sorted(out.glob(CHUNKS))
+    if legacy:
+        (out / CASES).mkdir(exist_ok=True)
+        for f in legacy:
+            os.replace(f, out / CASES / f.name)
 
 
 @contextlib.contextmanager
@@ -95,13 +117,14 @@ def prepare(sweep: Sweep, out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     manifest = out / MANIFEST
     record = _manifest_record(sweep)
+    _move_into_cases(out)
     if manifest.exists():
         try:
             old = json.loads(manifest.read_text(encoding="utf-8"))
             if not isinstance(old, dict):
                 raise ValueError(f"a JSON {type(old).__name__}, not an object")
         except (ValueError, UnicodeDecodeError) as err:
-            chunks = sorted(out.glob(CHUNKS))
+            chunks = chunk_files(out)
             if any(_chunk_digest(f) != record["digest"] for f in chunks):
                 raise ConfigError(
                     "out",
@@ -145,8 +168,9 @@ def write_chunk(
     meta = dict(table.schema.metadata or {})
     info = {"cases": len(cases), "seconds": seconds, "digest": sweep.digest()}
     meta[b"mmopt"] = json.dumps(info).encode()
-    final = out / chunk_name(cases)
-    tmp = out / f".{final.name}.tmp"
+    (out / CASES).mkdir(parents=True, exist_ok=True)
+    final = out / CASES / chunk_name(cases)
+    tmp = final.with_name(f".{final.name}.tmp")  # hidden: a reader of cases/ skips it
     pq.write_table(table.replace_schema_metadata(meta), tmp)
     os.replace(tmp, final)
 
@@ -159,7 +183,7 @@ def _readable(files: list[Path], columns: list[str] | None) -> Iterator[pd.DataF
             if "case" not in frame.columns:
                 raise ValueError("it has no 'case' column")
         except Exception as err:
-            aside = f.with_name(f.name + DAMAGED)
+            aside = (f.parent.parent if f.parent.name == CASES else f.parent) / (f.name + DAMAGED)
             os.replace(f, aside)
             warnings.warn(
                 f"{f}: could not be read ({type(err).__name__}: {err}); moved to {aside.name}, "
@@ -186,8 +210,7 @@ def _executor_failure(frame: pd.DataFrame) -> pd.Series:
 def read_results(out: str | Path) -> pd.DataFrame:
     """Every case a sweep directory holds, once each, sorted by case number (a case's
     result before an executor's failure recorded for it)."""
-    files = sorted(Path(out).glob(CHUNKS))
-    frames = list(_readable(files, None))
+    frames = list(_readable(chunk_files(Path(out)), None))
     if not frames:
         return pd.DataFrame()
     frame = pd.concat(frames, ignore_index=True)
@@ -200,6 +223,6 @@ def done_cases(out: Path) -> set[int]:
     """The case numbers ``out``'s readable chunk files hold a result for (not counting a
     row that records an executor's failure: that case is run again)."""
     done: set[int] = set()
-    for frame in _readable(sorted(out.glob(CHUNKS)), None):
+    for frame in _readable(chunk_files(out), None):
         done |= set(frame.loc[~_executor_failure(frame), "case"].tolist())
     return done

@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 import tomllib
 import warnings
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, fields, replace
 from dataclasses import field as dc_field
 from pathlib import Path as FilePath
@@ -531,11 +531,36 @@ def parse_problem(
         if ranges is not None:
             return replace(problem, verify_ranges=ranges)
         _check_start(problem, file)
+        _check_plausible(problem, file)
         if items is not None:  # each range's ends checked on the problem without them
             problem = replace(problem, verify_ranges=parse_ranges(items, problem))
         return problem
     except ConfigError as err:
         raise _in_file(file, err) from None
+
+
+def implausible(problem: Problem) -> Iterator[tuple[str, float, str]]:
+    """``(field, value, what was expected)`` for each value of ``problem`` that is legal
+    but beyond what a mobile manipulator like the paper's makes sense of."""
+    g = problem.gains
+    if g.v_max > 2.0:
+        yield "gains.v_max", g.v_max, "at most 2 m/s, a mobile base's top speed"
+    if g.v0 > g.v_max:
+        yield "gains.v0", g.v0, f"at most gains.v_max = {g.v_max:g} m/s (the base keeps up)"
+    for section, s in (("sim", problem.sim), ("qp", problem.qp)):
+        if s.base_lag > 5.0:
+            yield f"{section}.base_lag", s.base_lag, "at most 5 s of velocity lag"
+        if s.odometry_noise > 0.1:
+            yield f"{section}.odometry_noise", s.odometry_noise, "at most 0.1 m of noise"
+
+
+def _check_plausible(problem: Problem, file: str) -> None:
+    """A legal but implausible value (:func:`implausible`) is warned of, naming the field."""
+    for field, value, expected in implausible(problem):
+        warnings.warn(
+            f"{file}: {field} = {value:g} is legal but suspicious: expected {expected}",
+            stacklevel=3,
+        )
 
 
 def _check_start(problem: Problem, file: str) -> None:

@@ -220,6 +220,30 @@ def test_a_start_within_r_l_is_legal_and_warned_of(tmp_path):
         load_problem(file)
 
 
+@pytest.mark.parametrize(
+    "text, field",
+    [
+        (GOOD + "[gains]\nv_max = 5.0\n", "gains.v_max"),
+        (GOOD + "[gains]\nv0 = 0.5\n", "gains.v0"),
+        (GOOD.replace("t_max = 5.0", "t_max = 5.0\nbase_lag = 12.0"), "sim.base_lag"),
+        (GOOD + "[qp]\nodometry_noise = 0.5\n", "qp.odometry_noise"),
+    ],
+)
+def test_a_legal_but_implausible_value_is_warned_of_in_one_line(tmp_path, capsys, text, field):
+    file = tmp_path / "odd.toml"
+    file.write_text(text)
+    assert main(["run", str(file), "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"{field} = " in err[0] and "suspicious" in err[0], err
+
+
+def test_the_problem_files_hold_nothing_implausible():
+    from mmopt.problem import implausible
+
+    for file in sorted(PROBLEMS.glob("*.toml")):
+        assert list(implausible(load_problem(file))) == [], file.name
+
+
 def test_reproduce_on_a_folder_without_problem_files_is_one_line(tmp_path, capsys):
     for folder in (tmp_path / "missing", tmp_path):
         assert main(["reproduce", "--problems", str(folder), "--out", str(tmp_path / "r")]) == 2

@@ -17,7 +17,7 @@ from mmopt.bench import markdown, run_benchmarks
 from mmopt.control.factory import CONTROLLERS
 from mmopt.crosscheck import crosscheck
 from mmopt.errors import ConfigError, MmoptError, one_line_warnings, warning_prefix
-from mmopt.experiment import run_problem, time_optimal_report
+from mmopt.experiment import run_problem, stream_problem, time_optimal_report
 from mmopt.parallel import check_scheduler
 from mmopt.problem import load_problem
 from mmopt.sweep import load_sweep, run_sweep
@@ -63,27 +63,39 @@ def _bench(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     problem = load_problem(args.problem)
     out = _out(args.out, RUNS / problem.name / args.controller)
-    res = run_problem(
-        problem,
-        out,
-        controller=args.controller,
-        progress=not args.quiet,
-        animate=args.animate,
-        replay3d=args.replay3d,
-    )
-    m = res.metrics
+    if args.stream:
+        if args.animate or args.replay3d:
+            raise ConfigError("--stream", True, "a run without --animate or --replay3d")
+        streamed = stream_problem(problem, out, args.controller, progress=not args.quiet)
+        m = streamed.metrics
+    else:
+        m = run_problem(
+            problem,
+            out,
+            controller=args.controller,
+            progress=not args.quiet,
+            animate=args.animate,
+            replay3d=args.replay3d,
+        ).metrics
     peak = m.error_spectrum_peak_hz
     print(
         f"{problem.name}: completed {m.completed} at t = {m.t_final:.1f} s; "
         f"max tracking error {100 * m.max_tracking_error:.2f} cm; error spectrum peak "
-        + ("n/a (too few samples)" if peak is None else f"{peak:.2f} Hz")
+        + (
+            f"{peak:.2f} Hz"
+            if peak is not None
+            else "n/a ("
+            + ("a streamed run keeps no whole signal" if args.stream else "too few samples")
+            + ")"
+        )
     )
     if m.solver_failures:
         print(f"the QP solver failed on {m.solver_failures} of {m.solver_calls} ticks")
     extra = (", animation.gif" if args.animate else "") + (
         ", replay3d.html" if args.replay3d else ""
     )
-    print(f"wrote {out}/ (trace.parquet, metrics.json, figures{extra})")
+    what = "trace.parquet, streamed; metrics.json" if args.stream else "trace.parquet, metrics.json"
+    print(f"wrote {out}/ ({what}{'' if args.stream else ', figures'}{extra})")
     if m.solver_calls and m.solver_failures == m.solver_calls:
         print(f"mmopt run: the QP solver failed on every tick ({m.solver_calls})", file=sys.stderr)
         return 1
@@ -269,6 +281,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", help="output folder (default runs/<problem>/<controller>)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.add_argument("--animate", action="store_true", help="also write animation.gif")
+    run.add_argument(
+        "--stream",
+        action="store_true",
+        help="write the trace to disk as the run goes (a run too long for memory; no figures)",
+    )
     run.add_argument(
         "--replay3d",
         action="store_true",

@@ -17,7 +17,7 @@ from mmopt.geometry import spherical_distance
 from mmopt.io import write_json
 from mmopt.problem import Problem, load_problem
 from mmopt.replay3d import write_replay
-from mmopt.sim.loop import simulate
+from mmopt.sim.loop import StreamedRun, simulate, simulate_to_file
 from mmopt.sim.metrics import (
     SPECTRUM_MIN_HZ,
     STILL_SPEED,
@@ -114,6 +114,26 @@ TIMEOPT_KEYS = (
     "bound15_margin",
     "longest_stall",
 )
+
+
+def stream_problem(
+    problem: Problem | str | Path,
+    out: Path,
+    controller: str = "reactive",
+    progress: bool = False,
+) -> StreamedRun:
+    """A run too long to hold in memory: its trace written to ``out/trace.parquet`` as it
+    goes (:func:`mmopt.sim.loop.simulate_to_file`) and its metrics to ``metrics.json``
+    (the median error and the spectrum's peak need the whole signal: None). No figures and
+    no time-optimal baselines: they need the trace in memory."""
+    if not isinstance(problem, Problem):
+        problem = load_problem(problem)
+    out.mkdir(parents=True, exist_ok=True)
+    run = simulate_to_file(
+        problem, out / "trace.parquet", make_controller(problem, controller), progress=progress
+    )
+    write_json(out / "metrics.json", run.metrics.to_dict())
+    return run
 
 
 def time_optimal_report(run: RunResult, out: Path, progress: bool = False) -> dict[str, Any]:

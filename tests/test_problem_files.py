@@ -298,6 +298,40 @@ def test_a_run_too_long_for_memory_is_refused_with_the_figure(tmp_path, capsys):
     assert main(["run", str(file), "--out", str(tmp_path / "o"), "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "sim.t_max" in err[0] and "GiB" in err[0]
+    assert "--stream" in err[0]  # the way to run it anyway
+    # streamed, it must fit on the disk instead
+    assert main(["run", str(file), "--out", str(tmp_path / "o"), "--quiet", "--stream"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "sim.t_max" in err[0] and "on the disk" in err[0]
+
+
+def test_a_streamed_run_writes_the_trace_a_run_in_memory_keeps(tmp_path, capsys):
+    import pandas as pd
+    import pyarrow.parquet as pq
+
+    from mmopt.sim import Trace, simulate
+    from mmopt.sim.loop import simulate_to_file
+    from mmopt.sim.metrics import compute_metrics
+
+    problem = load_problem(PROBLEMS / "paper_experiment.toml").with_fields({"sim.t_max": 20.0})
+    kept = simulate(problem)
+    streamed = simulate_to_file(problem, tmp_path / "trace.parquet", rows=500)  # several groups
+
+    assert pq.ParquetFile(streamed.path).num_row_groups == -(-len(kept) // 500)
+    back = Trace.from_parquet(streamed.path)
+    pd.testing.assert_frame_equal(back.frame, kept.frame)
+    assert back.info == kept.info == streamed.info and streamed.rows == len(kept)
+    whole = compute_metrics(kept, problem).to_dict()
+    folded = streamed.metrics.to_dict()
+    assert folded["median_tracking_error"] is None and folded["error_spectrum_peak_hz"] is None
+    for k, v in whole.items():
+        if folded[k] is not None and isinstance(v, float):
+            assert folded[k] == pytest.approx(v, rel=1e-12, abs=1e-15), k
+    out = tmp_path / "cli"
+    file = PROBLEMS / "paper_experiment.toml"
+    assert main(["run", str(file), "--out", str(out), "--quiet", "--stream"]) == 0
+    assert "a streamed run" in capsys.readouterr().out
+    assert sorted(p.name for p in out.iterdir()) == ["metrics.json", "trace.parquet"]
 
 
 def test_a_run_too_short_for_a_spectrum_still_reports(tmp_path, capsys):

@@ -9,6 +9,9 @@ solver counts).
 from __future__ import annotations
 
 import os
+import shutil
+from pathlib import Path
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -19,7 +22,8 @@ from mmopt.problem import Problem
 from mmopt.sim.arm import Arm
 from mmopt.sim.cases import CaseStack
 from mmopt.sim.engine import Schedule, Start, make_arm, run
-from mmopt.sim.observers import TraceRecorder
+from mmopt.sim.metrics import RunMetrics
+from mmopt.sim.observers import MetricsObserver, TraceRecorder, TraceWriter
 from mmopt.sim.trace import COLUMNS, Trace
 
 
@@ -40,7 +44,8 @@ def check_memory(need: int, field: str, value: object, what: str) -> None:
             field,
             value,
             f"{what} fits in memory (it needs {need / 2**30:.1f} GiB, "
-            f"{free / 2**30:.1f} GiB are free)",
+            f"{free / 2**30:.1f} GiB are free; mmopt run --stream writes a trace to disk "
+            "as the run goes)",
         )
 
 
@@ -85,12 +90,18 @@ def simulate(
         observers=[recorder],
         progress=problem.name if progress else None,
     )
+    return recorder.traces([_info(problem, controller, arm, end)])[0]
+
+
+def _info(problem: Problem, controller: Controller, arm: Arm, end: Any) -> dict[str, Any]:
+    """A one-case run's description (``Trace.info``); ConfigError if its gripper start was
+    out of the arm's reach."""
     if not end.reachable[0]:
         raise ConfigError(
             "start", np.round(end.r_gb0[0], 4).tolist(), "a gripper start the arm can reach"
         )
     rates = problem.rates
-    info = {
+    return {
         "problem": problem.name,
         "controller": type(controller).__name__,
         "arm": type(arm).__name__,
@@ -100,4 +111,64 @@ def simulate(
         "t_final": float(end.t_final[0]),
         "s_end": problem.path.s_end,
     }
-    return recorder.traces([info])[0]
+
+
+class StreamedRun(NamedTuple):
+    """A run whose trace went to disk as it ran (:func:`simulate_to_file`).
+
+    Attributes:
+        path: The trace's Parquet file. rows: Its rows (arm ticks).
+        info: The run's description, as ``Trace.info``.
+        metrics: The run's metrics, folded tick by tick; the two that need the whole
+            signal (the median error, the spectrum's peak) are None.
+    """
+
+    path: Path
+    rows: int
+    info: dict[str, Any]
+    metrics: RunMetrics
+
+
+def simulate_to_file(
+    problem: Problem,
+    path: str | Path,
+    controller: Controller | None = None,
+    arm: Arm | None = None,
+    progress: bool = False,
+    rows: int = 1 << 16,
+) -> StreamedRun:
+    """:func:`simulate`, the trace written to ``path`` as the run goes instead of kept:
+    memory stays bounded whatever ``sim.t_max`` (``rows`` trace rows at a time, a row group
+    of the file each), and the disk must hold the trace.
+
+    Raises:
+        ConfigError: if the arm cannot reach the gripper's start, or the trace would not
+            fit on the disk of ``path``.
+    """
+    controller = ReactiveController(problem) if controller is None else controller
+    arm = make_arm(problem) if arm is None else arm
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    need, free = trace_bytes(problem) // 4, shutil.disk_usage(path.parent).free
+    if need > free:  # Parquet of float64 columns: about a quarter of the in-memory bound
+        raise ConfigError(
+            "sim.t_max",
+            problem.sim.t_max,
+            f"a duration whose trace fits on the disk (it needs about {need / 2**30:.1f} GiB, "
+            f"{free / 2**30:.1f} GiB are free in {path.parent})",
+        )
+    writer = TraceWriter(problem, path, rows)
+    measured = MetricsObserver(1)
+    end = run(
+        CaseStack.of([problem]),
+        Start.of([problem]),
+        controller=controller,
+        arm=arm,
+        observers=[writer, measured],
+        progress=problem.name if progress else None,
+    )
+    info = _info(problem, controller, arm, end)
+    writer.close(info)
+    metrics = measured.runs[0]
+    assert metrics is not None
+    return StreamedRun(path, writer.written, info, metrics)

@@ -11,6 +11,7 @@ tick of every case as a :class:`~mmopt.sim.trace.Trace`.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -91,6 +92,45 @@ class MetricsObserver:
         acc.take(~finish.done)
 
 
+def trace_rows(tick: Tick, extra: Sequence[str]) -> np.ndarray:
+    """An arm tick of the active cases as trace rows (M, columns): :data:`COLUMNS` then the
+    diagnostics ``extra``; the clearance left NaN (filled from the bases afterwards)."""
+    a, c = tick.arm, tick.base
+    block = np.empty((len(tick.idx), len(COLUMNS) + len(extra)))
+    block[:, 0] = tick.t
+    block[:, 1] = tick.s
+    block[:, 2] = a.s_dot
+    block[:, 3] = a.coordination
+    block[:, 4:7] = tick.r_dg
+    block[:, 7:9] = tick.b + tick.r_gb[:, :2]
+    block[:, 9] = tick.r_gb[:, 2]
+    block[:, 10:12] = tick.b
+    block[:, 12:14] = tick.b_hat
+    block[:, 14:16] = c.v_b[:, :2]
+    block[:, 16:18] = c.v_ba[:, :2]
+    block[:, 18:20] = c.v_bo[:, :2]
+    block[:, 20] = c.escape
+    block[:, 21:23] = tick.bv
+    block[:, 23] = tick.err
+    seen = tick.r_dg - tick.r_gb
+    seen[:, :2] -= tick.b_hat
+    block[:, 24] = spherical_distance(seen)
+    block[:, 25] = np.nan  # clearance: from the bases, once the rows are assembled
+    for k, name in enumerate(extra, start=len(COLUMNS)):
+        block[:, k] = tick.diagnostics[name]
+    return block
+
+
+def _clearance(rows: np.ndarray, names: list[str], problem: Problem) -> None:
+    """Fill the clearance column of trace ``rows`` from their bases."""
+    _, rows[:, names.index("clearance")] = obstacle_behaviour(
+        rows[:, names.index("b_x") : names.index("b_y") + 1],
+        problem.obstacles,
+        problem.field,
+        problem.gains.v_max,
+    )
+
+
 class TraceRecorder:
     """Every arm tick of N cases, as one :class:`~mmopt.sim.trace.Trace` per case.
 
@@ -106,29 +146,7 @@ class TraceRecorder:
     def tick(self, tick: Tick) -> None:
         if self._extra is None:
             self._extra = list(tick.diagnostics)
-        a, c = tick.arm, tick.base
-        block = np.empty((len(tick.idx), len(COLUMNS) + len(self._extra)))
-        block[:, 0] = tick.t
-        block[:, 1] = tick.s
-        block[:, 2] = a.s_dot
-        block[:, 3] = a.coordination
-        block[:, 4:7] = tick.r_dg
-        block[:, 7:9] = tick.b + tick.r_gb[:, :2]
-        block[:, 9] = tick.r_gb[:, 2]
-        block[:, 10:12] = tick.b
-        block[:, 12:14] = tick.b_hat
-        block[:, 14:16] = c.v_b[:, :2]
-        block[:, 16:18] = c.v_ba[:, :2]
-        block[:, 18:20] = c.v_bo[:, :2]
-        block[:, 20] = c.escape
-        block[:, 21:23] = tick.bv
-        block[:, 23] = tick.err
-        seen = tick.r_dg - tick.r_gb
-        seen[:, :2] -= tick.b_hat
-        block[:, 24] = spherical_distance(seen)
-        block[:, 25] = np.nan  # clearance: at the end, from the bases
-        for k, name in enumerate(self._extra, start=len(COLUMNS)):
-            block[:, k] = tick.diagnostics[name]
+        block = trace_rows(tick, self._extra)
         self._blocks.append((tick.idx, block))
 
     def finish(self, finish: Finish) -> None:
@@ -148,17 +166,70 @@ class TraceRecorder:
         order = np.argsort(idx, kind="stable")
         idx, rows = idx[order], rows[order]
         bounds = np.searchsorted(idx, np.arange(len(self.problems) + 1))
-        clear = names.index("clearance")
         out = []
         for i, problem in enumerate(self.problems):
             block = rows[bounds[i] : bounds[i + 1]].copy()
-            _, block[:, clear] = obstacle_behaviour(
-                block[:, names.index("b_x") : names.index("b_y") + 1],
-                problem.obstacles,
-                problem.field,
-                problem.gains.v_max,
-            )
+            _clearance(block, names, problem)
             frame = pd.DataFrame(block, columns=names)
             frame["escape"] = frame["escape"].astype(bool)
             out.append(Trace(frame, dict(info[i])))
         return out
+
+
+class TraceWriter:
+    """Every arm tick of one case written to a Parquet file as the run goes, ``rows`` at a
+    time (one row group each): a trace longer than memory holds, in the file
+    :meth:`Trace.from_parquet <mmopt.sim.trace.Trace.from_parquet>` reads.
+
+    Args:
+        problem: The case's problem. path: The file. rows: Rows per row group.
+    """
+
+    def __init__(self, problem: Problem, path: Path, rows: int = 1 << 16) -> None:
+        self.problem, self.path, self.rows = problem, Path(path), rows
+        self._extra: list[str] | None = None
+        self._buffer: list[np.ndarray] = []
+        self._buffered = 0
+        self._writer: Any = None
+        self.written = 0
+
+    def tick(self, tick: Tick) -> None:
+        if self._extra is None:
+            self._extra = list(tick.diagnostics)
+        self._buffer.append(trace_rows(tick, self._extra))
+        self._buffered += len(tick.idx)
+        if self._buffered >= self.rows:
+            self._flush()
+
+    def finish(self, finish: Finish) -> None:
+        pass
+
+    def _flush(self) -> None:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        if not self._buffer:
+            return
+        names = list(COLUMNS) + (self._extra or [])
+        rows = np.concatenate(self._buffer)
+        _clearance(rows, names, self.problem)
+        arrays = [
+            pa.array(rows[:, k].astype(bool) if n == "escape" else rows[:, k])
+            for k, n in enumerate(names)
+        ]
+        table = pa.Table.from_arrays(arrays, names=names)
+        if self._writer is None:
+            self._writer = pq.ParquetWriter(self.path, table.schema)
+        self._writer.write_table(table)
+        self.written += len(rows)
+        self._buffer, self._buffered = [], 0
+
+    def close(self, info: dict[str, Any]) -> None:
+        """Write what is left and ``info`` (the trace's description), and close the file."""
+        import json
+
+        self._flush()
+        if self._writer is not None:
+            self._writer.add_key_value_metadata({"mmopt": json.dumps(info)})
+            self._writer.close()
+            self._writer = None

@@ -81,5 +81,7 @@ class Trace:
         import pyarrow.parquet as pq
 
         table = pq.read_table(path)
-        raw = (table.schema.metadata or {}).get(b"mmopt", b"{}")
+        raw = (table.schema.metadata or {}).get(b"mmopt")
+        if raw is None:  # written row group by row group: the file's own key-value metadata
+            raw = (pq.ParquetFile(path).metadata.metadata or {}).get(b"mmopt", b"{}")
         return cls(table.to_pandas(), json.loads(raw))

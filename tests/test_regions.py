@@ -45,6 +45,21 @@ def test_the_saddle_without_the_escape_is_enumerated_as_intervals_the_replay_con
     assert clean["pieces_c_zero"] == report["pieces_c_zero"] > 0
 
 
+def test_no_deadlock_is_proven_for_every_s_only_where_the_saturated_argument_holds():
+    from mmopt.verify.regions import every_s_proof
+
+    proven, proof = every_s_proof(load_problem(PROBLEMS / "paper_experiment.toml"))
+    assert proven and "escape is on" in proof
+    # positive controls: the proof does not close where deadlocks exist
+    no_escape = load_problem(PROBLEMS / "fault_no_escape.toml")
+    proven, proof = every_s_proof(no_escape)
+    assert not proven and "escape of eq. (6) is off" in proof
+    report = enumeration_report(no_escape, 50)
+    assert report["verdict"] == "violated" and not report["proven_for_every_s"]
+    proven, proof = every_s_proof(_raised(0.65, (1.5, -0.97)))
+    assert not proven and "rises to |z| = 0.65 m" in proof
+
+
 def test_above_the_height_restriction_the_lower_ramp_meets_the_repulsion_ramp():
     """z = 0.65 m: with rho <= R_LG the desired gripper can still be beyond R_max (C = 0)
     while eq. (2)'s gain is on its lower ramp, |g_a| < 1, and the escape cannot fire. An

@@ -80,7 +80,7 @@ def test_the_paper_problem_has_no_deadlock_and_no_trap(paper_report):
     report = paper_report
     assert report.feasible_path.verdict == "holds"
     d = report.no_deadlock
-    assert d.verdict == "not found within the budget"
+    assert d.verdict == "holds: proven for every s"
     for key, trap in report.no_trap.items():
         assert trap.search.successes == 0, key  # the cross-entropy search finds no trap
         assert trap.verdict != "violated", key  # no stall that does not end
@@ -91,8 +91,9 @@ def test_the_paper_problem_has_no_deadlock_and_no_trap(paper_report):
     assert report.no_trap["paper_rates"].shooting is None
     assert d.search.successes == 0 and sum(d.search.evaluations_per_seed) >= 3 * 1500
     e = d.enumeration
-    assert e.verdict == "none exists at the sampled s" and e.deadlocks == 0
+    assert e.verdict == "none exists: proven for every s" and e.deadlocks == 0
     assert e.saturated_argument and e.pieces_c_zero > 0 and e.counterexample is None
+    assert e.proven_for_every_s and "largest |z| is 0 m (exact)" in e.proof
 
 
 @pytest.mark.xdist_group("paper_report")

@@ -33,6 +33,10 @@ exactly, so those equilibria cannot exist whatever the obstacles; the result rec
 whether that argument applies (``saturated_argument``).
 
 The enumeration is exact in the base position at each of ``s_samples`` path parameters.
+Between them it proves nothing by itself; the saturated-gain argument, where it applies
+along the whole path, does (:func:`every_s_proof`): the path's largest |z| is exact for
+every kind of path (``Path.max_abs_z``), so "below the height restriction" holds for every
+s in [0, s_end], and with it "no deadlock" for every s, whatever the obstacles.
 """
 
 from __future__ import annotations
@@ -196,6 +200,34 @@ def _point(b: np.ndarray) -> tuple[float, float]:
     return (float(b[0]), float(b[1]))
 
 
+def every_s_proof(problem: Problem) -> tuple[bool, str]:
+    """Whether the saturated-gain argument (module docstring) proves "no deadlock" for every
+    s in [0, s_end], and the proof in words, or what keeps it from closing.
+
+    A deadlock needs C = 0 (elsewhere the virtual vehicle moves). C = 0 means rho <= R_min
+    (eq. 2's gain saturated: R_min < R_LA) or d >= R_max; the latter with rho <= R_LG, where
+    the lower ramp could give |g_a| < 1, needs z^2 >= R_max^2 - R_LG^2. Below that height
+    along the whole path, |v_ba| = V_max wherever C = 0, so v_b = 0 under eq. (5) needs
+    v_bo = -v_ba exactly: eq. (6)'s condition, and the escape (when on) moves the base."""
+    bands = problem.bands
+    limit = math.sqrt(max(bands.r_max**2 - bands.r_lg**2, 0.0))
+    z = problem.path.max_abs_z()
+    if not problem.escape.enabled:
+        return False, "the escape of eq. (6) is off, so a cancellation at C = 0 is not removed"
+    if not z < limit:
+        return False, (
+            f"the path rises to |z| = {z:.4g} m, not below "
+            f"sqrt(R_max^2 - R_LG^2) = {limit:.4g} m, where the lower ramp can cancel at C = 0"
+        )
+    return True, (
+        f"s in [0, {problem.path.s_end:g}]: the path's "
+        f"largest |z| is {z:.4g} m (exact), below sqrt(R_max^2 - R_LG^2) = {limit:.4g} m, and "
+        "the escape is on, so wherever C = 0 the arm's gain is saturated (|v_ba| = V_max) and "
+        "any zero of eq. (5) meets eq. (6)'s condition, which the escape removes, whatever "
+        "the obstacles"
+    )
+
+
 def enumerate_regions(problem: Problem, s_samples: int = 1000) -> RegionEnumeration:
     """Enumerate the laws' pieces on every cancelling line at ``s_samples`` values of s
     (evenly from the start to just short of the end) and return the deadlocks found."""
@@ -319,9 +351,18 @@ def enumeration_report(problem: Problem, s_samples: int = 1000) -> dict:
             }
         )
     confirmed = [c for c in counterexamples if c["replay"]["confirmed"]]
+    proven, proof = every_s_proof(problem)
+    if confirmed:
+        verdict = "violated"
+    elif proven:
+        verdict = "none exists: proven for every s"
+    else:
+        verdict = "none exists at the sampled s"
     return {
         "method": "region enumeration (closed form per piece, exact numpy laws)",
-        "verdict": "violated" if confirmed else "none exists at the sampled s",
+        "verdict": verdict,
+        "proven_for_every_s": proven and not confirmed,
+        "proof": proof,
         "s_samples": res.s_samples,
         "lines": res.lines,
         "pieces": res.pieces,

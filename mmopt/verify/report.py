@@ -10,7 +10,8 @@ not found within the budget):
   random-sampling and dual-annealing baselines on the same budget: success over the seeds
   and the median number of evaluations to the first counterexample; and by enumerating
   the laws' regions (:mod:`mmopt.verify.regions`), exact in the base position at each
-  sampled s.
+  sampled s; "holds: proven for every s" where the saturated-gain argument covers the whole
+  path (:func:`mmopt.verify.regions.every_s_proof`).
 - ``no_trap``: no initial state from which the reactive loop hardly progresses over 30 s
   and still has not moved on after ``LONG_REPLAY`` (:mod:`mmopt.verify.trap`, and by
   multiple shooting, :mod:`mmopt.verify.shooting`), against random initial states; stalls
@@ -381,8 +382,14 @@ def verify(
         # A baseline that never found one is credited with its whole budget (a lower bound).
         base = s_rand.median_evaluations_to_first or budget
         ratio = base / s_ours.median_evaluations_to_first
+    if counterexamples:
+        verdict = "violated"
+    elif regions.proven_for_every_s:
+        verdict = "holds: proven for every s"
+    else:
+        verdict = "not found within the budget"
     deadlock = Deadlock(
-        verdict="violated" if counterexamples else "not found within the budget",
+        verdict=verdict,
         budget_per_seed=budget,
         seeds=tuple(range(seeds)),
         search=s_ours,
@@ -536,13 +543,8 @@ def _enumeration_lines(e: Enumeration) -> list[str]:
             f"(progress {c.progress:.3g}, base motion {c.base_motion:.3g} m): "
             f"`{c.command}`"
         )
-    if e.saturated_argument:
-        lines += [
-            "",
-            "The height restriction holds and the escape is on: wherever C = 0, "
-            "|v_ba| = V_max, so any zero of eq. (5) meets eq. (6)'s condition and the escape "
-            "removes it, whatever the obstacles.",
-        ]
+    closes = "**Proven for every s**" if e.proven_for_every_s else "Not proven between the samples"
+    lines += ["", f"{closes}: {e.proof}."]
     return lines
 
 

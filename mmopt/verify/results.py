@@ -208,7 +208,11 @@ class Enumeration:
     """The region enumeration's account (:func:`mmopt.verify.regions.enumeration_report`).
 
     Attributes:
-        verdict: ``"violated"`` or ``"none exists at the sampled s"``.
+        verdict: ``"violated"``, ``"none exists: proven for every s"`` or ``"none exists
+            at the sampled s"``.
+        proven_for_every_s: Whether no deadlock is proven for every s
+            (:func:`mmopt.verify.regions.every_s_proof`).
+        proof: That proof in words, or what keeps it from closing.
         s_samples: The path parameters it is exact at.
         lines, pieces, pieces_c_zero: The cancelling lines and the pieces they cut.
         candidates: Candidates checked with the exact laws; deadlocks: those that are.
@@ -222,6 +226,8 @@ class Enumeration:
 
     method: str
     verdict: str
+    proven_for_every_s: bool
+    proof: str
     s_samples: int
     lines: int
     pieces: int

@@ -26,7 +26,7 @@ from mmopt.control.qp.osqp_solver import (
     EPS,
     OSQPSolver,
     WarmStructure,
-    osqp_form,
+    kept_rows,
     structure_key,
 )
 from mmopt.errors import ConfigError
@@ -330,13 +330,12 @@ def _bare_osqp(builds: list) -> Callable[[], None]:
     settings |= {"max_iter": 200_000, "verbose": False}
     data, solvers = [], {}
     for b in builds:
-        free = free_form(b)
-        P, q, A, low, up = osqp_form(free)
-        key = structure_key(b, free)
+        key = structure_key(b, kept_rows(b))
         if key not in solvers:
-            solvers[key] = WarmStructure((P, q, A, low, up), settings)
+            solvers[key] = WarmStructure(b, free_form(b), settings)
         st = solvers[key]
-        data.append((st.solver, q, low, up, P[st.p_idx], A[st.a_idx]))
+        Px, q, Ax, low, up = st.data(b)
+        data.append((st.solver, q, low, up, Px, Ax))
 
     def run() -> None:
         for solver, q, low, up, px, ax in data:

@@ -271,6 +271,25 @@ def test_the_free_form_is_the_qp_over_the_variables_a_tick_leaves_free(ticks):
         OSQPSolver().solve(broken)
 
 
+def test_the_warm_osqps_gathered_data_are_the_free_forms_in_osqps_order(ticks):
+    # Two ways to OSQP's numbers: the free form (readable) and the per-structure gather
+    # the controller uses (fast); they must be the same numbers.
+    from mmopt.control.qp.osqp_solver import WarmStructure, osqp_form
+
+    for build in ticks:
+        free = free_form(build)
+        P, q, A, low, up = osqp_form(free)
+        st = WarmStructure(build, free, {"verbose": False})
+        Px, q2, Ax, low2, up2 = st.data(build)
+        n = P.shape[0]
+        upper = [P[i, j] for j in range(n) for i in range(j + 1)]  # CSC: by column
+        np.testing.assert_allclose(Px, upper, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(Ax, A.T.ravel(), rtol=0, atol=1e-15)
+        np.testing.assert_allclose(q2, q, rtol=1e-14, atol=1e-15)
+        assert np.array_equal(low2, low)
+        np.testing.assert_allclose(up2, up, rtol=1e-14, atol=1e-15)
+
+
 def test_an_inaccurate_osqp_answer_is_solved_again_at_the_tight_tolerance(ticks):
     from mmopt.control.qp.osqp_solver import OSQPSolver
 

@@ -133,7 +133,7 @@ class FreeForm(NamedTuple):
 
 
 @cache
-def _split(index: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+def free_variables(index: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
     """The free variables of a tick holding ``index``, and the held ones, as indices."""
     free = np.array([i for i in range(N_VARS) if i not in index], dtype=np.intp)
     free.flags.writeable = False
@@ -144,7 +144,7 @@ def free_form(build: QPBuild) -> FreeForm:
     """``build`` over its free variables: the held ones substituted into the objective
     and the rows, and the rows left without a free variable set aside."""
     p = build.problem
-    f, k = _split(build.held)
+    f, k = free_variables(build.held)
     x_held = np.zeros(N_VARS)
     x_held[k] = p.b
     P_f = p.P[f]

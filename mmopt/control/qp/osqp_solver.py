@@ -28,8 +28,8 @@ from typing import Any, NamedTuple
 import numpy as np
 import scipy.sparse as sp
 
-from mmopt.control.qp.build import FreeForm, QPBuild, free_form
-from mmopt.control.qp.solve import CHECK_TOL
+from mmopt.control.qp.build import FreeForm, QPBuild, free_form, free_variables
+from mmopt.control.qp.solve import CHECK_TOL, max_violation
 from mmopt.errors import SolverFailed
 from mmopt.geometry import FloatArray
 
@@ -50,31 +50,74 @@ class OSQPResult(NamedTuple):
 
 
 class WarmStructure:
-    """One QP structure's ``osqp.OSQP``, set up once from ``stacked`` (:func:`osqp_form`),
-    and where P's and A's values sit in its CSC data (``p_idx``, ``a_idx``)."""
+    """One QP structure's ``osqp.OSQP``, set up once, and where each of OSQP's numbers comes
+    from in the full QP: each tick's data are gathered from a :class:`QPBuild` by index
+    (:meth:`data`), without forming the free form. They are the values of
+    ``osqp_form(free_form(build))`` in OSQP's CSC order (a test checks it).
 
-    def __init__(self, stacked: tuple[FloatArray, ...], settings: dict[str, Any]) -> None:
+    Args:
+        build: A QP of this structure. free: Its free form (which rows it keeps).
+        settings: OSQP's settings.
+    """
+
+    def __init__(self, build: QPBuild, free: FreeForm, settings: dict[str, Any]) -> None:
         import osqp
 
-        P, q, A, low, up = stacked
-        n, m = P.shape[0], A.shape[0]
+        width = build.problem.P.shape[1]
+        f = np.asarray(free.free, dtype=np.intp)
+        k = np.asarray(build.held, dtype=np.intp)
+        rows = np.flatnonzero(free.kept)
+        self.f, self.k, self.rows = f, k, rows
+        self.aside = np.flatnonzero(~np.asarray(free.kept, dtype=bool))
+        n, m = len(f), len(rows)
         upper = sp.csc_matrix(np.triu(np.ones((n, n))))
-        full = sp.csc_matrix(np.ones((m, n)))
-        self.p_idx = (upper.indices, np.repeat(np.arange(n), np.diff(upper.indptr)))
-        self.a_idx = (full.indices, np.repeat(np.arange(n), np.diff(full.indptr)))
-        upper.data, full.data = P[self.p_idx], A[self.a_idx]
+        full = sp.csc_matrix(np.ones((m + n, n)))
+        p_i, p_j = upper.indices, np.repeat(np.arange(n), np.diff(upper.indptr))
+        a_i, a_j = full.indices, np.repeat(np.arange(n), np.diff(full.indptr))
+        self.p_src = f[p_i] * width + f[p_j]  # P's upper triangle, from the full P
+        g_size = build.problem.G.size
+        in_g = a_i < m  # A = [G; I]: G's kept rows, then the identity's 0s and 1s
+        self.a_src = np.where(
+            in_g,
+            rows[np.minimum(a_i, max(m - 1, 0))] * width + f[a_j],
+            g_size + (a_i - m == a_j),
+        )
+        self.pk_src = (f[:, None] * width + k[None, :]).ravel()  # P[f][:, k]
+        self.gk_src = (rows[:, None] * width + k[None, :]).ravel()  # G[rows][:, k]
+        self.aside_k = (self.aside[:, None] * width + k[None, :]).ravel()
+        self._src = np.zeros(g_size + 2)
+        self._src[-1] = 1.0
+        self._low = np.full(m + n, -np.inf)
+        Px, q, Ax, low, up = self.data(build)
+        upper.data, full.data = Px, Ax
         self.solver = osqp.OSQP()
         with warnings.catch_warnings():  # OSQP announces a change of its own defaults
             warnings.simplefilter("ignore", PendingDeprecationWarning)
             self.solver.setup(upper, q, full, low, up, **settings)
         self.fresh = True
 
-    def update(self, stacked: tuple[FloatArray, ...]) -> None:
-        P, q, A, low, up = stacked
+    def data(self, build: QPBuild) -> tuple[FloatArray, ...]:
+        """``(Px, q, Ax, l, u)``: OSQP's data of ``build`` over its free variables."""
+        p = build.problem
+        f, m = self.f, len(self.rows)
+        P, G = p.P.ravel(), p.G.ravel()
+        self._src[: G.size] = G
+        q = p.q.take(f)
+        h = p.h.take(self.rows)
+        if len(self.k):
+            q = q + P.take(self.pk_src).reshape(len(f), -1) @ p.b
+            h = h - G.take(self.gk_src).reshape(m, -1) @ p.b
+        low = self._low.copy()
+        low[m:] = p.lb.take(f)
+        up = np.concatenate([h, p.ub.take(f)])
+        return P.take(self.p_src), q, self._src.take(self.a_src), low, up
+
+    def update(self, data: tuple[FloatArray, ...]) -> None:
+        Px, q, Ax, low, up = data
         if self.fresh:  # set up with these very values
             self.fresh = False
             return
-        self.solver.update(q=q, l=low, u=up, Px=P[self.p_idx], Ax=A[self.a_idx])
+        self.solver.update(q=q, l=low, u=up, Px=Px, Ax=Ax)
 
 
 def osqp_form(free: FreeForm) -> tuple[FloatArray, ...]:
@@ -91,10 +134,16 @@ def _eye(n: int) -> FloatArray:
     return np.eye(n)
 
 
-def structure_key(build: QPBuild, free: FreeForm) -> tuple:
+def kept_rows(build: QPBuild) -> tuple[bool, ...]:
+    """Which rows of ``build``'s G have a free variable (its free form keeps them)."""
+    free, _ = free_variables(build.held)
+    return tuple(build.problem.G.take(free, axis=1).any(axis=1).tolist())
+
+
+def structure_key(build: QPBuild, kept: tuple[bool, ...]) -> tuple:
     """What fixes a QP's structure: its named rows, the variables it holds and the rows
     its free form keeps."""
-    return (build.rows, build.held, free.kept)
+    return (build.rows, build.held, kept)
 
 
 class OSQPSolver:
@@ -120,20 +169,20 @@ class OSQPSolver:
     def solve(self, build: QPBuild) -> OSQPResult:
         """Solve ``build``; raise :class:`SolverFailed` if OSQP fails or its answer breaks a
         constraint by more than ``CHECK_TOL`` even at :data:`EPS_FALLBACK`."""
-        free = free_form(build)
-        if free.slack_set_aside < -CHECK_TOL:  # a row without a free variable, broken
-            raise SolverFailed(
-                build.problem, None, "osqp", "infeasible: a row of held variables is broken"
-            )
-        stacked = osqp_form(free)
-        key = structure_key(build, free)
+        p = build.problem
+        key = structure_key(build, kept_rows(build))
         s = self._structures.get(key)
         if s is None:
-            s = self._structures[key] = WarmStructure(stacked, self.settings)
-        s.update(stacked)
+            s = self._structures[key] = WarmStructure(build, free_form(build), self.settings)
+        if len(s.aside):  # rows without a free variable: constants, which must hold
+            slack = p.h.take(s.aside) - p.G.ravel().take(s.aside_k).reshape(len(s.aside), -1) @ p.b
+            if slack.min() < -CHECK_TOL:
+                raise SolverFailed(p, None, "osqp", "infeasible: a row of held variables is broken")
+        s.update(s.data(build))
         res = s.solver.solve(raise_error=False)
         iters, seconds, fallback = int(res.info.iter), float(res.info.solve_time), False
-        worst = _violation(stacked, res.x)
+        x = _expand(build, s.f, res.x)
+        worst = _violation(build, x)
         polished = not self.settings["polishing"] or res.info.status_polish == 1
         if res.info.status_val != 1 or not polished or worst > CHECK_TOL:
             fallback = True  # polishing failed or an inaccurate answer: solve it tighter
@@ -144,21 +193,28 @@ class OSQPSolver:
                 s.solver.update_settings(eps_abs=self.eps, eps_rel=self.eps)
             iters += int(res.info.iter)
             seconds += float(res.info.solve_time)
-            worst = _violation(stacked, res.x)
+            x = _expand(build, s.f, res.x)
+            worst = _violation(build, x)
         if res.info.status_val not in (1, 2) or not math.isfinite(worst):
             status = f"status {res.info.status!r} after {res.info.iter} iterations"
-            raise SolverFailed(build.problem, res, "osqp", status)
+            raise SolverFailed(p, res, "osqp", status)
         if worst > CHECK_TOL:
-            raise SolverFailed(
-                build.problem, res, "osqp", f"inaccurate: a constraint broken by {worst:.3g}"
-            )
-        return OSQPResult(free.expand(res.x), iters, seconds, fallback)
+            raise SolverFailed(p, res, "osqp", f"inaccurate: a constraint broken by {worst:.3g}")
+        return OSQPResult(x, iters, seconds, fallback)
 
 
-def _violation(stacked: tuple[FloatArray, ...], y: FloatArray | None) -> float:
-    """How far OSQP's answer ``y`` breaks ``l <= A y <= u`` (inf if it is not finite)."""
-    if y is None or not np.isfinite(y).all():
+def _expand(build: QPBuild, free: np.ndarray, y: FloatArray | None) -> FloatArray | None:
+    """The full x of OSQP's answer ``y`` over the ``free`` variables (None if none)."""
+    if y is None:
+        return None
+    x = np.zeros(build.problem.P.shape[0])
+    x[list(build.held)] = build.problem.b
+    x[free] = y
+    return x
+
+
+def _violation(build: QPBuild, x: FloatArray | None) -> float:
+    """How far ``x`` breaks ``build`` (:func:`max_violation`; inf if it is not finite)."""
+    if x is None or not np.isfinite(x).all():
         return math.inf
-    _, _, A, low, up = stacked
-    Ay = A @ y
-    return max(float(np.max(Ay - up)), float(np.max(low - Ay)), 0.0)
+    return max_violation(build, x)

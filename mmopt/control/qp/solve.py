@@ -29,11 +29,10 @@ SPARSE_SOLVERS = frozenset({"osqp", "clarabel", "scs", "piqp", "highs"})
 def max_violation(build: QPBuild, x: FloatArray) -> float:
     """The largest amount by which ``x`` breaks a constraint or bound of ``build``."""
     p = build.problem
-    worst = float(np.max(p.G @ x - p.h, initial=0.0))
-    worst = max(worst, float(np.max(p.lb - x, initial=0.0)), float(np.max(x - p.ub, initial=0.0)))
+    parts = [p.G @ x - p.h, p.lb - x, x - p.ub]
     if p.A is not None:
-        worst = max(worst, float(np.max(np.abs(p.A @ x - p.b), initial=0.0)))
-    return worst
+        parts.append(np.abs(p.A @ x - p.b))
+    return float(np.concatenate(parts).max(initial=0.0))
 
 
 def _solver_options(solver: str, eps: float) -> dict[str, Any]:

@@ -183,7 +183,8 @@ def _readable(files: list[Path], columns: list[str] | None) -> Iterator[pd.DataF
             if "case" not in frame.columns:
                 raise ValueError("it has no 'case' column")
         except Exception as err:
-            aside = (f.parent.parent if f.parent.name == CASES else f.parent) / (f.name + DAMAGED)
+            beside = f.parent if (f.parent / MANIFEST).exists() else f.parent.parent
+            aside = beside / (f.name + DAMAGED)  # beside cases/, out of a reader's way
             os.replace(f, aside)
             warnings.warn(
                 f"{f}: could not be read ({type(err).__name__}: {err}); moved to {aside.name}, "

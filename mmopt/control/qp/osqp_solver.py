@@ -79,7 +79,7 @@ class WarmStructure:
         in_g = a_i < m  # A = [G; I]: G's kept rows, then the identity's 0s and 1s
         self.a_src = np.where(
             in_g,
-            rows[np.minimum(a_i, max(m - 1, 0))] * width + f[a_j],
+            np.append(rows, 0)[np.minimum(a_i, m)] * width + f[a_j],  # (m = 0: no G rows)
             g_size + (a_i - m == a_j),
         )
         self.pk_src = (f[:, None] * width + k[None, :]).ravel()  # P[f][:, k]

@@ -96,8 +96,12 @@ def arm_coordination(r_dgb: ArrayLike, bands: Bands, v_max: ArrayLike) -> FloatA
     """
     r = as_vectors(r_dgb, "r_dgb")
     v = _positive_array(v_max, "v_max")
-    n, p = planar_direction(r)
-    g = arm_coordination_gain(p, spherical_distance(r), bands)
+    # a distance past the largest float (|r| overflows) is beyond every band: saturated
+    top = np.finfo(np.float64).max
+    with np.errstate(over="ignore"):
+        n, p = planar_direction(r)
+        d = spherical_distance(r)
+    g = arm_coordination_gain(np.minimum(p, top), np.minimum(d, top), bands)
     return (g * v)[..., None] * n
 
 
@@ -142,8 +146,10 @@ def obstacle_repulsion(r_ob: ArrayLike, field: ObstacleField, v_max: ArrayLike) 
     """
     r = as_vectors(r_ob, "r_ob")
     v = _positive_array(v_max, "v_max")
-    n, dist = planar_direction(r)
-    return repulsion_from(dist, -n, field, v)
+    with np.errstate(over="ignore"):
+        n, dist = planar_direction(r)
+    # a distance past the largest float (rho overflows) is beyond the field: no repulsion
+    return repulsion_from(np.minimum(dist, np.finfo(np.float64).max), -n, field, v)
 
 
 def combine_repulsions(

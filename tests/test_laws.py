@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 import reference as ref
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
@@ -394,6 +394,8 @@ def _finite_or_overflow(law, *args):
 
 
 @given(vector, planar, planar, st.sampled_from([1e-9, 1e-3]))
+@example(np.array([0.0, -(10**308.125), -(10**308.125)]), np.zeros(3), np.zeros(3), 1e-9)
+@example(np.array([1.3e308, 1.3e308, 0.0]), np.zeros(3), np.zeros(3), 1e-9)  # rho overflows
 def test_every_finite_input_gives_a_finite_command_within_v_max(r, a, b, tol):
     escape = Escape(tol=tol)
     for v in (laws.arm_coordination(r, BANDS, V_MAX), laws.obstacle_repulsion(r, FIELD, V_MAX)):

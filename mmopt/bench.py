@@ -22,11 +22,11 @@ import numpy as np
 
 from mmopt import laws, timeopt
 from mmopt.control.qp import CHECK_TOL, QPController, free_form, max_violation, solve_qp
+from mmopt.control.qp.build import kept_rows
 from mmopt.control.qp.osqp_solver import (
     EPS,
     OSQPSolver,
     WarmStructure,
-    kept_rows,
     structure_key,
 )
 from mmopt.errors import ConfigError

@@ -140,6 +140,12 @@ def free_variables(index: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
     return free, np.array(index, dtype=np.intp)
 
 
+def kept_rows(build: QPBuild) -> tuple[bool, ...]:
+    """Which rows of ``build``'s G have a free variable (its free form keeps them)."""
+    free, _ = free_variables(build.held)
+    return tuple(build.problem.G.take(free, axis=1).any(axis=1).tolist())
+
+
 def free_form(build: QPBuild) -> FreeForm:
     """``build`` over its free variables: the held ones substituted into the objective
     and the rows, and the rows left without a free variable set aside."""
@@ -150,8 +156,8 @@ def free_form(build: QPBuild) -> FreeForm:
     P_f = p.P[f]
     G_f = p.G[:, f]
     h = p.h - p.G[:, k] @ p.b
-    has_free = G_f.any(axis=1)
-    kept = tuple(has_free.tolist())
+    kept = kept_rows(build)
+    has_free = np.array(kept, dtype=bool)
     slack = np.inf if all(kept) else float(h[~has_free].min())
     return FreeForm(
         P_f[:, f],

@@ -28,7 +28,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import scipy.sparse as sp
 
-from mmopt.control.qp.build import FreeForm, QPBuild, free_form, free_variables
+from mmopt.control.qp.build import FreeForm, QPBuild, free_form, kept_rows
 from mmopt.control.qp.solve import CHECK_TOL, max_violation
 from mmopt.errors import SolverFailed
 from mmopt.geometry import FloatArray
@@ -132,12 +132,6 @@ def osqp_form(free: FreeForm) -> tuple[FloatArray, ...]:
 @cache
 def _eye(n: int) -> FloatArray:
     return np.eye(n)
-
-
-def kept_rows(build: QPBuild) -> tuple[bool, ...]:
-    """Which rows of ``build``'s G have a free variable (its free form keeps them)."""
-    free, _ = free_variables(build.held)
-    return tuple(build.problem.G.take(free, axis=1).any(axis=1).tolist())
 
 
 def structure_key(build: QPBuild, kept: tuple[bool, ...]) -> tuple:

@@ -111,12 +111,16 @@ def _worker_init(parent: int, prefix: str | None = None) -> None:
         one_line_warnings(prefix)
 
 
+#: The longest the parent waits for a local job without looking at its signals [s].
+WAIT_SLICE = 0.2
+
+
 def local_processes(workers: int) -> Executor:
     """The jobs in ``workers`` spawned local processes."""
 
     def run(jobs: Sequence[Job]) -> Iterator[Finished]:
         import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor, as_completed
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
         ctx = multiprocessing.get_context("spawn")
         pool = ProcessPoolExecutor(
@@ -128,13 +132,18 @@ def local_processes(workers: int) -> Executor:
         finished = False
         try:
             futures = {pool.submit(_timed, job): i for i, job in enumerate(jobs)}
-            for fut in as_completed(futures):
-                try:
-                    value, seconds = fut.result()
-                except Exception as err:  # the job raised, or the pool broke (a worker died)
-                    yield Finished(futures[fut], failure=err)
-                    continue
-                yield Finished(futures[fut], value, seconds)
+            pending = set(futures)
+            while pending:
+                # A bounded wait: a Ctrl-C the kernel hands to one of the pool's threads
+                # cannot wake a main thread blocked for good, only one that looks again.
+                done, pending = wait(pending, timeout=WAIT_SLICE, return_when=FIRST_COMPLETED)
+                for fut in sorted(done, key=futures.__getitem__):
+                    try:
+                        value, seconds = fut.result()
+                    except Exception as err:  # the job raised, or the pool broke (a worker died)
+                        yield Finished(futures[fut], failure=err)
+                        continue
+                    yield Finished(futures[fut], value, seconds)
             finished = True
         finally:
             if not finished:  # interrupted (Ctrl-C) or abandoned: stop the workers now

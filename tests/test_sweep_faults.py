@@ -171,7 +171,11 @@ def test_ctrl_c_stops_the_workers_at_once_and_the_rerun_resumes(tmp_path):
     t0 = time.monotonic()
     os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C: the terminal signals the process group
     _, err = proc.communicate(timeout=60)
-    assert time.monotonic() - t0 < 4.0  # stopped, not left to finish its chunks
+    elapsed = time.monotonic() - t0
+    assert elapsed < 4.0, (  # stopped, not left to finish its chunks
+        f"stopped {elapsed:.1f} s after Ctrl-C: exit {proc.returncode}, "
+        f"{_chunks(out)} chunks written, stderr {err.strip()!r}"
+    )
     assert proc.returncode == 130
     assert err.strip().splitlines() == ["mmopt sweep: interrupted"]
     _gone(workers, timeout=2.0)

@@ -187,7 +187,7 @@ def bench_simulator(quick: bool) -> list[Entry]:
     if legacy is not None:
         t_sim = 10.0 if quick else 60.0
         p = problem.with_fields({"sim.t_max": t_sim})
-        old, new = best_times([lambda: legacy.simulate(p), lambda: simulate(p)], 1 if quick else 3)
+        old, new = best_times([lambda: legacy.simulate(p), lambda: simulate(p)], 1 if quick else 5)
         entries.append(
             Entry.compared(
                 "closed loop at N = 1, paper_experiment at its rates, wall time per simulated "
@@ -549,7 +549,7 @@ def bench_sweep(quick: bool) -> list[Entry]:
     if legacy is not None:  # the batch loop before the one engine, the same chunks
         first = [sweep.problem(i) for i in chunks[0]]
         old, new = best_times(
-            [lambda: legacy.simulate_batch(first), lambda: simulate_batch(first)], 1 if quick else 3
+            [lambda: legacy.simulate_batch(first), lambda: simulate_batch(first)], 1 if quick else 5
         )
         entries.append(
             Entry.compared(

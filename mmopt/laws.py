@@ -258,16 +258,21 @@ def coordination_factor(r_dgb: ArrayLike, bands: Bands) -> FloatArray:
         bands: The distance bands.
     """
     r = as_vectors(r_dgb, "r_dgb")
-    p = np.hypot(r[..., 0], r[..., 1])
     d = spherical_distance(r)
     with np.errstate(over="ignore"):  # a huge distance saturates the ramp, as it should
+        p = np.hypot(r[..., 0], r[..., 1])
         low = clamp((p - bands.r_min) / (bands.r_lg - bands.r_min), 0.0, 1.0)
         up = clamp((bands.r_max - d) / (bands.r_max - bands.r_ug), 0.0, 1.0)
     return np.minimum(low, up)
 
 
 def reference_rate(
-    dr_ds: ArrayLike, r_g_err: ArrayLike, r_dgb: ArrayLike, bands: Bands, v0: ArrayLike
+    dr_ds: ArrayLike,
+    r_g_err: ArrayLike,
+    r_dgb: ArrayLike,
+    bands: Bands,
+    v0: ArrayLike,
+    coordination: FloatArray | None = None,
 ) -> FloatArray:
     """Eq. (10): the virtual vehicle's rate ``s_dot = v0 exp(-|r_g,err|) C(r_dgb) / |r'_dg(s)|``.
 
@@ -277,6 +282,8 @@ def reference_rate(
         r_dgb: Desired gripper position from the base (..., 3) [m].
         bands: The distance bands (for C, eq. 12).
         v0: Nominal speed along the path [m/s].
+        coordination: ``C(r_dgb)`` of eq. (12) where the caller has it already
+            (:func:`coordination_factor` of the same ``r_dgb`` and ``bands``).
 
     Returns:
         ``s_dot`` (...) [units of s per second], >= 0. The reference point then moves at
@@ -288,7 +295,7 @@ def reference_rate(
     dr = as_vectors(dr_ds, "dr_ds")
     err = as_vectors(r_g_err, "r_g_err")
     speed = _positive_array(v0, "v0")
-    c = coordination_factor(r_dgb, bands)
+    c = coordination_factor(r_dgb, bands) if coordination is None else coordination
     _batch(dr_ds=dr, r_g_err=err, r_dgb=np.asarray(r_dgb, dtype=np.float64))
     with np.errstate(over="ignore"):
         rate = (

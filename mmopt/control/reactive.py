@@ -72,8 +72,10 @@ def arm_law(
     b = lift(r_b_hat)
     r_dgb = p.path.position(s) - b
     v0 = p.nominal_speed(s)
-    s_dot = laws.reference_rate(p.path.derivative(s), r_dgb - r_gb, r_dgb, p.bands, v0)
     coordination = laws.coordination_factor(r_dgb, p.bands)
+    s_dot = laws.reference_rate(
+        p.path.derivative(s), r_dgb - r_gb, r_dgb, p.bands, v0, coordination
+    )
     s_next = np.minimum(s + s_dot * dt, p.path.s_end)
     r_dgb_next = p.path.position(s_next) - b
     if p.gains.gripper == "position":

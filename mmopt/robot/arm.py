@@ -138,9 +138,10 @@ class PumaArm:
         """Joint targets by IK nearest the joints now (held where a target is out of
         reach, and counted), then one tick of the servo, the joints clamped to limits."""
         q = self.q
-        q123, ok = self.puma.ik_wrist_nearest(self.puma.shoulder + r_gb_target, q)
+        q123, ok = self._ik(self.puma.shoulder + r_gb_target, q)
         self.unreachable = self.unreachable + ~ok
-        self.q_target = np.where(ok[:, None], np.c_[q123, q[:, 3:]], self.q_target)
+        reached = np.concatenate([q123, q[:, 3:]], axis=1)
+        self.q_target = np.where(ok[:, None], reached, self.q_target)
         if self.servo == "exact":
             q, self.qd, limited = servo_exact(q, self.q_target, self.puma.qd_max, dt)
         else:
@@ -150,6 +151,14 @@ class PumaArm:
         self.speed_limited = np.asarray(limited)
         self.q = clamp(q, self.puma.q_min, self.puma.q_max)
         self._wrist = self.puma.wrist_centre(self.q)
+
+    def _ik(self, p: FloatArray, q_ref: FloatArray) -> tuple[FloatArray, np.ndarray]:
+        """:meth:`Puma560.ik_wrist_nearest`; for one case its scalar form, the same
+        branches and choice without an array's overhead (``mmopt run``'s ticks)."""
+        if len(q_ref) != 1:
+            return self.puma.ik_wrist_nearest(p, q_ref)
+        q123, ok = self.puma.ik_wrist_nearest_one(p[0], q_ref[0])
+        return np.array([q123]), np.array([ok])
 
     def take(self, keep: np.ndarray) -> None:
         """Keep the arms of the cases ``keep`` (an index array or a mask)."""

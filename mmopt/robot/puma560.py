@@ -100,6 +100,11 @@ _ELBOW = np.array([1.0, -1.0, 1.0, -1.0])
 #: (shoulder, elbow) of the four branches, in :data:`_SHOULDER`, :data:`_ELBOW`'s order.
 _BRANCHES = tuple(zip(_SHOULDER.tolist(), _ELBOW.tolist(), strict=True))
 _TURN = 2.0 * math.pi
+#: Which of joint 1's two values (shoulder right, left) and joint 3's (elbow up, down)
+#: each of the four branches takes.
+_BY_SHOULDER = np.array([0, 0, 1, 1])
+_BY_ELBOW = np.array([0, 1, 0, 1])
+_BY_JOINT = (_BY_SHOULDER, None, _BY_ELBOW)
 
 
 def _limits(values: Sequence[float], field: str, what: str) -> FloatArray:
@@ -178,7 +183,9 @@ class Puma560:
 
     # ----------------------------------------------------------------------------- inverse
     def _branches(self, p: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-        """Joints 1, 2 and 3 of the four branches (each (..., 4), unwrapped) and reach (...)."""
+        """Joints 1, 2 and 3 of the branches, unwrapped, and reach (...): joint 1 per
+        shoulder (..., 2), joint 3 per elbow (..., 2), joint 2 per branch (..., 4); the
+        four branches take them by :data:`_BY_SHOULDER` and :data:`_BY_ELBOW`."""
         d1, d3, d4 = self.d[0], self.d[2], self.d[3]
         a2, a3 = self.a[1], self.a[2]
         r2 = p[..., 0] ** 2 + p[..., 1] ** 2
@@ -188,13 +195,14 @@ class Puma560:
         X = np.sqrt(np.maximum(r2 - d3**2, 0.0))[..., None]
         K = (X**2 + Y**2 - a2**2 - a3**2 - d4**2) / (2.0 * a2 * rho3)
         reachable = (r2 >= d3**2) & (np.abs(K[..., 0]) <= 1.0)
-        Xs = _SHOULDER * X  # (..., 4)
+        Xs = np.concatenate([X, -X], axis=-1)  # shoulder right, left
         q1 = np.arctan2(p[..., 1], p[..., 0])[..., None] - np.arctan2(-d3, Xs)
-        q3 = _ELBOW * np.arccos(clamp(K, -1.0, 1.0)) - phi
+        bend = np.arccos(clamp(K, -1.0, 1.0))
+        q3 = np.concatenate([bend, -bend], axis=-1) - phi  # elbow up, down
         c3, s3 = np.cos(q3), np.sin(q3)
         u = a2 + a3 * c3 - d4 * s3
         v = a3 * s3 + d4 * c3
-        q2 = np.arctan2(Y, Xs) - np.arctan2(v, u)
+        q2 = np.arctan2(Y, Xs)[..., _BY_SHOULDER] - np.arctan2(v, u)[..., _BY_ELBOW]
         return q1, q2, q3, reachable
 
     def wrist_branches(self, p: ArrayLike) -> tuple[FloatArray, FloatArray]:
@@ -207,7 +215,8 @@ class Puma560:
             finite placeholders.
         """
         q1, q2, q3, reachable = self._branches(np.asarray(p, dtype=np.float64))
-        return np.stack([_wrap(q1), _wrap(q2), _wrap(q3)], axis=-1), reachable
+        q = [_wrap(q1)[..., _BY_SHOULDER], _wrap(q2), _wrap(q3)[..., _BY_ELBOW]]
+        return np.stack(q, axis=-1), reachable
 
     def ik_wrist(self, p: ArrayLike, within_limits: bool = False) -> FloatArray:
         """Joint angles (k, 3) of joints 1-3 placing the wrist centre at ``p`` (3,) [m].
@@ -240,17 +249,19 @@ class Puma560:
         *joints, reachable = self._branches(np.asarray(p, dtype=np.float64))
         valid = reachable[..., None]
         sols, move = [], None
-        for j, raw in enumerate(joints):  # each (N, 4)
+        for j, (raw, by) in enumerate(zip(joints, _BY_JOINT, strict=True)):
             lo, hi = self.q_min[j] - 1e-12, self.q_max[j] + 1e-12
-            wrapped = _wrap(raw)
+            wrapped = _wrap(raw)  # each joint's distinct values, then per branch (N, 4)
             turn = np.ceil((lo - wrapped) / (2 * np.pi))  # the least turn reaching lo
             sol = wrapped + 2 * np.pi * turn
-            valid = valid & (sol <= hi)
-            dist = np.abs(sol - q_ref[..., j, None])
+            ok_j, dist = sol <= hi, np.abs(sol - q_ref[..., j, None])
+            if by is not None:
+                sol, ok_j, dist = sol[..., by], ok_j[..., by], dist[..., by]
+            valid = valid & ok_j
             move = dist if move is None else np.maximum(move, dist)
             sols.append(sol)
-        best = np.argmin(np.where(valid, move, np.inf), axis=-1)[..., None]
-        q = np.stack([np.take_along_axis(sol, best, axis=-1)[..., 0] for sol in sols], axis=-1)
+        best = np.argmin(np.where(valid, move, np.inf), axis=-1)[..., None, None]
+        q = np.take_along_axis(np.stack(sols, axis=-1), best, axis=-2)[..., 0, :]
         ok = valid.any(axis=-1)
         return np.where(ok[..., None], q, q_ref[..., :3]), ok
 

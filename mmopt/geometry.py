@@ -63,7 +63,8 @@ def spherical_distance(r: FloatArray) -> FloatArray:
     m = np.max(np.abs(r), axis=-1)
     finite = np.isfinite(m)  # an infinite or NaN entry keeps its inf or NaN distance
     scaled = r / np.where(finite & (m > 0.0), m, 1.0)[..., None]
-    rescaled = m * np.sqrt(np.einsum("...i,...i->...", scaled, scaled))
+    with np.errstate(over="ignore"):  # |r| beyond the largest float is inf, as it is
+        rescaled = m * np.sqrt(np.einsum("...i,...i->...", scaled, scaled))
     return np.where(np.isfinite(d) | ~finite, d, rescaled)
 
 

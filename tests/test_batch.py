@@ -74,6 +74,7 @@ def test_paper_family_agrees_with_the_scalar_simulator_case_by_case():
     assert m["t_final"].nunique() > 1
 
 
+@pytest.mark.slow
 def test_full_paper_run_agrees_with_the_scalar_simulator():
     paper = load_problem(PROBLEMS / "paper_experiment.toml")
     result = _agree([paper, replace(paper, gains=replace(paper.gains, v_max=0.24))])

@@ -2,9 +2,12 @@
 
 import json
 
+import pytest
+
 from mmopt.cli import main
 
 
+@pytest.mark.slow
 def test_bench_quick_writes_json_and_markdown(tmp_path, capsys):
     assert main(["bench", "--quick", "--out", str(tmp_path)]) == 0
     report = json.loads((tmp_path / "bench.json").read_text())

@@ -9,9 +9,18 @@ import pytest
 from nbclient import NotebookClient
 
 NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
+#: The notebooks that take under 20 s on 2 cores; the others are marked slow.
+QUICK = {"02_robot.ipynb", "06_timeopt.ipynb"}
 
 
-@pytest.mark.parametrize("path", sorted(NOTEBOOKS.glob("*.ipynb")), ids=lambda p: p.name)
+@pytest.mark.parametrize(
+    "path",
+    [
+        pytest.param(p, marks=() if p.name in QUICK else pytest.mark.slow)
+        for p in sorted(NOTEBOOKS.glob("*.ipynb"))
+    ],
+    ids=lambda p: p.name,
+)
 def test_notebook_runs(path):
     nb = nbformat.read(path, as_version=4)
     client = NotebookClient(

@@ -122,6 +122,7 @@ def test_the_5_hz_peak_rests_on_the_base_lag_not_on_the_odometry_line(paper):
     assert none.floor_power > none.odometry_power > lagged.floor_power
 
 
+@pytest.mark.slow
 def test_ideal_rates_keep_theorem_2_1_and_bounds_14_15_at_every_sample(ideal):
     _, _, m = ideal
     assert m.completed

@@ -181,6 +181,7 @@ values = [0.05, 0.08]
     )
 
 
+@pytest.mark.slow
 def test_interrupted_sweep_run_again_gives_the_same_table_doing_only_what_is_missing(tmp_path):
     f = _resumable(tmp_path)
     whole = run_sweep(f, tmp_path / "whole", workers=1, progress=False)
@@ -211,6 +212,7 @@ def test_a_directory_of_another_sweep_is_refused(tmp_path):
         run_sweep(g, out, workers=1, progress=False)
 
 
+@pytest.mark.slow
 def test_local_processes_and_a_dask_cluster_give_the_same_table(tmp_path):
     import distributed
 

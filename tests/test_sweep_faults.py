@@ -203,6 +203,7 @@ def test_two_sweeps_into_one_folder_one_is_refused(sweep_file, whole, tmp_path, 
         pass
 
 
+@pytest.mark.slow
 def test_a_truncated_chunk_is_moved_aside_and_run_again(sweep_file, whole, tmp_path):
     out = tmp_path / "out"
     run_sweep(sweep_file, out, workers=1, progress=False, summary=False)
@@ -214,6 +215,7 @@ def test_a_truncated_chunk_is_moved_aside_and_run_again(sweep_file, whole, tmp_p
     assert (out / (chunk.name + ".damaged")).exists()  # kept, not deleted
 
 
+@pytest.mark.slow
 def test_a_corrupt_manifest_is_rewritten_when_the_chunks_show_whose_they_are(
     sweep_file, whole, tmp_path, capsys
 ):
@@ -247,6 +249,7 @@ def test_a_bogus_scheduler_or_out_is_refused_before_anything_runs(sweep_file, tm
     assert "a directory" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_a_scheduler_that_does_not_answer_is_one_line(sweep_file, tmp_path, capsys):
     pytest.importorskip("distributed")
     import socket
@@ -279,6 +282,7 @@ def test_rows_an_earlier_mmopt_wrote_for_a_broken_pool_are_run_again(sweep_file,
     _rerun_is_whole(sweep_file, out, whole)
 
 
+@pytest.mark.slow
 def test_a_workers_warnings_are_one_line_each_as_the_commands_are(tmp_path):
     """The escape sweep starts on an obstacle's R_L circle, so each case warns; its
     workers show those warnings as the command does, one line each."""

@@ -34,6 +34,7 @@ def fault_report():
     )
 
 
+@pytest.mark.slow
 @pytest.mark.xdist_group("fault_report")
 def test_escape_switched_off_deadlock_found_in_10_of_10_seeds(fault_report):
     d = fault_report.no_deadlock
@@ -46,6 +47,7 @@ def test_escape_switched_off_deadlock_found_in_10_of_10_seeds(fault_report):
     assert d.evaluation_ratio_random_over_ours > 1.0
 
 
+@pytest.mark.slow
 @pytest.mark.xdist_group("fault_report")
 def test_every_reported_counterexample_survives_an_independent_replay(fault_report):
     c = fault_report.no_deadlock.counterexample
@@ -75,6 +77,7 @@ def paper_report():
     )
 
 
+@pytest.mark.slow
 @pytest.mark.xdist_group("paper_report")
 def test_the_paper_problem_has_no_deadlock_and_no_trap(paper_report):
     report = paper_report
@@ -96,6 +99,7 @@ def test_the_paper_problem_has_no_deadlock_and_no_trap(paper_report):
     assert e.proven_for_every_s and "largest |z| is 0 m (exact)" in e.proof
 
 
+@pytest.mark.slow
 @pytest.mark.xdist_group("paper_report")
 def test_the_paper_problem_breaks_eq_15_at_its_rates_and_not_at_ideal_rates(paper_report):
     from mmopt.verify.bounds import MARGIN_TOL, replay
@@ -127,6 +131,7 @@ def test_the_paper_problem_breaks_eq_15_at_its_rates_and_not_at_ideal_rates(pape
     assert flat["verdict"] == "violated" and flat["search"]["success"] == b15.search.success
 
 
+@pytest.mark.slow
 def test_the_infeasible_paths_eq_14_break_is_found_at_its_rates():
     from mmopt.verify.bounds import MARGIN_TOL, replay, restart_own_run
     from mmopt.verify.rollouts import IDEAL_RATES, PAPER_RATES
@@ -157,6 +162,7 @@ def test_a_rollout_from_the_problems_own_start_is_its_own_run():
         np.testing.assert_allclose(m[k], own[k], rtol=0, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_multiple_shooting_finds_the_capped_sum_trap():
     from mmopt.verify.shooting import search_traps_shooting
     from mmopt.verify.trap import replay
@@ -170,6 +176,7 @@ def test_multiple_shooting_finds_the_capped_sum_trap():
     assert later["confirmed"] and later["longest_stall"] > 60.0  # stuck for most of the 120 s
 
 
+@pytest.mark.slow
 def test_multiple_shooting_finds_the_stall_next_to_the_saddle_of_eq_6_on_the_paper_problem():
     from mmopt.verify.shooting import search_traps_shooting
     from mmopt.verify.trap import replay
@@ -191,6 +198,7 @@ def test_multiple_shooting_finds_the_stall_next_to_the_saddle_of_eq_6_on_the_pap
     assert 30.0 <= later["longest_stall"] < 120.0
 
 
+@pytest.mark.slow
 def test_multiple_shooting_moves_the_obstacle_within_its_range_and_finds_a_stall_that_ends():
     from mmopt.verify.shooting import build_shooting, search_traps_shooting
     from mmopt.verify.trap import replay
@@ -218,6 +226,7 @@ def test_the_infeasible_path_is_found_where_the_run_stalls():
     assert path_feasibility(load_problem(PROBLEMS / "paper_experiment.toml")).feasible
 
 
+@pytest.mark.slow
 def test_verify_writes_its_files_and_the_same_seed_gives_the_same_report(tmp_path, capsys):
     from mmopt.cli import main
 
@@ -257,6 +266,7 @@ def test_verify_writes_its_files_and_the_same_seed_gives_the_same_report(tmp_pat
     assert "Not yet searched" in (tmp_path / "a" / "verification.md").read_text()
 
 
+@pytest.mark.slow
 def test_capped_sum_trap_found_in_10_of_10_seeds_with_fewer_rollouts_than_random():
     from mmopt.verify.trap import replay, search_traps_together
 
@@ -273,6 +283,7 @@ def test_capped_sum_trap_found_in_10_of_10_seeds_with_fewer_rollouts_than_random
     assert again["confirmed"] and not again["s_end_reached"]
 
 
+@pytest.mark.slow
 def test_the_paper_problem_has_no_trap_on_a_small_budget():
     from mmopt.verify.trap import search_traps
 
@@ -343,6 +354,7 @@ def test_qp_loop_search_on_the_paper_problem_is_clean_and_reports_coverage():
     assert 0 < c.covered_cells <= 8 and 0 < c.fraction < 1
 
 
+@pytest.mark.slow
 def test_obstacle_placements_are_search_variables_and_find_the_planted_fault():
     from mmopt.verify.bounds import replay, search_bound
 
@@ -363,6 +375,7 @@ def test_obstacle_placements_are_search_variables_and_find_the_planted_fault():
     assert replay(problem, IDEAL_RATES, c["s"], np.array(c["b"]))["clearance"] >= 0
 
 
+@pytest.mark.slow
 def test_placement_fault_found_in_10_of_10_seeds_with_fewer_rollouts_than_random():
     from mmopt.verify.bounds import search_bounds
 
@@ -433,6 +446,7 @@ def test_the_searches_in_processes_give_the_report_they_give_in_one():
     assert _untimed(two) == _untimed(one)
 
 
+@pytest.mark.slow
 def test_searches_run_in_step_give_what_each_gives_alone():
     """minimise_together: one closed loop a round for many searches (seeds, methods,
     properties), and each search's result the one it gives alone, to the bit."""

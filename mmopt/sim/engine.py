@@ -3,7 +3,7 @@
 Time advances on a grid of step ``h = 1 / lcm(arm_hz, base_hz, odometry_hz)`` so that
 every loop's ticks fall on grid points (the paper's 65, 2 and 5 Hz give h = 1/130 s). At a
 grid point the loops run in the order: odometry sample, base command, arm tick; then each
-base moves for h under the command in force (:func:`mmopt.sim.platform.base_step`: its lag
+base moves for h under the command in force (:class:`mmopt.sim.platform.BaseStep`: its lag
 and acceleration limit). The N cases of one family (:mod:`mmopt.sim.cases`) advance
 together as (N, ...) arrays, with no loop over cases inside a step: the controller's batch
 forms (:meth:`mmopt.control.base.Controller.base_batch`, ``arm_batch``), the arms' (the
@@ -37,7 +37,7 @@ from mmopt.problem import Problem
 from mmopt.robot.arm import PumaArm
 from mmopt.sim.arm import Arm, IdealArm
 from mmopt.sim.cases import CaseStack
-from mmopt.sim.platform import base_step
+from mmopt.sim.platform import BaseStep
 
 #: The finest time grid the loop accepts [Hz].
 MAX_GRID_HZ = 100_000
@@ -266,9 +266,12 @@ def run(
     noise = np.zeros((n_all, NOISE_BLOCK, 2))
     cmd: BaseCommand | None = None
 
+    step = BaseStep.of(h, cases.lag, cases.accel_max)
+
     def keep_only(keep: np.ndarray) -> None:
-        nonlocal idx, cases, s, b, bv, b_hat, completed, t_final, noise, rngs, cmd
+        nonlocal idx, cases, s, b, bv, b_hat, completed, t_final, noise, rngs, cmd, step
         idx, cases, s, b, bv = idx[keep], cases.take(keep), s[keep], b[keep], bv[keep]
+        step = BaseStep.of(h, cases.lag, cases.accel_max)
         b_hat, completed, t_final, noise = b_hat[keep], completed[keep], t_final[keep], noise[keep]
         arm.take(keep)
         if noisy:
@@ -333,7 +336,7 @@ def run(
                 finish(was_done)
                 if not len(idx):
                     break
-        b, bv = base_step(b, bv, cmd.v_b[:, :2], h, cases.lag, cases.accel_max)
+        b, bv = step(b, bv, cmd.v_b[:, :2])
         if bar is not None and n % hz == 0:
             bar.update(1)
     if bar is not None:  # every case ended before t_max: the bar ends where they did

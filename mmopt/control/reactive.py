@@ -41,8 +41,14 @@ def base_law(p: Any, s: FloatArray, r_b_hat: FloatArray) -> BaseCommand:
     Returns:
         The command (..., 3) [m/s], the two behaviours and where eq. (6) made it.
     """
+    return base_law_at(p, p.path.position(s), r_b_hat)
+
+
+def base_law_at(p: Any, r_dg: FloatArray, r_b_hat: FloatArray) -> BaseCommand:
+    """:func:`base_law` for desired gripper positions ``r_dg`` (..., 3) [m] given as they
+    are, not as a point of the path (the verifier's equilibria, at any point in space)."""
     v_max = p.gains.v_max
-    r_dgb = p.path.position(s) - lift(r_b_hat)
+    r_dgb = r_dg - lift(r_b_hat)
     v_ba = laws.arm_coordination(r_dgb, p.bands, v_max)
     v_bo, _ = obstacle_behaviour(r_b_hat, p.obstacles, p.field, v_max)
     v_b = laws.arbitrate(v_ba, v_bo, v_max, p.escape)

@@ -29,7 +29,8 @@ import casadi as ca
 import numpy as np
 
 from mmopt import laws
-from mmopt.obstacles import PointObstacle, PolygonObstacle, SegmentObstacle, obstacle_behaviour
+from mmopt.control.reactive import base_law_at, lift
+from mmopt.obstacles import PointObstacle, PolygonObstacle, SegmentObstacle
 from mmopt.problem import Problem
 from mmopt.sim.loop import simulate
 from mmopt.verify import mirror
@@ -132,12 +133,8 @@ def base_command_and_c(
 ) -> tuple[np.ndarray, np.ndarray]:
     """``(v_b, C)`` of the exact numpy laws for bases ``b`` (n, 2) and desired grippers
     ``r_dg`` (n, 3) or (3,), the gripper on the desired point: eq. (1)-(6) and eq. (12)."""
-    v_max = problem.gains.v_max
-    r_dgb = r_dg - np.c_[b, np.zeros(len(b))]
-    v_ba = laws.arm_coordination(r_dgb, problem.bands, v_max)
-    v_bo, _ = obstacle_behaviour(b, problem.obstacles, problem.field, v_max)
-    v_b = laws.arbitrate(v_ba, v_bo, v_max, problem.escape)
-    return v_b, laws.coordination_factor(r_dgb, problem.bands)
+    r_dgb = r_dg - lift(b)
+    return base_law_at(problem, r_dg, b).v_b, laws.coordination_factor(r_dgb, problem.bands)
 
 
 def residual_numpy(problem: Problem, b: np.ndarray, s: np.ndarray) -> np.ndarray:

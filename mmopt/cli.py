@@ -374,6 +374,9 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FIELD=VALUE",
         help="vary a parameter as [verify] ranges do (repeatable), e.g. gains.v_max=0.2",
     )
+    rpl.add_argument(
+        "--quiet", action="store_true", help="as on every command (a replay prints one line)"
+    )
     rpl.set_defaults(func=_replay)
 
     top = sub.add_parser(

@@ -398,3 +398,21 @@ def test_commands_write_under_runs_by_default_and_never_the_canonical_results(
     assert (tmp_path / "runs" / "ok" / "reactive" / "metrics.json").is_file()
     assert not (tmp_path / "results").exists()
     assert "runs/ok/reactive" in capsys.readouterr().out
+
+
+def test_every_command_takes_quiet_and_the_program_its_version(capsys):
+    import argparse
+
+    from mmopt.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    missing = [
+        name
+        for name, p in sub.choices.items()
+        if not any("--quiet" in a.option_strings for a in p._actions)
+    ]
+    assert not missing, f"commands without --quiet: {missing}"
+    with pytest.raises(SystemExit) as exit_:
+        parser.parse_args(["--version"])
+    assert exit_.value.code == 0 and capsys.readouterr().out.startswith("mmopt ")

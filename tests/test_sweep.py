@@ -286,3 +286,20 @@ def test_a_sweep_run_again_says_what_it_reused(tmp_path, capsys):
     assert "2 cases: 2 ran, 0 reused" in capsys.readouterr().out
     assert main(["sweep", str(file), *out]) == 0
     assert "2 cases: 0 ran, 2 reused" in capsys.readouterr().out
+
+
+def test_a_warning_every_case_shares_is_said_once():
+    """The escape sweep starts each of its 30 cases on the obstacle's R_L circle: one
+    warning, naming the sweep file, not one per case."""
+    import warnings
+
+    from mmopt.sweep.spec import load_sweep
+
+    sweep = load_sweep(ROOT / "sweeps" / "escape_tolerance.toml")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for i in range(len(sweep)):
+            sweep.problem(i)
+    texts = [str(w.message) for w in caught]
+    assert len(texts) == 1, texts[:3]
+    assert "escape_tolerance.toml: start.base" in texts[0] and " case " not in texts[0]

@@ -34,10 +34,12 @@ is not an error of the file: that case is recorded with its error when the sweep
 from __future__ import annotations
 
 import copy
+import dataclasses
 import hashlib
 import json
 import math
 import os
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -100,6 +102,8 @@ class Sweep:
     controller: str = "reactive"
     source: str = "<sweep>"
     base_source: str = "<problem>"
+    #: The case warnings said so far in this process, without their case numbers.
+    _said: set[str] = dataclasses.field(default_factory=set, init=False, repr=False, compare=False)
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -133,7 +137,16 @@ class Sweep:
         for field, value in self.parameters(i).items():
             set_field(data, field, value, self.source, "axes.field")
         data["name"] = f"{self.name}-{i:05d}"
-        return parse_problem(data, f"{self.source} case {i}")
+        case = f"{self.source} case {i}"
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            problem = parse_problem(data, case)
+        for w in caught:  # without the case's number: a warning many cases share is said once
+            text = str(w.message).replace(f"{case}: ", f"{self.source}: ", 1)
+            if text not in self._said:
+                self._said.add(text)
+                warnings.warn(f"{text} (said once for the cases it applies to)", w.category, 2)
+        return problem
 
     def digest(self) -> str:
         """A hash of everything that decides the cases' results (not the chunking)."""

@@ -510,3 +510,24 @@ def test_a_search_never_starts_at_the_paths_end():
     x = _sample(problem, 200, rng, mean, np.diag([1.0, 1e-4, 1e-4]))
     assert (x[:, 0] < problem.path.s_end).all() and (x[:, 0] >= problem.s_start).all()
     assert x[:, 0].max() == np.nextafter(problem.path.s_end, 0.0)  # clipped, just short
+
+
+def test_the_ratio_to_random_is_over_every_seed_and_a_lower_bound_where_random_failed():
+    from mmopt.verify.report import random_over_ours
+    from mmopt.verify.results import MethodSummary
+
+    def summary(firsts, budget=4000):
+        runs = [
+            {"method": "m", "first_counterexample_evaluations": f, "evaluations": budget}
+            for f in firsts
+        ]
+        return MethodSummary.of(runs)
+
+    ours = summary([100, 200, 300, 400, 500])
+    assert random_over_ours(ours, summary([None] * 5)) == (4000 / 300, True)
+    # Two failures of five: the median is a success's cost, exact.
+    assert random_over_ours(ours, summary([600, None, 900, None, 1200])) == (1200 / 300, False)
+    # Three of five: the median is a failed seed's, only a lower bound.
+    assert random_over_ours(ours, summary([600, None, None, None, 1200]))[1]
+    # Ours failing on half its seeds or more has no known median: no ratio.
+    assert random_over_ours(summary([100, None, None]), summary([None] * 3)) == (None, False)

@@ -171,10 +171,7 @@ def _trap_verdict(
     permanent = [c for c in found if not c.ends_within_long_replay]
     longest = max(found, key=lambda c: c.stall_s, default=None)
     t_ours, t_rand = MethodSummary.of(traps), MethodSummary.of(rand)
-    ratio = None
-    if t_ours.median_evaluations_to_first is not None:
-        base = t_rand.median_evaluations_to_first or traps[0]["evaluations"]
-        ratio = base / t_ours.median_evaluations_to_first
+    ratio, lower_bound = random_over_ours(t_ours, t_rand)
     if permanent:
         verdict = "violated"
     elif found:
@@ -193,6 +190,7 @@ def _trap_verdict(
         stalls_ending=len(found) - len(permanent),
         coverage=cover,
         longest_stall_s=None if longest is None else longest.stall_s,
+        evaluation_ratio_is_lower_bound=lower_bound,
         shooting=MethodSummary.of(shots, timed=True) if shots else None,
     )
 
@@ -377,11 +375,7 @@ def verify(
     if regions.counterexample is not None:
         counterexamples.append(regions.counterexample)
     s_ours, s_rand = MethodSummary.of(ours), MethodSummary.of(rand)
-    ratio = None
-    if s_ours.median_evaluations_to_first is not None:
-        # A baseline that never found one is credited with its whole budget (a lower bound).
-        base = s_rand.median_evaluations_to_first or budget
-        ratio = base / s_ours.median_evaluations_to_first
+    ratio, lower_bound = random_over_ours(s_ours, s_rand)
     if counterexamples:
         verdict = "violated"
     elif regions.proven_for_every_s:
@@ -395,6 +389,7 @@ def verify(
         search=s_ours,
         baselines=(s_rand, MethodSummary.of(anneal)),
         evaluation_ratio_random_over_ours=ratio,
+        evaluation_ratio_is_lower_bound=lower_bound,
         best_baseline_residual=min(r["best_residual"] for r in rand + anneal),
         counterexample=counterexamples[0] if counterexamples else None,
         candidates_failing_replay=sum(
@@ -486,6 +481,28 @@ def verify(
             _html(md, _figure(problem, feas, counterexamples)), encoding="utf-8"
         )
     return report
+
+
+def random_over_ours(ours: MethodSummary, rand: MethodSummary) -> tuple[float | None, bool]:
+    """Random search's median cost over ours, over every seed (a seed that found nothing
+    counting what it spent), and whether that is only a lower bound (random found nothing
+    on half its seeds or more). None where ours found nothing on half its seeds or more:
+    then its own median is not known."""
+    mine, mine_censored = ours.median_over_seeds()
+    theirs, censored = rand.median_over_seeds()
+    if mine_censored or mine <= 0:
+        return None, False
+    return theirs / mine, censored
+
+
+def _ratio(ratio: float, lower_bound: bool) -> str:
+    """A ratio in words: "at least" where it is a lower bound, and why."""
+    if not lower_bound:
+        return f"{ratio:.2f}x (the medians over every seed)"
+    return (
+        f"at least {ratio:.2f}x (a lower bound: random found nothing on half its seeds or "
+        "more, and each of those seeds is counted at the budget it spent)"
+    )
 
 
 def _method_table(methods: Sequence[MethodSummary], cost: str) -> list[str]:
@@ -593,8 +610,8 @@ def _markdown(r: Verification) -> str:
         lines += [
             "",
             "Evaluations, random sampling over ours: "
-            f"{d.evaluation_ratio_random_over_ours:.2f}x "
-            "(a baseline that found nothing is credited with its whole budget).",
+            + _ratio(d.evaluation_ratio_random_over_ours, d.evaluation_ratio_is_lower_bound)
+            + ".",
         ]
     lines += [
         "",
@@ -680,7 +697,9 @@ def _markdown(r: Verification) -> str:
         if t.evaluation_ratio_random_over_ours is not None:
             lines += [
                 "",
-                f"Rollouts, random over ours: {t.evaluation_ratio_random_over_ours:.2f}x.",
+                "Rollouts, random over ours: "
+                + _ratio(t.evaluation_ratio_random_over_ours, t.evaluation_ratio_is_lower_bound)
+                + ".",
             ]
         if t.counterexample is not None:
             c = t.counterexample

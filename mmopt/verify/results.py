@@ -271,6 +271,7 @@ class MethodSummary:
         median_evaluations_to_first: The median cost to the first one, over the successes.
         evaluations_per_seed: What each seed spent.
         seconds: Its time in all, where reported (multiple shooting).
+        evaluations_to_first: Each seed's cost to its first one (None: it found none).
     """
 
     method: str
@@ -279,6 +280,15 @@ class MethodSummary:
     median_evaluations_to_first: float | None
     evaluations_per_seed: tuple[int, ...]
     seconds: float | None = None
+    evaluations_to_first: tuple[int | None, ...] = ()
+
+    def median_over_seeds(self) -> tuple[float, bool]:
+        """The median cost to the first counterexample over every seed, a seed that found
+        none counting what it spent; and whether that is only a lower bound (at least half
+        the seeds found none, so the median is one of theirs: each would have needed more)."""
+        pairs = zip(self.evaluations_to_first, self.evaluations_per_seed, strict=True)
+        costs = [spent if first is None else first for first, spent in pairs]
+        return float(np.median(costs)), 2 * (self.seeds - self.successes) >= self.seeds
 
     @property
     def success(self) -> str:
@@ -300,6 +310,10 @@ class MethodSummary:
             median_evaluations_to_first=float(np.median(hits)) if hits else None,
             evaluations_per_seed=tuple(int(r["evaluations"]) for r in runs),
             seconds=float(sum(r["seconds"] for r in runs)) if timed else None,
+            evaluations_to_first=tuple(
+                None if (f := r["first_counterexample_evaluations"]) is None else int(f)
+                for r in runs
+            ),
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -340,6 +354,8 @@ class Deadlock:
     counterexample: DeadlockCounterexample | None
     candidates_failing_replay: int
     enumeration: Enumeration
+    #: The ratio is a lower bound: random sampling found nothing on half its seeds or more.
+    evaluation_ratio_is_lower_bound: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         return _plain(self)
@@ -368,6 +384,8 @@ class TrapVerdict:
     coverage: Coverage
     longest_stall_s: float | None = None
     shooting: MethodSummary | None = None
+    #: As :attr:`Deadlock.evaluation_ratio_is_lower_bound`.
+    evaluation_ratio_is_lower_bound: bool = False
 
     def methods(self) -> tuple[MethodSummary, ...]:
         """The search, multiple shooting (if run), then the baselines."""

@@ -21,8 +21,8 @@ from typing import Any
 import numpy as np
 
 from mmopt import laws, timeopt
-from mmopt.control.qp import CHECK_TOL, QPController, free_form, max_violation, solve_qp
-from mmopt.control.qp.build import kept_rows
+from mmopt.control.qp import CHECK_TOL, QPController, max_violation, solve_qp
+from mmopt.control.qp.build import FreeIndex, kept_rows
 from mmopt.control.qp.osqp_solver import (
     EPS,
     OSQPSolver,
@@ -251,12 +251,14 @@ def bench_robot(quick: bool) -> list[Entry]:
     return [Entry.compared(name, per_call(fn), "us", label, baseline) for name, fn in rows]
 
 
-def _qp_ticks(quick: bool) -> tuple[Problem, QPController, list, dict[str, float]]:
-    """The paper's problem run by the QP controller, every tick's QP recorded and each
-    tick timed from entry to return of base_command/arm_command, and by part: the joints
-    and Jacobian (kinematics), the QP's build, OSQP's solve (each per tick, [us])."""
+def _qp_ticks(
+    quick: bool, solver: str = "osqp"
+) -> tuple[Problem, QPController, list, dict[str, float]]:
+    """The paper's problem run by the QP controller on ``solver``, every tick's QP recorded
+    and each tick timed from entry to return of base_command/arm_command, and by part: the
+    joints and Jacobian (kinematics), the QP's build, the solve (each per tick, [us])."""
     problem = load_problem(PROBLEMS / "paper_experiment.toml")
-    problem = problem.with_fields({"sim.t_max": 5.0 if quick else 30.0})
+    problem = problem.with_fields({"sim.t_max": 5.0 if quick else 30.0, "qp.solver": solver})
     record: list = []
     ctrl = QPController(problem, record=record)
     spent = {"tick": 0.0, "kinematics": 0.0, "build": 0.0, "solve": 0.0}
@@ -273,8 +275,8 @@ def _qp_ticks(quick: bool) -> tuple[Problem, QPController, list, dict[str, float
 
     ctrl._state = timed("kinematics", ctrl._state)
     ctrl.build = timed("build", ctrl.build)
-    if ctrl._osqp is not None:
-        ctrl._osqp.solve = timed("solve", ctrl._osqp.solve)
+    if ctrl._warm is not None:
+        ctrl._warm.solve = timed("solve", ctrl._warm.solve)
     ctrl.base_command = timed("tick", ctrl.base_command)
     ctrl.arm_command = timed("tick", ctrl.arm_command)
     simulate(problem, controller=ctrl)
@@ -332,7 +334,7 @@ def _bare_osqp(builds: list) -> Callable[[], None]:
     for b in builds:
         key = structure_key(b, kept_rows(b))
         if key not in solvers:
-            solvers[key] = WarmStructure(b, free_form(b), settings)
+            solvers[key] = WarmStructure(b, FreeIndex(b, key[2]), settings)
         st = solvers[key]
         Px, q, Ax, low, up = st.data(b)
         data.append((st.solver, q, low, up, Px, Ax))
@@ -353,19 +355,32 @@ def bench_qp(quick: bool) -> list[Entry]:
     import qpsolvers
 
     problem, _, record, part = _qp_ticks(quick)
+    tick_parts = {"OSQP warm": part}
+    if "daqp" in qpsolvers.available_solvers:
+        tick_parts["DAQP direct"] = _qp_ticks(quick, "daqp")[3]
     entries = [
-        Entry(f"QP controller tick, {k} (per tick, OSQP warm)", v, "us") for k, v in part.items()
+        Entry(f"QP controller tick, {k} (per tick, {how})", v, "us")
+        for how, parts in tick_parts.items()
+        for k, v in parts.items()
     ]
+    pink = {}
     for solver in ("quadprog", "daqp"):
         pink_us = _pink_tick(problem, 200 if quick else 2000, solver)
         if pink_us is not None:
+            pink[solver] = pink_us
+            entries.append(
+                Entry(f"pink solve_ik + integrate, {solver}, same WholeBody model", pink_us, "us")
+            )
+    if pink:
+        fastest = min(pink, key=pink.get)
+        for how, parts in tick_parts.items():
             entries.append(
                 Entry.compared(
-                    "QP controller tick, whole (kinematics, build, solve)",
-                    part["tick"],
+                    f"QP controller tick, whole (kinematics, build, solve), {how}",
+                    parts["tick"],
                     "us",
-                    f"pink solve_ik + integrate, {solver}, same WholeBody model",
-                    pink_us,
+                    f"pink's fastest backend ({fastest}), same WholeBody model",
+                    pink[fastest],
                     at_least=2.0,
                     why="a tick at most half of pink's",
                 )
@@ -414,6 +429,16 @@ def bench_qp(quick: bool) -> list[Entry]:
                 f"from {exact} {d:.1e}, {fb} fallbacks ({gate} the 1e-6 gate)",
                 t,
                 "us",
+            )
+        )
+    if "daqp" in qpsolvers.available_solvers:
+        from mmopt.control.qp.daqp_solver import DAQPSolver
+
+        direct = DAQPSolver()
+        t = best_time(lambda: [direct.solve(b) for b in ticks], 3) / len(ticks) * 1e6
+        entries.append(
+            Entry.compared(
+                f"QP solve, DAQP called directly ({label})", t, "us", "OSQP kept warm", ours
             )
         )
     for solver in ("daqp", "quadprog", "clarabel", "proxqp", "piqp"):

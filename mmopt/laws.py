@@ -14,6 +14,9 @@ laws use :data:`mmopt.geometry.FALLBACK_DIRECTION`, the inertial +x axis.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
+
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -264,6 +267,19 @@ def coordination_factor(r_dgb: ArrayLike, bands: Bands) -> FloatArray:
         low = clamp((p - bands.r_min) / (bands.r_lg - bands.r_min), 0.0, 1.0)
         up = clamp((bands.r_max - d) / (bands.r_max - bands.r_ug), 0.0, 1.0)
     return np.minimum(low, up)
+
+
+def coordination_factor_one(r_dgb: Sequence[float], bands: Bands) -> float:
+    """:func:`coordination_factor` (eq. 12) of one point ``r_dgb`` (3,) [m], in scalar
+    arithmetic: the same ramps, without an array's overhead (a controller's tick)."""
+    x, y, z = float(r_dgb[0]), float(r_dgb[1]), float(r_dgb[2])
+    low = (math.hypot(x, y) - bands.r_min) / (bands.r_lg - bands.r_min)
+    up = (bands.r_max - math.hypot(x, y, z)) / (bands.r_max - bands.r_ug)
+    return min(_unit_ramp(low), _unit_ramp(up))
+
+
+def _unit_ramp(v: float) -> float:
+    return 0.0 if v <= 0.0 else 1.0 if v >= 1.0 else v
 
 
 def reference_rate(

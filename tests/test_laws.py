@@ -258,6 +258,18 @@ def test_coordination_factor_random_points(x, y, z):
     assert c == pytest.approx(ref.coordination_factor(r, BANDS), abs=1e-15)
 
 
+@given(coord, coord, st.floats(-1, 1))
+def test_coordination_factor_of_one_point_is_the_vectorised_one(x, y, z):
+    vectorised = float(laws.coordination_factor(np.array([x, y, z]), BANDS))
+    assert laws.coordination_factor_one((x, y, z), BANDS) == pytest.approx(vectorised, abs=1e-14)
+
+
+def test_coordination_factor_of_one_point_at_every_band_edge():
+    pts = edge_points()
+    one = [laws.coordination_factor_one(p, BANDS) for p in pts]
+    np.testing.assert_allclose(one, laws.coordination_factor(pts, BANDS), rtol=0, atol=1e-14)
+
+
 @given(
     arrays(np.float64, 3, elements=st.floats(-1.2, 1.2)),
     arrays(np.float64, 3, elements=st.floats(-1e-6, 1e-6)),

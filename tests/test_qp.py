@@ -232,8 +232,41 @@ def test_osqp_kept_warm_agrees_with_an_exact_solver_and_keeps_one_solver_per_str
     assert len(warm._structures) == 2  # base ticks and arm ticks, each set up once
     # the run's own solver did the same, and its trace shows OSQP's iterations and time
     _, trace, _, controller, _ = paper_run
-    assert len(controller._osqp._structures) == 2
+    assert len(controller._warm._structures) == 2
     assert trace.col("qp_iterations").min() >= 1 and trace.col("qp_solve_us").max() > 0
+
+
+@pytest.mark.skipif("daqp" not in qpsolvers.available_solvers, reason="daqp not installed")
+def test_daqp_called_directly_agrees_with_another_exact_solver_and_warm_starts(ticks):
+    from mmopt.control.qp.daqp_solver import DAQPSolver
+
+    other = next((s for s in ("quadprog", "clarabel") if s in qpsolvers.available_solvers), "osqp")
+    direct = DAQPSolver()
+    iterations = []
+    for build in ticks:
+        res = direct.solve(build)
+        assert max_violation(build, res.x) <= 1e-9  # an active set's answer, to rounding
+        assert np.abs(res.x - solve_qp(build, other).x).max() <= 1e-6
+        assert not res.fallback and res.solve_time > 0
+        iterations.append(res.iterations)
+    assert len(direct._sense) == 2  # base ticks and arm ticks
+    # warm: the last tick's active set of the structure is where the next solve starts
+    cold = [DAQPSolver().solve(b).iterations for b in ticks]
+    assert sum(iterations) < sum(cold)
+
+
+@pytest.mark.skipif("daqp" not in qpsolvers.available_solvers, reason="daqp not installed")
+def test_the_controller_on_daqp_runs_the_paper_problem_within_its_constraints(paper_run):
+    problem, osqp_trace, _, _, _ = paper_run
+    problem = problem.with_fields({"qp.solver": "daqp", "sim.t_max": 30.0})
+    trace, metrics, controller = run_qp(problem)
+    assert metrics.solver_failures == 0 and controller.failures == 0
+    assert_hard_constraints(problem, trace, metrics)
+    assert trace.col("qp_iterations").min() >= 0 and trace.col("qp_solve_us").max() > 0
+    n = len(trace.col("t"))  # the same run as OSQP's over its first 30 s
+    for column in ("g_x", "g_y", "b_x", "s"):
+        gap = np.abs(trace.col(column) - osqp_trace.col(column)[:n]).max()
+        assert gap <= 1e-5, f"{column} departs from the OSQP run by {gap:.3g}"
 
 
 def test_the_free_form_is_the_qp_over_the_variables_a_tick_leaves_free(ticks):
@@ -269,17 +302,23 @@ def test_the_free_form_is_the_qp_over_the_variables_a_tick_leaves_free(ticks):
 
     with pytest.raises(SolverFailed, match="held variables"):
         OSQPSolver().solve(broken)
+    if "daqp" in qpsolvers.available_solvers:
+        from mmopt.control.qp.daqp_solver import DAQPSolver
+
+        with pytest.raises(SolverFailed, match="'daqp' failed: exit flag -1"):
+            DAQPSolver().solve(broken)
 
 
 def test_the_warm_osqps_gathered_data_are_the_free_forms_in_osqps_order(ticks):
     # Two ways to OSQP's numbers: the free form (readable) and the per-structure gather
     # the controller uses (fast); they must be the same numbers.
+    from mmopt.control.qp.build import FreeIndex, kept_rows
     from mmopt.control.qp.osqp_solver import WarmStructure, osqp_form
 
     for build in ticks:
         free = free_form(build)
         P, q, A, low, up = osqp_form(free)
-        st = WarmStructure(build, free, {"verbose": False})
+        st = WarmStructure(build, FreeIndex(build, kept_rows(build)), {"verbose": False})
         Px, q2, Ax, low2, up2 = st.data(build)
         n = P.shape[0]
         upper = [P[i, j] for j in range(n) for i in range(j + 1)]  # CSC: by column

@@ -12,15 +12,16 @@ the warm OSQP solves, a QP of 4 variables at arm ticks instead of 10.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from functools import cache
+from functools import cache, lru_cache
 from typing import NamedTuple
 
 import numpy as np
 import qpsolvers
 
-from mmopt.control.qp.limits import Limit
+from mmopt.control.qp.limits import UNBOUNDED, Limit
 from mmopt.control.qp.state import N_VARS, QPState
 from mmopt.control.qp.tasks import Task
 from mmopt.geometry import FloatArray
@@ -67,31 +68,48 @@ def build_qp(
     P = np.zeros((N_VARS, N_VARS))
     q = np.zeros(N_VARS)
     for task in tasks:
-        term = task.objective(state)
-        P += term.H
-        q += term.c
-    Gs, hs, names, blocks = [], [], [], []
-    lb, ub = np.full(N_VARS, -np.inf), np.full(N_VARS, np.inf)
-    start = 0
+        H, c = task.objective(state)
+        P += H
+        q += c
+    Gs, hs, made = [], [], []
+    lb, ub = UNBOUNDED.lower.copy(), UNBOUNDED.upper.copy()
     for lim in limits:
         if (con := lim.constraint(state)) is not None:
-            m = len(con.h)
             Gs.append(con.G)
             hs.append(con.h)
-            names += _row_names(lim, m)
-            blocks.append((lim, slice(start, start + m)))
-            start += m
+            made.append((lim, len(con.h)))
         if (box := lim.box(state)) is not None:
             np.maximum(lb, box.lower, out=lb)
             np.minimum(ub, box.upper, out=ub)
     held = {} if held is None else held
     index = tuple(held)
-    lb[list(index)], ub[list(index)] = -OPEN, OPEN
+    k = free_variables(index)[1]
+    lb[k], ub[k] = -OPEN, OPEN
     G = np.concatenate(Gs) if Gs else np.zeros((0, N_VARS))
     h = np.concatenate(hs) if hs else np.zeros(0)
     b = np.fromiter(held.values(), dtype=np.float64, count=len(index))
     qp = qpsolvers.Problem(P, q, G, h, _unit_rows(index), b, lb, ub)
-    return QPBuild(qp, tuple(names), tuple(blocks), index)
+    made_rows = tuple(made)
+    try:
+        names, blocks = _layout_once(made_rows)
+    except TypeError:  # a limit of one's own that cannot be hashed (an eq dataclass)
+        names, blocks = _layout(made_rows)
+    return QPBuild(qp, names, blocks, index)
+
+
+def _layout(made: tuple[tuple[Limit, int], ...]) -> tuple[tuple[str, ...], tuple]:
+    """The row names and blocks of a QP whose limits made ``made`` (limit, rows) in
+    order."""
+    names: list[str] = []
+    blocks = []
+    for lim, m in made:
+        blocks.append((lim, slice(len(names), len(names) + m)))
+        names += _row_names(lim, m)
+    return tuple(names), tuple(blocks)
+
+
+#: :func:`_layout` is the same at every tick of a structure: worked out once.
+_layout_once = lru_cache(maxsize=64)(_layout)
 
 
 def _unit_rows(index: tuple[int, ...]) -> np.ndarray:
@@ -146,31 +164,65 @@ def kept_rows(build: QPBuild) -> tuple[bool, ...]:
     return tuple(build.problem.G.take(free, axis=1).any(axis=1).tolist())
 
 
-def free_form(build: QPBuild) -> FreeForm:
+class FreeIndex:
+    """Where a QP structure's free form comes from in the full QP, by flat index: the
+    gather :func:`free_form` and the warm solvers make each tick (one ``take`` per
+    block, no boolean masks or fancy 2-D indexing).
+
+    Args:
+        build: A QP of the structure. kept: Its :func:`kept_rows`.
+    """
+
+    def __init__(self, build: QPBuild, kept: tuple[bool, ...]) -> None:
+        f, k = free_variables(build.held)
+        has_free = np.array(kept, dtype=bool)
+        rows, aside = np.flatnonzero(has_free), np.flatnonzero(~has_free)
+        self.free, self.held, self.rows, self.aside, self.kept = f, k, rows, aside, kept
+        n = N_VARS
+        self.ff = (f[:, None] * n + f[None, :]).ravel()  # P[f][:, f]
+        self.fk = (f[:, None] * n + k[None, :]).ravel()  # P[f][:, k]
+        self.rf = (rows[:, None] * n + f[None, :]).ravel()  # G[rows][:, f]
+        self.rk = (rows[:, None] * n + k[None, :]).ravel()  # G[rows][:, k]
+        self.ak = (aside[:, None] * n + k[None, :]).ravel()  # G[aside][:, k]
+
+    def slack_set_aside(self, build: QPBuild) -> float:
+        """How far the rows without a free variable are from breaking (inf if none;
+        negative if the QP has no solution)."""
+        if not len(self.aside):
+            return math.inf
+        p = build.problem
+        G_k = p.G.ravel().take(self.ak).reshape(len(self.aside), -1)
+        return float((p.h.take(self.aside) - G_k @ p.b).min())
+
+    def dense(self, build: QPBuild) -> tuple[FloatArray, ...]:
+        """``(P, q, G, h, lower, upper)`` of ``build`` over its free variables."""
+        p = build.problem
+        n, m = len(self.free), len(self.rows)
+        P, G = p.P.ravel(), p.G.ravel()
+        q, h = p.q.take(self.free), p.h.take(self.rows)
+        if len(self.held):
+            q = q + P.take(self.fk).reshape(n, -1) @ p.b
+            h = h - G.take(self.rk).reshape(m, -1) @ p.b
+        P_f, G_f = P.take(self.ff).reshape(n, n), G.take(self.rf).reshape(m, n)
+        return P_f, q, G_f, h, p.lb.take(self.free), p.ub.take(self.free)
+
+    def expand(self, build: QPBuild, y: FloatArray) -> FloatArray:
+        """The full x of a free solution ``y``: the held values, and ``y`` at the free
+        variables."""
+        x = np.empty(N_VARS)
+        x[self.held] = build.problem.b
+        x[self.free] = y
+        return x
+
+
+def free_form(build: QPBuild, index: FreeIndex | None = None) -> FreeForm:
     """``build`` over its free variables: the held ones substituted into the objective
-    and the rows, and the rows left without a free variable set aside."""
-    p = build.problem
-    f, k = free_variables(build.held)
-    x_held = np.zeros(N_VARS)
-    x_held[k] = p.b
-    P_f = p.P[f]
-    G_f = p.G[:, f]
-    h = p.h - p.G[:, k] @ p.b
-    kept = kept_rows(build)
-    has_free = np.array(kept, dtype=bool)
-    slack = np.inf if all(kept) else float(h[~has_free].min())
-    return FreeForm(
-        P_f[:, f],
-        p.q[f] + P_f[:, k] @ p.b,
-        G_f[has_free],
-        h[has_free],
-        p.lb[f],
-        p.ub[f],
-        f,
-        kept,
-        x_held,
-        slack,
-    )
+    and the rows, and the rows left without a free variable set aside (``index``: the
+    structure's gather, if already made)."""
+    ix = FreeIndex(build, kept_rows(build)) if index is None else index
+    P, q, G, h, lower, upper = ix.dense(build)
+    x_held = ix.expand(build, np.zeros(len(ix.free)))
+    return FreeForm(P, q, G, h, lower, upper, ix.free, ix.kept, x_held, ix.slack_set_aside(build))
 
 
 def _row_names(lim: Limit, n: int) -> list[str]:

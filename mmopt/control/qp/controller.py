@@ -18,6 +18,7 @@ import numpy as np
 from mmopt import laws
 from mmopt.control.base import ArmCommand, BaseCommand, Controller
 from mmopt.control.qp.build import QPBuild, build_qp, held_variables
+from mmopt.control.qp.daqp_solver import DAQPSolver
 from mmopt.control.qp.limits import Limit, default_limits
 from mmopt.control.qp.osqp_solver import OSQPSolver
 from mmopt.control.qp.recovery import recovery_qp
@@ -70,9 +71,14 @@ class QPController(Controller):
         self.last_failure = ""
         self.solve_time = 0.0
         self._x: FloatArray | None = None
-        # OSQP kept warm (one solver object per QP structure); other backends via qpsolvers
-        self._osqp = OSQPSolver(self.settings.eps) if self.settings.solver == "osqp" else None
-        self.iterations = 0  # the last solve's OSQP iterations and solve time [s]
+        # OSQP kept warm (one solver object per QP structure) and DAQP called directly;
+        # the other backends through qpsolvers
+        self._warm: OSQPSolver | DAQPSolver | None = None
+        if self.settings.solver == "osqp":
+            self._warm = OSQPSolver(self.settings.eps)
+        elif self.settings.solver == "daqp":
+            self._warm = DAQPSolver()
+        self.iterations = 0  # the last solve's iterations and the solver's own time [s]
         self.backend_time = 0.0
         self.fallbacks = 0  # solves OSQP repeated at its fallback tolerance
         self.recoveries = 0  # ticks outside the constraints, answered by the recovery QP
@@ -98,13 +104,15 @@ class QPController(Controller):
         p = self.problem
         q = self._joints(r_gb)
         r_dg, dr_ds = p.path.position(s), p.path.derivative(s)
-        b_hat = np.array([r_b_hat[0], r_b_hat[1]], dtype=np.float64)
-        r_gb = np.asarray(r_gb, dtype=np.float64)
+        b_hat = np.array((r_b_hat[0], r_b_hat[1]), dtype=np.float64)
+        r_gb = np.array((r_gb[0], r_gb[1], r_gb[2]), dtype=np.float64)
         e = r_dg - r_gb
         e[:2] -= b_hat
-        offsets = tuple(
-            (float(o.distance), o.away[:2]) for o in (ob.offset(r_b_hat) for ob in p.obstacles)
-        )
+        offsets: tuple[tuple[float, FloatArray], ...] = ()
+        if hold is not None:  # the obstacles enter at base ticks only (the base is free)
+            offsets = tuple(
+                (float(o.distance), o.away[:2]) for o in (ob.offset(b_hat) for ob in p.obstacles)
+            )
         return QPState(
             dt=dt,
             hold=hold,
@@ -115,7 +123,7 @@ class QPController(Controller):
             q=q,
             J_arm=self.body.arm_jacobian(q),
             b_hat=b_hat,
-            v_b=np.array([v_b[0], v_b[1]], dtype=np.float64),
+            v_b=np.array((v_b[0], v_b[1]), dtype=np.float64),
             offsets=offsets,
             v0=float(p.nominal_speed(s)),
             path_speed=math.hypot(dr_ds[0], dr_ds[1], dr_ds[2]),
@@ -134,8 +142,8 @@ class QPController(Controller):
         t0 = time.perf_counter()
         self.solves += 1
         try:
-            if self._osqp is not None:
-                res = self._osqp.solve(build)
+            if self._warm is not None:
+                res = self._warm.solve(build)
                 x, self.iterations, self.backend_time = res.x, res.iterations, res.solve_time
                 self.fallbacks += res.fallback
             else:
@@ -180,7 +188,7 @@ class QPController(Controller):
         state = self._state(s, r_b_hat, r_gb, v_b, dt, None)
         x = self._solve(state)
         r_dgb = state.e + state.r_gb  # r_dg - (b_hat, 0)
-        coordination = float(laws.coordination_factor(r_dgb, self.problem.bands))
+        coordination = laws.coordination_factor_one(r_dgb, self.problem.bands)
         if x is None:  # safe fallback: the reference stops, the arm holds
             return ArmCommand(0.0, s, coordination, state.r_gb.copy())
         s_dot = float(x[SDOT])
@@ -189,9 +197,10 @@ class QPController(Controller):
 
     def diagnostics(self) -> dict[str, float]:
         """Per-tick columns for the trace: QPs posed, solver failures and recovery QPs so
-        far, and with OSQP the last solve's iterations and OSQP's own solve time [us]."""
+        far, and with OSQP or DAQP the last solve's iterations and the solver's own solve
+        time [us]."""
         out = {"qp_solves": float(self.solves), "qp_failures": float(self.failures)}
         out["qp_recoveries"] = float(self.recoveries)
-        if self._osqp is not None:
+        if self._warm is not None:
             out |= {"qp_iterations": float(self.iterations), "qp_solve_us": 1e6 * self.backend_time}
         return out

@@ -55,7 +55,7 @@ class Box(NamedTuple):
     @classmethod
     def on(cls, index: int | slice, lower: FloatArray | float, upper: FloatArray | float) -> Box:
         """A box on the variables ``index`` only."""
-        lo, hi = np.full(N_VARS, -np.inf), np.full(N_VARS, np.inf)
+        lo, hi = UNBOUNDED.lower.copy(), UNBOUNDED.upper.copy()
         lo[index], hi[index] = lower, upper
         return cls(lo, hi)
 
@@ -76,10 +76,18 @@ class Limit:
         return None
 
 
+#: No bounds on any variable (read-only; a box starts from a copy).
+UNBOUNDED = Box(np.full(N_VARS, -np.inf), np.full(N_VARS, np.inf))
+UNBOUNDED.lower.flags.writeable = UNBOUNDED.upper.flags.writeable = False
+
+
 def _row(index: int | slice, coeffs: FloatArray | float) -> FloatArray:
-    c = np.zeros((1, N_VARS))
+    c = _ZERO_ROW.copy()
     c[0, index] = coeffs
     return c
+
+
+_ZERO_ROW = np.zeros((1, N_VARS))
 
 
 def spectral_norm(J: FloatArray) -> float:
@@ -120,7 +128,8 @@ class UpperBand(Limit):
         speed = spectral_norm(state.J_arm) * self.qd_norm + self.yaw_rate_max * d
         delta = speed * state.dt
         r_eff = self.r_max - delta**2 / (2.0 * self.r_max)
-        return Constraint(_row(QD, (r / d) @ state.J_arm), np.array([self.alpha * (r_eff - d)]))
+        row = _row(QD, (r / d) @ state.J_arm)
+        return Constraint(row, np.array((self.alpha * (r_eff - d),)))
 
 
 class LowerBand(Limit):
@@ -133,9 +142,10 @@ class LowerBand(Limit):
 
     def constraint(self, state: QPState) -> Constraint:
         r = state.r_gb
-        rho = float(math.hypot(r[0], r[1]))
-        n = np.array([r[0] / rho, r[1] / rho, 0.0])
-        return Constraint(_row(QD, -n @ state.J_arm), np.array([self.alpha * (rho - self.r_min)]))
+        rho = math.hypot(r[0], r[1])
+        J = state.J_arm
+        row = _row(QD, (J[0] * (-r[0] / rho)) - J[1] * (r[1] / rho))
+        return Constraint(row, np.array((self.alpha * (rho - self.r_min),)))
 
 
 class JointPositionLimit(Limit):

@@ -23,13 +23,13 @@ from __future__ import annotations
 import math
 import warnings
 from functools import cache
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 
-from mmopt.control.qp.build import FreeForm, QPBuild, free_form, kept_rows
-from mmopt.control.qp.solve import CHECK_TOL, max_violation
+from mmopt.control.qp.build import FreeForm, FreeIndex, QPBuild, kept_rows
+from mmopt.control.qp.solve import CHECK_TOL, TickSolution, free_violation
 from mmopt.errors import SolverFailed
 from mmopt.geometry import FloatArray
 
@@ -39,16 +39,6 @@ EPS = 1e-5
 EPS_FALLBACK = 1e-9
 
 
-class OSQPResult(NamedTuple):
-    """One tick's solve: the optimum, OSQP's iterations and solve time [s] (both solves
-    if the fallback ran), and whether the fallback ran."""
-
-    x: FloatArray
-    iterations: int
-    solve_time: float
-    fallback: bool
-
-
 class WarmStructure:
     """One QP structure's ``osqp.OSQP``, set up once, and where each of OSQP's numbers comes
     from in the full QP: each tick's data are gathered from a :class:`QPBuild` by index
@@ -56,19 +46,16 @@ class WarmStructure:
     ``osqp_form(free_form(build))`` in OSQP's CSC order (a test checks it).
 
     Args:
-        build: A QP of this structure. free: Its free form (which rows it keeps).
+        build: A QP of this structure. index: Its gather (which rows and variables it keeps).
         settings: OSQP's settings.
     """
 
-    def __init__(self, build: QPBuild, free: FreeForm, settings: dict[str, Any]) -> None:
+    def __init__(self, build: QPBuild, index: FreeIndex, settings: dict[str, Any]) -> None:
         import osqp
 
+        self.index = index
         width = build.problem.P.shape[1]
-        f = np.asarray(free.free, dtype=np.intp)
-        k = np.asarray(build.held, dtype=np.intp)
-        rows = np.flatnonzero(free.kept)
-        self.f, self.k, self.rows = f, k, rows
-        self.aside = np.flatnonzero(~np.asarray(free.kept, dtype=bool))
+        f, rows = index.free, index.rows
         n, m = len(f), len(rows)
         upper = sp.csc_matrix(np.triu(np.ones((n, n))))
         full = sp.csc_matrix(np.ones((m + n, n)))
@@ -82,9 +69,6 @@ class WarmStructure:
             np.append(rows, 0)[np.minimum(a_i, m)] * width + f[a_j],  # (m = 0: no G rows)
             g_size + (a_i - m == a_j),
         )
-        self.pk_src = (f[:, None] * width + k[None, :]).ravel()  # P[f][:, k]
-        self.gk_src = (rows[:, None] * width + k[None, :]).ravel()  # G[rows][:, k]
-        self.aside_k = (self.aside[:, None] * width + k[None, :]).ravel()
         self._src = np.zeros(g_size + 2)
         self._src[-1] = 1.0
         self._low = np.full(m + n, -np.inf)
@@ -98,19 +82,27 @@ class WarmStructure:
 
     def data(self, build: QPBuild) -> tuple[FloatArray, ...]:
         """``(Px, q, Ax, l, u)``: OSQP's data of ``build`` over its free variables."""
-        p = build.problem
-        f, m = self.f, len(self.rows)
+        p, ix = build.problem, self.index
+        f, m = ix.free, len(ix.rows)
         P, G = p.P.ravel(), p.G.ravel()
         self._src[: G.size] = G
         q = p.q.take(f)
-        h = p.h.take(self.rows)
-        if len(self.k):
-            q = q + P.take(self.pk_src).reshape(len(f), -1) @ p.b
-            h = h - G.take(self.gk_src).reshape(m, -1) @ p.b
+        h = p.h.take(ix.rows)
+        if len(ix.held):
+            q = q + P.take(ix.fk).reshape(len(f), -1) @ p.b
+            h = h - G.take(ix.rk).reshape(m, -1) @ p.b
         low = self._low.copy()
         low[m:] = p.lb.take(f)
         up = np.concatenate([h, p.ub.take(f)])
         return P.take(self.p_src), q, self._src.take(self.a_src), low, up
+
+    def violation(self, build: QPBuild, data: tuple[FloatArray, ...], y: Any) -> float:
+        """How far OSQP's answer ``y`` breaks ``l <= A y <= u`` of ``data`` (inf if it is
+        not finite): the full QP's check (:func:`~mmopt.control.qp.solve.free_violation`)."""
+        ix, (_, _, _, low, up) = self.index, data
+        m = len(ix.rows)
+        G = build.problem.G.ravel().take(ix.rf).reshape(m, len(ix.free))
+        return free_violation(G, up[:m], low[m:], up[m:], y)
 
     def update(self, data: tuple[FloatArray, ...]) -> None:
         Px, q, Ax, low, up = data
@@ -160,23 +152,22 @@ class OSQPSolver:
         }
         self._structures: dict[tuple, WarmStructure] = {}
 
-    def solve(self, build: QPBuild) -> OSQPResult:
+    def solve(self, build: QPBuild) -> TickSolution:
         """Solve ``build``; raise :class:`SolverFailed` if OSQP fails or its answer breaks a
         constraint by more than ``CHECK_TOL`` even at :data:`EPS_FALLBACK`."""
         p = build.problem
         key = structure_key(build, kept_rows(build))
         s = self._structures.get(key)
         if s is None:
-            s = self._structures[key] = WarmStructure(build, free_form(build), self.settings)
-        if len(s.aside):  # rows without a free variable: constants, which must hold
-            slack = p.h.take(s.aside) - p.G.ravel().take(s.aside_k).reshape(len(s.aside), -1) @ p.b
-            if slack.min() < -CHECK_TOL:
-                raise SolverFailed(p, None, "osqp", "infeasible: a row of held variables is broken")
-        s.update(s.data(build))
+            s = WarmStructure(build, FreeIndex(build, key[2]), self.settings)
+            self._structures[key] = s
+        if s.index.slack_set_aside(build) < -CHECK_TOL:  # rows without a free variable
+            raise SolverFailed(p, None, "osqp", "infeasible: a row of held variables is broken")
+        data = s.data(build)
+        s.update(data)
         res = s.solver.solve(raise_error=False)
         iters, seconds, fallback = int(res.info.iter), float(res.info.solve_time), False
-        x = _expand(build, s.f, res.x)
-        worst = _violation(build, x)
+        worst = s.violation(build, data, res.x)
         polished = not self.settings["polishing"] or res.info.status_polish == 1
         if res.info.status_val != 1 or not polished or worst > CHECK_TOL:
             fallback = True  # polishing failed or an inaccurate answer: solve it tighter
@@ -187,28 +178,10 @@ class OSQPSolver:
                 s.solver.update_settings(eps_abs=self.eps, eps_rel=self.eps)
             iters += int(res.info.iter)
             seconds += float(res.info.solve_time)
-            x = _expand(build, s.f, res.x)
-            worst = _violation(build, x)
+            worst = s.violation(build, data, res.x)
         if res.info.status_val not in (1, 2) or not math.isfinite(worst):
             status = f"status {res.info.status!r} after {res.info.iter} iterations"
             raise SolverFailed(p, res, "osqp", status)
         if worst > CHECK_TOL:
             raise SolverFailed(p, res, "osqp", f"inaccurate: a constraint broken by {worst:.3g}")
-        return OSQPResult(x, iters, seconds, fallback)
-
-
-def _expand(build: QPBuild, free: np.ndarray, y: FloatArray | None) -> FloatArray | None:
-    """The full x of OSQP's answer ``y`` over the ``free`` variables (None if none)."""
-    if y is None:
-        return None
-    x = np.zeros(build.problem.P.shape[0])
-    x[list(build.held)] = build.problem.b
-    x[free] = y
-    return x
-
-
-def _violation(build: QPBuild, x: FloatArray | None) -> float:
-    """How far ``x`` breaks ``build`` (:func:`max_violation`; inf if it is not finite)."""
-    if x is None or not np.isfinite(x).all():
-        return math.inf
-    return max_violation(build, x)
+        return TickSolution(s.index.expand(build, res.x), iters, seconds, fallback)

@@ -9,7 +9,7 @@ the solver's answer, when the solver fails or its answer breaks a constraint by 
 from __future__ import annotations
 
 import warnings
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import qpsolvers
@@ -24,6 +24,27 @@ CHECK_TOL = 1e-6
 
 #: Backends that take sparse matrices (the problem is converted for them).
 SPARSE_SOLVERS = frozenset({"osqp", "clarabel", "scs", "piqp", "highs"})
+
+
+class TickSolution(NamedTuple):
+    """One tick's solve by a solver the controller keeps (:mod:`.osqp_solver`,
+    :mod:`.daqp_solver`): the optimum (the full x), the solver's iterations and its own
+    solve time [s] (both solves if a fallback ran), and whether a fallback ran."""
+
+    x: FloatArray
+    iterations: int
+    solve_time: float
+    fallback: bool
+
+
+def free_violation(G: FloatArray, h: FloatArray, lower: FloatArray, upper: FloatArray, y) -> float:
+    """The largest amount by which ``y`` breaks a free form's rows ``G y <= h`` or bounds
+    (inf if ``y`` is not finite): the full QP's check, the held variables being exact and
+    the rows set aside checked apart (:class:`~mmopt.control.qp.build.FreeIndex`)."""
+    if y is None or not np.isfinite(y).all():
+        return float("inf")
+    worst = max(float((lower - y).max()), float((y - upper).max()))
+    return max(worst, float((G @ y - h).max())) if len(h) else worst
 
 
 def max_violation(build: QPBuild, x: FloatArray) -> float:

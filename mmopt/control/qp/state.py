@@ -30,7 +30,8 @@ class QPState(NamedTuple):
         q: Arm joints (6,) [rad]. J_arm: wrist-centre Jacobian (3, 6) [m/rad].
         b_hat: Base position from odometry (2,) [m].
         v_b: The base command in force (2,) [m/s] (used when the base is fixed).
-        offsets: Per obstacle, (distance [m], unit away direction (2,)).
+        offsets: Per obstacle, (distance [m], unit away direction (2,)), at base ticks
+            (empty at arm ticks, where the base velocity is held).
         v0: The nominal speed of eq. (10) here [m/s] (the cap on progress).
         path_speed: ``|r'_dg(s)|`` [m per unit of s].
     """

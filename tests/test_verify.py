@@ -44,7 +44,13 @@ def test_escape_switched_off_deadlock_found_in_10_of_10_seeds(fault_report):
     assert rand.method == "uniform random sampling"
     ours = d.search.median_evaluations_to_first
     assert ours < (rand.median_evaluations_to_first or d.budget_per_seed)
-    assert d.evaluation_ratio_random_over_ours > 1.0
+    ipopt, regions = d.ratios
+    assert ipopt.value > 1.0
+    # The region enumeration, s in a seeded order, finds it in a few evaluations of the
+    # laws: at least 10x fewer than random sampling's whole budget, which finds nothing.
+    assert d.region_search.successes == 10 and rand.successes == 0
+    assert regions.lower_bound and regions.value >= 10.0
+    assert d.region_search.median_evaluations_to_first * 10 <= d.budget_per_seed
 
 
 @pytest.mark.slow
@@ -513,8 +519,11 @@ def test_a_search_never_starts_at_the_paths_end():
 
 
 def test_the_ratio_to_random_is_over_every_seed_and_a_lower_bound_where_random_failed():
-    from mmopt.verify.report import random_over_ours
-    from mmopt.verify.results import MethodSummary
+    from mmopt.verify.results import MethodSummary, Ratio
+
+    def random_over_ours(ours, rand):
+        r = Ratio.of(ours, rand)
+        return r.value, r.lower_bound
 
     def summary(firsts, budget=4000):
         runs = [

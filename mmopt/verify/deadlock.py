@@ -228,8 +228,19 @@ def search_equilibria(
         cand["replay"] = rep
         if rep["confirmed"]:
             confirmed.append(cand)
+    return search_record(
+        "multistart IPOPT on the CasADi mirror", evaluations, t0, seed, found, confirmed
+    )
+
+
+def search_record(
+    method: str, evaluations: int, t0: float, seed: int, found: list, confirmed: list
+) -> dict[str, Any]:
+    """A deadlock search's result, as the report reads it: its cost (``evaluations``, and
+    the seconds since ``t0``), the zeros it ``found`` and those their replay ``confirmed``
+    (each record carries the evaluations spent when it was found)."""
     return {
-        "method": "multistart IPOPT on the CasADi mirror",
+        "method": method,
         "evaluations": evaluations,
         "seconds": time.perf_counter() - t0,
         "seed": seed,

@@ -50,7 +50,7 @@ import numpy as np
 
 from mmopt.obstacles import PointObstacle, PolygonObstacle, SegmentObstacle
 from mmopt.problem import Problem
-from mmopt.verify.deadlock import base_command_and_c, replay
+from mmopt.verify.deadlock import base_command_and_c, replay, search_record
 
 #: A candidate is an equilibrium when the exact laws give |v_b| below this fraction of V_max.
 EQUILIBRIUM_TOL = 1e-12
@@ -228,6 +228,74 @@ def every_s_proof(problem: Problem) -> tuple[bool, str]:
     )
 
 
+@dataclass(frozen=True)
+class Candidate:
+    """A place the enumeration checks with the exact laws: one point or a piece's points.
+
+    Attributes:
+        kind, region, feature: As :class:`Equilibrium`'s. points: The bases (k, 2) [m].
+        extent: For an interval, its end points; else None.
+    """
+
+    kind: str
+    region: str
+    feature: str
+    points: np.ndarray
+    extent: tuple[tuple[float, float], tuple[float, float]] | None = None
+
+    def equilibrium(self, s: float, speed: float) -> Equilibrium:
+        """The deadlock this candidate is, at ``s``, its laws' speed ``speed``."""
+        mid = _point(self.points[len(self.points) // 2])
+        return Equilibrium(s, mid, self.kind, self.region, self.extent, speed, self.feature)
+
+
+def candidates_at(
+    problem: Problem, r_dg: np.ndarray, tally: RegionEnumeration | None = None
+) -> list[Candidate]:
+    """The candidates of one path point ``r_dg`` (module docstring): on every cancelling
+    line its breakpoints, its pieces' roots and the pieces on which h vanishes, and above
+    the height restriction the circle rho = R_LG. ``tally`` counts lines and pieces."""
+    bands = problem.bands
+    g, z = r_dg[:2], float(r_dg[2])
+    out: list[Candidate] = []
+    for name, o in _features(problem, g):
+        dist_g = float(np.hypot(*(g - o)))
+        if dist_g == 0.0:  # the desired gripper over the obstacle: no single line
+            continue
+        if tally is not None:
+            tally.lines += 1
+        u = (g - o) / dist_g
+        cuts = _breakpoints(problem, dist_g, z)
+        # the breakpoints themselves (the laws' closed cases)
+        out += [Candidate("boundary", "breakpoint", name, np.atleast_2d(o + m * u)) for m in cuts]
+        for lo, hi in itertools.pairwise(cuts):
+            mid = 0.5 * (lo + hi)
+            rho = abs(dist_g - mid)
+            arm, obs, c_zero = _labels(problem, rho, math.hypot(rho, z), abs(mid))
+            if tally is not None:
+                tally.pieces += 1
+                tally.pieces_c_zero += c_zero
+            if not c_zero:
+                continue
+            s1, s2 = math.copysign(1.0, dist_g - mid), math.copysign(1.0, mid)
+            alpha, beta = _coefficients(problem, arm, obs, s1, s2, dist_g)
+            roots = _roots(alpha, beta, lo, hi)
+            region = f"{arm}/{obs}"
+            if roots is None:
+                pts = [lo + f * (hi - lo) for f in INTERVAL_CHECKS]
+                extent = (_point(o + lo * u), _point(o + hi * u))
+                out.append(Candidate("interval", region, name, o + np.outer(pts, u), extent))
+            else:
+                out += [Candidate("point", region, name, np.atleast_2d(o + m * u)) for m in roots]
+    if bands.r_max**2 - z * z <= bands.r_lg**2:  # only above the height restriction
+        angles = np.linspace(0.0, 2.0 * math.pi, CIRCLE_POINTS, endpoint=False)
+        ring = g + bands.r_lg * np.c_[np.cos(angles), np.sin(angles)]
+        out += [
+            Candidate("circle", "rho=R_LG/O_out", "", ring[k : k + 1]) for k in range(len(ring))
+        ]
+    return out
+
+
 def enumerate_regions(problem: Problem, s_samples: int = 1000) -> RegionEnumeration:
     """Enumerate the laws' pieces on every cancelling line at ``s_samples`` values of s
     (evenly from the start to just short of the end) and return the deadlocks found."""
@@ -251,71 +319,50 @@ def enumerate_regions(problem: Problem, s_samples: int = 1000) -> RegionEnumerat
     if any(isinstance(ob, PolygonObstacle) for ob in problem.obstacles):
         out.not_covered.append("bases inside a polygon")
     for s, r_dg in zip(s_grid, positions, strict=True):
-        g, z = r_dg[:2], float(r_dg[2])
-        for name, o in _features(problem, g):
-            dist_g = float(np.hypot(*(g - o)))
-            if dist_g == 0.0:  # the desired gripper over the obstacle: no single line
-                continue
-            out.lines += 1
-            u = (g - o) / dist_g
-            cuts = _breakpoints(problem, dist_g, z)
-            found: list[tuple[str, np.ndarray, str, tuple | None]] = []
-            for m in cuts:  # the breakpoints themselves (the laws' closed cases)
-                found.append(("boundary", o + m * u, "breakpoint", None))
-            for lo, hi in itertools.pairwise(cuts):
-                mid = 0.5 * (lo + hi)
-                rho = abs(dist_g - mid)
-                arm, obs, c_zero = _labels(problem, rho, math.hypot(rho, z), abs(mid))
-                out.pieces += 1
-                if not c_zero:
-                    continue
-                out.pieces_c_zero += 1
-                s1, s2 = math.copysign(1.0, dist_g - mid), math.copysign(1.0, mid)
-                alpha, beta = _coefficients(problem, arm, obs, s1, s2, dist_g)
-                roots = _roots(alpha, beta, lo, hi)
-                region = f"{arm}/{obs}"
-                if roots is None:
-                    pts = [lo + f * (hi - lo) for f in INTERVAL_CHECKS]
-                    found.append(
-                        ("interval", o + np.outer(pts, u), region, (o + lo * u, o + hi * u))
-                    )
-                else:
-                    found += [("point", o + m * u, region, None) for m in roots]
-            for kind, b, region, extent in found:
-                out.candidates += 1
-                pts = np.atleast_2d(b)
-                ok, speed = _confirm(problem, pts, r_dg)
-                if ok:
-                    out.deadlocks.append(
-                        Equilibrium(
-                            float(s),
-                            _point(pts[len(pts) // 2]),
-                            kind,
-                            region,
-                            None if extent is None else (_point(extent[0]), _point(extent[1])),
-                            speed,
-                            name,
-                        )
-                    )
-        if bands.r_max**2 - z * z <= bands.r_lg**2:  # only above the height restriction
-            angles = np.linspace(0.0, 2.0 * math.pi, CIRCLE_POINTS, endpoint=False)
-            ring = g + bands.r_lg * np.c_[np.cos(angles), np.sin(angles)]
-            out.candidates += CIRCLE_POINTS
-            speed, c = _speed_and_c(problem, ring, r_dg)
-            for k in np.flatnonzero((speed <= EQUILIBRIUM_TOL) & (c == 0.0)):
-                out.deadlocks.append(
-                    Equilibrium(
-                        float(s),
-                        _point(ring[k]),
-                        "circle",
-                        "rho=R_LG/O_out",
-                        None,
-                        float(speed[k]),
-                        "",
-                    )
-                )
+        for cand in candidates_at(problem, r_dg, out):
+            out.candidates += 1
+            ok, speed = _confirm(problem, cand.points, r_dg)
+            if ok:
+                out.deadlocks.append(cand.equilibrium(float(s), speed))
     out.seconds = time.perf_counter() - t0
     return out
+
+
+def search_by_regions(
+    problem: Problem, budget: int = 4000, seed: int = 0, s_samples: int = 1000
+) -> dict:
+    """The enumeration as a search with a budget: the ``s_samples`` path parameters in a
+    random order (``seed``), each one's candidates checked with the exact laws until one is
+    a deadlock whose replay confirms it. Its cost is counted as the other deadlock searches
+    count theirs: evaluations of the laws at a state (a candidate interval's points each
+    count), not the closed-form arithmetic on the lines; it stops at the budget."""
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    s_grid = rng.permutation(
+        np.linspace(problem.s_start, problem.path.s_end, s_samples, endpoint=False)
+    )
+    evaluations, found, confirmed = 0, [], []
+    for s in s_grid:
+        r_dg = problem.path.position(s)
+        for cand in candidates_at(problem, r_dg):
+            if evaluations >= budget:
+                break
+            evaluations += len(cand.points)
+            ok, speed = _confirm(problem, cand.points, r_dg)
+            if not ok:
+                continue
+            eq = cand.equilibrium(float(s), speed)
+            rep = replay(problem, np.array(eq.b), eq.s)
+            record = {"s": eq.s, "b": list(eq.b), "kind": eq.kind, "region": eq.region}
+            record |= {"evaluations": evaluations, "replay": rep}
+            found.append(record)
+            if rep["confirmed"]:
+                confirmed.append(record)
+                break
+        if confirmed or evaluations >= budget:
+            break
+    method = "region enumeration, s in a random order"
+    return search_record(method, evaluations, t0, seed, found, confirmed)
 
 
 #: How many of the deadlocks found are replayed in the simulator: the first of each kind and

@@ -6,12 +6,15 @@ not found within the budget):
 - ``feasible_path``: the path is feasible (:mod:`mmopt.verify.feasibility`); a violation
   names where it fails.
 - ``no_deadlock``: no equilibrium of the reactive closed loop short of the path's end
-  (Theorem 4.3; :mod:`mmopt.verify.deadlock`), searched over ``seeds`` seeds, with the
-  random-sampling and dual-annealing baselines on the same budget: success over the seeds
-  and the median number of evaluations to the first counterexample; and by enumerating
-  the laws' regions (:mod:`mmopt.verify.regions`), exact in the base position at each
-  sampled s; "holds: proven for every s" where the saturated-gain argument covers the whole
-  path (:func:`mmopt.verify.regions.every_s_proof`).
+  (Theorem 4.3; :mod:`mmopt.verify.deadlock`), searched over ``seeds`` seeds by
+  multistart IPOPT and by the region enumeration run as a search (s in a seeded order,
+  :func:`mmopt.verify.regions.search_by_regions`), with the random-sampling and
+  dual-annealing baselines on the same budget: success over the seeds, the median number
+  of evaluations to the first counterexample and random's over each of ours
+  (:class:`~mmopt.verify.results.Ratio`); and by enumerating the laws' regions
+  (:mod:`mmopt.verify.regions`), exact in the base position at each sampled s; "holds:
+  proven for every s" where the saturated-gain argument covers the whole path
+  (:func:`mmopt.verify.regions.every_s_proof`).
 - ``no_trap``: no initial state from which the reactive loop hardly progresses over 30 s
   and still has not moved on after ``LONG_REPLAY`` (:mod:`mmopt.verify.trap`, and by
   multiple shooting, :mod:`mmopt.verify.shooting`), against random initial states; stalls
@@ -56,7 +59,7 @@ from mmopt.verify.deadlock import baseline_annealing, baseline_random, search_eq
 from mmopt.verify.feasibility import path_feasibility
 from mmopt.verify.qp_loop import REPLAY_HORIZON as QP_REPLAY_HORIZON
 from mmopt.verify.qp_loop import search_qp_traps
-from mmopt.verify.regions import enumeration_report
+from mmopt.verify.regions import enumeration_report, search_by_regions
 from mmopt.verify.results import (
     BoundCounterexample,
     BoundProperty,
@@ -70,6 +73,7 @@ from mmopt.verify.results import (
     OwnRun,
     QPTrapCounterexample,
     QPTrapVerdict,
+    Ratio,
     TrapCounterexample,
     TrapVerdict,
     Verification,
@@ -171,7 +175,8 @@ def _trap_verdict(
     permanent = [c for c in found if not c.ends_within_long_replay]
     longest = max(found, key=lambda c: c.stall_s, default=None)
     t_ours, t_rand = MethodSummary.of(traps), MethodSummary.of(rand)
-    ratio, lower_bound = random_over_ours(t_ours, t_rand)
+    t_shots = MethodSummary.of(shots, timed=True) if shots else None
+    ratios = tuple(Ratio.of(m, t_rand) for m in (t_ours, t_shots) if m is not None)
     if permanent:
         verdict = "violated"
     elif found:
@@ -184,14 +189,13 @@ def _trap_verdict(
         seeds=seeds,
         search=t_ours,
         baselines=(t_rand,),
-        evaluation_ratio_random_over_ours=ratio,
         counterexample=permanent[0] if permanent else longest,
         stalls_found=len(found),
         stalls_ending=len(found) - len(permanent),
         coverage=cover,
         longest_stall_s=None if longest is None else longest.stall_s,
-        evaluation_ratio_is_lower_bound=lower_bound,
-        shooting=MethodSummary.of(shots, timed=True) if shots else None,
+        shooting=t_shots,
+        ratios=ratios,
     )
 
 
@@ -283,6 +287,7 @@ def _jobs(
         jobs["qp random", seed] = Job(search_qp_traps, (p, qp_budget, seed), {"method": "random"})
     for seed in range(seeds):
         jobs["deadlock", seed] = Job(search_equilibria, (p, budget, seed))
+        jobs["deadlock regions", seed] = Job(search_by_regions, (p, budget, seed, region_samples))
         jobs["deadlock random", seed] = Job(baseline_random, (p, budget, seed))
         jobs["deadlock annealing", seed] = Job(baseline_annealing, (p, budget, seed))
     jobs["regions"] = Job(enumeration_report, (p, region_samples))
@@ -368,14 +373,16 @@ def verify(
     for name in [k for k in done if k[0] in ("bounds", "traps")]:  # by search and seed
         done |= {(name[0], name[1], *k): v for k, v in done.pop(name).items()}
     ours = [done["deadlock", seed] for seed in range(seeds)]
+    by_regions = [done["deadlock regions", seed] for seed in range(seeds)]
     rand = [done["deadlock random", seed] for seed in range(seeds)]
     anneal = [done["deadlock annealing", seed] for seed in range(seeds)]
     regions = Enumeration.of(done["regions"])
-    counterexamples = [DeadlockCounterexample.of(c) for r in ours for c in r["counterexamples"]]
+    counterexamples = [
+        DeadlockCounterexample.of(c) for r in ours + by_regions for c in r["counterexamples"]
+    ]
     if regions.counterexample is not None:
         counterexamples.append(regions.counterexample)
-    s_ours, s_rand = MethodSummary.of(ours), MethodSummary.of(rand)
-    ratio, lower_bound = random_over_ours(s_ours, s_rand)
+    s_ours, s_regions, s_rand = (MethodSummary.of(r) for r in (ours, by_regions, rand))
     if counterexamples:
         verdict = "violated"
     elif regions.proven_for_every_s:
@@ -387,13 +394,13 @@ def verify(
         budget_per_seed=budget,
         seeds=tuple(range(seeds)),
         search=s_ours,
+        region_search=s_regions,
         baselines=(s_rand, MethodSummary.of(anneal)),
-        evaluation_ratio_random_over_ours=ratio,
-        evaluation_ratio_is_lower_bound=lower_bound,
+        ratios=(Ratio.of(s_ours, s_rand), Ratio.of(s_regions, s_rand)),
         best_baseline_residual=min(r["best_residual"] for r in rand + anneal),
         counterexample=counterexamples[0] if counterexamples else None,
         candidates_failing_replay=sum(
-            len(r["candidates"]) - len(r["counterexamples"]) for r in ours
+            len(r["candidates"]) - len(r["counterexamples"]) for r in ours + by_regions
         )
         + regions.failing_replay,
         enumeration=regions,
@@ -483,26 +490,27 @@ def verify(
     return report
 
 
-def random_over_ours(ours: MethodSummary, rand: MethodSummary) -> tuple[float | None, bool]:
-    """Random search's median cost over ours, over every seed (a seed that found nothing
-    counting what it spent), and whether that is only a lower bound (random found nothing
-    on half its seeds or more). None where ours found nothing on half its seeds or more:
-    then its own median is not known."""
-    mine, mine_censored = ours.median_over_seeds()
-    theirs, censored = rand.median_over_seeds()
-    if mine_censored or mine <= 0:
-        return None, False
-    return theirs / mine, censored
-
-
-def _ratio(ratio: float, lower_bound: bool) -> str:
-    """A ratio in words: "at least" where it is a lower bound, and why."""
-    if not lower_bound:
-        return f"{ratio:.2f}x (the medians over every seed)"
-    return (
-        f"at least {ratio:.2f}x (a lower bound: random found nothing on half its seeds or "
-        "more, and each of those seeds is counted at the budget it spent)"
-    )
+def _ratios(ratios: Sequence[Ratio], cost: str, baseline: str) -> list[str]:
+    """Each of our searches' ratio in words: "at least" where it is a lower bound, and why;
+    none where ours has no known median."""
+    lines = []
+    for r in ratios:
+        if r.value is None:
+            lines.append(
+                f"- {r.method}: no ratio (it found nothing on half its seeds or more, so its "
+                "median is not known)"
+            )
+        elif r.lower_bound:
+            lines.append(
+                f"- {r.method}: at least {r.value:.3g}x (a lower bound: {baseline} found "
+                "nothing on half its seeds or more, and each of those seeds is counted at the "
+                "budget it spent)"
+            )
+        else:
+            lines.append(f"- {r.method}: {r.value:.3g}x (the medians over every seed)")
+    if not lines:
+        return []
+    return ["", f"{cost}, {baseline} over each of ours:", "", *lines]
 
 
 def _method_table(methods: Sequence[MethodSummary], cost: str) -> list[str]:
@@ -604,15 +612,14 @@ def _markdown(r: Verification) -> str:
         "",
         "## Deadlock search against the baselines",
         "",
-        *_method_table((d.search, *d.baselines), "median evaluations to the first counterexample"),
+        *_method_table(
+            (*d.searches(), *d.baselines), "median evaluations to the first counterexample"
+        ),
+        *_ratios(d.ratios, "Evaluations", "uniform random sampling"),
+        "",
+        "An evaluation is one of the laws at one state (for IPOPT, of its objective; its "
+        "gradients and the enumeration's closed-form steps on each line are not counted).",
     ]
-    if d.evaluation_ratio_random_over_ours is not None:
-        lines += [
-            "",
-            "Evaluations, random sampling over ours: "
-            + _ratio(d.evaluation_ratio_random_over_ours, d.evaluation_ratio_is_lower_bound)
-            + ".",
-        ]
     lines += [
         "",
         f"Best residual any baseline reached: {d.best_baseline_residual:.3g} "
@@ -692,15 +699,10 @@ def _markdown(r: Verification) -> str:
             lines += [
                 "",
                 "One rollout and one IPOPT iteration each evaluate the loop over the whole "
-                f"horizon once; the shooting search took {t.shooting.seconds:.0f} s in all.",
+                "horizon once (the iteration with the derivatives of every shooting interval, "
+                f"so it costs more); the shooting search took {t.shooting.seconds:.0f} s in all.",
             ]
-        if t.evaluation_ratio_random_over_ours is not None:
-            lines += [
-                "",
-                "Rollouts, random over ours: "
-                + _ratio(t.evaluation_ratio_random_over_ours, t.evaluation_ratio_is_lower_bound)
-                + ".",
-            ]
+        lines += _ratios(t.ratios, "Rollouts", "uniform random initial states")
         if t.counterexample is not None:
             c = t.counterexample
             lines += [

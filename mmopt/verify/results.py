@@ -325,6 +325,40 @@ class MethodSummary:
 
 
 @dataclass(frozen=True)
+class Ratio:
+    """Uniform random search's cost over one of our searches (:func:`of`).
+
+    Attributes:
+        method: Our search. value: Random's median cost over ours, both over every seed
+            (a seed that found nothing counts what it spent); None where ours found nothing
+            on half its seeds or more (its own median is then not known).
+        lower_bound: Whether ``value`` is only a lower bound: random found nothing on half
+            its seeds or more, so its median is a budget it spent, short of what it needed.
+    """
+
+    method: str
+    value: float | None
+    lower_bound: bool
+
+    @classmethod
+    def of(cls, ours: MethodSummary, rand: MethodSummary) -> Ratio:
+        mine, mine_censored = ours.median_over_seeds()
+        theirs, censored = rand.median_over_seeds()
+        if mine_censored or mine <= 0:
+            return cls(ours.method, None, False)
+        return cls(ours.method, theirs / mine, censored)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def best_ratio(ratios: Sequence[Ratio]) -> Ratio | None:
+    """The largest known ratio: the search that finds it soonest (None: none known)."""
+    known = [r for r in ratios if r.value is not None]
+    return max(known, key=lambda r: r.value, default=None)  # type: ignore[arg-type,return-value]
+
+
+@dataclass(frozen=True)
 class Feasibility:
     """The path's feasibility (:mod:`mmopt.verify.feasibility`)."""
 
@@ -349,16 +383,24 @@ class Deadlock:
     seeds: tuple[int, ...]
     search: MethodSummary
     baselines: tuple[MethodSummary, ...]
-    evaluation_ratio_random_over_ours: float | None
     best_baseline_residual: float
     counterexample: DeadlockCounterexample | None
     candidates_failing_replay: int
     enumeration: Enumeration
-    #: The ratio is a lower bound: random sampling found nothing on half its seeds or more.
-    evaluation_ratio_is_lower_bound: bool = False
+    #: The region enumeration as a search with the same budget (s in a seeded order).
+    region_search: MethodSummary | None = None
+    #: Random sampling's evaluations over each of ours (multistart IPOPT, the regions).
+    ratios: tuple[Ratio, ...] = ()
+
+    def searches(self) -> tuple[MethodSummary, ...]:
+        """Our searches: multistart IPOPT, then the region search (if run)."""
+        return (self.search, *((self.region_search,) if self.region_search else ()))
 
     def to_dict(self) -> dict[str, Any]:
-        return _plain(self)
+        out = _plain(self)
+        if self.region_search is None:
+            del out["region_search"]
+        return out
 
 
 @dataclass(frozen=True)
@@ -377,15 +419,14 @@ class TrapVerdict:
     seeds: int
     search: MethodSummary
     baselines: tuple[MethodSummary, ...]
-    evaluation_ratio_random_over_ours: float | None
     counterexample: TrapCounterexample | None
     stalls_found: int
     stalls_ending: int
     coverage: Coverage
     longest_stall_s: float | None = None
     shooting: MethodSummary | None = None
-    #: As :attr:`Deadlock.evaluation_ratio_is_lower_bound`.
-    evaluation_ratio_is_lower_bound: bool = False
+    #: Random initial states' rollouts over each of ours (cross-entropy, shooting).
+    ratios: tuple[Ratio, ...] = ()
 
     def methods(self) -> tuple[MethodSummary, ...]:
         """The search, multiple shooting (if run), then the baselines."""

@@ -28,6 +28,7 @@ Sections (all but ``[path]`` optional, paper values by default)::
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 import warnings
 from collections.abc import Iterator, Mapping
@@ -61,6 +62,10 @@ from mmopt.ranges import parse_ranges
 from mmopt.robot.puma560 import QD_MAX, QDD_MAX, Puma560
 from mmopt.robot.workspace import check_bands
 from mmopt.timeopt import gripper_profile
+
+#: The sections :meth:`Problem.with_values` sets by :func:`dataclasses.replace`.
+_SECTIONS = ("bands", "field", "gains", "escape", "rates", "robot", "qp", "timeopt", "sim")
+_OBSTACLE_AT = re.compile(r"^obstacles\[(\d+)\]\.at$")
 
 
 @dataclass(frozen=True)
@@ -205,6 +210,47 @@ class Problem:
             set_field(data, field, value, file)
         return parse_problem(data, file)
 
+    def with_values(self, settings: Mapping[str, Any]) -> Problem:
+        """:meth:`with_fields` for the verifier's own cases of an already checked problem:
+        the same problem, validated by the same constructors, made by
+        :func:`dataclasses.replace` instead of writing out and parsing the file's data (a
+        tenth of the time; a search makes one per sample). It keeps the problem's checked
+        ``[verify] ranges`` and warns of nothing. Fields it takes: a section's number,
+        string or flag (``"gains.v_max"``, ``"rates.profile"``, ``"robot.arm"``) and a point
+        obstacle's position (``"obstacles[0].at"``); any other goes through
+        :meth:`with_fields`.
+
+        Raises:
+            ProblemFileError: naming the field, as :meth:`with_fields` does.
+        """
+        changed: dict[str, dict[str, Any]] = {}
+        obstacles = list(self.obstacles)
+        for field, value in settings.items():
+            if (m := _OBSTACLE_AT.match(field)) is not None:
+                k = int(m.group(1))
+                if k < len(obstacles) and isinstance(obstacles[k], PointObstacle):
+                    obstacles[k] = PointObstacle(at=tuple(value))
+                    continue
+                return self.with_fields(settings)
+            section, _, name = field.partition(".")
+            table = getattr(self, section, None) if section in _SECTIONS else None
+            old = getattr(table, name, None) if table is not None and "." not in name else None
+            if isinstance(old, bool) and isinstance(value, bool):
+                changed.setdefault(section, {})[name] = value
+            elif isinstance(old, float) and isinstance(value, int | float):
+                if isinstance(value, bool):
+                    return self.with_fields(settings)
+                changed.setdefault(section, {})[name] = float(value)
+            elif isinstance(old, str) and isinstance(value, str):
+                changed.setdefault(section, {})[name] = value
+            else:
+                return self.with_fields(settings)
+        try:
+            parts = {key: replace(getattr(self, key), **kw) for key, kw in changed.items()}
+            return replace(self, obstacles=tuple(obstacles), **parts)
+        except ConfigError as err:
+            raise _in_file(self.source or "<problem>", err) from None
+
     def to_data(self) -> dict[str, Any]:
         """The problem as a problem file's data (what :func:`read_toml` gives), every
         section written out: ``parse_problem(p.to_data()) == p``. Made afresh from the
@@ -231,9 +277,12 @@ class Problem:
         """The problem as the theorems state it: every loop at ``hz``, exact odometry, a base
         whose velocity is its command (no lag, no acceleration limit), and the gripper law
         in its continuous form with the continuous equivalent of this problem's gain."""
-        return self.with_fields(
+        return self.with_values(
             {
-                "rates": {"profile": "ideal", "arm_hz": hz, "base_hz": hz, "odometry_hz": hz},
+                "rates.profile": "ideal",
+                "rates.arm_hz": hz,
+                "rates.base_hz": hz,
+                "rates.odometry_hz": hz,
                 "gains.gamma": self.gains.gamma_continuous(self.rates.arm_hz),
                 "gains.gripper": "velocity",
                 "sim.odometry_noise": 0.0,

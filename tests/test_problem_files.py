@@ -416,3 +416,42 @@ def test_every_command_takes_quiet_and_the_program_its_version(capsys):
     with pytest.raises(SystemExit) as exit_:
         parser.parse_args(["--version"])
     assert exit_.value.code == 0 and capsys.readouterr().out.startswith("mmopt ")
+
+
+@pytest.mark.parametrize("file", sorted(p.name for p in PROBLEMS.glob("*.toml")))
+def test_with_values_is_with_fields_without_the_parse(file):
+    # The verifier's fast way to its cases must make the very problem the file's way does.
+    import numpy as np
+
+    from mmopt import ranges
+
+    problem = load_problem(PROBLEMS / file)
+    rng = np.random.default_rng(0)
+    settings = [
+        {"gains.v_max": 0.21, "gains.gamma": 0.04, "escape.enabled": False},
+        {"rates.profile": "ideal", "rates.arm_hz": 20.0, "rates.base_hz": 20, "robot.arm": "ideal"},
+        {"sim.base_lag": 0.0, "field.policy": "nearest", "qp.alpha": 3.0},
+    ]
+    if problem.verify_ranges:
+        u = rng.uniform(size=(3, ranges.dims(problem.verify_ranges)))
+        settings += [ranges.values(problem.verify_ranges, row) for row in u]
+    if problem.obstacles and type(problem.obstacles[0]).__name__ == "PointObstacle":
+        settings.append({"obstacles[0].at": [1.0, -0.25]})
+    for values in settings:
+        assert problem.with_values(values) == problem.with_fields(values), values
+    ideal = problem.with_fields(
+        {
+            "rates": {"profile": "ideal", "arm_hz": 50.0, "base_hz": 50.0, "odometry_hz": 50.0},
+            "gains.gamma": problem.gains.gamma_continuous(problem.rates.arm_hz),
+            "gains.gripper": "velocity",
+            "sim.odometry_noise": 0.0,
+            "sim.base_lag": 0.0,
+            "sim.base_accel_max": 0.0,
+        }
+    )
+    assert problem.with_ideal_rates(50.0) == ideal
+    # what it cannot take by replace goes the file's way, and is refused the file's way
+    with pytest.raises(ProblemFileError, match="gains.v_max"):
+        problem.with_values({"gains.v_max": -1.0})
+    with pytest.raises(ProblemFileError):
+        problem.with_values({"path.x1": "far"})

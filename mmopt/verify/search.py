@@ -17,7 +17,6 @@ The searches differ only in what they evaluate and confirm (:mod:`.trap`, :mod:`
 
 from __future__ import annotations
 
-import copy
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -28,8 +27,7 @@ import numpy as np
 
 from mmopt import ranges
 from mmopt.errors import ConfigError
-from mmopt.fields import set_field
-from mmopt.problem import Problem, parse_problem
+from mmopt.problem import Problem
 from mmopt.sim.cases import CaseStack
 from mmopt.verify import coverage
 from mmopt.verify.states import states
@@ -37,16 +35,9 @@ from mmopt.verify.states import states
 
 def range_cases(problem: Problem, u: np.ndarray) -> list[Problem]:
     """One problem per row of ``u`` (n, dims) in [0, 1]: the values of ``problem``'s ranges
-    there set (:func:`mmopt.fields.set_field`). Each case keeps ``problem``'s ranges: it is
-    a sample of the search, not a new problem file."""
-    file, base = problem.source or "<problem>", problem.to_data()
-    out = []
-    for row in np.asarray(u):
-        data = copy.deepcopy(base)
-        for field, value in ranges.values(problem.verify_ranges, row).items():
-            set_field(data, field, value, file)
-        out.append(parse_problem(data, file, ranges=problem.verify_ranges))
-    return out
+    there set (:meth:`~mmopt.problem.Problem.with_values`). Each case keeps ``problem``'s
+    ranges: it is a sample of the search, not a new problem file."""
+    return [problem.with_values(ranges.values(problem.verify_ranges, row)) for row in np.asarray(u)]
 
 
 def _sample(

@@ -276,20 +276,23 @@ class Problem:
     def with_ideal_rates(self, hz: float = 1000.0) -> Problem:
         """The problem as the theorems state it: every loop at ``hz``, exact odometry, a base
         whose velocity is its command (no lag, no acceleration limit), and the gripper law
-        in its continuous form with the continuous equivalent of this problem's gain."""
-        return self.with_values(
-            {
-                "rates.profile": "ideal",
-                "rates.arm_hz": hz,
-                "rates.base_hz": hz,
-                "rates.odometry_hz": hz,
-                "gains.gamma": self.gains.gamma_continuous(self.rates.arm_hz),
-                "gains.gripper": "velocity",
-                "sim.odometry_noise": 0.0,
-                "sim.base_lag": 0.0,
-                "sim.base_accel_max": 0.0,
-            }
-        )
+        in its continuous form with the continuous equivalent of this problem's gain
+        (:meth:`ideal_rates_settings`)."""
+        return self.with_values(self.ideal_rates_settings(hz))
+
+    def ideal_rates_settings(self, hz: float = 1000.0) -> dict[str, Any]:
+        """The fields :meth:`with_ideal_rates` sets, by field path."""
+        return {
+            "rates.profile": "ideal",
+            "rates.arm_hz": hz,
+            "rates.base_hz": hz,
+            "rates.odometry_hz": hz,
+            "gains.gamma": self.gains.gamma_continuous(self.rates.arm_hz),
+            "gains.gripper": "velocity",
+            "sim.odometry_noise": 0.0,
+            "sim.base_lag": 0.0,
+            "sim.base_accel_max": 0.0,
+        }
 
 
 # ------------------------------------------------------------------------------------ writing

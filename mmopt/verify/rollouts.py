@@ -56,7 +56,8 @@ class Loop:
         """``problem`` as this loop runs it (at ``hz`` instead of ``ideal_hz`` if given)."""
         if self.ideal_hz is None:
             return problem
-        return problem.with_ideal_rates(hz or self.ideal_hz).with_values({"robot.arm": "ideal"})
+        settings = problem.ideal_rates_settings(hz or self.ideal_hz)
+        return problem.with_values(settings | {"robot.arm": "ideal"})
 
     def describe(self, problem: Problem, replay_hz: float | None = None) -> str:
         """The loop in words, with ``problem``'s rates: what a verdict covers."""

@@ -134,3 +134,30 @@ def test_bare_loop_runs_the_same_cases_without_metrics():
     m = simulate_batch([paper, paper], metrics=False).metrics
     assert m["status"].tolist() == ["ok", "ok"]
     assert "max_tracking_error" not in m
+
+
+def test_until_ends_the_cases_it_names_and_leaves_the_others_as_they_were():
+    from mmopt.sim.cases import CaseStack
+    from mmopt.sim.engine import Start, run
+    from mmopt.verify.rollouts import Progress
+
+    problem = _short(load_problem(PROBLEMS / "paper_experiment.toml"), x1=None, t_max=6.0)
+    cases = CaseStack.of(list(_variants(problem))[:3])
+    s0 = np.zeros(3)
+    b0 = np.array([problem.base_start] * 3)
+
+    whole = Progress(3)
+    end = run(cases, Start(s0, b0), observers=[whole])
+    arc = whole.arc
+    stop_at = np.array([np.inf, 0.5 * arc[1], np.inf])  # case 1 stops half way
+
+    def until(tick):
+        return arc_now[tick.idx] >= stop_at[tick.idx]
+
+    progress = Progress(3)
+    arc_now = progress.arc
+    stopped = run(cases, Start(s0, b0), observers=[progress], until=until)
+    assert stopped.t_final[1] < end.t_final[1] and not stopped.completed[1]
+    assert stop_at[1] <= progress.arc[1] < arc[1]
+    np.testing.assert_array_equal(progress.arc[[0, 2]], arc[[0, 2]])  # the others: unchanged
+    np.testing.assert_array_equal(stopped.t_final[[0, 2]], end.t_final[[0, 2]])

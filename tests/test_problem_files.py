@@ -451,7 +451,7 @@ def test_with_values_is_with_fields_without_the_parse(file):
     )
     assert problem.with_ideal_rates(50.0) == ideal
     # what it cannot take by replace goes the file's way, and is refused the file's way
-    with pytest.raises(ProblemFileError, match="gains.v_max"):
+    with pytest.raises(ProblemFileError, match=r"gains\.v_max"):
         problem.with_values({"gains.v_max": -1.0})
     with pytest.raises(ProblemFileError):
         problem.with_values({"path.x1": "far"})

@@ -540,3 +540,25 @@ def test_the_ratio_to_random_is_over_every_seed_and_a_lower_bound_where_random_f
     assert random_over_ours(ours, summary([600, None, None, None, 1200]))[1]
     # Ours failing on half its seeds or more has no known median: no ratio.
     assert random_over_ours(summary([100, None, None]), summary([None] * 3)) == (None, False)
+
+
+def test_a_trap_rollout_stopped_once_past_the_threshold_decides_as_the_whole_one():
+    # The random baseline stops its rollouts once they pass the trap threshold: progress
+    # never goes back, so each rollout's side of the threshold is what the whole rollout's is.
+    from mmopt.verify.rollouts import IDEAL_RATES
+    from mmopt.verify.search import _sample
+    from mmopt.verify.states import admissible, states
+    from mmopt.verify.trap import TRAP_FRACTION, rollout, score
+
+    problem = load_problem(PROBLEMS / "fault_capped_sum_trap.toml")
+    s0, b0 = states(problem, _sample(problem, 400, np.random.default_rng(3)))
+    keep = admissible(problem, s0, b0)
+    s0, b0 = s0[keep], b0[keep]
+    problems = [problem] * len(s0)
+    whole = rollout(problems, IDEAL_RATES, s0, b0)
+    stop_at = 50 * TRAP_FRACTION / score(problems, s0, np.ones(len(s0)))  # a higher bar: both sides
+    stopped = rollout(problems, IDEAL_RATES, s0, b0, stop_at=stop_at)
+    below = whole < stop_at
+    assert below.any() and (~below).any()
+    np.testing.assert_array_equal(stopped[below], whole[below])
+    assert (stopped[~below] >= stop_at[~below]).all() and (stopped <= whole).all()

@@ -14,6 +14,7 @@ reachable).
 from __future__ import annotations
 
 import math
+from functools import cache
 from typing import NamedTuple
 
 import numpy as np
@@ -39,8 +40,11 @@ class Reach(NamedTuple):
 
 
 def reach(puma: Puma560 | None = None) -> Reach:
-    """The analytic reach of the wrist centre about the shoulder (module docstring)."""
-    p = Puma560() if puma is None else puma
+    """The analytic reach of the wrist centre about the shoulder (module docstring); the
+    default arm's is worked out once (every problem checks its bands against it)."""
+    if puma is None:
+        return _default_reach()
+    p = puma
     a2, a3, d3, d4 = p.a[1], p.a[2], p.d[2], p.d[3]
     rho3, phi = math.hypot(a3, d4), math.atan2(d4, a3)
     lo, hi = p.q_min[2], p.q_max[2]
@@ -55,6 +59,11 @@ def reach(puma: Puma560 | None = None) -> Reach:
         d_min=math.sqrt(min(values) + d3**2),
         rho_min=d3,
     )
+
+
+@cache
+def _default_reach() -> Reach:
+    return reach(Puma560())
 
 
 def check_bands(bands: Bands, puma: Puma560 | None = None) -> None:

@@ -23,7 +23,7 @@ verifier's progress.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple, Protocol
 
@@ -221,6 +221,7 @@ def run(
     observers: Sequence[Observer] = (),
     t_max: float | None = None,
     progress: str | None = None,
+    until: Callable[[Tick], np.ndarray] | None = None,
 ) -> LoopEnd:
     """Run the closed loop of ``cases`` from ``start`` until each case's reference reaches
     the path's end or ``t_max`` passes (module docstring).
@@ -233,6 +234,10 @@ def run(
         observers: Told every arm tick and every case's end.
         t_max: The time limit [s]; defaults to the family's ``sim.t_max``.
         progress: A progress bar (tqdm) of simulated time with this label, after 2 s.
+        until: Asked every arm tick (after the observers) which active cases need not run
+            on (M,): those end after that tick, not completed, ``t_final`` the tick's end
+            (a search that only asks whether a rollout stays below a threshold it has
+            passed for good).
 
     Returns:
         How each case ended (:class:`LoopEnd`); a case whose gripper start the arm cannot
@@ -318,7 +323,7 @@ def run(
             out = controller.arm_batch(cases, s, b_hat, r_gb, cmd.v_b, dt_arm)
             r_dg = path.position(s)
             err = spherical_distance(r_dg - lift(b) - r_gb)
-            if observers:
+            if observers or until is not None:
                 diagnostics = arm.diagnostics() | controller.diagnostics_batch()
                 tick = Tick(t, idx, cases, s, out, cmd, r_dg, r_gb, b, b_hat, bv, err, diagnostics)
                 for o in observers:
@@ -332,6 +337,9 @@ def run(
                 newly = reached & ~was_done
                 completed = was_done | newly
                 t_final = np.where(newly, t + dt_arm, t_final)
+            if until is not None and (stop := until(tick) & ~was_done).any():
+                t_final = np.where(stop & ~completed, t + dt_arm, t_final)
+                was_done, ending = was_done | stop, True
             if ending:
                 finish(was_done)
                 if not len(idx):

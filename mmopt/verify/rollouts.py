@@ -22,7 +22,7 @@ its reference (:class:`Progress`).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -171,13 +171,15 @@ def rollout(
     horizon: float,
     observers: Sequence[Observer],
     gripper: np.ndarray | None = None,
+    until: Callable[[Tick], np.ndarray] | None = None,
 ) -> LoopEnd:
     """N rollouts of ``loop`` from (s0, b0, gripper), case k in ``problems[k]``'s
-    parameters, for ``horizon`` seconds, reported to ``observers``."""
+    parameters, for ``horizon`` seconds, reported to ``observers``; ``until`` as the
+    engine's (:func:`~mmopt.sim.engine.run`)."""
     cases = CaseStack.of([loop.of(p) for p in _distinct(problems)])
     if len(cases) != len(s0):
         cases = cases.take(_positions(problems))
-    return run(cases, Start(s0, b0, gripper), observers=observers, t_max=horizon)
+    return run(cases, Start(s0, b0, gripper), observers=observers, t_max=horizon, until=until)
 
 
 def _distinct(problems: Sequence[Problem]) -> list[Problem]:

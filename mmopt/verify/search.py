@@ -93,6 +93,10 @@ class CrossEntropy:
         ranges: Whether the problem's ``[verify] ranges`` are search dimensions.
         gripper_offset: The largest offset of the gripper's start from the desired point
             per axis [m]; 0: every rollout starts with zero tracking error.
+        stop_above: The objective beyond which a rollout is of no use to the search, and
+            may stop (the measure's ``stop_above``); None: every rollout runs its horizon.
+            The random baseline, which asks only whether a sample ends below the
+            threshold, of an objective that never goes back (the trap search's progress).
     """
 
     batch: int = 100
@@ -106,6 +110,7 @@ class CrossEntropy:
     max_draws: int | None = None
     ranges: bool = True
     gripper_offset: float = 0.0
+    stop_above: float | None = None
 
 
 @dataclass(frozen=True)
@@ -194,11 +199,10 @@ def check_methods(methods: Sequence[str]) -> Sequence[str]:
     return methods
 
 
-#: ``measure(problems, s0, b0, gripper) -> arrays by name``: what the rollouts of N starts
-#: measured, case by case (margins, progress); many searches' starts measured at once.
-Measure = Callable[
-    [Sequence[Problem], np.ndarray, np.ndarray, np.ndarray | None], dict[str, np.ndarray]
-]
+#: ``measure(problems, s0, b0, gripper, stop_above=None) -> arrays by name``: what the
+#: rollouts of N starts measured, case by case (margins, progress); many searches' starts
+#: measured at once. ``stop_above`` (where given) is :attr:`CrossEntropy.stop_above`.
+Measure = Callable[..., dict[str, np.ndarray]]
 #: ``judge(batch, measured) -> Evaluation``: a search's evaluation of its own batch from
 #: what its rollouts measured (:data:`Measure`, sliced to the batch).
 Judge = Callable[[Batch, dict[str, np.ndarray]], Evaluation]
@@ -343,7 +347,9 @@ def minimise_together(
     going draws its batch, the batches are measured in one call of ``measure`` (the
     closed loop at the sum of their sizes; a batch drawn twice, as baselines of one seed
     draw it, measured once; batches that start the gripper off the desired point apart
-    from those that do not), and each search takes its own slice. Each search's outcome
+    from those that do not, and those of searches that stop their rollouts early
+    (:attr:`CrossEntropy.stop_above`) apart from those that do not), and each search
+    takes its own slice. Each search's outcome
     is what :func:`minimise` gives it alone: its samples and choices depend on its own
     batches only."""
     while True:
@@ -352,19 +358,21 @@ def minimise_together(
         }
         if not batches:
             break
-        for with_gripper in (False, True):
-            members = [i for i, b in batches.items() if (b.gripper is not None) == with_gripper]
-            if not members:
-                continue
+        groups: dict[tuple, list[int]] = {}  # with the gripper off the point or not, stop
+        for i, b in batches.items():
+            groups.setdefault((b.gripper is not None, searches[i][0].cfg.stop_above), []).append(i)
+        for (with_gripper, stop_above), members in groups.items():
             first: dict[tuple, int] = {}  # each distinct batch's first search
             for i in members:
                 first.setdefault(_key(batches[i]), i)
             unique = [batches[i] for i in first.values()]
+            extra = {} if stop_above is None else {"stop_above": stop_above}
             measured = measure(
                 [p for b in unique for p in b.problems],
                 np.concatenate([b.s0 for b in unique]),
                 np.concatenate([b.b0 for b in unique]),
                 np.concatenate([b.gripper for b in unique]) if with_gripper else None,
+                **extra,
             )
             ends = np.cumsum([0] + [len(b.s0) for b in unique])
             where = {key: slice(ends[j], ends[j + 1]) for j, key in enumerate(first)}

@@ -29,6 +29,7 @@ import numpy as np
 
 from mmopt.problem import Problem
 from mmopt.sim.cases import CaseStack
+from mmopt.sim.engine import Tick
 from mmopt.sim.loop import simulate
 from mmopt.sim.metrics import compute_metrics
 from mmopt.verify.rollouts import IDEAL_RATES, IDEAL_SEARCH_HZ, Loop, Progress, start_problem
@@ -60,12 +61,21 @@ def rollout(
     s0: np.ndarray,
     b0: np.ndarray,
     horizon: float = HORIZON,
+    stop_at: np.ndarray | None = None,
 ) -> np.ndarray:
     """Progress along the path [m of arc] of N rollouts of ``loop`` from (s0, b0), the
     gripper on the desired point, case k in ``problems[k]``'s parameters; inf where the
-    arm cannot take the start (not a state the loop can be in)."""
+    arm cannot take the start (not a state the loop can be in). With ``stop_at`` (N,) [m],
+    a rollout stops once its progress reaches its own: progress never goes back (s_dot >=
+    0), so whether it ends below stays known, and its value is then that far."""
     progress = Progress(len(s0))
-    end = run_rollouts(problems, loop, s0, b0, horizon, [progress])
+    until = None
+    if stop_at is not None:
+
+        def until(tick: Tick) -> np.ndarray:
+            return progress.arc[tick.idx] >= stop_at[tick.idx]
+
+    end = run_rollouts(problems, loop, s0, b0, horizon, [progress], until=until)
     return np.where(end.reachable, progress.arc, np.inf)
 
 
@@ -132,12 +142,20 @@ def _trap_search(
 
 
 def measure(loop: Loop) -> Measure:
-    """The trap searches' measure in ``loop``: each rollout's progress (:func:`rollout`)."""
+    """The trap searches' measure in ``loop``: each rollout's progress (:func:`rollout`),
+    each stopped once its score passes ``stop_above`` if given."""
 
     def run(
-        problems: Sequence[Problem], s0: np.ndarray, b0: np.ndarray, gripper: np.ndarray | None
+        problems: Sequence[Problem],
+        s0: np.ndarray,
+        b0: np.ndarray,
+        gripper: np.ndarray | None,
+        stop_above: float | None = None,
     ) -> dict[str, np.ndarray]:
-        return {"progress": rollout(problems, loop, s0, b0)}
+        stop_at = None
+        if stop_above is not None:  # the progress whose score is stop_above
+            stop_at = stop_above / score(problems, s0, np.ones(len(s0)))
+        return {"progress": rollout(problems, loop, s0, b0, stop_at=stop_at)}
 
     return run
 
@@ -158,7 +176,9 @@ def search_traps_together(
     (:func:`baseline_traps`). Each result is what the search gives alone."""
     settings = {
         "cross-entropy": CrossEntropy(batch=batch, elite=elite, restart_every=rounds),
-        "random": CrossEntropy(uniform=True),
+        # the baseline asks only whether a rollout ends below the threshold: its rollouts
+        # stop once they pass it (their best_score is then capped there)
+        "random": CrossEntropy(uniform=True, stop_above=TRAP_FRACTION),
     }
     keys = [(method, seed) for seed in seeds for method in check_methods(methods)]
     searches = [_trap_search(problem, loop, budget, seed, settings[m]) for m, seed in keys]

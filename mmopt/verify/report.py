@@ -226,15 +226,17 @@ def _bound_verdict(
         if c is not None
     ]
     margins = [x["worst_margin"] for x in runs if x["worst_margin"] is not None]
+    s_ours, s_rand = MethodSummary.of(ours), MethodSummary.of(rand)
     return BoundVerdict(
         verdict="violated" if hits else "not found within the budget",
         loop=loop.describe(problem, REPLAY_HZ if loop.ideal_hz is not None else None),
         seeds=seeds,
         worst_margin=min(margins) if margins else None,
-        search=MethodSummary.of(ours),
-        baselines=(MethodSummary.of(rand), MethodSummary.of([restarts])),
+        search=s_ours,
+        baselines=(s_rand, MethodSummary.of([restarts])),
         counterexample=hits[0] if hits else None,
         coverage=cover,
+        ratio=Ratio.of(s_ours, s_rand),
     )
 
 
@@ -513,6 +515,14 @@ def _ratios(ratios: Sequence[Ratio], cost: str, baseline: str) -> list[str]:
     return ["", f"{cost}, {baseline} over each of ours:", "", *lines]
 
 
+def _short_ratio(r: Ratio | None) -> str:
+    """A ratio in a table cell: "-" where ours has no known median, "at least" where it is
+    a lower bound (the medians over every seed, as :func:`_ratios` says)."""
+    if r is None or r.value is None:
+        return "-"
+    return f"at least {r.value:.3g}x" if r.lower_bound else f"{r.value:.3g}x"
+
+
 def _method_table(methods: Sequence[MethodSummary], cost: str) -> list[str]:
     """Markdown rows: each method's success over the seeds and its median cost."""
     rows = [f"| method | success over seeds | {cost} |", "|---|---|---|"]
@@ -654,11 +664,16 @@ def _markdown(r: Verification) -> str:
         )
         + ". Eq. (15) is searched from initial tracking errors up to "
         f"{GRIPPER_OFFSET * 100:g} cm per axis. Beside each verdict stands the margin of the "
-        "problem's own run at its own rates (one run, not a search; < 0: broken there).",
+        "problem's own run at its own rates (one run, not a search; < 0: broken there). "
+        "Rollouts, random over ours: the median rollouts to the first violation over every "
+        "seed, a seed that found none counting its whole budget; \"at least\" where random "
+        "found none on half its seeds or more; \"-\" where ours did not find one on half "
+        "its seeds or more.",
         "",
         "| property | loop | verdict | worst margin found | ours: success "
-        "| random: success | own run restarted | search space covered | the problem's own run |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| random: success | rollouts, random over ours | own run restarted "
+        "| search space covered | the problem's own run |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for b in r.bounds.values():
         own = b.own_run.margin
@@ -667,7 +682,7 @@ def _markdown(r: Verification) -> str:
             worst = "n/a" if v.worst_margin is None else f"{v.worst_margin:.3g}"
             lines.append(
                 f"| {b.name} | {LOOPS[key].title} | **{v.verdict}** | {worst} | "
-                f"{v.search.success} | {v.baselines[0].success} | "
+                f"{v.search.success} | {v.baselines[0].success} | {_short_ratio(v.ratio)} | "
                 f"{v.baselines[1].success} | {_cover(v.coverage)} | {own_text} |"
             )
             c = v.counterexample
@@ -682,7 +697,7 @@ def _markdown(r: Verification) -> str:
                         if params
                         else ""
                     )
-                    + f": `{c.command}` | | | | | | |"
+                    + f": `{c.command}` | | | | | | | |"
                 )
     for key, t in r.no_trap.items():
         lines += [

@@ -461,6 +461,7 @@ class BoundVerdict:
 
     Attributes:
         baselines: The random baseline, then the problem's own run restarted.
+        ratio: The random baseline's rollouts over the search's.
     """
 
     verdict: str
@@ -471,6 +472,7 @@ class BoundVerdict:
     baselines: tuple[MethodSummary, ...]
     counterexample: BoundCounterexample | None
     coverage: Coverage
+    ratio: Ratio | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return _plain(self)

@@ -666,8 +666,8 @@ def _markdown(r: Verification) -> str:
         f"{GRIPPER_OFFSET * 100:g} cm per axis. Beside each verdict stands the margin of the "
         "problem's own run at its own rates (one run, not a search; < 0: broken there). "
         "Rollouts, random over ours: the median rollouts to the first violation over every "
-        "seed, a seed that found none counting its whole budget; \"at least\" where random "
-        "found none on half its seeds or more; \"-\" where ours did not find one on half "
+        'seed, a seed that found none counting its whole budget; "at least" where random '
+        'found none on half its seeds or more; "-" where ours did not find one on half '
         "its seeds or more.",
         "",
         "| property | loop | verdict | worst margin found | ours: success "

@@ -166,8 +166,8 @@ def kept_rows(build: QPBuild) -> tuple[bool, ...]:
 
 class FreeIndex:
     """Where a QP structure's free form comes from in the full QP, by flat index: the
-    gather :func:`free_form` and the warm solvers make each tick (one ``take`` per
-    block, no boolean masks or fancy 2-D indexing).
+    gather :func:`free_form` and the warm OSQP make each tick (one ``take`` per block, no
+    boolean masks or fancy 2-D indexing).
 
     Args:
         build: A QP of the structure. kept: Its :func:`kept_rows`.
@@ -194,16 +194,21 @@ class FreeIndex:
         G_k = p.G.ravel().take(self.ak).reshape(len(self.aside), -1)
         return float((p.h.take(self.aside) - G_k @ p.b).min())
 
+    def vectors(self, build: QPBuild) -> tuple[FloatArray, FloatArray]:
+        """``(q, h)`` of ``build`` over its free variables: the held values substituted."""
+        p = build.problem
+        q, h = p.q.take(self.free), p.h.take(self.rows)
+        if len(self.held):
+            q = q + p.P.ravel().take(self.fk).reshape(len(self.free), -1) @ p.b
+            h = h - p.G.ravel().take(self.rk).reshape(len(self.rows), -1) @ p.b
+        return q, h
+
     def dense(self, build: QPBuild) -> tuple[FloatArray, ...]:
         """``(P, q, G, h, lower, upper)`` of ``build`` over its free variables."""
         p = build.problem
         n, m = len(self.free), len(self.rows)
-        P, G = p.P.ravel(), p.G.ravel()
-        q, h = p.q.take(self.free), p.h.take(self.rows)
-        if len(self.held):
-            q = q + P.take(self.fk).reshape(n, -1) @ p.b
-            h = h - G.take(self.rk).reshape(m, -1) @ p.b
-        P_f, G_f = P.take(self.ff).reshape(n, n), G.take(self.rf).reshape(m, n)
+        q, h = self.vectors(build)
+        P_f, G_f = p.P.ravel().take(self.ff).reshape(n, n), p.G.ravel().take(self.rf).reshape(m, n)
         return P_f, q, G_f, h, p.lb.take(self.free), p.ub.take(self.free)
 
     def expand(self, build: QPBuild, y: FloatArray) -> FloatArray:
@@ -215,11 +220,10 @@ class FreeIndex:
         return x
 
 
-def free_form(build: QPBuild, index: FreeIndex | None = None) -> FreeForm:
+def free_form(build: QPBuild) -> FreeForm:
     """``build`` over its free variables: the held ones substituted into the objective
-    and the rows, and the rows left without a free variable set aside (``index``: the
-    structure's gather, if already made)."""
-    ix = FreeIndex(build, kept_rows(build)) if index is None else index
+    and the rows, and the rows left without a free variable set aside."""
+    ix = FreeIndex(build, kept_rows(build))
     P, q, G, h, lower, upper = ix.dense(build)
     x_held = ix.expand(build, np.zeros(len(ix.free)))
     return FreeForm(P, q, G, h, lower, upper, ix.free, ix.kept, x_held, ix.slack_set_aside(build))

@@ -83,17 +83,14 @@ class WarmStructure:
     def data(self, build: QPBuild) -> tuple[FloatArray, ...]:
         """``(Px, q, Ax, l, u)``: OSQP's data of ``build`` over its free variables."""
         p, ix = build.problem, self.index
-        f, m = ix.free, len(ix.rows)
-        P, G = p.P.ravel(), p.G.ravel()
+        m = len(ix.rows)
+        G = p.G.ravel()
         self._src[: G.size] = G
-        q = p.q.take(f)
-        h = p.h.take(ix.rows)
-        if len(ix.held):
-            q = q + P.take(ix.fk).reshape(len(f), -1) @ p.b
-            h = h - G.take(ix.rk).reshape(m, -1) @ p.b
+        q, h = ix.vectors(build)
         low = self._low.copy()
-        low[m:] = p.lb.take(f)
-        up = np.concatenate([h, p.ub.take(f)])
+        low[m:] = p.lb.take(ix.free)
+        up = np.concatenate([h, p.ub.take(ix.free)])
+        P = p.P.ravel()
         return P.take(self.p_src), q, self._src.take(self.a_src), low, up
 
     def violation(self, build: QPBuild, data: tuple[FloatArray, ...], y: Any) -> float:

@@ -23,6 +23,7 @@ import numpy as np
 from mmopt import laws, timeopt
 from mmopt.control.qp import CHECK_TOL, QPController, max_violation, solve_qp
 from mmopt.control.qp.build import FreeIndex, kept_rows
+from mmopt.control.qp.daqp_solver import DAQPSolver
 from mmopt.control.qp.osqp_solver import (
     EPS,
     OSQPSolver,
@@ -432,8 +433,6 @@ def bench_qp(quick: bool) -> list[Entry]:
             )
         )
     if "daqp" in qpsolvers.available_solvers:
-        from mmopt.control.qp.daqp_solver import DAQPSolver
-
         direct = DAQPSolver()
         t = best_time(lambda: [direct.solve(b) for b in ticks], 3) / len(ticks) * 1e6
         entries.append(

@@ -95,6 +95,17 @@ def _wait_for(predicate, timeout: float, what: str) -> None:
         time.sleep(0.05)
 
 
+def _signal_masks(pid: int) -> dict[str, str]:
+    """The process's blocked, ignored and caught signal masks (Linux ``/proc``; SIGINT is
+    bit 1 from 0), or {} where ``/proc`` has none."""
+    try:
+        lines = Path(f"/proc/{pid}/status").read_text().splitlines()
+    except OSError:
+        return {}
+    keys = ("SigBlk", "SigIgn", "SigCgt")
+    return {k: v.strip() for line in lines for k, _, v in [line.partition(":")] if k in keys}
+
+
 def _chunks(out: Path) -> int:
     return len(list((out / "cases").glob("cases-*.parquet")))
 
@@ -168,13 +179,15 @@ def test_ctrl_c_stops_the_workers_at_once_and_the_rerun_resumes(tmp_path):
 
     _wait_for(busy, 60, "both workers inside a chunk")
     assert _chunks(out) == 0
+    masks = _signal_masks(proc.pid)  # how the parent stood to SIGINT as it was sent
     t0 = time.monotonic()
     os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C: the terminal signals the process group
     _, err = proc.communicate(timeout=60)
     elapsed = time.monotonic() - t0
     assert elapsed < 4.0, (  # stopped, not left to finish its chunks
         f"stopped {elapsed:.1f} s after Ctrl-C: exit {proc.returncode}, "
-        f"{_chunks(out)} chunks written, stderr {err.strip()!r}"
+        f"{_chunks(out)} chunks written, stderr {err.strip()!r}, the parent's signal "
+        f"masks as it was sent {masks}"
     )
     assert proc.returncode == 130
     assert err.strip().splitlines() == ["mmopt sweep: interrupted"]

@@ -28,7 +28,6 @@ Sections (all but ``[path]`` optional, paper values by default)::
 from __future__ import annotations
 
 import math
-import re
 import tomllib
 import warnings
 from collections.abc import Iterator, Mapping
@@ -58,14 +57,13 @@ from mmopt.params import (
     check_positive,
 )
 from mmopt.paths import Path, PolylinePath, SinusoidPath, SplinePath, check_height
-from mmopt.ranges import parse_ranges
+from mmopt.ranges import _OBSTACLE, parse_ranges
 from mmopt.robot.puma560 import QD_MAX, QDD_MAX, Puma560
 from mmopt.robot.workspace import check_bands
 from mmopt.timeopt import gripper_profile
 
 #: The sections :meth:`Problem.with_values` sets by :func:`dataclasses.replace`.
 _SECTIONS = ("bands", "field", "gains", "escape", "rates", "robot", "qp", "timeopt", "sim")
-_OBSTACLE_AT = re.compile(r"^obstacles\[(\d+)\]\.at$")
 
 
 @dataclass(frozen=True)
@@ -226,7 +224,7 @@ class Problem:
         changed: dict[str, dict[str, Any]] = {}
         obstacles = list(self.obstacles)
         for field, value in settings.items():
-            if (m := _OBSTACLE_AT.match(field)) is not None:
+            if (m := _OBSTACLE.match(field)) is not None:
                 k = int(m.group(1))
                 if k < len(obstacles) and isinstance(obstacles[k], PointObstacle):
                     obstacles[k] = PointObstacle(at=tuple(value))

@@ -68,7 +68,15 @@ def _start(sweep_file: Path, out: Path, workers: int = 2) -> subprocess.Popen:
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=True,  # its own process group, as a terminal's job is
+        preexec_fn=_default_sigint,  # and Ctrl-C's default, whatever the suite inherited
     )
+
+
+def _default_sigint() -> None:
+    """SIGINT back to its default in the sweep's process: a suite started in the background
+    (``nohup ... &`` from a script) hands its children SIGINT ignored, and a Python program
+    started so keeps ignoring it, as a terminal's background job should."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _workers(proc: subprocess.Popen) -> list[psutil.Process]:

@@ -352,12 +352,6 @@ class Ratio:
         return asdict(self)
 
 
-def best_ratio(ratios: Sequence[Ratio]) -> Ratio | None:
-    """The largest known ratio: the search that finds it soonest (None: none known)."""
-    known = [r for r in ratios if r.value is not None]
-    return max(known, key=lambda r: r.value, default=None)  # type: ignore[arg-type,return-value]
-
-
 @dataclass(frozen=True)
 class Feasibility:
     """The path's feasibility (:mod:`mmopt.verify.feasibility`)."""

@@ -504,12 +504,12 @@ def _ratios(ratios: Sequence[Ratio], cost: str, baseline: str) -> list[str]:
             )
         elif r.lower_bound:
             lines.append(
-                f"- {r.method}: at least {r.value:.3g}x (a lower bound: {baseline} found "
+                f"- {r.method}: {_short_ratio(r)} (a lower bound: {baseline} found "
                 "nothing on half its seeds or more, and each of those seeds is counted at the "
                 "budget it spent)"
             )
         else:
-            lines.append(f"- {r.method}: {r.value:.3g}x (the medians over every seed)")
+            lines.append(f"- {r.method}: {_short_ratio(r)} (the medians over every seed)")
     if not lines:
         return []
     return ["", f"{cost}, {baseline} over each of ours:", "", *lines]

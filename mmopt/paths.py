@@ -111,6 +111,12 @@ class SinusoidPath:
         return self._length
 
     def position(self, s: ArrayLike) -> FloatArray:
+        if isinstance(s, float):  # one point (a controller's tick): scalar arithmetic
+            u = min(max(s, 0.0), self.s_end)
+            k = 2.0 * math.pi / self.wavelength
+            return np.array(
+                (self.x0 + u, self.y0 + self.amplitude * math.sin(k * u + self.phase), self.z)
+            )
         u = _clamp(s, self.s_end)
         out = np.empty((*u.shape, 3))
         out[..., 0] = self.x0 + u
@@ -121,6 +127,10 @@ class SinusoidPath:
         return out
 
     def derivative(self, s: ArrayLike) -> FloatArray:
+        if isinstance(s, float):  # one point: scalar arithmetic, as position
+            u = min(max(s, 0.0), self.s_end)
+            k = 2.0 * math.pi / self.wavelength
+            return np.array((1.0, self.amplitude * k * math.cos(k * u + self.phase), 0.0))
         u = _clamp(s, self.s_end)
         k = 2.0 * np.pi / self.wavelength
         out = np.zeros((*u.shape, 3))

@@ -216,6 +216,60 @@ def test_a_limit_of_ones_own_is_a_few_lines_and_holds_in_the_loop():
     assert np.abs(plain.col("vb_y")).max() > 0.05  # without it the base moves sideways faster
     assert np.abs(trace.col("vb_y")).max() <= 0.02 + CHECK_TOL
     assert any("slow_sideways[1]" in b.rows for b in record)
+    assert ctrl._compiled is None  # a limit without its expression: built by build_qp
+
+
+def _states_of(problem, t_max):
+    """Every QPState a QP controller built its QPs from, over ``t_max`` [s] of ``problem``."""
+    ctrl = QPController(problem.with_fields({"sim.t_max": t_max}), compiled=False)
+    states = []
+    build = ctrl.build
+    ctrl.build = lambda state: (states.append(state), build(state))[1]
+    simulate(ctrl.problem, controller=ctrl)
+    return ctrl, states
+
+
+@pytest.mark.parametrize(
+    "file", ["paper_experiment.toml", "two_obstacles.toml", "corridor.toml", "infeasible_path.toml"]
+)
+def test_the_compiled_qp_is_the_objects_qp(file):
+    # Two implementations of one tick's QP: the tasks' and limits' numpy methods
+    # (build_qp) and their CasADi expressions compiled into one function per structure.
+    # Same rows, names, blocks and numbers (to rounding), at base and arm ticks, with
+    # point, wall and polygon obstacles.
+    from mmopt.control.qp.build import build_qp, held_variables
+    from mmopt.control.qp.compiled import CompiledBuild, compilable
+
+    ctrl, states = _states_of(load_problem(PROBLEMS / file), 3.0)
+    assert compilable(ctrl.tasks, ctrl.limits)
+    compiled = CompiledBuild(ctrl.tasks, ctrl.limits)
+    kinds = set()
+    for state in states:
+        held = held_variables(state, ctrl.settings.yaw_rate_max)
+        ours, theirs = compiled(state, held), build_qp(state, ctrl.tasks, ctrl.limits, held)
+        assert ours.rows == theirs.rows and ours.held == theirs.held
+        assert ours.blocks == theirs.blocks
+        for field in ("P", "q", "G", "h", "A", "b", "lb", "ub"):
+            a, b = getattr(ours.problem, field), getattr(theirs.problem, field)
+            assert a.shape == b.shape, field
+            assert np.allclose(a, b, rtol=1e-12, atol=1e-12), field
+        kinds.add(state.hold is None)
+    assert kinds == {True, False}  # both structures met
+    # a second build of equal tasks and limits reuses the compiled functions, and its
+    # blocks name its own limit objects
+    again = CompiledBuild(ctrl.tasks, ctrl.limits)
+    held = held_variables(states[0], ctrl.settings.yaw_rate_max)
+    assert again(states[0], held).blocks[0][0] is ctrl.limits[0]
+
+
+def test_the_controller_compiles_its_qp_and_runs_as_the_objects_do():
+    problem = load_problem(PROBLEMS / "two_obstacles.toml").with_fields({"sim.t_max": 10.0})
+    fast = QPController(problem)
+    assert fast._compiled is not None
+    plain = simulate(problem, controller=QPController(problem, compiled=False))
+    trace = simulate(problem, controller=fast)
+    for column in ("g_x", "g_y", "b_x", "b_y", "s"):
+        assert np.abs(trace.col(column) - plain.col(column)).max() <= 1e-9, column
 
 
 def test_osqp_kept_warm_agrees_with_an_exact_solver_and_keeps_one_solver_per_structure(
@@ -249,7 +303,7 @@ def test_daqp_called_directly_agrees_with_another_exact_solver_and_warm_starts(t
         assert np.abs(res.x - solve_qp(build, other).x).max() <= 1e-6
         assert not res.fallback and res.solve_time > 0
         iterations.append(res.iterations)
-    assert len(direct._sense) == 2  # base ticks and arm ticks
+    assert len(direct._structures) == 2  # base ticks and arm ticks
     # warm: the last tick's active set of the structure is where the next solve starts
     cold = [DAQPSolver().solve(b).iterations for b in ticks]
     assert sum(iterations) < sum(cold)
@@ -425,3 +479,12 @@ def test_the_upper_bands_closed_form_spectral_norm_is_the_svds():
     cases += [np.zeros((3, 6)), np.eye(3, 6), rank_one, twice]
     for J in cases:
         assert spectral_norm(J) == pytest.approx(np.linalg.norm(J, 2), rel=1e-12, abs=1e-15)
+    # its CasADi expression (the compiled QP's), on the same cases
+    import casadi as ca
+
+    from mmopt.control.qp.limits import spectral_norm_expr
+
+    J_sym = ca.SX.sym("J", 3, 6)
+    norm = ca.Function("norm", [J_sym], [spectral_norm_expr(J_sym)])
+    for J in cases:
+        assert float(norm(J)) == pytest.approx(np.linalg.norm(J, 2), rel=1e-12, abs=1e-15)

@@ -146,6 +146,7 @@ class Puma560:
         sets its own in ``[robot]``)."""
         self.qd_max = _limits(qd_max, "robot.qd_max", "joint speed limits [rad/s]")
         self.qdd_max = _limits(qdd_max, "robot.qdd_max", "joint acceleration limits [rad/s^2]")
+        self._wrist = self._wrist_constants()
 
     @property
     def shoulder(self) -> FloatArray:
@@ -272,19 +273,16 @@ class Puma560:
         arithmetic: the same branches, turns and choice, without an array's overhead (a
         controller's tick). Returns joints 1-3 [rad] (``q_ref``'s where there is no
         solution) and whether a valid solution exists."""
-        d1, d3, d4 = float(self.d[0]), float(self.d[2]), float(self.d[3])
-        a2, a3 = float(self.a[1]), float(self.a[2])
+        d1, d3, d4, a2, a3, rho3, phi, lo, hi = self._wrist
         x, y, z = float(p[0]), float(p[1]), float(p[2])
         ref = (float(q_ref[0]), float(q_ref[1]), float(q_ref[2]))
         r2 = x**2 + y**2
         Y = z - d1
         X = math.sqrt(max(r2 - d3**2, 0.0))
-        K = (X**2 + Y**2 - a2**2 - a3**2 - d4**2) / (2.0 * a2 * math.hypot(a3, d4))
+        K = (X**2 + Y**2 - a2**2 - a3**2 - d4**2) / (2.0 * a2 * rho3)
         if not (r2 >= d3**2 and abs(K) <= 1.0):
             return ref, False
-        phi, heading, bend = math.atan2(d4, a3), math.atan2(y, x), math.acos(K)
-        lo = [float(v) - 1e-12 for v in self.q_min[:3]]
-        hi = [float(v) + 1e-12 for v in self.q_max[:3]]
+        heading, bend = math.atan2(y, x), math.acos(K)
         best, least = ref, math.inf
         for shoulder, elbow in _BRANCHES:
             Xs = shoulder * X
@@ -303,6 +301,15 @@ class Puma560:
             if valid and move < least:  # ties to the first
                 best, least = (sol[0], sol[1], sol[2]), move
         return best, least < math.inf
+
+    def _wrist_constants(self) -> tuple:
+        """The floats :meth:`ik_wrist_nearest_one` works with: d1, d3, d4, a2, a3,
+        ``hypot(a3, d4)``, ``atan2(d4, a3)``, and joints 1-3's limits widened by 1e-12."""
+        d1, d3, d4 = float(self.d[0]), float(self.d[2]), float(self.d[3])
+        a2, a3 = float(self.a[1]), float(self.a[2])
+        lo = tuple(float(v) - 1e-12 for v in self.q_min[:3])
+        hi = tuple(float(v) + 1e-12 for v in self.q_max[:3])
+        return d1, d3, d4, a2, a3, math.hypot(a3, d4), math.atan2(d4, a3), lo, hi
 
     def ik(self, T: ArrayLike, within_limits: bool = True) -> FloatArray:
         """Every joint solution (k, 6) reaching the flange pose ``T`` (4, 4) [rad].

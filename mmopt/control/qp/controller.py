@@ -18,6 +18,7 @@ import numpy as np
 from mmopt import laws
 from mmopt.control.base import ArmCommand, BaseCommand, Controller
 from mmopt.control.qp.build import QPBuild, build_qp, held_variables
+from mmopt.control.qp.compiled import CompiledBuild, compilable
 from mmopt.control.qp.daqp_solver import DAQPSolver
 from mmopt.control.qp.limits import Limit, default_limits
 from mmopt.control.qp.osqp_solver import OSQPSolver
@@ -47,6 +48,9 @@ class QPController(Controller):
     becomes zero, the reference stops, the arm holds; the count is in the trace. A QP
     without a solution (a state outside its constraints) is first answered by the recovery
     QP (:mod:`.recovery`), which drives the robot back inside; those ticks are counted too.
+    With ``compiled`` (the default) and tasks and limits that all give their CasADi
+    expressions (the defaults do), each tick's QP is evaluated by one compiled function
+    (:mod:`.compiled`) instead of the objects' numpy methods: the same QP, faster.
     """
 
     def __init__(
@@ -56,6 +60,7 @@ class QPController(Controller):
         record: list | None = None,
         tasks: Sequence[Task] | None = None,
         limits: Sequence[Limit] | None = None,
+        compiled: bool = True,
     ) -> None:
         self.problem = problem
         self.settings = problem.qp if settings is None else settings
@@ -64,6 +69,13 @@ class QPController(Controller):
         self.tasks = list(default_tasks(self.settings) if tasks is None else tasks)
         self.limits = list(
             default_limits(problem, self.settings, self.puma.qd_max) if limits is None else limits
+        )
+        # the QP compiled per structure when every task and limit gives its expression
+        # (:mod:`.compiled`; the same QP as build_qp's), else built by build_qp
+        self._compiled = (
+            CompiledBuild(self.tasks, self.limits)
+            if compiled and compilable(self.tasks, self.limits)
+            else None
         )
         self.q = Q_NOMINAL.copy()
         self.failures = 0
@@ -89,7 +101,8 @@ class QPController(Controller):
         wrist = (float(r_gb[0]), float(r_gb[1]), float(r_gb[2]) + d1)
         q123, ok = self.puma.ik_wrist_nearest_one(wrist, self.q)
         if ok:
-            self.q = np.array([*q123, *self.q[3:]])
+            self.q = self.q.copy()
+            self.q[:3] = q123
         return self.q
 
     def _state(
@@ -130,10 +143,12 @@ class QPController(Controller):
         )
 
     def build(self, state: QPState) -> QPBuild:
-        """The QP of ``state``: this controller's tasks and limits (:func:`build_qp`)."""
-        return build_qp(
-            state, self.tasks, self.limits, held_variables(state, self.settings.yaw_rate_max)
-        )
+        """The QP of ``state``: this controller's tasks and limits (:func:`build_qp`, or
+        its compiled form)."""
+        held = held_variables(state, self.settings.yaw_rate_max)
+        if self._compiled is not None:
+            return self._compiled(state, held)
+        return build_qp(state, self.tasks, self.limits, held)
 
     def _solve(self, state: QPState) -> FloatArray | None:
         build = self.build(state)

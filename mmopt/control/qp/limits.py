@@ -75,6 +75,16 @@ class Limit:
         """The limit's bounds on the variables at ``state`` (None: none)."""
         return None
 
+    def constraint_expr(self, state) -> Constraint | None:
+        """:meth:`constraint` as CasADi expressions of a symbolic state (the same maths),
+        for the compiled QP (:mod:`.compiled`). A subclass that overrides
+        :meth:`constraint` without this is built by :meth:`constraint` instead."""
+        return None
+
+    def box_expr(self, state) -> Box | None:
+        """:meth:`box` as CasADi expressions of a symbolic state (as :meth:`constraint_expr`)."""
+        return None
+
 
 #: No bounds on any variable (read-only; a box starts from a copy).
 UNBOUNDED = Box(np.full(N_VARS, -np.inf), np.full(N_VARS, np.inf))
@@ -95,16 +105,55 @@ def spectral_norm(J: FloatArray) -> float:
     eigenvalue of the symmetric 3x3 ``J J'``, in closed form (Smith's trigonometric
     formula; what ``np.linalg.norm(J, 2)`` gives, without an SVD each tick)."""
     (a, b, c), (_, d, e), (_, _, f) = (J @ J.T).tolist()
-    off = b * b + c * c + e * e
-    if off == 0.0:
+    if b * b + c * c + e * e == 0.0:
         return math.sqrt(max(a, d, f, 0.0))
+    largest = _smith_largest((a, b, c, d, e, f), math, lambda x: min(1.0, max(-1.0, x)))
+    return math.sqrt(max(largest, 0.0))
+
+
+def spectral_norm_expr(J):
+    """:func:`spectral_norm` as a CasADi expression of ``J`` (the compiled QP's)."""
+    import casadi as ca
+
+    S = J @ J.T
+    a, b, c, d, e, f = S[0, 0], S[0, 1], S[0, 2], S[1, 1], S[1, 2], S[2, 2]
+    clip = lambda x: ca.fmin(1.0, ca.fmax(-1.0, x))  # noqa: E731
+    largest = _smith_largest((a, b, c, d, e, f), ca, clip)
+    diagonal = ca.fmax(ca.fmax(a, d), ca.fmax(f, 0.0))
+    return ca.sqrt(ca.fmax(ca.if_else(b * b + c * c + e * e == 0.0, diagonal, largest), 0.0))
+
+
+def _smith_largest(entries, ops, clip):
+    """The largest eigenvalue of the symmetric ``[[a b c] [b d e] [c e f]]`` with an
+    off-diagonal part (Smith's formula), in the arithmetic of ``ops`` (``math`` for
+    floats, ``casadi`` for expressions) and ``clip`` (to [-1, 1])."""
+    a, b, c, d, e, f = entries
+    off = b * b + c * c + e * e
     mean = (a + d + f) / 3.0
-    spread = math.sqrt(((a - mean) ** 2 + (d - mean) ** 2 + (f - mean) ** 2 + 2.0 * off) / 6.0)
+    spread = ops.sqrt(((a - mean) ** 2 + (d - mean) ** 2 + (f - mean) ** 2 + 2.0 * off) / 6.0)
     a, d, f = (a - mean) / spread, (d - mean) / spread, (f - mean) / spread
     b, c, e = b / spread, c / spread, e / spread
     half_det = (a * (d * f - e * e) - b * (b * f - e * c) + c * (b * e - d * c)) / 2.0
-    angle = math.acos(min(1.0, max(-1.0, half_det))) / 3.0
-    return math.sqrt(max(mean + 2.0 * spread * math.cos(angle), 0.0))
+    angle = ops.acos(clip(half_det)) / 3.0
+    return mean + 2.0 * spread * ops.cos(angle)
+
+
+def _row_expr(index: int | slice, coeffs):
+    """:func:`_row` of CasADi coefficients (a row of the compiled QP)."""
+    import casadi as ca
+
+    row = ca.SX.zeros(1, N_VARS)
+    row[0, index] = coeffs
+    return row
+
+
+def _box_expr(index: int | slice, lower, upper) -> Box:
+    """:meth:`Box.on` of CasADi bounds (a box of the compiled QP)."""
+    import casadi as ca
+
+    lo, hi = ca.SX(ca.DM(UNBOUNDED.lower)), ca.SX(ca.DM(UNBOUNDED.upper))
+    lo[index], hi[index] = lower, upper
+    return Box(lo, hi)
 
 
 class UpperBand(Limit):
@@ -131,6 +180,16 @@ class UpperBand(Limit):
         row = _row(QD, (r / d) @ state.J_arm)
         return Constraint(row, np.array((self.alpha * (r_eff - d),)))
 
+    def constraint_expr(self, state) -> Constraint:
+        import casadi as ca
+
+        r = state.r_gb
+        d = ca.norm_2(r)
+        speed = spectral_norm_expr(state.J_arm) * self.qd_norm + self.yaw_rate_max * d
+        delta = speed * state.dt
+        r_eff = self.r_max - delta**2 / (2.0 * self.r_max)
+        return Constraint(_row_expr(QD, (r / d).T @ state.J_arm), self.alpha * (r_eff - d))
+
 
 class LowerBand(Limit):
     """The cylindrical lower band ``rho(r_gb) >= R_min`` (module docstring)."""
@@ -146,6 +205,14 @@ class LowerBand(Limit):
         J = state.J_arm
         row = _row(QD, (J[0] * (-r[0] / rho)) - J[1] * (r[1] / rho))
         return Constraint(row, np.array((self.alpha * (rho - self.r_min),)))
+
+    def constraint_expr(self, state) -> Constraint:
+        import casadi as ca
+
+        r, J = state.r_gb, state.J_arm
+        rho = ca.hypot(r[0], r[1])
+        row = _row_expr(QD, J[0, :] * (-r[0] / rho) - J[1, :] * (r[1] / rho))
+        return Constraint(row, self.alpha * (rho - self.r_min))
 
 
 class JointPositionLimit(Limit):
@@ -166,6 +233,14 @@ class JointPositionLimit(Limit):
         h = np.empty(12)
         h[0::2] = self.alpha * (self.q_max - state.q)
         h[1::2] = self.alpha * (state.q - self.q_min)
+        return Constraint(self._G, h)
+
+    def constraint_expr(self, state) -> Constraint:
+        import casadi as ca
+
+        h = ca.SX.zeros(12)
+        h[0::2] = self.alpha * (ca.DM(self.q_max) - state.q)
+        h[1::2] = self.alpha * (state.q - ca.DM(self.q_min))
         return Constraint(self._G, h)
 
 
@@ -193,6 +268,15 @@ class ObstacleBarrier(Limit):
         rate = min(self.alpha, 1.0 / state.hold)
         return Constraint(_row(VB, -away), np.array([rate * (dist - self.r_l - self.margin)]))
 
+    def constraint_expr(self, state) -> Constraint | None:
+        import casadi as ca
+
+        if state.hold is None:
+            return None
+        dist, away = state.offsets[self.index]
+        rate = ca.fmin(self.alpha, 1.0 / state.hold)
+        return Constraint(_row_expr(VB, -away.T), rate * (dist - self.r_l - self.margin))
+
 
 class SpeedPolygon(Limit):
     """``|v_b| <= V_max``: a polygon of ``sides`` inside the disc at base ticks (rows
@@ -215,6 +299,9 @@ class SpeedPolygon(Limit):
     def box(self, state: QPState) -> Box:
         return self._box
 
+    # the rows and box depend on the tick's kind only, not on the state's values
+    constraint_expr, box_expr = constraint, box
+
 
 class JointSpeedLimit(Limit):
     """``|q_dot| <= qd_max`` [rad/s]."""
@@ -226,6 +313,8 @@ class JointSpeedLimit(Limit):
 
     def box(self, state: QPState) -> Box:
         return self._box
+
+    box_expr = box  # a constant box
 
 
 class YawRateLimit(Limit):
@@ -239,6 +328,8 @@ class YawRateLimit(Limit):
     def box(self, state: QPState) -> Box:
         return self._box
 
+    box_expr = box  # a constant box
+
 
 class ProgressLimit(Limit):
     """``0 <= s_dot <= v0 / |r'_dg|``: the reference at most at eq. (10)'s nominal speed."""
@@ -247,6 +338,11 @@ class ProgressLimit(Limit):
 
     def box(self, state: QPState) -> Box:
         return Box.on(SDOT, 0.0, state.v0 / max(state.path_speed, laws.MIN_PATH_SPEED))
+
+    def box_expr(self, state) -> Box:
+        import casadi as ca
+
+        return _box_expr(SDOT, 0.0, state.v0 / ca.fmax(state.path_speed, laws.MIN_PATH_SPEED))
 
 
 def default_limits(problem: Problem, settings: QPSettings, qd_max: FloatArray) -> list[Limit]:

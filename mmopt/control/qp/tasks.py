@@ -40,6 +40,10 @@ class Task(ABC):
     def objective(self, state: QPState) -> Objective:
         """The task's term at ``state``."""
 
+    # A task may also give its term as a CasADi expression of a symbolic state
+    # (``objective_expr``, the same maths): the controller then compiles the tick's QP
+    # (:mod:`.compiled`). A task without it is built by :meth:`objective`.
+
 
 class GripperTracking(Task):
     """``w |v_g - r'_dg s_dot - k_p e|^2``: the gripper follows the reference's velocity
@@ -53,6 +57,17 @@ class GripperTracking(Task):
     def objective(self, state: QPState) -> Objective:
         r = state.r_gb
         M = _BASE_MAP.copy()  # v_g - r'_dg s_dot = M x
+        M[0, YAW], M[1, YAW] = -r[1], r[0]
+        M[:, QD] = state.J_arm
+        M[:, SDOT] = -state.dr_ds
+        w = 2.0 * self.weight
+        return Objective(w * (M.T @ M), (-w * self.k_p) * (M.T @ state.e))
+
+    def objective_expr(self, state) -> Objective:
+        import casadi as ca
+
+        r = state.r_gb
+        M = ca.SX(ca.DM(_BASE_MAP))
         M[0, YAW], M[1, YAW] = -r[1], r[0]
         M[:, QD] = state.J_arm
         M[:, SDOT] = -state.dr_ds
@@ -82,6 +97,8 @@ class Regularisation(Task):
     def objective(self, state: QPState) -> Objective:
         return Objective(self._H, np.zeros(N_VARS))
 
+    objective_expr = objective  # a constant term
+
 
 class Progress(Task):
     """``- w |r'_dg| s_dot``: progress along the path rewarded (never forced)."""
@@ -93,6 +110,13 @@ class Progress(Task):
 
     def objective(self, state: QPState) -> Objective:
         c = np.zeros(N_VARS)
+        c[SDOT] = -self.weight * state.path_speed
+        return Objective(np.zeros((N_VARS, N_VARS)), c)
+
+    def objective_expr(self, state) -> Objective:
+        import casadi as ca
+
+        c = ca.SX.zeros(N_VARS)
         c[SDOT] = -self.weight * state.path_speed
         return Objective(np.zeros((N_VARS, N_VARS)), c)
 

@@ -1,0 +1,225 @@
+"""The tick's QP compiled: one CasADi function of the state per QP structure.
+
+:func:`~mmopt.control.qp.build.build_qp` asks every task and limit for its term at each
+tick, a dozen small numpy computations and their assembly. When every task and limit also
+gives its term as a CasADi expression (``objective_expr``, ``constraint_expr``,
+``box_expr``: the same maths on a :class:`SymbolicState`), :class:`CompiledBuild` builds
+the whole QP (``P, q, G, h, lb, ub``) as one CasADi function of the state's values, once
+per structure (base or arm tick, the obstacles, the held variables), and evaluates it each
+tick through its buffer: one call into CasADi's virtual machine, writing straight into the
+QP's arrays. It returns the :class:`~mmopt.control.qp.build.QPBuild` that ``build_qp``
+returns (the same rows, names and blocks, the same numbers to rounding; the tests hold
+them side by side), so the solvers, the records and the recovery QP see no difference.
+
+A task or limit of one's own without these methods makes the controller build with
+``build_qp``, as before (:func:`compilable`).
+"""
+
+from __future__ import annotations
+
+import pickle
+from collections.abc import Mapping, Sequence
+from typing import Any, NamedTuple
+
+import numpy as np
+import qpsolvers
+
+from mmopt.control.qp.build import OPEN, QPBuild, _layout, _unit_rows, free_variables
+from mmopt.control.qp.limits import UNBOUNDED, Limit
+from mmopt.control.qp.state import N_VARS, QPState
+from mmopt.control.qp.tasks import Task
+from mmopt.geometry import FloatArray
+
+
+class SymbolicState(NamedTuple):
+    """A :class:`~mmopt.control.qp.state.QPState` of CasADi symbols (the same fields and
+    shapes: vectors as columns, ``J_arm`` 3x6; ``hold`` None at arm ticks)."""
+
+    dt: Any
+    hold: Any
+    r_dg: Any
+    dr_ds: Any
+    r_gb: Any
+    e: Any
+    q: Any
+    J_arm: Any
+    b_hat: Any
+    v_b: Any
+    offsets: tuple
+    v0: Any
+    path_speed: Any
+
+
+def _defines(obj: object, name: str, base: type) -> bool:
+    """Whether the class that gives ``obj`` its ``name`` method also gives ``name_expr``
+    (or ``name`` is the base's own, which has nothing to mirror)."""
+    for cls in type(obj).__mro__:
+        if name in cls.__dict__:
+            return cls is base or f"{name}_expr" in cls.__dict__
+    return False
+
+
+def compilable(tasks: Sequence[Task], limits: Sequence[Limit]) -> bool:
+    """Whether every task and limit gives its term as an expression (the QP compiles)."""
+    return all(_defines(t, "objective", Task) for t in tasks) and all(
+        _defines(lim, "constraint", Limit) and _defines(lim, "box", Limit) for lim in limits
+    )
+
+
+def _symbols(state: QPState) -> tuple[SymbolicState, Any]:
+    """Symbols in the structure of ``state``, and the vector :func:`pack` fills in order."""
+    import casadi as ca
+
+    parts = []
+
+    def sym(name: str, n: int):
+        parts.append(ca.SX.sym(name, n))
+        return parts[-1]
+
+    values: dict[str, Any] = {}
+    for name in QPState._fields:
+        v = getattr(state, name)
+        if v is None:
+            values[name] = None
+        elif name == "offsets":
+            values[name] = tuple((sym(f"dist{k}", 1), sym(f"away{k}", 2)) for k in range(len(v)))
+        elif name == "J_arm":
+            values[name] = ca.reshape(sym(name, 18), 6, 3).T  # packed row by row
+        else:
+            values[name] = sym(name, int(np.size(v)))
+    return SymbolicState(**values), ca.vertcat(*parts)
+
+
+def pack(state: QPState, out: FloatArray | None = None) -> FloatArray:
+    """The values of ``state`` as one vector, in :func:`_symbols`' order (into ``out``
+    if given)."""
+    parts: list = [(state.dt,)]
+    if state.hold is not None:
+        parts.append((state.hold,))
+    parts += [state.r_dg, state.dr_ds, state.r_gb, state.e, state.q, state.J_arm.ravel()]
+    parts += [state.b_hat, state.v_b]
+    for dist, away in state.offsets:
+        parts += [(dist,), away]
+    parts.append((state.v0, state.path_speed))
+    return np.concatenate(parts, out=out)
+
+
+class _Compiled(NamedTuple):
+    """One QP structure compiled: the function of the packed state to the QP's arrays,
+    one after another (``P, q, G, h, lb, ub``), its G's rows, and the rows each limit
+    made (limit's position among the limits, rows) in order."""
+
+    fn: Any
+    m: int
+    made: tuple[tuple[int, int], ...]
+
+
+#: Compiled structures by (tasks and limits pickled, structure): a controller of equal
+#: tasks and limits (the verifier's rollouts, a sweep's cases) compiles nothing again.
+_COMPILED: dict[tuple[bytes, tuple], _Compiled] = {}
+_COMPILED_MAX = 64
+
+
+class _Structure:
+    """A compiled structure's evaluator, bound once to this build's input vector (the
+    packed state) and output vector, and the row names and blocks of its G (CasADi's
+    function is shared; each build has its own buffer)."""
+
+    def __init__(self, compiled: _Compiled, limits: Sequence[Limit]) -> None:
+        fn, m = compiled.fn, compiled.m
+        self.arg, self.out = np.empty(fn.nnz_in(0)), np.empty(fn.nnz_out(0))
+        self.buffer, self.evaluate = fn.buffer()
+        self.buffer.set_arg(0, memoryview(self.arg))
+        self.buffer.set_res(0, memoryview(self.out))
+        self.fn = fn  # the buffer's owner, kept alive with it
+        self.m = m
+        self.names, self.blocks = _layout(tuple((limits[i], k) for i, k in compiled.made))
+        n = N_VARS
+        ends = np.cumsum([n * n, n, m * n, m, n, n]).tolist()
+        self.slices = [slice(a, b) for a, b in zip([0, *ends[:-1]], ends, strict=True)]
+
+    def arrays(self) -> list[FloatArray]:
+        """The last evaluation's ``P, q, G, h, lb, ub`` (views of one fresh copy)."""
+        out = self.out.copy()
+        P, q, G, h, lb, ub = (out[sl] for sl in self.slices)
+        return [P.reshape(N_VARS, N_VARS), q, G.reshape(self.m, N_VARS), h, lb, ub]
+
+
+class CompiledBuild:
+    """``build_qp`` of fixed tasks and limits, compiled per structure (module docstring).
+
+    Args:
+        tasks, limits: As the controller holds them; :func:`compilable` must hold.
+    """
+
+    def __init__(self, tasks: Sequence[Task], limits: Sequence[Limit]) -> None:
+        if not compilable(tasks, limits):
+            raise ValueError("CompiledBuild: a task or limit gives no CasADi expression")
+        self.tasks, self.limits = list(tasks), list(limits)
+        self._structures: dict[tuple, _Structure] = {}
+        try:
+            self._fingerprint: bytes | None = pickle.dumps((self.tasks, self.limits))
+        except Exception:  # a task or limit that does not pickle: compiled for this build
+            self._fingerprint = None
+
+    def __call__(self, state: QPState, held: Mapping[int, float]) -> QPBuild:
+        """The QP of ``state`` with ``held`` (index -> value) fixed: ``build_qp``'s."""
+        index = tuple(held)
+        key = (state.hold is None, len(state.offsets), index)
+        st = self._structures.get(key)
+        if st is None:
+            st = self._structures[key] = _Structure(self._compiled(key, state), self.limits)
+        pack(state, st.arg)
+        st.evaluate()
+        P, q, G, h, lb, ub = st.arrays()
+        b = np.fromiter(held.values(), dtype=np.float64, count=len(index))
+        qp = qpsolvers.Problem(P, q, G, h, _unit_rows(index), b, lb, ub)
+        return QPBuild(qp, st.names, st.blocks, index)
+
+    def _compiled(self, key: tuple, state: QPState) -> _Compiled:
+        """The structure ``key`` compiled, from the process's cache if it is there."""
+        if self._fingerprint is None:
+            return self._compile(state, key[2])
+        full = (self._fingerprint, key)
+        if full not in _COMPILED:
+            if len(_COMPILED) >= _COMPILED_MAX:
+                _COMPILED.pop(next(iter(_COMPILED)))
+            _COMPILED[full] = self._compile(state, key[2])
+        return _COMPILED[full]
+
+    def _compile(self, state: QPState, index: tuple[int, ...]) -> _Compiled:
+        import casadi as ca
+
+        sym, x = _symbols(state)
+        P, q = ca.SX.zeros(N_VARS, N_VARS), ca.SX.zeros(N_VARS)
+        for task in self.tasks:
+            H, c = task.objective_expr(sym)
+            P, q = P + _sx(H), q + _sx(c)
+        Gs, hs, made = [], [], []
+        lb, ub = _sx(UNBOUNDED.lower), _sx(UNBOUNDED.upper)
+        for i, lim in enumerate(self.limits):
+            if (con := lim.constraint_expr(sym)) is not None:
+                G_k = _sx(con.G)
+                Gs.append(G_k)
+                hs.append(ca.reshape(_sx(con.h), -1, 1))
+                made.append((i, G_k.size1()))
+            if (box := lim.box_expr(sym)) is not None:
+                lb, ub = ca.fmax(lb, _sx(box.lower)), ca.fmin(ub, _sx(box.upper))
+        for i in free_variables(index)[1].tolist():
+            lb[i], ub[i] = -OPEN, OPEN
+        G = ca.vertcat(*Gs) if Gs else ca.SX(0, N_VARS)
+        h = ca.vertcat(*hs) if hs else ca.SX(0, 1)
+        # one dense output; P and G transposed, so that CasADi's column-major order is
+        # numpy's row order (P is symmetric, G.T's columns are G's rows)
+        parts = (P.T, q, G.T, h, lb, ub)
+        out = ca.vertcat(*(ca.reshape(ca.densify(v), -1, 1) for v in parts))
+        return _Compiled(ca.Function("tick_qp", [x], [out]), G.size1(), tuple(made))
+
+
+def _sx(value: Any) -> Any:
+    """``value`` (a CasADi expression or numbers) as an SX expression."""
+    import casadi as ca
+
+    if isinstance(value, ca.SX):
+        return value
+    return ca.SX(ca.DM(np.asarray(value, dtype=np.float64)))

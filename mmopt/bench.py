@@ -253,14 +253,15 @@ def bench_robot(quick: bool) -> list[Entry]:
 
 
 def _qp_ticks(
-    quick: bool, solver: str = "osqp"
-) -> tuple[Problem, QPController, list, dict[str, float]]:
-    """The paper's problem run by the QP controller on ``solver``, every tick's QP recorded
-    and each tick timed from entry to return of base_command/arm_command, and by part: the
-    joints and Jacobian (kinematics), the QP's build, the solve (each per tick, [us])."""
+    quick: bool, solver: str = "osqp", record: list | None = None
+) -> tuple[Problem, QPController, dict[str, float]]:
+    """The paper's problem run by the QP controller on ``solver``, each tick timed from
+    entry to return of base_command/arm_command, and by part: the joints and Jacobian
+    (kinematics), the QP's build, the solve; or, for the ticks the compiled tick answered
+    (DAQP), its one evaluation (each per tick, [us]). ``record``, if a list, collects every
+    tick's QP (the controller then builds each, not compiling the tick)."""
     problem = load_problem(PROBLEMS / "paper_experiment.toml")
     problem = problem.with_fields({"sim.t_max": 5.0 if quick else 30.0, "qp.solver": solver})
-    record: list = []
     ctrl = QPController(problem, record=record)
     spent = {"tick": 0.0, "kinematics": 0.0, "build": 0.0, "solve": 0.0}
 
@@ -282,7 +283,13 @@ def _qp_ticks(
     ctrl.arm_command = timed("tick", ctrl.arm_command)
     simulate(problem, controller=ctrl)
     per_tick = {k: v / ctrl.solves * 1e6 for k, v in spent.items()}
-    return problem, ctrl, record, per_tick
+    if ctrl.compiled_ticks:
+        per_tick = {"tick": per_tick["tick"]}
+        per_tick["compiled evaluation (kinematics, QP, solve)"] = (
+            ctrl.solve_time / ctrl.solves * 1e6
+        )
+        per_tick["ticks the compiled tick answered [%]"] = 100.0 * ctrl.compiled_ticks / ctrl.solves
+    return problem, ctrl, per_tick
 
 
 def _pink_tick(problem: Problem, ticks: int, solver: str) -> float | None:
@@ -355,12 +362,15 @@ def bench_qp(quick: bool) -> list[Entry]:
     tolerance against the accuracy gate; the other backends."""
     import qpsolvers
 
-    problem, _, record, part = _qp_ticks(quick)
-    tick_parts = {"OSQP warm": part}
+    record: list = []
+    problem, _, _ = _qp_ticks(quick, "osqp", record)  # the QPs the solves below are timed on
+    tick_parts = {"OSQP warm": _qp_ticks(quick)[2]}
     if "daqp" in qpsolvers.available_solvers:
-        tick_parts["DAQP direct"] = _qp_ticks(quick, "daqp")[3]
+        tick_parts["DAQP, the tick compiled"] = _qp_ticks(quick, "daqp")[2]
     entries = [
-        Entry(f"QP controller tick, {k} (per tick, {how})", v, "us")
+        Entry(f"QP controller tick, {k.removesuffix(' [%]')} ({how})", v, "%")
+        if k.endswith("[%]")
+        else Entry(f"QP controller tick, {k} (per tick, {how})", v, "us")
         for how, parts in tick_parts.items()
         for k, v in parts.items()
     ]

@@ -316,11 +316,22 @@ def test_the_controller_on_daqp_runs_the_paper_problem_within_its_constraints(pa
     trace, metrics, controller = run_qp(problem)
     assert metrics.solver_failures == 0 and controller.failures == 0
     assert_hard_constraints(problem, trace, metrics)
-    assert trace.col("qp_iterations").min() >= 0 and trace.col("qp_solve_us").max() > 0
+    # every tick answered by the compiled tick (kinematics, QP and CasADi's DAQP in one
+    # call), which reports its evaluation's time and no iterations
+    assert controller.compiled_ticks == controller.solves > 0
+    assert trace.col("qp_iterations").max() == -1 and trace.col("qp_solve_us").min() > 0
     n = len(trace.col("t"))  # the same run as OSQP's over its first 30 s
     for column in ("g_x", "g_y", "b_x", "s"):
         gap = np.abs(trace.col(column) - osqp_trace.col(column)[:n]).max()
         assert gap <= 1e-5, f"{column} departs from the OSQP run by {gap:.3g}"
+    # and the same run as the ordinary path's (the QP built, DAQP called from Python)
+    ordinary = QPController(problem, compiled=False)
+    plain = simulate(problem, controller=ordinary)
+    assert ordinary.compiled_ticks == 0 and trace.col("qp_iterations").size == plain.col("t").size
+    assert plain.col("qp_iterations").min() >= 0
+    for column in ("g_x", "g_y", "b_x", "b_y", "s"):
+        gap = np.abs(trace.col(column) - plain.col(column)).max()
+        assert gap <= 1e-9, f"{column} departs from the ordinary path by {gap:.3g}"
 
 
 def test_the_free_form_is_the_qp_over_the_variables_a_tick_leaves_free(ticks):
@@ -421,8 +432,13 @@ def _time_to(trace, clearance: float) -> float:
     return float(t[np.argmax(c >= clearance)]) if (c >= clearance).any() else np.inf
 
 
-def test_a_state_outside_the_constraints_is_recovered_at_least_as_fast_as_the_reactive_law():
-    cases = _outside_cases()
+@pytest.mark.parametrize("solver", ["osqp", *(["daqp"] if "daqp" in BACKENDS else [])])
+def test_a_state_outside_the_constraints_is_recovered_at_least_as_fast_as_the_reactive_law(
+    solver,
+):
+    # (on DAQP, the compiled tick finds no answer there and the tick is done the ordinary
+    # way, recovery QP included)
+    cases = {k: v.with_fields({"qp.solver": solver}) for k, v in _outside_cases().items()}
     # inside an obstacle's R_L (0.2 m from it): R_L regained, and sooner than the laws do
     problem = cases["inside R_L"]
     ctrl = QPController(problem)

@@ -1,5 +1,6 @@
 """The Puma 560: FK against an independent DH chain, IK round trips, pinocchio against both."""
 
+import functools
 import math
 
 import numpy as np
@@ -256,3 +257,43 @@ def test_the_scalar_wrist_ik_is_the_vectorised_one(p, ref):
     np.testing.assert_allclose(q1, q[0], rtol=0.0, atol=1e-12)
     if ok1:  # and it places the wrist centre there
         np.testing.assert_allclose(puma.wrist_centre(np.r_[q1, 0, 0, 0]), p, atol=1e-9)
+
+
+@functools.cache
+def _wrist_functions():
+    import casadi as ca
+
+    puma = Puma560()
+    p, ref, q = ca.SX.sym("p", 3), ca.SX.sym("ref", 3), ca.SX.sym("q", 6)
+    ik = ca.Function("ik", [p, ref], list(puma.ik_wrist_nearest_expr(p, ref)))
+    centre = puma.wrist_centre_expr(q)
+    fk = ca.Function("fk", [q], [centre, ca.jacobian(centre, q)])
+    return puma, ik, fk
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    p=st.tuples(*(st.floats(-1.0, 1.0),) * 2, st.floats(-0.3, 1.6)),
+    ref=st.tuples(*(st.floats(-3.0, 3.0),) * 3),
+)
+def test_the_wrist_ik_expression_is_the_scalar_ik(p, ref):
+    """The compiled QP tick's IK (CasADi expressions, each choice an if_else) chooses
+    what ik_wrist_nearest_one chooses."""
+    puma, ik, _ = _wrist_functions()
+    q1, ok1 = puma.ik_wrist_nearest_one(p, ref)
+    q, ok = ik(p, ref)
+    assert bool(ok) == ok1
+    np.testing.assert_allclose(np.ravel(q), q1, rtol=0.0, atol=1e-12)
+
+
+def test_the_wrist_centre_expression_and_its_jacobian_are_pinocchios():
+    """The compiled QP tick's kinematics: the wrist centre and, by casadi.jacobian, its
+    Jacobian, against the numpy wrist centre and pinocchio's frame Jacobian (the one the
+    controller's ordinary path uses)."""
+    puma, _, fk = _wrist_functions()
+    body = WholeBody(puma)
+    rng = np.random.default_rng(3)
+    for q in rng.uniform(-np.pi, np.pi, (200, 6)):
+        centre, J = fk(q)
+        np.testing.assert_allclose(np.ravel(centre), puma.wrist_centre(q), atol=1e-14)
+        np.testing.assert_allclose(np.array(J), body.arm_jacobian(q), atol=1e-12)

@@ -302,6 +302,58 @@ class Puma560:
                 best, least = (sol[0], sol[1], sol[2]), move
         return best, least < math.inf
 
+    def wrist_centre_expr(self, q):
+        """:meth:`wrist_centre` as a CasADi expression of the joints ``q`` (3 or 6, a
+        column): the compiled QP tick's kinematics (its Jacobian by ``casadi.jacobian``)."""
+        import casadi as ca
+
+        c1, s1, c2, s2 = ca.cos(q[0]), ca.sin(q[0]), ca.cos(q[1]), ca.sin(q[1])
+        c3, s3 = ca.cos(q[2]), ca.sin(q[2])
+        d1, d3, d4, a2, a3 = self._wrist[:5]
+        u = a2 + a3 * c3 - d4 * s3
+        v = a3 * s3 + d4 * c3
+        x = c2 * u - s2 * v
+        y = s2 * u + c2 * v
+        return ca.vertcat(c1 * x + s1 * d3, s1 * x - c1 * d3, d1 + y)
+
+    def ik_wrist_nearest_expr(self, p, q_ref):
+        """:meth:`ik_wrist_nearest_one` as CasADi expressions of the wrist centre ``p`` (3)
+        and ``q_ref`` (3 or more): the same branches, turns and choice (ties to the first),
+        each decision an ``if_else``. Returns joints 1-3 (a column; ``q_ref``'s where there
+        is no solution) and whether a valid solution exists (1 or 0)."""
+        import casadi as ca
+
+        d1, d3, d4, a2, a3, rho3, phi, lo, hi = self._wrist
+        x, y, z = p[0], p[1], p[2]
+        ref = (q_ref[0], q_ref[1], q_ref[2])
+        r2 = x**2 + y**2
+        Y = z - d1
+        X = ca.sqrt(ca.fmax(r2 - d3**2, 0.0))
+        K = (X**2 + Y**2 - a2**2 - a3**2 - d4**2) / (2.0 * a2 * rho3)
+        reachable = ca.logic_and(r2 >= d3**2, ca.fabs(K) <= 1.0)
+        heading, bend = ca.atan2(y, x), ca.acos(ca.fmin(1.0, ca.fmax(-1.0, K)))
+        best, least = list(ref), ca.inf
+        for shoulder, elbow in _BRANCHES:
+            Xs = shoulder * X
+            q3 = elbow * bend - phi
+            c3, s3 = ca.cos(q3), ca.sin(q3)
+            u, v = a2 + a3 * c3 - d4 * s3, a3 * s3 + d4 * c3
+            raw = (heading - ca.atan2(-d3, Xs), ca.atan2(Y, Xs) - ca.atan2(v, u), q3)
+            sol, move, valid = [], 0.0, 1
+            for j in range(3):
+                w = ca.if_else(raw[j] > math.pi, raw[j] - _TURN, raw[j])
+                w = ca.if_else(w <= -math.pi, w + _TURN, w)
+                q = w + _TURN * ca.ceil((lo[j] - w) / _TURN)
+                valid = ca.logic_and(valid, q <= hi[j])
+                move = ca.fmax(move, ca.fabs(q - ref[j]))
+                sol.append(q)
+            better = ca.logic_and(valid, move < least)
+            best = [ca.if_else(better, a, b) for a, b in zip(sol, best, strict=True)]
+            least = ca.if_else(better, move, least)
+        ok = ca.logic_and(reachable, least < ca.inf)
+        q123 = [ca.if_else(ok, b, r) for b, r in zip(best, ref, strict=True)]
+        return ca.vertcat(*q123), ok
+
     def _wrist_constants(self) -> tuple:
         """The floats :meth:`ik_wrist_nearest_one` works with: d1, d3, d4, a2, a3,
         ``hypot(a3, d4)``, ``atan2(d4, a3)``, and joints 1-3's limits widened by 1e-12."""

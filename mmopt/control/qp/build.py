@@ -245,5 +245,5 @@ def held_variables(state: QPState, yaw_rate_max: float) -> dict[int, float]:
         held[2] = 0.0
     if state.hold is None:
         held[2] = 0.0
-        held[0], held[1] = float(state.v_b[0]), float(state.v_b[1])
+        held[0], held[1] = state.v_b[0], state.v_b[1]  # (floats, or expressions: .compiled)
     return held

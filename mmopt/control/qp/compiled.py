@@ -191,29 +191,41 @@ class CompiledBuild:
         import casadi as ca
 
         sym, x = _symbols(state)
-        P, q = ca.SX.zeros(N_VARS, N_VARS), ca.SX.zeros(N_VARS)
-        for task in self.tasks:
-            H, c = task.objective_expr(sym)
-            P, q = P + _sx(H), q + _sx(c)
-        Gs, hs, made = [], [], []
-        lb, ub = _sx(UNBOUNDED.lower), _sx(UNBOUNDED.upper)
-        for i, lim in enumerate(self.limits):
-            if (con := lim.constraint_expr(sym)) is not None:
-                G_k = _sx(con.G)
-                Gs.append(G_k)
-                hs.append(ca.reshape(_sx(con.h), -1, 1))
-                made.append((i, G_k.size1()))
-            if (box := lim.box_expr(sym)) is not None:
-                lb, ub = ca.fmax(lb, _sx(box.lower)), ca.fmin(ub, _sx(box.upper))
-        for i in free_variables(index)[1].tolist():
-            lb[i], ub[i] = -OPEN, OPEN
-        G = ca.vertcat(*Gs) if Gs else ca.SX(0, N_VARS)
-        h = ca.vertcat(*hs) if hs else ca.SX(0, 1)
+        P, q, G, h, lb, ub, made = assemble(self.tasks, self.limits, sym, index)
         # one dense output; P and G transposed, so that CasADi's column-major order is
         # numpy's row order (P is symmetric, G.T's columns are G's rows)
         parts = (P.T, q, G.T, h, lb, ub)
         out = ca.vertcat(*(ca.reshape(ca.densify(v), -1, 1) for v in parts))
-        return _Compiled(ca.Function("tick_qp", [x], [out]), G.size1(), tuple(made))
+        return _Compiled(ca.Function("tick_qp", [x], [out]), G.size1(), made)
+
+
+def assemble(
+    tasks: Sequence[Task], limits: Sequence[Limit], sym: SymbolicState, index: tuple[int, ...]
+) -> tuple:
+    """``build_qp`` in CasADi expressions of ``sym``: ``(P, q, G, h, lb, ub, made)``, the
+    held variables ``index`` with their boxes opened and ``made`` the rows each limit
+    gave (its position among ``limits``, rows) in order."""
+    import casadi as ca
+
+    P, q = ca.SX.zeros(N_VARS, N_VARS), ca.SX.zeros(N_VARS)
+    for task in tasks:
+        H, c = task.objective_expr(sym)
+        P, q = P + _sx(H), q + _sx(c)
+    Gs, hs, made = [], [], []
+    lb, ub = _sx(UNBOUNDED.lower), _sx(UNBOUNDED.upper)
+    for i, lim in enumerate(limits):
+        if (con := lim.constraint_expr(sym)) is not None:
+            G_k = _sx(con.G)
+            Gs.append(G_k)
+            hs.append(ca.reshape(_sx(con.h), -1, 1))
+            made.append((i, G_k.size1()))
+        if (box := lim.box_expr(sym)) is not None:
+            lb, ub = ca.fmax(lb, _sx(box.lower)), ca.fmin(ub, _sx(box.upper))
+    for i in free_variables(index)[1].tolist():
+        lb[i], ub[i] = -OPEN, OPEN
+    G = ca.vertcat(*Gs) if Gs else ca.SX(0, N_VARS)
+    h = ca.vertcat(*hs) if hs else ca.SX(0, 1)
+    return P, q, G, h, lb, ub, tuple(made)
 
 
 def _sx(value: Any) -> Any:

@@ -19,11 +19,12 @@ from mmopt import laws
 from mmopt.control.base import ArmCommand, BaseCommand, Controller
 from mmopt.control.qp.build import QPBuild, build_qp, held_variables
 from mmopt.control.qp.compiled import CompiledBuild, compilable
+from mmopt.control.qp.compiled_tick import CompiledTick
 from mmopt.control.qp.daqp_solver import DAQPSolver
 from mmopt.control.qp.limits import Limit, default_limits
 from mmopt.control.qp.osqp_solver import OSQPSolver
 from mmopt.control.qp.recovery import recovery_qp
-from mmopt.control.qp.solve import solve_qp
+from mmopt.control.qp.solve import CHECK_TOL, solve_qp
 from mmopt.control.qp.state import QD, SDOT, VB, QPState
 from mmopt.control.qp.tasks import Task, default_tasks
 from mmopt.errors import SolverFailed
@@ -77,6 +78,16 @@ class QPController(Controller):
             if compiled and compilable(self.tasks, self.limits)
             else None
         )
+        # on DAQP, the whole tick compiled (:mod:`.compiled_tick`), unless every QP is to
+        # be recorded (the records are the ordinary path's QPBuilds)
+        self._tick = (
+            CompiledTick(self.tasks, self.limits, self.puma, self.settings.yaw_rate_max)
+            if self._compiled is not None and self.settings.solver == "daqp" and record is None
+            else None
+        )
+        if self._tick is not None:
+            self._tick.prepare(len(problem.obstacles))
+        self.compiled_ticks = 0  # ticks the compiled tick answered
         self.q = Q_NOMINAL.copy()
         self.failures = 0
         self.solves = 0  # QPs posed (base and arm ticks); failures counts those that failed
@@ -105,6 +116,19 @@ class QPController(Controller):
             self.q[:3] = q123
         return self.q
 
+    def _offsets(
+        self, b_hat: FloatArray, hold: float | None
+    ) -> tuple[tuple[float, FloatArray], ...]:
+        """Per obstacle, its distance [m] and unit away direction (2,) from the base at
+        ``b_hat``; at base ticks only (``hold``), the obstacles entering where the base is
+        free."""
+        if hold is None:
+            return ()
+        return tuple(
+            (float(o.distance), o.away[:2])
+            for o in (ob.offset(b_hat) for ob in self.problem.obstacles)
+        )
+
     def _state(
         self,
         s: float,
@@ -121,11 +145,7 @@ class QPController(Controller):
         r_gb = np.array((r_gb[0], r_gb[1], r_gb[2]), dtype=np.float64)
         e = r_dg - r_gb
         e[:2] -= b_hat
-        offsets: tuple[tuple[float, FloatArray], ...] = ()
-        if hold is not None:  # the obstacles enter at base ticks only (the base is free)
-            offsets = tuple(
-                (float(o.distance), o.away[:2]) for o in (ob.offset(b_hat) for ob in p.obstacles)
-            )
+        offsets = self._offsets(b_hat, hold)
         return QPState(
             dt=dt,
             hold=hold,
@@ -188,11 +208,56 @@ class QPController(Controller):
         self.recoveries += 1
         return sol.x[: build.problem.P.shape[0]]
 
+    def _tick_answer(
+        self,
+        s: float,
+        r_b_hat: FloatArray,
+        r_gb: FloatArray,
+        v_b: FloatArray,
+        dt: float,
+        hold: float | None,
+    ) -> tuple[FloatArray | None, FloatArray, FloatArray, FloatArray]:
+        """One tick: the QP's optimum (None: the safe fallback), the Jacobian it used,
+        the measured r_gb and ``r_dg - (b_hat, 0)``. By the compiled tick where there is
+        one and its answer keeps every constraint; else built and solved (:meth:`_solve`)."""
+        if self._tick is not None:
+            p = self.problem
+            r_dg, dr_ds = p.path.position(s), p.path.derivative(s)
+            b_hat = np.array((r_b_hat[0], r_b_hat[1]), dtype=np.float64)
+            offsets = self._offsets(b_hat, hold)
+            t0 = time.perf_counter()
+            ans = self._tick(
+                dt,
+                hold,
+                r_dg,
+                dr_ds,
+                r_gb[:3],
+                b_hat,
+                v_b[:2],
+                self.q,
+                offsets,
+                float(p.nominal_speed(s)),
+                math.hypot(dr_ds[0], dr_ds[1], dr_ds[2]),
+            )
+            spent = time.perf_counter() - t0
+            if ans.violation <= CHECK_TOL:  # (NaN, inf: no solution; done the ordinary way)
+                self.solves += 1
+                self.compiled_ticks += 1
+                self.solve_time += spent
+                self.iterations, self.backend_time = -1, spent
+                if ans.ik_ok:
+                    self.q = ans.q
+                self._x = ans.x
+                r_dgb = r_dg.copy()
+                r_dgb[:2] -= b_hat
+                return ans.x, ans.J_arm, np.array(r_gb[:3], dtype=np.float64), r_dgb
+        state = self._state(s, r_b_hat, r_gb, v_b, dt, hold)
+        return self._solve(state), state.J_arm, state.r_gb, state.e + state.r_gb
+
     def base_command(self, s: float, r_b_hat: FloatArray, r_gb: FloatArray) -> BaseCommand:
         p = self.problem
         hold = 1.0 / p.rates.base_hz
-        state = self._state(s, r_b_hat, r_gb, np.zeros(3), 1.0 / p.rates.arm_hz, hold)
-        x = self._solve(state)
+        x = self._tick_answer(s, r_b_hat, r_gb, np.zeros(3), 1.0 / p.rates.arm_hz, hold)[0]
         v = np.zeros(3) if x is None else np.r_[x[VB], 0.0]  # fallback: hold the base
         nan = np.full(3, np.nan)  # the QP has no separate behaviours
         return BaseCommand(v, nan, nan, False)
@@ -200,20 +265,19 @@ class QPController(Controller):
     def arm_command(
         self, s: float, r_b_hat: FloatArray, r_gb: FloatArray, v_b: FloatArray, dt: float
     ) -> ArmCommand:
-        state = self._state(s, r_b_hat, r_gb, v_b, dt, None)
-        x = self._solve(state)
-        r_dgb = state.e + state.r_gb  # r_dg - (b_hat, 0)
+        x, J_arm, r_gb, r_dgb = self._tick_answer(s, r_b_hat, r_gb, v_b, dt, None)
         coordination = laws.coordination_factor_one(r_dgb, self.problem.bands)
         if x is None:  # safe fallback: the reference stops, the arm holds
-            return ArmCommand(0.0, s, coordination, state.r_gb.copy())
+            return ArmCommand(0.0, s, coordination, r_gb.copy())
         s_dot = float(x[SDOT])
-        target = state.r_gb + (state.J_arm @ x[QD]) * dt
+        target = r_gb + (J_arm @ x[QD]) * dt
         return ArmCommand(s_dot, min(s + s_dot * dt, self.problem.path.s_end), coordination, target)
 
     def diagnostics(self) -> dict[str, float]:
         """Per-tick columns for the trace: QPs posed, solver failures and recovery QPs so
         far, and with OSQP or DAQP the last solve's iterations and the solver's own solve
-        time [us]."""
+        time [us] (for a tick the compiled tick answered, -1 iterations, CasADi's DAQP not
+        reporting them, and the compiled evaluation's time: kinematics, QP and solve)."""
         out = {"qp_solves": float(self.solves), "qp_failures": float(self.failures)}
         out["qp_recoveries"] = float(self.recoveries)
         if self._warm is not None:

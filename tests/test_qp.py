@@ -254,6 +254,20 @@ def test_the_compiled_qp_is_the_objects_qp(file):
             assert a.shape == b.shape, field
             assert np.allclose(a, b, rtol=1e-12, atol=1e-12), field
         kinds.add(state.hold is None)
+        # its free form, worked out along the way, is free_form's (whose rows it keeps
+        # structurally: at least those with a free coefficient that is not 0)
+        mine, ref = ours.free, free_form(theirs)
+        assert all(a or not b for a, b in zip(mine.kept, ref.kept, strict=True))
+        in_ref = np.array(ref.kept)[list(mine.kept)]
+        for field in ("P", "q", "lower", "upper", "x_held"):
+            assert np.allclose(getattr(mine, field), getattr(ref, field), rtol=1e-12, atol=1e-12)
+        assert np.allclose(mine.G[in_ref], ref.G, rtol=1e-12, atol=1e-12)
+        assert np.allclose(mine.h[in_ref], ref.h, rtol=1e-12, atol=1e-12)
+        assert not np.any(mine.G[~in_ref]) and len(mine.h) == sum(mine.kept)
+        assert mine.slack_set_aside == pytest.approx(ref.slack_set_aside, rel=1e-12) or (
+            mine.slack_set_aside >= ref.slack_set_aside  # fewer rows set aside
+        )
+        assert np.array_equal(mine.free, ref.free)
     assert kinds == {True, False}  # both structures met
     # a second build of equal tasks and limits reuses the compiled functions, and its
     # blocks name its own limit objects

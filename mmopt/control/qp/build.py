@@ -40,12 +40,17 @@ class QPBuild:
         blocks: Each limit with rows this tick and the slice of G they fill.
         held: The variables held this tick, in the order of the equalities ``A x = b``
             (each row of A is the unit row of its variable).
+        free: The QP over the variables it leaves free, where the build worked it out
+            along the way (the compiled build does, :mod:`.compiled`; else None, and
+            :func:`free_form` gives it). Its ``kept`` rows are those with a free
+            variable structurally (a coefficient that happens to be 0 keeps its row).
     """
 
     problem: qpsolvers.Problem
     rows: tuple[str, ...]
     blocks: tuple[tuple[Limit, slice], ...] = ()
     held: tuple[int, ...] = ()
+    free: FreeForm | None = None
 
     def rows_of(self, *kinds: type[Limit]) -> np.ndarray:
         """The indices of G's rows that limits of ``kinds`` made."""

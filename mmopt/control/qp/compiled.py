@@ -24,7 +24,14 @@ from typing import Any, NamedTuple
 import numpy as np
 import qpsolvers
 
-from mmopt.control.qp.build import OPEN, QPBuild, _layout, _unit_rows, free_variables
+from mmopt.control.qp.build import (
+    OPEN,
+    FreeForm,
+    QPBuild,
+    _layout,
+    _unit_rows,
+    free_variables,
+)
 from mmopt.control.qp.limits import UNBOUNDED, Limit
 from mmopt.control.qp.state import N_VARS, QPState
 from mmopt.control.qp.tasks import Task
@@ -105,13 +112,16 @@ def pack(state: QPState, out: FloatArray | None = None) -> FloatArray:
 
 
 class _Compiled(NamedTuple):
-    """One QP structure compiled: the function of the packed state to the QP's arrays,
-    one after another (``P, q, G, h, lb, ub``), its G's rows, and the rows each limit
-    made (limit's position among the limits, rows) in order."""
+    """One QP structure compiled: the function of the packed state and the held values
+    to the QP's arrays, one after another (``P, q, G, h, lb, ub``, then the free form's
+    ``P, q, G, h, lower, upper`` and the slack of the rows set aside), its G's rows, the
+    rows each limit made (limit's position among the limits, rows) in order, and which
+    rows the free form keeps."""
 
     fn: Any
     m: int
     made: tuple[tuple[int, int], ...]
+    kept: tuple[bool, ...]
 
 
 #: Compiled structures by (tasks and limits pickled, structure): a controller of equal
@@ -122,27 +132,32 @@ _COMPILED_MAX = 64
 
 class _Structure:
     """A compiled structure's evaluator, bound once to this build's input vector (the
-    packed state) and output vector, and the row names and blocks of its G (CasADi's
-    function is shared; each build has its own buffer)."""
+    packed state, then the held values) and output vector, and the row names and blocks
+    of its G (CasADi's function is shared; each build has its own buffer)."""
 
-    def __init__(self, compiled: _Compiled, limits: Sequence[Limit]) -> None:
+    def __init__(self, compiled: _Compiled, limits: Sequence[Limit], index: tuple) -> None:
         fn, m = compiled.fn, compiled.m
         self.arg, self.out = np.empty(fn.nnz_in(0)), np.empty(fn.nnz_out(0))
+        self.n_state = len(self.arg) - len(index)
         self.buffer, self.evaluate = fn.buffer()
         self.buffer.set_arg(0, memoryview(self.arg))
         self.buffer.set_res(0, memoryview(self.out))
         self.fn = fn  # the buffer's owner, kept alive with it
-        self.m = m
+        self.m, self.kept = m, compiled.kept
         self.names, self.blocks = _layout(tuple((limits[i], k) for i, k in compiled.made))
-        n = N_VARS
-        ends = np.cumsum([n * n, n, m * n, m, n, n]).tolist()
-        self.slices = [slice(a, b) for a, b in zip([0, *ends[:-1]], ends, strict=True)]
+        self.free, self.held = free_variables(index)
+        n, k = len(self.free), sum(compiled.kept)
+        sizes = [N_VARS * N_VARS, N_VARS, m * N_VARS, m, N_VARS, N_VARS]
+        sizes += [n * n, n, k * n, k, n, n, 1]
+        self.shapes = [(N_VARS, N_VARS), None, (m, N_VARS), None, None, None]
+        self.shapes += [(n, n), None, (k, n), None, None, None, None]
+        self.ends = np.cumsum(sizes)[:-1].tolist()
 
     def arrays(self) -> list[FloatArray]:
-        """The last evaluation's ``P, q, G, h, lb, ub`` (views of one fresh copy)."""
-        out = self.out.copy()
-        P, q, G, h, lb, ub = (out[sl] for sl in self.slices)
-        return [P.reshape(N_VARS, N_VARS), q, G.reshape(self.m, N_VARS), h, lb, ub]
+        """The last evaluation's arrays (views of one fresh copy), in the order of
+        :class:`_Compiled`."""
+        parts = np.split(self.out.copy(), self.ends)
+        return [v if s is None else v.reshape(s) for v, s in zip(parts, self.shapes, strict=True)]
 
 
 class CompiledBuild:
@@ -168,13 +183,18 @@ class CompiledBuild:
         key = (state.hold is None, len(state.offsets), index)
         st = self._structures.get(key)
         if st is None:
-            st = self._structures[key] = _Structure(self._compiled(key, state), self.limits)
-        pack(state, st.arg)
-        st.evaluate()
-        P, q, G, h, lb, ub = st.arrays()
+            compiled = self._compiled(key, state)
+            st = self._structures[key] = _Structure(compiled, self.limits, index)
         b = np.fromiter(held.values(), dtype=np.float64, count=len(index))
+        pack(state, st.arg[: st.n_state])
+        st.arg[st.n_state :] = b
+        st.evaluate()
+        P, q, G, h, lb, ub, *free = st.arrays()
         qp = qpsolvers.Problem(P, q, G, h, _unit_rows(index), b, lb, ub)
-        return QPBuild(qp, st.names, st.blocks, index)
+        x_held = np.zeros(N_VARS)
+        x_held[st.held] = b
+        form = FreeForm(*free[:6], st.free, st.kept, x_held, float(free[6][0]))
+        return QPBuild(qp, st.names, st.blocks, index, form)
 
     def _compiled(self, key: tuple, state: QPState) -> _Compiled:
         """The structure ``key`` compiled, from the process's cache if it is there."""
@@ -192,11 +212,14 @@ class CompiledBuild:
 
         sym, x = _symbols(state)
         P, q, G, h, lb, ub, made = assemble(self.tasks, self.limits, sym, index)
-        # one dense output; P and G transposed, so that CasADi's column-major order is
+        b = ca.SX.sym("held", len(index))
+        free = free_form_expr((P, q, G, h, lb, ub), index, b)
+        # one dense output; matrices transposed, so that CasADi's column-major order is
         # numpy's row order (P is symmetric, G.T's columns are G's rows)
-        parts = (P.T, q, G.T, h, lb, ub)
-        out = ca.vertcat(*(ca.reshape(ca.densify(v), -1, 1) for v in parts))
-        return _Compiled(ca.Function("tick_qp", [x], [out]), G.size1(), made)
+        parts = (P.T, q, G.T, h, lb, ub, free.P.T, free.q, free.G.T, *free[3:6])
+        out = ca.vertcat(*(ca.reshape(ca.densify(v), -1, 1) for v in parts), free.slack_set_aside)
+        fn = ca.Function("tick_qp", [ca.vertcat(x, b)], [out])
+        return _Compiled(fn, G.size1(), made, free.kept)
 
 
 def assemble(
@@ -226,6 +249,49 @@ def assemble(
     G = ca.vertcat(*Gs) if Gs else ca.SX(0, N_VARS)
     h = ca.vertcat(*hs) if hs else ca.SX(0, 1)
     return P, q, G, h, lb, ub, tuple(made)
+
+
+class FreeFormExpr(NamedTuple):
+    """:class:`~mmopt.control.qp.build.FreeForm` in CasADi expressions: the QP over the
+    free variables, the held values ``b`` substituted, the rows without a free variable
+    (structurally) set aside; ``kept`` which rows stay, ``slack_set_aside`` how far the
+    others are from breaking (inf if none)."""
+
+    P: Any
+    q: Any
+    G: Any
+    h: Any
+    lower: Any
+    upper: Any
+    kept: tuple[bool, ...]
+    slack_set_aside: Any
+
+
+def free_form_expr(qp: tuple, index: tuple[int, ...], b: Any) -> FreeFormExpr:
+    """:func:`~mmopt.control.qp.build.free_form` of the QP ``(P, q, G, h, lb, ub)`` in
+    CasADi expressions, holding the variables ``index`` at ``b``."""
+    import casadi as ca
+
+    P, q, G, h, lb, ub = qp
+    free, fixed = (v.tolist() for v in free_variables(index))
+    G_free = G[:, free]
+    kept = tuple(
+        any(not G_free[r, j].is_zero() for j in range(len(free))) for r in range(G.size1())
+    )
+    rows = [r for r, k in enumerate(kept) if k]
+    aside = [r for r, k in enumerate(kept) if not k]
+    slack = ca.mmin(h[aside] - G[aside, fixed] @ b) if aside else ca.SX(ca.inf)
+    h_free = h - G[:, fixed] @ b
+    return FreeFormExpr(
+        P[free, free],
+        q[free] + P[free, fixed] @ b,
+        G_free[rows, :],
+        h_free[rows],
+        lb[free],
+        ub[free],
+        kept,
+        slack,
+    )
 
 
 def _sx(value: Any) -> Any:

@@ -28,7 +28,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from mmopt.control.qp.build import free_variables, held_variables
-from mmopt.control.qp.compiled import SymbolicState, assemble, compilable
+from mmopt.control.qp.compiled import SymbolicState, assemble, compilable, free_form_expr
 from mmopt.control.qp.limits import Limit
 from mmopt.control.qp.state import N_VARS
 from mmopt.control.qp.tasks import Task
@@ -166,22 +166,20 @@ class CompiledTick:
         held = held_variables(state, self.yaw_rate_max)  # type: ignore[arg-type]
         index = tuple(held)
         P, c, G, h, lb, ub, _ = assemble(self.tasks, self.limits, state, index)
-        free, fixed = (v.tolist() for v in free_variables(index))
+        free = free_variables(index)[0].tolist()
         b = ca.vertcat(*(ca.SX(held[i]) for i in index))
         x_held = ca.SX.zeros(N_VARS)
         for i, k in enumerate(index):
             x_held[k] = b[i]
-        # the free form (build.free_form): the held values substituted
-        H_f, g_f = P[free, free], c[free] + P[free, fixed] @ b
-        A_f, u_f = G[:, free], h - G[:, fixed] @ b
+        form = free_form_expr((P, c, G, h, lb, ub), index, b)
         x_in = ca.vertcat(*parts)
         data = ca.Function(
             "tick_data",
             [x_in],
-            [ca.densify(v) for v in (H_f, g_f, A_f, u_f, lb[free], ub[free], x_held, G, h, lb, ub)]
+            [ca.densify(v) for v in (*form[:6], x_held, G, h, lb, ub)]
             + [q, ok, ca.densify(ca.reshape(J.T, -1, 1))],
         )
-        n, m = len(free), G.size1()
+        n, m = len(free), form.G.size1()
         qp = {"h": ca.Sparsity.dense(n, n), "a": ca.Sparsity.dense(m, n)}
         daqp = ca.conic("tick_daqp", "daqp", qp, {"error_on_fail": False})
         arg = ca.MX.sym("tick", x_in.numel())

@@ -39,7 +39,47 @@ EPS = 1e-5
 EPS_FALLBACK = 1e-9
 
 
-class WarmStructure:
+def _setup(n: int, m: int, data: tuple[FloatArray, ...], settings: dict[str, Any]) -> Any:
+    """An ``osqp.OSQP`` of ``n`` variables and ``m`` rows besides the bounds, set up with
+    ``data`` ``(Px, q, Ax, l, u)`` on the dense pattern (module docstring)."""
+    import osqp
+
+    Px, q, Ax, low, up = data
+    upper = sp.csc_matrix(np.triu(np.ones((n, n))))
+    full = sp.csc_matrix(np.ones((m + n, n)))
+    upper.data, full.data = Px, Ax
+    solver = osqp.OSQP()
+    with warnings.catch_warnings():  # OSQP announces a change of its own defaults
+        warnings.simplefilter("ignore", PendingDeprecationWarning)
+        solver.setup(upper, q, full, low, up, **settings)
+    return solver
+
+
+def _pattern(n: int, m: int) -> tuple[np.ndarray, ...]:
+    """Row and column of each entry of the dense patterns, in CSC order: P's upper
+    triangle (n x n), then ``A = [G; I]`` ((m + n) x n)."""
+    upper = sp.csc_matrix(np.triu(np.ones((n, n))))
+    full = sp.csc_matrix(np.ones((m + n, n)))
+    p_i, p_j = upper.indices, np.repeat(np.arange(n), np.diff(upper.indptr))
+    a_i, a_j = full.indices, np.repeat(np.arange(n), np.diff(full.indptr))
+    return p_i, p_j, a_i, a_j
+
+
+class _Warm:
+    """An ``osqp.OSQP`` set up once (with its first data) and updated in place after."""
+
+    solver: Any
+    fresh: bool
+
+    def update(self, data: tuple[FloatArray, ...]) -> None:
+        Px, q, Ax, low, up = data
+        if self.fresh:  # set up with these very values
+            self.fresh = False
+            return
+        self.solver.update(q=q, l=low, u=up, Px=Px, Ax=Ax)
+
+
+class WarmStructure(_Warm):
     """One QP structure's ``osqp.OSQP``, set up once, and where each of OSQP's numbers comes
     from in the full QP: each tick's data are gathered from a :class:`QPBuild` by index
     (:meth:`data`), without forming the free form. They are the values of
@@ -51,16 +91,11 @@ class WarmStructure:
     """
 
     def __init__(self, build: QPBuild, index: FreeIndex, settings: dict[str, Any]) -> None:
-        import osqp
-
         self.index = index
         width = build.problem.P.shape[1]
         f, rows = index.free, index.rows
         n, m = len(f), len(rows)
-        upper = sp.csc_matrix(np.triu(np.ones((n, n))))
-        full = sp.csc_matrix(np.ones((m + n, n)))
-        p_i, p_j = upper.indices, np.repeat(np.arange(n), np.diff(upper.indptr))
-        a_i, a_j = full.indices, np.repeat(np.arange(n), np.diff(full.indptr))
+        p_i, p_j, a_i, a_j = _pattern(n, m)
         self.p_src = f[p_i] * width + f[p_j]  # P's upper triangle, from the full P
         g_size = build.problem.G.size
         in_g = a_i < m  # A = [G; I]: G's kept rows, then the identity's 0s and 1s
@@ -72,12 +107,7 @@ class WarmStructure:
         self._src = np.zeros(g_size + 2)
         self._src[-1] = 1.0
         self._low = np.full(m + n, -np.inf)
-        Px, q, Ax, low, up = self.data(build)
-        upper.data, full.data = Px, Ax
-        self.solver = osqp.OSQP()
-        with warnings.catch_warnings():  # OSQP announces a change of its own defaults
-            warnings.simplefilter("ignore", PendingDeprecationWarning)
-            self.solver.setup(upper, q, full, low, up, **settings)
+        self.solver = _setup(n, m, self.data(build), settings)
         self.fresh = True
 
     def data(self, build: QPBuild) -> tuple[FloatArray, ...]:
@@ -101,12 +131,44 @@ class WarmStructure:
         G = build.problem.G.ravel().take(ix.rf).reshape(m, len(ix.free))
         return free_violation(G, up[:m], low[m:], up[m:], y)
 
-    def update(self, data: tuple[FloatArray, ...]) -> None:
-        Px, q, Ax, low, up = data
-        if self.fresh:  # set up with these very values
-            self.fresh = False
-            return
-        self.solver.update(q=q, l=low, u=up, Px=Px, Ax=Ax)
+    def expand(self, build: QPBuild, y: FloatArray) -> FloatArray:
+        return self.index.expand(build, y)
+
+
+class FreeStructure(_Warm):
+    """One QP structure's ``osqp.OSQP`` fed from the free form a build worked out itself
+    (``QPBuild.free``: the compiled build's): OSQP's numbers are the free form's, written
+    into this structure's own ``A = [G; I]``, ``l`` and ``u`` (OSQP copies what it is
+    given); nothing is gathered from the full QP."""
+
+    def __init__(self, build: QPBuild, settings: dict[str, Any]) -> None:
+        free = build.free
+        assert free is not None
+        n, m = len(free.free), len(free.h)
+        p_i, p_j, _, _ = _pattern(n, m)
+        self.p_src = p_i * n + p_j  # (A's dense CSC order is column-major: A.T raveled)
+        self.m = m
+        self._A = np.concatenate([np.zeros((m, n)), np.eye(n)])
+        self._low, self._up = np.full(m + n, -np.inf), np.empty(m + n)
+        self.solver = _setup(n, m, self.data(build), settings)
+        self.fresh = True
+
+    def data(self, build: QPBuild) -> tuple[FloatArray, ...]:
+        free, m = build.free, self.m
+        self._A[:m] = free.G
+        self._low[m:] = free.lower
+        self._up[:m], self._up[m:] = free.h, free.upper
+        return free.P.ravel().take(self.p_src), free.q, self._A.T.ravel(), self._low, self._up
+
+    def violation(self, build: QPBuild, data: tuple[FloatArray, ...], y: Any) -> float:
+        """How far ``y`` breaks ``l <= A y <= u`` (NaN or inf if it is not finite)."""
+        if y is None:
+            return math.inf
+        Ay = self._A @ y
+        return float(np.maximum(Ay - self._up, self._low - Ay).max())
+
+    def expand(self, build: QPBuild, y: FloatArray) -> FloatArray:
+        return build.free.expand(y)
 
 
 def osqp_form(free: FreeForm) -> tuple[FloatArray, ...]:
@@ -153,32 +215,43 @@ class OSQPSolver:
         """Solve ``build``; raise :class:`SolverFailed` if OSQP fails or its answer breaks a
         constraint by more than ``CHECK_TOL`` even at :data:`EPS_FALLBACK`."""
         p = build.problem
-        key = structure_key(build, kept_rows(build))
-        s = self._structures.get(key)
-        if s is None:
-            s = WarmStructure(build, FreeIndex(build, key[2]), self.settings)
-            self._structures[key] = s
-        if s.index.slack_set_aside(build) < -CHECK_TOL:  # rows without a free variable
+        s: WarmStructure | FreeStructure | None
+        if build.free is not None:  # the build's own free form
+            key = structure_key(build, build.free.kept)
+            s = self._structures.get(key)
+            if s is None:
+                s = self._structures[key] = FreeStructure(build, self.settings)
+            slack = build.free.slack_set_aside
+        else:  # gathered from the full QP
+            key = structure_key(build, kept_rows(build))
+            s = self._structures.get(key)
+            if s is None:
+                s = WarmStructure(build, FreeIndex(build, key[2]), self.settings)
+                self._structures[key] = s
+            slack = s.index.slack_set_aside(build)
+        if slack < -CHECK_TOL:  # rows without a free variable
             raise SolverFailed(p, None, "osqp", "infeasible: a row of held variables is broken")
         data = s.data(build)
         s.update(data)
         res = s.solver.solve(raise_error=False)
-        iters, seconds, fallback = int(res.info.iter), float(res.info.solve_time), False
-        worst = s.violation(build, data, res.x)
-        polished = not self.settings["polishing"] or res.info.status_polish == 1
-        if res.info.status_val != 1 or not polished or worst > CHECK_TOL:
+        info, x = res.info, res.x  # (each read of res.x is a copy)
+        iters, seconds, fallback = int(info.iter), float(info.solve_time), False
+        worst = s.violation(build, data, x)
+        polished = info.status_polish == 1 or not self.settings["polishing"]
+        if info.status_val != 1 or not polished or not worst <= CHECK_TOL:
             fallback = True  # polishing failed or an inaccurate answer: solve it tighter
             s.solver.update_settings(eps_abs=EPS_FALLBACK, eps_rel=EPS_FALLBACK)
             try:
                 res = s.solver.solve(raise_error=False)
             finally:
                 s.solver.update_settings(eps_abs=self.eps, eps_rel=self.eps)
-            iters += int(res.info.iter)
-            seconds += float(res.info.solve_time)
-            worst = s.violation(build, data, res.x)
-        if res.info.status_val not in (1, 2) or not math.isfinite(worst):
-            status = f"status {res.info.status!r} after {res.info.iter} iterations"
+            info, x = res.info, res.x
+            iters += int(info.iter)
+            seconds += float(info.solve_time)
+            worst = s.violation(build, data, x)
+        if info.status_val not in (1, 2) or not math.isfinite(worst):  # (NaN too)
+            status = f"status {info.status!r} after {info.iter} iterations"
             raise SolverFailed(p, res, "osqp", status)
         if worst > CHECK_TOL:
             raise SolverFailed(p, res, "osqp", f"inaccurate: a constraint broken by {worst:.3g}")
-        return TickSolution(s.index.expand(build, res.x), iters, seconds, fallback)
+        return TickSolution(s.expand(build, x), iters, seconds, fallback)

@@ -25,6 +25,7 @@ from mmopt.sweep.store import done_cases
 from mmopt.verify.bounds import replay as replay_bounds
 from mmopt.verify.qp_loop import REPLAY_HORIZON as QP_HORIZON
 from mmopt.verify.qp_loop import REPLAY_WINDOW as QP_WINDOW
+from mmopt.verify.qp_loop import SWEEP_CELLS as QP_SWEEP_CELLS
 from mmopt.verify.qp_loop import replay as replay_qp
 from mmopt.verify.rollouts import LOOPS
 from mmopt.verify.trap import replay as replay_trap
@@ -114,7 +115,8 @@ def _crosscheck(args: argparse.Namespace) -> int:
 def _verify(args: argparse.Namespace) -> int:
     from mmopt.verify.report import verify
 
-    counts = ("seeds", "budget", "trap_budget", "bound_budget", "qp_budget", "shooting_budget")
+    counts = ("seeds", "budget", "trap_budget", "bound_budget", "qp_budget", "qp_sweep_cells")
+    counts += ("shooting_budget",)
     for name in (*counts, "region_samples", "workers"):
         value = getattr(args, name)
         if value is not None and value < 1:
@@ -131,6 +133,7 @@ def _verify(args: argparse.Namespace) -> int:
         trap_budget=args.trap_budget,
         bound_budget=args.bound_budget,
         qp_budget=args.qp_budget,
+        qp_sweep_cells=args.qp_sweep_cells,
         shooting_budget=args.shooting_budget,
         region_samples=args.region_samples,
         progress=not args.quiet,
@@ -313,8 +316,15 @@ def build_parser() -> argparse.ArgumentParser:
     ver.add_argument(
         "--qp-budget",
         type=int,
-        default=16,
-        help="QP-loop rollouts per seed, 2 seeds (default 16)",
+        default=32,
+        help="QP-loop search rollouts per seed, at most 10 seeds (default 32)",
+    )
+    ver.add_argument(
+        "--qp-sweep-cells",
+        type=int,
+        default=QP_SWEEP_CELLS,
+        help="QP-loop rollouts per seed from distinct cells of the state space "
+        f"(default {QP_SWEEP_CELLS})",
     )
     ver.add_argument(
         "--shooting-budget",

@@ -518,3 +518,59 @@ def test_the_upper_bands_closed_form_spectral_norm_is_the_svds():
     norm = ca.Function("norm", [J_sym], [spectral_norm_expr(J_sym)])
     for J in cases:
         assert float(norm(J)) == pytest.approx(np.linalg.norm(J, 2), rel=1e-12, abs=1e-15)
+
+
+class _Path:
+    """Each case's path parameter and base at every arm tick (an engine observer)."""
+
+    def __init__(self, n):
+        self.rows = [[] for _ in range(n)]
+
+    def tick(self, tick):
+        for j, k in enumerate(tick.idx):
+            self.rows[k].append(
+                (tick.t, tick.s[j], *tick.b[j], tick.diagnostics["qp_recoveries"][j])
+            )
+
+    def finish(self, finish):
+        pass
+
+
+@pytest.mark.skipif("daqp" not in BACKENDS, reason="daqp not installed")
+def test_the_qp_controller_serves_n_cases_at_once_as_it_serves_each_alone():
+    # The loop's N cases through one QP controller (its compiled tick mapped over them,
+    # each case's joints its own, a case the compiled tick cannot answer done the
+    # ordinary way, recovery included) are N runs of one case each, to rounding; cases
+    # that end leave the controller's per-case state with them.
+    from mmopt.sim.cases import CaseStack
+    from mmopt.sim.engine import Start, run
+
+    problem = _outside_cases()["inside R_L"].with_fields({"qp.solver": "daqp", "sim.t_max": 6.0})
+    s0 = np.array([0.0, 0.0, 0.3, 2.9])  # the last ends within the horizon
+    offsets = np.array([[0.0, 0.0], [0.0, -0.05], [0.1, 0.05], [-0.05, 0.0]])
+    starts = problem.path.position(s0)[:, :2] + np.array(problem.base_start) + offsets
+    n = len(s0)
+    together, ctrl = _Path(n), QPController(problem)
+    end = run(
+        CaseStack.of([problem]).take(np.zeros(n, dtype=int)),
+        Start(s0, starts),
+        controller=ctrl,
+        observers=[together],
+    )
+    assert end.completed.tolist() == [False, False, False, True]
+    assert ctrl._batch is not None and ctrl.compiled_ticks > 0
+    recovered = 0
+    for k in range(n):
+        alone = _Path(1)
+        one = replace(problem, base_start=tuple(starts[k]), s_start=float(s0[k]))
+        run(
+            CaseStack.of([one]),
+            Start(s0[k : k + 1], starts[k : k + 1]),
+            controller=QPController(one),
+            observers=[alone],
+        )
+        a, b = np.array(together.rows[k]), np.array(alone.rows[0])
+        assert a.shape == b.shape
+        assert np.abs(a - b).max() <= 1e-9, f"case {k} departs by {np.abs(a - b).max():.3g}"
+        recovered += a[-1, 4] > 0
+    assert recovered >= 1  # the start inside R_L needed the recovery QP

@@ -28,6 +28,7 @@ def fault_report():
         bound_seeds=1,
         trap_seeds=1,
         qp_budget=2,
+        qp_sweep_cells=4,
         shooting_budget=10,
         region_samples=100,
         workers=1,
@@ -78,6 +79,7 @@ def paper_report():
         trap_seeds=2,
         bound_seeds=1,
         qp_budget=2,
+        qp_sweep_cells=4,
         shooting_budget=30,
         region_samples=200,
     )
@@ -245,7 +247,11 @@ def test_verify_writes_its_files_and_the_same_seed_gives_the_same_report(tmp_pat
                     "verify",
                     file,
                     *("--out", str(tmp_path / out), "--seeds", "1", "--budget", "1500"),
-                    *("--qp-budget", "2", "--shooting-budget", "10", "--bound-budget", "100"),
+                    *("--qp-budget", "2", "--qp-sweep-cells", "4", "--shooting-budget", "10"),
+                    *(
+                        "--bound-budget",
+                        "100",
+                    ),
                     *("--trap-budget", "100", "--region-samples", "100", "--fail-on", gate),
                 ]
             )
@@ -360,6 +366,23 @@ def test_qp_loop_search_on_the_paper_problem_is_clean_and_reports_coverage():
     assert 0 < c.covered_cells <= 8 and 0 < c.fraction < 1
 
 
+def test_the_qp_loop_sweep_rolls_out_one_state_a_cell_and_finds_the_stall():
+    # A sweep: one state in each of k random admissible cells, all rolled out at once (the
+    # QP controller serving them together). Clean on the paper's problem, each rollout in
+    # a cell of its own; on the infeasible path the same sweep finds the stop, replayed.
+    from mmopt.verify.coverage import coverage
+    from mmopt.verify.qp_loop import sweep_cells
+
+    paper = load_problem(PROBLEMS / "paper_experiment.toml")
+    run = sweep_cells(paper, 16, seed=0)
+    assert run["counterexample"] is None and 0 < run["evaluations"] <= run["states_drawn"] == 16
+    assert coverage(paper, [run["visited"]]).covered_cells == run["evaluations"]
+    stall = sweep_cells(load_problem(PROBLEMS / "infeasible_path.toml"), 24, seed=0)
+    c = stall["counterexample"]
+    assert c is not None and c["replay"]["confirmed"] and c["s"] < 1.271
+    assert stall["first_counterexample_evaluations"] == stall["evaluations"]
+
+
 @pytest.mark.slow
 def test_obstacle_placements_are_search_variables_and_find_the_planted_fault():
     from mmopt.verify.bounds import replay, search_bound
@@ -446,6 +469,7 @@ def test_the_searches_in_processes_give_the_report_they_give_in_one():
     as the searches one after another in this process."""
     problem = load_problem(PROBLEMS / "fault_capped_sum_trap.toml")
     budgets = dict(seeds=1, budget=200, trap_budget=40, bound_budget=40, qp_budget=1)
+    budgets |= dict(qp_sweep_cells=2)
     budgets |= dict(shooting_budget=5, region_samples=20)
     one = verify(problem, workers=1, **budgets).to_dict()
     two = verify(problem, workers=2, **budgets).to_dict()

@@ -7,10 +7,11 @@ gripper relative to the base, the path parameter s, and the base command in forc
 
 The closed loop (:mod:`mmopt.sim.engine`) runs N cases at once and calls the batch forms,
 :meth:`Controller.base_batch` and :meth:`Controller.arm_batch`, with (N, ...) arrays and
-the cases' stacked parameters. By default they serve one case through the scalar methods
-(a controller with state, the QP's warm start say, controls one case); a controller whose
-laws are vectorised (the paper's, :class:`~mmopt.control.reactive.ReactiveController`)
-overrides them and runs any N.
+the cases' stacked parameters. By default they serve one case through the scalar methods;
+a controller whose laws are vectorised (the paper's,
+:class:`~mmopt.control.reactive.ReactiveController`) overrides them and runs any N, and
+one with per-case state (the QP controller's joint estimates, served at once by its
+compiled tick) keeps it per case, dropping the cases that end (:meth:`Controller.take`).
 """
 
 from __future__ import annotations
@@ -119,6 +120,11 @@ class Controller(ABC):
             np.array([c.coordination]),
             np.asarray(c.r_gb_target)[None],
         )
+
+    def take(self, keep: np.ndarray) -> None:
+        """Keep the state of the cases ``keep`` only (a mask): the loop calls it when
+        cases end. Nothing to keep by default (a controller without per-case state)."""
+        return None
 
     def diagnostics_batch(self) -> dict[str, FloatArray]:
         """:meth:`diagnostics` as (N,) columns. One case by default."""

@@ -279,6 +279,7 @@ def run(
         step = BaseStep.of(h, cases.lag, cases.accel_max)
         b_hat, completed, t_final, noise = b_hat[keep], completed[keep], t_final[keep], noise[keep]
         arm.take(keep)
+        controller.take(keep)
         if noisy:
             rngs = [r for r, k in zip(rngs, keep, strict=True) if k]
         if cmd is not None:

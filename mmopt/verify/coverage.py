@@ -39,6 +39,13 @@ def visited(problem: Problem, x: np.ndarray) -> np.ndarray:
     return grid
 
 
+def draw_in_cells(problem: Problem, cells: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """One state (s0, radius, angle) uniform in each of ``cells`` (k, 3) (grid indices)."""
+    lo, hi = _bounds(problem)
+    width = (hi - lo) / np.array(CELLS)
+    return lo + (cells + rng.uniform(size=cells.shape)) * width
+
+
 def admissible_cells(problem: Problem) -> np.ndarray:
     """The cells whose centre is an admissible initial state (boolean grid)."""
     lo, hi = _bounds(problem)

@@ -11,11 +11,15 @@ itself is drawn into them. The search therefore rolls the closed loop out: from 
 to those the QP's hard constraints admit at the start (clearance at least R_L plus the QP's
 obstacle margin: outside that set the QP is infeasible by construction), the simulator runs
 the QP controller for :data:`HORIZON` at the problem's rates with exact odometry (DAQP as
-the backend when installed: the same optimum as OSQP to 1e-6, ``tests/test_qp.py``, 20x
-faster). The score is the progress over the rollout's final :data:`WINDOW` as a fraction of
-what the window allows (:func:`mmopt.verify.trap.score`): every start in the basin of a
-stop scores near zero, not only the stop itself. The cross-entropy method minimises it,
-and uniform random states with the same budget of rollouts are the baseline. A candidate
+the backend when installed: the same optimum as OSQP to 1e-6, ``tests/test_qp.py``, its
+whole tick compiled). A search round's rollouts run together through the one closed loop
+(:func:`rollouts`: one QP controller serving the cases at once). The score is the
+progress over the rollout's final :data:`WINDOW` as a fraction of what the window allows
+(:func:`mmopt.verify.trap.score`): every start in the basin of a stop scores near zero,
+not only the stop itself. The cross-entropy method minimises it,
+and uniform random states with the same budget of rollouts are the baseline; a sweep
+(:func:`sweep_cells`) rolls out one state in each of many random cells of the coverage
+grid, so that ten seeds between them try half the admissible cells. A candidate
 counts only when the replay, with the problem's own solver, shows the same over the last
 :data:`REPLAY_WINDOW` of :data:`REPLAY_HORIZON`.
 """
@@ -23,6 +27,7 @@ counts only when the replay, with the problem's own solver, shows the same over 
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import replace
 from typing import Any
 
@@ -32,9 +37,11 @@ from mmopt.control.qp import QPController, obstacle_margin
 from mmopt.obstacles import obstacle_behaviour
 from mmopt.problem import Problem
 from mmopt.sim.cases import CaseStack
+from mmopt.sim.engine import Finish, Start, Tick, run
 from mmopt.sim.loop import simulate
+from mmopt.verify.coverage import admissible_cells, draw_in_cells, visited
 from mmopt.verify.search import Batch, CrossEntropy, Evaluation, minimise
-from mmopt.verify.states import admissible
+from mmopt.verify.states import admissible, states
 from mmopt.verify.trap import TRAP_FRACTION, score
 
 #: Rollout length and its final window [s]: the score is the progress made in the window.
@@ -42,6 +49,8 @@ HORIZON = 15.0
 WINDOW = 5.0
 #: Draws per rollout of the budget before a search gives up on finding admissible states.
 MAX_DRAWS = 50
+#: Admissible cells a seed's sweep rolls out from (:func:`sweep_cells`).
+SWEEP_CELLS = 128
 #: The replay's length and final window [s].
 REPLAY_HORIZON = 40.0
 REPLAY_WINDOW = 10.0
@@ -55,16 +64,11 @@ def _rollout(
     window: float,
     solver: str | None,
 ) -> tuple[Any, Any, float, float]:
-    """The QP controller's loop from (s0, b0) for ``horizon``: the trace, the controller,
-    the arc length travelled in the final ``window`` and its fraction of what the window
-    allows (:func:`mmopt.verify.trap.score`)."""
-    p = problem if solver is None else problem.with_fields({"qp.solver": solver})
-    p = replace(  # a run from another state, not another problem file: no re-parse
-        p,
-        base_start=(float(b0[0]), float(b0[1])),
-        s_start=float(s0),
-        sim=replace(p.sim, t_max=horizon, odometry_noise=0.0),
-    )
+    """The QP controller's loop from (s0, b0) for ``horizon`` as one run: the trace, the
+    controller, the arc length travelled in the final ``window`` and its fraction of what
+    the window allows (:func:`mmopt.verify.trap.score`)."""
+    p = _rollout_problem(problem, horizon, solver)
+    p = replace(p, base_start=(float(b0[0]), float(b0[1])), s_start=float(s0))
     ctrl = QPController(p)
     trace = simulate(p, controller=ctrl)
     t, s = trace.col("t"), trace.col("s")
@@ -79,6 +83,55 @@ def _rollout(
     return trace, ctrl, travelled, fraction
 
 
+def _rollout_problem(problem: Problem, horizon: float, solver: str | None) -> Problem:
+    """``problem`` as a rollout runs it: ``solver`` (None: its own), ``horizon`` long,
+    exact odometry (a run from another state, not another problem file: no re-parse)."""
+    p = problem if solver is None else problem.with_fields({"qp.solver": solver})
+    return replace(p, sim=replace(p.sim, t_max=horizon, odometry_noise=0.0))
+
+
+class WindowProgress:
+    """Per rollout, the path parameter when the final window opens and the arc the
+    reference travels in it [m] (``s_dot |r'(s)|`` over the arm ticks from ``opens`` [s])."""
+
+    def __init__(self, n: int, opens: float) -> None:
+        self.opens = opens
+        self.arc = np.zeros(n)
+        self.s_from = np.full(n, np.nan)
+
+    def tick(self, tick: Tick) -> None:
+        if tick.t < self.opens - 1e-12:
+            return
+        first = np.isnan(self.s_from[tick.idx])
+        self.s_from[tick.idx[first]] = tick.s[first]
+        speed = np.linalg.norm(tick.cases.path.derivative(tick.s), axis=-1)
+        self.arc[tick.idx] += tick.arm.s_dot * speed / tick.cases.arm_hz
+
+    def finish(self, finish: Finish) -> None:
+        pass
+
+
+def rollouts(
+    problem: Problem,
+    s0: np.ndarray,
+    b0: np.ndarray,
+    horizon: float = HORIZON,
+    window: float = WINDOW,
+    solver: str | None = None,
+) -> np.ndarray:
+    """N rollouts of the QP controller's loop from (s0, b0) at once, through the one
+    closed loop (the QP controller serving the N cases at once, its compiled tick mapped
+    over them, when ``solver`` is DAQP): the progress over each one's final ``window`` as
+    a fraction of what the window allows; inf for a rollout that reached the path's end
+    or whose start the arm cannot take."""
+    p = _rollout_problem(problem, horizon, solver)
+    cases = CaseStack.of([p]).take(np.zeros(len(s0), dtype=int))
+    progress = WindowProgress(len(s0), horizon - window)
+    end = run(cases, Start(s0, b0), controller=QPController(p), observers=[progress])
+    fraction = score([problem], np.nan_to_num(progress.s_from), progress.arc, window)
+    return np.where(end.completed | ~end.reachable, math.inf, fraction)
+
+
 def _fast_solver() -> str | None:
     import qpsolvers
 
@@ -90,6 +143,12 @@ def _inside_qp_set(problem: Problem, b0: np.ndarray) -> np.ndarray:
         return np.ones(len(b0), dtype=bool)
     _, clearance = obstacle_behaviour(b0, problem.obstacles, problem.field, problem.gains.v_max)
     return clearance > problem.field.r_l + obstacle_margin(problem)
+
+
+def _admit(problem: Problem, s0: np.ndarray, b0: np.ndarray) -> np.ndarray:
+    """The starts the QP loop's searches roll out: admissible, inside the QP's set, and
+    short of the path's end (a start at the end is no problem to run)."""
+    return admissible(problem, s0, b0) & _inside_qp_set(problem, b0) & (s0 < problem.path.s_end)
 
 
 def replay(problem: Problem, s0: float, b0: np.ndarray) -> dict[str, Any]:
@@ -134,16 +193,10 @@ def search_qp_traps(
     )
 
     def admit(cases: CaseStack, s0: np.ndarray, b0: np.ndarray) -> np.ndarray:
-        # a start at the end is no problem to run
-        return admissible(problem, s0, b0) & _inside_qp_set(problem, b0) & (s0 < problem.path.s_end)
+        return _admit(problem, s0, b0)
 
     def evaluate(batch: Batch) -> Evaluation:
-        scores = np.array(
-            [
-                _rollout(problem, float(s), b, HORIZON, WINDOW, solver)[3]
-                for s, b in zip(batch.s0, batch.b0, strict=True)
-            ]
-        )
+        scores = rollouts(problem, batch.s0, batch.b0, HORIZON, WINDOW, solver)
         return Evaluation(scores, scores, scores)
 
     def confirm(batch: Batch, k: int, scores: np.ndarray) -> dict[str, Any] | None:
@@ -160,3 +213,41 @@ def search_qp_traps(
         else "uniform random initial states"
     )
     return out.result(method_name, seed, best_score=out.best, states_drawn=out.drawn)
+
+
+def sweep_cells(problem: Problem, cells: int = SWEEP_CELLS, seed: int = 0) -> dict[str, Any]:
+    """The QP loop rolled out from one uniform state in each of ``cells`` admissible
+    cells of the coverage grid (:mod:`mmopt.verify.coverage`), drawn at random without
+    replacement, all at once (one closed loop of that many cases); the states below
+    ``TRAP_FRACTION``, least first, replayed until one is confirmed. What the searches
+    leave of the state space, a sweep covers: with :data:`SWEEP_CELLS` cells a seed, ten
+    seeds between them try about half the admissible cells."""
+    t0 = time.perf_counter()
+    rng = np.random.default_rng([seed, 20261217])
+    allowed = np.argwhere(admissible_cells(problem))
+    pick = allowed[rng.permutation(len(allowed))[:cells]]
+    x = draw_in_cells(problem, pick, rng)
+    s0, b0 = states(problem, x)
+    ok = _admit(problem, s0, b0)
+    x, s0, b0 = x[ok], s0[ok], b0[ok]
+    scores = rollouts(problem, s0, b0, HORIZON, WINDOW, _fast_solver())
+    found = None
+    for k in np.argsort(scores):
+        if not scores[k] < TRAP_FRACTION:
+            break
+        rep = replay(problem, float(s0[k]), b0[k])
+        if rep["confirmed"]:
+            found = {"s": float(s0[k]), "b": b0[k].tolist(), "score": float(scores[k])}
+            found |= {"replay": rep}
+            break
+    return {
+        "method": f"a sweep: one uniform state in each of {cells} random admissible cells",
+        "best_score": float(scores.min()) if len(scores) else math.inf,
+        "states_drawn": len(pick),
+        "evaluations": len(s0),
+        "seconds": time.perf_counter() - t0,
+        "seed": seed,
+        "counterexample": found,
+        "first_counterexample_evaluations": None if found is None else len(s0),
+        "visited": visited(problem, x),
+    }

@@ -58,7 +58,7 @@ from mmopt.verify.coverage import coverage
 from mmopt.verify.deadlock import baseline_annealing, baseline_random, search_equilibria
 from mmopt.verify.feasibility import path_feasibility
 from mmopt.verify.qp_loop import REPLAY_HORIZON as QP_REPLAY_HORIZON
-from mmopt.verify.qp_loop import search_qp_traps
+from mmopt.verify.qp_loop import SWEEP_CELLS, search_qp_traps, sweep_cells
 from mmopt.verify.regions import enumeration_report, search_by_regions
 from mmopt.verify.results import (
     BoundCounterexample,
@@ -89,12 +89,13 @@ NOT_YET = [
     "parameter ranges and obstacle placements in the deadlock searches (multistart IPOPT "
     "and the region enumeration take the file's own values; the trap and bound searches "
     "vary them, multiple shooting the obstacle placements only)",
-    "the QP controller's loop by multiple shooting or with many seeds (its trap search "
-    "rolls the loop out on a small budget)",
+    "the QP controller's loop by multiple shooting (its trap searches roll the loop out: "
+    "cross-entropy and random states on a small budget, and a sweep of the grid's cells)",
 ]
 
-#: Seeds of the QP-loop trap search (each rollout simulates the QP controller).
-QP_SEEDS = 2
+#: Seeds of the QP-loop trap searches (its rollouts run at once, the QP controller serving
+#: them together: :func:`mmopt.verify.qp_loop.rollouts`).
+QP_SEEDS = 10
 
 #: A confirmed trap is replayed this long [s] to tell a long stall from a permanent one.
 LONG_REPLAY = 120.0
@@ -262,6 +263,7 @@ def _jobs(
     shooting_budget: int,
     qp_seeds: int,
     qp_budget: int,
+    qp_sweep_cells: int,
     bound_loop_seeds: dict[str, int],
     bound_budget: int,
     own_trace: Trace,
@@ -287,6 +289,7 @@ def _jobs(
     for seed in range(qp_seeds):
         jobs["qp", seed] = Job(search_qp_traps, (p, qp_budget, seed))
         jobs["qp random", seed] = Job(search_qp_traps, (p, qp_budget, seed), {"method": "random"})
+        jobs["qp sweep", seed] = Job(sweep_cells, (p, qp_sweep_cells, seed))
     for seed in range(seeds):
         jobs["deadlock", seed] = Job(search_equilibria, (p, budget, seed))
         jobs["deadlock regions", seed] = Job(search_by_regions, (p, budget, seed, region_samples))
@@ -303,7 +306,8 @@ def verify(
     budget: int = 4000,
     trap_budget: int = 3000,
     bound_budget: int = 2000,
-    qp_budget: int = 16,
+    qp_budget: int = 32,
+    qp_sweep_cells: int = SWEEP_CELLS,
     shooting_budget: int = 300,
     bound_seeds: int | None = None,
     trap_seeds: int | None = None,
@@ -319,7 +323,7 @@ def verify(
     over ``bound_seeds`` seeds (default: ``seeds``; the trap searches over ``trap_seeds``,
     likewise; at the problem's rates at most ``PAPER_RATE_SEEDS`` of them), and
     ``qp_budget`` the QP-loop trap search's rollouts per seed (over at most ``QP_SEEDS``
-    seeds: each rollout is a simulation with the QP controller),
+    seeds, each also sweeping ``qp_sweep_cells`` cells of the state space),
     ``region_samples`` the path parameters at which the region enumeration is exact.
     ``progress`` shows a bar (tqdm) of the searches run.
 
@@ -357,6 +361,7 @@ def verify(
         shooting_budget,
         qp_seeds,
         qp_budget,
+        qp_sweep_cells,
         bound_loop_seeds,
         bound_budget,
         own_trace,
@@ -426,10 +431,12 @@ def verify(
     }
     qp_ours = [done["qp", seed] for seed in range(qp_seeds)]
     qp_rand = [done["qp random", seed] for seed in range(qp_seeds)]
-    qp_cover = coverage(problem, [r["visited"] for r in qp_ours + qp_rand])
+    qp_sweep = [done["qp sweep", seed] for seed in range(qp_seeds)]
+    qp_all = qp_ours + qp_rand + qp_sweep
+    qp_cover = coverage(problem, [r["visited"] for r in qp_all])
     qp_hits = [
         QPTrapCounterexample.of(r["counterexample"])
-        for r in qp_ours + qp_rand
+        for r in qp_all
         if r["counterexample"] is not None
     ]
     qp_loop = QPTrapVerdict(
@@ -439,8 +446,8 @@ def verify(
         f"{QP_REPLAY_HORIZON:g} s replay (the problem's solver) the reference advances less "
         "than 1 % of what those 10 s allow",
         search=MethodSummary.of(qp_ours),
-        baselines=(MethodSummary.of(qp_rand),),
-        best_score=min(r["best_score"] for r in qp_ours + qp_rand),
+        baselines=(MethodSummary.of(qp_rand), MethodSummary.of(qp_sweep)),
+        best_score=min(r["best_score"] for r in qp_all),
         counterexample=qp_hits[0] if qp_hits else None,
         coverage=qp_cover,
     )

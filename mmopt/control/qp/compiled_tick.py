@@ -74,6 +74,7 @@ class CompiledTick:
         self.tasks, self.limits, self.puma = list(tasks), list(limits), puma
         self.yaw_rate_max = float(yaw_rate_max)
         self._bound: dict[tuple, tuple] = {}  # per structure: (evaluate, arg, out, buffer)
+        self._maps: dict[tuple, tuple] = {}  # the same, mapped, per (structure, cases)
         try:
             self._fingerprint: bytes | None = pickle.dumps(
                 (self.tasks, self.limits, puma._wrist, self.yaw_rate_max)
@@ -113,6 +114,44 @@ class CompiledTick:
         x, q, ok, J, worst = np.split(out.copy(), self._ends)  # the buffer is rewritten
         return TickAnswer(x, q, bool(ok[0]), J.reshape(3, 6), float(worst[0]))
 
+    def batch(
+        self,
+        dt: float,
+        hold: float | None,
+        r_dg: FloatArray,
+        dr_ds: FloatArray,
+        r_gb: FloatArray,
+        b_hat: FloatArray,
+        v_b: FloatArray,
+        q_ref: FloatArray,
+        offsets: Sequence[tuple[FloatArray, FloatArray]],
+        v0: FloatArray | float,
+        path_speed: FloatArray,
+    ) -> TickAnswer:
+        """:meth:`__call__` for N cases at once: (N, ...) arrays (``offsets`` per obstacle,
+        distances (N,) and away directions (N, 2)); the compiled function mapped over the
+        cases (``Function.map``), one call. Returns a :class:`TickAnswer` of (N, ...)
+        arrays."""
+        n = len(r_dg)
+        key = (hold is None, len(offsets))
+        bound = self._maps.get((key, n))
+        if bound is None:
+            if len(self._maps) >= _COMPILED_MAX:
+                self._maps.pop(next(iter(self._maps)))
+            bound = self._maps[key, n] = self._bind(key, n)
+        evaluate, arg, out, _ = bound
+        cols: list = [np.full((n, 1), dt)]
+        if hold is not None:
+            cols.append(np.full((n, 1), hold))
+        cols += [r_dg, dr_ds, r_gb, b_hat, v_b, q_ref]
+        for dist, away in offsets:
+            cols += [np.reshape(dist, (n, 1)), away]
+        cols += [np.broadcast_to(v0, (n,))[:, None], np.reshape(path_speed, (n, 1))]
+        np.concatenate(cols, axis=1, out=arg)
+        evaluate()
+        x, q, ok, J, worst = np.split(out.copy(), self._ends, axis=1)
+        return TickAnswer(x, q, ok[:, 0] > 0.5, J.reshape(n, 3, 6), worst[:, 0])
+
     def prepare(self, n_obstacles: int) -> None:
         """Compile (or take from the process's cache) and bind both structures of a
         problem with ``n_obstacles`` obstacles, as a solver is set up before its first
@@ -121,17 +160,28 @@ class CompiledTick:
             if key not in self._bound:
                 self._bound[key] = self._bind(key)
 
-    def _bind(self, key: tuple) -> tuple:
-        fn = None
-        if self._fingerprint is not None:
-            fn = _COMPILED.get((self._fingerprint, key))
+    def _function(self, key: tuple) -> Any:
+        """The structure ``key`` compiled, from the process's cache if it is there."""
+        if self._fingerprint is None:
+            return self._compile(*key)
+        fn = _COMPILED.get((self._fingerprint, key))
         if fn is None:
             fn = self._compile(*key)
-            if self._fingerprint is not None:
-                if len(_COMPILED) >= _COMPILED_MAX:
-                    _COMPILED.pop(next(iter(_COMPILED)))
-                _COMPILED[(self._fingerprint, key)] = fn
-        arg, out = np.empty(fn.nnz_in(0)), np.empty(fn.nnz_out(0))
+            if len(_COMPILED) >= _COMPILED_MAX:
+                _COMPILED.pop(next(iter(_COMPILED)))
+            _COMPILED[(self._fingerprint, key)] = fn
+        return fn
+
+    def _bind(self, key: tuple, n: int | None = None) -> tuple:
+        """The structure's function (mapped over ``n`` cases if given) bound to an input
+        and an output array ((n, inputs) and (n, outputs): CasADi's column-major matrices
+        are numpy's rows)."""
+        fn = self._function(key)
+        if n is None:
+            arg, out = np.empty(fn.nnz_in(0)), np.empty(fn.nnz_out(0))
+        else:
+            arg, out = np.empty((n, fn.nnz_in(0))), np.empty((n, fn.nnz_out(0)))
+            fn = fn.map(n)
         buffer, evaluate = fn.buffer()
         buffer.set_arg(0, memoryview(arg))
         buffer.set_res(0, memoryview(out))

@@ -88,6 +88,7 @@ class QPController(Controller):
         if self._tick is not None:
             self._tick.prepare(len(problem.obstacles))
         self.compiled_ticks = 0  # ticks the compiled tick answered
+        self._batch: _Cases | None = None  # the loop's cases, when served at once
         self.q = Q_NOMINAL.copy()
         self.failures = 0
         self.solves = 0  # QPs posed (base and arm ticks); failures counts those that failed
@@ -273,6 +274,117 @@ class QPController(Controller):
         target = r_gb + (J_arm @ x[QD]) * dt
         return ArmCommand(s_dot, min(s + s_dot * dt, self.problem.path.s_end), coordination, target)
 
+    # ------------------------------------------------------- N cases: the compiled tick
+    def _batch_mode(self, n: int) -> bool:
+        """Whether the loop's N cases are served at once (by the compiled tick, mapped
+        over them): from the first call with more than one case, on a controller that has
+        the compiled tick. (Without it, the default: one case at a time.)"""
+        if self._batch is None and n > 1 and self._tick is not None:
+            self._batch = _Cases(n)
+        return self._batch is not None
+
+    def _batch_answer(
+        self,
+        s: FloatArray,
+        r_b_hat: FloatArray,
+        r_gb: FloatArray,
+        v_b: FloatArray,
+        dt: float,
+        hold: float | None,
+    ) -> tuple[FloatArray, np.ndarray, FloatArray, FloatArray]:
+        """:meth:`_tick_answer` for N cases: the optima (N, 10), which cases fell back
+        (N,), the Jacobians (N, 3, 6) and ``r_dg - (b_hat, 0)`` (N, 3). A case whose
+        compiled answer breaks a constraint is done the ordinary way, alone."""
+        assert self._tick is not None and self._batch is not None
+        p, cases = self.problem, self._batch
+        r_dg, dr_ds = p.path.position(s), p.path.derivative(s)
+        b_hat = np.ascontiguousarray(r_b_hat[:, :2], dtype=np.float64)
+        offsets = ()
+        if hold is not None:
+            offsets = tuple(
+                (o.distance, np.ascontiguousarray(o.away[..., :2]))
+                for o in (ob.offset(b_hat) for ob in p.obstacles)
+            )
+        t0 = time.perf_counter()
+        ans = self._tick.batch(
+            dt,
+            hold,
+            r_dg,
+            dr_ds,
+            np.ascontiguousarray(r_gb[:, :3], dtype=np.float64),
+            b_hat,
+            np.ascontiguousarray(v_b[:, :2], dtype=np.float64),
+            cases.q,
+            offsets,
+            p.nominal_speed(s),
+            np.linalg.norm(dr_ds, axis=-1),
+        )
+        self.backend_time = (time.perf_counter() - t0) / len(s)
+        x, q, J = ans.x, ans.q, ans.J_arm
+        good = ans.violation <= CHECK_TOL  # (NaN: no solution)
+        failed = np.zeros(len(s), dtype=bool)
+        for k in np.flatnonzero(~good):  # the ordinary path, one case
+            self.q = cases.q[k].copy()
+            failures, recoveries = self.failures, self.recoveries
+            state = self._state(float(s[k]), r_b_hat[k], r_gb[k], v_b[k], dt, hold)
+            xk = self._solve(state)
+            q[k], J[k] = self.q, state.J_arm
+            cases.failures[k] += self.failures - failures
+            cases.recoveries[k] += self.recoveries - recoveries
+            if xk is None:
+                failed[k] = True
+            else:
+                x[k] = xk
+        self.solves += int(good.sum())
+        self.compiled_ticks += int(good.sum())
+        cases.q, cases.solves = q, cases.solves + 1
+        r_dgb = r_dg.copy()
+        r_dgb[:, :2] -= b_hat
+        return x, failed, J, r_dgb
+
+    def base_batch(self, cases, s, r_b_hat, r_gb) -> BaseCommand:
+        if not self._batch_mode(len(s)):
+            return super().base_batch(cases, s, r_b_hat, r_gb)
+        p, n = self.problem, len(s)
+        hold = 1.0 / p.rates.base_hz
+        x, failed, _, _ = self._batch_answer(
+            s, r_b_hat, r_gb, np.zeros((n, 3)), 1.0 / p.rates.arm_hz, hold
+        )
+        v = np.zeros((n, 3))
+        v[:, :2] = np.where(failed[:, None], 0.0, x[:, VB])  # fallback: hold the base
+        nan = np.full((n, 3), np.nan)
+        return BaseCommand(v, nan, nan, np.zeros(n, dtype=bool))
+
+    def arm_batch(self, cases, s, r_b_hat, r_gb, v_b, dt) -> ArmCommand:
+        if not self._batch_mode(len(s)):
+            return super().arm_batch(cases, s, r_b_hat, r_gb, v_b, dt)
+        x, failed, J, r_dgb = self._batch_answer(s, r_b_hat, r_gb, v_b, dt, None)
+        coordination = laws.coordination_factor(r_dgb, self.problem.bands)
+        s_dot = np.where(failed, 0.0, x[:, SDOT])  # fallback: the reference stops
+        moved = np.einsum("nij,nj->ni", J, x[:, QD]) * dt
+        target = r_gb + np.where(failed[:, None], 0.0, moved)  # and the arm holds
+        s_next = np.minimum(s + s_dot * dt, self.problem.path.s_end)
+        return ArmCommand(s_dot, s_next, coordination, target)
+
+    def take(self, keep: np.ndarray) -> None:
+        if self._batch is not None:
+            self._batch = self._batch.take(keep)
+
+    def diagnostics_batch(self) -> dict[str, FloatArray]:
+        """:meth:`diagnostics` per case, when the cases are served at once: each case's
+        QPs, failures and recoveries, -1 iterations and the mapped evaluation's time per
+        case [us]."""
+        if self._batch is None:
+            return super().diagnostics_batch()
+        c = self._batch
+        return {
+            "qp_solves": c.solves.astype(np.float64),
+            "qp_failures": c.failures.astype(np.float64),
+            "qp_recoveries": c.recoveries.astype(np.float64),
+            "qp_iterations": np.full(len(c.q), -1.0),
+            "qp_solve_us": np.full(len(c.q), 1e6 * self.backend_time),
+        }
+
     def diagnostics(self) -> dict[str, float]:
         """Per-tick columns for the trace: QPs posed, solver failures and recovery QPs so
         far, and with OSQP or DAQP the last solve's iterations and the solver's own solve
@@ -282,4 +394,21 @@ class QPController(Controller):
         out["qp_recoveries"] = float(self.recoveries)
         if self._warm is not None:
             out |= {"qp_iterations": float(self.iterations), "qp_solve_us": 1e6 * self.backend_time}
+        return out
+
+
+class _Cases:
+    """What the controller keeps per case when it serves N at once: the joints' estimate
+    (N, 6) [rad] and each case's QPs, failures and recovery QPs so far."""
+
+    def __init__(self, n: int) -> None:
+        self.q = np.tile(Q_NOMINAL, (n, 1))
+        self.solves = np.zeros(n, dtype=np.int64)
+        self.failures = np.zeros(n, dtype=np.int64)
+        self.recoveries = np.zeros(n, dtype=np.int64)
+
+    def take(self, keep: np.ndarray) -> _Cases:
+        out = _Cases.__new__(_Cases)
+        out.q, out.solves = self.q[keep], self.solves[keep]
+        out.failures, out.recoveries = self.failures[keep], self.recoveries[keep]
         return out

@@ -283,7 +283,7 @@ def test_the_wrist_ik_expression_is_the_scalar_ik(p, ref):
     q1, ok1 = puma.ik_wrist_nearest_one(p, ref)
     q, ok = ik(p, ref)
     assert bool(ok) == ok1
-    np.testing.assert_allclose(np.ravel(q), q1, rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(q.full().ravel(), q1, rtol=0.0, atol=1e-12)
 
 
 def test_the_wrist_centre_expression_and_its_jacobian_are_pinocchios():
@@ -295,5 +295,5 @@ def test_the_wrist_centre_expression_and_its_jacobian_are_pinocchios():
     rng = np.random.default_rng(3)
     for q in rng.uniform(-np.pi, np.pi, (200, 6)):
         centre, J = fk(q)
-        np.testing.assert_allclose(np.ravel(centre), puma.wrist_centre(q), atol=1e-14)
-        np.testing.assert_allclose(np.array(J), body.arm_jacobian(q), atol=1e-12)
+        np.testing.assert_allclose(centre.full().ravel(), puma.wrist_centre(q), atol=1e-14)
+        np.testing.assert_allclose(J.full(), body.arm_jacobian(q), atol=1e-12)

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import replace
 from typing import Any
 
@@ -40,7 +41,15 @@ from mmopt.sim.cases import CaseStack
 from mmopt.sim.engine import Finish, Start, Tick, run
 from mmopt.sim.loop import simulate
 from mmopt.verify.coverage import admissible_cells, draw_in_cells, visited
-from mmopt.verify.search import Batch, CrossEntropy, Evaluation, minimise
+from mmopt.verify.search import (
+    Batch,
+    CrossEntropy,
+    Evaluation,
+    Judge,
+    Measure,
+    Minimisation,
+    minimise_together,
+)
 from mmopt.verify.states import admissible, states
 from mmopt.verify.trap import TRAP_FRACTION, score
 
@@ -169,6 +178,57 @@ def replay(problem: Problem, s0: float, b0: np.ndarray) -> dict[str, Any]:
     }
 
 
+def _qp_settings(method: str, batch: int, elite: int) -> CrossEntropy:
+    return CrossEntropy(
+        batch=batch,
+        elite=elite,
+        uniform=method != "cross-entropy",
+        count_rejected=False,
+        max_draws=MAX_DRAWS,
+        ranges=False,
+    )
+
+
+def _qp_search(
+    problem: Problem, budget: int, seed: int, settings: CrossEntropy
+) -> tuple[Minimisation, Judge]:
+    """One QP-loop trap search a round at a time (:class:`Minimisation`) and its judge."""
+
+    def admit(cases: CaseStack, s0: np.ndarray, b0: np.ndarray) -> np.ndarray:
+        return _admit(problem, s0, b0)
+
+    def judge(batch: Batch, measured: dict[str, np.ndarray]) -> Evaluation:
+        scores = measured["score"]
+        return Evaluation(scores, scores, scores)
+
+    def confirm(batch: Batch, k: int, scores: np.ndarray) -> dict[str, Any] | None:
+        rep = replay(problem, float(batch.s0[k]), batch.b0[k])
+        if not rep["confirmed"]:
+            return None
+        found = {"s": float(batch.s0[k]), "b": batch.b0[k].tolist()}
+        return found | {"score": float(scores[k]), "replay": rep}
+
+    search = Minimisation(problem, budget, seed, settings, admit, TRAP_FRACTION, confirm)
+    return search, judge
+
+
+def _measure(problem: Problem) -> Measure:
+    """The QP-loop searches' measure: each rollout's score (:func:`rollouts`, on DAQP where
+    it is installed)."""
+    solver = _fast_solver()
+
+    def run(problems, s0, b0, gripper, **_: Any) -> dict[str, np.ndarray]:
+        return {"score": rollouts(problem, s0, b0, HORIZON, WINDOW, solver)}
+
+    return run
+
+
+METHOD_NAMES = {
+    "cross-entropy": "cross-entropy search over QP-loop rollouts",
+    "random": "uniform random initial states",
+}
+
+
 def search_qp_traps(
     problem: Problem,
     budget: int = 16,
@@ -181,38 +241,33 @@ def search_qp_traps(
     ``budget`` rollouts (states drawn outside the admissible set are not rolled out and do
     not count; at most ``MAX_DRAWS * budget`` are drawn). ``method="random"``: uniform
     states, same budget, no refits. (The problem's ``[verify] ranges`` are not searched
-    here: each rollout is a scalar simulation.)"""
-    solver = _fast_solver()
-    settings = CrossEntropy(
-        batch=batch,
-        elite=elite,
-        uniform=method != "cross-entropy",
-        count_rejected=False,
-        max_draws=MAX_DRAWS,
-        ranges=False,
-    )
+    here.)"""
+    search, judge = _qp_search(problem, budget, seed, _qp_settings(method, batch, elite))
+    out = minimise_together([(search, judge)], _measure(problem))[0]
+    return out.result(METHOD_NAMES[method], seed, best_score=out.best, states_drawn=out.drawn)
 
-    def admit(cases: CaseStack, s0: np.ndarray, b0: np.ndarray) -> np.ndarray:
-        return _admit(problem, s0, b0)
 
-    def evaluate(batch: Batch) -> Evaluation:
-        scores = rollouts(problem, batch.s0, batch.b0, HORIZON, WINDOW, solver)
-        return Evaluation(scores, scores, scores)
-
-    def confirm(batch: Batch, k: int, scores: np.ndarray) -> dict[str, Any] | None:
-        rep = replay(problem, float(batch.s0[k]), batch.b0[k])
-        if not rep["confirmed"]:
-            return None
-        found = {"s": float(batch.s0[k]), "b": batch.b0[k].tolist()}
-        return found | {"score": float(scores[k]), "replay": rep}
-
-    out = minimise(problem, budget, seed, settings, admit, evaluate, TRAP_FRACTION, confirm)
-    method_name = (
-        "cross-entropy search over QP-loop rollouts"
-        if method == "cross-entropy"
-        else "uniform random initial states"
-    )
-    return out.result(method_name, seed, best_score=out.best, states_drawn=out.drawn)
+def search_qp_traps_together(
+    problem: Problem,
+    budget: int = 16,
+    seeds: Sequence[int] = (0,),
+    batch: int = 8,
+    elite: int = 3,
+) -> dict[tuple[str, int], dict[str, Any]]:
+    """:func:`search_qp_traps` by each method and seed, in step
+    (:func:`~mmopt.verify.search.minimise_together`: one closed loop a round for every
+    search's batch, a batch the two methods of a seed both draw rolled out once), by
+    ``(method, seed)``. Each result is what the search gives alone."""
+    keys = [(method, seed) for seed in seeds for method in METHOD_NAMES]
+    searches = [
+        _qp_search(problem, budget, seed, _qp_settings(method, batch, elite))
+        for method, seed in keys
+    ]
+    outcomes = minimise_together(searches, _measure(problem))
+    return {
+        (m, seed): o.result(METHOD_NAMES[m], seed, best_score=o.best, states_drawn=o.drawn)
+        for (m, seed), o in zip(keys, outcomes, strict=True)
+    }
 
 
 def sweep_cells(problem: Problem, cells: int = SWEEP_CELLS, seed: int = 0) -> dict[str, Any]:

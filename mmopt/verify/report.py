@@ -58,7 +58,7 @@ from mmopt.verify.coverage import coverage
 from mmopt.verify.deadlock import baseline_annealing, baseline_random, search_equilibria
 from mmopt.verify.feasibility import path_feasibility
 from mmopt.verify.qp_loop import REPLAY_HORIZON as QP_REPLAY_HORIZON
-from mmopt.verify.qp_loop import SWEEP_CELLS, search_qp_traps, sweep_cells
+from mmopt.verify.qp_loop import SWEEP_CELLS, search_qp_traps_together, sweep_cells
 from mmopt.verify.regions import enumeration_report, search_by_regions
 from mmopt.verify.results import (
     BoundCounterexample,
@@ -286,9 +286,9 @@ def _jobs(
                 jobs["shooting", key, seed] = Job(search_traps_shooting, (p, shooting_budget, seed))
         own = own_trace if loop.ideal_hz is None else None
         jobs["restarts", key] = Job(restart_own_run, (p, loop, own))
+    for i, part in enumerate(_cut(qp_seeds, parts)):
+        jobs["qp traps", i] = Job(search_qp_traps_together, (p, qp_budget, part))
     for seed in range(qp_seeds):
-        jobs["qp", seed] = Job(search_qp_traps, (p, qp_budget, seed))
-        jobs["qp random", seed] = Job(search_qp_traps, (p, qp_budget, seed), {"method": "random"})
         jobs["qp sweep", seed] = Job(sweep_cells, (p, qp_sweep_cells, seed))
     for seed in range(seeds):
         jobs["deadlock", seed] = Job(search_equilibria, (p, budget, seed))
@@ -377,8 +377,8 @@ def verify(
     names = list(jobs)
     bar = _Progress(len(jobs), problem.name, progress)
     done = dict(zip(jobs, run_all(list(jobs.values()), workers, scheduler, step), strict=True))
-    for name in [k for k in done if k[0] in ("bounds", "traps")]:  # by search and seed
-        done |= {(name[0], name[1], *k): v for k, v in done.pop(name).items()}
+    for name in [k for k in done if k[0] in ("bounds", "traps", "qp traps")]:  # by seed
+        done |= {(*name[:-1], *k): v for k, v in done.pop(name).items()}
     ours = [done["deadlock", seed] for seed in range(seeds)]
     by_regions = [done["deadlock regions", seed] for seed in range(seeds)]
     rand = [done["deadlock random", seed] for seed in range(seeds)]
@@ -429,8 +429,8 @@ def verify(
         )
         for key, loop in LOOPS.items()
     }
-    qp_ours = [done["qp", seed] for seed in range(qp_seeds)]
-    qp_rand = [done["qp random", seed] for seed in range(qp_seeds)]
+    qp_ours = [done["qp traps", "cross-entropy", seed] for seed in range(qp_seeds)]
+    qp_rand = [done["qp traps", "random", seed] for seed in range(qp_seeds)]
     qp_sweep = [done["qp sweep", seed] for seed in range(qp_seeds)]
     qp_all = qp_ours + qp_rand + qp_sweep
     qp_cover = coverage(problem, [r["visited"] for r in qp_all])

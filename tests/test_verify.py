@@ -564,6 +564,16 @@ def test_the_ratio_to_random_is_over_every_seed_and_a_lower_bound_where_random_f
     assert random_over_ours(ours, summary([600, None, None, None, 1200]))[1]
     # Ours failing on half its seeds or more has no known median: no ratio.
     assert random_over_ours(summary([100, None, None]), summary([None] * 3)) == (None, False)
+    # Neither found anything: one line in the report, not a "no ratio" per method.
+    from mmopt.verify.report import _ratios
+
+    nothing = Ratio.of(summary([None] * 3), summary([None] * 3))
+    assert not nothing.found and Ratio.of(summary([100, None, None]), summary([None] * 3)).found
+    lines = _ratios([nothing, nothing], "Rollouts", "uniform random")
+    assert lines == [
+        "",
+        "No ratio to uniform random: neither it nor any of ours found anything on any seed.",
+    ]
 
 
 def test_a_trap_rollout_stopped_once_past_the_threshold_decides_as_the_whole_one():

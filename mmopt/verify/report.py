@@ -501,9 +501,11 @@ def verify(
 
 def _ratios(ratios: Sequence[Ratio], cost: str, baseline: str) -> list[str]:
     """Each of our searches' ratio in words: "at least" where it is a lower bound, and why;
-    none where ours has no known median."""
+    none where ours has no known median; one line where nothing was found at all."""
     lines = []
     for r in ratios:
+        if not r.found:  # neither found anything: said once, below
+            continue
         if r.value is None:
             lines.append(
                 f"- {r.method}: no ratio (it found nothing on half its seeds or more, so its "
@@ -518,7 +520,11 @@ def _ratios(ratios: Sequence[Ratio], cost: str, baseline: str) -> list[str]:
         else:
             lines.append(f"- {r.method}: {_short_ratio(r)} (the medians over every seed)")
     if not lines:
-        return []
+        return (
+            ["", f"No ratio to {baseline}: neither it nor any of ours found anything on any seed."]
+            if ratios
+            else []
+        )
     return ["", f"{cost}, {baseline} over each of ours:", "", *lines]
 
 

@@ -334,19 +334,23 @@ class Ratio:
             on half its seeds or more (its own median is then not known).
         lower_bound: Whether ``value`` is only a lower bound: random found nothing on half
             its seeds or more, so its median is a budget it spent, short of what it needed.
+        found: Whether either found anything on any seed (where neither did, there is
+            nothing to compare: the reports say so once rather than per method).
     """
 
     method: str
     value: float | None
     lower_bound: bool
+    found: bool = True
 
     @classmethod
     def of(cls, ours: MethodSummary, rand: MethodSummary) -> Ratio:
         mine, mine_censored = ours.median_over_seeds()
         theirs, censored = rand.median_over_seeds()
+        found = ours.successes + rand.successes > 0
         if mine_censored or mine <= 0:
-            return cls(ours.method, None, False)
-        return cls(ours.method, theirs / mine, censored)
+            return cls(ours.method, None, False, found)
+        return cls(ours.method, theirs / mine, censored, found)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

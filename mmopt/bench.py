@@ -458,7 +458,47 @@ def bench_qp(quick: bool) -> list[Entry]:
                     f"QP solve, {solver} via qpsolvers ({label})", t, "us", "OSQP kept warm", ours
                 )
             )
-    return entries
+    return entries + _bench_qp_build(quick)
+
+
+def _bench_qp_build(quick: bool) -> list[Entry]:
+    """One tick's QP built by the tasks' and limits' numpy methods (``build_qp``) against
+    the same QP compiled (:mod:`mmopt.control.qp.compiled`), on the states of the paper's
+    run (the same QPs to 1e-12, tests/test_qp.py)."""
+    from mmopt.control.qp.build import build_qp, held_variables
+    from mmopt.control.qp.compiled import CompiledBuild
+
+    problem = load_problem(PROBLEMS / "paper_experiment.toml")
+    problem = problem.with_fields({"sim.t_max": 5.0 if quick else 20.0})
+    ctrl = QPController(problem, compiled=False)
+    states: list = []
+    build = ctrl.build
+    ctrl.build = lambda state: (states.append(state), build(state))[1]  # type: ignore[method-assign]
+    simulate(problem, controller=ctrl)
+    helds = [held_variables(st, ctrl.settings.yaw_rate_max) for st in states]
+    compiled = CompiledBuild(ctrl.tasks, ctrl.limits)
+    pairs = list(zip(states, helds, strict=True))
+    [compiled(st, h) for st, h in pairs]  # each structure compiled before the timing
+
+    def objects() -> None:
+        for st, h in pairs:
+            build_qp(st, ctrl.tasks, ctrl.limits, h)
+
+    def compiled_all() -> None:
+        for st, h in pairs:
+            compiled(st, h)
+
+    t_obj, t_comp = best_times([objects, compiled_all], 3)
+    n = len(pairs)
+    return [
+        Entry.compared(
+            f"QP build, compiled (one CasADi function a structure; {n} ticks of the paper's run)",
+            t_comp / n * 1e6,
+            "us",
+            "build_qp: the tasks' and limits' numpy methods",
+            t_obj / n * 1e6,
+        )
+    ]
 
 
 @benchmark("verifier")
@@ -536,7 +576,66 @@ def bench_searches(quick: bool) -> list[Entry]:
                 at_least=2.0,
             )
         )
-    return entries
+    return entries + _bench_qp_rollouts(problem, quick) + _bench_shooting(problem, quick)
+
+
+def _bench_qp_rollouts(problem: Problem, quick: bool) -> list[Entry]:
+    """QP-loop rollouts (15 s each) through the one closed loop at once, the QP controller
+    serving the cases together, against the same rollouts one run each."""
+    import qpsolvers
+
+    from mmopt.verify import qp_loop
+    from mmopt.verify.search import _sample
+    from mmopt.verify.states import states
+
+    if "daqp" not in qpsolvers.available_solvers:
+        return []
+    n = 8 if quick else 64
+    s0, b0 = states(problem, _sample(problem, 4 * n, np.random.default_rng(0)))
+    keep = np.flatnonzero(qp_loop._admit(problem, s0, b0))[:n]
+    s0, b0 = s0[keep], b0[keep]
+
+    def together() -> None:
+        qp_loop.rollouts(problem, s0, b0, solver="daqp")
+
+    def alone() -> None:
+        for s, b in zip(s0, b0, strict=True):
+            qp_loop._rollout(problem, float(s), b, qp_loop.HORIZON, qp_loop.WINDOW, "daqp")
+
+    both, one = best_times([together, alone], 1)
+    return [
+        Entry.compared(
+            f"QP-loop rollouts, {len(s0)} at once (the QP controller serving them together), "
+            "per rollout",
+            both / len(s0),
+            "s",
+            "the same rollouts one run each",
+            one / len(s0),
+        )
+    ]
+
+
+def _bench_shooting(problem: Problem, quick: bool) -> list[Entry]:
+    """Multiple shooting's IPOPT iteration with the compiled Euler step against the whole
+    NLP expanded for CasADi's virtual machine (the same iterates)."""
+    from mmopt.verify.shooting import build_shooting, search_traps_shooting
+
+    budget = 30 if quick else 120
+    per_iteration = []
+    for compiled in (True, False):
+        nlp = build_shooting(problem, compiled=compiled)
+        t0 = time.perf_counter()
+        run = search_traps_shooting(problem, budget, 0, nlp=nlp)
+        per_iteration.append((time.perf_counter() - t0) / run["evaluations"] * 1e3)
+    return [
+        Entry.compared(
+            "multiple shooting, one IPOPT iteration (the loop over 30 s), the Euler step compiled",
+            per_iteration[0],
+            "ms",
+            "the whole NLP expanded on CasADi's virtual machine",
+            per_iteration[1],
+        )
+    ]
 
 
 def _bench_sweep_spec(n: int, quick: bool):

@@ -77,9 +77,10 @@ def placements(problem: Problem) -> list[tuple[int, Any]]:
     return out
 
 
-def interval_function(problem: Problem, steps: int) -> ca.Function:
+def interval_function(problem: Problem, steps: int, compiled: bool = True) -> ca.Function:
     """One shooting interval: ``steps`` Euler steps of the loop, ``(z, P) -> z`` (6,), with
-    ``P`` the placements of :func:`placements` (2 per obstacle, empty without)."""
+    ``P`` the placements of :func:`placements` (2 per obstacle, empty without); the step
+    compiled (:func:`_compiled`) unless ``compiled`` is False."""
     p = problem
     r_dg_f, dr_f = _path_functions(p)
     gamma = p.gains.gamma_continuous(p.rates.arm_hz)
@@ -99,7 +100,8 @@ def interval_function(problem: Problem, steps: int) -> ca.Function:
     s_next = ca.fmin(s + sdot * STEP, p.path.s_end)
     g_next = g + blend * (r_dg_f(s_next) - g)
     b_next = b + v_b[:2] * STEP
-    one = _compiled(ca.Function("step", [z, P], [ca.vertcat(s_next, b_next, g_next)]).expand())
+    one = ca.Function("step", [z, P], [ca.vertcat(s_next, b_next, g_next)]).expand()
+    one = _compiled(one) if compiled else one
     many = one.fold(steps)  # (z, [P P ... P]) -> z after the steps
     return ca.Function("interval", [z, P], [many(z, ca.repmat(P, 1, steps))])
 
@@ -151,14 +153,17 @@ class ShootingNLP:
     placed: tuple[tuple[int, Any], ...]
 
 
-def build_shooting(problem: Problem, nodes: int = NODES, horizon: float = HORIZON) -> ShootingNLP:
+def build_shooting(
+    problem: Problem, nodes: int = NODES, horizon: float = HORIZON, compiled: bool = True
+) -> ShootingNLP:
     """The NLP of the module docstring: continuity between nodes, the initial node as the
     trap search's states (gripper on the desired point, base in the band annulus and
     outside every point obstacle's R_L), the placements within their ranges, progress
-    ``s(T) - s(0)`` minimised."""
+    ``s(T) - s(0)`` minimised. ``compiled`` False: the whole NLP expanded for CasADi's
+    virtual machine instead of calling the compiled step (the bench's baseline)."""
     p = problem
     steps = max(1, round(horizon / nodes / STEP))
-    F = interval_function(p, steps)
+    F = interval_function(p, steps, compiled)
     r_dg_f, _ = _path_functions(p)
     placed = tuple(placements(p))
     Z = ca.MX.sym("Z", 6, nodes + 1)
@@ -183,7 +188,7 @@ def build_shooting(problem: Problem, nodes: int = NODES, horizon: float = HORIZO
         {"x": ca.vertcat(ca.vec(Z), P), "f": Z[0, nodes] - s_0, "g": ca.vertcat(*g)},
         {
             "print_time": False,
-            "expand": False,  # the interval calls the compiled step
+            "expand": not compiled,  # (compiled: the intervals call the compiled step)
             "error_on_fail": False,
             "ipopt": {
                 "print_level": 0,

@@ -51,7 +51,10 @@ class QPController(Controller):
     QP (:mod:`.recovery`), which drives the robot back inside; those ticks are counted too.
     With ``compiled`` (the default) and tasks and limits that all give their CasADi
     expressions (the defaults do), each tick's QP is evaluated by one compiled function
-    (:mod:`.compiled`) instead of the objects' numpy methods: the same QP, faster.
+    (:mod:`.compiled`) instead of the objects' numpy methods: the same QP, faster. On
+    DAQP (and ``record`` None) the whole tick, kinematics and solve too, is one compiled
+    call (:mod:`.compiled_tick`), and the loop's N cases are served at once by it mapped
+    over them (:meth:`base_batch`, :meth:`arm_batch`), each case's joints its own.
     """
 
     def __init__(

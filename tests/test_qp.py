@@ -574,3 +574,6 @@ def test_the_qp_controller_serves_n_cases_at_once_as_it_serves_each_alone():
         assert np.abs(a - b).max() <= 1e-9, f"case {k} departs by {np.abs(a - b).max():.3g}"
         recovered += a[-1, 4] > 0
     assert recovered >= 1  # the start inside R_L needed the recovery QP
+    # its cases are one run's: another run of its own is refused, saying why
+    with pytest.raises(ValueError, match="one controller per run"):
+        run(CaseStack.of([problem]).take([0, 0]), Start(s0[:2], starts[:2]), controller=ctrl)

@@ -284,6 +284,11 @@ class QPController(Controller):
         the compiled tick. (Without it, the default: one case at a time.)"""
         if self._batch is None and n > 1 and self._tick is not None:
             self._batch = _Cases(n)
+        if self._batch is not None and len(self._batch.q) != n:
+            raise ValueError(
+                f"this QP controller serves the {len(self._batch.q)} cases of a run and was "
+                f"given {n}: make one controller per run"
+            )
         return self._batch is not None
 
     def _batch_answer(

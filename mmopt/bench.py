@@ -22,7 +22,8 @@ import numpy as np
 
 from mmopt import laws, timeopt
 from mmopt.control.qp import CHECK_TOL, QPController, max_violation, solve_qp
-from mmopt.control.qp.build import FreeIndex, kept_rows
+from mmopt.control.qp.build import FreeIndex, build_qp, held_variables, kept_rows
+from mmopt.control.qp.compiled import CompiledBuild
 from mmopt.control.qp.daqp_solver import DAQPSolver
 from mmopt.control.qp.osqp_solver import (
     EPS,
@@ -43,8 +44,11 @@ from mmopt.sim.loop import simulate
 from mmopt.sim.metrics import compute_metrics
 from mmopt.sweep.run import run_sweep
 from mmopt.sweep.spec import Axis, Sweep
+from mmopt.verify import qp_loop
 from mmopt.verify.bounds import search_bound, search_bounds
 from mmopt.verify.rollouts import LOOPS
+from mmopt.verify.search import _sample
+from mmopt.verify.states import states
 
 #: The problem files shipped with mmopt.
 PROBLEMS = Path(__file__).resolve().parent.parent / "problems"
@@ -465,19 +469,16 @@ def _bench_qp_build(quick: bool) -> list[Entry]:
     """One tick's QP built by the tasks' and limits' numpy methods (``build_qp``) against
     the same QP compiled (:mod:`mmopt.control.qp.compiled`), on the states of the paper's
     run (the same QPs to 1e-12, tests/test_qp.py)."""
-    from mmopt.control.qp.build import build_qp, held_variables
-    from mmopt.control.qp.compiled import CompiledBuild
-
     problem = load_problem(PROBLEMS / "paper_experiment.toml")
     problem = problem.with_fields({"sim.t_max": 5.0 if quick else 20.0})
     ctrl = QPController(problem, compiled=False)
-    states: list = []
+    recorded: list = []
     build = ctrl.build
-    ctrl.build = lambda state: (states.append(state), build(state))[1]  # type: ignore[method-assign]
+    ctrl.build = lambda state: (recorded.append(state), build(state))[1]  # type: ignore[method-assign]
     simulate(problem, controller=ctrl)
-    helds = [held_variables(st, ctrl.settings.yaw_rate_max) for st in states]
+    helds = [held_variables(st, ctrl.settings.yaw_rate_max) for st in recorded]
     compiled = CompiledBuild(ctrl.tasks, ctrl.limits)
-    pairs = list(zip(states, helds, strict=True))
+    pairs = list(zip(recorded, helds, strict=True))
     [compiled(st, h) for st, h in pairs]  # each structure compiled before the timing
 
     def objects() -> None:
@@ -583,10 +584,6 @@ def _bench_qp_rollouts(problem: Problem, quick: bool) -> list[Entry]:
     """QP-loop rollouts (15 s each) through the one closed loop at once, the QP controller
     serving the cases together, against the same rollouts one run each."""
     import qpsolvers
-
-    from mmopt.verify import qp_loop
-    from mmopt.verify.search import _sample
-    from mmopt.verify.states import states
 
     if "daqp" not in qpsolvers.available_solvers:
         return []

@@ -9,7 +9,11 @@ per structure (base or arm tick, the obstacles, the held variables), and evaluat
 tick through its buffer: one call into CasADi's virtual machine, writing straight into the
 QP's arrays. It returns the :class:`~mmopt.control.qp.build.QPBuild` that ``build_qp``
 returns (the same rows, names and blocks, the same numbers to rounding; the tests hold
-them side by side), so the solvers, the records and the recovery QP see no difference.
+them side by side), so the solvers, the records and the recovery QP see no difference;
+and with it the QP's free form (``QPBuild.free``: the held values substituted, the rows
+without a free variable set aside, :func:`free_form_expr`), which the warm OSQP takes as
+it is. The QP controller's compiled tick (:mod:`.compiled_tick`) builds on
+:func:`assemble` and :func:`free_form_expr`.
 
 A task or limit of one's own without these methods makes the controller build with
 ``build_qp``, as before (:func:`compilable`).

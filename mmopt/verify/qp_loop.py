@@ -38,9 +38,10 @@ from mmopt.control.qp import QPController, obstacle_margin
 from mmopt.obstacles import obstacle_behaviour
 from mmopt.problem import Problem
 from mmopt.sim.cases import CaseStack
-from mmopt.sim.engine import Finish, Start, Tick, run
+from mmopt.sim.engine import Start, Tick, run
 from mmopt.sim.loop import simulate
 from mmopt.verify.coverage import admissible_cells, draw_in_cells, visited
+from mmopt.verify.rollouts import Progress
 from mmopt.verify.search import (
     Batch,
     CrossEntropy,
@@ -99,13 +100,13 @@ def _rollout_problem(problem: Problem, horizon: float, solver: str | None) -> Pr
     return replace(p, sim=replace(p.sim, t_max=horizon, odometry_noise=0.0))
 
 
-class WindowProgress:
-    """Per rollout, the path parameter when the final window opens and the arc the
-    reference travels in it [m] (``s_dot |r'(s)|`` over the arm ticks from ``opens`` [s])."""
+class WindowProgress(Progress):
+    """:class:`~mmopt.verify.rollouts.Progress` over the arm ticks from ``opens`` [s] on
+    (the final window), and each rollout's path parameter when the window opens."""
 
     def __init__(self, n: int, opens: float) -> None:
+        super().__init__(n)
         self.opens = opens
-        self.arc = np.zeros(n)
         self.s_from = np.full(n, np.nan)
 
     def tick(self, tick: Tick) -> None:
@@ -113,11 +114,7 @@ class WindowProgress:
             return
         first = np.isnan(self.s_from[tick.idx])
         self.s_from[tick.idx[first]] = tick.s[first]
-        speed = np.linalg.norm(tick.cases.path.derivative(tick.s), axis=-1)
-        self.arc[tick.idx] += tick.arm.s_dot * speed / tick.cases.arm_hz
-
-    def finish(self, finish: Finish) -> None:
-        pass
+        super().tick(tick)
 
 
 def rollouts(
@@ -158,6 +155,15 @@ def _admit(problem: Problem, s0: np.ndarray, b0: np.ndarray) -> np.ndarray:
     """The starts the QP loop's searches roll out: admissible, inside the QP's set, and
     short of the path's end (a start at the end is no problem to run)."""
     return admissible(problem, s0, b0) & _inside_qp_set(problem, b0) & (s0 < problem.path.s_end)
+
+
+def _confirmed(problem: Problem, s0: float, b0: np.ndarray, score: float) -> dict[str, Any] | None:
+    """A QP-loop counterexample from (s0, b0), scored ``score``, if its :func:`replay`
+    confirms it; else None."""
+    rep = replay(problem, s0, b0)
+    if not rep["confirmed"]:
+        return None
+    return {"s": s0, "b": b0.tolist(), "score": score, "replay": rep}
 
 
 def replay(problem: Problem, s0: float, b0: np.ndarray) -> dict[str, Any]:
@@ -202,11 +208,7 @@ def _qp_search(
         return Evaluation(scores, scores, scores)
 
     def confirm(batch: Batch, k: int, scores: np.ndarray) -> dict[str, Any] | None:
-        rep = replay(problem, float(batch.s0[k]), batch.b0[k])
-        if not rep["confirmed"]:
-            return None
-        found = {"s": float(batch.s0[k]), "b": batch.b0[k].tolist()}
-        return found | {"score": float(scores[k]), "replay": rep}
+        return _confirmed(problem, float(batch.s0[k]), batch.b0[k], float(scores[k]))
 
     search = Minimisation(problem, budget, seed, settings, admit, TRAP_FRACTION, confirm)
     return search, judge
@@ -290,10 +292,7 @@ def sweep_cells(problem: Problem, cells: int = SWEEP_CELLS, seed: int = 0) -> di
     for k in np.argsort(scores):
         if not scores[k] < TRAP_FRACTION:
             break
-        rep = replay(problem, float(s0[k]), b0[k])
-        if rep["confirmed"]:
-            found = {"s": float(s0[k]), "b": b0[k].tolist(), "score": float(scores[k])}
-            found |= {"replay": rep}
+        if (found := _confirmed(problem, float(s0[k]), b0[k], float(scores[k]))) is not None:
             break
     return {
         "method": f"a sweep: one uniform state in each of {cells} random admissible cells",

@@ -22,7 +22,7 @@ A task or limit of one's own without these methods makes the controller build wi
 from __future__ import annotations
 
 import pickle
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -128,10 +128,54 @@ class _Compiled(NamedTuple):
     kept: tuple[bool, ...]
 
 
-#: Compiled structures by (tasks and limits pickled, structure): a controller of equal
-#: tasks and limits (the verifier's rollouts, a sweep's cases) compiles nothing again.
-_COMPILED: dict[tuple[bytes, tuple], _Compiled] = {}
-_COMPILED_MAX = 64
+def fingerprint(*objects: Any) -> bytes | None:
+    """``objects`` pickled: the key under which what they compile is shared in the process
+    (None if they do not pickle: then compiled for their owner alone)."""
+    try:
+        return pickle.dumps(objects)
+    except Exception:
+        return None
+
+
+class CompiledCache:
+    """Compiled CasADi functions by (fingerprint, structure), shared in the process: a
+    controller of equal tasks and limits (the verifier's rollouts, a sweep's cases)
+    compiles nothing again. At most ``size``, the oldest dropped first."""
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self._items: dict[tuple[bytes, tuple], Any] = {}
+
+    def get(self, key: bytes | None, structure: tuple, make: Callable[[], Any]) -> Any:
+        """The function of ``structure`` under ``key``, made by ``make`` the first time
+        (every time where ``key`` is None)."""
+        if key is None:
+            return make()
+        full = (key, structure)
+        if full not in self._items:
+            if len(self._items) >= self.size:
+                self._items.pop(next(iter(self._items)))
+            self._items[full] = make()
+        return self._items[full]
+
+
+def bind(fn: Any, n: int | None = None) -> tuple[Any, FloatArray, FloatArray, tuple]:
+    """``fn`` (one vector in, one out; mapped over ``n`` cases if given) bound once to an
+    input and an output array ((n, inputs) and (n, outputs): CasADi's column-major
+    matrices are numpy's rows): ``(evaluate, arg, out, keep)``, ``keep`` the buffer and its
+    owner, to be kept alive with them."""
+    if n is None:
+        arg, out = np.empty(fn.nnz_in(0)), np.empty(fn.nnz_out(0))
+    else:
+        arg, out = np.empty((n, fn.nnz_in(0))), np.empty((n, fn.nnz_out(0)))
+        fn = fn.map(n)
+    buffer, evaluate = fn.buffer()
+    buffer.set_arg(0, memoryview(arg))
+    buffer.set_res(0, memoryview(out))
+    return evaluate, arg, out, (buffer, fn)
+
+
+_COMPILED = CompiledCache(64)
 
 
 class _Structure:
@@ -140,13 +184,9 @@ class _Structure:
     of its G (CasADi's function is shared; each build has its own buffer)."""
 
     def __init__(self, compiled: _Compiled, limits: Sequence[Limit], index: tuple) -> None:
-        fn, m = compiled.fn, compiled.m
-        self.arg, self.out = np.empty(fn.nnz_in(0)), np.empty(fn.nnz_out(0))
+        m = compiled.m
+        self.evaluate, self.arg, self.out, self._keep = bind(compiled.fn)
         self.n_state = len(self.arg) - len(index)
-        self.buffer, self.evaluate = fn.buffer()
-        self.buffer.set_arg(0, memoryview(self.arg))
-        self.buffer.set_res(0, memoryview(self.out))
-        self.fn = fn  # the buffer's owner, kept alive with it
         self.m, self.kept = m, compiled.kept
         self.names, self.blocks = _layout(tuple((limits[i], k) for i, k in compiled.made))
         self.free, self.held = free_variables(index)
@@ -176,10 +216,7 @@ class CompiledBuild:
             raise ValueError("CompiledBuild: a task or limit gives no CasADi expression")
         self.tasks, self.limits = list(tasks), list(limits)
         self._structures: dict[tuple, _Structure] = {}
-        try:
-            self._fingerprint: bytes | None = pickle.dumps((self.tasks, self.limits))
-        except Exception:  # a task or limit that does not pickle: compiled for this build
-            self._fingerprint = None
+        self._fingerprint = fingerprint(self.tasks, self.limits)
 
     def __call__(self, state: QPState, held: Mapping[int, float]) -> QPBuild:
         """The QP of ``state`` with ``held`` (index -> value) fixed: ``build_qp``'s."""
@@ -202,14 +239,7 @@ class CompiledBuild:
 
     def _compiled(self, key: tuple, state: QPState) -> _Compiled:
         """The structure ``key`` compiled, from the process's cache if it is there."""
-        if self._fingerprint is None:
-            return self._compile(state, key[2])
-        full = (self._fingerprint, key)
-        if full not in _COMPILED:
-            if len(_COMPILED) >= _COMPILED_MAX:
-                _COMPILED.pop(next(iter(_COMPILED)))
-            _COMPILED[full] = self._compile(state, key[2])
-        return _COMPILED[full]
+        return _COMPILED.get(self._fingerprint, key, lambda: self._compile(state, key[2]))
 
     def _compile(self, state: QPState, index: tuple[int, ...]) -> _Compiled:
         import casadi as ca

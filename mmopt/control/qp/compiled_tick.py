@@ -21,14 +21,21 @@ ordinary path's. The tests hold the two paths' runs side by side.
 
 from __future__ import annotations
 
-import pickle
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
 
 from mmopt.control.qp.build import free_variables, held_variables
-from mmopt.control.qp.compiled import SymbolicState, assemble, compilable, free_form_expr
+from mmopt.control.qp.compiled import (
+    CompiledCache,
+    SymbolicState,
+    assemble,
+    bind,
+    compilable,
+    fingerprint,
+    free_form_expr,
+)
 from mmopt.control.qp.limits import Limit
 from mmopt.control.qp.state import N_VARS
 from mmopt.control.qp.tasks import Task
@@ -54,8 +61,7 @@ class TickAnswer(NamedTuple):
 _SIZES = (N_VARS, 6, 1, 18, 1)
 
 #: Compiled ticks by (tasks, limits, arm and yaw bound pickled; structure).
-_COMPILED: dict[tuple[bytes, tuple], Any] = {}
-_COMPILED_MAX = 32
+_COMPILED = CompiledCache(32)
 
 
 class CompiledTick:
@@ -75,12 +81,7 @@ class CompiledTick:
         self.yaw_rate_max = float(yaw_rate_max)
         self._bound: dict[tuple, tuple] = {}  # per structure: (evaluate, arg, out, buffer)
         self._maps: dict[tuple, tuple] = {}  # the same, mapped, per (structure, cases)
-        try:
-            self._fingerprint: bytes | None = pickle.dumps(
-                (self.tasks, self.limits, puma._wrist, self.yaw_rate_max)
-            )
-        except Exception:  # something that does not pickle: compiled for this tick alone
-            self._fingerprint = None
+        self._fingerprint = fingerprint(self.tasks, self.limits, puma._wrist, self.yaw_rate_max)
         self._ends = np.cumsum(_SIZES)[:-1].tolist()
 
     def __call__(
@@ -103,7 +104,7 @@ class CompiledTick:
         key = (hold is None, len(offsets))
         bound = self._bound.get(key)
         if bound is None:
-            bound = self._bound[key] = self._bind(key)
+            bound = self._bound[key] = bind(self._function(key))
         evaluate, arg, out, _ = bound
         parts: list = [(dt,) if hold is None else (dt, hold), r_dg, dr_ds, r_gb, b_hat, v_b, q_ref]
         for dist, away in offsets:
@@ -136,9 +137,9 @@ class CompiledTick:
         key = (hold is None, len(offsets))
         bound = self._maps.get((key, n))
         if bound is None:
-            if len(self._maps) >= _COMPILED_MAX:
+            if len(self._maps) >= _COMPILED.size:
                 self._maps.pop(next(iter(self._maps)))
-            bound = self._maps[key, n] = self._bind(key, n)
+            bound = self._maps[key, n] = bind(self._function(key), n)
         evaluate, arg, out, _ = bound
         cols: list = [np.full((n, 1), dt)]
         if hold is not None:
@@ -158,34 +159,11 @@ class CompiledTick:
         solve: about 20 ms each, paid here rather than in a tick."""
         for key in ((True, 0), (False, n_obstacles)):
             if key not in self._bound:
-                self._bound[key] = self._bind(key)
+                self._bound[key] = bind(self._function(key))
 
     def _function(self, key: tuple) -> Any:
         """The structure ``key`` compiled, from the process's cache if it is there."""
-        if self._fingerprint is None:
-            return self._compile(*key)
-        fn = _COMPILED.get((self._fingerprint, key))
-        if fn is None:
-            fn = self._compile(*key)
-            if len(_COMPILED) >= _COMPILED_MAX:
-                _COMPILED.pop(next(iter(_COMPILED)))
-            _COMPILED[(self._fingerprint, key)] = fn
-        return fn
-
-    def _bind(self, key: tuple, n: int | None = None) -> tuple:
-        """The structure's function (mapped over ``n`` cases if given) bound to an input
-        and an output array ((n, inputs) and (n, outputs): CasADi's column-major matrices
-        are numpy's rows)."""
-        fn = self._function(key)
-        if n is None:
-            arg, out = np.empty(fn.nnz_in(0)), np.empty(fn.nnz_out(0))
-        else:
-            arg, out = np.empty((n, fn.nnz_in(0))), np.empty((n, fn.nnz_out(0)))
-            fn = fn.map(n)
-        buffer, evaluate = fn.buffer()
-        buffer.set_arg(0, memoryview(arg))
-        buffer.set_res(0, memoryview(out))
-        return evaluate, arg, out, (buffer, fn)  # the buffer and its owner kept alive
+        return _COMPILED.get(self._fingerprint, key, lambda: self._compile(*key))
 
     def _compile(self, arm_tick: bool, n_obstacles: int) -> Any:
         import casadi as ca

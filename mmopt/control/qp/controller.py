@@ -124,12 +124,12 @@ class QPController(Controller):
         self, b_hat: FloatArray, hold: float | None
     ) -> tuple[tuple[float, FloatArray], ...]:
         """Per obstacle, its distance [m] and unit away direction (2,) from the base at
-        ``b_hat``; at base ticks only (``hold``), the obstacles entering where the base is
-        free."""
+        ``b_hat`` (2,) (for N bases (N, 2): (N,) and (N, 2)); at base ticks only
+        (``hold``), the obstacles entering where the base is free."""
         if hold is None:
             return ()
         return tuple(
-            (float(o.distance), o.away[:2])
+            (o.distance, o.away[..., :2])
             for o in (ob.offset(b_hat) for ob in self.problem.obstacles)
         )
 
@@ -306,22 +306,17 @@ class QPController(Controller):
         assert self._tick is not None and self._batch is not None
         p, cases = self.problem, self._batch
         r_dg, dr_ds = p.path.position(s), p.path.derivative(s)
-        b_hat = np.ascontiguousarray(r_b_hat[:, :2], dtype=np.float64)
-        offsets = ()
-        if hold is not None:
-            offsets = tuple(
-                (o.distance, np.ascontiguousarray(o.away[..., :2]))
-                for o in (ob.offset(b_hat) for ob in p.obstacles)
-            )
+        b_hat = r_b_hat[:, :2]
+        offsets = self._offsets(b_hat, hold)
         t0 = time.perf_counter()
         ans = self._tick.batch(
             dt,
             hold,
             r_dg,
             dr_ds,
-            np.ascontiguousarray(r_gb[:, :3], dtype=np.float64),
+            r_gb[:, :3],
             b_hat,
-            np.ascontiguousarray(v_b[:, :2], dtype=np.float64),
+            v_b[:, :2],
             cases.q,
             offsets,
             p.nominal_speed(s),

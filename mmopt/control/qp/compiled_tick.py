@@ -64,6 +64,35 @@ _SIZES = (N_VARS, 6, 1, 18, 1)
 _COMPILED = CompiledCache(32)
 
 
+def _inputs(
+    dt: Any,
+    hold: Any,
+    r_dg: Any,
+    dr_ds: Any,
+    r_gb: Any,
+    b_hat: Any,
+    v_b: Any,
+    q_ref: Any,
+    offsets: Sequence[tuple[Any, Any]],
+    v0: Any,
+    path_speed: Any,
+) -> list:
+    """The compiled tick's inputs in the order of its symbols (:meth:`CompiledTick._compile`):
+    ``hold`` only at base ticks, each obstacle's distance and away direction."""
+    parts = [dt] if hold is None else [dt, hold]
+    parts += [r_dg, dr_ds, r_gb, b_hat, v_b, q_ref]
+    for dist, away in offsets:
+        parts += [dist, away]
+    return [*parts, v0, path_speed]
+
+
+def _column(value: Any, n: int) -> FloatArray:
+    """An input of N cases as columns: (N, k) as it is; one value for every case, or a
+    value per case (N,), as an (N, 1) column."""
+    a = np.asarray(value)
+    return a if a.ndim == 2 else np.broadcast_to(a.reshape(-1, 1), (n, 1))
+
+
 class CompiledTick:
     """A QP controller's tick on DAQP, compiled per structure (module docstring).
 
@@ -106,11 +135,8 @@ class CompiledTick:
         if bound is None:
             bound = self._bound[key] = bind(self._function(key))
         evaluate, arg, out, _ = bound
-        parts: list = [(dt,) if hold is None else (dt, hold), r_dg, dr_ds, r_gb, b_hat, v_b, q_ref]
-        for dist, away in offsets:
-            parts += [(dist,), away]
-        parts.append((v0, path_speed))
-        np.concatenate(parts, out=arg)
+        parts = _inputs(dt, hold, r_dg, dr_ds, r_gb, b_hat, v_b, q_ref, offsets, v0, path_speed)
+        np.concatenate([(p,) if isinstance(p, int | float) else p for p in parts], out=arg)
         evaluate()
         x, q, ok, J, worst = np.split(out.copy(), self._ends)  # the buffer is rewritten
         return TickAnswer(x, q, bool(ok[0]), J.reshape(3, 6), float(worst[0]))
@@ -141,14 +167,8 @@ class CompiledTick:
                 self._maps.pop(next(iter(self._maps)))
             bound = self._maps[key, n] = bind(self._function(key), n)
         evaluate, arg, out, _ = bound
-        cols: list = [np.full((n, 1), dt)]
-        if hold is not None:
-            cols.append(np.full((n, 1), hold))
-        cols += [r_dg, dr_ds, r_gb, b_hat, v_b, q_ref]
-        for dist, away in offsets:
-            cols += [np.reshape(dist, (n, 1)), away]
-        cols += [np.broadcast_to(v0, (n,))[:, None], np.reshape(path_speed, (n, 1))]
-        np.concatenate(cols, axis=1, out=arg)
+        parts = _inputs(dt, hold, r_dg, dr_ds, r_gb, b_hat, v_b, q_ref, offsets, v0, path_speed)
+        np.concatenate([_column(p, n) for p in parts], axis=1, out=arg)
         evaluate()
         x, q, ok, J, worst = np.split(out.copy(), self._ends, axis=1)
         return TickAnswer(x, q, ok[:, 0] > 0.5, J.reshape(n, 3, 6), worst[:, 0])

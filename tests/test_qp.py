@@ -418,6 +418,26 @@ def test_an_inaccurate_osqp_answer_is_solved_again_at_the_tight_tolerance(ticks)
         assert max_violation(build, r.x) <= CHECK_TOL
 
 
+def test_osqps_primal_residual_bounds_how_far_its_answer_breaks_the_qp(ticks):
+    # The warm OSQP checks an answer by OSQP's own residual ||A y - z||, z in [l, u];
+    # row by row it is at least the answer's violation. Unpolished ADMM at a loose
+    # tolerance leaves residuals to compare (polished answers are exact to rounding).
+    from mmopt.control.qp.build import FreeIndex, kept_rows
+    from mmopt.control.qp.osqp_solver import WarmStructure, osqp_form
+
+    settings = {"eps_abs": 1e-3, "eps_rel": 1e-3, "polishing": False, "verbose": False}
+    broken = 0
+    for build in ticks:
+        st = WarmStructure(build, FreeIndex(build, kept_rows(build)), settings)
+        res = st.solver.solve(raise_error=False)
+        _, _, A, low, up = osqp_form(free_form(build))
+        Ay = A @ res.x
+        worst = max(0.0, float(np.maximum(Ay - up, low - Ay).max()))
+        assert worst <= res.info.prim_res * (1 + 1e-9) + 1e-15
+        broken += worst > 1e-9
+    assert broken > 0  # the bound was tested on answers that do break a row
+
+
 def _outside_cases():
     """A base start inside an obstacle's R_L, and a base boxed in by four walls within
     R_L plus the controller's margin: states outside the QP's constraints."""

@@ -11,11 +11,13 @@ coefficient that happens to be zero never changes the pattern), and each tick up
 
 Accuracy: OSQP's polishing solves the active set exactly, so on the recorded ticks the
 polished answer meets every constraint to 1e-16 whatever the ADMM tolerance
-(``mmopt bench --only qp`` shows it, on the full QP). The answer is checked on the free
-form (``l <= A y <= u``, and the rows set aside), which is the full QP's check: the held
-variables are exact. The default ADMM tolerance :data:`EPS` is the
-fastest that polishes reliably there; when polishing does not succeed, or an answer breaks
-a constraint by more than ``CHECK_TOL``, the tick is solved again at :data:`EPS_FALLBACK`.
+(``mmopt bench --only qp`` shows it, on the full QP). The answer is checked by OSQP's own
+primal residual, ``||A y - z||_inf`` with ``z`` in ``[l, u]`` (after polishing, the
+polished answer's): it bounds how far ``y`` breaks ``l <= A y <= u`` row by row, so no
+product of ours is needed. The free form is the full QP's check (the held variables are
+exact; the rows set aside are checked before the solve). The default ADMM tolerance
+:data:`EPS` is the fastest that polishes reliably there; when polishing does not succeed,
+or the residual is above ``CHECK_TOL``, the tick is solved again at :data:`EPS_FALLBACK`.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from mmopt.control.qp.build import FreeForm, FreeIndex, QPBuild, kept_rows
-from mmopt.control.qp.solve import CHECK_TOL, TickSolution, free_violation
+from mmopt.control.qp.solve import CHECK_TOL, TickSolution
 from mmopt.errors import SolverFailed
 from mmopt.geometry import FloatArray
 
@@ -123,14 +125,6 @@ class WarmStructure(_Warm):
         P = p.P.ravel()
         return P.take(self.p_src), q, self._src.take(self.a_src), low, up
 
-    def violation(self, build: QPBuild, data: tuple[FloatArray, ...], y: Any) -> float:
-        """How far OSQP's answer ``y`` breaks ``l <= A y <= u`` of ``data`` (inf if it is
-        not finite): the full QP's check (:func:`~mmopt.control.qp.solve.free_violation`)."""
-        ix, (_, _, _, low, up) = self.index, data
-        m = len(ix.rows)
-        G = build.problem.G.ravel().take(ix.rf).reshape(m, len(ix.free))
-        return free_violation(G, up[:m], low[m:], up[m:], y)
-
     def expand(self, build: QPBuild, y: FloatArray) -> FloatArray:
         return self.index.expand(build, y)
 
@@ -146,9 +140,10 @@ class FreeStructure(_Warm):
         assert free is not None
         n, m = len(free.free), len(free.h)
         p_i, p_j, _, _ = _pattern(n, m)
-        self.p_src = p_i * n + p_j  # (A's dense CSC order is column-major: A.T raveled)
+        self.p_src = p_i * n + p_j
         self.m = m
-        self._A = np.concatenate([np.zeros((m, n)), np.eye(n)])
+        # column-major, so that A's values in OSQP's (dense CSC) order are a view of it
+        self._A = np.asfortranarray(np.concatenate([np.zeros((m, n)), np.eye(n)]))
         self._low, self._up = np.full(m + n, -np.inf), np.empty(m + n)
         self.solver = _setup(n, m, self.data(build), settings)
         self.fresh = True
@@ -158,17 +153,17 @@ class FreeStructure(_Warm):
         self._A[:m] = free.G
         self._low[m:] = free.lower
         self._up[:m], self._up[m:] = free.h, free.upper
-        return free.P.ravel().take(self.p_src), free.q, self._A.T.ravel(), self._low, self._up
-
-    def violation(self, build: QPBuild, data: tuple[FloatArray, ...], y: Any) -> float:
-        """How far ``y`` breaks ``l <= A y <= u`` (NaN or inf if it is not finite)."""
-        if y is None:
-            return math.inf
-        Ay = self._A @ y
-        return float(np.maximum(Ay - self._up, self._low - Ay).max())
+        return free.P.ravel().take(self.p_src), free.q, self._A.ravel("F"), self._low, self._up
 
     def expand(self, build: QPBuild, y: FloatArray) -> FloatArray:
         return build.free.expand(y)
+
+
+def _violation(info: Any) -> float:
+    """A bound on how far OSQP's answer breaks ``l <= A y <= u``: its primal residual
+    ``||A y - z||_inf``, ``z`` being in ``[l, u]`` (module docstring); NaN if the answer
+    is not finite."""
+    return float(info.prim_res)
 
 
 def osqp_form(free: FreeForm) -> tuple[FloatArray, ...]:
@@ -236,7 +231,7 @@ class OSQPSolver:
         res = s.solver.solve(raise_error=False)
         info, x = res.info, res.x  # (each read of res.x is a copy)
         iters, seconds, fallback = int(info.iter), float(info.solve_time), False
-        worst = s.violation(build, data, x)
+        worst = _violation(info)
         polished = info.status_polish == 1 or not self.settings["polishing"]
         if info.status_val != 1 or not polished or not worst <= CHECK_TOL:
             fallback = True  # polishing failed or an inaccurate answer: solve it tighter
@@ -248,7 +243,7 @@ class OSQPSolver:
             info, x = res.info, res.x
             iters += int(info.iter)
             seconds += float(info.solve_time)
-            worst = s.violation(build, data, x)
+            worst = _violation(info)
         if info.status_val not in (1, 2) or not math.isfinite(worst):  # (NaN too)
             status = f"status {info.status!r} after {info.iter} iterations"
             raise SolverFailed(p, res, "osqp", status)

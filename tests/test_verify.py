@@ -405,7 +405,7 @@ def test_obstacle_placements_are_search_variables_and_find_the_planted_fault():
 
 
 @pytest.mark.slow
-def test_placement_fault_found_in_10_of_10_seeds_with_fewer_rollouts_than_random():
+def test_placement_fault_found_in_10_of_10_seeds_with_a_tenth_of_randoms_rollouts():
     from mmopt.verify.bounds import search_bounds
 
     problem = load_problem(PROBLEMS / "fault_obstacle_placement.toml")
@@ -416,7 +416,7 @@ def test_placement_fault_found_in_10_of_10_seeds_with_fewer_rollouts_than_random
     firsts = [r["first_counterexample_evaluations"] for r in ours]
     assert all(f is not None for f in firsts)
     rand_firsts = [r["first_counterexample_evaluations"] or budget for r in rand]
-    assert np.median(firsts) < np.median(rand_firsts)
+    assert np.median(firsts) * 10 <= np.median(rand_firsts)  # the issue's aim: 10x
     assert all(r["counterexample"]["replayed_margin"] < 0 for r in ours)
 
 
@@ -596,3 +596,74 @@ def test_a_trap_rollout_stopped_once_past_the_threshold_decides_as_the_whole_one
     assert below.any() and (~below).any()
     np.testing.assert_array_equal(stopped[below], whole[below])
     assert (stopped[~below] >= stop_at[~below]).all() and (stopped <= whole).all()
+
+
+def test_a_search_is_charged_up_to_the_sample_it_stops_at_in_the_order_drawn():
+    """Rounds are rolled out together, but the count is a one-at-a-time search's: the
+    samples drawn (rejected ones too, where they count) up to the first confirmed."""
+    from mmopt.verify.search import CrossEntropy, Evaluation, minimise
+
+    problem = load_problem(PROBLEMS / "paper_experiment.toml")
+    replayed = []
+
+    def admit(cases, s0, b0):  # the first ten draws of a round are rejected
+        return np.arange(len(s0)) >= 10
+
+    def evaluate(batch):
+        objective = np.ones(len(batch.s0))
+        objective[[30, 31, 70]] = -1.0  # below the threshold; 30 fails its replay
+        return Evaluation(objective, objective)
+
+    def confirm(batch, ks, detail):
+        replayed.append(ks)
+        return [None if k == 30 else {"k": k} for k in ks]
+
+    settings = CrossEntropy(batch=100, uniform=True)
+    out = minimise(problem, 1000, 0, settings, admit, evaluate, 0.0, confirm)
+    assert replayed == [[30, 31, 70]]
+    assert out.found == {"k": 31, "evaluations": 42} and out.evaluations == 42
+    # the QP loop's count is of rollouts only: the rejected draws are not charged
+    settings = CrossEntropy(batch=100, uniform=True, count_rejected=False, max_draws=5)
+    out = minimise(problem, 1000, 0, settings, admit, evaluate, 0.0, confirm)
+    assert out.found["evaluations"] == 32
+
+
+def test_the_obstacle_bounds_search_starts_near_r_l_and_the_baseline_does_not():
+    from mmopt.verify.bounds import FOCUS_WIDTH, _minimisation
+    from mmopt.verify.states import _clearance
+
+    problem = load_problem(PROBLEMS / "fault_obstacle_placement.toml")
+    r_l = problem.field.r_l
+    for prop, method, focused in [
+        ("clearance", "cross-entropy", True),
+        ("thm21", "cross-entropy", True),
+        ("clearance", "random", False),
+        ("bound14", "cross-entropy", False),
+    ]:
+        search, _ = _minimisation(problem, prop, 1000, 0, method, IDEAL_RATES, 100, 10)
+        batch = search.next_batch()
+        clearance = _clearance(batch.cases, batch.b0)
+        near = (clearance > r_l) & (clearance <= r_l + FOCUS_WIDTH)
+        assert near.all() if focused else near.mean() < 0.5, (prop, method)
+        assert (batch.position == np.arange(1, 101)[: len(batch.s0)]).all() or not focused
+    # the proposal's draws outside the focus are not evaluations: a whole round is charged
+    # as its samples, and only a refitted round's explored share comes from the proposal
+    assert search.used == 100
+
+
+def test_replays_run_together_are_each_start_replayed_alone():
+    from mmopt.verify.bounds import PROPERTIES, replay, replay_many
+    from mmopt.verify.rollouts import PAPER_RATES
+
+    problem = load_problem(PROBLEMS / "fault_obstacle_placement.toml")
+    case = problem.with_values({"obstacles[0].at": [2.0, 0.479], "obstacles[1].at": [2.0, -0.15]})
+    s0 = np.array([2.4509, 2.0, 1.2])
+    b0 = np.array([[1.6877, 0.1706], [1.5, 0.1], [0.7, -0.2]])
+    for loop in (IDEAL_RATES, PAPER_RATES):
+        together = replay_many([case, problem, case], loop, s0, b0, horizon=12.0)
+        for k, p in enumerate([case, problem, case]):
+            alone = replay(p, loop, float(s0[k]), b0[k], horizon=12.0)
+            for prop in PROPERTIES:
+                want = np.inf if alone[prop] is None else alone[prop]
+                assert together[prop][k] == pytest.approx(want, abs=1e-12), (loop.key, k, prop)
+        assert together["clearance"][0] < 0 < together["clearance"][2]  # a break and none

@@ -57,7 +57,7 @@ class CaseStack:
         gamma_c: The continuous gripper gain [1/s] (N,) (eq. 15).
         lag, accel_max: The base's velocity lag [s] and acceleration limit [m/s^2] (N,).
         noise: The odometry's noise, standard deviation per axis [m] (N,).
-        seeds: Each case's seed of its odometry noise.
+        seeds: Each case's seed of its odometry noise (N,).
         v0_peak: The largest nominal speed [m/s] (N,) (eq. 15).
         arm_hz: The arm's rate [Hz] (the metrics count durations in arm ticks).
         v0_grid, v0_table: The toppra profiles of v0, on one grid of s, (N, G) values.
@@ -74,7 +74,7 @@ class CaseStack:
     lag: FloatArray
     accel_max: FloatArray
     noise: FloatArray
-    seeds: tuple[int, ...]
+    seeds: np.ndarray
     v0_peak: FloatArray
     arm_hz: float
     v0_grid: FloatArray | None = None
@@ -119,7 +119,7 @@ class CaseStack:
             lag=np.array([p.sim.base_lag for p in problems]),
             accel_max=np.array([p.sim.base_accel_max for p in problems]),
             noise=np.array([p.sim.odometry_noise for p in problems]),
-            seeds=tuple(p.sim.seed for p in problems),
+            seeds=np.array([p.sim.seed for p in problems]),
             v0_peak=np.array([p.peak_nominal_speed() for p in problems]),
             arm_hz=p0.rates.arm_hz,
             v0_grid=grid,
@@ -128,7 +128,6 @@ class CaseStack:
 
     def take(self, keep: np.ndarray) -> CaseStack:
         """The cases ``keep`` (an index array or a mask)."""
-        index = np.arange(len(self))[keep]
         return CaseStack(
             first=self.first,
             path=self.path,
@@ -141,7 +140,7 @@ class CaseStack:
             lag=self.lag[keep],
             accel_max=self.accel_max[keep],
             noise=self.noise[keep],
-            seeds=tuple(self.seeds[i] for i in index),
+            seeds=self.seeds[keep],
             v0_peak=self.v0_peak[keep],
             arm_hz=self.arm_hz,
             v0_grid=self.v0_grid,

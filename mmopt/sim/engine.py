@@ -268,7 +268,7 @@ def run(
     done_all, t_all = completed.copy(), t_final.copy()
     noisy = bool(np.any(cases.noise > 0.0))
     rngs = [np.random.default_rng(seed) for seed in cases.seeds] if noisy else []
-    noise = np.zeros((n_all, NOISE_BLOCK, 2))
+    noise = np.zeros((n_all, NOISE_BLOCK if noisy else 0, 2))  # (drawn only if noisy)
     cmd: BaseCommand | None = None
 
     step = BaseStep.of(h, cases.lag, cases.accel_max)

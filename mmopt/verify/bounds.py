@@ -47,7 +47,7 @@ from mmopt.verify.search import (
     evaluate_starts,
     minimise_together,
 )
-from mmopt.verify.states import admissible, outside
+from mmopt.verify.states import admissible, near_r_l, outside
 
 PROPERTIES = ("clearance", "thm21", "bound14", "bound15")
 #: How far off the desired point, per axis, the eq. (15) search may start the gripper [m].
@@ -80,6 +80,10 @@ STALL_GAIN = 1e-4
 REPLAY_HZ = 200.0
 #: A margin counts as broken below this (past rounding) [m or m/s].
 MARGIN_TOL = 1e-6
+#: The obstacle bounds' searches (clearance, Theorem 2.1) start, and restart, from bases
+#: within this distance of the nearest obstacle's R_L [m] (:func:`near_r_l`); their
+#: refitted rounds and the random baseline draw from the whole space.
+FOCUS_WIDTH = 0.05
 
 
 def rollout_margins(
@@ -89,12 +93,14 @@ def rollout_margins(
     b0: np.ndarray,
     gripper: np.ndarray | None = None,
     horizon: float = HORIZON,
+    hz: float | None = None,
 ) -> dict[str, np.ndarray]:
-    """The worst margin of each property over N rollouts of ``loop`` from (s0, b0,
-    gripper), measured by the run metrics' own reducers; inf where the arm cannot take the
-    start (not a state the loop can be in)."""
+    """The worst margin of each property over N rollouts of ``loop`` (at ``hz`` if given)
+    from (s0, b0, gripper), measured by the run metrics' own reducers; inf where the arm
+    cannot take the start (not a state the loop can be in), and for Theorem 2.1 where the
+    base never came within R_L (a single run's metrics say None)."""
     measured = MetricsObserver(len(s0))
-    rollout(problems, loop, s0, b0, horizon, [measured], gripper)
+    rollout(problems, loop, s0, b0, horizon, [measured], gripper, hz=hz)
     return measured.margins
 
 
@@ -113,6 +119,41 @@ def replay(
     return own_margins(compute_metrics(simulate(start), start), problem)
 
 
+def replay_many(
+    problems: Sequence[Problem],
+    loop: Loop,
+    s0: np.ndarray,
+    b0: np.ndarray,
+    gripper: np.ndarray | None = None,
+    horizon: float = HORIZON,
+) -> dict[str, np.ndarray]:
+    """:func:`replay` of N starts in one closed loop (their margins (N,) by property, inf
+    where :func:`replay` says None): the same runs, case by case (a test holds them to
+    :func:`replay`'s), for the cost of about one. A start replayed before in this process
+    (the clearance and Theorem 2.1 searches of a seed start alike) is not run again."""
+    keys = [
+        (p, loop.key, horizon, float(s), tuple(b), None if gripper is None else tuple(gripper[k]))
+        for k, (p, s, b) in enumerate(zip(problems, s0.tolist(), b0.tolist(), strict=True))
+    ]
+    known = {key: _REPLAYED[key] for key in keys if key in _REPLAYED}
+    new = [k for k, key in enumerate(keys) if key not in known]
+    if new:
+        hz = REPLAY_HZ if loop.ideal_hz is not None else None
+        g = None if gripper is None else gripper[new]
+        run = rollout_margins([problems[k] for k in new], loop, s0[new], b0[new], g, horizon, hz)
+        for j, k in enumerate(new):
+            known[keys[k]] = {prop: float(v[j]) for prop, v in run.items()}
+            if len(_REPLAYED) >= REPLAYS_KEPT:
+                _REPLAYED.pop(next(iter(_REPLAYED)))
+            _REPLAYED[keys[k]] = known[keys[k]]
+    return {prop: np.array([known[key][prop] for key in keys]) for prop in PROPERTIES}
+
+
+#: Replays (:func:`replay_many`) kept per process, by start, the oldest dropped first.
+REPLAYS_KEPT = 256
+_REPLAYED: dict[tuple, dict[str, float]] = {}
+
+
 def search_score(problem: Problem, prop: str, margins: dict[str, np.ndarray]) -> np.ndarray:
     """What the cross-entropy step ranks samples by: the property's margin, except that
     Theorem 2.1's margin exists only for rollouts that enter an R_L circle; the others rank
@@ -129,6 +170,7 @@ class _Search(NamedTuple):
     admit: Admit
     judge: Judge
     confirm: Confirm
+    focus: Admit | None
 
 
 def _search(problem: Problem, prop: str, loop: Loop) -> _Search:
@@ -141,11 +183,10 @@ def _search(problem: Problem, prop: str, loop: Loop) -> _Search:
     def judge(batch: Batch, margins: dict[str, np.ndarray]) -> Evaluation:
         return Evaluation(margins[prop], search_score(problem, prop, margins), margins[prop])
 
-    def confirm(batch: Batch, k: int, margin: np.ndarray) -> dict[str, Any] | None:
-        gripper = None if batch.gripper is None else batch.gripper[k]
-        rep = replay(batch.problems[k], loop, float(batch.s0[k]), batch.b0[k], gripper)
-        if rep[prop] is None or rep[prop] >= -MARGIN_TOL:
+    def one(batch: Batch, k: int, margin: np.ndarray, replayed: float) -> dict[str, Any] | None:
+        if not replayed < -MARGIN_TOL:
             return None
+        gripper = None if batch.gripper is None else batch.gripper[k]
         return {
             "s": float(batch.s0[k]),
             "b": batch.b0[k].tolist(),
@@ -153,10 +194,20 @@ def _search(problem: Problem, prop: str, loop: Loop) -> _Search:
             "parameters": batch.parameters(problem, k),
             "loop": loop.key,
             "margin": float(margin[k]),
-            "replayed_margin": rep[prop],
+            "replayed_margin": replayed,
         }
 
-    return _Search(admit, judge, confirm)
+    def confirm(batch: Batch, ks: list[int], margin: np.ndarray) -> list[dict[str, Any] | None]:
+        grippers = None if batch.gripper is None else batch.gripper[ks]
+        problems = [batch.problems[k] for k in ks]
+        replayed = replay_many(problems, loop, batch.s0[ks], batch.b0[ks], grippers)[prop]
+        return [one(batch, k, margin, float(r)) for k, r in zip(ks, replayed, strict=True)]
+
+    def focus(cases: CaseStack, s0: np.ndarray, b0: np.ndarray) -> np.ndarray:
+        return near_r_l(cases, b0, FOCUS_WIDTH)
+
+    near_obstacles = prop in ("clearance", "thm21") and bool(problem.obstacles)
+    return _Search(admit, judge, confirm, focus if near_obstacles else None)
 
 
 def measure(loop: Loop) -> Measure:
@@ -190,8 +241,9 @@ def _minimisation(
         explore=EXPLORE,
         gripper_offset=GRIPPER_OFFSET if prop == "bound15" else 0.0,
     )
-    admit, judge, confirm = _search(problem, prop, loop)
-    return Minimisation(problem, budget, seed, settings, admit, -MARGIN_TOL, confirm), judge
+    admit, judge, confirm, focus = _search(problem, prop, loop)
+    search = Minimisation(problem, budget, seed, settings, admit, -MARGIN_TOL, confirm, focus)
+    return search, judge
 
 
 def search_bounds(
@@ -264,7 +316,7 @@ def restart_own_run(
     margins = rollout_margins([problem] * len(s0), loop, s0, b0, gripper)
     out = {}
     for prop in props:
-        _, judge, confirm = _search(problem, prop, loop)
+        _, judge, confirm, _ = _search(problem, prop, loop)
 
         def evaluate(batch: Batch, judge: Judge = judge) -> Evaluation:
             return judge(batch, margins)

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import replace
 from typing import Any
 
@@ -207,8 +207,8 @@ def _qp_search(
         scores = measured["score"]
         return Evaluation(scores, scores, scores)
 
-    def confirm(batch: Batch, k: int, scores: np.ndarray) -> dict[str, Any] | None:
-        return _confirmed(problem, float(batch.s0[k]), batch.b0[k], float(scores[k]))
+    def confirm(batch: Batch, ks: list[int], scores: np.ndarray) -> Iterator[dict | None]:
+        return (_confirmed(problem, float(batch.s0[k]), batch.b0[k], float(scores[k])) for k in ks)
 
     search = Minimisation(problem, budget, seed, settings, admit, TRAP_FRACTION, confirm)
     return search, judge

@@ -172,11 +172,12 @@ def rollout(
     observers: Sequence[Observer],
     gripper: np.ndarray | None = None,
     until: Callable[[Tick], np.ndarray] | None = None,
+    hz: float | None = None,
 ) -> LoopEnd:
-    """N rollouts of ``loop`` from (s0, b0, gripper), case k in ``problems[k]``'s
-    parameters, for ``horizon`` seconds, reported to ``observers``; ``until`` as the
-    engine's (:func:`~mmopt.sim.engine.run`)."""
-    cases = CaseStack.of([loop.of(p) for p in _distinct(problems)])
+    """N rollouts of ``loop`` (at ``hz`` if given: :meth:`Loop.of`) from (s0, b0,
+    gripper), case k in ``problems[k]``'s parameters, for ``horizon`` seconds, reported to
+    ``observers``; ``until`` as the engine's (:func:`~mmopt.sim.engine.run`)."""
+    cases = CaseStack.of([loop.of(p, hz) for p in _distinct(problems)])
     if len(cases) != len(s0):
         cases = cases.take(_positions(problems))
     return run(cases, Start(s0, b0, gripper), observers=observers, t_max=horizon, until=until)

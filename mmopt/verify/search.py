@@ -6,10 +6,16 @@ the problem's ``[verify] ranges`` (:mod:`mmopt.ranges`), then, for a search that
 gripper off the desired point (``CrossEntropy.gripper_offset``), three in [-1, 1]: the
 gripper's offset per axis in units of that offset. With ranges, each sample's rollouts use
 its own parameters, the cases stacked as the closed loop stacks them
-(:class:`mmopt.sim.cases.CaseStack`). Each round draws a batch, keeps the admissible
-samples, evaluates them, asks for a replay of the lowest objective when it passes the
-threshold, and refits a Gaussian to the elite (:func:`refit`). The random
-baseline is the same loop without refits.
+(:class:`mmopt.sim.cases.CaseStack`). Each round draws a batch (the first, and each
+after a restart, from the search's proposal: uniform, or uniform within a focus the search
+names), keeps the admissible samples, evaluates them, asks for a replay of those whose
+objective passes the threshold, in the order they were drawn, and refits a Gaussian to
+the elite (:func:`refit`). The random baseline is the same loop, uniform, without refits.
+
+Evaluations are counted one sample at a time: a round's rollouts run together, but a
+search that stops on a counterexample is charged the samples drawn up to it, as one that
+drew and rolled out one sample at a time would be (the refits come between rounds either
+way). The baseline is counted the same way.
 
 The searches differ only in what they evaluate and confirm (:mod:`.trap`, :mod:`.bounds`,
 :mod:`.qp_loop`) and in their :class:`CrossEntropy` settings.
@@ -19,7 +25,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -125,6 +131,8 @@ class Batch:
         cases: The problems stacked (:class:`~mmopt.sim.cases.CaseStack`).
         gripper: The grippers' starts (N, 3) [m], or None: on the desired points.
         extra: How many of ``x``'s coordinates are ranges.
+        position: Each sample's place in its search's count of evaluations (N,), from 1:
+            what the search has spent when it reaches that sample, drawn one by one.
     """
 
     x: np.ndarray
@@ -134,6 +142,7 @@ class Batch:
     cases: CaseStack
     gripper: np.ndarray | None = None
     extra: int = 0
+    position: np.ndarray | None = None
 
     def parameters(self, problem: Problem, k: int) -> dict[str, Any]:
         """Sample ``k``'s values of the ranges, by field (empty without ranges)."""
@@ -180,8 +189,10 @@ class Evaluation(NamedTuple):
 Evaluate = Callable[[Batch], Evaluation]
 #: ``admit(cases, s0, b0) -> mask`` of admissible samples.
 Admit = Callable[[CaseStack, np.ndarray, np.ndarray], np.ndarray]
-#: ``confirm(batch, k, detail) -> counterexample dict, or None`` (the replay refuted it).
-Confirm = Callable[[Batch, int, Any], dict[str, Any] | None]
+#: ``confirm(batch, ks, detail) -> for each sample in ks, in order, its counterexample
+#: dict or None (the replay refuted it)``: an iterable, lazy where a replay is dear (the
+#: search stops at the first confirmed), or the replays of ``ks`` run together.
+Confirm = Callable[[Batch, list[int], Any], Iterable[dict[str, Any] | None]]
 
 
 #: The rollout searches' methods, by name: the search and the uniform random baseline.
@@ -208,11 +219,23 @@ Measure = Callable[..., dict[str, np.ndarray]]
 Judge = Callable[[Batch, dict[str, np.ndarray]], Evaluation]
 
 
+#: A focused proposal draws up to this many uniform samples per sample it keeps.
+FOCUS_DRAWS = 20
+#: Samples below the threshold replayed per round at most, in the order they were drawn.
+CONFIRM_PER_ROUND = 3
+
+
 class Minimisation:
     """One search of :func:`minimise`, a round at a time: :meth:`next_batch` draws the
-    round's admissible samples, :meth:`take` takes their evaluation (replays the best if it
-    passes the threshold, refits). :func:`minimise_together` runs many in step, their
-    rollouts measured together."""
+    round's admissible samples, :meth:`take` takes their evaluation (replays those that
+    pass the threshold, refits). :func:`minimise_together` runs many in step, their
+    rollouts measured together.
+
+    ``focus(cases, s0, b0) -> mask``, if given, is the search's proposal where it knows
+    where to look (near the obstacles' R_L for the clearance bounds, say): its first
+    round, and each after a restart, is drawn uniformly within it. The uniform baseline
+    (``settings.uniform``) never focuses.
+    """
 
     def __init__(
         self,
@@ -223,9 +246,11 @@ class Minimisation:
         admit: Admit,
         threshold: float,
         confirm: Confirm,
+        focus: Admit | None = None,
     ) -> None:
         self.problem, self.budget, self.cfg = problem, budget, settings
         self.admit, self.threshold, self.confirm = admit, threshold, confirm
+        self.focus = focus
         self.rng = np.random.default_rng(seed)
         self.t0 = time.perf_counter()
         self.extra = ranges.dims(problem.verify_ranges) if settings.ranges else 0
@@ -246,33 +271,23 @@ class Minimisation:
     def next_batch(self) -> Batch | None:
         """The next round's admissible samples (rounds with none are drawn and counted,
         as the budget says); None when the search is done."""
-        cfg, problem, extra = self.cfg, self.problem, self.extra
+        cfg, problem = self.cfg, self.problem
         while not self.done and self._budget_left():
             if cfg.restart_every is not None and self.fits == cfg.restart_every:
                 self.mean = self.cov = None
                 self.fits = 0
             n = min(cfg.batch, self.budget - self.used) if cfg.count_rejected else cfg.batch
-            grip = cfg.gripper_offset > 0.0
-            if self.mean is None:
-                x = _sample(problem, n, self.rng, None, None, extra, grip)
-            else:
-                wide = round(cfg.explore * n)  # a share stays uniform
-                x = _sample(problem, n - wide, self.rng, self.mean, self.cov, extra, grip)
-                if wide:
-                    x = np.vstack([x, _sample(problem, wide, self.rng, None, None, extra, grip)])
-            s0, b0 = states(problem, x[:, :3])
+            x, s0, b0, problems, cases = self._draw(n)
             gripper = None
-            if grip:
+            if cfg.gripper_offset > 0.0:
                 gripper = problem.path.position(s0) + cfg.gripper_offset * x[:, -3:]
-            problems = [problem] * len(x)
-            if extra:  # each sample its own parameters
-                problems = range_cases(problem, x[:, 3 : 3 + extra])
-            cases = CaseStack.of(problems)
             keep = self.admit(cases, s0, b0)
             self.drawn += len(x)
             if not cfg.count_rejected:  # at most the rollouts the budget has left
                 keep &= np.cumsum(keep) <= self.budget - self.used
-            self.used += len(x) if cfg.count_rejected else int(keep.sum())
+            counted = np.ones(len(x), dtype=bool) if cfg.count_rejected else keep
+            position = self.used + np.cumsum(counted)
+            self.used += int(counted.sum())
             if not keep.any():
                 continue
             kept = np.flatnonzero(keep)
@@ -283,22 +298,74 @@ class Minimisation:
                 [problems[k] for k in kept],
                 cases.take(keep),
                 None if gripper is None else gripper[keep],
-                extra,
+                self.extra,
+                position[keep],
             )
         self.done = True
         return None
 
+    def _draw(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, list, CaseStack]:
+        """The round's ``n`` samples and their starts ``(x, s0, b0, problems, cases)``:
+        from the refitted Gaussian, a share :attr:`CrossEntropy.explore` from the
+        proposal; or, at the start and after a restart, from the proposal alone
+        (:meth:`_proposal`)."""
+        if self.mean is None:
+            return self._proposal(n)
+        wide = round(self.cfg.explore * n)
+        grip = self.cfg.gripper_offset > 0.0
+        x = _sample(self.problem, n - wide, self.rng, self.mean, self.cov, self.extra, grip)
+        drawn = self._starts(x)
+        if not wide:
+            return drawn
+        more = self._proposal(wide)
+        problems = drawn[3] + more[3]
+        return (
+            np.vstack([drawn[0], more[0]]),
+            np.concatenate([drawn[1], more[1]]),
+            np.vstack([drawn[2], more[2]]),
+            problems,
+            CaseStack.of(problems),
+        )
+
+    def _proposal(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, list, CaseStack]:
+        """``n`` samples of the search's proposal and their starts: uniform, or where the
+        search has a ``focus``, uniform samples drawn until ``n`` of them lie in it (those
+        outside are no evaluations: nothing is rolled out from them)."""
+        focused = self.focus is not None and not self.cfg.uniform
+        grip = self.cfg.gripper_offset > 0.0
+        draws = n * FOCUS_DRAWS if focused else n
+        x, s0, b0, problems, cases = self._starts(
+            _sample(self.problem, draws, self.rng, None, None, self.extra, grip)
+        )
+        if not focused:
+            return x, s0, b0, problems, cases
+        near = np.flatnonzero(self.focus(cases, s0, b0))[:n]  # type: ignore[misc]
+        if not len(near):  # nothing drawn lies in the focus: uniform draws
+            near = np.arange(n)
+        return x[near], s0[near], b0[near], [problems[k] for k in near], cases.take(near)
+
+    def _starts(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, list, CaseStack]:
+        """Samples ``x`` and their starts: ``(x, s0, b0, problems, cases)``."""
+        s0, b0 = states(self.problem, x[:, :3])
+        problems = [self.problem] * len(x)
+        if self.extra:  # each sample its own parameters
+            problems = range_cases(self.problem, x[:, 3 : 3 + self.extra])
+        return x, s0, b0, problems, CaseStack.of(problems)
+
     def take(self, batch: Batch, evaluation: Evaluation) -> None:
-        """The round's evaluation: replay the lowest objective if it passes the threshold
-        (the search ends on a confirmed one), then refit, restart or go on."""
+        """The round's evaluation: replay the samples below the threshold, in the order they
+        were drawn (at most :data:`CONFIRM_PER_ROUND`), the search ending on the first
+        confirmed, charged up to that sample (:attr:`Batch.position`: what a search drawing
+        one sample at a time would have spent); then refit, restart or go on."""
         cfg = self.cfg
         objective, rank, detail = evaluation
         self.tried |= coverage.visited(self.problem, batch.x[:, :3])
-        k = int(np.argmin(objective))
-        self.best = min(self.best, float(objective[k]))
-        if objective[k] < self.threshold:
-            found = self.confirm(batch, k, detail)
+        self.best = min(self.best, float(np.min(objective)))
+        ks = np.flatnonzero(objective < self.threshold)[:CONFIRM_PER_ROUND].tolist()
+        for k, found in zip(ks, self.confirm(batch, ks, detail) if ks else (), strict=True):
             if found is not None:
+                if batch.position is not None:
+                    self.used = int(batch.position[k])
                 found["evaluations"] = self.used
                 self.found, self.done = found, True
                 return
@@ -331,10 +398,12 @@ def minimise(
     evaluate: Evaluate,
     threshold: float,
     confirm: Confirm,
+    focus: Admit | None = None,
 ) -> Outcome:
     """Minimise the objective over samples until ``budget`` evaluations are spent or a
-    sample below ``threshold`` is confirmed (the module docstring)."""
-    search = Minimisation(problem, budget, seed, settings, admit, threshold, confirm)
+    sample below ``threshold`` is confirmed (the module docstring; ``focus``: the
+    search's proposal, :class:`Minimisation`)."""
+    search = Minimisation(problem, budget, seed, settings, admit, threshold, confirm, focus)
     while (batch := search.next_batch()) is not None:
         search.take(batch, evaluate(batch))
     return search.outcome()
@@ -416,7 +485,7 @@ def evaluate_starts(
     k = int(np.argmin(objective))
     found = None
     if objective[k] < threshold:
-        found = confirm(batch, k, detail)
+        found = next(iter(confirm(batch, [k], detail)))
         if found is not None:
             found["evaluations"] = len(s0)
     tried = coverage.visited(problem, x)

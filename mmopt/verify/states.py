@@ -73,9 +73,21 @@ def in_band(problem: Problem, s0: np.ndarray, b0: np.ndarray, tol: float = 1e-6)
     return (radius >= problem.bands.r_min - tol) & (radius <= _cap(problem, dg) + tol)
 
 
+def _clearance(problem: Problem | CaseStack, b0: np.ndarray) -> np.ndarray:
+    """Each base's distance from the nearest obstacle (n,) [m] (inf without obstacles)."""
+    if not problem.obstacles:
+        return np.full(len(b0), np.inf)
+    _, clearance = obstacle_behaviour(b0, problem.obstacles, problem.field, problem.gains.v_max)
+    return clearance
+
+
 def outside(problem: Problem | CaseStack, b0: np.ndarray) -> np.ndarray:
     """Initial bases outside every obstacle's R_L (where the bound searches start)."""
-    if not problem.obstacles:
-        return np.ones(len(b0), dtype=bool)
-    _, clearance = obstacle_behaviour(b0, problem.obstacles, problem.field, problem.gains.v_max)
-    return clearance > problem.field.r_l
+    return _clearance(problem, b0) > problem.field.r_l
+
+
+def near_r_l(problem: Problem | CaseStack, b0: np.ndarray, width: float) -> np.ndarray:
+    """Initial bases outside every obstacle's R_L and within ``width`` [m] of the nearest
+    one's: where the obstacle bounds (clearance, Theorem 2.1) are closest to breaking."""
+    clearance, r_l = _clearance(problem, b0), problem.field.r_l
+    return (clearance > r_l) & (clearance <= r_l + width)

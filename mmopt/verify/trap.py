@@ -22,7 +22,7 @@ shooting through the ideal-rate loop's discretisation (:mod:`mmopt.verify.shooti
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import numpy as np
@@ -126,13 +126,16 @@ def _trap_search(
         scores = score(batch.problems, batch.s0, progress)
         return Evaluation(scores, scores, progress)
 
-    def confirm(batch: Batch, k: int, progress: np.ndarray) -> dict[str, Any] | None:
+    def one(batch: Batch, k: int, progress: np.ndarray) -> dict[str, Any] | None:
         rep = replay(batch.problems[k], loop, float(batch.s0[k]), batch.b0[k])
         if not rep["confirmed"]:
             return None
         found = {"s": float(batch.s0[k]), "b": batch.b0[k].tolist()}
         found["parameters"] = batch.parameters(problem, k)
         return found | {"progress": float(progress[k]), "replay": rep}
+
+    def confirm(batch: Batch, ks: list[int], progress: np.ndarray) -> Iterator[dict | None]:
+        return (one(batch, k, progress) for k in ks)  # one 120 s replay at a time
 
     def admit(cases: CaseStack, s0: np.ndarray, b0: np.ndarray) -> np.ndarray:
         return admissible(problem, s0, b0)

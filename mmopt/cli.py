@@ -197,7 +197,7 @@ def _replay(args: argparse.Namespace) -> int:
         )
         return 0
     if args.horizon is None:
-        rep = replay(problem, np.array(args.base), args.s)
+        rep = replay(problem, np.array(args.base), args.s, whole=True)
         verdict = "a deadlock" if rep["confirmed"] else "no deadlock"
         horizon = REPLAY_HORIZON
     else:

@@ -667,3 +667,20 @@ def test_replays_run_together_are_each_start_replayed_alone():
                 want = np.inf if alone[prop] is None else alone[prop]
                 assert together[prop][k] == pytest.approx(want, abs=1e-12), (loop.key, k, prop)
         assert together["clearance"][0] < 0 < together["clearance"][2]  # a break and none
+
+
+def test_a_deadlock_replay_stops_once_the_reference_has_moved_and_decides_as_the_whole_run():
+    from mmopt.sim import simulate
+    from mmopt.verify.deadlock import REPLAY_HORIZON, REPLAY_HZ, REPLAY_PROGRESS
+    from mmopt.verify.rollouts import start_problem
+
+    problem = load_problem(PROBLEMS / "paper_experiment.toml")
+    b, s = np.array([0.45, -0.35]), 0.6  # an ordinary state: the reference moves at once
+    whole = replay(problem, b, s, whole=True)
+    trace = simulate(start_problem(problem, IDEAL_RATES, s, b, REPLAY_HORIZON, hz=REPLAY_HZ))
+    assert whole["progress"] == pytest.approx(trace.col("s")[-1] - s, abs=1e-12)
+    assert whole["base_motion"] == pytest.approx(np.hypot(*(trace.xyz("b")[-1] - b)), abs=1e-12)
+    assert whole["seconds"] == pytest.approx(trace.col("t")[-1])
+    early = replay(problem, b, s)
+    assert not early["confirmed"] and not whole["confirmed"]
+    assert early["seconds"] < 1.0 and early["progress"] >= REPLAY_PROGRESS

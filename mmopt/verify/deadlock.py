@@ -11,8 +11,8 @@ positions b are the zeros of
 built from the CasADi mirror of the laws and minimised by IPOPT from many starts (half
 near the obstacles, half in the band annulus about the desired gripper). A zero below
 ``ZERO`` is a candidate; it counts only when the exact numpy simulator, started there at
-ideal rates, shows it: the reference moves less than ``REPLAY_PROGRESS`` and the base
-less than ``REPLAY_MOTION`` over ``REPLAY_HORIZON``.
+ideal rates, shows it: over ``REPLAY_HORIZON`` the reference moves less than
+``REPLAY_PROGRESS`` and the base never gets ``REPLAY_MOTION`` from where it started.
 
 Baselines with the same budget of objective evaluations and fixed seeds: uniform random
 sampling of (b, s), and scipy's dual annealing, on the numpy laws; their zeros are replayed
@@ -30,11 +30,12 @@ import numpy as np
 
 from mmopt import laws
 from mmopt.control.reactive import base_law_at, lift
+from mmopt.errors import ConfigError
 from mmopt.obstacles import PointObstacle, PolygonObstacle, SegmentObstacle
 from mmopt.problem import Problem
-from mmopt.sim.loop import simulate
+from mmopt.sim.engine import Finish, Tick
 from mmopt.verify import mirror
-from mmopt.verify.rollouts import IDEAL_RATES, start_problem
+from mmopt.verify.rollouts import IDEAL_RATES, rollout
 
 ZERO = 1e-14
 REPLAY_HORIZON = 20.0
@@ -159,20 +160,55 @@ def _starts(problem: Problem, s: float, n: int, rng: np.random.Generator) -> np.
     return np.array(starts)
 
 
-def replay(problem: Problem, b: np.ndarray, s: float) -> dict[str, Any]:
+def replay(problem: Problem, b: np.ndarray, s: float, whole: bool = False) -> dict[str, Any]:
     """Run the exact numpy simulator from base ``b`` at path parameter ``s`` (gripper on the
     desired point, ideal rates, ideal arm: the laws' closed loop as the theorems state it);
-    how far the reference and the base moved."""
-    trace = simulate(start_problem(problem, IDEAL_RATES, s, b, REPLAY_HORIZON, hz=REPLAY_HZ))
-    progress = float(trace.col("s")[-1] - s)
-    motion = float(np.hypot(*(trace.xyz("b")[-1] - b)))
+    how far the reference and the base moved.
+
+    A deadlock keeps the reference within ``REPLAY_PROGRESS`` and the base within
+    ``REPLAY_MOTION`` of their starts over the whole ``REPLAY_HORIZON``; once either has
+    left, the state is no deadlock whatever follows, and the run stops there
+    (``"seconds"`` says when; the progress and motion are then those so far), unless
+    ``whole`` asks for the whole horizon (``mmopt replay`` does). A deadlock runs it whole.
+    """
+    last = _Last(b, s)
+
+    def left(tick: Tick) -> np.ndarray:  # (after the observers: ``last`` has this tick)
+        return np.array([last.s - s >= REPLAY_PROGRESS or last.farthest >= REPLAY_MOTION])
+
+    until = None if whole else left
+    start = np.array([s]), np.asarray(b, dtype=float)[None, :]
+    end = rollout([problem], IDEAL_RATES, *start, REPLAY_HORIZON, [last], until=until, hz=REPLAY_HZ)
+    if not end.reachable[0]:
+        raise ConfigError(
+            "start", np.round(end.r_gb0[0], 4).tolist(), "a gripper start the arm can reach"
+        )
+    progress = float(last.s - s)
     return {
         "progress": progress,
-        "base_motion": motion,
-        "confirmed": progress < REPLAY_PROGRESS and motion < REPLAY_MOTION,
+        "base_motion": float(np.hypot(*(last.b - b))),
+        "base_farthest": last.farthest,
+        "seconds": last.t,
+        "confirmed": progress < REPLAY_PROGRESS and last.farthest < REPLAY_MOTION,
         "command": f"mmopt replay {problem.source or problem.name} "
         f"--base {b[0]:.17g} {b[1]:.17g} --s {s:.17g}",
     }
+
+
+class _Last:
+    """One rollout's path parameter and base at its last arm tick (the trace's last row),
+    and the base's farthest from its start so far [m]."""
+
+    def __init__(self, b: np.ndarray, s: float) -> None:
+        self.start = np.asarray(b, dtype=float)
+        self.s, self.b, self.t, self.farthest = s, self.start, 0.0, 0.0
+
+    def tick(self, tick: Tick) -> None:
+        self.s, self.b, self.t = float(tick.s[0]), tick.b[0].copy(), tick.t
+        self.farthest = max(self.farthest, float(np.hypot(*(self.b - self.start))))
+
+    def finish(self, finish: Finish) -> None:
+        pass
 
 
 def search_equilibria(

@@ -754,6 +754,7 @@ def _markdown(r: Verification) -> str:
                 f"which {t.stalls_ending} end within {c.long_replay_s:g} s; the longest "
                 f"lasts {t.longest_stall_s:.1f} s (the one above).",
             ]
+    lines += _qp_trap_lines(qp)
     lines += [
         "",
         f"Candidates that failed their replay (not counted): {d.candidates_failing_replay}.",
@@ -764,6 +765,31 @@ def _markdown(r: Verification) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _qp_trap_lines(qp: QPTrapVerdict) -> list[str]:
+    """The QP controller's loop: its searches against the baselines, and its stop."""
+    lines = [
+        "",
+        "## Trap search of the QP controller's loop",
+        "",
+        f"The loop: the problem's rates with the QP controller in place of the laws; "
+        f"{qp.definition}. States tried in {_cover(qp.coverage)}; least progress fraction "
+        f"{qp.best_score:.3g}.",
+        "",
+        *_method_table((qp.search, *qp.baselines), "median rollouts to the first stop"),
+    ]
+    c = qp.counterexample
+    if c is not None:
+        lines += [
+            "",
+            f"Stop (replayed): s = {c.s:.6g}, base at ({c.b[0]:.6g}, {c.b[1]:.6g}) m; over "
+            f"the replay's last 10 s the reference advanced {c.fraction_of_allowed:.3g} of "
+            f"what they allow while the base moved {c.base_motion:.3g} m in all, with "
+            f"{c.solver_failures} solver failures.",
+            f"Replay it: `{c.command}`",
+        ]
+    return lines
 
 
 def _figure(problem: Problem, feas, counterexamples: list[DeadlockCounterexample]) -> str:

@@ -115,6 +115,24 @@ def dims(ranges: tuple[Range, ...]) -> int:
     return sum(r.dims for r in ranges)
 
 
+def columns(ranges: tuple[Range, ...], u: np.ndarray) -> dict[str, np.ndarray]:
+    """The ranges' values at many ``u`` (n, dims), by field: (n,) for a number, (n, 2) for
+    a point (the values :func:`values` gives row by row, without a problem for each)."""
+    out, k = {}, 0
+    for r in ranges:
+        low, high = np.asarray(r.low), np.asarray(r.high)
+        v = low + u[:, k : k + r.dims] * (high - low)
+        out[r.field] = v if r.dims > 1 or _OBSTACLE.match(r.field) else v[:, 0]
+        k += r.dims
+    return out
+
+
+def moved_obstacle(field: str) -> int | None:
+    """The index of the point obstacle a range's ``field`` places, or None."""
+    m = _OBSTACLE.match(field)
+    return None if m is None else int(m.group(1))
+
+
 def values(ranges: tuple[Range, ...], u: np.ndarray) -> dict[str, Any]:
     """The ranges' values at one ``u`` (dims,), by field."""
     out, k = {}, 0

@@ -629,8 +629,8 @@ def test_a_search_is_charged_up_to_the_sample_it_stops_at_in_the_order_drawn():
 
 
 def test_the_obstacle_bounds_search_starts_near_r_l_and_the_baseline_does_not():
+    from mmopt.obstacles import obstacle_behaviour
     from mmopt.verify.bounds import FOCUS_WIDTH, _minimisation
-    from mmopt.verify.states import _clearance
 
     problem = load_problem(PROBLEMS / "fault_obstacle_placement.toml")
     r_l = problem.field.r_l
@@ -642,7 +642,8 @@ def test_the_obstacle_bounds_search_starts_near_r_l_and_the_baseline_does_not():
     ]:
         search, _ = _minimisation(problem, prop, 1000, 0, method, IDEAL_RATES, 100, 10)
         batch = search.next_batch()
-        clearance = _clearance(batch.cases, batch.b0)
+        c = batch.cases  # each sample's own obstacles, placed by its ranges
+        _, clearance = obstacle_behaviour(batch.b0, c.obstacles, c.field, c.gains.v_max)
         near = (clearance > r_l) & (clearance <= r_l + FOCUS_WIDTH)
         assert near.all() if focused else near.mean() < 0.5, (prop, method)
         assert (batch.position == np.arange(1, 101)[: len(batch.s0)]).all() or not focused

@@ -332,10 +332,14 @@ class MetricsAccumulator:
     """The reducers of every metric, folding blocks of rows (:class:`Samples`) of N cases.
 
     ``update`` takes a block, ``take`` keeps some cases (a batch drops those that finish),
-    ``result`` gives one case's :class:`RunMetrics`.
+    ``result`` gives one case's :class:`RunMetrics`. With ``margins_only`` it folds only
+    what :meth:`margins` reads (a search's rollouts), and ``result`` is not to be asked.
     """
 
-    def __init__(self, n: int, arm: bool = False, solver: bool = False) -> None:
+    def __init__(
+        self, n: int, arm: bool = False, solver: bool = False, margins_only: bool = False
+    ) -> None:
+        self.margins_only = margins_only
         x: dict[str, np.ndarray] = {
             "rows": np.zeros(n),
             "t0": np.zeros(n),
@@ -388,15 +392,7 @@ class MetricsAccumulator:
             x["t0"] = np.where(first, blk.t[0], x["t0"])
             x["e0"] = np.where(first, e[:, 0], x["e0"])
         x["rows"] = x["rows"] + k
-        top, at = _first_max(e, blk.dg_x)
-        new_max = top > x["err_max"]
-        x["err_max"] = np.where(new_max, top, x["err_max"])
-        x["err_max_x"] = np.where(new_max, at, x["err_max_x"])
-        x["err_sum"] = x["err_sum"] + _fold(e, np.sum)
-
         p, d = rho(blk.r_gb), spherical_distance(blk.r_gb)
-        x["rho_min"] = np.minimum(x["rho_min"], _fold(p, np.min))
-        x["d_max"] = np.maximum(x["d_max"], _fold(d, np.max))
         b14 = np.minimum(p - (_per_case(prm.r_min) - e), (_per_case(prm.r_max) + e) - d)
         x["b14"] = np.minimum(x["b14"], _fold(b14, np.min))
         gamma, v0 = _per_case(prm.gamma_c), _per_case(prm.v0_peak)
@@ -410,7 +406,16 @@ class MetricsAccumulator:
             x["thm21_n"] = x["thm21_n"] + _fold(inside, np.sum)
             x["thm21"] = np.minimum(x["thm21"], _fold(np.where(inside, rate, _INF), np.min))
             x["clear"] = np.minimum(x["clear"], _fold(nearest, np.min))
+        if self.margins_only:
+            return
 
+        top, at = _first_max(e, blk.dg_x)
+        new_max = top > x["err_max"]
+        x["err_max"] = np.where(new_max, top, x["err_max"])
+        x["err_max_x"] = np.where(new_max, at, x["err_max_x"])
+        x["err_sum"] = x["err_sum"] + _fold(e, np.sum)
+        x["rho_min"] = np.minimum(x["rho_min"], _fold(p, np.min))
+        x["d_max"] = np.maximum(x["d_max"], _fold(d, np.max))
         ref_speed = blk.s_dot * np.linalg.norm(prm.path.derivative(blk.s), axis=-1)
         self._stalls(ref_speed < STALL_SPEED, blk.t, blk.s)
         still = np.hypot(blk.bv[..., 0], blk.bv[..., 1]) < STILL_SPEED

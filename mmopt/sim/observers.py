@@ -57,14 +57,18 @@ def tick_samples(tick: Tick) -> Samples:
 class MetricsObserver:
     """The run metrics of N cases, folded tick by tick (module docstring).
 
+    Args:
+        n: The cases. margins_only: Fold only the margins (a search's rollouts): ``runs``
+            then stays None.
+
     Attributes:
         runs: Each case's metrics once it has finished (None before, or if it never ran).
         margins: Each case's margins of the searched properties when it finished, as
             :class:`~mmopt.sim.metrics.Margins` arrays (N,) (inf for a case never run).
     """
 
-    def __init__(self, n: int) -> None:
-        self._n = n
+    def __init__(self, n: int, margins_only: bool = False) -> None:
+        self._n, self._margins_only = n, margins_only
         self._acc: MetricsAccumulator | None = None
         self.runs: list[RunMetrics | None] = [None] * n
         self.margins = {k: np.full(n, np.inf) for k in Margins._fields}
@@ -73,7 +77,10 @@ class MetricsObserver:
         blk = tick_samples(tick)
         if self._acc is None:  # the first tick says what the arm and controller report
             self._acc = MetricsAccumulator(
-                len(tick.idx), arm=blk.sing is not None, solver=blk.solver_failures is not None
+                len(tick.idx),
+                arm=blk.sing is not None,
+                solver=blk.solver_failures is not None,
+                margins_only=self._margins_only,
             )
         self._acc.update(blk, MetricParams.of(tick.cases))
 
@@ -86,7 +93,8 @@ class MetricsObserver:
         for j, i, completed, t_final in zip(
             local, finish.idx, finish.completed, finish.t_final, strict=True
         ):
-            self.runs[int(i)] = acc.result(int(j), prm, bool(completed), float(t_final))
+            if not self._margins_only:
+                self.runs[int(i)] = acc.result(int(j), prm, bool(completed), float(t_final))
         for name, value in acc.margins(prm)._asdict().items():
             self.margins[name][finish.idx] = value[finish.done]
         acc.take(~finish.done)

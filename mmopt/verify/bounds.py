@@ -40,6 +40,7 @@ from mmopt.verify.search import (
     Confirm,
     CrossEntropy,
     Evaluation,
+    Focus,
     Judge,
     Measure,
     Minimisation,
@@ -99,7 +100,7 @@ def rollout_margins(
     from (s0, b0, gripper), measured by the run metrics' own reducers; inf where the arm
     cannot take the start (not a state the loop can be in), and for Theorem 2.1 where the
     base never came within R_L (a single run's metrics say None)."""
-    measured = MetricsObserver(len(s0))
+    measured = MetricsObserver(len(s0), margins_only=True)
     rollout(problems, loop, s0, b0, horizon, [measured], gripper, hz=hz)
     return measured.margins
 
@@ -170,7 +171,7 @@ class _Search(NamedTuple):
     admit: Admit
     judge: Judge
     confirm: Confirm
-    focus: Admit | None
+    focus: Focus | None
 
 
 def _search(problem: Problem, prop: str, loop: Loop) -> _Search:
@@ -203,8 +204,8 @@ def _search(problem: Problem, prop: str, loop: Loop) -> _Search:
         replayed = replay_many(problems, loop, batch.s0[ks], batch.b0[ks], grippers)[prop]
         return [one(batch, k, margin, float(r)) for k, r in zip(ks, replayed, strict=True)]
 
-    def focus(cases: CaseStack, s0: np.ndarray, b0: np.ndarray) -> np.ndarray:
-        return near_r_l(cases, b0, FOCUS_WIDTH)
+    def focus(values: dict[str, np.ndarray], b0: np.ndarray) -> np.ndarray:
+        return near_r_l(problem, values, b0, FOCUS_WIDTH)
 
     near_obstacles = prop in ("clearance", "thm21") and bool(problem.obstacles)
     return _Search(admit, judge, confirm, focus if near_obstacles else None)

@@ -189,6 +189,9 @@ class Evaluation(NamedTuple):
 Evaluate = Callable[[Batch], Evaluation]
 #: ``admit(cases, s0, b0) -> mask`` of admissible samples.
 Admit = Callable[[CaseStack, np.ndarray, np.ndarray], np.ndarray]
+#: ``focus(values, b0) -> mask``: which samples lie in a search's proposal, from their
+#: ranges' values by field (:func:`mmopt.ranges.columns`) and initial bases (n, 2).
+Focus = Callable[[dict[str, np.ndarray], np.ndarray], np.ndarray]
 #: ``confirm(batch, ks, detail) -> for each sample in ks, in order, its counterexample
 #: dict or None (the replay refuted it)``: an iterable, lazy where a replay is dear (the
 #: search stops at the first confirmed), or the replays of ``ks`` run together.
@@ -231,7 +234,7 @@ class Minimisation:
     pass the threshold, refits). :func:`minimise_together` runs many in step, their
     rollouts measured together.
 
-    ``focus(cases, s0, b0) -> mask``, if given, is the search's proposal where it knows
+    ``focus`` (:data:`Focus`), if given, is the search's proposal where it knows
     where to look (near the obstacles' R_L for the clearance bounds, say): its first
     round, and each after a restart, is drawn uniformly within it. The uniform baseline
     (``settings.uniform``) never focuses.
@@ -246,7 +249,7 @@ class Minimisation:
         admit: Admit,
         threshold: float,
         confirm: Confirm,
-        focus: Admit | None = None,
+        focus: Focus | None = None,
     ) -> None:
         self.problem, self.budget, self.cfg = problem, budget, settings
         self.admit, self.threshold, self.confirm = admit, threshold, confirm
@@ -334,15 +337,14 @@ class Minimisation:
         focused = self.focus is not None and not self.cfg.uniform
         grip = self.cfg.gripper_offset > 0.0
         draws = n * FOCUS_DRAWS if focused else n
-        x, s0, b0, problems, cases = self._starts(
-            _sample(self.problem, draws, self.rng, None, None, self.extra, grip)
-        )
-        if not focused:
-            return x, s0, b0, problems, cases
-        near = np.flatnonzero(self.focus(cases, s0, b0))[:n]  # type: ignore[misc]
-        if not len(near):  # nothing drawn lies in the focus: uniform draws
-            near = np.arange(n)
-        return x[near], s0[near], b0[near], [problems[k] for k in near], cases.take(near)
+        x = _sample(self.problem, draws, self.rng, None, None, self.extra, grip)
+        if focused:
+            _, b0 = states(self.problem, x[:, :3])
+            u = x[:, 3 : 3 + self.extra]
+            values = ranges.columns(self.problem.verify_ranges, u) if self.extra else {}
+            near = np.flatnonzero(self.focus(values, b0))[:n]  # type: ignore[misc]
+            x = x[near] if len(near) else x[:n]  # (none in the focus: uniform draws)
+        return self._starts(x)
 
     def _starts(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, list, CaseStack]:
         """Samples ``x`` and their starts: ``(x, s0, b0, problems, cases)``."""
@@ -398,7 +400,7 @@ def minimise(
     evaluate: Evaluate,
     threshold: float,
     confirm: Confirm,
-    focus: Admit | None = None,
+    focus: Focus | None = None,
 ) -> Outcome:
     """Minimise the objective over samples until ``budget`` evaluations are spent or a
     sample below ``threshold`` is confirmed (the module docstring; ``focus``: the

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mmopt import ranges
 from mmopt.obstacles import PolygonObstacle, SegmentObstacle, obstacle_behaviour
 from mmopt.problem import Problem
 from mmopt.sim.cases import CaseStack
@@ -73,21 +74,29 @@ def in_band(problem: Problem, s0: np.ndarray, b0: np.ndarray, tol: float = 1e-6)
     return (radius >= problem.bands.r_min - tol) & (radius <= _cap(problem, dg) + tol)
 
 
-def _clearance(problem: Problem | CaseStack, b0: np.ndarray) -> np.ndarray:
-    """Each base's distance from the nearest obstacle (n,) [m] (inf without obstacles)."""
-    if not problem.obstacles:
-        return np.full(len(b0), np.inf)
-    _, clearance = obstacle_behaviour(b0, problem.obstacles, problem.field, problem.gains.v_max)
-    return clearance
-
-
 def outside(problem: Problem | CaseStack, b0: np.ndarray) -> np.ndarray:
     """Initial bases outside every obstacle's R_L (where the bound searches start)."""
-    return _clearance(problem, b0) > problem.field.r_l
+    if not problem.obstacles:
+        return np.ones(len(b0), dtype=bool)
+    _, clearance = obstacle_behaviour(b0, problem.obstacles, problem.field, problem.gains.v_max)
+    return clearance > problem.field.r_l
 
 
-def near_r_l(problem: Problem | CaseStack, b0: np.ndarray, width: float) -> np.ndarray:
+def near_r_l(
+    problem: Problem, values: dict[str, np.ndarray], b0: np.ndarray, width: float
+) -> np.ndarray:
     """Initial bases outside every obstacle's R_L and within ``width`` [m] of the nearest
-    one's: where the obstacle bounds (clearance, Theorem 2.1) are closest to breaking."""
-    clearance, r_l = _clearance(problem, b0), problem.field.r_l
+    one's: where the obstacle bounds (clearance, Theorem 2.1) are closest to breaking.
+    ``values`` are the samples' values of ``problem``'s ranges by field
+    (:func:`mmopt.ranges.columns`): the obstacles they place and R_L if they vary it,
+    taken from there without a problem per sample."""
+    if not problem.obstacles:
+        return np.zeros(len(b0), dtype=bool)
+    placed = {ranges.moved_obstacle(f): v for f, v in values.items()}
+    distances = [
+        np.hypot(*(b0 - placed[k]).T) if k in placed else ob.offset(b0).distance
+        for k, ob in enumerate(problem.obstacles)
+    ]
+    clearance = np.min(distances, axis=0)
+    r_l = values.get("field.r_l", problem.field.r_l)
     return (clearance > r_l) & (clearance <= r_l + width)

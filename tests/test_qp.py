@@ -286,6 +286,20 @@ def test_the_controller_compiles_its_qp_and_runs_as_the_objects_do():
         assert np.abs(trace.col(column) - plain.col(column)).max() <= 1e-9, column
 
 
+@pytest.mark.skipif("daqp" not in qpsolvers.available_solvers, reason="daqp not installed")
+@pytest.mark.parametrize("name", ["infeasible_path", "corridor"])  # a polygon; walls
+def test_the_compiled_tick_takes_walls_and_polygons_as_the_ordinary_path_does(name):
+    # their distances come as 0-d arrays (a point's as a float): one case, the tick compiled
+    problem = load_problem(PROBLEMS / f"{name}.toml")
+    problem = problem.with_fields({"sim.t_max": 3.0, "qp.solver": "daqp"})
+    fast = QPController(problem)
+    trace = simulate(problem, controller=fast)
+    assert fast.compiled_ticks == fast.solves > 0
+    plain = simulate(problem, controller=QPController(problem, compiled=False))
+    for column in ("g_x", "g_y", "b_x", "b_y", "s"):
+        assert np.abs(trace.col(column) - plain.col(column)).max() <= 1e-9, column
+
+
 def test_osqp_kept_warm_agrees_with_an_exact_solver_and_keeps_one_solver_per_structure(
     paper_run, ticks
 ):

@@ -136,7 +136,10 @@ class CompiledTick:
             bound = self._bound[key] = bind(self._function(key))
         evaluate, arg, out, _ = bound
         parts = _inputs(dt, hold, r_dg, dr_ds, r_gb, b_hat, v_b, q_ref, offsets, v0, path_speed)
-        np.concatenate([(p,) if isinstance(p, int | float) else p for p in parts], out=arg)
+        # (a wall's or polygon's distance is a 0-d array, a point's a float)
+        np.concatenate(
+            [(p,) if isinstance(p, int | float) or p.ndim == 0 else p for p in parts], out=arg
+        )
         evaluate()
         x, q, ok, J, worst = np.split(out.copy(), self._ends)  # the buffer is rewritten
         return TickAnswer(x, q, bool(ok[0]), J.reshape(3, 6), float(worst[0]))

@@ -57,7 +57,7 @@ from mmopt.params import (
     check_positive,
 )
 from mmopt.paths import Path, PolylinePath, SinusoidPath, SplinePath, check_height
-from mmopt.ranges import _OBSTACLE, parse_ranges
+from mmopt.ranges import moved_obstacle, parse_ranges
 from mmopt.robot.puma560 import QD_MAX, QDD_MAX, Puma560
 from mmopt.robot.workspace import check_bands
 from mmopt.timeopt import gripper_profile
@@ -224,8 +224,7 @@ class Problem:
         changed: dict[str, dict[str, Any]] = {}
         obstacles = list(self.obstacles)
         for field, value in settings.items():
-            if (m := _OBSTACLE.match(field)) is not None:
-                k = int(m.group(1))
+            if (k := moved_obstacle(field)) is not None:
                 if k < len(obstacles) and isinstance(obstacles[k], PointObstacle):
                     obstacles[k] = PointObstacle(at=tuple(value))
                     continue

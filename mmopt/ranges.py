@@ -42,7 +42,7 @@ class Range:
 
     def to_data(self) -> dict[str, Any]:
         """The range as its entry of ``[verify] ranges``."""
-        point = self.dims > 1 or _OBSTACLE.match(self.field)
+        point = self.point
         low, high = (list(self.low), list(self.high)) if point else (self.low[0], self.high[0])
         return {"field": self.field, "low": low, "high": high}
 
@@ -50,10 +50,22 @@ class Range:
     def dims(self) -> int:
         return len(self.low)
 
+    @property
+    def point(self) -> bool:
+        """Whether the value is a point (an obstacle's position, or more than one number)."""
+        return self.dims > 1 or moved_obstacle(self.field) is not None
+
+    def column(self, u: np.ndarray) -> np.ndarray:
+        """The values at many ``u`` (n, dims) in [0, 1]^dims: (n,) numbers, or (n, dims)
+        points."""
+        low, high = np.asarray(self.low), np.asarray(self.high)
+        v = low + np.asarray(u) * (high - low)
+        return v if self.point else v[:, 0]
+
     def value(self, u: np.ndarray) -> Any:
         """The value at ``u`` in [0, 1]^dims (a float, or a list for a point)."""
-        v = np.asarray(self.low) + np.asarray(u) * (np.asarray(self.high) - np.asarray(self.low))
-        return float(v[0]) if self.dims == 1 and not _OBSTACLE.match(self.field) else v.tolist()
+        v = self.column(np.asarray(u)[None])[0]
+        return v.tolist() if self.point else float(v)
 
 
 def check_field(problem: Any, field: str, value: Any) -> None:
@@ -62,9 +74,8 @@ def check_field(problem: Any, field: str, value: Any) -> None:
     Raises:
         ConfigError: if the field is not a numeric parameter or a point obstacle's position.
     """
-    m = _OBSTACLE.match(field)
-    if m is not None:
-        k = int(m.group(1))
+    k = moved_obstacle(field)
+    if k is not None:
         if k >= len(problem.obstacles) or not isinstance(problem.obstacles[k], PointObstacle):
             raise ConfigError(field, value, "the position of one of the problem's point obstacles")
         return
@@ -120,9 +131,7 @@ def columns(ranges: tuple[Range, ...], u: np.ndarray) -> dict[str, np.ndarray]:
     a point (the values :func:`values` gives row by row, without a problem for each)."""
     out, k = {}, 0
     for r in ranges:
-        low, high = np.asarray(r.low), np.asarray(r.high)
-        v = low + u[:, k : k + r.dims] * (high - low)
-        out[r.field] = v if r.dims > 1 or _OBSTACLE.match(r.field) else v[:, 0]
+        out[r.field] = r.column(u[:, k : k + r.dims])
         k += r.dims
     return out
 

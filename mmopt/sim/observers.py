@@ -89,11 +89,11 @@ class MetricsObserver:
         if acc is None:
             return
         prm = MetricParams.of(finish.cases)
-        local = np.flatnonzero(finish.done)
-        for j, i, completed, t_final in zip(
-            local, finish.idx, finish.completed, finish.t_final, strict=True
-        ):
-            if not self._margins_only:
+        if not self._margins_only:
+            local = np.flatnonzero(finish.done)
+            for j, i, completed, t_final in zip(
+                local, finish.idx, finish.completed, finish.t_final, strict=True
+            ):
                 self.runs[int(i)] = acc.result(int(j), prm, bool(completed), float(t_final))
         for name, value in acc.margins(prm)._asdict().items():
             self.margins[name][finish.idx] = value[finish.done]

@@ -82,8 +82,9 @@ REPLAY_HZ = 200.0
 #: A margin counts as broken below this (past rounding) [m or m/s].
 MARGIN_TOL = 1e-6
 #: The obstacle bounds' searches (clearance, Theorem 2.1) start, and restart, from bases
-#: within this distance of the nearest obstacle's R_L [m] (:func:`near_r_l`); their
-#: refitted rounds and the random baseline draw from the whole space.
+#: within this distance of the nearest obstacle's R_L [m] (:func:`near_r_l`), and draw the
+#: explored share of their refitted rounds there too; the random baseline draws from the
+#: whole space.
 FOCUS_WIDTH = 0.05
 
 

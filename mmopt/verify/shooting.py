@@ -32,7 +32,7 @@ import numpy as np
 
 from mmopt.obstacles import PointObstacle
 from mmopt.problem import Problem
-from mmopt.ranges import _OBSTACLE
+from mmopt.ranges import moved_obstacle
 from mmopt.sim.loop import simulate
 from mmopt.verify import mirror
 from mmopt.verify.deadlock import symbolic_obstacle_behaviour
@@ -71,9 +71,8 @@ def placements(problem: Problem) -> list[tuple[int, Any]]:
     their ranges: ``(obstacle index, Range)``."""
     out = []
     for r in problem.verify_ranges:
-        m = _OBSTACLE.match(r.field)
-        if m is not None:
-            out.append((int(m.group(1)), r))
+        if (k := moved_obstacle(r.field)) is not None:
+            out.append((k, r))
     return out
 
 

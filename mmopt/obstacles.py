@@ -87,6 +87,11 @@ class Obstacle(ABC):
         """The cases ``keep`` (an index array or a mask) of a :meth:`stack`."""
         return self
 
+    @classmethod
+    def concat(cls, parts: Sequence[Obstacle]) -> Obstacle:
+        """Stacks (:meth:`stack`) of this obstacle end to end: their cases in order."""
+        return parts[0]
+
     @abstractmethod
     def offset(self, base: FloatArray) -> Offset:
         """Distance and away-direction for base positions ``base`` (..., 2) [m]."""
@@ -117,6 +122,22 @@ class PointObstacle(Obstacle):
 
     def take(self, keep: np.ndarray) -> Obstacle:
         return _assembled(type(self), at=np.asarray(self.at)[keep])
+
+    @classmethod
+    def concat(cls, parts: Sequence[Obstacle]) -> Obstacle:
+        return cls.placed(np.concatenate([np.asarray(o.at) for o in parts]))  # type: ignore[attr-defined]
+
+    @classmethod
+    def placed(cls, at: ArrayLike) -> Obstacle:
+        """N cases of this obstacle at the positions ``at`` (N, 2) [m], stacked.
+
+        Raises:
+            ConfigError: unless every position is a finite point.
+        """
+        a = np.array(at, dtype=np.float64)
+        if a.ndim != 2 or a.shape[1] != 2 or not np.isfinite(a).all():
+            raise ConfigError("obstacle.at", at, "finite points [x, y] in metres, one per case")
+        return _assembled(cls, at=a)
 
 
 @dataclass(frozen=True)
@@ -152,6 +173,14 @@ class SegmentObstacle(Obstacle):
     def take(self, keep: np.ndarray) -> Obstacle:
         return _assembled(
             type(self), start=np.asarray(self.start)[keep], end=np.asarray(self.end)[keep]
+        )
+
+    @classmethod
+    def concat(cls, parts: Sequence[Obstacle]) -> Obstacle:
+        return _assembled(
+            cls,
+            start=np.concatenate([np.asarray(o.start) for o in parts]),  # type: ignore[attr-defined]
+            end=np.concatenate([np.asarray(o.end) for o in parts]),  # type: ignore[attr-defined]
         )
 
 

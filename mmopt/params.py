@@ -122,6 +122,32 @@ def stack(items: Sequence[T], owner: str) -> T:
     return _assemble(type(items[0]), values)
 
 
+def concat(parts: Sequence[T]) -> T:
+    """Stacks (:func:`stack`) of one class end to end: their cases in order, the shared
+    fields the first's."""
+    first = parts[0]
+    values: dict[str, Any] = {}
+    for f in fields(first):  # type: ignore[arg-type]
+        v = getattr(first, f.name)
+        if isinstance(v, np.ndarray):
+            v = np.concatenate([getattr(p, f.name) for p in parts])
+        values[f.name] = v
+    return _assemble(type(first), values)
+
+
+def restack(stacked: T, shared: T, columns: dict[str, Any]) -> T:
+    """A stack (:func:`stack`) of N cases with its numeric fields from ``columns`` ((N,)
+    arrays, by name) where given, else its own, and its other fields from ``shared`` (one
+    validated parameter set: the first case's)."""
+    values: dict[str, Any] = {}
+    for f in fields(stacked):  # type: ignore[arg-type]
+        v = getattr(stacked, f.name)
+        values[f.name] = (
+            columns.get(f.name, v) if isinstance(v, np.ndarray) else getattr(shared, f.name)
+        )
+    return _assemble(type(stacked), values)
+
+
 def take(stacked: T, keep: Any) -> T:
     """The cases ``keep`` (an index array or a mask) of a :func:`stack`."""
     values = {f.name: getattr(stacked, f.name) for f in fields(stacked)}  # type: ignore[arg-type]
@@ -226,15 +252,19 @@ class Gains:
                 "gains.gamma", self.gamma, "a value in (0, 1) for the position form of eq. (13)"
             )
 
-    def gamma_continuous(self, arm_hz: float) -> float:
+    def gamma_continuous(self, arm_hz: float) -> Any:
         """The continuous gain [1/s] equivalent to ``gamma`` at an arm rate of ``arm_hz``.
 
         ``-ln(1 - gamma) * arm_hz`` for the position form (3.33 1/s for the paper's 0.05 at
-        65 Hz), ``gamma`` itself for the velocity form.
+        65 Hz), ``gamma`` itself for the velocity form; for N cases stacked (:func:`stack`),
+        the (N,) gains.
         """
         if self.gripper == "velocity":
             return self.gamma
-        return -math.log1p(-self.gamma) * check_positive("rates", "arm_hz", arm_hz)
+        rate = check_positive("rates", "arm_hz", arm_hz)
+        if isinstance(self.gamma, np.ndarray):
+            return -np.log1p(-self.gamma) * rate
+        return -math.log1p(-self.gamma) * rate
 
 
 @dataclass(frozen=True)

@@ -279,17 +279,24 @@ class Problem:
 
     def ideal_rates_settings(self, hz: float = 1000.0) -> dict[str, Any]:
         """The fields :meth:`with_ideal_rates` sets, by field path."""
-        return {
-            "rates.profile": "ideal",
-            "rates.arm_hz": hz,
-            "rates.base_hz": hz,
-            "rates.odometry_hz": hz,
-            "gains.gamma": self.gains.gamma_continuous(self.rates.arm_hz),
-            "gains.gripper": "velocity",
-            "sim.odometry_noise": 0.0,
-            "sim.base_lag": 0.0,
-            "sim.base_accel_max": 0.0,
-        }
+        return ideal_rates_settings(self.gains, self.rates.arm_hz, hz)
+
+
+def ideal_rates_settings(gains: Gains, arm_hz: float, hz: float) -> dict[str, Any]:
+    """The fields :meth:`Problem.with_ideal_rates` sets, by field path, for a problem's
+    ``gains`` at its arm rate ``arm_hz`` [Hz], or N cases' stacked (their gains then an (N,)
+    column: :meth:`mmopt.sim.cases.CaseStack.with_values` takes them)."""
+    return {
+        "rates.profile": "ideal",
+        "rates.arm_hz": hz,
+        "rates.base_hz": hz,
+        "rates.odometry_hz": hz,
+        "gains.gamma": gains.gamma_continuous(arm_hz),
+        "gains.gripper": "velocity",
+        "sim.odometry_noise": 0.0,
+        "sim.base_lag": 0.0,
+        "sim.base_accel_max": 0.0,
+    }
 
 
 # ------------------------------------------------------------------------------------ writing

@@ -118,7 +118,37 @@ def parse_ranges(items: Any, problem: Any) -> tuple[Range, ...]:
             except ConfigError as err:
                 raise ConfigError(f"{where}.field", r.field, f"a valid range ({err})") from None
         out.append(r)
+    _check_corners(tuple(out), problem)
     return tuple(out)
+
+
+#: The ranges may add at most this many search dimensions in all (their box's corners,
+#: 2 ** dims, are each checked: :func:`_check_corners`).
+MAX_DIMS = 10
+
+
+def _check_corners(ranges: tuple[Range, ...], problem: Any) -> None:
+    """Refuse ranges whose box holds an invalid problem. Every constraint a problem checks
+    (positive values, bands increasing, gamma < 1, the height restriction, the arm's reach)
+    is monotone in each field, so it holds over the box if it holds at its corners: these
+    are checked, and the searches' samples inside need no check of their own
+    (:meth:`mmopt.sim.cases.CaseStack.with_values`)."""
+    d = dims(ranges)
+    if d > MAX_DIMS:
+        raise ConfigError("verify.ranges", d, f"at most {MAX_DIMS} search dimensions in all")
+    if d < 2:
+        return  # one number: its two ends are checked already
+    for k in range(2**d):
+        corner = np.array([(k >> j) & 1 for j in range(d)], dtype=float)
+        settings = values(ranges, corner)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)
+                problem.with_fields(settings)
+        except ConfigError as err:
+            raise ConfigError(
+                "verify.ranges", settings, f"ranges whose every combination is valid ({err})"
+            ) from None
 
 
 def dims(ranges: tuple[Range, ...]) -> int:

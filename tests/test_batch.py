@@ -161,3 +161,64 @@ def test_until_ends_the_cases_it_names_and_leaves_the_others_as_they_were():
     assert stop_at[1] <= progress.arc[1] < arc[1]
     np.testing.assert_array_equal(progress.arc[[0, 2]], arc[[0, 2]])  # the others: unchanged
     np.testing.assert_array_equal(stopped.t_final[[0, 2]], end.t_final[[0, 2]])
+
+
+def _stack_fields(cases):
+    """Every array and shared value of a stack, by name (its parameters' fields too)."""
+    out = {"first": family_key(cases.first), "arm_hz": cases.arm_hz}
+    for name in ("bands", "field", "gains", "escape"):
+        part = getattr(cases, name)
+        out |= {f"{name}.{k}": v for k, v in vars(part).items()}
+    for k, o in enumerate(cases.obstacles):
+        out |= {f"obstacles[{k}].{a}": v for a, v in vars(o).items()}
+    for name in ("gamma_c", "lag", "accel_max", "noise", "seeds", "v0_peak"):
+        out[name] = getattr(cases, name)
+    return out
+
+
+def _same_stacks(got, want):
+    a, b = _stack_fields(got), _stack_fields(want)
+    assert a.keys() == b.keys()
+    for key, value in b.items():
+        if isinstance(value, np.ndarray):
+            np.testing.assert_allclose(a[key], value, rtol=1e-15, atol=0, err_msg=key)
+        else:
+            assert a[key] == value, key
+
+
+def test_a_stack_given_values_case_by_case_is_the_stack_of_those_problems():
+    # The verifier's samples set their ranges' values on the stack at once
+    # (CaseStack.with_values), and the ideal-rate loop converts the stack at once
+    # (Loop.stack): both as one problem made per case and stacked.
+    from mmopt import ranges
+    from mmopt.sim.cases import CaseStack
+    from mmopt.verify.rollouts import IDEAL_RATES
+    from mmopt.verify.search import range_cases
+
+    problem = load_problem(PROBLEMS / "paper_experiment.toml")
+    u = np.random.default_rng(0).uniform(size=(7, ranges.dims(problem.verify_ranges)))
+    each = [problem.with_values(ranges.values(problem.verify_ranges, row)) for row in u]
+    stacked = range_cases(problem, u)
+    _same_stacks(stacked, CaseStack.of(each))
+    _same_stacks(IDEAL_RATES.stack(stacked), CaseStack.of([IDEAL_RATES.of(p) for p in each]))
+    lag = CaseStack.repeat(problem, 3).with_values({"sim.base_lag": [0.2, 0.5, 0.7]})
+    np.testing.assert_array_equal(lag.lag, [0.2, 0.5, 0.7])
+    both = CaseStack.concat([stacked, lag])
+    _same_stacks(
+        both,
+        CaseStack.of(each + [problem] * 3).with_values(
+            {"sim.base_lag": np.r_[[problem.sim.base_lag] * 7, 0.2, 0.5, 0.7]}
+        ),
+    )
+
+
+def test_a_stack_refuses_a_value_per_case_of_a_family_field_or_of_the_wrong_count():
+    from mmopt.sim.cases import CaseStack
+
+    cases = CaseStack.repeat(load_problem(PROBLEMS / "paper_experiment.toml"), 3)
+    with pytest.raises(ConfigError, match="rates.arm_hz.*one value for every case"):
+        cases.with_values({"rates.arm_hz": [65.0, 60.0, 65.0]})
+    with pytest.raises(ConfigError, match="gains.v_max.*3 of them"):
+        cases.with_values({"gains.v_max": [0.2, 0.2]})
+    with pytest.raises(ConfigError, match="sim.lag.*on in every case or in none"):
+        cases.with_values({"sim.base_lag": [0.5, 0.0, 0.5]})

@@ -59,6 +59,13 @@ BAD = {
         "verify.ranges[0].low",
         "low <= high",
     ),
+    "verify ranges crossing at a corner": (
+        GOOD
+        + '[verify]\nranges = [{ field = "bands.r_lg", low = 0.5, high = 0.62 },'
+        + ' { field = "bands.r_ug", low = 0.6, high = 0.7 }]\n',
+        "verify.ranges",
+        "every combination is valid",
+    ),
     "bad v0 profile": (GOOD + '[gains]\nv0_profile = "fast"\n', "gains.v0_profile", "'toppra'"),
     "bad timeopt grid": (GOOD + "[timeopt]\ngrid = 3\n", "timeopt.grid", ">= 10"),
     "negative joint speed": (

@@ -9,6 +9,7 @@ import pytest
 
 from mmopt.errors import ConfigError
 from mmopt.problem import load_problem
+from mmopt.sim.cases import CaseStack
 from mmopt.verify.deadlock import replay
 from mmopt.verify.feasibility import path_feasibility
 from mmopt.verify.report import verify
@@ -165,7 +166,7 @@ def test_a_rollout_from_the_problems_own_start_is_its_own_run():
     p = replace(p, sim=replace(p.sim, t_max=30.0))
     own = own_margins(compute_metrics(simulate(p), p), p)
     s0, b0 = np.array([p.s_start] * 3), np.array([p.base_start] * 3)
-    m = rollout_margins([p] * 3, PAPER_RATES, s0, b0, horizon=30.0)
+    m = rollout_margins(CaseStack.repeat(p, 3), PAPER_RATES, s0, b0, horizon=30.0)
     for k in ("clearance", "bound14", "bound15"):
         np.testing.assert_allclose(m[k], own[k], rtol=0, atol=1e-12)
 
@@ -588,10 +589,10 @@ def test_a_trap_rollout_stopped_once_past_the_threshold_decides_as_the_whole_one
     s0, b0 = states(problem, _sample(problem, 400, np.random.default_rng(3)))
     keep = admissible(problem, s0, b0)
     s0, b0 = s0[keep], b0[keep]
-    problems = [problem] * len(s0)
-    whole = rollout(problems, IDEAL_RATES, s0, b0)
-    stop_at = 50 * TRAP_FRACTION / score(problems, s0, np.ones(len(s0)))  # a higher bar: both sides
-    stopped = rollout(problems, IDEAL_RATES, s0, b0, stop_at=stop_at)
+    cases = CaseStack.repeat(problem, len(s0))
+    whole = rollout(cases, IDEAL_RATES, s0, b0)
+    stop_at = 50 * TRAP_FRACTION / score(cases, s0, np.ones(len(s0)))  # a higher bar: both sides
+    stopped = rollout(cases, IDEAL_RATES, s0, b0, stop_at=stop_at)
     below = whole < stop_at
     assert below.any() and (~below).any()
     np.testing.assert_array_equal(stopped[below], whole[below])

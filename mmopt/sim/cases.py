@@ -10,7 +10,7 @@ positions, starts, lag and limit values, noise and seeds. One problem is the fam
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -18,10 +18,21 @@ import numpy as np
 
 from mmopt.errors import ConfigError
 from mmopt.geometry import FloatArray
-from mmopt.obstacles import Obstacle, PolygonObstacle
-from mmopt.params import Bands, Escape, Gains, ObstacleField, stack, take
+from mmopt.obstacles import Obstacle, PointObstacle, PolygonObstacle
+from mmopt.params import Bands, Escape, Gains, ObstacleField, concat, restack, stack, take
 from mmopt.problem import Problem
+from mmopt.ranges import moved_obstacle
 from mmopt.timeopt import interp_rows
+
+#: The parameter sections stacked case by case (their numeric fields are (N,) columns).
+SECTIONS = ("bands", "field", "gains", "escape")
+#: The plant's settings each case has its own of, by field, and the stack's attribute.
+PLANT = {
+    "sim.base_lag": "lag",
+    "sim.base_accel_max": "accel_max",
+    "sim.odometry_noise": "noise",
+    "sim.seed": "seeds",
+}
 
 
 def _obstacle_kind(o: Obstacle) -> Any:
@@ -124,6 +135,113 @@ class CaseStack:
             arm_hz=p0.rates.arm_hz,
             v0_grid=grid,
             v0_table=table,
+        )
+
+    @classmethod
+    def repeat(cls, problem: Problem, n: int) -> CaseStack:
+        """``n`` cases of ``problem`` (:meth:`of` ``[problem] * n``, stacked once)."""
+        return cls.of([problem]).take(np.zeros(n, dtype=int))
+
+    @classmethod
+    def concat(cls, stacks: Sequence[CaseStack]) -> CaseStack:
+        """Stacks of one family end to end: their cases in order (ConfigError otherwise)."""
+        first = stacks[0]
+        if len(stacks) == 1:
+            return first
+        if len({family_key(c.first) for c in stacks}) != 1:
+            names = [c.first.name for c in stacks]
+            raise ConfigError("problems", names, "problems of one family (family_key)")
+        return cls(
+            first=first.first,
+            path=first.path,
+            bands=concat([c.bands for c in stacks]),
+            field=concat([c.field for c in stacks]),
+            gains=concat([c.gains for c in stacks]),
+            escape=concat([c.escape for c in stacks]),
+            obstacles=[
+                type(o).concat([c.obstacles[k] for c in stacks])
+                for k, o in enumerate(first.obstacles)
+            ],
+            gamma_c=np.concatenate([c.gamma_c for c in stacks]),
+            lag=np.concatenate([c.lag for c in stacks]),
+            accel_max=np.concatenate([c.accel_max for c in stacks]),
+            noise=np.concatenate([c.noise for c in stacks]),
+            seeds=np.concatenate([c.seeds for c in stacks]),
+            v0_peak=np.concatenate([c.v0_peak for c in stacks]),
+            arm_hz=first.arm_hz,
+            v0_grid=first.v0_grid,
+            v0_table=None
+            if first.v0_table is None
+            else np.concatenate([c.v0_table for c in stacks]),  # type: ignore[misc]
+        )
+
+    def with_values(self, settings: Mapping[str, Any]) -> CaseStack:
+        """:meth:`Problem.with_values <mmopt.problem.Problem.with_values>` for the N cases
+        at once: each field of ``settings`` set to its value, one for every case or a
+        column of N ((N,) numbers, (N, 2) for a point obstacle's ``"obstacles[k].at"``).
+        A per-case field is a parameter section's number (``"gains.v_max"``), the plant's
+        lag, acceleration limit, noise or seed (:data:`PLANT`), or a point obstacle's
+        position; any other field is the family's (:func:`family_key`: rates, forms, the
+        arm) and takes one value.
+
+        The first case is made by ``Problem.with_values`` and validated by it; the others'
+        values are taken as they come: they are the caller's to have checked (the
+        ``[verify] ranges`` are, at load, at every corner of their box:
+        :func:`mmopt.ranges.parse_ranges`).
+
+        Raises:
+            ConfigError: naming the field, if a family field is given a column or a
+                column's length is not N.
+        """
+        n = len(self)
+        per_case = {
+            f: np.ndim(v) == 1 + (moved_obstacle(f) is not None) for f, v in settings.items()
+        }
+        first = self.first.with_values(
+            {f: np.asarray(v)[0].tolist() if per_case[f] else v for f, v in settings.items()}
+        )
+        columns: dict[str, dict[str, FloatArray]] = {}
+        plant = {attr: getattr(self, attr) for attr in PLANT.values()}
+        obstacles = list(self.obstacles)
+        for field, value in settings.items():
+            if per_case[field] and len(value) != n:
+                raise ConfigError(field, np.shape(value), f"a value per case: {n} of them")
+            if (k := moved_obstacle(field)) is not None:
+                obstacles[k] = PointObstacle.placed(np.broadcast_to(value, (n, 2)))
+                continue
+            section, _, name = field.partition(".")
+            numeric = section in SECTIONS and isinstance(
+                getattr(getattr(self, section), name, None), np.ndarray
+            )
+            if numeric or field in PLANT:
+                dtype = int if field == "sim.seed" else np.float64
+                column = np.broadcast_to(np.asarray(value, dtype=dtype), (n,)).copy()
+                if numeric:
+                    columns.setdefault(section, {})[name] = column
+                else:
+                    plant[PLANT[field]] = column
+            elif per_case[field]:
+                raise ConfigError(field, value, "one value for every case (a family's field)")
+        for attr, on in (("lag", first.sim.base_lag), ("accel_max", first.sim.base_accel_max)):
+            if np.any((plant[attr] > 0.0) != (on > 0.0)):
+                raise ConfigError(f"sim.{attr}", plant[attr], "on in every case or in none")
+        parts = {
+            name: restack(getattr(self, name), getattr(first, name), columns.get(name, {}))
+            for name in SECTIONS
+        }
+        gains = parts["gains"]
+        constant = first.gains.v0_profile == "constant"
+        return CaseStack(
+            first=first,
+            path=first.path,
+            obstacles=obstacles,
+            gamma_c=np.broadcast_to(gains.gamma_continuous(first.rates.arm_hz), (n,)).copy(),
+            v0_peak=np.array(gains.v0, dtype=np.float64) if constant else self.v0_peak,
+            arm_hz=first.rates.arm_hz,
+            v0_grid=self.v0_grid,
+            v0_table=self.v0_table,
+            **parts,  # type: ignore[arg-type]
+            **plant,
         )
 
     def take(self, keep: np.ndarray) -> CaseStack:

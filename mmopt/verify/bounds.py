@@ -89,7 +89,7 @@ FOCUS_WIDTH = 0.05
 
 
 def rollout_margins(
-    problems: Sequence[Problem],
+    cases: CaseStack,
     loop: Loop,
     s0: np.ndarray,
     b0: np.ndarray,
@@ -98,11 +98,12 @@ def rollout_margins(
     hz: float | None = None,
 ) -> dict[str, np.ndarray]:
     """The worst margin of each property over N rollouts of ``loop`` (at ``hz`` if given)
-    from (s0, b0, gripper), measured by the run metrics' own reducers; inf where the arm
-    cannot take the start (not a state the loop can be in), and for Theorem 2.1 where the
-    base never came within R_L (a single run's metrics say None)."""
+    from (s0, b0, gripper), case k in ``cases``' (stacked problems as they are), measured
+    by the run metrics' own reducers; inf where the arm cannot take the start (not a state
+    the loop can be in), and for Theorem 2.1 where the base never came within R_L (a single
+    run's metrics say None)."""
     measured = MetricsObserver(len(s0), margins_only=True)
-    rollout(problems, loop, s0, b0, horizon, [measured], gripper, hz=hz)
+    rollout(cases, loop, s0, b0, horizon, [measured], gripper, hz=hz)
     return measured.margins
 
 
@@ -142,7 +143,8 @@ def replay_many(
     if new:
         hz = REPLAY_HZ if loop.ideal_hz is not None else None
         g = None if gripper is None else gripper[new]
-        run = rollout_margins([problems[k] for k in new], loop, s0[new], b0[new], g, horizon, hz)
+        cases = CaseStack.of([problems[k] for k in new])
+        run = rollout_margins(cases, loop, s0[new], b0[new], g, horizon, hz)
         for j, k in enumerate(new):
             known[keys[k]] = {prop: float(v[j]) for prop, v in run.items()}
             if len(_REPLAYED) >= REPLAYS_KEPT:
@@ -193,7 +195,7 @@ def _search(problem: Problem, prop: str, loop: Loop) -> _Search:
             "s": float(batch.s0[k]),
             "b": batch.b0[k].tolist(),
             "gripper": None if gripper is None else gripper.tolist(),
-            "parameters": batch.parameters(problem, k),
+            "parameters": batch.parameters(k),
             "loop": loop.key,
             "margin": float(margin[k]),
             "replayed_margin": replayed,
@@ -201,7 +203,7 @@ def _search(problem: Problem, prop: str, loop: Loop) -> _Search:
 
     def confirm(batch: Batch, ks: list[int], margin: np.ndarray) -> list[dict[str, Any] | None]:
         grippers = None if batch.gripper is None else batch.gripper[ks]
-        problems = [batch.problems[k] for k in ks]
+        problems = [batch.sample_problem(k) for k in ks]
         replayed = replay_many(problems, loop, batch.s0[ks], batch.b0[ks], grippers)[prop]
         return [one(batch, k, margin, float(r)) for k, r in zip(ks, replayed, strict=True)]
 
@@ -217,9 +219,9 @@ def measure(loop: Loop) -> Measure:
     (:func:`rollout_margins`)."""
 
     def run(
-        problems: Sequence[Problem], s0: np.ndarray, b0: np.ndarray, gripper: np.ndarray | None
+        cases: CaseStack, s0: np.ndarray, b0: np.ndarray, gripper: np.ndarray | None
     ) -> dict[str, np.ndarray]:
-        return rollout_margins(problems, loop, s0, b0, gripper)
+        return rollout_margins(cases, loop, s0, b0, gripper)
 
     return run
 
@@ -315,7 +317,7 @@ def restart_own_run(
     run). The rollouts are run once for all the properties; each property's result is as
     :func:`search_bound`'s."""
     s0, b0, gripper = own_run_starts(problem, loop, trace)
-    margins = rollout_margins([problem] * len(s0), loop, s0, b0, gripper)
+    margins = rollout_margins(CaseStack.repeat(problem, len(s0)), loop, s0, b0, gripper)
     out = {}
     for prop in props:
         _, judge, confirm, _ = _search(problem, prop, loop)

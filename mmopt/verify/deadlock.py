@@ -33,6 +33,7 @@ from mmopt.control.reactive import base_law_at, lift
 from mmopt.errors import ConfigError
 from mmopt.obstacles import PointObstacle, PolygonObstacle, SegmentObstacle
 from mmopt.problem import Problem
+from mmopt.sim.cases import CaseStack
 from mmopt.sim.engine import Finish, Tick
 from mmopt.verify import mirror
 from mmopt.verify.rollouts import IDEAL_RATES, rollout
@@ -178,7 +179,8 @@ def replay(problem: Problem, b: np.ndarray, s: float, whole: bool = False) -> di
 
     until = None if whole else left
     start = np.array([s]), np.asarray(b, dtype=float)[None, :]
-    end = rollout([problem], IDEAL_RATES, *start, REPLAY_HORIZON, [last], until=until, hz=REPLAY_HZ)
+    cases = CaseStack.of([problem])
+    end = rollout(cases, IDEAL_RATES, *start, REPLAY_HORIZON, [last], until=until, hz=REPLAY_HZ)
     if not end.reachable[0]:
         raise ConfigError(
             "start", np.round(end.r_gb0[0], 4).tolist(), "a gripper start the arm can reach"

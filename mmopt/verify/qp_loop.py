@@ -89,7 +89,7 @@ def _rollout(
     )
     if trace.info["completed"]:
         return trace, ctrl, travelled, math.inf  # finished: no trap
-    fraction = float(score([problem], s_late[:1], np.array([travelled]), window)[0])
+    fraction = float(score(problem, s_late[:1], np.array([travelled]), window)[0])
     return trace, ctrl, travelled, fraction
 
 
@@ -131,10 +131,10 @@ def rollouts(
     a fraction of what the window allows; inf for a rollout that reached the path's end
     or whose start the arm cannot take."""
     p = _rollout_problem(problem, horizon, solver)
-    cases = CaseStack.of([p]).take(np.zeros(len(s0), dtype=int))
+    cases = CaseStack.repeat(p, len(s0))
     progress = WindowProgress(len(s0), horizon - window)
     end = run(cases, Start(s0, b0), controller=QPController(p), observers=[progress])
-    fraction = score([problem], np.nan_to_num(progress.s_from), progress.arc, window)
+    fraction = score(problem, np.nan_to_num(progress.s_from), progress.arc, window)
     return np.where(end.completed | ~end.reachable, math.inf, fraction)
 
 
@@ -219,7 +219,7 @@ def _measure(problem: Problem) -> Measure:
     it is installed)."""
     solver = _fast_solver()
 
-    def run(problems, s0, b0, gripper, **_: Any) -> dict[str, np.ndarray]:
+    def run(cases, s0, b0, gripper, **_: Any) -> dict[str, np.ndarray]:
         return {"score": rollouts(problem, s0, b0, HORIZON, WINDOW, solver)}
 
     return run

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from mmopt.problem import Problem
+from mmopt.problem import Problem, ideal_rates_settings
 from mmopt.sim.cases import CaseStack
 from mmopt.sim.engine import Finish, LoopEnd, Observer, Schedule, Start, Tick, run
 from mmopt.sim.loop import simulate
@@ -58,6 +58,14 @@ class Loop:
             return problem
         settings = problem.ideal_rates_settings(hz or self.ideal_hz)
         return problem.with_values(settings | {"robot.arm": "ideal"})
+
+    def stack(self, cases: CaseStack, hz: float | None = None) -> CaseStack:
+        """N cases (each a problem as it is) as this loop runs them: :meth:`of` case by
+        case, at once."""
+        if self.ideal_hz is None:
+            return cases
+        settings = ideal_rates_settings(cases.gains, cases.arm_hz, hz or self.ideal_hz)
+        return cases.with_values(settings | {"robot.arm": "ideal"})
 
     def describe(self, problem: Problem, replay_hz: float | None = None) -> str:
         """The loop in words, with ``problem``'s rates: what a verdict covers."""
@@ -164,7 +172,7 @@ class Progress:
 
 
 def rollout(
-    problems: Sequence[Problem],
+    cases: CaseStack,
     loop: Loop,
     s0: np.ndarray,
     b0: np.ndarray,
@@ -174,20 +182,9 @@ def rollout(
     until: Callable[[Tick], np.ndarray] | None = None,
     hz: float | None = None,
 ) -> LoopEnd:
-    """N rollouts of ``loop`` (at ``hz`` if given: :meth:`Loop.of`) from (s0, b0,
-    gripper), case k in ``problems[k]``'s parameters, for ``horizon`` seconds, reported to
-    ``observers``; ``until`` as the engine's (:func:`~mmopt.sim.engine.run`)."""
-    cases = CaseStack.of([loop.of(p, hz) for p in _distinct(problems)])
-    if len(cases) != len(s0):
-        cases = cases.take(_positions(problems))
-    return run(cases, Start(s0, b0, gripper), observers=observers, t_max=horizon, until=until)
-
-
-def _distinct(problems: Sequence[Problem]) -> list[Problem]:
-    return list({id(p): p for p in problems}.values())
-
-
-def _positions(problems: Sequence[Problem]) -> np.ndarray:
-    """Each problem's index among the distinct ones (the stack of those repeated)."""
-    order = {pid: k for k, pid in enumerate({id(p): None for p in problems})}
-    return np.array([order[id(p)] for p in problems])
+    """N rollouts of ``loop`` (at ``hz`` if given: :meth:`Loop.stack`) from (s0, b0,
+    gripper), case k in ``cases``' (the problems as they are, stacked), for ``horizon``
+    seconds, reported to ``observers``; ``until`` as the engine's
+    (:func:`~mmopt.sim.engine.run`)."""
+    start = Start(s0, b0, gripper)
+    return run(loop.stack(cases, hz), start, observers=observers, t_max=horizon, until=until)

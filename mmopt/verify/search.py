@@ -39,11 +39,16 @@ from mmopt.verify import coverage
 from mmopt.verify.states import states
 
 
-def range_cases(problem: Problem, u: np.ndarray) -> list[Problem]:
-    """One problem per row of ``u`` (n, dims) in [0, 1]: the values of ``problem``'s ranges
-    there set (:meth:`~mmopt.problem.Problem.with_values`). Each case keeps ``problem``'s
-    ranges: it is a sample of the search, not a new problem file."""
-    return [problem.with_values(ranges.values(problem.verify_ranges, row)) for row in np.asarray(u)]
+def range_cases(problem: Problem, u: np.ndarray, base: CaseStack | None = None) -> CaseStack:
+    """The cases of the rows of ``u`` (n, dims) in [0, 1], stacked: ``problem`` with its
+    ranges' values there set (:meth:`~mmopt.sim.cases.CaseStack.with_values`, no problem
+    made per row; :meth:`Batch.problem` makes one); ``base``: ``problem`` stacked once,
+    if the caller keeps it."""
+    base = CaseStack.of([problem]) if base is None else base
+    cases = base.take(np.zeros(len(u), dtype=int))
+    if not problem.verify_ranges:
+        return cases
+    return cases.with_values(ranges.columns(problem.verify_ranges, np.asarray(u)))
 
 
 def _sample(
@@ -126,9 +131,9 @@ class Batch:
     Attributes:
         x: The samples (module docstring).
         s0, b0: Their initial path parameters (N,) and bases (N, 2) [m].
-        problems: Each sample's problem (its ranges' values set; the problem itself
-            without ranges).
-        cases: The problems stacked (:class:`~mmopt.sim.cases.CaseStack`).
+        problem: The problem searched.
+        cases: Each sample's case, stacked (:class:`~mmopt.sim.cases.CaseStack`): the
+            problem with its ranges' values set (the problem itself without ranges).
         gripper: The grippers' starts (N, 3) [m], or None: on the desired points.
         extra: How many of ``x``'s coordinates are ranges.
         position: Each sample's place in its search's count of evaluations (N,), from 1:
@@ -138,17 +143,23 @@ class Batch:
     x: np.ndarray
     s0: np.ndarray
     b0: np.ndarray
-    problems: list[Problem]
+    problem: Problem
     cases: CaseStack
     gripper: np.ndarray | None = None
     extra: int = 0
     position: np.ndarray | None = None
 
-    def parameters(self, problem: Problem, k: int) -> dict[str, Any]:
+    def parameters(self, k: int) -> dict[str, Any]:
         """Sample ``k``'s values of the ranges, by field (empty without ranges)."""
         if not self.extra:
             return {}
-        return ranges.values(problem.verify_ranges, self.x[k, 3 : 3 + self.extra])
+        return ranges.values(self.problem.verify_ranges, self.x[k, 3 : 3 + self.extra])
+
+    def sample_problem(self, k: int) -> Problem:
+        """Sample ``k``'s case as a problem (its ranges' values set): what its replay runs."""
+        if not self.extra:
+            return self.problem
+        return self.problem.with_values(self.parameters(k))
 
 
 @dataclass(frozen=True)
@@ -213,9 +224,10 @@ def check_methods(methods: Sequence[str]) -> Sequence[str]:
     return methods
 
 
-#: ``measure(problems, s0, b0, gripper, stop_above=None) -> arrays by name``: what the
-#: rollouts of N starts measured, case by case (margins, progress); many searches' starts
-#: measured at once. ``stop_above`` (where given) is :attr:`CrossEntropy.stop_above`.
+#: ``measure(cases, s0, b0, gripper, stop_above=None) -> arrays by name``: what the
+#: rollouts of N starts (their cases stacked, each a problem as it is) measured, case by
+#: case (margins, progress); many searches' starts measured at once. ``stop_above``
+#: (where given) is :attr:`CrossEntropy.stop_above`.
 Measure = Callable[..., dict[str, np.ndarray]]
 #: ``judge(batch, measured) -> Evaluation``: a search's evaluation of its own batch from
 #: what its rollouts measured (:data:`Measure`, sliced to the batch).
@@ -255,6 +267,7 @@ class Minimisation:
         self.admit, self.threshold, self.confirm = admit, threshold, confirm
         self.focus = focus
         self.rng = np.random.default_rng(seed)
+        self.base = CaseStack.of([problem])
         self.t0 = time.perf_counter()
         self.extra = ranges.dims(problem.verify_ranges) if settings.ranges else 0
         self.mean: np.ndarray | None = None
@@ -280,7 +293,7 @@ class Minimisation:
                 self.mean = self.cov = None
                 self.fits = 0
             n = min(cfg.batch, self.budget - self.used) if cfg.count_rejected else cfg.batch
-            x, s0, b0, problems, cases = self._draw(n)
+            x, s0, b0, cases = self._draw(n)
             gripper = None
             if cfg.gripper_offset > 0.0:
                 gripper = problem.path.position(s0) + cfg.gripper_offset * x[:, -3:]
@@ -293,12 +306,11 @@ class Minimisation:
             self.used += int(counted.sum())
             if not keep.any():
                 continue
-            kept = np.flatnonzero(keep)
             return Batch(
                 x[keep],
                 s0[keep],
                 b0[keep],
-                [problems[k] for k in kept],
+                problem,
                 cases.take(keep),
                 None if gripper is None else gripper[keep],
                 self.extra,
@@ -307,8 +319,8 @@ class Minimisation:
         self.done = True
         return None
 
-    def _draw(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, list, CaseStack]:
-        """The round's ``n`` samples and their starts ``(x, s0, b0, problems, cases)``:
+    def _draw(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, CaseStack]:
+        """The round's ``n`` samples and their starts ``(x, s0, b0, cases)``:
         from the refitted Gaussian, a share :attr:`CrossEntropy.explore` from the
         proposal; or, at the start and after a restart, from the proposal alone
         (:meth:`_proposal`)."""
@@ -321,16 +333,14 @@ class Minimisation:
         if not wide:
             return drawn
         more = self._proposal(wide)
-        problems = drawn[3] + more[3]
         return (
             np.vstack([drawn[0], more[0]]),
             np.concatenate([drawn[1], more[1]]),
             np.vstack([drawn[2], more[2]]),
-            problems,
-            CaseStack.of(problems),
+            CaseStack.concat([drawn[3], more[3]]),
         )
 
-    def _proposal(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, list, CaseStack]:
+    def _proposal(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, CaseStack]:
         """``n`` samples of the search's proposal and their starts: uniform, or where the
         search has a ``focus``, uniform samples drawn until ``n`` of them lie in it (those
         outside are no evaluations: nothing is rolled out from them)."""
@@ -346,13 +356,13 @@ class Minimisation:
             x = x[near] if len(near) else x[:n]  # (none in the focus: uniform draws)
         return self._starts(x)
 
-    def _starts(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, list, CaseStack]:
-        """Samples ``x`` and their starts: ``(x, s0, b0, problems, cases)``."""
+    def _starts(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, CaseStack]:
+        """Samples ``x`` and their starts: ``(x, s0, b0, cases)``, each sample its own
+        parameters (:func:`range_cases`)."""
         s0, b0 = states(self.problem, x[:, :3])
-        problems = [self.problem] * len(x)
-        if self.extra:  # each sample its own parameters
-            problems = range_cases(self.problem, x[:, 3 : 3 + self.extra])
-        return x, s0, b0, problems, CaseStack.of(problems)
+        if not self.extra:
+            return x, s0, b0, self.base.take(np.zeros(len(x), dtype=int))
+        return x, s0, b0, range_cases(self.problem, x[:, 3 : 3 + self.extra], self.base)
 
     def take(self, batch: Batch, evaluation: Evaluation) -> None:
         """The round's evaluation: replay the samples below the threshold, in the order they
@@ -439,7 +449,7 @@ def minimise_together(
             unique = [batches[i] for i in first.values()]
             extra = {} if stop_above is None else {"stop_above": stop_above}
             measured = measure(
-                [p for b in unique for p in b.problems],
+                CaseStack.concat([b.cases for b in unique]),
                 np.concatenate([b.s0 for b in unique]),
                 np.concatenate([b.b0 for b in unique]),
                 np.concatenate([b.gripper for b in unique]) if with_gripper else None,
@@ -481,8 +491,7 @@ def evaluate_starts(
     problem's own parameters; confirm the lowest objective if it passes ``threshold``."""
     t0 = time.perf_counter()
     x = state_samples(problem, s0, b0)
-    problems = [problem] * len(s0)
-    batch = Batch(x, s0, b0, problems, CaseStack.of(problems), gripper)
+    batch = Batch(x, s0, b0, problem, CaseStack.repeat(problem, len(s0)), gripper)
     objective, _, detail = evaluate(batch)
     k = int(np.argmin(objective))
     found = None

@@ -277,7 +277,7 @@ def search_traps_shooting(
         ):  # at the path's end (IPOPT's bound tolerance), or not a valid start (an
             continue  # iterate short of convergence may leave the band annulus)
         progress = float(z[0, -1] - z[0, 0])
-        fraction = float(score([p], np.array([s_start]), np.array([max(progress, 0.0)]))[0])
+        fraction = float(score(p, np.array([s_start]), np.array([max(progress, 0.0)]))[0])
         best = min(best, fraction)
         if fraction < TRAP_FRACTION:
             rep = replay(case, IDEAL_RATES, s_start, b_start)

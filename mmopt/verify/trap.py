@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from mmopt.paths import Path
 from mmopt.problem import Problem
 from mmopt.sim.cases import CaseStack
 from mmopt.sim.engine import Tick
@@ -56,7 +57,7 @@ TRAP_FRACTION = 0.01
 
 
 def rollout(
-    problems: Sequence[Problem],
+    cases: CaseStack,
     loop: Loop,
     s0: np.ndarray,
     b0: np.ndarray,
@@ -64,7 +65,7 @@ def rollout(
     stop_at: np.ndarray | None = None,
 ) -> np.ndarray:
     """Progress along the path [m of arc] of N rollouts of ``loop`` from (s0, b0), the
-    gripper on the desired point, case k in ``problems[k]``'s parameters; inf where the
+    gripper on the desired point, case k in ``cases``' (stacked problems); inf where the
     arm cannot take the start (not a state the loop can be in). With ``stop_at`` (N,) [m],
     a rollout stops once its progress reaches its own: progress never goes back (s_dot >=
     0), so whether it ends below stays known, and its value is then that far."""
@@ -75,25 +76,26 @@ def rollout(
         def until(tick: Tick) -> np.ndarray:
             return progress.arc[tick.idx] >= stop_at[tick.idx]
 
-    end = run_rollouts(problems, loop, s0, b0, horizon, [progress], until=until)
+    end = run_rollouts(cases, loop, s0, b0, horizon, [progress], until=until)
     return np.where(end.reachable, progress.arc, np.inf)
 
 
-def _remaining(problem: Problem, s0: np.ndarray) -> np.ndarray:
+def _remaining(path: Path, s0: np.ndarray) -> np.ndarray:
     """Arc length left after s0 [m] (by the trapezoid on a fine grid)."""
-    s = np.linspace(0.0, problem.path.s_end, 2001)
-    speed = np.linalg.norm(problem.path.derivative(s), axis=-1)
+    s = np.linspace(0.0, path.s_end, 2001)
+    speed = np.linalg.norm(path.derivative(s), axis=-1)
     cum = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(s))])
     return cum[-1] - np.interp(s0, s, cum)
 
 
 def score(
-    problems: Sequence[Problem], s0: np.ndarray, progress: np.ndarray, horizon: float = HORIZON
+    of: Problem | CaseStack, s0: np.ndarray, progress: np.ndarray, horizon: float = HORIZON
 ) -> np.ndarray:
-    """Progress as a fraction of what the horizon allows: v0 T, or the path left if less.
-    (A start near the end makes little progress without being trapped.)"""
-    v0 = np.array([p.peak_nominal_speed() for p in problems])
-    allowed = np.minimum(v0 * horizon, _remaining(problems[0], s0))
+    """Progress of rollouts from ``s0`` of a problem, or of N cases, as a fraction of what
+    the horizon allows: v0 T, or the path left if less. (A start near the end makes little
+    progress without being trapped.)"""
+    v0 = of.v0_peak if isinstance(of, CaseStack) else of.peak_nominal_speed()
+    allowed = np.minimum(v0 * horizon, _remaining(of.path, s0))
     return progress / np.maximum(allowed, 1e-9)
 
 
@@ -106,7 +108,7 @@ def replay(
     trace = simulate(start)
     s = trace.col("s")
     travelled = float(np.sum(np.diff(s) * np.linalg.norm(problem.path.derivative(s[:-1]), axis=-1)))
-    fraction = float(score([problem], np.array([s0]), np.array([travelled]), horizon)[0])
+    fraction = float(score(problem, np.array([s0]), np.array([travelled]), horizon)[0])
     return {
         "progress": travelled,
         "fraction_of_allowed": fraction,
@@ -123,15 +125,15 @@ def _trap_search(
 ) -> tuple[Minimisation, Judge]:
     def judge(batch: Batch, measured: dict[str, np.ndarray]) -> Evaluation:
         progress = measured["progress"]
-        scores = score(batch.problems, batch.s0, progress)
+        scores = score(batch.cases, batch.s0, progress)
         return Evaluation(scores, scores, progress)
 
     def one(batch: Batch, k: int, progress: np.ndarray) -> dict[str, Any] | None:
-        rep = replay(batch.problems[k], loop, float(batch.s0[k]), batch.b0[k])
+        rep = replay(batch.sample_problem(k), loop, float(batch.s0[k]), batch.b0[k])
         if not rep["confirmed"]:
             return None
         found = {"s": float(batch.s0[k]), "b": batch.b0[k].tolist()}
-        found["parameters"] = batch.parameters(problem, k)
+        found["parameters"] = batch.parameters(k)
         return found | {"progress": float(progress[k]), "replay": rep}
 
     def confirm(batch: Batch, ks: list[int], progress: np.ndarray) -> Iterator[dict | None]:
@@ -149,7 +151,7 @@ def measure(loop: Loop) -> Measure:
     each stopped once its score passes ``stop_above`` if given."""
 
     def run(
-        problems: Sequence[Problem],
+        cases: CaseStack,
         s0: np.ndarray,
         b0: np.ndarray,
         gripper: np.ndarray | None,
@@ -157,8 +159,8 @@ def measure(loop: Loop) -> Measure:
     ) -> dict[str, np.ndarray]:
         stop_at = None
         if stop_above is not None:  # the progress whose score is stop_above
-            stop_at = stop_above / score(problems, s0, np.ones(len(s0)))
-        return {"progress": rollout(problems, loop, s0, b0, stop_at=stop_at)}
+            stop_at = stop_above / score(cases, s0, np.ones(len(s0)))
+        return {"progress": rollout(cases, loop, s0, b0, stop_at=stop_at)}
 
     return run
 

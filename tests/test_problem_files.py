@@ -267,8 +267,9 @@ def test_reproduce_runs_problems_in_processes_in_the_files_order(tmp_path):
     for name in ("b", "a", "c"):  # refused at load: each outcome says so, in the given order
         files.append(tmp_path / f"{name}.toml")
         files[-1].write_text(text)
-    one = _each_problem(files, tmp_path / "r", 1000.0, False, workers=1)
-    two = _each_problem(files, tmp_path / "r", 1000.0, False, workers=2)
+    one, _ = _each_problem(files, tmp_path / "r", 1000.0, False, workers=1)
+    two, seconds = _each_problem(files, tmp_path / "r", 1000.0, False, workers=2)
+    assert len(seconds) == 3 and all(t > 0.0 for t in seconds)
     assert one == two and [o.file for o in two] == ["b.toml", "a.toml", "c.toml"]
     assert all("refused" in o.section and "height restriction" in o.section for o in two)
 
@@ -283,7 +284,7 @@ def test_reproduce_records_a_problem_that_fails_and_goes_on(tmp_path, monkeypatc
 
     monkeypatch.setattr(rep, "reproduce_problem", boom)
     files = [tmp_path / "a.toml", tmp_path / "b.toml"]
-    out = rep._each_problem(files, tmp_path, 1000.0, False, workers=1)
+    out, _ = rep._each_problem(files, tmp_path, 1000.0, False, workers=1)
     assert "failed: ConfigError" in out[0].section and "planted" in out[0].section
     assert out[1].section == "- `b.toml`: fine"
 

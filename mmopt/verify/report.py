@@ -248,11 +248,6 @@ def _group(name: tuple[Any, ...] | str) -> str:
     return " ".join(str(x) for x in name[:2] if isinstance(x, str))
 
 
-def _cut(seeds: int, parts: int) -> list[list[int]]:
-    """Seeds 0 .. seeds - 1 in at most ``parts`` runs of consecutive seeds."""
-    return [c.tolist() for c in np.array_split(np.arange(seeds), min(parts, seeds)) if len(c)]
-
-
 def _jobs(
     problem: Problem,
     seeds: int,
@@ -267,27 +262,28 @@ def _jobs(
     bound_loop_seeds: dict[str, int],
     bound_budget: int,
     own_trace: Trace,
-    parts: int,
 ) -> dict[tuple[Any, ...] | str, Job]:
     """Every search of :func:`verify` by name, the longest first (the searches in the
     problem's loop, then ...), so that the workers end together. The rollout searches of a
     loop run in step (:func:`~mmopt.verify.search.minimise_together`: one closed loop for
-    many searches' rounds), their seeds cut into ``parts`` jobs; the others a seed a job."""
+    many searches' rounds), every seed of one in one job: seeds batched into one closed loop
+    cost less than spread over processes (the loop's cost per tick is mostly its own, not
+    its cases': 3 paper-rate trap seeds took 5.3 s together and 12.8 s one at a time), and
+    the other searches, a seed a job, fill the other workers."""
     p = problem
     jobs: dict[tuple[Any, ...] | str, Job] = {}
     for key in sorted(LOOPS, key=lambda k: LOOPS[k].ideal_hz is not None):
         loop = LOOPS[key]
-        for i, part in enumerate(_cut(bound_loop_seeds[key], parts)):
-            jobs["bounds", key, i] = Job(search_bounds, (p, bound_budget, part, loop))
-        for i, part in enumerate(_cut(loop_seeds[key], parts)):
-            jobs["traps", key, i] = Job(search_traps_together, (p, trap_budget, part, loop))
+        bound_seeds = list(range(bound_loop_seeds[key]))
+        jobs["bounds", key] = Job(search_bounds, (p, bound_budget, bound_seeds, loop))
+        trap_seeds = list(range(loop_seeds[key]))
+        jobs["traps", key] = Job(search_traps_together, (p, trap_budget, trap_seeds, loop))
         if loop.ideal_hz is not None:
             for seed in range(loop_seeds[key]):
                 jobs["shooting", key, seed] = Job(search_traps_shooting, (p, shooting_budget, seed))
         own = own_trace if loop.ideal_hz is None else None
         jobs["restarts", key] = Job(restart_own_run, (p, loop, own))
-    for i, part in enumerate(_cut(qp_seeds, parts)):
-        jobs["qp traps", i] = Job(search_qp_traps_together, (p, qp_budget, part))
+    jobs[("qp traps",)] = Job(search_qp_traps_together, (p, qp_budget, list(range(qp_seeds))))
     for seed in range(qp_seeds):
         jobs["qp sweep", seed] = Job(sweep_cells, (p, qp_sweep_cells, seed))
     for seed in range(seeds):
@@ -331,6 +327,7 @@ def verify(
     cores; 1: in this process) or on the Dask cluster at ``scheduler``
     (:mod:`mmopt.parallel`); the report is the same either way.
     """
+    check_workers(workers)
     if not isinstance(problem, Problem):
         problem = load_problem(problem)
     bound_seeds = seeds if bound_seeds is None else bound_seeds
@@ -365,7 +362,6 @@ def verify(
         bound_loop_seeds,
         bound_budget,
         own_trace,
-        parts=1 if workers == 1 else max(2, check_workers(workers) or os.cpu_count() or 1),
     )
     spent: dict[str, float] = {}
 
@@ -378,7 +374,7 @@ def verify(
     bar = _Progress(len(jobs), problem.name, progress)
     done = dict(zip(jobs, run_all(list(jobs.values()), workers, scheduler, step), strict=True))
     for name in [k for k in done if k[0] in ("bounds", "traps", "qp traps")]:  # by seed
-        done |= {(*name[:-1], *k): v for k, v in done.pop(name).items()}
+        done |= {(*name, *k): v for k, v in done.pop(name).items()}
     ours = [done["deadlock", seed] for seed in range(seeds)]
     by_regions = [done["deadlock regions", seed] for seed in range(seeds)]
     rand = [done["deadlock random", seed] for seed in range(seeds)]

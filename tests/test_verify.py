@@ -172,17 +172,23 @@ def test_a_rollout_from_the_problems_own_start_is_its_own_run():
 
 
 @pytest.mark.slow
-def test_multiple_shooting_finds_the_capped_sum_trap():
-    from mmopt.verify.shooting import search_traps_shooting
+def test_multiple_shooting_finds_the_capped_sum_trap_in_both_loops():
+    # One shooting on the ideal-rate mirror; its traps replayed in each loop, the problem's
+    # rates (its IK, servo and multi-rate schedule) included.
+    from mmopt.verify.rollouts import PAPER_RATES
+    from mmopt.verify.shooting import search_traps_shooting_in
     from mmopt.verify.trap import replay
 
     problem = load_problem(PROBLEMS / "fault_capped_sum_trap.toml")
-    run = search_traps_shooting(problem, budget=300, seed=2)
-    c = run["counterexample"]
-    assert c is not None and c["replay"]["confirmed"]
-    assert run["first_counterexample_evaluations"] <= 300
-    later = replay(problem, IDEAL_RATES, c["s"], np.array(c["b"]), 120.0)
-    assert later["confirmed"] and later["longest_stall"] > 60.0  # stuck for most of the 120 s
+    runs = search_traps_shooting_in(problem, (IDEAL_RATES, PAPER_RATES), budget=300, seed=2)
+    for loop in (IDEAL_RATES, PAPER_RATES):
+        run = runs[loop.key]
+        c = run["counterexample"]
+        assert c is not None and c["replay"]["confirmed"] and c["replay"]["loop"] == loop.key
+        assert run["first_counterexample_evaluations"] <= 300
+        later = replay(problem, loop, c["s"], np.array(c["b"]), 120.0)
+        assert later["confirmed"] and later["longest_stall"] > 60.0  # stuck most of 120 s
+    assert "problem's rates" in runs[PAPER_RATES.key]["method"]
 
 
 @pytest.mark.slow
@@ -654,6 +660,8 @@ def test_the_obstacle_bounds_search_starts_near_r_l_and_the_baseline_does_not():
 
 
 def test_replays_run_together_are_each_start_replayed_alone():
+    # The bound searches' replays (margins) and the trap verdicts' (progress, stalls).
+    from mmopt.verify import trap
     from mmopt.verify.bounds import PROPERTIES, replay, replay_many
     from mmopt.verify.rollouts import PAPER_RATES
 
@@ -669,6 +677,12 @@ def test_replays_run_together_are_each_start_replayed_alone():
                 want = np.inf if alone[prop] is None else alone[prop]
                 assert together[prop][k] == pytest.approx(want, abs=1e-12), (loop.key, k, prop)
         assert together["clearance"][0] < 0 < together["clearance"][2]  # a break and none
+        runs = trap.replay_many([case, problem, case], loop, s0, b0, horizon=12.0)
+        for k, p in enumerate([case, problem, case]):
+            alone = trap.replay(p, loop, float(s0[k]), b0[k], horizon=12.0)
+            assert runs[k].keys() == alone.keys()
+            for key, value in alone.items():
+                assert runs[k][key] == pytest.approx(value, abs=1e-9), (loop.key, k, key)
 
 
 def test_a_deadlock_replay_stops_once_the_reference_has_moved_and_decides_as_the_whole_run():

@@ -79,8 +79,8 @@ from mmopt.verify.results import (
     Verification,
 )
 from mmopt.verify.rollouts import LOOPS, PAPER_RATES, Loop, replay_command
-from mmopt.verify.shooting import search_traps_shooting
-from mmopt.verify.trap import replay as trap_replay
+from mmopt.verify.shooting import search_traps_shooting_in
+from mmopt.verify.trap import replay_many as trap_replay_many
 from mmopt.verify.trap import search_traps_together
 
 NOT_YET = [
@@ -136,7 +136,9 @@ class _Progress:
 
 
 #: Seeds of the searches at the problem's rates, at most (each rollout runs the arm, base
-#: and odometry loops on the multi-rate grid: several times an ideal-rate rollout's cost).
+#: and odometry loops on the multi-rate grid: several times an ideal-rate rollout's cost),
+#: but for the random trap baseline's: its rollouts stop once past the threshold, so it
+#: runs every seed (10 of them in 6-17 s on the planted faults), as multiple shooting does.
 PAPER_RATE_SEEDS = 3
 
 
@@ -157,10 +159,12 @@ def _trap_verdict(
     replayed for ``LONG_REPLAY`` to tell a long stall from a trap."""
     cover = coverage(problem, [r["visited"] for r in traps + rand])
     found = []
-    for t in traps + shots:  # a stall that long may still end: say whether it does
-        if (c := t["counterexample"]) is None:
-            continue
-        later = trap_replay(_case(problem, c), loop, c["s"], np.array(c["b"]), LONG_REPLAY)
+    stalls = [c for t in traps + shots if (c := t["counterexample"]) is not None]
+    # a stall that long may still end: say whether it does (their replays run together)
+    cases = [_case(problem, c) for c in stalls]
+    s0, b0 = np.array([c["s"] for c in stalls]), np.array([c["b"] for c in stalls])
+    longer = trap_replay_many(cases, loop, s0, b0.reshape(-1, 2), LONG_REPLAY) if stalls else []
+    for c, later in zip(stalls, longer, strict=True):
         # The replay command runs the long replay: it prints the verdict ("a trap", or "no
         # trap" for a stall that ends) and the stall's length.
         more = f" --horizon {LONG_REPLAY:g}"
@@ -241,6 +245,11 @@ def _bound_verdict(
     )
 
 
+def _other_seeds(t: TrapVerdict) -> list[str]:
+    """The methods of ``t`` that ran another number of seeds than its search, with theirs."""
+    return [f"{m.method}: {m.seeds}" for m in t.methods() if m.seeds != t.seeds]
+
+
 def _group(name: tuple[Any, ...] | str) -> str:
     """A job's search, its loop named if it has one: "bounds paper_rates", "deadlock"."""
     if isinstance(name, str):
@@ -276,11 +285,15 @@ def _jobs(
         loop = LOOPS[key]
         bound_seeds = list(range(bound_loop_seeds[key]))
         jobs["bounds", key] = Job(search_bounds, (p, bound_budget, bound_seeds, loop))
-        trap_seeds = list(range(loop_seeds[key]))
-        jobs["traps", key] = Job(search_traps_together, (p, trap_budget, trap_seeds, loop))
-        if loop.ideal_hz is not None:
+        ce_seeds = list(range(loop_seeds[key]))
+        args = (p, trap_budget, ce_seeds, loop, ["cross-entropy"])
+        jobs["traps", key, "cross-entropy"] = Job(search_traps_together, args)
+        args = (p, trap_budget, list(range(seeds)), loop, ["random"])
+        jobs["traps", key, "random"] = Job(search_traps_together, args)
+        if loop.ideal_hz is not None:  # one shooting a seed, its traps replayed in each loop
             for seed in range(loop_seeds[key]):
-                jobs["shooting", key, seed] = Job(search_traps_shooting, (p, shooting_budget, seed))
+                args = (p, tuple(LOOPS.values()), shooting_budget, seed)
+                jobs["shooting", seed] = Job(search_traps_shooting_in, args)
         own = own_trace if loop.ideal_hz is None else None
         jobs["restarts", key] = Job(restart_own_run, (p, loop, own))
     jobs[("qp traps",)] = Job(search_qp_traps_together, (p, qp_budget, list(range(qp_seeds))))
@@ -374,7 +387,7 @@ def verify(
     bar = _Progress(len(jobs), problem.name, progress)
     done = dict(zip(jobs, run_all(list(jobs.values()), workers, scheduler, step), strict=True))
     for name in [k for k in done if k[0] in ("bounds", "traps", "qp traps")]:  # by seed
-        done |= {(*name, *k): v for k, v in done.pop(name).items()}
+        done |= {(*name[:2], *k): v for k, v in done.pop(name).items()}
     ours = [done["deadlock", seed] for seed in range(seeds)]
     by_regions = [done["deadlock regions", seed] for seed in range(seeds)]
     rand = [done["deadlock random", seed] for seed in range(seeds)]
@@ -420,8 +433,12 @@ def verify(
             loop,
             loop_seeds[key],
             [done["traps", key, "cross-entropy", seed] for seed in range(loop_seeds[key])],
-            [done["traps", key, "random", seed] for seed in range(loop_seeds[key])],
-            [done[k] for seed in range(loop_seeds[key]) if (k := ("shooting", key, seed)) in done],
+            [done["traps", key, "random", seed] for seed in range(trap_seeds)],
+            [
+                done[k][key]
+                for seed in range(max(loop_seeds.values()))
+                if (k := ("shooting", seed)) in done
+            ],
         )
         for key, loop in LOOPS.items()
     }
@@ -713,18 +730,27 @@ def _markdown(r: Verification) -> str:
             "",
             f"## Trap search against the baseline: {LOOPS[key].title}",
             "",
-            f"The loop: {t.loop}; {t.seeds} seeds.",
+            f"The loop: {t.loop}; {t.seeds} seeds"
+            + (f" ({', '.join(others)})." if (others := _other_seeds(t)) else "."),
             "",
             *_method_table(
                 t.methods(), "median rollouts (shooting: IPOPT iterations) to the first trap"
             ),
         ]
         if t.shooting is not None:
+            mirror = LOOPS[key].ideal_hz is None  # the shooting's loop is the ideal-rate one
             lines += [
                 "",
                 "One rollout and one IPOPT iteration each evaluate the loop over the whole "
                 "horizon once (the iteration with the derivatives of every shooting interval, "
-                f"so it costs more); the shooting search took {t.shooting.seconds:.0f} s in all.",
+                "so it costs more"
+                + (
+                    "; its loop is the ideal-rate mirror, and each trap it finds there is "
+                    "replayed in this loop and counts only if trapped here"
+                    if mirror
+                    else ""
+                )
+                + f"); the shooting search took {t.shooting.seconds:.0f} s in all.",
             ]
         lines += _ratios(t.ratios, "Rollouts", "uniform random initial states")
         if t.counterexample is not None:

@@ -409,7 +409,8 @@ class TrapVerdict:
         loop: The loop in words, with the problem's rates.
         counterexample: A permanent trap if one was found, else the longest stall.
         longest_stall_s: The longest stall of any stall found, replayed [s] (None: none).
-        shooting: Multiple shooting's runs (ideal rates only).
+        shooting: Multiple shooting's runs (on the ideal-rate mirror; at the problem's rates
+            its traps replayed there).
     """
 
     verdict: str

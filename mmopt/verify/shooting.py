@@ -16,6 +16,10 @@ switches), so IPOPT finds local minima on its plateaus; every solution's initial
 replayed in the closed loop at ideal rates (:func:`mmopt.verify.trap.replay`) and counts
 only if trapped there. The cost is counted in loop evaluations: each IPOPT iteration
 evaluates the whole horizon once, as one rollout of the cross-entropy search does.
+
+The same shooting searches the problem's own loop (:data:`~mmopt.verify.rollouts.PAPER_RATES`)
+as a model of it (:func:`search_traps_shooting_in`): a trap of the mirror counts there only
+if a run at the problem's rates from its initial state is trapped too.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ import json
 import math
 import tempfile
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -36,7 +41,7 @@ from mmopt.ranges import moved_obstacle
 from mmopt.sim.loop import simulate
 from mmopt.verify import mirror
 from mmopt.verify.deadlock import symbolic_obstacle_behaviour
-from mmopt.verify.rollouts import IDEAL_RATES, start_problem
+from mmopt.verify.rollouts import IDEAL_RATES, PAPER_RATES, Loop, start_problem
 from mmopt.verify.search import _sample
 from mmopt.verify.states import admissible, in_band, states
 from mmopt.verify.trap import HORIZON, STEP, TRAP_FRACTION, replay, score
@@ -229,6 +234,13 @@ def shooting_nlp(problem: Problem) -> ShootingNLP:
     return _BUILT[key]
 
 
+#: The shooting's method, by the loop its candidates are replayed in.
+METHOD = {
+    IDEAL_RATES.key: "multiple shooting (IPOPT on the CasADi mirror)",
+    PAPER_RATES.key: "multiple shooting on the ideal-rate mirror, replayed at the problem's rates",
+}
+
+
 def search_traps_shooting(
     problem: Problem,
     budget: int = 3000,
@@ -240,13 +252,45 @@ def search_traps_shooting(
     and the obstacle placements the problem's ``[verify] ranges`` allow. ``nlp`` is the
     problem's :func:`build_shooting` (default: :func:`shooting_nlp`, built once per
     process)."""
+    return search_traps_shooting_in(problem, (IDEAL_RATES,), budget, seed, nlp)[IDEAL_RATES.key]
+
+
+def search_traps_shooting_in(
+    problem: Problem,
+    loops: Sequence[Loop],
+    budget: int = 3000,
+    seed: int = 0,
+    nlp: ShootingNLP | None = None,
+) -> dict[str, dict[str, Any]]:
+    """:func:`search_traps_shooting` for a trap of each of ``loops``, by loop key: the
+    shooting runs on the ideal-rate mirror whatever the loop, and each candidate (a
+    solution trapped in the mirror) is replayed in every loop that has no trap yet, so
+    that one shooting serves them all. It goes on until every loop has a trap or the
+    budget is spent; a loop's result is what the search had spent, and found, when its
+    trap came (the ideal-rate loop's is :func:`search_traps_shooting`'s). A trap of the
+    mirror's own loop that the problem's rates keep (their replay is a run of that loop,
+    its IK, servo and multi-rate schedule) is one of the problem's loop."""
     p = problem
     nlp = shooting_nlp(p) if nlp is None else nlp
     n_z = 6 * (nlp.nodes + 1)
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
-    used, best, found, first, starts = 0, math.inf, None, None, 0
-    while used < budget and found is None:
+    used, best, starts = 0, math.inf, 0
+    out: dict[str, dict[str, Any]] = {}
+
+    def result(loop: Loop, found: dict[str, Any] | None) -> dict[str, Any]:
+        return {
+            "method": METHOD[loop.key],
+            "evaluations": used,
+            "starts": starts,
+            "seconds": time.perf_counter() - t0,
+            "seed": seed,
+            "best_score": best,
+            "counterexample": found,
+            "first_counterexample_evaluations": None if found is None else used,
+        }
+
+    while used < budget and len(out) < len(loops):
         x0 = _sample(p, 1, rng)
         placed0 = rng.uniform(nlp.lbx[n_z:], nlp.ubx[n_z:]) if nlp.placed else np.zeros(0)
         start = _placed_problem(p, nlp, placed0)
@@ -279,24 +323,15 @@ def search_traps_shooting(
         progress = float(z[0, -1] - z[0, 0])
         fraction = float(score(p, np.array([s_start]), np.array([max(progress, 0.0)]))[0])
         best = min(best, fraction)
-        if fraction < TRAP_FRACTION:
-            rep = replay(case, IDEAL_RATES, s_start, b_start)
-            if rep["confirmed"]:
-                found = {"s": s_start, "b": b_start.tolist()}
-                if nlp.placed:
-                    found["parameters"] = {
-                        r.field: list(case.obstacles[k].at) for k, r in nlp.placed
-                    }
-                found["progress"] = progress
-                found |= {"replay": rep, "evaluations": used}
-                first = used
-    return {
-        "method": "multiple shooting (IPOPT on the CasADi mirror)",
-        "evaluations": used,
-        "starts": starts,
-        "seconds": time.perf_counter() - t0,
-        "seed": seed,
-        "best_score": best,
-        "counterexample": found,
-        "first_counterexample_evaluations": first,
-    }
+        if fraction >= TRAP_FRACTION:
+            continue
+        for loop in loops:
+            if loop.key in out or not (rep := replay(case, loop, s_start, b_start))["confirmed"]:
+                continue
+            found: dict[str, Any] = {"s": s_start, "b": b_start.tolist()}
+            if nlp.placed:
+                found["parameters"] = {r.field: list(case.obstacles[k].at) for k, r in nlp.placed}
+            found["progress"] = progress
+            found |= {"replay": rep, "evaluations": used}
+            out[loop.key] = result(loop, found)
+    return {loop.key: out.get(loop.key) or result(loop, None) for loop in loops}

@@ -27,12 +27,12 @@ from typing import Any
 
 import numpy as np
 
+from mmopt.errors import ConfigError
 from mmopt.paths import Path
 from mmopt.problem import Problem
+from mmopt.sim.batch import simulate_batch
 from mmopt.sim.cases import CaseStack
 from mmopt.sim.engine import Tick
-from mmopt.sim.loop import simulate
-from mmopt.sim.metrics import compute_metrics
 from mmopt.verify.rollouts import IDEAL_RATES, IDEAL_SEARCH_HZ, Loop, Progress, start_problem
 from mmopt.verify.rollouts import rollout as run_rollouts
 from mmopt.verify.search import (
@@ -104,20 +104,47 @@ def replay(
 ) -> dict[str, Any]:
     """One run of ``loop`` from (s0, b0) over ``horizon``: trapped or not, and its longest
     stall [s] (the run metrics' ``longest_stall``: the reference slower than ``STALL_SPEED``)."""
-    start = start_problem(problem, loop, s0, b0, horizon)
-    trace = simulate(start)
-    s = trace.col("s")
-    travelled = float(np.sum(np.diff(s) * np.linalg.norm(problem.path.derivative(s[:-1]), axis=-1)))
-    fraction = float(score(problem, np.array([s0]), np.array([travelled]), horizon)[0])
-    return {
-        "progress": travelled,
-        "fraction_of_allowed": fraction,
-        "s_end_reached": bool(trace.info["completed"]),
-        "confirmed": fraction < TRAP_FRACTION and not trace.info["completed"],
-        "base_motion": float(np.hypot(*(trace.xyz("b")[-1] - b0))),
-        "longest_stall": compute_metrics(trace, start).longest_stall,
-        "loop": loop.key,
-    }
+    return replay_many([problem], loop, np.array([s0]), np.asarray(b0)[None], horizon)[0]
+
+
+def replay_many(
+    problems: Sequence[Problem],
+    loop: Loop,
+    s0: np.ndarray,
+    b0: np.ndarray,
+    horizon: float = HORIZON,
+) -> list[dict[str, Any]]:
+    """:func:`replay` of N starts (case k in ``problems[k]``), their runs batched in one
+    closed loop (:func:`~mmopt.sim.batch.simulate_batch`: each the run it would be alone).
+
+    Raises:
+        ConfigError: if the arm cannot take a start (as :func:`~mmopt.sim.loop.simulate`).
+    """
+    starts = [
+        start_problem(p, loop, float(s), b, horizon)
+        for p, s, b in zip(problems, s0, np.asarray(b0), strict=True)
+    ]
+    batch = simulate_batch(starts, record=True)
+    if error := next((e for e in batch.errors if e), None):
+        raise ConfigError("start", error, "a start the arm can take")
+    out = []
+    for p, s, b, trace, run in zip(problems, s0, b0, batch.traces, batch.runs, strict=True):
+        s_run = trace.col("s")
+        speed = np.linalg.norm(p.path.derivative(s_run[:-1]), axis=-1)
+        travelled = float(np.sum(np.diff(s_run) * speed))
+        fraction = float(score(p, np.array([s]), np.array([travelled]), horizon)[0])
+        out.append(
+            {
+                "progress": travelled,
+                "fraction_of_allowed": fraction,
+                "s_end_reached": bool(trace.info["completed"]),
+                "confirmed": fraction < TRAP_FRACTION and not trace.info["completed"],
+                "base_motion": float(np.hypot(*(trace.xyz("b")[-1] - b))),
+                "longest_stall": run.longest_stall,
+                "loop": loop.key,
+            }
+        )
+    return out
 
 
 def _trap_search(

@@ -104,7 +104,6 @@ _TURN = 2.0 * math.pi
 #: each of the four branches takes.
 _BY_SHOULDER = np.array([0, 0, 1, 1])
 _BY_ELBOW = np.array([0, 1, 0, 1])
-_BY_JOINT = (_BY_SHOULDER, None, _BY_ELBOW)
 
 
 def _limits(values: Sequence[float], field: str, what: str) -> FloatArray:
@@ -147,6 +146,7 @@ class Puma560:
         self.qd_max = _limits(qd_max, "robot.qd_max", "joint speed limits [rad/s]")
         self.qdd_max = _limits(qdd_max, "robot.qdd_max", "joint acceleration limits [rad/s^2]")
         self._wrist = self._wrist_constants()
+        self._lo3, self._hi3 = self.q_min[:3] - 1e-12, self.q_max[:3] + 1e-12
 
     @property
     def shoulder(self) -> FloatArray:
@@ -247,22 +247,16 @@ class Puma560:
             and whether a valid solution exists (N,).
         """
         q_ref = np.asarray(q_ref, dtype=np.float64)
-        *joints, reachable = self._branches(np.asarray(p, dtype=np.float64))
-        valid = reachable[..., None]
-        sols, move = [], None
-        for j, (raw, by) in enumerate(zip(joints, _BY_JOINT, strict=True)):
-            lo, hi = self.q_min[j] - 1e-12, self.q_max[j] + 1e-12
-            wrapped = _wrap(raw)  # each joint's distinct values, then per branch (N, 4)
-            turn = np.ceil((lo - wrapped) / (2 * np.pi))  # the least turn reaching lo
-            sol = wrapped + 2 * np.pi * turn
-            ok_j, dist = sol <= hi, np.abs(sol - q_ref[..., j, None])
-            if by is not None:
-                sol, ok_j, dist = sol[..., by], ok_j[..., by], dist[..., by]
-            valid = valid & ok_j
-            move = dist if move is None else np.maximum(move, dist)
-            sols.append(sol)
+        q1, q2, q3, reachable = self._branches(np.asarray(p, dtype=np.float64))
+        # the branches' joints 1-3 (..., 4, 3), each at the least turn reaching its lower
+        # limit, joint by joint as one array
+        raw = np.stack([q1[..., _BY_SHOULDER], q2, q3[..., _BY_ELBOW]], axis=-1)
+        wrapped = _wrap(raw)
+        sol = wrapped + 2 * np.pi * np.ceil((self._lo3 - wrapped) / (2 * np.pi))
+        valid = reachable[..., None] & (sol <= self._hi3).all(axis=-1)
+        move = np.abs(sol - q_ref[..., None, :3]).max(axis=-1)
         best = np.argmin(np.where(valid, move, np.inf), axis=-1)[..., None, None]
-        q = np.take_along_axis(np.stack(sols, axis=-1), best, axis=-2)[..., 0, :]
+        q = np.take_along_axis(sol, best, axis=-2)[..., 0, :]
         ok = valid.any(axis=-1)
         return np.where(ok[..., None], q, q_ref[..., :3]), ok
 

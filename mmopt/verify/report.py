@@ -78,7 +78,7 @@ from mmopt.verify.results import (
     TrapVerdict,
     Verification,
 )
-from mmopt.verify.rollouts import LOOPS, PAPER_RATES, Loop, replay_command
+from mmopt.verify.rollouts import IDEAL_RATES, LOOPS, PAPER_RATES, Loop, replay_command
 from mmopt.verify.shooting import search_traps_shooting_in
 from mmopt.verify.trap import replay_many as trap_replay_many
 from mmopt.verify.trap import search_traps_together
@@ -292,7 +292,7 @@ def _jobs(
         jobs["traps", key, "random"] = Job(search_traps_together, args)
         if loop.ideal_hz is not None:  # one shooting a seed, its traps replayed in each loop
             for seed in range(loop_seeds[key]):
-                args = (p, tuple(LOOPS.values()), shooting_budget, seed)
+                args = (p, (IDEAL_RATES, PAPER_RATES), shooting_budget, seed)
                 jobs["shooting", seed] = Job(search_traps_shooting_in, args)
         own = own_trace if loop.ideal_hz is None else None
         jobs["restarts", key] = Job(restart_own_run, (p, loop, own))

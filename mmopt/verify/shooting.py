@@ -248,7 +248,8 @@ def search_traps_shooting(
     nlp: ShootingNLP | None = None,
 ) -> dict[str, Any]:
     """Multiple-shooting trap search (module docstring), restarted until ``budget`` loop
-    evaluations (IPOPT iterations) are spent or a trap is confirmed, over initial states
+    evaluations (IPOPT iterations) are spent or a trap is confirmed at ideal rates, over
+    initial states
     and the obstacle placements the problem's ``[verify] ranges`` allow. ``nlp`` is the
     problem's :func:`build_shooting` (default: :func:`shooting_nlp`, built once per
     process)."""
@@ -262,14 +263,17 @@ def search_traps_shooting_in(
     seed: int = 0,
     nlp: ShootingNLP | None = None,
 ) -> dict[str, dict[str, Any]]:
-    """:func:`search_traps_shooting` for a trap of each of ``loops``, by loop key: the
-    shooting runs on the ideal-rate mirror whatever the loop, and each candidate (a
-    solution trapped in the mirror) is replayed in every loop that has no trap yet, so
-    that one shooting serves them all. It goes on until every loop has a trap or the
-    budget is spent; a loop's result is what the search had spent, and found, when its
-    trap came (the ideal-rate loop's is :func:`search_traps_shooting`'s). A trap of the
-    mirror's own loop that the problem's rates keep (their replay is a run of that loop,
-    its IK, servo and multi-rate schedule) is one of the problem's loop."""
+    """:func:`search_traps_shooting` for a trap of each of ``loops`` (the first the
+    mirror's own, ideal rates), by loop key: the shooting runs on the ideal-rate mirror
+    whatever the loop, and each candidate (a solution trapped in the mirror) is replayed in
+    every loop that has no trap yet, so that one shooting serves them all. It stops as
+    :func:`search_traps_shooting` does, once the first loop has a trap or the budget is
+    spent (its result is that function's); another loop's result is what the search had
+    spent, and found, when its trap came. A trap of the mirror that the problem's rates
+    keep (their replay is a run of that loop, its IK, servo and multi-rate schedule) is
+    one of the problem's loop."""
+    if not loops or loops[0] != IDEAL_RATES:
+        raise ValueError("search_traps_shooting_in: the first loop must be IDEAL_RATES")
     p = problem
     nlp = shooting_nlp(p) if nlp is None else nlp
     n_z = 6 * (nlp.nodes + 1)
@@ -290,7 +294,7 @@ def search_traps_shooting_in(
             "first_counterexample_evaluations": None if found is None else used,
         }
 
-    while used < budget and len(out) < len(loops):
+    while used < budget and loops[0].key not in out:
         x0 = _sample(p, 1, rng)
         placed0 = rng.uniform(nlp.lbx[n_z:], nlp.ubx[n_z:]) if nlp.placed else np.zeros(0)
         start = _placed_problem(p, nlp, placed0)

@@ -216,9 +216,9 @@ def test_a_stack_refuses_a_value_per_case_of_a_family_field_or_of_the_wrong_coun
     from mmopt.sim.cases import CaseStack
 
     cases = CaseStack.repeat(load_problem(PROBLEMS / "paper_experiment.toml"), 3)
-    with pytest.raises(ConfigError, match="rates.arm_hz.*one value for every case"):
+    with pytest.raises(ConfigError, match=r"rates\.arm_hz.*one value for every case"):
         cases.with_values({"rates.arm_hz": [65.0, 60.0, 65.0]})
-    with pytest.raises(ConfigError, match="gains.v_max.*3 of them"):
+    with pytest.raises(ConfigError, match=r"gains\.v_max.*3 of them"):
         cases.with_values({"gains.v_max": [0.2, 0.2]})
-    with pytest.raises(ConfigError, match="sim.lag.*on in every case or in none"):
+    with pytest.raises(ConfigError, match=r"sim\.base_lag.*on in every case or in none"):
         cases.with_values({"sim.base_lag": [0.5, 0.0, 0.5]})

@@ -99,8 +99,10 @@ def test_the_paper_problem_has_no_deadlock_and_no_trap(paper_report):
         if trap.counterexample is not None:  # shooting may find a 30 s stall: it must end
             assert trap.counterexample.ends_within_long_replay
             assert trap.stalls_ending == trap.stalls_found > 0
-    assert report.no_trap["ideal_rates"].shooting is not None
-    assert report.no_trap["paper_rates"].shooting is None
+    for key in ("ideal_rates", "paper_rates"):  # one shooting, its traps replayed in each
+        assert report.no_trap[key].shooting is not None
+        assert report.no_trap[key].shooting.seeds == 2  # and the random baseline's
+        assert report.no_trap[key].baselines[0].seeds == 2
     assert d.search.successes == 0 and sum(d.search.evaluations_per_seed) >= 3 * 1500
     e = d.enumeration
     assert e.verdict == "none exists: proven for every s" and e.deadlocks == 0

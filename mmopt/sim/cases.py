@@ -194,6 +194,8 @@ class CaseStack:
                 column's length is not N.
         """
         n = len(self)
+        if n == 0:  # no case to set anything on
+            return self
         per_case = {
             f: np.ndim(v) == 1 + (moved_obstacle(f) is not None) for f, v in settings.items()
         }
@@ -222,9 +224,9 @@ class CaseStack:
                     plant[PLANT[field]] = column
             elif per_case[field]:
                 raise ConfigError(field, value, "one value for every case (a family's field)")
-        for attr, on in (("lag", first.sim.base_lag), ("accel_max", first.sim.base_accel_max)):
-            if np.any((plant[attr] > 0.0) != (on > 0.0)):
-                raise ConfigError(f"sim.{attr}", plant[attr], "on in every case or in none")
+        for field, attr in (("sim.base_lag", "lag"), ("sim.base_accel_max", "accel_max")):
+            if np.any((plant[attr] > 0.0) != (plant[attr][0] > 0.0)):
+                raise ConfigError(field, plant[attr], "on in every case or in none")
         parts = {
             name: restack(getattr(self, name), getattr(first, name), columns.get(name, {}))
             for name in SECTIONS

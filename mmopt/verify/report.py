@@ -263,6 +263,7 @@ def _jobs(
     budget: int,
     region_samples: int,
     loop_seeds: dict[str, int],
+    random_seeds: int,
     trap_budget: int,
     shooting_budget: int,
     qp_seeds: int,
@@ -288,7 +289,7 @@ def _jobs(
         ce_seeds = list(range(loop_seeds[key]))
         args = (p, trap_budget, ce_seeds, loop, ["cross-entropy"])
         jobs["traps", key, "cross-entropy"] = Job(search_traps_together, args)
-        args = (p, trap_budget, list(range(seeds)), loop, ["random"])
+        args = (p, trap_budget, list(range(random_seeds)), loop, ["random"])
         jobs["traps", key, "random"] = Job(search_traps_together, args)
         if loop.ideal_hz is not None:  # one shooting a seed, its traps replayed in each loop
             for seed in range(loop_seeds[key]):
@@ -367,6 +368,7 @@ def verify(
         budget,
         region_samples,
         loop_seeds,
+        trap_seeds,
         trap_budget,
         shooting_budget,
         qp_seeds,

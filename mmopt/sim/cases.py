@@ -224,7 +224,8 @@ class CaseStack:
                     plant[PLANT[field]] = column
             elif per_case[field]:
                 raise ConfigError(field, value, "one value for every case (a family's field)")
-        for field, attr in (("sim.base_lag", "lag"), ("sim.base_accel_max", "accel_max")):
+        for field in ("sim.base_lag", "sim.base_accel_max", "sim.odometry_noise"):
+            attr = PLANT[field]  # (on in every case of a family, or in none: family_key)
             if np.any((plant[attr] > 0.0) != (plant[attr][0] > 0.0)):
                 raise ConfigError(field, plant[attr], "on in every case or in none")
         parts = {

@@ -436,11 +436,7 @@ def verify(
             loop_seeds[key],
             [done["traps", key, "cross-entropy", seed] for seed in range(loop_seeds[key])],
             [done["traps", key, "random", seed] for seed in range(trap_seeds)],
-            [
-                done[k][key]
-                for seed in range(max(loop_seeds.values()))
-                if (k := ("shooting", seed)) in done
-            ],
+            [done[k][key] for seed in range(trap_seeds) if (k := ("shooting", seed)) in done],
         )
         for key, loop in LOOPS.items()
     }
@@ -740,7 +736,7 @@ def _markdown(r: Verification) -> str:
             ),
         ]
         if t.shooting is not None:
-            mirror = LOOPS[key].ideal_hz is None  # the shooting's loop is the ideal-rate one
+            replayed = LOOPS[key].ideal_hz is None  # (the shooting's own loop: ideal rates)
             lines += [
                 "",
                 "One rollout and one IPOPT iteration each evaluate the loop over the whole "
@@ -749,7 +745,7 @@ def _markdown(r: Verification) -> str:
                 + (
                     "; its loop is the ideal-rate mirror, and each trap it finds there is "
                     "replayed in this loop and counts only if trapped here"
-                    if mirror
+                    if replayed
                     else ""
                 )
                 + f"); the shooting search took {t.shooting.seconds:.0f} s in all.",

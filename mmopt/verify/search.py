@@ -42,7 +42,7 @@ from mmopt.verify.states import states
 def range_cases(problem: Problem, u: np.ndarray, base: CaseStack | None = None) -> CaseStack:
     """The cases of the rows of ``u`` (n, dims) in [0, 1], stacked: ``problem`` with its
     ranges' values there set (:meth:`~mmopt.sim.cases.CaseStack.with_values`, no problem
-    made per row; :meth:`Batch.problem` makes one); ``base``: ``problem`` stacked once,
+    made per row; :meth:`Batch.sample_problem` makes one); ``base``: ``problem`` stacked once,
     if the caller keeps it."""
     base = CaseStack.of([problem]) if base is None else base
     cases = base.take(np.zeros(len(u), dtype=int))

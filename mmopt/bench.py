@@ -9,6 +9,7 @@ repeats (the least disturbed), measured with :func:`time.perf_counter`.
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import time
@@ -359,6 +360,56 @@ def _bare_osqp(builds: list) -> Callable[[], None]:
     return run
 
 
+def _tick_osqp_data(quick: bool) -> list[tuple[Any, tuple[np.ndarray, ...]]]:
+    """Each tick of the paper's problem run by the QP controller on OSQP (the tick compiled
+    up to the solve): its structure's warm OSQP and the compiled function's output, OSQP's
+    data in its own order (:class:`~mmopt.control.qp.compiled_tick.CompiledOSQPTick`)."""
+    problem = load_problem(PROBLEMS / "paper_experiment.toml")
+    problem = problem.with_fields({"sim.t_max": 5.0 if quick else 30.0, "qp.solver": "osqp"})
+    ctrl = QPController(problem)
+    tick = ctrl._tick
+    assert tick is not None and not tick.batched  # the OSQP tick
+    seen: list[tuple[tuple, tuple[np.ndarray, ...]]] = []
+    evaluate = tick._evaluate
+
+    def kept(key: tuple, inputs: Sequence[Any]) -> tuple[np.ndarray, ...]:
+        parts = evaluate(key, inputs)
+        seen.append((key, tuple(a.copy() for a in parts)))
+        return parts
+
+    tick._evaluate = kept  # type: ignore[method-assign]
+    simulate(problem, controller=ctrl)
+    return [(tick.warm[key], out) for key, out in seen]
+
+
+def _bare_tick_osqp(data: list[tuple[Any, tuple]], direct: bool) -> Callable[[], None]:
+    """A bare ``osqp`` update-and-solve loop over the OSQP tick's data (split beforehand), on
+    the same solvers: through ``osqp.OSQP``'s ``update`` and ``solve``, or (``direct``) the
+    calls of the object it wraps that the tick makes (:class:`WarmOSQP`)."""
+    split = []
+    for warm, parts in data:
+        Px, q, Ax, low, up = parts[:5]
+        split.append((warm.solver, warm.direct, q, low, up, Px, Ax))
+
+    def run() -> None:
+        for solver, _, q, low, up, px, ax in split:
+            solver.update(q=q, l=low, u=up, Px=px, Ax=ax)
+            solver.solve(raise_error=False)
+
+    def run_direct() -> None:
+        for _, inner, q, low, up, px, ax in split:
+            inner.update_data_vec(q=q, l=low, u=up)
+            inner.update_data_mat(P_x=px, P_i=None, A_x=ax, A_i=None)
+            inner.solve()
+            _ = inner.solution.x  # (the answer read, as the tick reads it)
+
+    return run_direct if direct else run
+
+
+#: Rounds of the QP ticks, ours and pink's in turn (the least of each is reported).
+TICK_ROUNDS = 3
+
+
 @benchmark("qp")
 def bench_qp(quick: bool) -> list[Entry]:
     """The QP controller's tick (whole and by part) against pink's on the same model; the
@@ -368,9 +419,23 @@ def bench_qp(quick: bool) -> list[Entry]:
 
     record: list = []
     problem, _, _ = _qp_ticks(quick, "osqp", record)  # the QPs the solves below are timed on
-    tick_parts = {"OSQP warm": _qp_ticks(quick)[2]}
+    ours = {"OSQP warm, the tick compiled up to the solve": "osqp"}
     if "daqp" in qpsolvers.available_solvers:
-        tick_parts["DAQP, the tick compiled"] = _qp_ticks(quick, "daqp")[2]
+        ours["DAQP, the tick compiled"] = "daqp"
+    # ours and pink's in turn, each round all of them, the least of each over the rounds:
+    # a ratio side by side sees the machine's drift on both sides
+    tick_parts: dict[str, dict[str, float]] = {}
+    pink: dict[str, float] = {}
+    for _ in range(1 if quick else TICK_ROUNDS):
+        for how, solver in ours.items():
+            parts = _qp_ticks(quick, solver)[2]
+            best = tick_parts.setdefault(how, parts)
+            if parts["tick"] < best["tick"]:
+                tick_parts[how] = parts
+        for solver in ("quadprog", "daqp"):
+            pink_us = _pink_tick(problem, 200 if quick else 2000, solver)
+            if pink_us is not None:
+                pink[solver] = min(pink.get(solver, math.inf), pink_us)
     entries = [
         Entry(f"QP controller tick, {k.removesuffix(' [%]')} ({how})", v, "%")
         if k.endswith("[%]")
@@ -378,14 +443,10 @@ def bench_qp(quick: bool) -> list[Entry]:
         for how, parts in tick_parts.items()
         for k, v in parts.items()
     ]
-    pink = {}
-    for solver in ("quadprog", "daqp"):
-        pink_us = _pink_tick(problem, 200 if quick else 2000, solver)
-        if pink_us is not None:
-            pink[solver] = pink_us
-            entries.append(
-                Entry(f"pink solve_ik + integrate, {solver}, same WholeBody model", pink_us, "us")
-            )
+    entries += [
+        Entry(f"pink solve_ik + integrate, {solver}, same WholeBody model", us, "us")
+        for solver, us in pink.items()
+    ]
     if pink:
         fastest = min(pink, key=pink.get)
         for how, parts in tick_parts.items():
@@ -420,19 +481,54 @@ def bench_qp(quick: bool) -> list[Entry]:
     bare_run = _bare_osqp(ticks)
     bare_run()
     bare = best_time(bare_run, 3) / len(ticks) * 1e6
-    name = f"QP solve, OSQP kept warm (default eps, polished; {label})"
+    name = f"QP solve, OSQP kept warm, the built QP (default eps, polished; {label})"
+    # the controller's own OSQP step: the tick compiled up to the solve, OSQP's data in
+    # its order, the warm solver updated, solved and its answer checked
+    data = _tick_osqp_data(quick)
+    data = data[:: max(1, len(data) // (50 if quick else 400))]
+    tick_ours, tick_bare, tick_direct = (
+        t / len(data) * 1e6
+        for t in best_times(
+            [
+                lambda: [w.solve(out) for w, out in data],
+                _bare_tick_osqp(data, direct=False),
+                _bare_tick_osqp(data, direct=True),
+            ],
+            3,
+        )
+    )
+    tick_name = f"QP solve, OSQP kept warm, the tick's (default eps, polished; {len(data)} ticks)"
+    at_most = {"at_least": 1 / 1.3, "why": "at most 1.3x the bare loop"}
     entries += [
+        Entry.compared(
+            tick_name,
+            tick_ours,
+            "us",
+            "bare loop of the same calls on the same data (the object osqp.OSQP wraps)",
+            tick_direct,
+            **at_most,
+        ),
+        Entry.compared(
+            tick_name,
+            tick_ours,
+            "us",
+            "bare osqp.OSQP update-and-solve of the same data",
+            tick_bare,
+            **at_most,
+        ),
+        Entry.compared(
+            tick_name,
+            tick_ours,
+            "us",
+            f"qpsolvers.solve_qp(solver='osqp'), eps 1e-9 ({label})",
+            via,
+            at_least=5.0,
+        ),
         Entry.compared(
             name, ours, "us", "qpsolvers.solve_qp(solver='osqp'), eps 1e-9", via, at_least=5.0
         ),
         Entry.compared(
-            name,
-            ours,
-            "us",
-            "bare osqp update-and-solve of the same QPs",
-            bare,
-            at_least=1 / 1.3,
-            why="at most 1.3x the bare loop",
+            name, ours, "us", "bare osqp update-and-solve of the same QPs", bare, **at_most
         ),
     ]
     for eps in (1e-3, 1e-5, 1e-7, 1e-9):

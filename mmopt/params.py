@@ -343,8 +343,9 @@ class QPSettings:
         alpha: Decay rate of the control-barrier inequalities [1/s]: each barrier g may
             shrink by at most ``alpha dt`` of itself per tick.
         sides: Sides of the polygon inside the disc |v_b| <= V_max.
-        solver: The qpsolvers backend (``"osqp"`` by default, kept warm; ``"daqp"``
-            compiles the whole tick, :mod:`mmopt.control.qp.compiled_tick`).
+        solver: The qpsolvers backend (``"osqp"`` by default, kept warm, the tick compiled
+            up to its solve; ``"daqp"`` compiles the whole tick, solve and all:
+            :mod:`mmopt.control.qp.compiled_tick`).
         eps: Absolute and relative tolerance asked of the solver; None: the one the
             accuracy gate chose (OSQP: 1e-5 with polishing, 1e-9 where polishing fails,
             :mod:`mmopt.control.qp.osqp_solver`; the other backends 1e-9).

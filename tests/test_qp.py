@@ -1,5 +1,6 @@
 """The QP controller: hard constraints hold on every problem; backends agree; failures are safe."""
 
+import math
 from dataclasses import replace
 from pathlib import Path
 
@@ -161,11 +162,16 @@ def test_crosscheck_writes_its_report(tmp_path, capsys):
 
 def test_a_run_whose_every_qp_tick_fails_says_so_and_exits_non_zero(tmp_path, capsys, monkeypatch):
     from mmopt.cli import main
+    from mmopt.control.qp.compiled_tick import WarmOSQP
     from mmopt.control.qp.osqp_solver import OSQPSolver
 
     def fail(*args, **kwargs):
         raise SolverFailed(None, None, "osqp", "status: planted failure")
 
+    solve = WarmOSQP.solve  # the compiled tick's answers refused: each tick done the
+    monkeypatch.setattr(  # ordinary way, where OSQP fails
+        WarmOSQP, "solve", lambda self, parts: solve(self, parts)._replace(violation=math.inf)
+    )
     monkeypatch.setattr(OSQPSolver, "solve", fail)
     monkeypatch.setattr(QPController, "_recover", lambda self, build: None)
     problem = PROBLEMS / "paper_experiment.toml"
@@ -286,12 +292,14 @@ def test_the_controller_compiles_its_qp_and_runs_as_the_objects_do():
         assert np.abs(trace.col(column) - plain.col(column)).max() <= 1e-9, column
 
 
-@pytest.mark.skipif("daqp" not in qpsolvers.available_solvers, reason="daqp not installed")
+@pytest.mark.parametrize("solver", ["osqp", "daqp"])
 @pytest.mark.parametrize("name", ["infeasible_path", "corridor"])  # a polygon; walls
-def test_the_compiled_tick_takes_walls_and_polygons_as_the_ordinary_path_does(name):
+def test_the_compiled_tick_takes_walls_and_polygons_as_the_ordinary_path_does(name, solver):
     # their distances come as 0-d arrays (a point's as a float): one case, the tick compiled
+    if solver not in qpsolvers.available_solvers:
+        pytest.skip(f"{solver} not installed")
     problem = load_problem(PROBLEMS / f"{name}.toml")
-    problem = problem.with_fields({"sim.t_max": 3.0, "qp.solver": "daqp"})
+    problem = problem.with_fields({"sim.t_max": 3.0, "qp.solver": solver})
     fast = QPController(problem)
     trace = simulate(problem, controller=fast)
     assert fast.compiled_ticks == fast.solves > 0
@@ -316,6 +324,22 @@ def test_osqp_kept_warm_agrees_with_an_exact_solver_and_keeps_one_solver_per_str
     _, trace, _, controller, _ = paper_run
     assert len(controller._warm._structures) == 2
     assert trace.col("qp_iterations").min() >= 1 and trace.col("qp_solve_us").max() > 0
+
+
+def test_the_osqp_tick_compiled_up_to_the_solve_runs_as_the_ordinary_path(paper_run):
+    # Kinematics and QP in one compiled call, OSQP's data in its own order, then a warm
+    # osqp.OSQP per structure: the same run as the recorded (ordinary) one, OSQP's own
+    # iterations and time in the trace.
+    problem, ordinary, _, _, _ = paper_run
+    problem = problem.with_fields({"sim.t_max": 20.0})
+    trace, metrics, controller = run_qp(problem)
+    assert controller.compiled_ticks == controller.solves > 0 and metrics.solver_failures == 0
+    assert len(controller._tick.warm) == 2  # base ticks and arm ticks, each set up once
+    assert trace.col("qp_iterations").min() >= 1 and trace.col("qp_solve_us").min() > 0
+    n = len(trace.col("t"))
+    for column in ("g_x", "g_y", "b_x", "b_y", "s"):
+        gap = np.abs(trace.col(column) - ordinary.col(column)[:n]).max()
+        assert gap <= 1e-9, f"{column} departs from the ordinary path by {gap:.3g}"
 
 
 @pytest.mark.skipif("daqp" not in qpsolvers.available_solvers, reason="daqp not installed")

@@ -274,8 +274,9 @@ def test_verify_writes_its_files_and_the_same_seed_gives_the_same_report(tmp_pat
     for r in reports:
         r.pop("seconds"), r.pop("search_seconds")
         d = r["properties"]["no_deadlock"]
-        shooting = r["properties"]["no_trap"]["loops"]["ideal_rates"]["shooting"]
-        for run in (d, d["enumeration"], shooting):
+        loops = r["properties"]["no_trap"]["loops"]
+        shooting = [loops[key]["shooting"] for key in ("ideal_rates", "paper_rates")]
+        for run in (d, d["enumeration"], *shooting):
             run.pop("seconds", None)  # timings differ; everything else is the seed's
     assert reports[0] == reports[1]
     html = (tmp_path / "a" / "verification.html").read_text()

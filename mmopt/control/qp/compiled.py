@@ -175,6 +175,18 @@ def bind(fn: Any, n: int | None = None) -> tuple[Any, FloatArray, FloatArray, tu
     return evaluate, arg, out, (buffer, fn)
 
 
+def bind_outputs(fn: Any) -> tuple[Any, FloatArray, tuple[FloatArray, ...], tuple]:
+    """:func:`bind` for a function of one vector to several: ``(evaluate, arg, outs,
+    keep)``, ``outs`` an array per output, each written in place by ``evaluate``."""
+    arg = np.empty(fn.nnz_in(0))
+    outs = tuple(np.empty(fn.nnz_out(i)) for i in range(fn.n_out()))
+    buffer, evaluate = fn.buffer()
+    buffer.set_arg(0, memoryview(arg))
+    for i, out in enumerate(outs):
+        buffer.set_res(i, memoryview(out))
+    return evaluate, arg, outs, (buffer, fn)
+
+
 _COMPILED = CompiledCache(64)
 
 

@@ -1,26 +1,35 @@
-"""The QP controller's whole tick compiled, with DAQP: kinematics, QP and solve in one call.
+"""The QP controller's tick compiled: kinematics and QP in one call, and the solve.
 
-With ``[qp] solver = "daqp"`` a tick's work is a chain of small steps: the arm's joints by
-the nearest IK branch, their Jacobian, the QP of the tasks and limits, its free form, the
-solve, the check. Each is a few numpy calls, and in a Python loop their overhead, not
-their arithmetic, is the tick's time. :class:`CompiledTick` writes the chain as one CasADi
-function per structure (base or arm tick, and the obstacles): the IK and the wrist
-centre's Jacobian of :class:`~mmopt.robot.puma560.Puma560` as expressions
-(``ik_wrist_nearest_expr``, ``wrist_centre_expr``), the QP assembled from the tasks' and
-limits' expressions (:func:`~mmopt.control.qp.compiled.assemble`), the held variables
-substituted, DAQP (CasADi's own ``conic`` plugin) on the free form, and the largest
-amount by which the answer breaks a row or bound of the full QP. One call through the
-function's buffer returns the command, the joints and the check.
+A tick's work is a chain of small steps: the arm's joints by the nearest IK branch, their
+Jacobian, the QP of the tasks and limits, its free form, the solve, the check. Each is a
+few numpy calls, and in a Python loop their overhead, not their arithmetic, is the tick's
+time. :func:`tick_expressions` writes the chain up to the solve as one CasADi function per
+structure (base or arm tick, and the obstacles): the IK and the wrist centre's Jacobian of
+:class:`~mmopt.robot.puma560.Puma560` as expressions (``ik_wrist_nearest_expr``,
+``wrist_centre_expr``), the QP assembled from the tasks' and limits' expressions
+(:func:`~mmopt.control.qp.compiled.assemble`), the held variables substituted. Then, by
+the controller's solver:
+
+- ``"daqp"`` (:class:`CompiledTick`): DAQP (CasADi's own ``conic`` plugin) on the free
+  form, inside the same function, and the largest amount by which the answer breaks a row
+  or bound of the full QP. One call through the function's buffer returns the command,
+  the joints and the check; mapped, it serves N cases at once.
+- ``"osqp"`` (:class:`CompiledOSQPTick`): the function's output is OSQP's data in OSQP's
+  own order (the dense patterns of :mod:`~mmopt.control.qp.osqp_solver`), handed to one
+  warm ``osqp.OSQP`` per structure (set up once, updated in place), so the trace keeps
+  OSQP's own iterations and solve time.
 
 It is the controller's fast path, not a second controller: a tick whose answer breaks a
-constraint by more than ``CHECK_TOL`` (or is not finite: a QP without a solution) is done
-again the ordinary way, by :class:`~mmopt.control.qp.daqp_solver.DAQPSolver` on the built
-QP and the recovery QP if need be, so failures, recoveries and their counts are the
-ordinary path's. The tests hold the two paths' runs side by side.
+constraint by more than ``CHECK_TOL`` (or is not finite: a QP without a solution; on OSQP,
+also an unpolished answer) is done again the ordinary way, by the controller's solver on
+the built QP (OSQP's fallback tolerance) and the recovery QP if need be, so failures,
+recoveries and their counts are the ordinary path's. The tests hold the two paths' runs
+side by side.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
@@ -32,11 +41,14 @@ from mmopt.control.qp.compiled import (
     SymbolicState,
     assemble,
     bind,
+    bind_outputs,
     compilable,
     fingerprint,
     free_form_expr,
 )
 from mmopt.control.qp.limits import Limit
+from mmopt.control.qp.osqp_solver import dense_osqp
+from mmopt.control.qp.solve import CHECK_TOL
 from mmopt.control.qp.state import N_VARS
 from mmopt.control.qp.tasks import Task
 from mmopt.geometry import FloatArray
@@ -54,6 +66,8 @@ class TickAnswer(NamedTuple):
     ik_ok: bool
     J_arm: FloatArray
     violation: float
+    iterations: int = -1
+    solve_time: float = math.nan
 
 
 #: Outputs of the compiled tick, one after another: x, q, ik_ok, J_arm (row by row),
@@ -101,6 +115,11 @@ class CompiledTick:
         puma: The arm (its IK and Jacobian). yaw_rate_max: ``[qp] yaw_rate_max`` [rad/s].
     """
 
+    #: The solver the compiled function ends in (part of its cache key).
+    solver = "daqp"
+    #: Whether :meth:`batch` serves N cases at once.
+    batched = True
+
     def __init__(
         self, tasks: Sequence[Task], limits: Sequence[Limit], puma: Puma560, yaw_rate_max: float
     ) -> None:
@@ -131,17 +150,31 @@ class CompiledTick:
         :class:`~mmopt.control.qp.state.QPState`, with the joints' last estimate
         ``q_ref`` (6,) in place of ``q`` and ``J_arm``, which it works out)."""
         key = (hold is None, len(offsets))
+        inputs = (dt, hold, r_dg, dr_ds, r_gb, b_hat, v_b, q_ref, offsets, v0, path_speed)
+        return self._answer(key, self._evaluate(key, inputs))
+
+    def _evaluate(self, key: tuple, inputs: Sequence[Any]) -> Any:
+        """The structure ``key``'s function at ``inputs`` (:func:`_inputs`' arguments), bound
+        the first time (:meth:`_bind`): its output arrays, rewritten by the next call."""
         bound = self._bound.get(key)
         if bound is None:
-            bound = self._bound[key] = bind(self._function(key))
+            bound = self._bound[key] = self._bind(key)
         evaluate, arg, out, _ = bound
-        parts = _inputs(dt, hold, r_dg, dr_ds, r_gb, b_hat, v_b, q_ref, offsets, v0, path_speed)
         # (a wall's or polygon's distance is a 0-d array, a point's a float)
         np.concatenate(
-            [(p,) if isinstance(p, int | float) or p.ndim == 0 else p for p in parts], out=arg
+            [(p,) if isinstance(p, int | float) or p.ndim == 0 else p for p in _inputs(*inputs)],
+            out=arg,
         )
         evaluate()
-        x, q, ok, J, worst = np.split(out.copy(), self._ends)  # the buffer is rewritten
+        return out
+
+    def _bind(self, key: tuple) -> tuple:
+        """The structure ``key``'s function bound to its input and output arrays."""
+        return bind(self._function(key))
+
+    def _answer(self, key: tuple, out: FloatArray) -> TickAnswer:
+        """The tick's answer from the function's output ``out`` (copied: it is rewritten)."""
+        x, q, ok, J, worst = np.split(out.copy(), self._ends)
         return TickAnswer(x, q, bool(ok[0]), J.reshape(3, 6), float(worst[0]))
 
     def batch(
@@ -182,63 +215,231 @@ class CompiledTick:
         solve: about 20 ms each, paid here rather than in a tick."""
         for key in ((True, 0), (False, n_obstacles)):
             if key not in self._bound:
-                self._bound[key] = bind(self._function(key))
+                self._bound[key] = self._bind(key)
 
     def _function(self, key: tuple) -> Any:
+        """The structure ``key``'s CasADi function (:meth:`_compiled`)."""
+        return self._compiled(key)
+
+    def _compiled(self, key: tuple) -> Any:
         """The structure ``key`` compiled, from the process's cache if it is there."""
-        return _COMPILED.get(self._fingerprint, key, lambda: self._compile(*key))
+        return _COMPILED.get(self._fingerprint, (self.solver, *key), lambda: self._compile(*key))
 
     def _compile(self, arm_tick: bool, n_obstacles: int) -> Any:
         import casadi as ca
 
-        parts: list = []
-
-        def sym(name: str, n: int):
-            parts.append(ca.SX.sym(name, n))
-            return parts[-1]
-
-        dt = sym("dt", 1)
-        hold = None if arm_tick else sym("hold", 1)
-        r_dg, dr_ds, r_gb = sym("r_dg", 3), sym("dr_ds", 3), sym("r_gb", 3)
-        b_hat, v_b, q_ref = sym("b_hat", 2), sym("v_b", 2), sym("q_ref", 6)
-        offsets = tuple((sym(f"dist{k}", 1), sym(f"away{k}", 2)) for k in range(n_obstacles))
-        v0, path_speed = sym("v0", 1), sym("path_speed", 1)
-        # the controller's kinematics (QPController._joints and _state)
-        wrist = ca.vertcat(r_gb[0], r_gb[1], r_gb[2] + float(self.puma.d[0]))
-        q123, ok = self.puma.ik_wrist_nearest_expr(wrist, q_ref)
-        q = ca.vertcat(q123, q_ref[3:])
-        joints = ca.SX.sym("q", 6)
-        jacobian = ca.jacobian(self.puma.wrist_centre_expr(joints), joints)
-        J = ca.Function("wrist_jacobian", [joints], [jacobian])(q)
-        e = r_dg - r_gb - ca.vertcat(b_hat, 0.0)
-        state = SymbolicState(
-            dt, hold, r_dg, dr_ds, r_gb, e, q, J, b_hat, v_b, offsets, v0, path_speed
-        )
-        held = held_variables(state, self.yaw_rate_max)  # type: ignore[arg-type]
-        index = tuple(held)
-        P, c, G, h, lb, ub, _ = assemble(self.tasks, self.limits, state, index)
-        free = free_variables(index)[0].tolist()
-        b = ca.vertcat(*(ca.SX(held[i]) for i in index))
-        x_held = ca.SX.zeros(N_VARS)
-        for i, k in enumerate(index):
-            x_held[k] = b[i]
-        form = free_form_expr((P, c, G, h, lb, ub), index, b)
-        x_in = ca.vertcat(*parts)
-        data = ca.Function(
-            "tick_data",
-            [x_in],
-            [ca.densify(v) for v in (*form[:6], x_held, G, h, lb, ub)]
-            + [q, ok, ca.densify(ca.reshape(J.T, -1, 1))],
-        )
-        n, m = len(free), form.G.size1()
+        ex = tick_expressions(self, arm_tick, n_obstacles)
+        arg = ca.MX.sym("tick", ex.data.nnz_in(0))
+        H_f, g_f, A_f, u_f, lo_f, up_f, x_held, G, h, lb, ub, q, ok, J, _ = ex.data(arg)
+        n, m = len(ex.free), ex.m
         qp = {"h": ca.Sparsity.dense(n, n), "a": ca.Sparsity.dense(m, n)}
         daqp = ca.conic("tick_daqp", "daqp", qp, {"error_on_fail": False})
-        arg = ca.MX.sym("tick", x_in.numel())
-        H_f, g_f, A_f, u_f, lo_f, up_f, x_held, G, h, lb, ub, q, ok, J = data(arg)
         y = daqp(h=H_f, g=g_f, a=A_f, lba=-ca.inf * ca.DM.ones(m), uba=u_f, lbx=lo_f, ubx=up_f)["x"]
-        E = ca.DM.zeros(N_VARS, n)
-        for j, i in enumerate(free):
-            E[i, j] = 1.0
-        x = x_held + ca.mtimes(E, y)
+        x = x_held + ca.mtimes(_expansion(ex.free), y)
         worst = ca.mmax(ca.vertcat(ca.mtimes(G, x) - h, lb - x, x - ub))
         return ca.Function("tick", [arg], [ca.vertcat(x, q, ok, J, worst)])
+
+
+class CompiledOSQPTick(CompiledTick):
+    """A QP controller's tick on OSQP kept warm: the chain up to the solve compiled per
+    structure (:func:`tick_expressions`), its output OSQP's data in OSQP's own order
+    (``Px`` the free P's upper triangle and ``Ax`` the dense ``[A; I]``, column by column,
+    ``q``, ``l``, ``u``: the patterns of :mod:`~mmopt.control.qp.osqp_solver`), then one
+    ``osqp.OSQP`` per structure, set up on the first tick's data and updated in place after,
+    warm-started from its last solution. The answer stands when OSQP solved and polished it,
+    its primal residual (a bound on every row's violation) is within ``CHECK_TOL`` and no row
+    set aside is broken; else its ``violation`` is inf and the controller does the tick the
+    ordinary way (its fallback tolerance, the recovery QP).
+
+    Args:
+        tasks, limits, puma, yaw_rate_max: As :class:`CompiledTick`'s.
+        settings: OSQP's settings (:class:`~mmopt.control.qp.osqp_solver.OSQPSolver`'s).
+    """
+
+    solver = "osqp"
+    batched = False
+
+    def __init__(
+        self,
+        tasks: Sequence[Task],
+        limits: Sequence[Limit],
+        puma: Puma560,
+        yaw_rate_max: float,
+        settings: dict[str, Any],
+    ) -> None:
+        super().__init__(tasks, limits, puma, yaw_rate_max)
+        self.settings = dict(settings)
+        self.warm: dict[tuple, WarmOSQP] = {}
+
+    def _answer(self, key: tuple, out: tuple[FloatArray, ...]) -> TickAnswer:
+        """The tick solved by the structure's warm OSQP, from the function's outputs (one
+        array each, :func:`~mmopt.control.qp.compiled.bind_outputs`)."""
+        warm = self.warm.get(key)
+        if warm is None:
+            warm = self.warm[key] = WarmOSQP(self._compiled(key), self.settings)
+        return warm.solve(out)
+
+    def _bind(self, key: tuple) -> tuple:
+        return bind_outputs(self._compiled(key).fn)
+
+    def _function(self, key: tuple) -> Any:
+        return self._compiled(key).fn
+
+    def batch(self, *args: Any, **kwargs: Any) -> TickAnswer:
+        raise NotImplementedError("the OSQP tick serves one case at a time (batched: False)")
+
+    def _compile(self, arm_tick: bool, n_obstacles: int) -> Any:
+        import casadi as ca
+
+        ex = tick_expressions(self, arm_tick, n_obstacles)
+        arg = ca.SX.sym("tick", ex.data.nnz_in(0))
+        H, g, A, u, lower, upper, x_held, _, _, _, _, q, ok, J, aside = ex.data(arg)
+        n, m = len(ex.free), ex.m
+        Px = [H[i, j] for j in range(n) for i in range(j + 1)]  # upper triangle, CSC order
+        Ax = ca.densify(ca.reshape(ca.vertcat(A, ca.DM.eye(n)), -1, 1))  # [A; I], by column
+        low = ca.fmax(ca.vertcat(-ca.inf * ca.DM.ones(m), lower), -OSQP_INFTY)
+        up = ca.fmin(ca.vertcat(u, upper), OSQP_INFTY)  # (clipped, as OSQP.update clips)
+        outs = [ca.vertcat(*Px), g, Ax, low, up, x_held, q, ok, J, aside]
+        fn = ca.Function("tick_osqp_data", [arg], [ca.densify(v) for v in outs])
+        return _OSQPData(fn, ex.free, m)
+
+
+class _OSQPData(NamedTuple):
+    """The OSQP tick's compiled function of one structure, its free variables and rows."""
+
+    fn: Any
+    free: list[int]
+    m: int
+
+
+class WarmOSQP:
+    """One structure's ``osqp.OSQP`` for the OSQP tick: set up on the first tick's data,
+    updated in place after (warm-started from the last solution by OSQP's settings).
+
+    Each tick calls the solver object ``osqp.OSQP`` wraps (its ``_solver``, osqp >= 1.0)
+    directly: ``update_data_vec``, ``update_data_mat``, ``solve``, as ``OSQP.update`` and
+    ``OSQP.solve`` do, without the wrapper's own work per call (clipping ``l`` and ``u`` to
+    ``OSQP_INFTY``, which the compiled function has done; a cache for derivatives; a
+    namespace of every info field), which is about half of a tick's update and solve here
+    (``mmopt bench --only qp``). Where that object is not there, the wrapper's own
+    ``update`` and ``solve``.
+    """
+
+    def __init__(self, data: _OSQPData, settings: dict[str, Any]) -> None:
+        self.n, self.m = len(data.free), data.m
+        self.free = np.array(data.free, dtype=np.intp)
+        self.settings = settings
+        self.solver: Any = None  # the osqp.OSQP
+        self.direct: Any = None  # the object it wraps, called directly
+
+    def solve(self, parts: Sequence[FloatArray]) -> TickAnswer:
+        """The tick of the compiled function's outputs ``parts``: OSQP's ``Px, q, Ax, l,
+        u``, then x with the held values, the joints, whether the IK found them, the
+        Jacobian row by row and the slack of the rows set aside (copied where kept)."""
+        Px, q, Ax, low, up, x_held, joints, ok, J, aside = parts
+        if self.solver is None:
+            self.solver = dense_osqp(self.n, self.m, (Px, q, Ax, low, up), self.settings)
+            self.direct = _direct(self.solver)
+        elif self.direct is not None:
+            self.direct.update_data_vec(q=q, l=low, u=up)
+            self.direct.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
+        else:
+            self.solver.update(q=q, l=low, u=up, Px=Px, Ax=Ax)
+        if self.direct is not None:
+            self.direct.solve()
+            info, y = self.direct.info, self.direct.solution.x
+        else:
+            res = self.solver.solve(raise_error=False)
+            info, y = res.info, res.x
+        polished = info.status_polish == 1 or not self.settings["polishing"]
+        worst = math.inf
+        x = x_held.copy()
+        if info.status_val == 1 and polished and aside[0] >= -CHECK_TOL:
+            worst = float(info.prim_res)  # a bound on every row's violation (osqp_solver)
+            x[self.free] = y  # x: the held values, zeros where free
+        worst = worst if math.isfinite(worst) else math.inf
+        ik_ok, J_arm = bool(ok[0] > 0.5), J.reshape(3, 6).copy()
+        return TickAnswer(x, joints.copy(), ik_ok, J_arm, worst, int(info.iter), info.solve_time)
+
+
+#: OSQP's infinity (``osqp.OSQP().constant("OSQP_INFTY")`` in osqp 1.x): the OSQP tick's
+#: compiled function clips ``l`` and ``u`` to it, as ``OSQP.update`` does.
+OSQP_INFTY = 1e30
+_DIRECT = ("update_data_vec", "update_data_mat", "solve", "info", "solution")
+
+
+def _direct(solver: Any) -> Any:
+    """The object ``solver`` (an ``osqp.OSQP``) wraps, if it has the calls :class:`WarmOSQP`
+    makes and OSQP's infinity is :data:`OSQP_INFTY`; else None (the wrapper's calls)."""
+    inner = getattr(solver, "_solver", None)
+    try:
+        same = float(solver.constant("OSQP_INFTY")) == OSQP_INFTY
+    except Exception:
+        return None
+    return inner if same and all(hasattr(inner, a) for a in _DIRECT) else None
+
+
+class TickExpressions(NamedTuple):
+    """A compiled tick's chain up to the solve, for one structure: ``data``, a CasADi
+    function of the packed inputs (:func:`_inputs`) to the free form ``(H, g, A, u, lower,
+    upper)`` (rows ``A y <= u``), x with the held values (zeros where free), the full QP's
+    ``G, h, lb, ub``, the joints, whether the IK found them (1 or 0), the Jacobian (row by
+    row) and the slack of the rows the free form sets aside; ``free`` the free variables,
+    ``m`` the free form's rows."""
+
+    data: Any
+    free: list[int]
+    m: int
+
+
+def tick_expressions(tick: CompiledTick, arm_tick: bool, n_obstacles: int) -> TickExpressions:
+    """The kinematics and QP of ``tick``'s tasks and limits in CasADi expressions of the
+    packed inputs (:func:`_inputs`): the chain every compiled tick shares, whatever solves
+    it."""
+    import casadi as ca
+
+    parts: list = []
+
+    def sym(name: str, n: int):
+        parts.append(ca.SX.sym(name, n))
+        return parts[-1]
+
+    dt = sym("dt", 1)
+    hold = None if arm_tick else sym("hold", 1)
+    r_dg, dr_ds, r_gb = sym("r_dg", 3), sym("dr_ds", 3), sym("r_gb", 3)
+    b_hat, v_b, q_ref = sym("b_hat", 2), sym("v_b", 2), sym("q_ref", 6)
+    offsets = tuple((sym(f"dist{k}", 1), sym(f"away{k}", 2)) for k in range(n_obstacles))
+    v0, path_speed = sym("v0", 1), sym("path_speed", 1)
+    # the controller's kinematics (QPController._joints and _state)
+    puma = tick.puma
+    wrist = ca.vertcat(r_gb[0], r_gb[1], r_gb[2] + float(puma.d[0]))
+    q123, ok = puma.ik_wrist_nearest_expr(wrist, q_ref)
+    q = ca.vertcat(q123, q_ref[3:])
+    joints = ca.SX.sym("q", 6)
+    jacobian = ca.jacobian(puma.wrist_centre_expr(joints), joints)
+    J = ca.Function("wrist_jacobian", [joints], [jacobian])(q)
+    e = r_dg - r_gb - ca.vertcat(b_hat, 0.0)
+    state = SymbolicState(dt, hold, r_dg, dr_ds, r_gb, e, q, J, b_hat, v_b, offsets, v0, path_speed)
+    held = held_variables(state, tick.yaw_rate_max)  # type: ignore[arg-type]
+    index = tuple(held)
+    P, c, G, h, lb, ub, _ = assemble(tick.tasks, tick.limits, state, index)
+    free = free_variables(index)[0].tolist()
+    b = ca.vertcat(*(ca.SX(held[i]) for i in index))
+    x_held = ca.SX.zeros(N_VARS)
+    for i, k in enumerate(index):
+        x_held[k] = b[i]
+    form = free_form_expr((P, c, G, h, lb, ub), index, b)
+    outputs = [*form[:6], x_held, G, h, lb, ub, q, ok, ca.reshape(J.T, -1, 1)]
+    outputs = [ca.densify(v) for v in outputs] + [form.slack_set_aside]
+    data = ca.Function("tick_data", [ca.vertcat(*parts)], outputs)
+    return TickExpressions(data, free, form.G.size1())
+
+
+def _expansion(free: list[int]) -> Any:
+    """The (N_VARS, n) matrix that puts a free solution's entries in their places of x."""
+    import casadi as ca
+
+    E = ca.DM.zeros(N_VARS, len(free))
+    for j, i in enumerate(free):
+        E[i, j] = 1.0
+    return E

@@ -19,7 +19,7 @@ from mmopt import laws
 from mmopt.control.base import ArmCommand, BaseCommand, Controller
 from mmopt.control.qp.build import QPBuild, build_qp, held_variables
 from mmopt.control.qp.compiled import CompiledBuild, compilable
-from mmopt.control.qp.compiled_tick import CompiledTick
+from mmopt.control.qp.compiled_tick import CompiledOSQPTick, CompiledTick
 from mmopt.control.qp.daqp_solver import DAQPSolver
 from mmopt.control.qp.limits import Limit, default_limits
 from mmopt.control.qp.osqp_solver import OSQPSolver
@@ -51,10 +51,12 @@ class QPController(Controller):
     QP (:mod:`.recovery`), which drives the robot back inside; those ticks are counted too.
     With ``compiled`` (the default) and tasks and limits that all give their CasADi
     expressions (the defaults do), each tick's QP is evaluated by one compiled function
-    (:mod:`.compiled`) instead of the objects' numpy methods: the same QP, faster. On
-    DAQP (and ``record`` None) the whole tick, kinematics and solve too, is one compiled
-    call (:mod:`.compiled_tick`), and the loop's N cases are served at once by it mapped
-    over them (:meth:`base_batch`, :meth:`arm_batch`), each case's joints its own.
+    (:mod:`.compiled`) instead of the objects' numpy methods: the same QP, faster. With
+    ``record`` None the tick itself is compiled (:mod:`.compiled_tick`): on OSQP the
+    kinematics and QP in one call whose output is OSQP's data, then the warm solver; on
+    DAQP the whole tick, solve too, in one call, and the loop's N cases are served at once
+    by it mapped over them (:meth:`base_batch`, :meth:`arm_batch`), each case's joints its
+    own.
     """
 
     def __init__(
@@ -83,11 +85,13 @@ class QPController(Controller):
         )
         # on DAQP, the whole tick compiled (:mod:`.compiled_tick`), unless every QP is to
         # be recorded (the records are the ordinary path's QPBuilds)
-        self._tick = (
-            CompiledTick(self.tasks, self.limits, self.puma, self.settings.yaw_rate_max)
-            if self._compiled is not None and self.settings.solver == "daqp" and record is None
-            else None
-        )
+        self._tick: CompiledTick | None = None
+        if self._compiled is not None and record is None:
+            args = (self.tasks, self.limits, self.puma, self.settings.yaw_rate_max)
+            if self.settings.solver == "daqp":
+                self._tick = CompiledTick(*args)
+            elif self.settings.solver == "osqp":
+                self._tick = CompiledOSQPTick(*args, OSQPSolver(self.settings.eps).settings)
         if self._tick is not None:
             self._tick.prepare(len(problem.obstacles))
         self.compiled_ticks = 0  # ticks the compiled tick answered
@@ -248,7 +252,8 @@ class QPController(Controller):
                 self.solves += 1
                 self.compiled_ticks += 1
                 self.solve_time += spent
-                self.iterations, self.backend_time = -1, spent
+                self.iterations = ans.iterations  # OSQP's own; -1: CasADi's DAQP's
+                self.backend_time = spent if ans.iterations < 0 else ans.solve_time
                 if ans.ik_ok:
                     self.q = ans.q
                 self._x = ans.x
@@ -282,7 +287,7 @@ class QPController(Controller):
         """Whether the loop's N cases are served at once (by the compiled tick, mapped
         over them): from the first call with more than one case, on a controller that has
         the compiled tick. (Without it, the default: one case at a time.)"""
-        if self._batch is None and n > 1 and self._tick is not None:
+        if self._batch is None and n > 1 and self._tick is not None and self._tick.batched:
             self._batch = _Cases(n)
         if self._batch is not None and len(self._batch.q) != n:
             raise ValueError(

@@ -41,7 +41,7 @@ EPS = 1e-5
 EPS_FALLBACK = 1e-9
 
 
-def _setup(n: int, m: int, data: tuple[FloatArray, ...], settings: dict[str, Any]) -> Any:
+def dense_osqp(n: int, m: int, data: tuple[FloatArray, ...], settings: dict[str, Any]) -> Any:
     """An ``osqp.OSQP`` of ``n`` variables and ``m`` rows besides the bounds, set up with
     ``data`` ``(Px, q, Ax, l, u)`` on the dense pattern (module docstring)."""
     import osqp
@@ -109,7 +109,7 @@ class WarmStructure(_Warm):
         self._src = np.zeros(g_size + 2)
         self._src[-1] = 1.0
         self._low = np.full(m + n, -np.inf)
-        self.solver = _setup(n, m, self.data(build), settings)
+        self.solver = dense_osqp(n, m, self.data(build), settings)
         self.fresh = True
 
     def data(self, build: QPBuild) -> tuple[FloatArray, ...]:
@@ -145,7 +145,7 @@ class FreeStructure(_Warm):
         # column-major, so that A's values in OSQP's (dense CSC) order are a view of it
         self._A = np.asfortranarray(np.concatenate([np.zeros((m, n)), np.eye(n)]))
         self._low, self._up = np.full(m + n, -np.inf), np.empty(m + n)
-        self.solver = _setup(n, m, self.data(build), settings)
+        self.solver = dense_osqp(n, m, self.data(build), settings)
         self.fresh = True
 
     def data(self, build: QPBuild) -> tuple[FloatArray, ...]:

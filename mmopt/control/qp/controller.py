@@ -396,8 +396,9 @@ class QPController(Controller):
     def diagnostics(self) -> dict[str, float]:
         """Per-tick columns for the trace: QPs posed, solver failures and recovery QPs so
         far, and with OSQP or DAQP the last solve's iterations and the solver's own solve
-        time [us] (for a tick the compiled tick answered, -1 iterations, CasADi's DAQP not
-        reporting them, and the compiled evaluation's time: kinematics, QP and solve)."""
+        time [us] (on DAQP, for a tick the compiled tick answered, -1 iterations, CasADi's
+        DAQP not reporting them, and the compiled evaluation's time: kinematics, QP and
+        solve)."""
         out = {"qp_solves": float(self.solves), "qp_failures": float(self.failures)}
         out["qp_recoveries"] = float(self.recoveries)
         if self._warm is not None:

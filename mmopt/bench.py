@@ -351,6 +351,11 @@ def _bare_osqp(builds: list) -> Callable[[], None]:
         st = solvers[key]
         Px, q, Ax, low, up = st.data(b)
         data.append((st.solver, q, low, up, Px, Ax))
+    return _update_and_solve(data)
+
+
+def _update_and_solve(data: list[tuple]) -> Callable[[], None]:
+    """The bare loop: each ``(osqp.OSQP, q, l, u, Px, Ax)`` updated and solved in turn."""
 
     def run() -> None:
         for solver, q, low, up, px, ax in data:
@@ -384,26 +389,23 @@ def _tick_osqp_data(quick: bool) -> list[tuple[Any, tuple[np.ndarray, ...]]]:
 
 def _bare_tick_osqp(data: list[tuple[Any, tuple]], direct: bool) -> Callable[[], None]:
     """A bare ``osqp`` update-and-solve loop over the OSQP tick's data (split beforehand), on
-    the same solvers: through ``osqp.OSQP``'s ``update`` and ``solve``, or (``direct``) the
-    calls of the object it wraps that the tick makes (:class:`WarmOSQP`)."""
-    split = []
-    for warm, parts in data:
-        Px, q, Ax, low, up = parts[:5]
-        split.append((warm.solver, warm.direct, q, low, up, Px, Ax))
+    the same solvers: through ``osqp.OSQP``'s ``update`` and ``solve``
+    (:func:`_update_and_solve`), or (``direct``) the calls of the object it wraps that the
+    tick makes (:class:`WarmOSQP`)."""
+    osqp_data = [(w, *parts[:5]) for w, parts in data]  # (warm, Px, q, Ax, l, u)
+    if not direct:
+        loop = [(w.solver, q, low, up, px, ax) for w, px, q, ax, low, up in osqp_data]
+        return _update_and_solve(loop)
+    calls = [(w.direct, px, q, ax, low, up) for w, px, q, ax, low, up in osqp_data]
 
     def run() -> None:
-        for solver, _, q, low, up, px, ax in split:
-            solver.update(q=q, l=low, u=up, Px=px, Ax=ax)
-            solver.solve(raise_error=False)
-
-    def run_direct() -> None:
-        for _, inner, q, low, up, px, ax in split:
+        for inner, px, q, ax, low, up in calls:
             inner.update_data_vec(q=q, l=low, u=up)
             inner.update_data_mat(P_x=px, P_i=None, A_x=ax, A_i=None)
             inner.solve()
             _ = inner.solution.x  # (the answer read, as the tick reads it)
 
-    return run_direct if direct else run
+    return run
 
 
 #: Rounds of the QP ticks, ours and pink's in turn (the least of each is reported).

@@ -280,7 +280,7 @@ class CompiledOSQPTick(CompiledTick):
         return warm.solve(out)
 
     def _bind(self, key: tuple) -> tuple:
-        return bind_outputs(self._compiled(key).fn)
+        return bind_outputs(self._function(key))
 
     def _function(self, key: tuple) -> Any:
         return self._compiled(key).fn

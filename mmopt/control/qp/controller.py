@@ -83,8 +83,9 @@ class QPController(Controller):
             if compiled and compilable(self.tasks, self.limits)
             else None
         )
-        # on DAQP, the whole tick compiled (:mod:`.compiled_tick`), unless every QP is to
-        # be recorded (the records are the ordinary path's QPBuilds)
+        # the tick compiled (:mod:`.compiled_tick`: on DAQP solve and all, on OSQP up to the
+        # solve), unless every QP is to be recorded (the records are the ordinary path's
+        # QPBuilds)
         self._tick: CompiledTick | None = None
         if self._compiled is not None and record is None:
             args = (self.tasks, self.limits, self.puma, self.settings.yaw_rate_max)

@@ -33,6 +33,7 @@ from mmopt.control.qp.osqp_solver import (
     structure_key,
 )
 from mmopt.errors import ConfigError
+from mmopt.geometry import FloatArray
 from mmopt.htmlpage import write_page
 from mmopt.io import cell
 from mmopt.params import Bands, Gains
@@ -258,17 +259,23 @@ def bench_robot(quick: bool) -> list[Entry]:
 
 
 def _qp_ticks(
-    quick: bool, solver: str = "osqp", record: list | None = None
+    quick: bool,
+    solver: str = "osqp",
+    record: list | None = None,
+    pink: _PinkTick | None = None,
 ) -> tuple[Problem, QPController, dict[str, float]]:
     """The paper's problem run by the QP controller on ``solver``, each tick timed from
     entry to return of base_command/arm_command, and by part: the joints and Jacobian
     (kinematics), the QP's build, the solve; or, for the ticks the compiled tick answered
     (DAQP), its one evaluation (each per tick, [us]). ``record``, if a list, collects every
-    tick's QP (the controller then builds each, not compiling the tick)."""
+    tick's QP (the controller then builds each, not compiling the tick). ``pink``, if given
+    (a :class:`_PinkTick`), runs at every arm tick of the loop too, before the controller's
+    tick at even ticks and after it at odd ones, and is timed as ``"pink"``: the two ticks
+    side by side in the same closed loop."""
     problem = load_problem(PROBLEMS / "paper_experiment.toml")
     problem = problem.with_fields({"sim.t_max": 5.0 if quick else 30.0, "qp.solver": solver})
     ctrl = QPController(problem, record=record)
-    spent = {"tick": 0.0, "kinematics": 0.0, "build": 0.0, "solve": 0.0}
+    spent = {"tick": 0.0, "kinematics": 0.0, "build": 0.0, "solve": 0.0, "pink": 0.0}
 
     def timed(part: str, fn: Callable) -> Callable:
         def wrapper(*args: Any) -> Any:
@@ -286,53 +293,97 @@ def _qp_ticks(
         ctrl._warm.solve = timed("solve", ctrl._warm.solve)
     ctrl.base_command = timed("tick", ctrl.base_command)
     ctrl.arm_command = timed("tick", ctrl.arm_command)
+    pink_ticks = 0
+    if pink is not None:
+        ours, theirs = ctrl.arm_command, timed("pink", pink)
+
+        def both(s: float, *args: Any) -> Any:
+            nonlocal pink_ticks
+            pink_ticks += 1
+            offset = pink.offset(s)  # (the target's arithmetic untimed, as in _pink_tick)
+            if pink_ticks % 2:
+                command = ours(s, *args)
+                theirs(offset)
+                return command
+            theirs(offset)
+            return ours(s, *args)
+
+        ctrl.arm_command = both  # type: ignore[method-assign]
     simulate(problem, controller=ctrl)
-    per_tick = {k: v / ctrl.solves * 1e6 for k, v in spent.items()}
+    per_tick = {k: v / ctrl.solves * 1e6 for k, v in spent.items() if k != "pink"}
     if ctrl.compiled_ticks:
         per_tick = {"tick": per_tick["tick"]}
         per_tick["compiled evaluation (kinematics, QP, solve)"] = (
             ctrl.solve_time / ctrl.solves * 1e6
         )
         per_tick["ticks the compiled tick answered [%]"] = 100.0 * ctrl.compiled_ticks / ctrl.solves
+    if pink_ticks:
+        per_tick["pink"] = spent["pink"] / pink_ticks * 1e6
     return problem, ctrl, per_tick
 
 
-def _pink_tick(problem: Problem, ticks: int, solver: str) -> float | None:
-    """pink's ``solve_ik`` plus integration on mmopt's 9-DOF WholeBody model [us per tick]:
-    a flange position task along the paper's path, a posture task, configuration and
-    velocity limits, at the arm's rate. None if pink or the solver is not installed."""
-    try:
+class _PinkTick:
+    """pink's ``solve_ik`` plus integration on mmopt's 9-DOF WholeBody model, one tick per
+    call at the arm's rate: a flange position task at the paper's path's offset at ``s``
+    from its start (as mmopt's gripper tracks it), a posture task, configuration and
+    velocity limits. :meth:`make` gives None if pink or the solver is not installed."""
+
+    def __init__(self, problem: Problem, solver: str) -> None:
         import pink
         import pinocchio as pin
         from pink.limits import ConfigurationLimit, VelocityLimit
         from pink.tasks import FrameTask, PostureTask
-    except ImportError:
-        return None
-    import qpsolvers
 
-    if solver not in qpsolvers.available_solvers:
-        return None
+        body = WholeBody(problem.robot.puma())
+        model = body.model
+        model.velocityLimit[:] = np.r_[0.2, 0.2, 0.5, body.puma.qd_max]
+        q0 = body.configuration(
+            np.array([problem.base_start[0], problem.base_start[1], 0.0]), Q_NOMINAL
+        )
+        self.config = pink.Configuration(model, model.createData(), q0)
+        self.frame = FrameTask(FLANGE, position_cost=1.0, orientation_cost=0.0)
+        posture = PostureTask(cost=1e-3)
+        posture.set_target(q0)
+        self.tasks = [self.frame, posture]
+        self.limits = [ConfigurationLimit(model), VelocityLimit(model)]
+        self.dt = 1.0 / problem.rates.arm_hz
+        self.start = self.config.get_transform_frame_to_world(FLANGE)
+        self.path, self.solver = problem.path, solver
+        self.origin = problem.path.position(0.0)
+        self._pink, self._pin = pink, pin
 
-    body = WholeBody(problem.robot.puma())
-    model = body.model
-    model.velocityLimit[:] = np.r_[0.2, 0.2, 0.5, body.puma.qd_max]
-    q0 = body.configuration(
-        np.array([problem.base_start[0], problem.base_start[1], 0.0]), Q_NOMINAL
-    )
-    config = pink.Configuration(model, model.createData(), q0)
-    frame = FrameTask(FLANGE, position_cost=1.0, orientation_cost=0.0)
-    posture = PostureTask(cost=1e-3)
-    posture.set_target(q0)
-    limits = [ConfigurationLimit(model), VelocityLimit(model)]
-    dt = 1.0 / problem.rates.arm_hz
-    start = config.get_transform_frame_to_world(FLANGE)
-    s = np.linspace(0.0, 0.3, ticks)
-    offsets = problem.path.position(s) - problem.path.position(s[:1])
+    @classmethod
+    def make(cls, problem: Problem, solver: str) -> _PinkTick | None:
+        try:
+            import pink  # noqa: F401
+            import qpsolvers
+        except ImportError:
+            return None
+        return cls(problem, solver) if solver in qpsolvers.available_solvers else None
+
+    def offset(self, s: float) -> FloatArray:
+        """The target's offset from the flange's start at path parameter ``s`` [m]."""
+        return self.path.position(s) - self.origin
+
+    def __call__(self, offset: FloatArray) -> None:
+        target = self._pin.SE3(self.start.rotation, self.start.translation + offset)
+        self.frame.set_target(target)
+        v = self._pink.solve_ik(
+            self.config, self.tasks, self.dt, solver=self.solver, limits=self.limits
+        )
+        self.config.integrate_inplace(v, self.dt)
+
+
+def _pink_tick(problem: Problem, ticks: int, solver: str) -> float | None:
+    """pink's tick (:class:`_PinkTick`) back to back, ``ticks`` of them along the first
+    0.3 of the path [us per tick]; None if pink or the solver is not installed."""
+    tick = _PinkTick.make(problem, solver)
+    if tick is None:
+        return None
+    offsets = [tick.offset(s) for s in np.linspace(0.0, 0.3, ticks).tolist()]
     t0 = time.perf_counter()
-    for k in range(ticks):
-        frame.set_target(pin.SE3(start.rotation, start.translation + offsets[k]))
-        v = pink.solve_ik(config, [frame, posture], dt, solver=solver, limits=limits)
-        config.integrate_inplace(v, dt)
+    for offset in offsets:
+        tick(offset)
     return (time.perf_counter() - t0) / ticks * 1e6
 
 
@@ -425,16 +476,26 @@ def bench_qp(quick: bool) -> list[Entry]:
     if "daqp" in qpsolvers.available_solvers:
         ours["DAQP, the tick compiled"] = "daqp"
     # ours and pink's in turn, each round all of them, the least of each over the rounds:
-    # a ratio side by side sees the machine's drift on both sides
+    # a ratio side by side sees the machine's drift on both sides. pink twice: back to
+    # back on its own (its best case: nothing between its ticks), and at every arm tick of
+    # the QP controller's closed loop beside the controller's own tick (the same loop, the
+    # same caches disturbed by the simulator between ticks)
     tick_parts: dict[str, dict[str, float]] = {}
     pink: dict[str, float] = {}
+    pink_loop: dict[str, float] = {}
+    pink_solvers = [k for k in ("quadprog", "daqp") if _PinkTick.make(problem, k) is not None]
     for _ in range(1 if quick else TICK_ROUNDS):
         for how, solver in ours.items():
-            parts = _qp_ticks(quick, solver)[2]
-            best = tick_parts.setdefault(how, parts)
-            if parts["tick"] < best["tick"]:
-                tick_parts[how] = parts
-        for solver in ("quadprog", "daqp"):
+            for pink_solver in pink_solvers or [None]:
+                beside = None if pink_solver is None else _PinkTick(problem, pink_solver)
+                parts = _qp_ticks(quick, solver, pink=beside)[2]
+                if pink_solver is not None:
+                    us = parts.pop("pink")
+                    pink_loop[pink_solver] = min(pink_loop.get(pink_solver, math.inf), us)
+                best = tick_parts.setdefault(how, parts)
+                if parts["tick"] < best["tick"]:
+                    tick_parts[how] = parts
+        for solver in pink_solvers:
             pink_us = _pink_tick(problem, 200 if quick else 2000, solver)
             if pink_us is not None:
                 pink[solver] = min(pink.get(solver, math.inf), pink_us)
@@ -446,23 +507,38 @@ def bench_qp(quick: bool) -> list[Entry]:
         for k, v in parts.items()
     ]
     entries += [
-        Entry(f"pink solve_ik + integrate, {solver}, same WholeBody model", us, "us")
+        Entry(f"pink solve_ik + integrate, {solver}, same WholeBody model, back to back", us, "us")
         for solver, us in pink.items()
     ]
-    if pink:
-        fastest = min(pink, key=pink.get)
-        for how, parts in tick_parts.items():
-            entries.append(
+    entries += [
+        Entry(
+            f"pink solve_ik + integrate, {solver}, same WholeBody model, in the QP "
+            "controller's closed loop (beside its ticks)",
+            us,
+            "us",
+        )
+        for solver, us in pink_loop.items()
+    ]
+    whole = "QP controller tick, whole (kinematics, build, solve)"
+    aim = {"at_least": 2.0, "why": "a tick at most half of pink's"}
+    against = [  # (pink's times, where, the aim): the aim on the like-for-like pair
+        (pink_loop, "beside it in the same closed loop", aim),
+        (pink, "back to back (nothing between its ticks)", {}),
+    ]
+    for times, where, goal in against:
+        if times:
+            fastest = min(times, key=times.get)
+            entries += [
                 Entry.compared(
-                    f"QP controller tick, whole (kinematics, build, solve), {how}",
+                    f"{whole}, {how}",
                     parts["tick"],
                     "us",
-                    f"pink's fastest backend ({fastest}), same WholeBody model",
-                    pink[fastest],
-                    at_least=2.0,
-                    why="a tick at most half of pink's",
+                    f"pink's fastest backend ({fastest}) {where}, same WholeBody model",
+                    times[fastest],
+                    **goal,
                 )
-            )
+                for how, parts in tick_parts.items()
+            ]
     ticks = record[:: max(1, len(record) // (50 if quick else 400))]
     label = f"{len(ticks)} recorded ticks"
     exact = "daqp" if "daqp" in qpsolvers.available_solvers else "quadprog"

@@ -342,6 +342,21 @@ def test_the_osqp_tick_compiled_up_to_the_solve_runs_as_the_ordinary_path(paper_
         assert gap <= 1e-9, f"{column} departs from the ordinary path by {gap:.3g}"
 
 
+@pytest.mark.parametrize("n_obstacles", [0, 2])
+@pytest.mark.parametrize("hold", [None, 0.5])
+def test_one_cases_inputs_are_packed_in_the_order_the_compiled_tick_takes_them(hold, n_obstacles):
+    from mmopt.control.qp.compiled_tick import _inputs, _pack
+
+    rng = np.random.default_rng(3)
+    offsets = [(float(rng.normal()), rng.normal(size=2)) for _ in range(n_obstacles)]
+    parts = [rng.normal(size=k) for k in (3, 3, 3, 2, 2, 6)]
+    inputs = (0.1, hold, *parts, offsets, 0.2, 1.3)
+    flat = [np.atleast_1d(p) for p in _inputs(*inputs)]
+    arg = np.full(sum(len(p) for p in flat), np.nan)
+    _pack(arg, inputs)
+    assert np.array_equal(arg, np.concatenate(flat))
+
+
 @pytest.mark.skipif("daqp" not in qpsolvers.available_solvers, reason="daqp not installed")
 def test_daqp_called_directly_agrees_with_another_exact_solver_and_warm_starts(ticks):
     from mmopt.control.qp.daqp_solver import DAQPSolver

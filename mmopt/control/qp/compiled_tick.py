@@ -52,6 +52,7 @@ from mmopt.control.qp.solve import CHECK_TOL
 from mmopt.control.qp.state import N_VARS
 from mmopt.control.qp.tasks import Task
 from mmopt.geometry import FloatArray
+from mmopt.native import native
 from mmopt.robot.puma560 import Puma560
 
 
@@ -107,6 +108,31 @@ def _column(value: Any, n: int) -> FloatArray:
     return a if a.ndim == 2 else np.broadcast_to(a.reshape(-1, 1), (n, 1))
 
 
+def _pack(arg: FloatArray, inputs: Sequence[Any]) -> None:
+    """One case's inputs written into ``arg`` in :func:`_inputs`' order, each in its place
+    (no array made: a tick's arithmetic is smaller than its arrays' making; a test holds
+    this against :func:`_inputs`)."""
+    dt, hold, r_dg, dr_ds, r_gb, b_hat, v_b, q_ref, offsets, v0, path_speed = inputs
+    arg[0] = dt
+    i = 1
+    if hold is not None:
+        arg[1] = hold
+        i = 2
+    arg[i : i + 3] = r_dg
+    arg[i + 3 : i + 6] = dr_ds
+    arg[i + 6 : i + 9] = r_gb
+    arg[i + 9 : i + 11] = b_hat
+    arg[i + 11 : i + 13] = v_b
+    arg[i + 13 : i + 19] = q_ref
+    i += 19
+    for dist, away in offsets:
+        arg[i] = dist
+        arg[i + 1 : i + 3] = away
+        i += 3
+    arg[i] = v0
+    arg[i + 1] = path_speed
+
+
 class CompiledTick:
     """A QP controller's tick on DAQP, compiled per structure (module docstring).
 
@@ -160,11 +186,7 @@ class CompiledTick:
         if bound is None:
             bound = self._bound[key] = self._bind(key)
         evaluate, arg, out, _ = bound
-        # (a wall's or polygon's distance is a 0-d array, a point's a float)
-        np.concatenate(
-            [(p,) if isinstance(p, int | float) or p.ndim == 0 else p for p in _inputs(*inputs)],
-            out=arg,
-        )
+        _pack(arg, inputs)
         evaluate()
         return out
 
@@ -230,7 +252,8 @@ class CompiledTick:
 
         ex = tick_expressions(self, arm_tick, n_obstacles)
         arg = ca.MX.sym("tick", ex.data.nnz_in(0))
-        H_f, g_f, A_f, u_f, lo_f, up_f, x_held, G, h, lb, ub, q, ok, J, _ = ex.data(arg)
+        data = native(ex.data)  # (machine code; DAQP stays CasADi's plugin)
+        H_f, g_f, A_f, u_f, lo_f, up_f, x_held, G, h, lb, ub, q, ok, J, _ = data(arg)
         n, m = len(ex.free), ex.m
         qp = {"h": ca.Sparsity.dense(n, n), "a": ca.Sparsity.dense(m, n)}
         daqp = ca.conic("tick_daqp", "daqp", qp, {"error_on_fail": False})
@@ -301,7 +324,7 @@ class CompiledOSQPTick(CompiledTick):
         up = ca.fmin(ca.vertcat(u, upper), OSQP_INFTY)  # (clipped, as OSQP.update clips)
         outs = [ca.vertcat(*Px), g, Ax, low, up, x_held, q, ok, J, aside]
         fn = ca.Function("tick_osqp_data", [arg], [ca.densify(v) for v in outs])
-        return _OSQPData(fn, ex.free, m)
+        return _OSQPData(native(fn), ex.free, m)
 
 
 class _OSQPData(NamedTuple):
@@ -329,6 +352,7 @@ class WarmOSQP:
         self.n, self.m = len(data.free), data.m
         self.free = np.array(data.free, dtype=np.intp)
         self.settings = settings
+        self.unpolished = not settings["polishing"]  # (then an unpolished answer stands)
         self.solver: Any = None  # the osqp.OSQP
         self.direct: Any = None  # the object it wraps, called directly
 
@@ -351,15 +375,19 @@ class WarmOSQP:
         else:
             res = self.solver.solve(raise_error=False)
             info, y = res.info, res.x
-        polished = info.status_polish == 1 or not self.settings["polishing"]
         worst = math.inf
         x = x_held.copy()
-        if info.status_val == 1 and polished and aside[0] >= -CHECK_TOL:
-            worst = float(info.prim_res)  # a bound on every row's violation (osqp_solver)
+        if (
+            info.status_val == 1
+            and (self.unpolished or info.status_polish == 1)
+            and aside.item() >= -CHECK_TOL
+        ):
+            worst = info.prim_res  # a bound on every row's violation (osqp_solver)
+            worst = worst if math.isfinite(worst) else math.inf
             x[self.free] = y  # x: the held values, zeros where free
-        worst = worst if math.isfinite(worst) else math.inf
-        ik_ok, J_arm = bool(ok[0] > 0.5), J.reshape(3, 6).copy()
-        return TickAnswer(x, joints.copy(), ik_ok, J_arm, worst, int(info.iter), info.solve_time)
+        J_arm = J.reshape(3, 6).copy()
+        ik_ok = ok.item() > 0.5
+        return TickAnswer(x, joints.copy(), ik_ok, J_arm, worst, info.iter, info.solve_time)
 
 
 #: OSQP's infinity (``osqp.OSQP().constant("OSQP_INFTY")`` in osqp 1.x): the OSQP tick's

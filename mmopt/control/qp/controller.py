@@ -232,7 +232,7 @@ class QPController(Controller):
         if self._tick is not None:
             p = self.problem
             r_dg, dr_ds = p.path.position(s), p.path.derivative(s)
-            b_hat = np.array((r_b_hat[0], r_b_hat[1]), dtype=np.float64)
+            b_hat = np.asarray(r_b_hat, dtype=np.float64)[:2]  # (a view: read, not kept)
             offsets = self._offsets(b_hat, hold)
             t0 = time.perf_counter()
             ans = self._tick(
@@ -246,7 +246,7 @@ class QPController(Controller):
                 self.q,
                 offsets,
                 float(p.nominal_speed(s)),
-                math.hypot(dr_ds[0], dr_ds[1], dr_ds[2]),
+                math.hypot(*dr_ds),
             )
             spent = time.perf_counter() - t0
             if ans.violation <= CHECK_TOL:  # (NaN, inf: no solution; done the ordinary way)
@@ -260,7 +260,7 @@ class QPController(Controller):
                 self._x = ans.x
                 r_dgb = r_dg.copy()
                 r_dgb[:2] -= b_hat
-                return ans.x, ans.J_arm, np.array(r_gb[:3], dtype=np.float64), r_dgb
+                return ans.x, ans.J_arm, r_gb[:3], r_dgb  # (r_gb the caller's: read only)
         state = self._state(s, r_b_hat, r_gb, v_b, dt, hold)
         return self._solve(state), state.J_arm, state.r_gb, state.e + state.r_gb
 

@@ -1,0 +1,133 @@
+"""CasADi functions as machine code, compiled once and kept on disk.
+
+CasADi evaluates a :class:`casadi.Function` on its virtual machine, one instruction at a
+time. For the small functions a controller calls every tick (the QP controller's tick:
+kinematics and QP, :mod:`mmopt.control.qp.compiled_tick`) that interpretation is most of
+the call: the same function compiled from the C code CasADi generates for it runs several
+times faster (``mmopt bench --only qp``). :func:`native` does that:
+
+1. CasADi writes the function's C code (``casadi.CodeGenerator``);
+2. the code's hash (with the compiler, its flags and CasADi's version) names a shared
+   library in the cache folder (:func:`cache_dir`); if it is not there, the C compiler
+   builds it (about 0.3 s for a tick's function), written under a temporary name and
+   renamed into place, so processes compiling the same function at once do not collide;
+3. ``casadi.external`` loads it: a Function with the same inputs and outputs, which
+   CasADi's buffers, ``map`` and symbolic calls take as they take the original.
+
+The loaded function has no derivatives (``casadi.external`` of plain C code): it is for
+functions that are evaluated, not differentiated (a solver that needs a function's
+gradients, IPOPT's on the verifier's shooting, takes CasADi's own ``jit`` option, which
+keeps them).
+
+A library is found again only for the very same code, so it never answers for a changed
+function. The flags keep IEEE arithmetic as written (``-ffp-contract=off``: no fused
+multiply-adds), so the compiled function gives the virtual machine's numbers to the bit
+(the tests hold them side by side) and a run is the same run either way.
+
+Where no library can be had (``MMOPT_NATIVE=0``, no C compiler, a failed compile) the
+function is returned as it is, on the virtual machine, and the reason is logged once
+(``logging`` channel ``mmopt.native``): slower, never wrong.
+
+Environment: ``MMOPT_NATIVE`` (``0`` turns compiling off), ``MMOPT_CACHE`` (the cache
+folder; else ``$XDG_CACHE_HOME/mmopt``, else ``~/.cache/mmopt``), ``CC`` (the compiler;
+else ``cc`` or ``gcc`` on the PATH).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+from typing import Any
+
+#: The compiler's flags: optimised, IEEE arithmetic as written (module docstring).
+FLAGS = ("-O2", "-ffp-contract=off", "-fPIC", "-shared")
+#: The longest a compile may take [s] before it counts as failed.
+COMPILE_TIMEOUT = 120.0
+
+_log = logging.getLogger("mmopt.native")
+_said: set[str] = set()  # reasons already logged in this process
+_loaded: dict[str, Any] = {}  # libraries loaded in this process, by their file
+
+
+def cache_dir() -> Path:
+    """The folder of compiled libraries (module docstring), not created here."""
+    root = os.environ.get("MMOPT_CACHE")
+    if root:
+        return Path(root) / "native"
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg) if xdg else Path.home() / ".cache") / "mmopt" / "native"
+
+
+def compiler() -> str | None:
+    """The C compiler :func:`native` uses (``CC``, else ``cc`` or ``gcc``), or None."""
+    cc = os.environ.get("CC")
+    if cc:
+        return shutil.which(cc)
+    return shutil.which("cc") or shutil.which("gcc")
+
+
+def enabled() -> bool:
+    """Whether :func:`native` compiles (``MMOPT_NATIVE`` is not ``0``)."""
+    return os.environ.get("MMOPT_NATIVE", "1").strip().lower() not in ("0", "false", "no", "off")
+
+
+def native(fn: Any) -> Any:
+    """``fn`` (a :class:`casadi.Function` CasADi can generate C code for) as a compiled
+    library loaded by ``casadi.external``, from the cache or compiled now; ``fn`` itself
+    where that cannot be had (module docstring)."""
+    if not enabled():
+        return fn
+    cc = compiler()
+    if cc is None:
+        _say("no C compiler (set CC, or install cc/gcc): CasADi functions run uncompiled")
+        return fn
+    import casadi as ca
+
+    name = fn.name()
+    try:
+        gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+        gen.add(fn)
+        source = gen.dump()
+    except Exception as err:  # (a function CasADi cannot write as C)
+        _say(f"{name}: no C code ({str(err).splitlines()[0]}): runs uncompiled")
+        return fn
+    key = hashlib.sha256("\0".join((source, cc, *FLAGS, ca.__version__)).encode()).hexdigest()
+    library = cache_dir() / f"{name}-{key[:20]}.so"
+    if not library.exists() and not _compile(cc, source, library):
+        return fn
+    path = str(library)
+    if path not in _loaded:
+        _loaded[path] = ca.external(name, path)
+    return _loaded[path]
+
+
+def _compile(cc: str, source: str, library: Path) -> bool:
+    """Compile ``source`` into ``library`` (renamed into place when whole); False, and the
+    reason logged, if it could not be done."""
+    try:
+        library.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=library.parent, prefix=".build-") as tmp:
+            src, out = Path(tmp) / f"{library.stem}.c", Path(tmp) / library.name
+            src.write_text(source)
+            cmd = [cc, *FLAGS, str(src), "-o", str(out), "-lm"]
+            done = subprocess.run(cmd, capture_output=True, text=True, timeout=COMPILE_TIMEOUT)
+            if done.returncode != 0:
+                first = (done.stderr.strip().splitlines() or ["(no message)"])[0]
+                _say(f"{cc} failed on {library.stem}.c: {first}: runs uncompiled")
+                return False
+            os.replace(out, library)
+    except (OSError, subprocess.SubprocessError) as err:
+        _say(f"could not compile into {library.parent}: {err}: runs uncompiled")
+        return False
+    return True
+
+
+def _say(reason: str) -> None:
+    if reason not in _said:
+        _said.add(reason)
+        _log.warning("mmopt.native: %s", reason)

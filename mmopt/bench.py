@@ -438,6 +438,13 @@ def _tick_osqp_data(quick: bool) -> list[tuple[Any, tuple[np.ndarray, ...]]]:
     return [(tick.warm[key], out) for key, out in seen]
 
 
+def _each(data: list[tuple[Any, tuple]]) -> None:
+    """The OSQP tick's step on each tick's data in turn, each answer dropped as the
+    controller drops it after its tick (a list of them all would time the allocator)."""
+    for warm, out in data:
+        warm.solve(out)
+
+
 def _bare_tick_osqp(data: list[tuple[Any, tuple]], direct: bool) -> Callable[[], None]:
     """A bare ``osqp`` update-and-solve loop over the OSQP tick's data (split beforehand), on
     the same solvers: through ``osqp.OSQP``'s ``update`` and ``solve``
@@ -568,7 +575,7 @@ def bench_qp(quick: bool) -> list[Entry]:
         t / len(data) * 1e6
         for t in best_times(
             [
-                lambda: [w.solve(out) for w, out in data],
+                lambda: _each(data),
                 _bare_tick_osqp(data, direct=False),
                 _bare_tick_osqp(data, direct=True),
             ],

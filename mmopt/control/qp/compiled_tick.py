@@ -361,20 +361,14 @@ class WarmOSQP:
         u``, then x with the held values, the joints, whether the IK found them, the
         Jacobian row by row and the slack of the rows set aside (copied where kept)."""
         Px, q, Ax, low, up, x_held, joints, ok, J, aside = parts
-        if self.solver is None:
-            self.solver = dense_osqp(self.n, self.m, (Px, q, Ax, low, up), self.settings)
-            self.direct = _direct(self.solver)
-        elif self.direct is not None:
-            self.direct.update_data_vec(q=q, l=low, u=up)
-            self.direct.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
+        inner = self.direct
+        if inner is not None:  # every tick after the first (osqp >= 1.0)
+            inner.update_data_vec(q=q, l=low, u=up)
+            inner.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
+            inner.solve()
+            info, y = inner.info, inner.solution.x
         else:
-            self.solver.update(q=q, l=low, u=up, Px=Px, Ax=Ax)
-        if self.direct is not None:
-            self.direct.solve()
-            info, y = self.direct.info, self.direct.solution.x
-        else:
-            res = self.solver.solve(raise_error=False)
-            info, y = res.info, res.x
+            info, y = self._set_up_or_wrapped(Px, q, Ax, low, up)
         worst = math.inf
         x = x_held.copy()
         if (
@@ -386,8 +380,25 @@ class WarmOSQP:
             worst = worst if math.isfinite(worst) else math.inf
             x[self.free] = y  # x: the held values, zeros where free
         J_arm = J.reshape(3, 6).copy()
-        ik_ok = ok.item() > 0.5
-        return TickAnswer(x, joints.copy(), ik_ok, J_arm, worst, info.iter, info.solve_time)
+        return TickAnswer(
+            x, joints.copy(), ok.item() > 0.5, J_arm, worst, info.iter, info.solve_time
+        )
+
+    def _set_up_or_wrapped(self, *data: FloatArray) -> tuple[Any, FloatArray]:
+        """OSQP's info and answer for ``data`` ``(Px, q, Ax, l, u)`` on the first tick (the
+        solver set up with them) or where ``osqp.OSQP`` wraps no object of the calls
+        :meth:`solve` makes (its own ``update`` and ``solve``)."""
+        if self.solver is None:
+            self.solver = dense_osqp(self.n, self.m, data, self.settings)
+            self.direct = _direct(self.solver)
+            if self.direct is not None:
+                self.direct.solve()
+                return self.direct.info, self.direct.solution.x
+        else:
+            Px, q, Ax, low, up = data
+            self.solver.update(q=q, l=low, u=up, Px=Px, Ax=Ax)
+        res = self.solver.solve(raise_error=False)
+        return res.info, res.x
 
 
 #: OSQP's infinity (``osqp.OSQP().constant("OSQP_INFTY")`` in osqp 1.x): the OSQP tick's

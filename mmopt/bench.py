@@ -47,7 +47,7 @@ from mmopt.sim.metrics import compute_metrics
 from mmopt.sweep.run import run_sweep
 from mmopt.sweep.spec import Axis, Sweep
 from mmopt.verify import qp_loop
-from mmopt.verify.bounds import search_bound, search_bounds
+from mmopt.verify.bounds import PROPERTIES, search_bound, search_bounds
 from mmopt.verify.rollouts import LOOPS
 from mmopt.verify.search import _sample
 from mmopt.verify.states import states
@@ -733,23 +733,25 @@ def bench_searches(quick: bool) -> list[Entry]:
     method and property) against the same searches one after another, on the paper's
     problem in each loop: the same results (tests/test_verify.py), side by side."""
     problem = load_problem(PROBLEMS / "paper_experiment.toml")
-    budget, seeds = (100, [0]) if quick else (300, [0, 1, 2])
+    budget, seeds = (30, [0]) if quick else (300, [0, 1, 2])
+    props = ["clearance"] if quick else list(PROPERTIES)
     entries = []
     for loop in LOOPS.values():
-        keys = list(search_bounds(problem, 10, seeds, loop))  # every search, warmed up
+        keys = list(search_bounds(problem, 10, seeds, loop, props))  # every search, warmed up
 
         def alone(keys=keys, loop=loop) -> None:
             for prop, method, seed in keys:
                 search_bound(problem, prop, budget, seed, method=method, loop=loop)
 
         def together(loop=loop) -> None:
-            search_bounds(problem, budget, seeds, loop)
+            search_bounds(problem, budget, seeds, loop, props)
 
         n = len(keys)
+        n_props = len({prop for prop, _, _ in keys})
         one, both = best_times([alone, together], 1)
         entries.append(
             Entry.compared(
-                f"bound searches at {loop.title}: {n} searches ({len(seeds)} seeds x 4 "
+                f"bound searches at {loop.title}: {n} searches ({len(seeds)} seeds x {n_props} "
                 f"properties x 2 methods, {budget} rollouts each) in step",
                 both,
                 "s",
@@ -798,7 +800,7 @@ def _bench_shooting(problem: Problem, quick: bool) -> list[Entry]:
     NLP expanded for CasADi's virtual machine (the same iterates)."""
     from mmopt.verify.shooting import build_shooting, search_traps_shooting
 
-    budget = 30 if quick else 120
+    budget = 10 if quick else 120
     per_iteration = []
     for compiled in (True, False):
         nlp = build_shooting(problem, compiled=compiled)
@@ -831,7 +833,7 @@ def _bench_sweep_spec(n: int, quick: bool):
         Axis("obstacles[0].at", tuple([x, -0.2] for x in np.linspace(0.9, 1.1, k).round(6))),
         Axis("start.base", tuple([0.0, y] for y in np.linspace(-0.6, -0.55, k).round(6))),
     )
-    chunk = max(1, k**4 // 10)
+    chunk = -(-(k**4) // 2) if quick else max(1, k**4 // 10)  # (quick: a chunk a worker)
     return Sweep(name="bench", base=base, axes=axes, chunk_size=chunk)
 
 
@@ -842,7 +844,7 @@ def bench_sweep(quick: bool) -> list[Entry]:
     import tempfile
     import tracemalloc
 
-    sweep = _bench_sweep_spec(256 if quick else 10_000, quick)
+    sweep = _bench_sweep_spec(81 if quick else 10_000, quick)
     n = len(sweep)
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()

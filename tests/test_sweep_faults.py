@@ -201,10 +201,11 @@ def test_ctrl_c_stops_the_workers_at_once_and_the_rerun_resumes(tmp_path):
     assert err.strip().splitlines() == ["mmopt sweep: interrupted"]
     _gone(workers, timeout=2.0)
     assert _chunks(out) == 0
+    # nothing was written, so the rerun is the whole sweep (that a rerun gives the
+    # uninterrupted table is the other faults' check, on the quicker sweep)
     again = run_sweep(f, out, workers=2, progress=False, summary=False)
-    whole = run_sweep(f, tmp_path / "whole", workers=2, progress=False, summary=False)
     assert sorted(again["case"]) == list(range(8)) and (again["status"] == "ok").all()
-    pd.testing.assert_frame_equal(again, whole)
+    assert again["t_final"].notna().all()
 
 
 @pytest.mark.slow

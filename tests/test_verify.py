@@ -703,3 +703,21 @@ def test_a_deadlock_replay_stops_once_the_reference_has_moved_and_decides_as_the
     early = replay(problem, b, s)
     assert not early["confirmed"] and not whole["confirmed"]
     assert early["seconds"] < 1.0 and early["progress"] >= REPLAY_PROGRESS
+
+
+def test_replays_in_one_closed_loop_give_each_starts_own_replay():
+    # a deadlock of the planted fault beside ordinary states: each leaves the loop when it
+    # has left its start (or runs the whole horizon), and its record is its replay's own
+    from mmopt.verify.deadlock import REPLAY_HORIZON, replays, search_equilibria
+
+    problem = load_problem(PROBLEMS / "fault_no_escape.toml")
+    dead = search_equilibria(problem, 2500, 0)["counterexamples"][0]
+    b = np.array([dead["b"], [0.45, -0.35], [0.2, -0.6]])
+    s = np.array([dead["s"], 0.6, 1.1])
+    together = replays(problem, b, s)
+    assert [r["confirmed"] for r in together] == [True, False, False]
+    assert together[0]["seconds"] == pytest.approx(REPLAY_HORIZON)
+    assert max(r["seconds"] for r in together[1:]) < REPLAY_HORIZON / 2
+    for k, record in enumerate(together):
+        assert record == replay(problem, b[k], s[k]), k
+    assert replays(problem, np.zeros((0, 2)), np.zeros(0)) == []

@@ -172,42 +172,65 @@ def replay(problem: Problem, b: np.ndarray, s: float, whole: bool = False) -> di
     (``"seconds"`` says when; the progress and motion are then those so far), unless
     ``whole`` asks for the whole horizon (``mmopt replay`` does). A deadlock runs it whole.
     """
+    return replays(problem, np.asarray(b, dtype=float)[None, :], np.array([s]), whole)[0]
+
+
+def replays(
+    problem: Problem, b: np.ndarray, s: np.ndarray, whole: bool = False
+) -> list[dict[str, Any]]:
+    """:func:`replay` of N starts at once, bases ``b`` (N, 2) at path parameters ``s``
+    (N,): one closed loop of N cases, each leaving it when it has left its start (unless
+    ``whole``); each case's record is the one its own replay gives (the laws are the same
+    arithmetic case by case)."""
+    b, s = np.asarray(b, dtype=float).reshape(-1, 2), np.asarray(s, dtype=float).reshape(-1)
+    if not len(s):
+        return []
     last = _Last(b, s)
 
     def left(tick: Tick) -> np.ndarray:  # (after the observers: ``last`` has this tick)
-        return np.array([last.s - s >= REPLAY_PROGRESS or last.farthest >= REPLAY_MOTION])
+        i = tick.idx
+        return (last.s[i] - s[i] >= REPLAY_PROGRESS) | (last.farthest[i] >= REPLAY_MOTION)
 
     until = None if whole else left
-    start = np.array([s]), np.asarray(b, dtype=float)[None, :]
-    cases = CaseStack.of([problem])
-    end = rollout(cases, IDEAL_RATES, *start, REPLAY_HORIZON, [last], until=until, hz=REPLAY_HZ)
-    if not end.reachable[0]:
+    cases = CaseStack.repeat(problem, len(s))
+    end = rollout(cases, IDEAL_RATES, s, b, REPLAY_HORIZON, [last], until=until, hz=REPLAY_HZ)
+    if not end.reachable.all():
+        k = int(np.argmin(end.reachable))
         raise ConfigError(
-            "start", np.round(end.r_gb0[0], 4).tolist(), "a gripper start the arm can reach"
+            "start", np.round(end.r_gb0[k], 4).tolist(), "a gripper start the arm can reach"
         )
-    progress = float(last.s - s)
-    return {
-        "progress": progress,
-        "base_motion": float(np.hypot(*(last.b - b))),
-        "base_farthest": last.farthest,
-        "seconds": last.t,
-        "confirmed": progress < REPLAY_PROGRESS and last.farthest < REPLAY_MOTION,
-        "command": f"mmopt replay {problem.source or problem.name} "
-        f"--base {b[0]:.17g} {b[1]:.17g} --s {s:.17g}",
-    }
+    records = []
+    for k in range(len(s)):
+        progress = float(last.s[k] - s[k])
+        bk, farthest = b[k], float(last.farthest[k])
+        records.append(
+            {
+                "progress": progress,
+                "base_motion": float(np.hypot(*(last.b[k] - bk))),
+                "base_farthest": farthest,
+                "seconds": float(last.t[k]),
+                "confirmed": progress < REPLAY_PROGRESS and farthest < REPLAY_MOTION,
+                "command": f"mmopt replay {problem.source or problem.name} "
+                f"--base {bk[0]:.17g} {bk[1]:.17g} --s {s[k]:.17g}",
+            }
+        )
+    return records
 
 
 class _Last:
-    """One rollout's path parameter and base at its last arm tick (the trace's last row),
-    and the base's farthest from its start so far [m]."""
+    """N rollouts' path parameters (N,) and bases (N, 2) at their last arm tick (the
+    trace's last row), when it was [s], and each base's farthest from its start so far [m]."""
 
-    def __init__(self, b: np.ndarray, s: float) -> None:
-        self.start = np.asarray(b, dtype=float)
-        self.s, self.b, self.t, self.farthest = s, self.start, 0.0, 0.0
+    def __init__(self, b: np.ndarray, s: np.ndarray) -> None:
+        self.start = b.copy()
+        self.s, self.b = s.copy(), b.copy()
+        self.t, self.farthest = np.zeros(len(s)), np.zeros(len(s))
 
     def tick(self, tick: Tick) -> None:
-        self.s, self.b, self.t = float(tick.s[0]), tick.b[0].copy(), tick.t
-        self.farthest = max(self.farthest, float(np.hypot(*(self.b - self.start))))
+        i = tick.idx
+        self.s[i], self.b[i], self.t[i] = tick.s, tick.b, tick.t
+        d = self.b[i] - self.start[i]
+        self.farthest[i] = np.maximum(self.farthest[i], np.hypot(d[:, 0], d[:, 1]))
 
     def finish(self, finish: Finish) -> None:
         pass
@@ -261,8 +284,9 @@ def search_equilibria(
         if evaluations >= budget or len(found) >= 5:
             break
     confirmed = []
-    for cand in found[:5]:
-        rep = replay(problem, np.array(cand["b"]), cand["s"])
+    chosen = found[:5]  # their replays in one closed loop
+    reps = replays(problem, np.array([c["b"] for c in chosen]), np.array([c["s"] for c in chosen]))
+    for cand, rep in zip(chosen, reps, strict=True):
         cand["replay"] = rep
         if rep["confirmed"]:
             confirmed.append(cand)

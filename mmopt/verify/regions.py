@@ -50,7 +50,7 @@ import numpy as np
 
 from mmopt.obstacles import PointObstacle, PolygonObstacle, SegmentObstacle
 from mmopt.problem import Problem
-from mmopt.verify.deadlock import base_command_and_c, replay, search_record
+from mmopt.verify.deadlock import base_command_and_c, replay, replays, search_record
 
 #: A candidate is an equilibrium when the exact laws give |v_b| below this fraction of V_max.
 EQUILIBRIUM_TOL = 1e-12
@@ -383,8 +383,8 @@ def enumeration_report(problem: Problem, s_samples: int = 1000) -> dict:
     order = ("interval", "point", "circle", "boundary")
     chosen = sorted(firsts.values(), key=lambda d: order.index(d.kind))[:REPLAYS]
     counterexamples = []
-    for d in chosen:
-        rep = replay(problem, np.array(d.b), d.s)
+    reps = replays(problem, np.array([d.b for d in chosen]), np.array([d.s for d in chosen]))
+    for d, rep in zip(chosen, reps, strict=True):
         counterexamples.append(
             {
                 "s": d.s,

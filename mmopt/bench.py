@@ -374,6 +374,36 @@ class _PinkTick:
         self.config.integrate_inplace(v, self.dt)
 
 
+def _replayed_ticks(quick: bool, solver: str) -> float:
+    """The QP controller's ticks back to back, as pink's are run: a run of the paper's
+    problem records each tick's arguments, then a fresh controller is called with them in
+    turn, nothing between the ticks (its joints and warm starts follow the same sequence)
+    [us per tick]."""
+    problem = load_problem(PROBLEMS / "paper_experiment.toml")
+    problem = problem.with_fields({"sim.t_max": 5.0 if quick else 30.0, "qp.solver": solver})
+    ctrl = QPController(problem)
+    calls: list[tuple[int, tuple]] = []
+
+    def recorded(kind: int, fn: Callable) -> Callable:
+        def wrapper(*args: Any) -> Any:
+            calls.append(
+                (kind, tuple(np.copy(a) if isinstance(a, np.ndarray) else a for a in args))
+            )
+            return fn(*args)
+
+        return wrapper
+
+    ctrl.base_command = recorded(0, ctrl.base_command)  # type: ignore[method-assign]
+    ctrl.arm_command = recorded(1, ctrl.arm_command)  # type: ignore[method-assign]
+    simulate(problem, controller=ctrl)
+    fresh = QPController(problem)
+    ticks = (fresh.base_command, fresh.arm_command)
+    t0 = time.perf_counter()
+    for kind, args in calls:
+        ticks[kind](*args)
+    return (time.perf_counter() - t0) / len(calls) * 1e6
+
+
 def _pink_tick(problem: Problem, ticks: int, solver: str) -> float | None:
     """pink's tick (:class:`_PinkTick`) back to back, ``ticks`` of them along the first
     0.3 of the path [us per tick]; None if pink or the solver is not installed."""
@@ -490,6 +520,7 @@ def bench_qp(quick: bool) -> list[Entry]:
     tick_parts: dict[str, dict[str, float]] = {}
     pink: dict[str, float] = {}
     pink_loop: dict[str, float] = {}
+    back: dict[str, float] = {}  # ours, a run's ticks replayed back to back
     pink_solvers = [k for k in ("quadprog", "daqp") if _PinkTick.make(problem, k) is not None]
     for _ in range(1 if quick else TICK_ROUNDS):
         for how, solver in ours.items():
@@ -502,6 +533,8 @@ def bench_qp(quick: bool) -> list[Entry]:
                 best = tick_parts.setdefault(how, parts)
                 if parts["tick"] < best["tick"]:
                     tick_parts[how] = parts
+        for how, solver in ours.items():
+            back[how] = min(back.get(how, math.inf), _replayed_ticks(quick, solver))
         for solver in pink_solvers:
             pink_us = _pink_tick(problem, 200 if quick else 2000, solver)
             if pink_us is not None:
@@ -512,6 +545,11 @@ def bench_qp(quick: bool) -> list[Entry]:
         else Entry(f"QP controller tick, {k} (per tick, {how})", v, "us")
         for how, parts in tick_parts.items()
         for k, v in parts.items()
+    ]
+    in_loop = {how: parts["tick"] for how, parts in tick_parts.items()}
+    entries += [
+        Entry(f"QP controller tick, {how}, back to back (a run's ticks replayed)", us, "us")
+        for how, us in back.items()
     ]
     entries += [
         Entry(f"pink solve_ik + integrate, {solver}, same WholeBody model, back to back", us, "us")
@@ -528,23 +566,26 @@ def bench_qp(quick: bool) -> list[Entry]:
     ]
     whole = "QP controller tick, whole (kinematics, build, solve)"
     aim = {"at_least": 2.0, "why": "a tick at most half of pink's"}
-    against = [  # (pink's times, where, the aim): the aim on the like-for-like pair
-        (pink_loop, "beside it in the same closed loop", aim),
-        (pink, "back to back (nothing between its ticks)", {}),
+    # the two like-for-like pairs (in the closed loop; back to back) carry the aim; ours in
+    # the loop against pink's back to back is shown beside them
+    pairs = [
+        ("in the closed loop", in_loop, pink_loop, "beside it in the same closed loop", aim),
+        ("back to back (a run's ticks replayed)", back, pink, "back to back", aim),
+        ("in the closed loop", in_loop, pink, "back to back (nothing between its ticks)", {}),
     ]
-    for times, where, goal in against:
+    for ours_where, times_ours, times, where, goal in pairs:
         if times:
             fastest = min(times, key=times.get)
             entries += [
                 Entry.compared(
-                    f"{whole}, {how}",
-                    parts["tick"],
+                    f"{whole}, {how}, {ours_where}",
+                    us,
                     "us",
                     f"pink's fastest backend ({fastest}) {where}, same WholeBody model",
                     times[fastest],
                     **goal,
                 )
-                for how, parts in tick_parts.items()
+                for how, us in times_ours.items()
             ]
     ticks = record[:: max(1, len(record) // (50 if quick else 400))]
     label = f"{len(ticks)} recorded ticks"

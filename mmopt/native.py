@@ -26,7 +26,11 @@ multiply-adds), so the compiled function gives the virtual machine's numbers to 
 
 Where no library can be had (``MMOPT_NATIVE=0``, no C compiler, a failed compile) the
 function is returned as it is, on the virtual machine, and the reason is logged once
-(``logging`` channel ``mmopt.native``): slower, never wrong.
+(``logging`` channel ``mmopt.native``): slower, never wrong. A process compiles at most
+:data:`COMPILE_LIMIT` new libraries (those found in the cache do not count): a function's
+constants are part of its code, so a sweep of the QP controller over its parameters would
+otherwise compile (and keep) two libraries a case, for ticks a compile does not repay in
+one run.
 
 Environment: ``MMOPT_NATIVE`` (``0`` turns compiling off), ``MMOPT_CACHE`` (the cache
 folder; else ``$XDG_CACHE_HOME/mmopt``, else ``~/.cache/mmopt``), ``CC`` (the compiler;
@@ -48,10 +52,13 @@ from typing import Any
 FLAGS = ("-O2", "-ffp-contract=off", "-fPIC", "-shared")
 #: The longest a compile may take [s] before it counts as failed.
 COMPILE_TIMEOUT = 120.0
+#: The most libraries one process compiles (module docstring); the cache's are not counted.
+COMPILE_LIMIT = 8
 
 _log = logging.getLogger("mmopt.native")
 _said: set[str] = set()  # reasons already logged in this process
 _loaded: dict[str, Any] = {}  # libraries loaded in this process, by their file
+_compiles = 0  # libraries this process has compiled
 
 
 def cache_dir() -> Path:
@@ -98,8 +105,14 @@ def native(fn: Any) -> Any:
         return fn
     key = hashlib.sha256("\0".join((source, cc, *FLAGS, ca.__version__)).encode()).hexdigest()
     library = cache_dir() / f"{name}-{key[:20]}.so"
-    if not library.exists() and not _compile(cc, source, library):
-        return fn
+    if not library.exists():
+        global _compiles
+        if _compiles >= COMPILE_LIMIT:
+            _say(f"{COMPILE_LIMIT} libraries compiled in this process: the rest run uncompiled")
+            return fn
+        _compiles += 1
+        if not _compile(cc, source, library):
+            return fn
     path = str(library)
     if path not in _loaded:
         _loaded[path] = ca.external(name, path)

@@ -27,6 +27,7 @@ def _function(name: str = "sample") -> ca.Function:
 def cache(tmp_path, monkeypatch):
     monkeypatch.setenv("MMOPT_CACHE", str(tmp_path))
     monkeypatch.delenv("MMOPT_NATIVE", raising=False)
+    monkeypatch.setattr(nat, "_compiles", 0)  # (whatever this process compiled before)
     return tmp_path / "native"
 
 
@@ -99,3 +100,16 @@ def test_the_qp_controllers_tick_runs_the_same_compiled_or_not(cache, monkeypatc
     assert list(cache.glob("tick_osqp_data-*.so"))  # the OSQP tick's two structures
     for column in ("g_x", "g_y", "b_x", "b_y", "s"):
         assert np.array_equal(traces[0].col(column), traces[1].col(column)), column
+
+
+@needs_cc
+def test_a_process_compiles_at_most_its_limit_and_still_loads_what_is_cached(cache, monkeypatch):
+    first = nat.native(_function("limited"))  # compiled, under the limit
+    assert first.name() == "limited" and list(cache.glob("limited-*.so"))
+    monkeypatch.setattr(nat, "_compiles", nat.COMPILE_LIMIT)
+    x = ca.SX.sym("x", 2)
+    fresh = ca.Function("fresh", [x], [x * 3.0])
+    assert nat.native(fresh) is fresh and not list(cache.glob("fresh-*.so"))
+    nat._loaded.clear()
+    again = _function("limited")
+    assert nat.native(again) is not again  # found in the cache: loaded, nothing compiled

@@ -47,7 +47,7 @@ from mmopt.control.qp.compiled import (
     free_form_expr,
 )
 from mmopt.control.qp.limits import Limit
-from mmopt.control.qp.osqp_solver import dense_osqp
+from mmopt.control.qp.osqp_solver import OSQP_INFTY, dense_osqp, direct_calls
 from mmopt.control.qp.solve import CHECK_TOL
 from mmopt.control.qp.state import N_VARS
 from mmopt.control.qp.tasks import Task
@@ -390,7 +390,7 @@ class WarmOSQP:
         :meth:`solve` makes (its own ``update`` and ``solve``)."""
         if self.solver is None:
             self.solver = dense_osqp(self.n, self.m, data, self.settings)
-            self.direct = _direct(self.solver)
+            self.direct = direct_calls(self.solver)
             if self.direct is not None:
                 self.direct.solve()
                 return self.direct.info, self.direct.solution.x
@@ -399,23 +399,6 @@ class WarmOSQP:
             self.solver.update(q=q, l=low, u=up, Px=Px, Ax=Ax)
         res = self.solver.solve(raise_error=False)
         return res.info, res.x
-
-
-#: OSQP's infinity (``osqp.OSQP().constant("OSQP_INFTY")`` in osqp 1.x): the OSQP tick's
-#: compiled function clips ``l`` and ``u`` to it, as ``OSQP.update`` does.
-OSQP_INFTY = 1e30
-_DIRECT = ("update_data_vec", "update_data_mat", "solve", "info", "solution")
-
-
-def _direct(solver: Any) -> Any:
-    """The object ``solver`` (an ``osqp.OSQP``) wraps, if it has the calls :class:`WarmOSQP`
-    makes and OSQP's infinity is :data:`OSQP_INFTY`; else None (the wrapper's calls)."""
-    inner = getattr(solver, "_solver", None)
-    try:
-        same = float(solver.constant("OSQP_INFTY")) == OSQP_INFTY
-    except Exception:
-        return None
-    return inner if same and all(hasattr(inner, a) for a in _DIRECT) else None
 
 
 class TickExpressions(NamedTuple):

@@ -57,6 +57,26 @@ def dense_osqp(n: int, m: int, data: tuple[FloatArray, ...], settings: dict[str,
     return solver
 
 
+#: OSQP's infinity (``osqp.OSQP().constant("OSQP_INFTY")`` in osqp 1.x): ``l`` and ``u``
+#: are clipped to it before the direct calls (:func:`direct_calls`), as ``OSQP.update`` does.
+OSQP_INFTY = 1e30
+_DIRECT = ("update_data_vec", "update_data_mat", "solve", "info", "solution")
+
+
+def direct_calls(solver: Any) -> Any:
+    """The object ``solver`` (an ``osqp.OSQP``) wraps, if it has the calls the warm
+    solvers make (``update_data_vec``, ``update_data_mat``, ``solve``, as the wrapper's own
+    ``update`` and ``solve`` do, without the wrapper's work per call: a cache for
+    derivatives, a namespace of every info field) and OSQP's infinity is
+    :data:`OSQP_INFTY`; else None (the wrapper's own calls)."""
+    inner = getattr(solver, "_solver", None)
+    try:
+        same = float(solver.constant("OSQP_INFTY")) == OSQP_INFTY
+    except Exception:
+        return None
+    return inner if same and all(hasattr(inner, a) for a in _DIRECT) else None
+
+
 def _pattern(n: int, m: int) -> tuple[np.ndarray, ...]:
     """Row and column of each entry of the dense patterns, in CSC order: P's upper
     triangle (n x n), then ``A = [G; I]`` ((m + n) x n)."""
@@ -68,17 +88,39 @@ def _pattern(n: int, m: int) -> tuple[np.ndarray, ...]:
 
 
 class _Warm:
-    """An ``osqp.OSQP`` set up once (with its first data) and updated in place after."""
+    """An ``osqp.OSQP`` set up once (with its first data) and updated in place after,
+    through the object it wraps where it can (:func:`direct_calls`)."""
 
     solver: Any
+    direct: Any
     fresh: bool
+
+    def _set_up(self, n: int, m: int, data: tuple[FloatArray, ...], settings: dict) -> None:
+        self.solver = dense_osqp(n, m, data, settings)
+        self.direct = direct_calls(self.solver)
+        self.fresh = True
 
     def update(self, data: tuple[FloatArray, ...]) -> None:
         Px, q, Ax, low, up = data
         if self.fresh:  # set up with these very values
             self.fresh = False
             return
-        self.solver.update(q=q, l=low, u=up, Px=Px, Ax=Ax)
+        if self.direct is None:
+            self.solver.update(q=q, l=low, u=up, Px=Px, Ax=Ax)
+            return
+        low, up = np.maximum(low, -OSQP_INFTY), np.minimum(up, OSQP_INFTY)
+        self.direct.update_data_vec(q=q, l=low, u=up)
+        self.direct.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
+
+    def solve(self) -> tuple[Any, FloatArray, Any]:
+        """OSQP's info, answer and its result (the wrapped object's solution, or the
+        wrapper's result) for the data in place."""
+        if self.direct is None:
+            res = self.solver.solve(raise_error=False)
+            return res.info, res.x, res
+        self.direct.solve()
+        solution = self.direct.solution
+        return self.direct.info, solution.x, solution
 
 
 class WarmStructure(_Warm):
@@ -109,8 +151,7 @@ class WarmStructure(_Warm):
         self._src = np.zeros(g_size + 2)
         self._src[-1] = 1.0
         self._low = np.full(m + n, -np.inf)
-        self.solver = dense_osqp(n, m, self.data(build), settings)
-        self.fresh = True
+        self._set_up(n, m, self.data(build), settings)
 
     def data(self, build: QPBuild) -> tuple[FloatArray, ...]:
         """``(Px, q, Ax, l, u)``: OSQP's data of ``build`` over its free variables."""
@@ -145,8 +186,7 @@ class FreeStructure(_Warm):
         # column-major, so that A's values in OSQP's (dense CSC) order are a view of it
         self._A = np.asfortranarray(np.concatenate([np.zeros((m, n)), np.eye(n)]))
         self._low, self._up = np.full(m + n, -np.inf), np.empty(m + n)
-        self.solver = dense_osqp(n, m, self.data(build), settings)
-        self.fresh = True
+        self._set_up(n, m, self.data(build), settings)
 
     def data(self, build: QPBuild) -> tuple[FloatArray, ...]:
         free, m = build.free, self.m
@@ -228,8 +268,7 @@ class OSQPSolver:
             raise SolverFailed(p, None, "osqp", "infeasible: a row of held variables is broken")
         data = s.data(build)
         s.update(data)
-        res = s.solver.solve(raise_error=False)
-        info, x = res.info, res.x  # (each read of res.x is a copy)
+        info, x, res = s.solve()  # (each read of an answer's x is a copy)
         iters, seconds, fallback = int(info.iter), float(info.solve_time), False
         worst = _violation(info)
         polished = info.status_polish == 1 or not self.settings["polishing"]
@@ -237,10 +276,9 @@ class OSQPSolver:
             fallback = True  # polishing failed or an inaccurate answer: solve it tighter
             s.solver.update_settings(eps_abs=EPS_FALLBACK, eps_rel=EPS_FALLBACK)
             try:
-                res = s.solver.solve(raise_error=False)
+                info, x, res = s.solve()
             finally:
                 s.solver.update_settings(eps_abs=self.eps, eps_rel=self.eps)
-            info, x = res.info, res.x
             iters += int(info.iter)
             seconds += float(info.solve_time)
             worst = _violation(info)

@@ -46,7 +46,7 @@ import shutil
 import subprocess
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 #: The compiler's flags: optimised, IEEE arithmetic as written (module docstring).
 FLAGS = ("-O2", "-ffp-contract=off", "-fPIC", "-shared")
@@ -83,16 +83,24 @@ def enabled() -> bool:
     return os.environ.get("MMOPT_NATIVE", "1").strip().lower() not in ("0", "false", "no", "off")
 
 
-def native(fn: Any) -> Any:
-    """``fn`` (a :class:`casadi.Function` CasADi can generate C code for) as a compiled
-    library loaded by ``casadi.external``, from the cache or compiled now; ``fn`` itself
-    where that cannot be had (module docstring)."""
+class Library(NamedTuple):
+    """Where a function's compiled library is (or would be) kept, the C code it is
+    compiled from and the compiler."""
+
+    path: Path
+    source: str
+    compiler: str
+
+
+def library(fn: Any) -> Library | None:
+    """Where :func:`native` keeps ``fn``'s library (whether or not it is there yet), or None
+    where it would not compile (switched off, no compiler, no C code: the reason logged)."""
     if not enabled():
-        return fn
+        return None
     cc = compiler()
     if cc is None:
         _say("no C compiler (set CC, or install cc/gcc): CasADi functions run uncompiled")
-        return fn
+        return None
     import casadi as ca
 
     name = fn.name()
@@ -102,20 +110,35 @@ def native(fn: Any) -> Any:
         source = gen.dump()
     except Exception as err:  # (a function CasADi cannot write as C)
         _say(f"{name}: no C code ({str(err).splitlines()[0]}): runs uncompiled")
-        return fn
+        return None
     key = hashlib.sha256("\0".join((source, cc, *FLAGS, ca.__version__)).encode()).hexdigest()
-    library = cache_dir() / f"{name}-{key[:20]}.so"
-    if not library.exists():
+    return Library(cache_dir() / f"{name}-{key[:20]}.so", source, cc)
+
+
+def native(fn: Any) -> Any:
+    """``fn`` (a :class:`casadi.Function` CasADi can generate C code for) as a compiled
+    library loaded by ``casadi.external``, from the cache or compiled now; ``fn`` itself
+    where that cannot be had (module docstring)."""
+    lib = library(fn)
+    if lib is None:
+        return fn
+    if not lib.path.exists():
         global _compiles
         if _compiles >= COMPILE_LIMIT:
             _say(f"{COMPILE_LIMIT} libraries compiled in this process: the rest run uncompiled")
             return fn
         _compiles += 1
-        if not _compile(cc, source, library):
+        if not _compile(lib.compiler, lib.source, lib.path):
             return fn
-    path = str(library)
+    path = str(lib.path)
     if path not in _loaded:
-        _loaded[path] = ca.external(name, path)
+        import casadi as ca
+
+        try:
+            _loaded[path] = ca.external(fn.name(), path)
+        except RuntimeError as err:  # (a library that does not load here: another machine's)
+            _say(f"{lib.path} does not load ({str(err).splitlines()[0]}): runs uncompiled")
+            return fn
     return _loaded[path]
 
 

@@ -113,3 +113,15 @@ def test_a_process_compiles_at_most_its_limit_and_still_loads_what_is_cached(cac
     nat._loaded.clear()
     again = _function("limited")
     assert nat.native(again) is not again  # found in the cache: loaded, nothing compiled
+
+
+@needs_cc
+def test_a_library_that_does_not_load_leaves_the_function_as_it_is(cache, caplog):
+    fn = _function("damaged")
+    lib = nat.library(fn)
+    assert lib is not None and lib.path.parent == cache and "damaged" in lib.source
+    cache.mkdir(parents=True)
+    lib.path.write_bytes(b"not a shared library")  # (never loaded in this process)
+    with caplog.at_level(logging.WARNING, logger="mmopt.native"):
+        assert nat.native(fn) is fn
+    assert "does not load" in caplog.text

@@ -19,6 +19,10 @@ the controller's solver:
   warm ``osqp.OSQP`` per structure (set up once, updated in place), so the trace keeps
   OSQP's own iterations and solve time.
 
+Either function (on DAQP, the chain before CasADi's DAQP) runs as machine code
+(:func:`mmopt.native.native`: compiled once per machine, the same numbers to the bit), or
+on CasADi's virtual machine where it cannot be compiled.
+
 It is the controller's fast path, not a second controller: a tick whose answer breaks a
 constraint by more than ``CHECK_TOL`` (or is not finite: a QP without a solution; on OSQP,
 also an unpolished answer) is done again the ordinary way, by the controller's solver on

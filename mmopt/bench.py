@@ -258,6 +258,13 @@ def bench_robot(quick: bool) -> list[Entry]:
     return [Entry.compared(name, per_call(fn), "us", label, baseline) for name, fn in rows]
 
 
+def _qp_problem(quick: bool, solver: str) -> Problem:
+    """The paper's problem over its first 5 s (quick) or 30 s, with ``[qp] solver``: the
+    QP benchmarks' run."""
+    problem = load_problem(PROBLEMS / "paper_experiment.toml")
+    return problem.with_fields({"sim.t_max": 5.0 if quick else 30.0, "qp.solver": solver})
+
+
 def _qp_ticks(
     quick: bool,
     solver: str = "osqp",
@@ -272,8 +279,7 @@ def _qp_ticks(
     (a :class:`_PinkTick`), runs at every arm tick of the loop too, before the controller's
     tick at even ticks and after it at odd ones, and is timed as ``"pink"``: the two ticks
     side by side in the same closed loop."""
-    problem = load_problem(PROBLEMS / "paper_experiment.toml")
-    problem = problem.with_fields({"sim.t_max": 5.0 if quick else 30.0, "qp.solver": solver})
+    problem = _qp_problem(quick, solver)
     ctrl = QPController(problem, record=record)
     spent = {"tick": 0.0, "kinematics": 0.0, "build": 0.0, "solve": 0.0, "pink": 0.0}
 
@@ -326,7 +332,7 @@ class _PinkTick:
     """pink's ``solve_ik`` plus integration on mmopt's 9-DOF WholeBody model, one tick per
     call at the arm's rate: a flange position task at the paper's path's offset at ``s``
     from its start (as mmopt's gripper tracks it), a posture task, configuration and
-    velocity limits. :meth:`make` gives None if pink or the solver is not installed."""
+    velocity limits (:meth:`available`: whether pink and the solver are installed)."""
 
     def __init__(self, problem: Problem, solver: str) -> None:
         import pink
@@ -352,14 +358,15 @@ class _PinkTick:
         self.origin = problem.path.position(0.0)
         self._pink, self._pin = pink, pin
 
-    @classmethod
-    def make(cls, problem: Problem, solver: str) -> _PinkTick | None:
+    @staticmethod
+    def available(solver: str) -> bool:
+        """Whether pink and the QP solver ``solver`` are installed."""
         try:
             import pink  # noqa: F401
             import qpsolvers
         except ImportError:
-            return None
-        return cls(problem, solver) if solver in qpsolvers.available_solvers else None
+            return False
+        return solver in qpsolvers.available_solvers
 
     def offset(self, s: float) -> FloatArray:
         """The target's offset from the flange's start at path parameter ``s`` [m]."""
@@ -379,8 +386,7 @@ def _replayed_ticks(quick: bool, solver: str) -> float:
     problem records each tick's arguments, then a fresh controller is called with them in
     turn, nothing between the ticks (its joints and warm starts follow the same sequence)
     [us per tick]."""
-    problem = load_problem(PROBLEMS / "paper_experiment.toml")
-    problem = problem.with_fields({"sim.t_max": 5.0 if quick else 30.0, "qp.solver": solver})
+    problem = _qp_problem(quick, solver)
     ctrl = QPController(problem)
     calls: list[tuple[int, tuple]] = []
 
@@ -407,9 +413,9 @@ def _replayed_ticks(quick: bool, solver: str) -> float:
 def _pink_tick(problem: Problem, ticks: int, solver: str) -> float | None:
     """pink's tick (:class:`_PinkTick`) back to back, ``ticks`` of them along the first
     0.3 of the path [us per tick]; None if pink or the solver is not installed."""
-    tick = _PinkTick.make(problem, solver)
-    if tick is None:
+    if not _PinkTick.available(solver):
         return None
+    tick = _PinkTick(problem, solver)
     offsets = [tick.offset(s) for s in np.linspace(0.0, 0.3, ticks).tolist()]
     t0 = time.perf_counter()
     for offset in offsets:
@@ -450,8 +456,7 @@ def _tick_osqp_data(quick: bool) -> list[tuple[Any, tuple[np.ndarray, ...]]]:
     """Each tick of the paper's problem run by the QP controller on OSQP (the tick compiled
     up to the solve): its structure's warm OSQP and the compiled function's output, OSQP's
     data in its own order (:class:`~mmopt.control.qp.compiled_tick.CompiledOSQPTick`)."""
-    problem = load_problem(PROBLEMS / "paper_experiment.toml")
-    problem = problem.with_fields({"sim.t_max": 5.0 if quick else 30.0, "qp.solver": "osqp"})
+    problem = _qp_problem(quick, "osqp")
     ctrl = QPController(problem)
     tick = ctrl._tick
     assert tick is not None and not tick.batched  # the OSQP tick
@@ -521,7 +526,7 @@ def bench_qp(quick: bool) -> list[Entry]:
     pink: dict[str, float] = {}
     pink_loop: dict[str, float] = {}
     back: dict[str, float] = {}  # ours, a run's ticks replayed back to back
-    pink_solvers = [k for k in ("quadprog", "daqp") if _PinkTick.make(problem, k) is not None]
+    pink_solvers = [k for k in ("quadprog", "daqp") if _PinkTick.available(k)]
     for _ in range(1 if quick else TICK_ROUNDS):
         for how, solver in ours.items():
             for pink_solver in pink_solvers or [None]:

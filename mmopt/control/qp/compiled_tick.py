@@ -51,7 +51,7 @@ from mmopt.control.qp.compiled import (
     free_form_expr,
 )
 from mmopt.control.qp.limits import Limit
-from mmopt.control.qp.osqp_solver import OSQP_INFTY, dense_osqp, direct_calls
+from mmopt.control.qp.osqp_solver import OSQP_INFTY, Warm
 from mmopt.control.qp.solve import CHECK_TOL
 from mmopt.control.qp.state import N_VARS
 from mmopt.control.qp.tasks import Task
@@ -339,40 +339,33 @@ class _OSQPData(NamedTuple):
     m: int
 
 
-class WarmOSQP:
-    """One structure's ``osqp.OSQP`` for the OSQP tick: set up on the first tick's data,
-    updated in place after (warm-started from the last solution by OSQP's settings).
-
-    Each tick calls the solver object ``osqp.OSQP`` wraps (its ``_solver``, osqp >= 1.0)
-    directly: ``update_data_vec``, ``update_data_mat``, ``solve``, as ``OSQP.update`` and
-    ``OSQP.solve`` do, without the wrapper's own work per call (clipping ``l`` and ``u`` to
-    ``OSQP_INFTY``, which the compiled function has done; a cache for derivatives; a
-    namespace of every info field), which is about half of a tick's update and solve here
-    (``mmopt bench --only qp``). Where that object is not there, the wrapper's own
-    ``update`` and ``solve``.
+class WarmOSQP(Warm):
+    """One structure's ``osqp.OSQP`` for the OSQP tick (:class:`Warm`): set up on the first
+    tick's data, updated in place after (warm-started from the last solution by OSQP's
+    settings), through the object ``osqp.OSQP`` wraps where it can: without the wrapper's
+    own work per call (a cache for derivatives; a namespace of every info field; clipping
+    ``l`` and ``u`` to ``OSQP_INFTY``, which the compiled function has done), about half of
+    a tick's update and solve here (``mmopt bench --only qp``).
     """
+
+    clips = False  # (the compiled function clips l and u)
 
     def __init__(self, data: _OSQPData, settings: dict[str, Any]) -> None:
         self.n, self.m = len(data.free), data.m
         self.free = np.array(data.free, dtype=np.intp)
         self.settings = settings
         self.unpolished = not settings["polishing"]  # (then an unpolished answer stands)
-        self.solver: Any = None  # the osqp.OSQP
-        self.direct: Any = None  # the object it wraps, called directly
 
     def solve(self, parts: Sequence[FloatArray]) -> TickAnswer:
         """The tick of the compiled function's outputs ``parts``: OSQP's ``Px, q, Ax, l,
         u``, then x with the held values, the joints, whether the IK found them, the
         Jacobian row by row and the slack of the rows set aside (copied where kept)."""
         Px, q, Ax, low, up, x_held, joints, ok, J, aside = parts
-        inner = self.direct
-        if inner is not None:  # every tick after the first (osqp >= 1.0)
-            inner.update_data_vec(q=q, l=low, u=up)
-            inner.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
-            inner.solve()
-            info, y = inner.info, inner.solution.x
-        else:
-            info, y = self._set_up_or_wrapped(Px, q, Ax, low, up)
+        data = (Px, q, Ax, low, up)
+        if self.solver is None:
+            self.set_up(self.n, self.m, data, self.settings)
+        self.update(data)
+        info, y, _ = self.solved()
         worst = math.inf
         x = x_held.copy()
         if (
@@ -387,22 +380,6 @@ class WarmOSQP:
         return TickAnswer(
             x, joints.copy(), ok.item() > 0.5, J_arm, worst, info.iter, info.solve_time
         )
-
-    def _set_up_or_wrapped(self, *data: FloatArray) -> tuple[Any, FloatArray]:
-        """OSQP's info and answer for ``data`` ``(Px, q, Ax, l, u)`` on the first tick (the
-        solver set up with them) or where ``osqp.OSQP`` wraps no object of the calls
-        :meth:`solve` makes (its own ``update`` and ``solve``)."""
-        if self.solver is None:
-            self.solver = dense_osqp(self.n, self.m, data, self.settings)
-            self.direct = direct_calls(self.solver)
-            if self.direct is not None:
-                self.direct.solve()
-                return self.direct.info, self.direct.solution.x
-        else:
-            Px, q, Ax, low, up = data
-            self.solver.update(q=q, l=low, u=up, Px=Px, Ax=Ax)
-        res = self.solver.solve(raise_error=False)
-        return res.info, res.x
 
 
 class TickExpressions(NamedTuple):

@@ -87,15 +87,22 @@ def _pattern(n: int, m: int) -> tuple[np.ndarray, ...]:
     return p_i, p_j, a_i, a_j
 
 
-class _Warm:
+class Warm:
     """An ``osqp.OSQP`` set up once (with its first data) and updated in place after,
-    through the object it wraps where it can (:func:`direct_calls`)."""
+    through the object it wraps where it can (:func:`direct_calls`). The QP controller's
+    structures (:class:`WarmStructure`, :class:`FreeStructure`) and its compiled tick's
+    (:class:`~mmopt.control.qp.compiled_tick.WarmOSQP`) all go through it."""
 
-    solver: Any
-    direct: Any
-    fresh: bool
+    solver: Any = None
+    direct: Any = None
+    fresh = False
+    #: Whether ``l`` and ``u`` may hold infinities, clipped to :data:`OSQP_INFTY` before
+    #: the direct calls (as ``OSQP.update`` clips them); False where they come clipped.
+    clips = True
 
-    def _set_up(self, n: int, m: int, data: tuple[FloatArray, ...], settings: dict) -> None:
+    def set_up(self, n: int, m: int, data: tuple[FloatArray, ...], settings: dict) -> None:
+        """The solver of ``n`` variables and ``m`` rows set up with ``data``
+        ``(Px, q, Ax, l, u)`` (:func:`dense_osqp`); the next :meth:`update` has them."""
         self.solver = dense_osqp(n, m, data, settings)
         self.direct = direct_calls(self.solver)
         self.fresh = True
@@ -108,11 +115,12 @@ class _Warm:
         if self.direct is None:
             self.solver.update(q=q, l=low, u=up, Px=Px, Ax=Ax)
             return
-        low, up = np.maximum(low, -OSQP_INFTY), np.minimum(up, OSQP_INFTY)
+        if self.clips:
+            low, up = np.maximum(low, -OSQP_INFTY), np.minimum(up, OSQP_INFTY)
         self.direct.update_data_vec(q=q, l=low, u=up)
         self.direct.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
 
-    def solve(self) -> tuple[Any, FloatArray, Any]:
+    def solved(self) -> tuple[Any, FloatArray, Any]:
         """OSQP's info, answer and its result (the wrapped object's solution, or the
         wrapper's result) for the data in place."""
         if self.direct is None:
@@ -123,7 +131,7 @@ class _Warm:
         return self.direct.info, solution.x, solution
 
 
-class WarmStructure(_Warm):
+class WarmStructure(Warm):
     """One QP structure's ``osqp.OSQP``, set up once, and where each of OSQP's numbers comes
     from in the full QP: each tick's data are gathered from a :class:`QPBuild` by index
     (:meth:`data`), without forming the free form. They are the values of
@@ -151,7 +159,7 @@ class WarmStructure(_Warm):
         self._src = np.zeros(g_size + 2)
         self._src[-1] = 1.0
         self._low = np.full(m + n, -np.inf)
-        self._set_up(n, m, self.data(build), settings)
+        self.set_up(n, m, self.data(build), settings)
 
     def data(self, build: QPBuild) -> tuple[FloatArray, ...]:
         """``(Px, q, Ax, l, u)``: OSQP's data of ``build`` over its free variables."""
@@ -170,7 +178,7 @@ class WarmStructure(_Warm):
         return self.index.expand(build, y)
 
 
-class FreeStructure(_Warm):
+class FreeStructure(Warm):
     """One QP structure's ``osqp.OSQP`` fed from the free form a build worked out itself
     (``QPBuild.free``: the compiled build's): OSQP's numbers are the free form's, written
     into this structure's own ``A = [G; I]``, ``l`` and ``u`` (OSQP copies what it is
@@ -186,7 +194,7 @@ class FreeStructure(_Warm):
         # column-major, so that A's values in OSQP's (dense CSC) order are a view of it
         self._A = np.asfortranarray(np.concatenate([np.zeros((m, n)), np.eye(n)]))
         self._low, self._up = np.full(m + n, -np.inf), np.empty(m + n)
-        self._set_up(n, m, self.data(build), settings)
+        self.set_up(n, m, self.data(build), settings)
 
     def data(self, build: QPBuild) -> tuple[FloatArray, ...]:
         free, m = build.free, self.m
@@ -268,7 +276,7 @@ class OSQPSolver:
             raise SolverFailed(p, None, "osqp", "infeasible: a row of held variables is broken")
         data = s.data(build)
         s.update(data)
-        info, x, res = s.solve()  # (each read of an answer's x is a copy)
+        info, x, res = s.solved()  # (each read of an answer's x is a copy)
         iters, seconds, fallback = int(info.iter), float(info.solve_time), False
         worst = _violation(info)
         polished = info.status_polish == 1 or not self.settings["polishing"]
@@ -276,7 +284,7 @@ class OSQPSolver:
             fallback = True  # polishing failed or an inaccurate answer: solve it tighter
             s.solver.update_settings(eps_abs=EPS_FALLBACK, eps_rel=EPS_FALLBACK)
             try:
-                info, x, res = s.solve()
+                info, x, res = s.solved()
             finally:
                 s.solver.update_settings(eps_abs=self.eps, eps_rel=self.eps)
             iters += int(info.iter)

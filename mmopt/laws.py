@@ -231,19 +231,27 @@ def arbitrate(
         v_max: Top base speed [m/s].
         escape: Settings of eq. (6).
     """
+    return arbitration(v_ba, v_bo, v_max, escape)[0]
+
+
+def arbitration(
+    v_ba: ArrayLike, v_bo: ArrayLike, v_max: ArrayLike, escape: Escape = _DEFAULT_ESCAPE
+) -> tuple[FloatArray, np.ndarray]:
+    """:func:`arbitrate`'s command and where eq. (6) made it (:func:`escape_condition`,
+    boolean (...)), from one evaluation of the condition (the base tick reports both)."""
     a = as_vectors(v_ba, "v_ba")
     b = as_vectors(v_bo, "v_bo")
     v = _positive_array(v_max, "v_max")
     _batch(v_ba=a, v_bo=b)
     mean = 0.5 * a + 0.5 * b  # halves first: no overflow (the same bits as 0.5 (a + b))
     if not escape.enabled:
-        return mean
+        return mean, np.zeros(mean.shape[:-1], dtype=bool)
     hit = escape_condition(a, b, v, escape)
     if not hit.any():
-        return mean
+        return mean, hit
     n, _ = planar_direction(a)
     t = turn_left(n) if escape.side == "left" else -turn_left(n)
-    return np.where(hit[..., None], (escape.kappa * v)[..., None] * t, mean)
+    return np.where(hit[..., None], (escape.kappa * v)[..., None] * t, mean), hit
 
 
 def coordination_factor(r_dgb: ArrayLike, bands: Bands) -> FloatArray:

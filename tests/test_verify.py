@@ -501,7 +501,9 @@ def test_searches_run_in_step_give_what_each_gives_alone():
     for (prop, method, seed), r in together.items():
         alone = search_bound(problem, prop, 200, seed, method=method, loop=PAPER_RATES)
         assert _same(r, alone)
-    traps = search_traps_together(problem, 200, [0, 1])
+    traps = search_traps_together(problem, 200, [0, 1], random_seeds=[1, 2])
+    ce, rand = "cross-entropy", "random"
+    assert sorted(traps) == [(ce, 0), (ce, 1), (rand, 1), (rand, 2)]
     for (method, seed), r in traps.items():
         alone = (search_traps if method == "cross-entropy" else baseline_traps)(problem, 200, seed)
         assert _same(r, alone)

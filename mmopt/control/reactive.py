@@ -51,8 +51,7 @@ def base_law_at(p: Any, r_dg: FloatArray, r_b_hat: FloatArray) -> BaseCommand:
     r_dgb = r_dg - lift(r_b_hat)
     v_ba = laws.arm_coordination(r_dgb, p.bands, v_max)
     v_bo, _ = obstacle_behaviour(r_b_hat, p.obstacles, p.field, v_max)
-    v_b = laws.arbitrate(v_ba, v_bo, v_max, p.escape)
-    escape = laws.escape_condition(v_ba, v_bo, np.asarray(v_max, dtype=np.float64), p.escape)
+    v_b, escape = laws.arbitration(v_ba, v_bo, v_max, p.escape)
     return BaseCommand(v_b, v_ba, v_bo, escape)
 
 

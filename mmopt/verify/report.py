@@ -287,10 +287,8 @@ def _jobs(
         bound_seeds = list(range(bound_loop_seeds[key]))
         jobs["bounds", key] = Job(search_bounds, (p, bound_budget, bound_seeds, loop))
         ce_seeds = list(range(loop_seeds[key]))
-        args = (p, trap_budget, ce_seeds, loop, ["cross-entropy"])
-        jobs["traps", key, "cross-entropy"] = Job(search_traps_together, args)
-        args = (p, trap_budget, list(range(random_seeds)), loop, ["random"])
-        jobs["traps", key, "random"] = Job(search_traps_together, args)
+        more = {"random_seeds": list(range(random_seeds))}
+        jobs["traps", key] = Job(search_traps_together, (p, trap_budget, ce_seeds, loop), more)
         if loop.ideal_hz is not None:  # one shooting a seed, its traps replayed in each loop
             for seed in range(loop_seeds[key]):
                 args = (p, (IDEAL_RATES, PAPER_RATES), shooting_budget, seed)

@@ -226,8 +226,9 @@ def check_methods(methods: Sequence[str]) -> Sequence[str]:
 
 #: ``measure(cases, s0, b0, gripper, stop_above=None) -> arrays by name``: what the
 #: rollouts of N starts (their cases stacked, each a problem as it is) measured, case by
-#: case (margins, progress); many searches' starts measured at once. ``stop_above``
-#: (where given) is :attr:`CrossEntropy.stop_above`.
+#: case (margins, progress); many searches' starts measured at once. ``gripper`` (N, 3):
+#: each start's gripper (None: every one on its desired point). ``stop_above`` (N,), where
+#: given, is each start's search's :attr:`CrossEntropy.stop_above` (inf: none).
 Measure = Callable[..., dict[str, np.ndarray]]
 #: ``judge(batch, measured) -> Evaluation``: a search's evaluation of its own batch from
 #: what its rollouts measured (:data:`Measure`, sliced to the batch).
@@ -425,43 +426,49 @@ def minimise_together(
     searches: Sequence[tuple[Minimisation, Judge]], measure: Measure
 ) -> list[Outcome]:
     """Run ``searches`` (each with its judge) in step: each round, every search still
-    going draws its batch, the batches are measured in one call of ``measure`` (the
-    closed loop at the sum of their sizes; a batch drawn twice, as baselines of one seed
-    draw it, measured once; batches that start the gripper off the desired point apart
-    from those that do not, and those of searches that stop their rollouts early
-    (:attr:`CrossEntropy.stop_above`) apart from those that do not), and each search
-    takes its own slice. Each search's outcome
-    is what :func:`minimise` gives it alone: its samples and choices depend on its own
-    batches only."""
+    going draws its batch, the batches are measured in one call of ``measure`` (one closed
+    loop at the sum of their sizes: the loop's cost per tick is mostly its own, not its
+    cases'; a batch drawn twice, as baselines of one seed draw it, measured once; the
+    grippers of batches that start them on the desired point given as those points where
+    others start them off it; each start stopped at its own search's
+    :attr:`CrossEntropy.stop_above`), and each search takes its own slice. Each search's
+    outcome is what :func:`minimise` gives it alone: its samples and choices depend on its
+    own batches only, and each case of a closed loop runs as it would alone."""
     while True:
         batches = {
             i: b for i, (search, _) in enumerate(searches) if (b := search.next_batch()) is not None
         }
         if not batches:
             break
-        groups: dict[tuple, list[int]] = {}  # with the gripper off the point or not, stop
+        first: dict[tuple, int] = {}  # each distinct batch (and stop) by its first search
         for i, b in batches.items():
-            groups.setdefault((b.gripper is not None, searches[i][0].cfg.stop_above), []).append(i)
-        for (with_gripper, stop_above), members in groups.items():
-            first: dict[tuple, int] = {}  # each distinct batch's first search
-            for i in members:
-                first.setdefault(_key(batches[i]), i)
-            unique = [batches[i] for i in first.values()]
-            extra = {} if stop_above is None else {"stop_above": stop_above}
-            measured = measure(
-                CaseStack.concat([b.cases for b in unique]),
-                np.concatenate([b.s0 for b in unique]),
-                np.concatenate([b.b0 for b in unique]),
-                np.concatenate([b.gripper for b in unique]) if with_gripper else None,
-                **extra,
+            first.setdefault((*_key(b), searches[i][0].cfg.stop_above), i)
+        unique = [batches[i] for i in first.values()]
+        stops = [searches[i][0].cfg.stop_above for i in first.values()]
+        gripper = None
+        if any(b.gripper is not None for b in unique):
+            gripper = np.concatenate(
+                [b.problem.path.position(b.s0) if b.gripper is None else b.gripper for b in unique]
             )
-            ends = np.cumsum([0] + [len(b.s0) for b in unique])
-            where = {key: slice(ends[j], ends[j + 1]) for j, key in enumerate(first)}
-            for i in members:
-                rows = where[_key(batches[i])]
-                search, judge = searches[i]
-                mine = {k: v[rows] for k, v in measured.items()}
-                search.take(batches[i], judge(batches[i], mine))
+        extra = {}
+        if any(stop is not None for stop in stops):
+            each = zip(unique, stops, strict=True)
+            extra["stop_above"] = np.concatenate(
+                [np.full(len(b.s0), math.inf if v is None else v) for b, v in each]
+            )
+        measured = measure(
+            CaseStack.concat([b.cases for b in unique]),
+            np.concatenate([b.s0 for b in unique]),
+            np.concatenate([b.b0 for b in unique]),
+            gripper,
+            **extra,
+        )
+        ends = np.cumsum([0] + [len(b.s0) for b in unique])
+        where = {key: slice(ends[j], ends[j + 1]) for j, key in enumerate(first)}
+        for i, b in batches.items():
+            rows = where[(*_key(b), searches[i][0].cfg.stop_above)]
+            search, judge = searches[i]
+            search.take(b, judge(b, {k: v[rows] for k, v in measured.items()}))
     return [search.outcome() for search, _ in searches]
 
 

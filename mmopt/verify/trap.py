@@ -175,14 +175,14 @@ def _trap_search(
 
 def measure(loop: Loop) -> Measure:
     """The trap searches' measure in ``loop``: each rollout's progress (:func:`rollout`),
-    each stopped once its score passes ``stop_above`` if given."""
+    each stopped once its score passes its ``stop_above`` (N,) if given (inf: never)."""
 
     def run(
         cases: CaseStack,
         s0: np.ndarray,
         b0: np.ndarray,
         gripper: np.ndarray | None,
-        stop_above: float | None = None,
+        stop_above: np.ndarray | None = None,
     ) -> dict[str, np.ndarray]:
         stop_at = None
         if stop_above is not None:  # the progress whose score is stop_above
@@ -201,18 +201,21 @@ def search_traps_together(
     batch: int = 100,
     elite: int = 10,
     rounds: int = 5,
+    random_seeds: Sequence[int] | None = None,
 ) -> dict[tuple[str, int], dict[str, Any]]:
     """The trap searches by each method and seed, in step
     (:func:`~mmopt.verify.search.minimise_together`: one closed loop a round), by
     ``(method, seed)``: ``"cross-entropy"`` (:func:`search_traps`) and ``"random"``
-    (:func:`baseline_traps`). Each result is what the search gives alone."""
+    (:func:`baseline_traps`), the random baseline over ``random_seeds`` if given (else
+    ``seeds``). Each result is what the search gives alone."""
     settings = {
         "cross-entropy": CrossEntropy(batch=batch, elite=elite, restart_every=rounds),
         # the baseline asks only whether a rollout ends below the threshold: its rollouts
         # stop once they pass it (their best_score is then capped there)
         "random": CrossEntropy(uniform=True, stop_above=TRAP_FRACTION),
     }
-    keys = [(method, seed) for seed in seeds for method in check_methods(methods)]
+    each = {m: seeds if m != "random" or random_seeds is None else random_seeds for m in METHODS}
+    keys = [(m, seed) for m in check_methods(methods) for seed in each[m]]
     searches = [_trap_search(problem, loop, budget, seed, settings[m]) for m, seed in keys]
     outcomes = minimise_together(searches, measure(loop))
     return {

@@ -45,7 +45,6 @@ from mmopt.parallel import Finished, Job, check_workers, run_all
 from mmopt.problem import Problem, load_problem
 from mmopt.sim.loop import simulate
 from mmopt.sim.metrics import STALL_SPEED, compute_metrics
-from mmopt.sim.trace import Trace
 from mmopt.verify.bounds import (
     GRIPPER_OFFSET,
     REPLAY_HZ,
@@ -257,6 +256,17 @@ def _group(name: tuple[Any, ...] | str) -> str:
     return " ".join(str(x) for x in name[:2] if isinstance(x, str))
 
 
+def own_run_restarted(
+    problem: Problem, loop: Loop
+) -> tuple[dict[str, float | None], dict[str, dict[str, Any]]]:
+    """The margins of the problem's own run in ``loop`` and that run restarted
+    (:func:`~mmopt.verify.bounds.restart_own_run`), from one simulation of it: a job of
+    the searches', not a run before they start."""
+    trace = simulate(loop.of(problem))
+    margins = own_margins(compute_metrics(trace, problem), problem)
+    return margins, restart_own_run(problem, loop, trace)
+
+
 def _jobs(
     problem: Problem,
     seeds: int,
@@ -271,7 +281,6 @@ def _jobs(
     qp_sweep_cells: int,
     bound_loop_seeds: dict[str, int],
     bound_budget: int,
-    own_trace: Trace,
 ) -> dict[tuple[Any, ...] | str, Job]:
     """Every search of :func:`verify` by name, the longest first (the searches in the
     problem's loop, then ...), so that the workers end together. The rollout searches of a
@@ -293,8 +302,10 @@ def _jobs(
             for seed in range(loop_seeds[key]):
                 args = (p, (IDEAL_RATES, PAPER_RATES), shooting_budget, seed)
                 jobs["shooting", seed] = Job(search_traps_shooting_in, args)
-        own = own_trace if loop.ideal_hz is None else None
-        jobs["restarts", key] = Job(restart_own_run, (p, loop, own))
+        if loop.ideal_hz is None:  # the own run's margins and restarts: one simulation
+            jobs["own run", key] = Job(own_run_restarted, (p, loop))
+        else:
+            jobs["restarts", key] = Job(restart_own_run, (p, loop))
     jobs[("qp traps",)] = Job(search_qp_traps_together, (p, qp_budget, list(range(qp_seeds))))
     for seed in range(qp_seeds):
         jobs["qp sweep", seed] = Job(sweep_cells, (p, qp_sweep_cells, seed))
@@ -359,7 +370,6 @@ def verify(
     qp_seeds = min(seeds, QP_SEEDS)
     loop_seeds = {key: _loop_seeds(key, trap_seeds) for key in LOOPS}
     bound_loop_seeds = {key: _loop_seeds(key, bound_seeds) for key in LOOPS}
-    own_trace = simulate(problem)
     jobs = _jobs(
         problem,
         seeds,
@@ -374,7 +384,6 @@ def verify(
         qp_sweep_cells,
         bound_loop_seeds,
         bound_budget,
-        own_trace,
     )
     spent: dict[str, float] = {}
 
@@ -421,7 +430,7 @@ def verify(
         + regions.failing_replay,
         enumeration=regions,
     )
-    own_run = own_margins(compute_metrics(own_trace, problem), problem)
+    own_run, done["restarts", PAPER_RATES.key] = done.pop(("own run", PAPER_RATES.key))
     trap_definition = (
         "a state from which the reference moves less than 1 % of v0 T over "
         f"the whole horizon T = 30 s (a stall) and has not moved on {LONG_REPLAY:g} s later "

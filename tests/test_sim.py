@@ -220,3 +220,29 @@ def test_a_subclass_of_the_reactive_controller_is_run_through_its_own_methods():
     held = simulate(problem, StandStill(problem))
     assert np.ptp(moved.col("b_x")) > 1e-3
     assert np.ptp(held.col("b_x")) == 0.0 and np.ptp(held.col("b_y")) == 0.0
+
+
+def test_the_arms_columns_are_gathered_only_when_an_observer_reads_them(monkeypatch):
+    """A search's margins-only rollouts never ask the arm for its per-tick columns (the
+    singularity measures cost a paper-rate rollout several percent); a run's metrics do."""
+    from mmopt.robot.arm import PumaArm
+    from mmopt.sim.cases import CaseStack
+    from mmopt.verify.bounds import rollout_margins
+    from mmopt.verify.rollouts import PAPER_RATES
+
+    problem = load_problem(PROBLEMS / "paper_experiment.toml")
+    calls = []
+    columns = PumaArm.diagnostics
+
+    def counted(self):
+        calls.append(1)
+        return columns(self)
+
+    monkeypatch.setattr(PumaArm, "diagnostics", counted)
+    s0 = np.full(2, problem.s_start)
+    b0 = np.array(problem.base_start) + np.array([[0.0, 0.0], [0.0, 0.02]])  # the own start
+    margins = rollout_margins(CaseStack.repeat(problem, 2), PAPER_RATES, s0, b0, horizon=1.0)
+    assert not calls and np.isfinite(margins["bound14"]).all()
+    short = replace(problem, sim=replace(problem.sim, t_max=1.0))
+    trace = simulate(short)
+    assert calls and np.isfinite(trace.col("sing_elbow")).all()  # the trace's column is there

@@ -23,7 +23,7 @@ verifier's progress.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple, Protocol
 
@@ -143,7 +143,8 @@ class Tick(NamedTuple):
         r_dg, r_gb: Desired gripper (M, 3), gripper from the base measured (M, 3) [m].
         b, b_hat, bv: Bases, as odometry reports them, base velocities (M, 2) [m, m/s].
         err: Tracking errors |r_dg - r_g| (M,) [m].
-        diagnostics: The arm's and the controller's per-tick columns, each (M,).
+        diagnostics: The arm's and the controller's per-tick columns, each (M,)
+            (:class:`Diagnostics`: gathered when first read, within the tick).
     """
 
     t: float
@@ -158,7 +159,32 @@ class Tick(NamedTuple):
     b_hat: FloatArray
     bv: FloatArray
     err: FloatArray
-    diagnostics: dict[str, FloatArray]
+    diagnostics: Mapping[str, FloatArray]
+
+
+class Diagnostics(Mapping[str, FloatArray]):
+    """An arm tick's per-tick columns (M,), the arm's then the controller's, gathered from
+    them when first read: observers read them during the tick (before the arm moves on);
+    a search's rollouts that only fold margins never ask, and never pay for them."""
+
+    def __init__(self, arm: Arm, controller: Controller) -> None:
+        self._of = (arm, controller)
+        self._columns: dict[str, FloatArray] | None = None
+
+    def _read(self) -> dict[str, FloatArray]:
+        if self._columns is None:
+            arm, controller = self._of
+            self._columns = arm.diagnostics() | controller.diagnostics_batch()
+        return self._columns
+
+    def __getitem__(self, key: str) -> FloatArray:
+        return self._read()[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._read())
+
+    def __len__(self) -> int:
+        return len(self._read())
 
 
 class Finish(NamedTuple):
@@ -325,7 +351,7 @@ def run(
             r_dg = path.position(s)
             err = spherical_distance(r_dg - lift(b) - r_gb)
             if observers or until is not None:
-                diagnostics = arm.diagnostics() | controller.diagnostics_batch()
+                diagnostics = Diagnostics(arm, controller)
                 tick = Tick(t, idx, cases, s, out, cmd, r_dg, r_gb, b, b_hat, bv, err, diagnostics)
                 for o in observers:
                     o.tick(tick)

@@ -27,9 +27,10 @@ from mmopt.sim.trace import COLUMNS, Trace
 SINGULARITY_COLUMNS = ("sing_shoulder", "sing_elbow", "sing_wrist")
 
 
-def tick_samples(tick: Tick) -> Samples:
-    """An arm tick of the active cases as a block of one row each (M, 1)."""
-    d = tick.diagnostics
+def tick_samples(tick: Tick, diagnostics: bool = True) -> Samples:
+    """An arm tick of the active cases as a block of one row each (M, 1); without the
+    arm's and the controller's columns unless ``diagnostics`` (the margins read none)."""
+    d = tick.diagnostics if diagnostics else {}
     extra: dict[str, Any] = {}
     if "sing_elbow" in d:
         extra = {
@@ -74,7 +75,7 @@ class MetricsObserver:
         self.margins = {k: np.full(n, np.inf) for k in Margins._fields}
 
     def tick(self, tick: Tick) -> None:
-        blk = tick_samples(tick)
+        blk = tick_samples(tick, diagnostics=not self._margins_only)
         if self._acc is None:  # the first tick says what the arm and controller report
             self._acc = MetricsAccumulator(
                 len(tick.idx),

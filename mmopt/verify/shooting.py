@@ -28,7 +28,7 @@ import json
 import math
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -38,7 +38,7 @@ import numpy as np
 from mmopt.obstacles import PointObstacle
 from mmopt.problem import Problem
 from mmopt.ranges import moved_obstacle
-from mmopt.sim.loop import simulate
+from mmopt.sim.batch import simulate_batch
 from mmopt.verify import mirror
 from mmopt.verify.deadlock import symbolic_obstacle_behaviour
 from mmopt.verify.rollouts import IDEAL_RATES, PAPER_RATES, Loop, start_problem
@@ -130,15 +130,52 @@ def _compiled(step: ca.Function) -> ca.Function:
     return compiled
 
 
-def _initial_guess(problem: Problem, x0: np.ndarray, nodes: int, steps: int) -> np.ndarray:
-    """A feasible trajectory (6, nodes + 1): the closed loop at ideal rates (one run,
-    :mod:`mmopt.verify.rollouts`) from x0 (3,), its state every ``steps`` ticks (the last
+def _initial_guesses(
+    starts: Sequence[tuple[Problem, np.ndarray]], nodes: int, steps: int
+) -> list[np.ndarray]:
+    """A feasible trajectory (6, nodes + 1) from each start ``(problem, x0 (3,))``: the
+    closed loop at ideal rates from x0 (:mod:`mmopt.verify.rollouts`; the starts' runs in
+    one closed loop, each the run it is alone), its state every ``steps`` ticks (the last
     state held where the run ends at the path's end)."""
-    s, b = states(problem, x0[None])
-    run = simulate(start_problem(problem, IDEAL_RATES, float(s[0]), b[0], nodes * steps * STEP))
-    rows = run.frame[["s", "b_x", "b_y", "g_x", "g_y", "g_z"]].to_numpy()
-    at = np.minimum(np.arange(nodes + 1) * steps, len(rows) - 1)
-    return rows[at].T
+    runs = []
+    for problem, x0 in starts:
+        s, b = states(problem, x0[None])
+        runs.append(
+            start_problem(problem, IDEAL_RATES, float(s[0]), b[0], nodes * steps * STEP)
+        )
+    out = []
+    for trace in simulate_batch(runs, metrics=False, record=True).traces:
+        rows = trace.frame[["s", "b_x", "b_y", "g_x", "g_y", "g_z"]].to_numpy()
+        at = np.minimum(np.arange(nodes + 1) * steps, len(rows) - 1)
+        out.append(rows[at].T)
+    return out
+
+
+#: The shooting's starts drawn, and their initial guesses run, this many at a time.
+GUESS_BATCH = 8
+
+
+def _starts(
+    problem: Problem, nlp: ShootingNLP, rng: np.random.Generator
+) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray | None]]:
+    """The shooting's starts in the order they are drawn from ``rng``: ``(x0 (1, 3), the
+    obstacle placements, the initial guess)``, the guess None where the start is not
+    admissible. They are drawn :data:`GUESS_BATCH` at a time, the admissible ones'
+    initial guesses run together (:func:`_initial_guesses`): the same starts and guesses
+    as one at a time (nothing else draws from ``rng``)."""
+    n_z = 6 * (nlp.nodes + 1)
+    while True:
+        drawn = []
+        for _ in range(GUESS_BATCH):
+            x0 = _sample(problem, 1, rng)
+            placed0 = rng.uniform(nlp.lbx[n_z:], nlp.ubx[n_z:]) if nlp.placed else np.zeros(0)
+            start = _placed_problem(problem, nlp, placed0)
+            ok = bool(admissible(start, *states(start, x0))[0])
+            drawn.append((x0, placed0, start if ok else None))
+        kept = [(start, x0[0]) for x0, _, start in drawn if start is not None]
+        guesses = iter(_initial_guesses(kept, nlp.nodes, nlp.steps))
+        for x0, placed0, start in drawn:
+            yield x0, placed0, None if start is None else next(guesses)
 
 
 @dataclass(frozen=True)
@@ -294,15 +331,12 @@ def search_traps_shooting_in(
             "first_counterexample_evaluations": None if found is None else used,
         }
 
+    drawn = _starts(p, nlp, rng)
     while used < budget and loops[0].key not in out:
-        x0 = _sample(p, 1, rng)
-        placed0 = rng.uniform(nlp.lbx[n_z:], nlp.ubx[n_z:]) if nlp.placed else np.zeros(0)
-        start = _placed_problem(p, nlp, placed0)
-        s0, b0 = states(start, x0)
-        if not admissible(start, s0, b0)[0]:
+        _, placed0, guess = next(drawn)
+        if guess is None:  # not admissible
             used += 1
             continue
-        guess = _initial_guess(start, x0[0], nlp.nodes, nlp.steps)
         sol = nlp.solver(
             x0=np.r_[guess.ravel(order="F"), placed0],
             lbg=nlp.lbg,

@@ -285,10 +285,12 @@ def _jobs(
     """Every search of :func:`verify` by name, the longest first (the searches in the
     problem's loop, then ...), so that the workers end together. The rollout searches of a
     loop run in step (:func:`~mmopt.verify.search.minimise_together`: one closed loop for
-    many searches' rounds), every seed of one in one job: seeds batched into one closed loop
-    cost less than spread over processes (the loop's cost per tick is mostly its own, not
-    its cases': 3 paper-rate trap seeds took 5.3 s together and 12.8 s one at a time), and
-    the other searches, a seed a job, fill the other workers."""
+    many searches' rounds), a loop's bound searches (every seed, property and method) in
+    one job and its trap searches (the cross-entropy search's seeds and the random
+    baseline's) in another: seeds batched into one closed loop cost less than spread over
+    processes (the loop's cost per tick is mostly its own, not its cases': 3 paper-rate
+    trap seeds took 5.3 s together and 12.8 s one at a time), and the other searches, a
+    seed a job, fill the other workers."""
     p = problem
     jobs: dict[tuple[Any, ...] | str, Job] = {}
     for key in sorted(LOOPS, key=lambda k: LOOPS[k].ideal_hz is not None):

@@ -140,9 +140,7 @@ def _initial_guesses(
     runs = []
     for problem, x0 in starts:
         s, b = states(problem, x0[None])
-        runs.append(
-            start_problem(problem, IDEAL_RATES, float(s[0]), b[0], nodes * steps * STEP)
-        )
+        runs.append(start_problem(problem, IDEAL_RATES, float(s[0]), b[0], nodes * steps * STEP))
     out = []
     for trace in simulate_batch(runs, metrics=False, record=True).traces:
         rows = trace.frame[["s", "b_x", "b_y", "g_x", "g_y", "g_z"]].to_numpy()
@@ -157,12 +155,12 @@ GUESS_BATCH = 8
 
 def _starts(
     problem: Problem, nlp: ShootingNLP, rng: np.random.Generator
-) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray | None]]:
-    """The shooting's starts in the order they are drawn from ``rng``: ``(x0 (1, 3), the
-    obstacle placements, the initial guess)``, the guess None where the start is not
-    admissible. They are drawn :data:`GUESS_BATCH` at a time, the admissible ones'
-    initial guesses run together (:func:`_initial_guesses`): the same starts and guesses
-    as one at a time (nothing else draws from ``rng``)."""
+) -> Iterator[tuple[np.ndarray, np.ndarray | None]]:
+    """The shooting's starts in the order they are drawn from ``rng``: ``(the obstacle
+    placements, the initial guess)``, the guess None where the start is not admissible.
+    They are drawn :data:`GUESS_BATCH` at a time, the admissible ones' initial guesses run
+    together (:func:`_initial_guesses`): the same starts and guesses as one at a time
+    (nothing else draws from ``rng``)."""
     n_z = 6 * (nlp.nodes + 1)
     while True:
         drawn = []
@@ -174,8 +172,8 @@ def _starts(
             drawn.append((x0, placed0, start if ok else None))
         kept = [(start, x0[0]) for x0, _, start in drawn if start is not None]
         guesses = iter(_initial_guesses(kept, nlp.nodes, nlp.steps))
-        for x0, placed0, start in drawn:
-            yield x0, placed0, None if start is None else next(guesses)
+        for _, placed0, start in drawn:
+            yield placed0, None if start is None else next(guesses)
 
 
 @dataclass(frozen=True)
@@ -333,7 +331,7 @@ def search_traps_shooting_in(
 
     drawn = _starts(p, nlp, rng)
     while used < budget and loops[0].key not in out:
-        _, placed0, guess = next(drawn)
+        placed0, guess = next(drawn)
         if guess is None:  # not admissible
             used += 1
             continue

@@ -256,10 +256,8 @@ class Puma560:
         valid = reachable[..., None] & (sol <= self._hi3).all(axis=-1)
         move = np.abs(sol - q_ref[..., None, :3]).max(axis=-1)
         best = np.argmin(np.where(valid, move, np.inf), axis=-1)
-        if sol.ndim == 3:  # (N, 4, 3), the loop's: an index per case, without the general form
-            q = sol[np.arange(len(sol)), best]
-        else:
-            q = np.take_along_axis(sol, best[..., None, None], axis=-2)[..., 0, :]
+        flat = best.reshape(-1)  # the chosen branch, an index per point (any leading shape)
+        q = sol.reshape(-1, 4, 3)[np.arange(len(flat)), flat].reshape(*best.shape, 3)
         ok = valid.any(axis=-1)
         return np.where(ok[..., None], q, q_ref[..., :3]), ok
 

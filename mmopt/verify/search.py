@@ -440,9 +440,10 @@ def minimise_together(
         }
         if not batches:
             break
+        keys = {i: (*_key(b), searches[i][0].cfg.stop_above) for i, b in batches.items()}
         first: dict[tuple, int] = {}  # each distinct batch (and stop) by its first search
-        for i, b in batches.items():
-            first.setdefault((*_key(b), searches[i][0].cfg.stop_above), i)
+        for i, key in keys.items():
+            first.setdefault(key, i)
         unique = [batches[i] for i in first.values()]
         stops = [searches[i][0].cfg.stop_above for i in first.values()]
         gripper = None
@@ -466,7 +467,7 @@ def minimise_together(
         ends = np.cumsum([0] + [len(b.s0) for b in unique])
         where = {key: slice(ends[j], ends[j + 1]) for j, key in enumerate(first)}
         for i, b in batches.items():
-            rows = where[(*_key(b), searches[i][0].cfg.stop_above)]
+            rows = where[keys[i]]
             search, judge = searches[i]
             search.take(b, judge(b, {k: v[rows] for k, v in measured.items()}))
     return [search.outcome() for search, _ in searches]

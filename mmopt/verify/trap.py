@@ -214,7 +214,9 @@ def search_traps_together(
         # stop once they pass it (their best_score is then capped there)
         "random": CrossEntropy(uniform=True, stop_above=TRAP_FRACTION),
     }
-    each = {m: seeds if m != "random" or random_seeds is None else random_seeds for m in METHODS}
+    each = dict.fromkeys(METHODS, seeds)
+    if random_seeds is not None:
+        each["random"] = random_seeds
     keys = [(m, seed) for m in check_methods(methods) for seed in each[m]]
     searches = [_trap_search(problem, loop, budget, seed, settings[m]) for m, seed in keys]
     outcomes = minimise_together(searches, measure(loop))

@@ -248,16 +248,26 @@ class Puma560:
         """
         q_ref = np.asarray(q_ref, dtype=np.float64)
         q1, q2, q3, reachable = self._branches(np.asarray(p, dtype=np.float64))
-        # the branches' joints 1-3 (..., 4, 3), each at the least turn reaching its lower
-        # limit, joint by joint as one array
-        raw = np.stack([q1[..., _BY_SHOULDER], q2, q3[..., _BY_ELBOW]], axis=-1)
-        wrapped = _wrap(raw)
-        sol = wrapped + 2 * np.pi * np.ceil((self._lo3 - wrapped) / (2 * np.pi))
-        valid = reachable[..., None] & (sol <= self._hi3).all(axis=-1)
-        move = np.abs(sol - q_ref[..., None, :3]).max(axis=-1)
-        best = np.argmin(np.where(valid, move, np.inf), axis=-1)
-        flat = best.reshape(-1)  # the chosen branch, an index per point (any leading shape)
-        q = sol.reshape(-1, 4, 3)[np.arange(len(flat)), flat].reshape(*best.shape, 3)
+        lo, hi = self._lo3, self._hi3
+
+        def least_turn(w: FloatArray, j: int) -> FloatArray:
+            """Joint j's angles wrapped, at the least turn reaching its lower limit."""
+            w = _wrap(w)
+            return w + _TURN * np.ceil((lo[j] - w) / _TURN)
+
+        # each joint's values over the four branches (..., 4), joint by joint: a joint's
+        # turns are taken before the branches share them out (the same values, fewer)
+        sol = (
+            least_turn(q1, 0)[..., _BY_SHOULDER],
+            least_turn(q2, 1),
+            least_turn(q3, 2)[..., _BY_ELBOW],
+        )
+        valid = reachable[..., None] & (sol[0] <= hi[0]) & (sol[1] <= hi[1]) & (sol[2] <= hi[2])
+        move = np.abs(sol[0] - q_ref[..., 0:1])
+        for j in (1, 2):
+            move = np.maximum(move, np.abs(sol[j] - q_ref[..., j : j + 1]))
+        best = np.argmin(np.where(valid, move, np.inf), axis=-1)[..., None]
+        q = np.concatenate([np.take_along_axis(v, best, axis=-1) for v in sol], axis=-1)
         ok = valid.any(axis=-1)
         return np.where(ok[..., None], q, q_ref[..., :3]), ok
 

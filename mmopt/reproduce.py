@@ -4,6 +4,7 @@ runs measured (``results/summary.md``)."""
 
 from __future__ import annotations
 
+import importlib.util
 import shutil
 import time
 from collections.abc import Callable, Sequence
@@ -15,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from mmopt.crosscheck import crosscheck
-from mmopt.errors import ConfigError
+from mmopt.errors import ConfigError, MmoptError
 from mmopt.experiment import (
     SpectrumAtLag,
     paper_observations,
@@ -40,6 +41,17 @@ from mmopt.verify.rollouts import LOOPS
 
 #: The paper-rate problem behind the canonical results.
 PAPER_PROBLEM = "paper_experiment.toml"
+#: What the canonical results need beyond mmopt's own dependencies (the ``reproduce``
+#: extra, ``pip install -e ".[reproduce]"``): each module and what it makes.
+EXTRAS = {
+    "meshcat": "the paper's run in 3D (replay3d.html; the replay extra)",
+    "daqp": "the QP loop's rollouts, many cases at once, as results/ was made (the qp extra)",
+}
+
+
+def missing_extras() -> dict[str, str]:
+    """The modules of :data:`EXTRAS` this environment lacks, with what each makes."""
+    return {m: why for m, why in EXTRAS.items() if importlib.util.find_spec(m) is None}
 
 
 def _timeopt_row(name: str, report: dict[str, Any]) -> str:
@@ -369,6 +381,9 @@ def reproduce(
         raise ConfigError("--problems", str(problems_dir), f"{what} (*.toml); there is none")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ConfigError("--workers", workers, "a whole number >= 1")
+    if missing := missing_extras():  # refused before any work, not after a problem's run
+        lacking = "; ".join(f"{m}, for {why}" for m, why in missing.items())
+        raise MmoptError(f'the canonical results need {lacking}: pip install -e ".[reproduce]"')
     results.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     outcomes, job_seconds = _each_problem(files, results, ideal_hz, progress, workers)

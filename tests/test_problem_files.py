@@ -259,6 +259,22 @@ def test_reproduce_on_a_folder_without_problem_files_is_one_line(tmp_path, capsy
     assert not (tmp_path / "r").exists()
 
 
+def test_reproduce_without_its_extras_is_refused_before_any_work(tmp_path, capsys, monkeypatch):
+    # Without meshcat the paper's problem would fail at its 3D replay, and without DAQP the
+    # QP loop's rollouts would run one case at a time on another solver than results/'s:
+    # one line, naming each missing module and the install, and nothing written.
+    import importlib.util
+
+    find = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda m, *a: None if m in ("daqp", "meshcat") else find(m)
+    )
+    assert main(["reproduce", "--problems", str(PROBLEMS), "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "meshcat" in err[0] and "daqp" in err[0] and ".[reproduce]" in err[0]
+    assert not (tmp_path / "r").exists()
+
+
 def test_reproduce_runs_problems_in_processes_in_the_files_order(tmp_path):
     from mmopt.reproduce import _each_problem
 

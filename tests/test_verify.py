@@ -393,6 +393,21 @@ def test_the_qp_loop_sweep_rolls_out_one_state_a_cell_and_finds_the_stall():
     assert stall["first_counterexample_evaluations"] == stall["evaluations"]
 
 
+def test_qp_loop_rollouts_run_case_by_case_on_a_solver_without_a_batched_tick():
+    # OSQP's compiled tick serves one case (a machine without DAQP, the [qp] extra, rolls
+    # the QP loop out this way): N starts are N loops, each what it gives alone.
+    from mmopt.control.qp import QPController
+    from mmopt.verify.qp_loop import _rollout_problem, rollouts
+
+    paper = load_problem(PROBLEMS / "paper_experiment.toml")
+    assert not QPController(_rollout_problem(paper, 2.0, "osqp")).batched
+    s0, b0 = np.array([0.0, 0.0]), np.array([[0.0, -0.57], [0.05, -0.57]])  # the run's start
+    both = rollouts(paper, s0, b0, horizon=2.0, window=1.0, solver="osqp")
+    alone = [rollouts(paper, s0[k : k + 1], b0[k : k + 1], 2.0, 1.0, "osqp") for k in (0, 1)]
+    assert both.shape == (2,) and both.tolist() == np.concatenate(alone).tolist()
+    assert np.isfinite(both).all()
+
+
 @pytest.mark.slow
 def test_obstacle_placements_are_search_variables_and_find_the_planted_fault():
     from mmopt.verify.bounds import replay, search_bound

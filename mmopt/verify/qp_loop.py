@@ -127,13 +127,21 @@ def rollouts(
 ) -> np.ndarray:
     """N rollouts of the QP controller's loop from (s0, b0) at once, through the one
     closed loop (the QP controller serving the N cases at once, its compiled tick mapped
-    over them, when ``solver`` is DAQP): the progress over each one's final ``window`` as
-    a fraction of what the window allows; inf for a rollout that reached the path's end
-    or whose start the arm cannot take."""
+    over them, when ``solver`` is DAQP; a controller that cannot, on another solver, runs
+    them one loop each): the progress over each one's final ``window`` as a fraction of
+    what the window allows; inf for a rollout that reached the path's end or whose start
+    the arm cannot take."""
     p = _rollout_problem(problem, horizon, solver)
+    controller = QPController(p)
+    if len(s0) > 1 and not controller.batched:
+        one = [
+            rollouts(problem, s0[k : k + 1], b0[k : k + 1], horizon, window, solver)
+            for k in range(len(s0))
+        ]
+        return np.concatenate(one)
     cases = CaseStack.repeat(p, len(s0))
     progress = WindowProgress(len(s0), horizon - window)
-    end = run(cases, Start(s0, b0), controller=QPController(p), observers=[progress])
+    end = run(cases, Start(s0, b0), controller=controller, observers=[progress])
     fraction = score(problem, np.nan_to_num(progress.s_from), progress.arc, window)
     return np.where(end.completed | ~end.reachable, math.inf, fraction)
 

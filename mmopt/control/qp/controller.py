@@ -284,11 +284,17 @@ class QPController(Controller):
         return ArmCommand(s_dot, min(s + s_dot * dt, self.problem.path.s_end), coordination, target)
 
     # ------------------------------------------------------- N cases: the compiled tick
+    @property
+    def batched(self) -> bool:
+        """Whether it serves a loop's N cases at once (the compiled DAQP tick, mapped over
+        them); otherwise it runs one case at a time, as :class:`Controller` does."""
+        return self._tick is not None and self._tick.batched
+
     def _batch_mode(self, n: int) -> bool:
         """Whether the loop's N cases are served at once (by the compiled tick, mapped
         over them): from the first call with more than one case, on a controller that has
         the compiled tick. (Without it, the default: one case at a time.)"""
-        if self._batch is None and n > 1 and self._tick is not None and self._tick.batched:
+        if self._batch is None and n > 1 and self.batched:
             self._batch = _Cases(n)
         if self._batch is not None and len(self._batch.q) != n:
             raise ValueError(

@@ -738,3 +738,15 @@ def test_replays_in_one_closed_loop_give_each_starts_own_replay():
     for k, record in enumerate(together):
         assert record == replay(problem, b[k], s[k]), k
     assert replays(problem, np.zeros((0, 2)), np.zeros(0)) == []
+
+
+def test_the_qp_loop_says_when_its_rollouts_cannot_be_batched(monkeypatch):
+    import qpsolvers
+
+    from mmopt.verify.qp_loop import _fast_solver
+
+    assert _fast_solver() == "daqp"  # the test extra installs it
+    without = [s for s in qpsolvers.available_solvers if s != "daqp"]
+    monkeypatch.setattr(qpsolvers, "available_solvers", without)
+    with pytest.warns(UserWarning, match=r"one case at a time.*\[qp\]"):
+        assert _fast_solver() is None

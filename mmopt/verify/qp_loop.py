@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from collections.abc import Iterator, Sequence
 from dataclasses import replace
 from typing import Any
@@ -147,9 +148,18 @@ def rollouts(
 
 
 def _fast_solver() -> str | None:
+    """DAQP, whose compiled tick serves many cases at once, where it is installed; else
+    None (the problem's own solver, one case a loop, said once a process)."""
     import qpsolvers
 
-    return "daqp" if "daqp" in qpsolvers.available_solvers else None
+    if "daqp" in qpsolvers.available_solvers:
+        return "daqp"
+    warnings.warn(
+        "without DAQP the QP loop's rollouts run one case at a time on the problem's own "
+        'solver, many times slower: pip install -e ".[qp]" adds it',
+        stacklevel=2,
+    )
+    return None
 
 
 def _inside_qp_set(problem: Problem, b0: np.ndarray) -> np.ndarray:

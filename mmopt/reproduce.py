@@ -471,10 +471,13 @@ def _each_problem(
     """:func:`reproduce_problem` of each file, in the files' order, in ``workers`` local
     processes (:mod:`mmopt.parallel`; 1: in this process, with each problem's own bars;
     else one bar of problems), and each one's time [s]. A problem that fails is a section
-    that says what failed."""
+    that says what failed. The paper's problem starts first: it does the most (its run at
+    ideal rates, the spectrum's lags and the escape study besides), and started last it
+    would leave the other workers idle at the end."""
     workers = min(workers, len(files))
     own_bars = progress and workers == 1
-    jobs = [Job(reproduce_problem, (f, results, ideal_hz, own_bars)) for f in files]
+    order = sorted(range(len(files)), key=lambda i: files[i].name != PAPER_PROBLEM)
+    jobs = [Job(reproduce_problem, (files[i], results, ideal_hz, own_bars)) for i in order]
     bar = None
     if progress and not own_bars:
         from tqdm.auto import tqdm
@@ -485,9 +488,9 @@ def _each_problem(
     try:
         with closing(executor(workers, None, len(jobs))(jobs)) as each:
             for done in each:
-                f = files[done.index]
-                out[done.index] = _or_failure(f, done.result)
-                seconds[done.index] = done.seconds
+                i = order[done.index]
+                out[i] = _or_failure(files[i], done.result)
+                seconds[i] = done.seconds
                 if bar is not None:
                     bar.update()
     finally:

@@ -290,6 +290,24 @@ def test_reproduce_runs_problems_in_processes_in_the_files_order(tmp_path):
     assert all("refused" in o.section and "height restriction" in o.section for o in two)
 
 
+def test_reproduce_starts_the_papers_problem_first_and_reports_in_the_files_order(
+    tmp_path, monkeypatch
+):
+    from mmopt import reproduce as rep
+
+    started = []
+
+    def note(file, *args):
+        started.append(file.name)
+        return rep.ProblemOutcome(file.name, f"- `{file.name}`: fine")
+
+    monkeypatch.setattr(rep, "reproduce_problem", note)
+    files = [tmp_path / n for n in ("a.toml", rep.PAPER_PROBLEM, "b.toml")]
+    out, seconds = rep._each_problem(files, tmp_path, 1000.0, False, workers=1)
+    assert started == [rep.PAPER_PROBLEM, "a.toml", "b.toml"]
+    assert [o.file for o in out] == ["a.toml", rep.PAPER_PROBLEM, "b.toml"] and len(seconds) == 3
+
+
 def test_reproduce_records_a_problem_that_fails_and_goes_on(tmp_path, monkeypatch):
     from mmopt import reproduce as rep
 

@@ -406,6 +406,9 @@ def test_qp_loop_rollouts_run_case_by_case_on_a_solver_without_a_batched_tick():
     alone = [rollouts(paper, s0[k : k + 1], b0[k : k + 1], 2.0, 1.0, "osqp") for k in (0, 1)]
     assert both.shape == (2,) and both.tolist() == np.concatenate(alone).tolist()
     assert np.isfinite(both).all()
+    # and what DAQP's tick gives serving both in one loop (the same QP, another solver)
+    together = rollouts(paper, s0, b0, horizon=2.0, window=1.0, solver="daqp")
+    np.testing.assert_allclose(both, together, rtol=1e-6)
 
 
 @pytest.mark.slow

@@ -32,7 +32,14 @@ from mmopt.sim.loop import simulate
 from mmopt.sim.metrics import RunMetrics, compute_metrics
 from mmopt.sim.observers import MetricsObserver
 from mmopt.sim.trace import Trace
-from mmopt.verify.rollouts import IDEAL_RATES, Loop, own_run_starts, rollout, start_problem
+from mmopt.verify.rollouts import (
+    IDEAL_RATES,
+    Loop,
+    Replays,
+    own_run_starts,
+    rollout,
+    start_problem,
+)
 from mmopt.verify.search import (
     METHODS,
     Admit,
@@ -44,6 +51,7 @@ from mmopt.verify.search import (
     Judge,
     Measure,
     Minimisation,
+    Prefetch,
     check_methods,
     evaluate_starts,
     minimise_together,
@@ -133,29 +141,47 @@ def replay_many(
     """:func:`replay` of N starts in one closed loop (their margins (N,) by property, inf
     where :func:`replay` says None): the same runs, case by case (a test holds them to
     :func:`replay`'s), for the cost of about one. A start replayed before in this process
-    (the clearance and Theorem 2.1 searches of a seed start alike) is not run again."""
+    is not run again (:data:`REPLAYED`); a gripper on its desired point is that start
+    given as the point (``gripper`` None: every one there)."""
+    if gripper is None:  # the point the loop would start it on (the same numbers)
+        gripper = problems[0].path.position(np.asarray(s0, dtype=np.float64))
     keys = [
-        (p, loop.key, horizon, float(s), tuple(b), None if gripper is None else tuple(gripper[k]))
-        for k, (p, s, b) in enumerate(zip(problems, s0.tolist(), b0.tolist(), strict=True))
+        (p, loop.key, horizon, float(s), tuple(b), tuple(g))
+        for p, s, b, g in zip(problems, s0.tolist(), b0.tolist(), gripper.tolist(), strict=True)
     ]
-    known = {key: _REPLAYED[key] for key in keys if key in _REPLAYED}
-    new = [k for k, key in enumerate(keys) if key not in known]
-    if new:
+
+    def run(new: list[int]) -> list[dict[str, float]]:
         hz = REPLAY_HZ if loop.ideal_hz is not None else None
-        g = None if gripper is None else gripper[new]
         cases = CaseStack.of([problems[k] for k in new])
-        run = rollout_margins(cases, loop, s0[new], b0[new], g, horizon, hz)
-        for j, k in enumerate(new):
-            known[keys[k]] = {prop: float(v[j]) for prop, v in run.items()}
-            if len(_REPLAYED) >= REPLAYS_KEPT:
-                _REPLAYED.pop(next(iter(_REPLAYED)))
-            _REPLAYED[keys[k]] = known[keys[k]]
-    return {prop: np.array([known[key][prop] for key in keys]) for prop in PROPERTIES}
+        margins = rollout_margins(cases, loop, s0[new], b0[new], gripper[new], horizon, hz)
+        return [{prop: float(v[j]) for prop, v in margins.items()} for j in range(len(new))]
+
+    known = REPLAYED.many(keys, run)
+    return {prop: np.array([m[prop] for m in known]) for prop in PROPERTIES}
 
 
-#: Replays (:func:`replay_many`) kept per process, by start, the oldest dropped first.
-REPLAYS_KEPT = 256
-_REPLAYED: dict[tuple, dict[str, float]] = {}
+#: The bound replays (:func:`replay_many`) kept per process.
+REPLAYED = Replays(4096)
+
+
+def replay_candidates(loop: Loop) -> Prefetch:
+    """A round's candidates of the bound searches in ``loop`` replayed in one closed loop
+    (:func:`replay_many`), which each search's confirmation then reads."""
+
+    def prefetch(pending: Sequence[tuple[Batch, list[int]]]) -> None:
+        grippers = [
+            b.problem.path.position(b.s0[ks]) if b.gripper is None else b.gripper[ks]
+            for b, ks in pending
+        ]
+        replay_many(
+            [b.sample_problem(k) for b, ks in pending for k in ks],
+            loop,
+            np.concatenate([b.s0[ks] for b, ks in pending]),
+            np.concatenate([b.b0[ks] for b, ks in pending]),
+            np.concatenate(grippers),
+        )
+
+    return prefetch
 
 
 def search_score(problem: Problem, prop: str, margins: dict[str, np.ndarray]) -> np.ndarray:
@@ -280,7 +306,7 @@ def search_bounds(
         _minimisation(problem, prop, budget, seed, method, loop, batch, elite)
         for prop, method, seed in keys
     ]
-    outcomes = minimise_together(searches, measure(loop))
+    outcomes = minimise_together(searches, measure(loop), replay_candidates(loop))
     out = {}
     for (prop, method, seed), o in zip(keys, outcomes, strict=True):
         worst = o.best if math.isfinite(o.best) else None

@@ -22,7 +22,7 @@ its reference (:class:`Progress`).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -154,6 +154,35 @@ def own_run_starts(
     rows = np.flatnonzero(np.abs(phase - np.round(phase)) < 1e-9)
     rows = rows[trace.col("s")[rows] < p.path.s_end]
     return trace.col("s")[rows], trace.xyz("b")[rows], trace.xyz("g")[rows]
+
+
+class Replays:
+    """Replays kept by their start (a hashable key: the problem, the loop, the horizon and
+    the start's numbers), the oldest dropped first past ``kept``: a start replayed before in
+    this process is not run again (the clearance and Theorem 2.1 searches of a seed start
+    alike, and a round's candidates are replayed together before the searches confirm
+    them one by one: :data:`~mmopt.verify.search.Prefetch`)."""
+
+    def __init__(self, kept: int) -> None:
+        self.kept = kept
+        self._known: dict[Hashable, Any] = {}
+
+    def many(
+        self, keys: Sequence[Hashable], run: Callable[[list[int]], Sequence[Any]]
+    ) -> list[Any]:
+        """The replays of ``keys``, in order: those not kept are run at once by ``run``,
+        given their indices in ``keys`` (each distinct start once), and kept."""
+        new: dict[Hashable, int] = {}
+        for k, key in enumerate(keys):
+            if key not in self._known:
+                new.setdefault(key, k)
+        found = dict(zip(new, run(list(new.values())), strict=True)) if new else {}
+        out = [found[key] if key in found else self._known[key] for key in keys]
+        for key, value in found.items():
+            if len(self._known) >= self.kept:
+                self._known.pop(next(iter(self._known)))
+            self._known[key] = value
+        return out
 
 
 class Progress:

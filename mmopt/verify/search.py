@@ -235,6 +235,12 @@ Measure = Callable[..., dict[str, np.ndarray]]
 Judge = Callable[[Batch, dict[str, np.ndarray]], Evaluation]
 
 
+#: ``prefetch(pending)``: told, each round of :func:`minimise_together` before the searches
+#: take their evaluations, the samples each will ask its ``confirm`` about, as ``(batch,
+#: ks)`` pairs (:meth:`Minimisation.candidates`): their replays can then run in one closed
+#: loop, the confirmations reading them (a store by start: :class:`~.rollouts.Replays`).
+Prefetch = Callable[[Sequence[tuple[Batch, list[int]]]], None]
+
 #: A focused proposal draws up to this many uniform samples per sample it keeps.
 FOCUS_DRAWS = 20
 #: Samples below the threshold replayed per round at most, in the order they were drawn.
@@ -365,6 +371,12 @@ class Minimisation:
             return x, s0, b0, self.base.take(np.zeros(len(x), dtype=int))
         return x, s0, b0, range_cases(self.problem, x[:, 3 : 3 + self.extra], self.base)
 
+    def candidates(self, objective: np.ndarray) -> list[int]:
+        """The samples of a round (by their ``objective``) that :meth:`take` asks
+        ``confirm`` about: those below the threshold, in the order they were drawn, at
+        most :data:`CONFIRM_PER_ROUND`."""
+        return np.flatnonzero(objective < self.threshold)[:CONFIRM_PER_ROUND].tolist()
+
     def take(self, batch: Batch, evaluation: Evaluation) -> None:
         """The round's evaluation: replay the samples below the threshold, in the order they
         were drawn (at most :data:`CONFIRM_PER_ROUND`), the search ending on the first
@@ -374,7 +386,7 @@ class Minimisation:
         objective, rank, detail = evaluation
         self.tried |= coverage.visited(self.problem, batch.x[:, :3])
         self.best = min(self.best, float(np.min(objective)))
-        ks = np.flatnonzero(objective < self.threshold)[:CONFIRM_PER_ROUND].tolist()
+        ks = self.candidates(objective)
         for k, found in zip(ks, self.confirm(batch, ks, detail) if ks else (), strict=True):
             if found is not None:
                 if batch.position is not None:
@@ -423,7 +435,9 @@ def minimise(
 
 
 def minimise_together(
-    searches: Sequence[tuple[Minimisation, Judge]], measure: Measure
+    searches: Sequence[tuple[Minimisation, Judge]],
+    measure: Measure,
+    prefetch: Prefetch | None = None,
 ) -> list[Outcome]:
     """Run ``searches`` (each with its judge) in step: each round, every search still
     going draws its batch, the batches are measured in one call of ``measure`` (one closed
@@ -431,9 +445,11 @@ def minimise_together(
     cases'; a batch drawn twice, as baselines of one seed draw it, measured once; the
     grippers of batches that start them on the desired point given as those points where
     others start them off it; each start stopped at its own search's
-    :attr:`CrossEntropy.stop_above`), and each search takes its own slice. Each search's
-    outcome is what :func:`minimise` gives it alone: its samples and choices depend on its
-    own batches only, and each case of a closed loop runs as it would alone."""
+    :attr:`CrossEntropy.stop_above`), and each search takes its own slice, ``prefetch``
+    (if given) first told every search's candidates of the round, so that their replays
+    run together. Each search's outcome is what :func:`minimise` gives it alone: its
+    samples and choices depend on its own batches only, and each case of a closed loop
+    runs as it would alone."""
     while True:
         batches = {
             i: b for i, (search, _) in enumerate(searches) if (b := search.next_batch()) is not None
@@ -466,10 +482,20 @@ def minimise_together(
         )
         ends = np.cumsum([0] + [len(b.s0) for b in unique])
         where = {key: slice(ends[j], ends[j + 1]) for j, key in enumerate(first)}
+        judged = {
+            i: searches[i][1](b, {k: v[where[keys[i]]] for k, v in measured.items()})
+            for i, b in batches.items()
+        }
+        if prefetch is not None:
+            pending = [
+                (b, ks)
+                for i, b in batches.items()
+                if (ks := searches[i][0].candidates(judged[i].objective))
+            ]
+            if pending:
+                prefetch(pending)
         for i, b in batches.items():
-            rows = where[keys[i]]
-            search, judge = searches[i]
-            search.take(b, judge(b, {k: v[rows] for k, v in measured.items()}))
+            searches[i][0].take(b, judged[i])
     return [search.outcome() for search, _ in searches]
 
 

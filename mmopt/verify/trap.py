@@ -33,7 +33,14 @@ from mmopt.problem import Problem
 from mmopt.sim.batch import simulate_batch
 from mmopt.sim.cases import CaseStack
 from mmopt.sim.engine import Tick
-from mmopt.verify.rollouts import IDEAL_RATES, IDEAL_SEARCH_HZ, Loop, Progress, start_problem
+from mmopt.verify.rollouts import (
+    IDEAL_RATES,
+    IDEAL_SEARCH_HZ,
+    Loop,
+    Progress,
+    Replays,
+    start_problem,
+)
 from mmopt.verify.rollouts import rollout as run_rollouts
 from mmopt.verify.search import (
     METHODS,
@@ -43,6 +50,7 @@ from mmopt.verify.search import (
     Judge,
     Measure,
     Minimisation,
+    Prefetch,
     check_methods,
     minimise_together,
 )
@@ -116,13 +124,38 @@ def replay_many(
 ) -> list[dict[str, Any]]:
     """:func:`replay` of N starts (case k in ``problems[k]``), their runs batched in one
     closed loop (:func:`~mmopt.sim.batch.simulate_batch`: each the run it would be alone).
+    A start replayed before in this process is not run again (:data:`REPLAYED`).
 
     Raises:
         ConfigError: if the arm cannot take a start (as :func:`~mmopt.sim.loop.simulate`).
     """
+    s0, b0 = np.asarray(s0, dtype=np.float64), np.asarray(b0, dtype=np.float64)
+    keys = [
+        (p, loop.key, horizon, float(s), tuple(b))
+        for p, s, b in zip(problems, s0.tolist(), b0.tolist(), strict=True)
+    ]
+
+    def run(new: list[int]) -> list[dict[str, Any]]:
+        return _replays([problems[k] for k in new], loop, s0[new], b0[new], horizon)
+
+    return [dict(r) for r in REPLAYED.many(keys, run)]
+
+
+#: The trap replays (:func:`replay_many`) kept per process.
+REPLAYED = Replays(4096)
+
+
+def _replays(
+    problems: Sequence[Problem],
+    loop: Loop,
+    s0: np.ndarray,
+    b0: np.ndarray,
+    horizon: float,
+) -> list[dict[str, Any]]:
+    """:func:`replay_many`'s runs, every one."""
     starts = [
         start_problem(p, loop, float(s), b, horizon)
-        for p, s, b in zip(problems, s0, np.asarray(b0), strict=True)
+        for p, s, b in zip(problems, s0, b0, strict=True)
     ]
     batch = simulate_batch(starts, record=True)
     if error := next((e for e in batch.errors if e), None):
@@ -173,6 +206,22 @@ def _trap_search(
     return search, judge
 
 
+def replay_candidates(loop: Loop) -> Prefetch:
+    """A round's candidates of the trap searches in ``loop`` replayed in one closed loop
+    (:func:`replay_many`), which each search's confirmation then reads (a search stops at
+    its first confirmed: the rest of its candidates ran in the same loop, at little cost)."""
+
+    def prefetch(pending: Sequence[tuple[Batch, list[int]]]) -> None:
+        replay_many(
+            [b.sample_problem(k) for b, ks in pending for k in ks],
+            loop,
+            np.concatenate([b.s0[ks] for b, ks in pending]),
+            np.concatenate([b.b0[ks] for b, ks in pending]),
+        )
+
+    return prefetch
+
+
 def measure(loop: Loop) -> Measure:
     """The trap searches' measure in ``loop``: each rollout's progress (:func:`rollout`),
     each stopped once its score passes its ``stop_above`` (N,) if given (inf: never)."""
@@ -219,7 +268,7 @@ def search_traps_together(
         each["random"] = random_seeds
     keys = [(m, seed) for m in check_methods(methods) for seed in each[m]]
     searches = [_trap_search(problem, loop, budget, seed, settings[m]) for m, seed in keys]
-    outcomes = minimise_together(searches, measure(loop))
+    outcomes = minimise_together(searches, measure(loop), replay_candidates(loop))
     return {
         (m, seed): o.result(METHODS[m], seed, loop=loop.key, best_score=o.best)
         for (m, seed), o in zip(keys, outcomes, strict=True)

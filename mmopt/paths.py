@@ -177,8 +177,9 @@ class PolylinePath:
 
     def _segment(self, s: ArrayLike) -> tuple[FloatArray, np.ndarray]:
         u = _clamp(s, self.s_end)
-        i = np.clip(np.searchsorted(self._cum, u, side="right") - 1, 0, len(self._cum) - 2)
-        return u, i
+        # the segment whose start is the last vertex at or before u (the last at s_end):
+        # how many inner vertices lie at or before u
+        return u, np.searchsorted(self._cum[1:-1], u, side="right")
 
     def position(self, s: ArrayLike) -> FloatArray:
         u, i = self._segment(s)

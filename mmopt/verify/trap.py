@@ -33,6 +33,7 @@ from mmopt.problem import Problem
 from mmopt.sim.batch import simulate_batch
 from mmopt.sim.cases import CaseStack
 from mmopt.sim.engine import Tick
+from mmopt.sim.metrics import compute_metrics
 from mmopt.verify.rollouts import (
     IDEAL_RATES,
     IDEAL_SEARCH_HZ,
@@ -157,11 +158,12 @@ def _replays(
         start_problem(p, loop, float(s), b, horizon)
         for p, s, b in zip(problems, s0, b0, strict=True)
     ]
-    batch = simulate_batch(starts, record=True)
+    # the metrics from each trace at the end, in one block (not folded tick by tick)
+    batch = simulate_batch(starts, metrics=False, record=True)
     if error := next((e for e in batch.errors if e), None):
         raise ConfigError("start", error, "a start the arm can take")
     out = []
-    for p, s, b, trace, run in zip(problems, s0, b0, batch.traces, batch.runs, strict=True):
+    for p, start, s, b, trace in zip(problems, starts, s0, b0, batch.traces, strict=True):
         s_run = trace.col("s")
         speed = np.linalg.norm(p.path.derivative(s_run[:-1]), axis=-1)
         travelled = float(np.sum(np.diff(s_run) * speed))
@@ -173,7 +175,7 @@ def _replays(
                 "s_end_reached": bool(trace.info["completed"]),
                 "confirmed": fraction < TRAP_FRACTION and not trace.info["completed"],
                 "base_motion": float(np.hypot(*(trace.xyz("b")[-1] - b))),
-                "longest_stall": run.longest_stall,
+                "longest_stall": compute_metrics(trace, start).longest_stall,
                 "loop": loop.key,
             }
         )

@@ -701,11 +701,83 @@ def test_replays_run_together_are_each_start_replayed_alone():
                 assert together[prop][k] == pytest.approx(want, abs=1e-12), (loop.key, k, prop)
         assert together["clearance"][0] < 0 < together["clearance"][2]  # a break and none
         runs = trap.replay_many([case, problem, case], loop, s0, b0, horizon=12.0)
+        trap.REPLAYED.clear()  # each replayed alone, not read back from the store
         for k, p in enumerate([case, problem, case]):
             alone = trap.replay(p, loop, float(s0[k]), b0[k], horizon=12.0)
+            trap.REPLAYED.clear()
             assert runs[k].keys() == alone.keys()
             for key, value in alone.items():
                 assert runs[k][key] == pytest.approx(value, abs=1e-9), (loop.key, k, key)
+
+
+def test_the_replay_store_runs_each_new_start_once_and_keeps_the_newest():
+    from mmopt.verify.rollouts import Replays
+
+    store, calls = Replays(kept=3), []
+
+    def run(new: list[int]) -> list[str]:
+        calls.append(new)
+        return [f"run{k}" for k in new]
+
+    assert store.many(["a", "b", "a"], run) == ["run0", "run1", "run0"]
+    assert calls == [[0, 1]]  # a start given twice runs once
+    assert store.many(["b", "c", "d"], run) == ["run1", "run1", "run2"]
+    assert calls[-1] == [1, 2]  # "b" was kept; "a", the oldest, made room for "d"
+    assert store.many(["a"], run) == ["run0"] and calls[-1] == [0]
+
+
+def test_a_rounds_replays_run_together_and_the_searches_find_what_they_find_alone(monkeypatch):
+    # The bound searches of one loop (every property, both methods, two seeds): with the
+    # round's candidates replayed in one closed loop each round (the prefetch) and without.
+    import mmopt.verify.bounds as bounds
+    from mmopt.verify.search import minimise_together
+
+    problem = load_problem(PROBLEMS / "fault_obstacle_placement.toml")
+    methods = ("cross-entropy", "random")
+    keys = [(p, m, s) for s in (0, 1) for p in bounds.PROPERTIES for m in methods]
+    real, loops = bounds.rollout_margins, []
+
+    def counted(cases, *args, **kwargs):
+        loops.append(len(cases))
+        return real(cases, *args, **kwargs)
+
+    monkeypatch.setattr(bounds, "rollout_margins", counted)
+    outcomes, replays = {}, {}
+    for prefetch in (True, False):
+        bounds.REPLAYED.clear()
+        loops.clear()
+        searches = [
+            bounds._minimisation(problem, p, 300, s, m, IDEAL_RATES, 100, 10) for p, m, s in keys
+        ]
+        fetch = bounds.replay_candidates(IDEAL_RATES) if prefetch else None
+        outcomes[prefetch] = minimise_together(searches, bounds.measure(IDEAL_RATES), fetch)
+        replays[prefetch] = len(loops) - 3  # less the rounds' own loops (300 rollouts of 100)
+    for a, b in zip(outcomes[True], outcomes[False], strict=True):
+        assert (a.evaluations, a.drawn, a.best, a.found) == (
+            b.evaluations,
+            b.drawn,
+            b.best,
+            b.found,
+        )
+    assert any(o.found is not None for o in outcomes[True])  # replays were asked for
+    assert 1 <= replays[True] < replays[False]
+
+
+def test_a_trap_replays_longest_stall_from_its_trace_is_the_one_folded_tick_by_tick():
+    from mmopt.sim.batch import simulate_batch
+    from mmopt.verify import trap
+    from mmopt.verify.rollouts import PAPER_RATES, start_problem
+
+    problem = load_problem(PROBLEMS / "paper_experiment.toml")
+    # a start next to eq. (6)'s saddle, the obstacle where the search placed it (the
+    # canonical report's longest stall)
+    problem = problem.with_values({"obstacles[0].at": [1.0541638820009354, -0.28970779666761415]})
+    s0, b0 = 1.4854036497849525, np.array([0.7954200395430445, -0.4415353790548341])
+    for loop in (IDEAL_RATES, PAPER_RATES):
+        trap.REPLAYED.clear()
+        rep = trap.replay(problem, loop, s0, b0, horizon=40.0)
+        folded = simulate_batch([start_problem(problem, loop, s0, b0, 40.0)]).runs[0]
+        assert rep["longest_stall"] == folded.longest_stall > 20.0, loop.key
 
 
 def test_a_deadlock_replay_stops_once_the_reference_has_moved_and_decides_as_the_whole_run():

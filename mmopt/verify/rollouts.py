@@ -184,6 +184,10 @@ class Replays:
             self._known[key] = value
         return out
 
+    def clear(self) -> None:
+        """Forget every replay kept."""
+        self._known.clear()
+
 
 class Progress:
     """How far each rollout's reference moved along the path [m of arc]: ``s_dot |r'(s)|``

@@ -10,6 +10,13 @@ equation): for a vector r from the base, ``rho(r) = sqrt(x^2 + y^2)`` (distance
 from the arm's vertical axis), ``d(r) = |r|`` (distance from the shoulder) and
 ``n(r) = (x, y, 0) / rho`` (eq. 1). Where a direction is undefined (a zero vector) the
 laws use :data:`mmopt.geometry.FALLBACK_DIRECTION`, the inertial +x axis.
+
+Each law the closed loop calls every tick also has an ``*_unchecked`` form: the same
+arithmetic, on inputs already checked (float64 arrays, finite, broadcasting; parameters
+positive). The loop's ticks (:func:`mmopt.control.reactive.base_law`,
+:func:`~mmopt.control.reactive.arm_law`) check their own inputs once and chain these: each
+law's output is finite for finite inputs (or the law says it overflowed), so the checks
+between the laws of one tick are already made.
 """
 
 from __future__ import annotations
@@ -58,6 +65,12 @@ def _finite_result(out: FloatArray, what: str, names: str) -> FloatArray:
     return out
 
 
+def positive(x: ArrayLike, name: str) -> FloatArray:
+    """``x`` as a float64 array, every entry finite and positive (ConfigError naming
+    ``name`` otherwise)."""
+    return _positive_array(x, name)
+
+
 def _positive_array(x: ArrayLike, name: str) -> FloatArray:
     a = as_scalars(x, name)
     if not (a > 0.0).all():
@@ -73,7 +86,11 @@ def arm_coordination_gain(p: FloatArray, d: FloatArray, bands: Bands) -> FloatAr
     1 beyond R_UA. 0 elsewhere (the dead zone). Where a lower and an upper case both hold
     (only above the height restriction) the lower case wins.
     """
-    p, d = as_scalars(p, "rho"), as_scalars(d, "d")
+    return _gain(as_scalars(p, "rho"), as_scalars(d, "d"), bands)
+
+
+def _gain(p: FloatArray, d: FloatArray, bands: Bands) -> FloatArray:
+    """:func:`arm_coordination_gain` of checked ``p`` and ``d``."""
     with np.errstate(over="ignore"):  # a huge distance saturates the ramp, as it should
         lower = -clamp((bands.r_lg - p) / (bands.r_lg - bands.r_la), 0.0, 1.0)
         upper = clamp((d - bands.r_ug) / (bands.r_ua - bands.r_ug), 0.0, 1.0)
@@ -97,14 +114,21 @@ def arm_coordination(r_dgb: ArrayLike, bands: Bands, v_max: ArrayLike) -> FloatA
     with d; where both hold the lower case wins; at rho = 0 (direction undefined) n = +x, so
     the base backs away along -x.
     """
-    r = as_vectors(r_dgb, "r_dgb")
-    v = _positive_array(v_max, "v_max")
-    # a distance past the largest float (|r| overflows) is beyond every band: saturated
-    top = np.finfo(np.float64).max
+    return arm_coordination_unchecked(
+        as_vectors(r_dgb, "r_dgb"), bands, _positive_array(v_max, "v_max")
+    )
+
+
+#: The largest float: a distance past it (|r| overflows) is beyond every band.
+_TOP = float(np.finfo(np.float64).max)
+
+
+def arm_coordination_unchecked(r: FloatArray, bands: Bands, v: FloatArray) -> FloatArray:
+    """:func:`arm_coordination` of checked inputs (module docstring)."""
     with np.errstate(over="ignore"):
         n, p = planar_direction(r)
         d = spherical_distance(r)
-    g = arm_coordination_gain(np.minimum(p, top), np.minimum(d, top), bands)
+    g = _gain(np.minimum(p, _TOP), np.minimum(d, _TOP), bands)
     return (g * v)[..., None] * n
 
 
@@ -115,7 +139,10 @@ def obstacle_gain(distance: ArrayLike, field: ObstacleField) -> FloatArray:
     points dist = R_L and dist = R_U out of every case; the ramp is continuous there, so we
     close it on both ends.)
     """
-    dist = as_scalars(distance, "distance")
+    return _obstacle_gain(as_scalars(distance, "distance"), field)
+
+
+def _obstacle_gain(dist: FloatArray, field: ObstacleField) -> FloatArray:
     with np.errstate(over="ignore"):  # a huge distance saturates the ramp, as it should
         return clamp((field.r_u - dist) / (field.r_u - field.r_l), 0.0, 1.0)
 
@@ -129,7 +156,15 @@ def repulsion_from(
     direction from their closest point, Section 2.2).
     """
     unit = as_vectors(away, "away")
-    return (obstacle_gain(distance, field) * _positive_array(v_max, "v_max"))[..., None] * unit
+    dist = as_scalars(distance, "distance")
+    return repulsion_from_unchecked(dist, unit, field, _positive_array(v_max, "v_max"))
+
+
+def repulsion_from_unchecked(
+    distance: FloatArray, away: FloatArray, field: ObstacleField, v_max: FloatArray
+) -> FloatArray:
+    """:func:`repulsion_from` of checked inputs (module docstring)."""
+    return (_obstacle_gain(distance, field) * v_max)[..., None] * away
 
 
 def obstacle_repulsion(r_ob: ArrayLike, field: ObstacleField, v_max: ArrayLike) -> FloatArray:
@@ -174,7 +209,13 @@ def combine_repulsions(
     """
     v = as_vectors(v_each, "v_each")
     dist = as_scalars(distance, "distance")
-    vmax = _positive_array(v_max, "v_max")
+    return combine_repulsions_unchecked(v, dist, field, _positive_array(v_max, "v_max"))
+
+
+def combine_repulsions_unchecked(
+    v: FloatArray, dist: FloatArray, field: ObstacleField, vmax: FloatArray
+) -> FloatArray:
+    """:func:`combine_repulsions` of checked inputs (module docstring)."""
     if v.shape[-2] == 0:
         return np.zeros((*v.shape[:-2], 3))
     if field.policy == "nearest":
@@ -205,6 +246,12 @@ def escape_condition(
     v_ba, v_bo = as_vectors(v_ba, "v_ba"), as_vectors(v_bo, "v_bo")
     v_max = _positive_array(v_max, "v_max")
     _batch(v_ba=v_ba, v_bo=v_bo)
+    return _escape_condition(v_ba, v_bo, v_max, escape)
+
+
+def _escape_condition(
+    v_ba: FloatArray, v_bo: FloatArray, v_max: FloatArray, escape: Escape
+) -> FloatArray:
     tol = escape.tol * v_max
     cancel = spherical_distance(0.5 * v_ba + 0.5 * v_bo) <= 0.5 * tol
     full = np.abs(spherical_distance(v_ba) - v_max) <= tol
@@ -243,10 +290,17 @@ def arbitration(
     b = as_vectors(v_bo, "v_bo")
     v = _positive_array(v_max, "v_max")
     _batch(v_ba=a, v_bo=b)
+    return arbitration_unchecked(a, b, v, escape)
+
+
+def arbitration_unchecked(
+    a: FloatArray, b: FloatArray, v: FloatArray, escape: Escape = _DEFAULT_ESCAPE
+) -> tuple[FloatArray, np.ndarray]:
+    """:func:`arbitration` of checked inputs (module docstring)."""
     mean = 0.5 * a + 0.5 * b  # halves first: no overflow (the same bits as 0.5 (a + b))
     if not escape.enabled:
         return mean, np.zeros(mean.shape[:-1], dtype=bool)
-    hit = escape_condition(a, b, v, escape)
+    hit = _escape_condition(a, b, v, escape)
     if not hit.any():
         return mean, hit
     n, _ = planar_direction(a)
@@ -268,7 +322,11 @@ def coordination_factor(r_dgb: ArrayLike, bands: Bands) -> FloatArray:
         r_dgb: Desired gripper position from the base (..., 3) [m].
         bands: The distance bands.
     """
-    r = as_vectors(r_dgb, "r_dgb")
+    return coordination_factor_unchecked(as_vectors(r_dgb, "r_dgb"), bands)
+
+
+def coordination_factor_unchecked(r: FloatArray, bands: Bands) -> FloatArray:
+    """:func:`coordination_factor` of a checked ``r`` (module docstring)."""
     d = spherical_distance(r)
     with np.errstate(over="ignore"):  # a huge distance saturates the ramp, as it should
         p = np.hypot(r[..., 0], r[..., 1])
@@ -321,6 +379,14 @@ def reference_rate(
     speed = _positive_array(v0, "v0")
     c = coordination_factor(r_dgb, bands) if coordination is None else coordination
     _batch(dr_ds=dr, r_g_err=err, r_dgb=np.asarray(r_dgb, dtype=np.float64))
+    return reference_rate_unchecked(dr, err, speed, c)
+
+
+def reference_rate_unchecked(
+    dr: FloatArray, err: FloatArray, speed: FloatArray, c: FloatArray
+) -> FloatArray:
+    """:func:`reference_rate` of checked inputs and the coordination factor ``c``
+    (module docstring); InputError as it, where finite inputs overflow."""
     with np.errstate(over="ignore"):
         rate = (
             speed
@@ -357,10 +423,23 @@ def gripper_position_command(r_gb: ArrayLike, r_dgb: ArrayLike, gamma: ArrayLike
     """
     now = as_vectors(r_gb, "r_gb")
     goal = as_vectors(r_dgb, "r_dgb")
+    _batch(r_gb=now, r_dgb=goal)
+    return gripper_position_command_unchecked(now, goal, blend(gamma))
+
+
+def blend(gamma: ArrayLike) -> FloatArray:
+    """``gamma`` of the position form of eq. (13), checked: in (0, 1) (ConfigError else)."""
     g = _positive_array(gamma, "gamma")
     if not (g < 1.0).all():
         raise ConfigError("gamma", gamma, "a value in (0, 1) for the position form of eq. (13)")
-    _batch(r_gb=now, r_dgb=goal)
+    return g
+
+
+def gripper_position_command_unchecked(
+    now: FloatArray, goal: FloatArray, g: FloatArray
+) -> FloatArray:
+    """:func:`gripper_position_command` of checked inputs (``g``: :func:`blend`'s) (module
+    docstring); InputError as it, where finite inputs overflow."""
     with np.errstate(over="ignore", invalid="ignore"):
         out = now + g[..., None] * (goal - now)
     return _finite_result(out, "the command", "r_gb, r_dgb")

@@ -26,7 +26,7 @@ from mmopt.geometry import (
     polygon_closest_point,
     unit_planar,
 )
-from mmopt.laws import combine_repulsions, repulsion_from
+from mmopt.laws import combine_repulsions_unchecked, positive, repulsion_from_unchecked
 from mmopt.params import ObstacleField
 
 
@@ -277,10 +277,14 @@ def obstacle_behaviour(
         obstacle (...) [m] (``inf`` with no obstacles).
     """
     b = as_vectors(base, "base", dim=2)
-    vmax = np.asarray(v_max, dtype=np.float64)
     if not obstacles:
         return np.zeros((*b.shape[:-1], 3)), np.full(b.shape[:-1], np.inf)
+    vmax = positive(v_max, "v_max")
+    # each obstacle's distance and direction are finite for a finite base: the laws take
+    # them as they are (their unchecked forms, mmopt.laws)
     offsets = [o.offset(b) for o in obstacles]
     dist = np.stack([o.distance for o in offsets], axis=-1)
-    v_each = np.stack([repulsion_from(o.distance, o.away, field, vmax) for o in offsets], axis=-2)
-    return combine_repulsions(v_each, dist, field, vmax), dist.min(axis=-1)
+    v_each = np.stack(
+        [repulsion_from_unchecked(o.distance, o.away, field, vmax) for o in offsets], axis=-2
+    )
+    return combine_repulsions_unchecked(v_each, dist, field, vmax), dist.min(axis=-1)

@@ -17,7 +17,7 @@ import numpy as np
 
 from mmopt import laws
 from mmopt.control.base import ArmCommand, BaseCommand, Controller
-from mmopt.geometry import FloatArray
+from mmopt.geometry import FloatArray, as_scalars, as_vectors
 from mmopt.obstacles import obstacle_behaviour
 from mmopt.problem import Problem
 
@@ -47,11 +47,13 @@ def base_law(p: Any, s: FloatArray, r_b_hat: FloatArray) -> BaseCommand:
 def base_law_at(p: Any, r_dg: FloatArray, r_b_hat: FloatArray) -> BaseCommand:
     """:func:`base_law` for desired gripper positions ``r_dg`` (..., 3) [m] given as they
     are, not as a point of the path (the verifier's equilibria, at any point in space)."""
-    v_max = p.gains.v_max
-    r_dgb = r_dg - lift(r_b_hat)
-    v_ba = laws.arm_coordination(r_dgb, p.bands, v_max)
-    v_bo, _ = obstacle_behaviour(r_b_hat, p.obstacles, p.field, v_max)
-    v_b, escape = laws.arbitration(v_ba, v_bo, v_max, p.escape)
+    # the inputs checked once; the laws chained in their unchecked forms (mmopt.laws)
+    v_max = laws.positive(p.gains.v_max, "v_max")
+    b = as_vectors(r_b_hat, "r_b_hat", dim=2)
+    r_dgb = as_vectors(r_dg, "r_dg") - lift(b)
+    v_ba = laws.arm_coordination_unchecked(r_dgb, p.bands, v_max)
+    v_bo, _ = obstacle_behaviour(b, p.obstacles, p.field, v_max)
+    v_b, escape = laws.arbitration_unchecked(v_ba, v_bo, v_max, p.escape)
     return BaseCommand(v_b, v_ba, v_bo, escape)
 
 
@@ -74,20 +76,23 @@ def arm_law(
         v_b: The base commands in force (..., 3) [m/s].
         dt: The arm tick [s].
     """
-    b = lift(r_b_hat)
+    # the inputs checked once; the laws chained in their unchecked forms (mmopt.laws)
+    as_scalars(s, "s")  # (s itself taken as given: one point stays a number)
+    b = lift(as_vectors(r_b_hat, "r_b_hat", dim=2))
+    r_gb = as_vectors(r_gb, "r_gb")
     r_dgb = p.path.position(s) - b
-    v0 = p.nominal_speed(s)
-    coordination = laws.coordination_factor(r_dgb, p.bands)
-    s_dot = laws.reference_rate(
-        p.path.derivative(s), r_dgb - r_gb, r_dgb, p.bands, v0, coordination
-    )
+    v0 = laws.positive(p.nominal_speed(s), "v0")
+    coordination = laws.coordination_factor_unchecked(r_dgb, p.bands)
+    s_dot = laws.reference_rate_unchecked(p.path.derivative(s), r_dgb - r_gb, v0, coordination)
     s_next = np.minimum(s + s_dot * dt, p.path.s_end)
     r_dgb_next = p.path.position(s_next) - b
     if p.gains.gripper == "position":
-        target = laws.gripper_position_command(r_gb, r_dgb_next, p.gains.gamma)
+        gamma = laws.blend(p.gains.gamma)
+        target = laws.gripper_position_command_unchecked(r_gb, r_dgb_next, gamma)
     else:
-        blend = -np.expm1(-np.asarray(p.gains.gamma) * dt)
-        target = laws.gripper_position_command(r_gb, r_dgb_next, blend) - v_b * dt
+        gamma = laws.blend(-np.expm1(-np.asarray(p.gains.gamma) * dt))
+        v_b = as_vectors(v_b, "v_b")
+        target = laws.gripper_position_command_unchecked(r_gb, r_dgb_next, gamma) - v_b * dt
     return ArmCommand(s_dot, s_next, coordination, target)
 
 

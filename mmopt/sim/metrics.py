@@ -303,12 +303,16 @@ def _obstacle_rates(obstacles: Any, b: FloatArray, bv: FloatArray) -> tuple[Floa
         raise ValueError(f"a block of {n} cases must have one row each (it has {k})")
     flat_b, flat_v = b.reshape(n * k, 2), bv.reshape(n * k, 2)
     offsets = [o.offset(flat_b) for o in obstacles]
-    dist = np.stack([o.distance for o in offsets], axis=-1)
-    j = np.argmin(dist, axis=-1)
-    rows = np.arange(n * k)
-    away = np.stack([o.away for o in offsets], axis=-2)[rows, j, :2]
+    if len(offsets) == 1:  # the nearest is the one
+        nearest, away = offsets[0].distance, offsets[0].away[:, :2]
+    else:
+        dist = np.stack([o.distance for o in offsets], axis=-1)
+        j = np.argmin(dist, axis=-1)
+        rows = np.arange(n * k)
+        nearest = dist[rows, j]
+        away = np.stack([o.away for o in offsets], axis=-2)[rows, j, :2]
     rate = np.einsum("ni,ni->n", flat_v, away)
-    return dist[rows, j].reshape(n, k), rate.reshape(n, k)
+    return nearest.reshape(n, k), rate.reshape(n, k)
 
 
 _INF = math.inf

@@ -71,6 +71,7 @@ class MetricsObserver:
     def __init__(self, n: int, margins_only: bool = False) -> None:
         self._n, self._margins_only = n, margins_only
         self._acc: MetricsAccumulator | None = None
+        self._params_of: tuple[Any, MetricParams] | None = None  # (cases, their parameters)
         self.runs: list[RunMetrics | None] = [None] * n
         self.margins = {k: np.full(n, np.inf) for k in Margins._fields}
 
@@ -83,7 +84,14 @@ class MetricsObserver:
                 solver=blk.solver_failures is not None,
                 margins_only=self._margins_only,
             )
-        self._acc.update(blk, MetricParams.of(tick.cases))
+        self._acc.update(blk, self._params(tick.cases))
+
+    def _params(self, cases: Any) -> MetricParams:
+        """The metrics' parameters of the active cases, made again only when they change
+        (the loop's stack of cases is replaced, never changed, when cases leave)."""
+        if self._params_of is None or self._params_of[0] is not cases:
+            self._params_of = (cases, MetricParams.of(cases))
+        return self._params_of[1]
 
     def finish(self, finish: Finish) -> None:
         acc = self._acc

@@ -152,6 +152,8 @@ class PolylinePath:
     points: tuple[tuple[float, float, float], ...]
     _p: FloatArray = field(init=False, repr=False, compare=False)
     _cum: FloatArray = field(init=False, repr=False, compare=False)
+    _span: FloatArray = field(init=False, repr=False, compare=False)
+    _delta: FloatArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         p = _points(self.points, "path.points", 2)
@@ -166,6 +168,10 @@ class PolylinePath:
         object.__setattr__(self, "points", tuple(map(tuple, p.tolist())))
         object.__setattr__(self, "_p", p)
         object.__setattr__(self, "_cum", np.concatenate([[0.0], np.cumsum(seg)]))
+        # per segment: its start's arc length, its length in arc and its vector (the same
+        # differences position and derivative took point by point, once)
+        object.__setattr__(self, "_span", np.diff(self._cum))
+        object.__setattr__(self, "_delta", np.diff(p, axis=0))
 
     @property
     def s_end(self) -> float:
@@ -183,14 +189,12 @@ class PolylinePath:
 
     def position(self, s: ArrayLike) -> FloatArray:
         u, i = self._segment(s)
-        a, b = self._p[i], self._p[i + 1]
-        t = (u - self._cum[i]) / (self._cum[i + 1] - self._cum[i])
-        return a + t[..., None] * (b - a)
+        t = (u - self._cum[i]) / self._span[i]
+        return self._p[i] + t[..., None] * self._delta[i]
 
     def derivative(self, s: ArrayLike) -> FloatArray:
         _, i = self._segment(s)
-        a, b = self._p[i], self._p[i + 1]
-        return (b - a) / (self._cum[i + 1] - self._cum[i])[..., None]
+        return self._delta[i] / self._span[i][..., None]
 
     def max_abs_z(self) -> float:
         return float(np.abs(self._p[:, 2]).max())

@@ -806,7 +806,47 @@ def bench_searches(quick: bool) -> list[Entry]:
                 at_least=2.0,
             )
         )
-    return entries + _bench_qp_rollouts(problem, quick) + _bench_shooting(problem, quick)
+    more = _bench_qp_rollouts(problem, quick) + _bench_shooting(problem, quick)
+    return entries + _bench_replays(quick) + more
+
+
+def _bench_replays(quick: bool) -> list[Entry]:
+    """The bound searches with each round's confirmation replays run in one closed loop
+    (the prefetch of :func:`~mmopt.verify.search.minimise_together`) against each search
+    replaying its own: the same outcomes (tests/test_verify.py), side by side, at ideal
+    rates (their replays at ``REPLAY_HZ``) on the obstacle-placement fault, whose
+    clearance searches confirm often."""
+    from mmopt.verify import bounds
+    from mmopt.verify.rollouts import IDEAL_RATES
+    from mmopt.verify.search import minimise_together
+
+    problem = load_problem(PROBLEMS / "fault_obstacle_placement.toml")
+    budget, seeds = (200, [0, 1]) if quick else (600, [0, 1, 2, 3, 4])
+    keys = [(p, m, s) for s in seeds for p in PROPERTIES for m in ("cross-entropy", "random")]
+
+    def searches(prefetch: bool) -> Callable[[], None]:
+        def run() -> None:
+            bounds.REPLAYED.clear()
+            each = [
+                bounds._minimisation(problem, p, budget, s, m, IDEAL_RATES, 100, 10)
+                for p, m, s in keys
+            ]
+            fetch = bounds.replay_candidates(IDEAL_RATES) if prefetch else None
+            minimise_together(each, bounds.measure(IDEAL_RATES), fetch)
+
+        return run
+
+    together, alone = best_times([searches(True), searches(False)], 1)
+    return [
+        Entry.compared(
+            f"bound searches at ideal rates on fault_obstacle_placement ({len(keys)} searches, "
+            f"{budget} rollouts each), a round's confirmation replays in one closed loop",
+            together,
+            "s",
+            "each search replaying its own candidates",
+            alone,
+        )
+    ]
 
 
 def _bench_qp_rollouts(problem: Problem, quick: bool) -> list[Entry]:

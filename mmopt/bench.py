@@ -46,10 +46,10 @@ from mmopt.sim.loop import simulate
 from mmopt.sim.metrics import compute_metrics
 from mmopt.sweep.run import run_sweep
 from mmopt.sweep.spec import Axis, Sweep
-from mmopt.verify import qp_loop
+from mmopt.verify import bounds, qp_loop
 from mmopt.verify.bounds import PROPERTIES, search_bound, search_bounds
-from mmopt.verify.rollouts import LOOPS
-from mmopt.verify.search import _sample
+from mmopt.verify.rollouts import IDEAL_RATES, LOOPS
+from mmopt.verify.search import _sample, minimise_together
 from mmopt.verify.states import states
 
 #: The problem files shipped with mmopt.
@@ -816,10 +816,6 @@ def _bench_replays(quick: bool) -> list[Entry]:
     replaying its own: the same outcomes (tests/test_verify.py), side by side, at ideal
     rates (their replays at ``REPLAY_HZ``) on the obstacle-placement fault, whose
     clearance searches confirm often."""
-    from mmopt.verify import bounds
-    from mmopt.verify.rollouts import IDEAL_RATES
-    from mmopt.verify.search import minimise_together
-
     problem = load_problem(PROBLEMS / "fault_obstacle_placement.toml")
     budget, seeds = (200, [0, 1]) if quick else (600, [0, 1, 2, 3, 4])
     keys = [(p, m, s) for s in seeds for p in PROPERTIES for m in ("cross-entropy", "random")]

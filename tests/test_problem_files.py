@@ -276,21 +276,21 @@ def test_reproduce_without_its_extras_is_refused_before_any_work(tmp_path, capsy
 
 
 def test_reproduce_runs_problems_in_processes_in_the_files_order(tmp_path):
-    from mmopt.reproduce import _each_problem
+    from mmopt.reproduce import _each_job
 
     text = (PROBLEMS / "height_violation.toml").read_text().replace("deliberate = true\n", "")
     files = []
     for name in ("b", "a", "c"):  # refused at load: each outcome says so, in the given order
         files.append(tmp_path / f"{name}.toml")
         files[-1].write_text(text)
-    one, _ = _each_problem(files, tmp_path / "r", 1000.0, False, workers=1)
-    two, seconds = _each_problem(files, tmp_path / "r", 1000.0, False, workers=2)
+    one, _, _ = _each_job(files, [], tmp_path / "r", 1000.0, False, workers=1)
+    two, _, seconds = _each_job(files, [], tmp_path / "r", 1000.0, False, workers=2)
     assert len(seconds) == 3 and all(t > 0.0 for t in seconds)
     assert one == two and [o.file for o in two] == ["b.toml", "a.toml", "c.toml"]
     assert all("refused" in o.section and "height restriction" in o.section for o in two)
 
 
-def test_reproduce_starts_the_papers_problem_first_and_reports_in_the_files_order(
+def test_reproduce_starts_the_papers_problem_first_the_sweeps_last_and_reports_in_order(
     tmp_path, monkeypatch
 ):
     from mmopt import reproduce as rep
@@ -301,11 +301,19 @@ def test_reproduce_starts_the_papers_problem_first_and_reports_in_the_files_orde
         started.append(file.name)
         return rep.ProblemOutcome(file.name, f"- `{file.name}`: fine")
 
+    def sweep(file, *args):
+        started.append(file.name)
+        return f"- `{file.name}`: swept"
+
     monkeypatch.setattr(rep, "reproduce_problem", note)
+    monkeypatch.setattr(rep, "reproduce_sweep", sweep)
     files = [tmp_path / n for n in ("a.toml", rep.PAPER_PROBLEM, "b.toml")]
-    out, seconds = rep._each_problem(files, tmp_path, 1000.0, False, workers=1)
-    assert started == [rep.PAPER_PROBLEM, "a.toml", "b.toml"]
-    assert [o.file for o in out] == ["a.toml", rep.PAPER_PROBLEM, "b.toml"] and len(seconds) == 3
+    sweeps = [tmp_path / "sweeps" / n for n in ("s1.toml", "s2.toml")]
+    out, lines, seconds = rep._each_job(files, sweeps, tmp_path, 1000.0, False, workers=1)
+    # the paper's problem first, the other problems, then the sweeps (the smallest jobs)
+    assert started == [rep.PAPER_PROBLEM, "a.toml", "b.toml", "s1.toml", "s2.toml"]
+    assert [o.file for o in out] == ["a.toml", rep.PAPER_PROBLEM, "b.toml"] and len(seconds) == 5
+    assert lines == ["- `s1.toml`: swept", "- `s2.toml`: swept"]
 
 
 def test_reproduce_records_a_problem_that_fails_and_goes_on(tmp_path, monkeypatch):
@@ -318,7 +326,7 @@ def test_reproduce_records_a_problem_that_fails_and_goes_on(tmp_path, monkeypatc
 
     monkeypatch.setattr(rep, "reproduce_problem", boom)
     files = [tmp_path / "a.toml", tmp_path / "b.toml"]
-    out, _ = rep._each_problem(files, tmp_path, 1000.0, False, workers=1)
+    out, _, _ = rep._each_job(files, [], tmp_path, 1000.0, False, workers=1)
     assert "failed: ConfigError" in out[0].section and "planted" in out[0].section
     assert out[1].section == "- `b.toml`: fine"
 

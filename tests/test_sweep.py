@@ -268,6 +268,15 @@ def test_reproduce_runs_each_sweep_afresh_even_when_its_base_problem_changed(tmp
     assert "2 cases, 2 ran" in again[2]
     assert _frame(results / "sweeps" / "tiny")["t_final"].max() == pytest.approx(3.0, abs=0.05)
     assert not list((results / "sweeps").glob(".*"))  # nothing left beside it
+    # as jobs of reproduce's pool beside the problems (a sweep then runs in its worker)
+    from mmopt.reproduce import _each_job
+
+    (sweeps / "tiny2.toml").write_text(
+        (sweeps / "tiny.toml").read_text().replace('"tiny"', '"tiny2"'), encoding="utf-8"
+    )
+    files = [sweeps / "tiny.toml", sweeps / "tiny2.toml"]
+    _, lines, seconds = _each_job([], files, results, 1000.0, False, 2)  # two processes
+    assert lines == [again[2], again[2].replace("tiny", "tiny2")] and len(seconds) == 2
 
 
 def test_a_sweep_run_again_says_what_it_reused(tmp_path, capsys):

@@ -266,8 +266,10 @@ class Puma560:
         move = np.abs(sol[0] - q_ref[..., 0:1])
         for j in (1, 2):
             move = np.maximum(move, np.abs(sol[j] - q_ref[..., j : j + 1]))
-        best = np.argmin(np.where(valid, move, np.inf), axis=-1)[..., None]
-        q = np.concatenate([np.take_along_axis(v, best, axis=-1) for v in sol], axis=-1)
+        best = np.argmin(np.where(valid, move, np.inf), axis=-1)
+        # each joint's value on the best branch: one gather from the flat (..., 4) values
+        pick = best.ravel() + valid.shape[-1] * np.arange(best.size)
+        q = np.stack([v.reshape(-1)[pick] for v in sol], axis=-1).reshape(*best.shape, 3)
         ok = valid.any(axis=-1)
         return np.where(ok[..., None], q, q_ref[..., :3]), ok
 

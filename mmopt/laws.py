@@ -68,10 +68,6 @@ def _finite_result(out: FloatArray, what: str, names: str) -> FloatArray:
 def positive(x: ArrayLike, name: str) -> FloatArray:
     """``x`` as a float64 array, every entry finite and positive (ConfigError naming
     ``name`` otherwise)."""
-    return _positive_array(x, name)
-
-
-def _positive_array(x: ArrayLike, name: str) -> FloatArray:
     a = as_scalars(x, name)
     if not (a > 0.0).all():
         raise ConfigError(name, x if a.ndim == 0 else a[a <= 0.0][0], "a positive number")
@@ -114,9 +110,7 @@ def arm_coordination(r_dgb: ArrayLike, bands: Bands, v_max: ArrayLike) -> FloatA
     with d; where both hold the lower case wins; at rho = 0 (direction undefined) n = +x, so
     the base backs away along -x.
     """
-    return arm_coordination_unchecked(
-        as_vectors(r_dgb, "r_dgb"), bands, _positive_array(v_max, "v_max")
-    )
+    return arm_coordination_unchecked(as_vectors(r_dgb, "r_dgb"), bands, positive(v_max, "v_max"))
 
 
 #: The largest float: a distance past it (|r| overflows) is beyond every band.
@@ -157,7 +151,7 @@ def repulsion_from(
     """
     unit = as_vectors(away, "away")
     dist = as_scalars(distance, "distance")
-    return repulsion_from_unchecked(dist, unit, field, _positive_array(v_max, "v_max"))
+    return repulsion_from_unchecked(dist, unit, field, positive(v_max, "v_max"))
 
 
 def repulsion_from_unchecked(
@@ -183,7 +177,7 @@ def obstacle_repulsion(r_ob: ArrayLike, field: ObstacleField, v_max: ArrayLike) 
     base is pushed along -x at V_max.
     """
     r = as_vectors(r_ob, "r_ob")
-    v = _positive_array(v_max, "v_max")
+    v = positive(v_max, "v_max")
     with np.errstate(over="ignore"):
         n, dist = planar_direction(r)
     # a distance past the largest float (rho overflows) is beyond the field: no repulsion
@@ -209,7 +203,7 @@ def combine_repulsions(
     """
     v = as_vectors(v_each, "v_each")
     dist = as_scalars(distance, "distance")
-    return combine_repulsions_unchecked(v, dist, field, _positive_array(v_max, "v_max"))
+    return combine_repulsions_unchecked(v, dist, field, positive(v_max, "v_max"))
 
 
 def combine_repulsions_unchecked(
@@ -244,7 +238,7 @@ def escape_condition(
     Both equalities are taken within ``escape.tol * V_max``. Returns a boolean array (...).
     """
     v_ba, v_bo = as_vectors(v_ba, "v_ba"), as_vectors(v_bo, "v_bo")
-    v_max = _positive_array(v_max, "v_max")
+    v_max = positive(v_max, "v_max")
     _batch(v_ba=v_ba, v_bo=v_bo)
     return _escape_condition(v_ba, v_bo, v_max, escape)
 
@@ -288,7 +282,7 @@ def arbitration(
     boolean (...)), from one evaluation of the condition (the base tick reports both)."""
     a = as_vectors(v_ba, "v_ba")
     b = as_vectors(v_bo, "v_bo")
-    v = _positive_array(v_max, "v_max")
+    v = positive(v_max, "v_max")
     _batch(v_ba=a, v_bo=b)
     return arbitration_unchecked(a, b, v, escape)
 
@@ -376,7 +370,7 @@ def reference_rate(
     """
     dr = as_vectors(dr_ds, "dr_ds")
     err = as_vectors(r_g_err, "r_g_err")
-    speed = _positive_array(v0, "v0")
+    speed = positive(v0, "v0")
     c = coordination_factor(r_dgb, bands) if coordination is None else coordination
     _batch(dr_ds=dr, r_g_err=err, r_dgb=np.asarray(r_dgb, dtype=np.float64))
     return reference_rate_unchecked(dr, err, speed, c)
@@ -400,7 +394,7 @@ def reference_rate_unchecked(
 def gripper_velocity(r_g_err: ArrayLike, gamma: ArrayLike) -> FloatArray:
     """Eq. (13): the gripper velocity ``v_g = gamma r_g,err`` [m/s], gamma in [1/s]."""
     err = as_vectors(r_g_err, "r_g_err")
-    g = _positive_array(gamma, "gamma")
+    g = positive(gamma, "gamma")
     with np.errstate(over="ignore"):  # said in words below, for this call's arguments
         out = g[..., None] * err
     return _finite_result(out, "gamma r_g,err", "r_g_err, gamma")
@@ -429,7 +423,7 @@ def gripper_position_command(r_gb: ArrayLike, r_dgb: ArrayLike, gamma: ArrayLike
 
 def blend(gamma: ArrayLike) -> FloatArray:
     """``gamma`` of the position form of eq. (13), checked: in (0, 1) (ConfigError else)."""
-    g = _positive_array(gamma, "gamma")
+    g = positive(gamma, "gamma")
     if not (g < 1.0).all():
         raise ConfigError("gamma", gamma, "a value in (0, 1) for the position form of eq. (13)")
     return g

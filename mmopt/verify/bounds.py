@@ -52,6 +52,7 @@ from mmopt.verify.search import (
     Measure,
     Minimisation,
     Prefetch,
+    candidate_starts,
     check_methods,
     evaluate_starts,
     minimise_together,
@@ -169,17 +170,8 @@ def replay_candidates(loop: Loop) -> Prefetch:
     (:func:`replay_many`), which each search's confirmation then reads."""
 
     def prefetch(pending: Sequence[tuple[Batch, list[int]]]) -> None:
-        grippers = [
-            b.problem.path.position(b.s0[ks]) if b.gripper is None else b.gripper[ks]
-            for b, ks in pending
-        ]
-        replay_many(
-            [b.sample_problem(k) for b, ks in pending for k in ks],
-            loop,
-            np.concatenate([b.s0[ks] for b, ks in pending]),
-            np.concatenate([b.b0[ks] for b, ks in pending]),
-            np.concatenate(grippers),
-        )
+        c = candidate_starts(pending)
+        replay_many(c.problems, loop, c.s0, c.b0, c.gripper)
 
     return prefetch
 

@@ -241,6 +241,37 @@ Judge = Callable[[Batch, dict[str, np.ndarray]], Evaluation]
 #: loop, the confirmations reading them (a store by start: :class:`~.rollouts.Replays`).
 Prefetch = Callable[[Sequence[tuple[Batch, list[int]]]], None]
 
+
+class Candidates(NamedTuple):
+    """A round's candidates of many searches, end to end (:func:`candidate_starts`).
+
+    Attributes:
+        problems: Each one's case as a problem (:meth:`Batch.sample_problem`).
+        s0, b0: Their starts (n,), (n, 2) [m].
+        gripper: Their grippers' starts (n, 3) [m]: their batch's, or the desired points.
+    """
+
+    problems: list[Problem]
+    s0: np.ndarray
+    b0: np.ndarray
+    gripper: np.ndarray
+
+
+def candidate_starts(pending: Sequence[tuple[Batch, list[int]]]) -> Candidates:
+    """The starts of a :data:`Prefetch`'s ``pending`` candidates, in order."""
+    return Candidates(
+        [b.sample_problem(k) for b, ks in pending for k in ks],
+        np.concatenate([b.s0[ks] for b, ks in pending]),
+        np.concatenate([b.b0[ks] for b, ks in pending]),
+        np.concatenate(
+            [
+                b.problem.path.position(b.s0[ks]) if b.gripper is None else b.gripper[ks]
+                for b, ks in pending
+            ]
+        ),
+    )
+
+
 #: A focused proposal draws up to this many uniform samples per sample it keeps.
 FOCUS_DRAWS = 20
 #: Samples below the threshold replayed per round at most, in the order they were drawn.

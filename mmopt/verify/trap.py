@@ -52,6 +52,7 @@ from mmopt.verify.search import (
     Measure,
     Minimisation,
     Prefetch,
+    candidate_starts,
     check_methods,
     minimise_together,
 )
@@ -214,12 +215,8 @@ def replay_candidates(loop: Loop) -> Prefetch:
     its first confirmed: the rest of its candidates ran in the same loop, at little cost)."""
 
     def prefetch(pending: Sequence[tuple[Batch, list[int]]]) -> None:
-        replay_many(
-            [b.sample_problem(k) for b, ks in pending for k in ks],
-            loop,
-            np.concatenate([b.s0[ks] for b, ks in pending]),
-            np.concatenate([b.b0[ks] for b, ks in pending]),
-        )
+        c = candidate_starts(pending)  # (the grippers on the desired points: trap starts)
+        replay_many(c.problems, loop, c.s0, c.b0)
 
     return prefetch
 

@@ -882,13 +882,13 @@ def _bench_shooting(problem: Problem, quick: bool) -> list[Entry]:
     NLP expanded for CasADi's virtual machine (the same iterates)."""
     from mmopt.verify.shooting import build_shooting, search_traps_shooting
 
-    budget = 10 if quick else 120
+    budget = 30 if quick else 360  # rollout-equivalents (about 2.7 an iteration)
     per_iteration = []
     for compiled in (True, False):
         nlp = build_shooting(problem, compiled=compiled)
         t0 = time.perf_counter()
         run = search_traps_shooting(problem, budget, 0, nlp=nlp)
-        per_iteration.append((time.perf_counter() - t0) / run["evaluations"] * 1e3)
+        per_iteration.append((time.perf_counter() - t0) / max(run["iterations"], 1) * 1e3)
     return [
         Entry.compared(
             "multiple shooting, one IPOPT iteration (the loop over 30 s), the Euler step compiled",

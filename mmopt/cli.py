@@ -329,8 +329,9 @@ def build_parser() -> argparse.ArgumentParser:
     ver.add_argument(
         "--shooting-budget",
         type=int,
-        default=300,
-        help="multiple-shooting IPOPT iterations per seed (default 300)",
+        default=1000,
+        help="multiple shooting's rollout-equivalents per seed: its constraint and "
+        "Jacobian evaluations over the horizon, and a rollout per start (default 1000)",
     )
     ver.add_argument(
         "--region-samples",

@@ -1,4 +1,7 @@
-"""The batch simulator against the scalar one, case by case, tick by tick, to 1e-9."""
+"""N cases run together in the one closed loop against each case run alone in it, case by
+case, tick by tick, to 1e-9: the cases stacked in one loop do not leak into each other (both
+sides are :func:`mmopt.sim.engine.run`; the loop itself is checked against independent
+reference traces in ``tests/test_engine_reference.py``)."""
 
 import math
 from dataclasses import replace
@@ -39,7 +42,7 @@ def _variants(problem):
 
 
 def _agree(cases):
-    """Every case's batch trace and metrics equal its scalar run's, to TOL."""
+    """Every case's trace and metrics run together equal its run alone, to TOL."""
     result = simulate_batch(cases, record=True)
     assert (result.metrics["status"] == "ok").all()
     for case, batch_trace, (_, row) in zip(
@@ -65,7 +68,7 @@ def _agree(cases):
     return result
 
 
-def test_paper_family_agrees_with_the_scalar_simulator_case_by_case():
+def test_paper_family_run_together_agrees_with_each_case_alone():
     paper = _short(load_problem(PROBLEMS / "paper_experiment.toml"))
     cases = list(_variants(paper))
     result = _agree(cases)
@@ -75,7 +78,7 @@ def test_paper_family_agrees_with_the_scalar_simulator_case_by_case():
 
 
 @pytest.mark.slow
-def test_full_paper_run_agrees_with_the_scalar_simulator():
+def test_full_paper_run_together_agrees_with_each_case_alone():
     paper = load_problem(PROBLEMS / "paper_experiment.toml")
     result = _agree([paper, replace(paper, gains=replace(paper.gains, v_max=0.24))])
     assert result.metrics["completed"].all()
@@ -91,7 +94,7 @@ def test_full_paper_run_agrees_with_the_scalar_simulator():
         ("paper_experiment", {"arm": "ideal", "velocity": True}),
     ],
 )
-def test_other_families_agree_with_the_scalar_simulator(name, change):
+def test_other_families_run_together_agree_with_each_case_alone(name, change):
     problem = _short(load_problem(PROBLEMS / f"{name}.toml"), x1=None, t_max=12.0)
     if "servo" in change or "arm" in change:
         problem = replace(

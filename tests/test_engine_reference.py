@@ -1,7 +1,8 @@
 """The closed loop reproduces, on every problem in problems/, the traces and metrics
 recorded before the engine was reorganised (tests/data/engine_reference/, recorded at
 commit 52187f9 by ``python tests/test_engine_reference.py --record``): positions to 1e-9 m,
-every metric to 1e-9.
+every metric to 1e-9 (but eq. (15)'s margin where it was the t = 0 sample's 0: it is now
+taken over t > 0).
 """
 
 import json
@@ -54,7 +55,12 @@ def test_the_loop_reproduces_the_recorded_trace_and_metrics(file):
     assert all(metrics[k] is None for k in set(metrics) - set(recorded))  # new, not computed
     for k, v in recorded.items():
         got = metrics[k]
-        if isinstance(v, float) and got is not None and math.isfinite(v):
+        if k == "bound15_margin" and v == 0.0:
+            # recorded over t >= 0, where the sample at t = 0 gives exactly 0 whatever
+            # holds; the margin is now taken over t > 0: a run that kept the bound there
+            # (the recorded 0 was its least) has a positive margin
+            assert got > 0.0, k
+        elif isinstance(v, float) and got is not None and math.isfinite(v):
             assert got == pytest.approx(v, rel=TOL, abs=TOL), k
         else:
             assert got == v, k

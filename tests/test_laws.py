@@ -77,11 +77,17 @@ def test_arm_coordination_rho_zero_is_finite_and_documented():
     np.testing.assert_array_equal(v, [[-V_MAX, 0.0, 0.0], [-V_MAX, 0.0, 0.0]])
 
 
-@given(coord, coord, height)
-def test_lower_and_upper_cases_are_disjoint_under_the_height_restriction(x, y, z):
+@given(coord, coord, st.floats(-1.0, 1.0))
+def test_lower_and_upper_cases_are_disjoint_under_mmopts_height_restriction(x, y, u):
+    # Bands.z_limit is the height within which eq. (2)'s lower case (rho < R_LG) and upper
+    # case (d > R_UG) never both hold; just above it, both do at rho just below R_LG.
+    z = u * BANDS.z_limit
     rho = math.hypot(x, y)
     d = math.sqrt(x * x + y * y + z * z)
     assert not (rho < BANDS.r_lg and d > BANDS.r_ug)
+    above = BANDS.z_limit * (1 + 1e-6)
+    rho = BANDS.r_lg * (1 - 1e-9)
+    assert rho < BANDS.r_lg and math.hypot(rho, above) > BANDS.r_ug  # the positive control
 
 
 @given(angle, height, st.floats(0.0, 1.2))

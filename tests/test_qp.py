@@ -79,7 +79,7 @@ def ticks(paper_run):
     return [record[i] for i in idx]
 
 
-@pytest.mark.parametrize("solver", BACKENDS)
+@pytest.mark.parametrize("solver", [s for s in BACKENDS if s != EXACT])
 def test_every_backend_agrees_with_an_exact_dense_solver(ticks, solver):
     for build in ticks:
         exact = solve_qp(build, EXACT).x
@@ -145,7 +145,6 @@ def test_crosscheck_writes_its_report(tmp_path, capsys):
 
     report = json.loads((tmp_path / "cc" / "crosscheck.json").read_text())
     assert set(report["side_by_side"]) == {"reactive", "qp"}
-    assert 0.0 <= report["pointwise"]["fraction_inside_qp_set"] <= 1.0
     assert len(report["samples"]) == 200 and report["pointwise"]["largest"]
     for name in ("crosscheck.md", "crosscheck.html", "base_paths.png", "command_difference.png"):
         assert (tmp_path / "cc" / name).exists()

@@ -49,15 +49,40 @@ def test_no_deadlock_is_proven_for_every_s_only_where_the_saturated_argument_hol
     from mmopt.verify.regions import every_s_proof
 
     proven, proof = every_s_proof(load_problem(PROBLEMS / "paper_experiment.toml"))
-    assert proven and "escape is on" in proof
+    assert proven and proof.startswith("proven") and "escape.enabled = true" in proof
+    assert "no state with v_b = 0 and C = 0" in proof and "escape.tol = 1e-09" in proof
     # positive controls: the proof does not close where deadlocks exist
     no_escape = load_problem(PROBLEMS / "fault_no_escape.toml")
     proven, proof = every_s_proof(no_escape)
-    assert not proven and "escape of eq. (6) is off" in proof
+    assert not proven and proof.startswith("not proven") and "escape of eq. (6) is on" in proof
     report = enumeration_report(no_escape, 50)
     assert report["verdict"] == "violated" and not report["proven_for_every_s"]
+    assert (
+        report["proof"].startswith("not proven") and "whatever the obstacles" not in report["proof"]
+    )
     proven, proof = every_s_proof(_raised(0.65, (1.5, -0.97)))
-    assert not proven and "rises to |z| = 0.65 m" in proof
+    assert not proven and "its largest |z| is 0.65 m" in proof
+
+
+def test_the_proof_checks_its_floating_point_premise_and_never_stands_beside_a_deadlock():
+    """escape.tol = 1e-15 is legal, but below the equilibrium test's 2e-12: a state whose
+    |v_b| lies between the two passes the test and not the escape's. The argument says so,
+    and the enumeration, which finds such states on the cancelling lines, reports them
+    without a proof sentence beside them."""
+    from mmopt.verify.regions import every_s_proof
+
+    paper = load_problem(PROBLEMS / "paper_experiment.toml")
+    tight = paper.with_fields({"escape.tol": 1e-15})
+    proven, proof = every_s_proof(tight)
+    assert not proven and proof.startswith("not proven")
+    assert "in floating point" in proof and "escape.tol = 1e-15" in proof
+    at_floor = paper.with_fields({"escape.tol": 2e-12})
+    assert every_s_proof(at_floor)[0]  # the premise's edge holds
+    report = enumeration_report(tight, 100)
+    assert report["deadlocks"] > 0 and not report["proven_for_every_s"]
+    if report["verdict"] == "violated":
+        assert report["proof"].startswith("not proven")
+        assert "whatever the obstacles" not in report["proof"]
 
 
 def test_above_the_height_restriction_the_lower_ramp_meets_the_repulsion_ramp():

@@ -124,15 +124,17 @@ def test_the_5_hz_peak_rests_on_the_base_lag_not_on_the_odometry_line(paper):
 
 @pytest.mark.slow
 def test_ideal_rates_keep_theorem_2_1_and_bounds_14_15_at_every_sample(ideal):
-    _, _, m = ideal
+    problem, _, m = ideal
     assert m.completed
     assert m.bound14_margin >= 0.0
-    assert m.bound15_margin >= -1e-15
-    assert m.thm21_margin is None or m.thm21_margin >= -1e-12
+    assert m.bound15_margin > 0.0  # over t > 0: at t = 0 the margin is 0 by definition
+    # the paper's run never comes within R_L, so Theorem 2.1 has nothing to hold here: it
+    # is tested from inside R_L (test_theorem_2_1_holds_from_inside_r_l)
+    assert m.min_obstacle_clearance > problem.field.r_l and m.thm21_margin is None
 
 
 def test_paper_rates_bend_bound_15_and_the_metrics_say_by_how_much(paper, ideal):
-    assert paper[2].bound15_margin < 0.0 <= ideal[2].bound15_margin + 1e-15
+    assert paper[2].bound15_margin < 0.0 < ideal[2].bound15_margin
 
 
 def test_theorem_2_1_holds_from_inside_r_l():

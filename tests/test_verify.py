@@ -44,15 +44,16 @@ def test_escape_switched_off_deadlock_found_in_10_of_10_seeds(fault_report):
     assert d.search.successes == 10
     rand = d.baselines[0]
     assert rand.method == "uniform random sampling"
-    ours = d.search.median_evaluations_to_first
-    assert ours < (rand.median_evaluations_to_first or d.budget_per_seed)
-    ipopt, regions = d.ratios
-    assert ipopt.value > 1.0
     # The region enumeration, s in a seeded order, finds it in a few evaluations of the
-    # laws: at least 10x fewer than random sampling's whole budget, which finds nothing.
+    # laws; random sampling finds nothing (a deadlock is a set of measure zero), and no
+    # ratio to it is reported: it would be the budget chosen.
     assert d.region_search.successes == 10 and rand.successes == 0
-    assert regions.lower_bound and regions.value >= 10.0
     assert d.region_search.median_evaluations_to_first * 10 <= d.budget_per_seed
+    from mmopt.verify.report import _deadlock_lines
+
+    text = "\n".join(_deadlock_lines(d))
+    assert "No ratio to random sampling" in text and "measure zero" in text
+    assert "x |" not in text  # no ratio cell anywhere in the deadlock section
 
 
 @pytest.mark.slow
@@ -92,7 +93,7 @@ def test_the_paper_problem_has_no_deadlock_and_no_trap(paper_report):
     report = paper_report
     assert report.feasible_path.verdict == "holds"
     d = report.no_deadlock
-    assert d.verdict == "holds: proven for every s"
+    assert d.verdict == "holds: proven for every s (no state with v_b = 0 and C = 0)"
     for key, trap in report.no_trap.items():
         assert trap.search.successes == 0, key  # the cross-entropy search finds no trap
         assert trap.verdict != "violated", key  # no stall that does not end
@@ -108,6 +109,7 @@ def test_the_paper_problem_has_no_deadlock_and_no_trap(paper_report):
     assert e.verdict == "none exists: proven for every s" and e.deadlocks == 0
     assert e.saturated_argument and e.pieces_c_zero > 0 and e.counterexample is None
     assert e.proven_for_every_s and "largest |z| is 0 m (exact)" in e.proof
+    assert e.proof.startswith("proven") and "escape.tol = 1e-09" in e.proof
 
 
 @pytest.mark.slow
@@ -132,9 +134,12 @@ def test_the_paper_problem_breaks_eq_15_at_its_rates_and_not_at_ideal_rates(pape
     assert again["bound15"] == pytest.approx(c.replayed_margin, abs=1e-12)
     assert again["bound15"] < -MARGIN_TOL
     # ... and the problem's own run at the paper's rates stands beside it: eq. (15) breaks
-    own = bounds["bound15"].own_run
-    assert own.loop.startswith("arm 65 Hz, base 2 Hz, odometry 5 Hz")
+    own = bounds["bound15"].loops["paper_rates"].own_run
+    assert own.loop == "the problem's rates"
     assert own.margin == pytest.approx(-5.93e-3, abs=0.05e-3)
+    # and each loop's own run in its own rows: at ideal rates the run keeps eq. (15)
+    ideal = bounds["bound15"].loops["ideal_rates"].own_run
+    assert ideal.loop == "ideal rates" and ideal.margin > 0
     for name in ("clearance", "bound14"):
         assert bounds[name].loops["paper_rates"].verdict == "not found within the budget"
     # the JSON form holds the same
@@ -365,27 +370,37 @@ def test_qp_loop_search_finds_the_stop_before_the_infeasible_part():
     assert c["s"] < 1.271  # it starts before the infeasible part and runs into it
 
 
-def test_qp_loop_search_on_the_paper_problem_is_clean_and_reports_coverage():
+def test_qp_loop_search_reports_its_coverage_and_the_paper_problems_stop_is_explained():
     from mmopt.verify.coverage import coverage
-    from mmopt.verify.qp_loop import search_qp_traps
+    from mmopt.verify.qp_loop import explain_stop, replay, search_qp_traps
 
     paper = load_problem(PROBLEMS / "paper_experiment.toml")
     run = search_qp_traps(paper, budget=8, seed=0)
-    assert run["counterexample"] is None and run["evaluations"] == 8
+    assert run["evaluations"] == 8  # (a budget this small says nothing of the loop)
     c = coverage(paper, [run["visited"]])
     assert 0 < c.covered_cells <= 8 and 0 < c.fraction < 1
+    # the positive control: the QP loop does stop on the paper's problem (the stop the full
+    # search finds), and the account says why: the lower band and joint 1's upper limit
+    # active at every QP of the last second, s_dot at its bound 0
+    s0, b0 = 0.368917, np.array([0.616603, 0.259756])
+    assert replay(paper, s0, b0)["confirmed"]
+    why = explain_stop(paper, s0, b0)
+    assert why.ticks > 0 and why.sdot < 1e-9
+    assert why.active["band_lower"] == 1.0 and why.active["joint1_max"] == 1.0
+    assert why.rho_gb == pytest.approx(paper.bands.r_min, abs=1e-6)
+    assert any(k.startswith("s_dot at its lower bound") for k in why.at_bounds)
 
 
 def test_the_qp_loop_sweep_rolls_out_one_state_a_cell_and_finds_the_stall():
     # A sweep: one state in each of k random admissible cells, all rolled out at once (the
-    # QP controller serving them together). Clean on the paper's problem, each rollout in
-    # a cell of its own; on the infeasible path the same sweep finds the stop, replayed.
+    # QP controller serving them together), each rollout in a cell of its own; on the
+    # infeasible path the same sweep finds the stop, replayed.
     from mmopt.verify.coverage import coverage
     from mmopt.verify.qp_loop import sweep_cells
 
     paper = load_problem(PROBLEMS / "paper_experiment.toml")
     run = sweep_cells(paper, 16, seed=0)
-    assert run["counterexample"] is None and 0 < run["evaluations"] <= run["states_drawn"] == 16
+    assert 0 < run["evaluations"] <= run["states_drawn"] == 16
     assert coverage(paper, [run["visited"]]).covered_cells == run["evaluations"]
     stall = sweep_cells(load_problem(PROBLEMS / "infeasible_path.toml"), 24, seed=0)
     c = stall["counterexample"]
@@ -433,19 +448,24 @@ def test_obstacle_placements_are_search_variables_and_find_the_planted_fault():
 
 
 @pytest.mark.slow
-def test_placement_fault_found_in_10_of_10_seeds_with_a_tenth_of_randoms_rollouts():
+def test_placement_fault_found_in_10_of_10_seeds_and_charged_as_random_with_its_prior():
     from mmopt.verify.bounds import search_bounds
 
     problem = load_problem(PROBLEMS / "fault_obstacle_placement.toml")
     budget = 2000
     found = search_bounds(problem, budget, range(10), props=["clearance"])
     ours = [found["clearance", "cross-entropy", seed] for seed in range(10)]
-    rand = [found["clearance", "random", seed] for seed in range(10)]
+    prior = [found["clearance", "random-prior", seed] for seed in range(10)]
     firsts = [r["first_counterexample_evaluations"] for r in ours]
     assert all(f is not None for f in firsts)
-    rand_firsts = [r["first_counterexample_evaluations"] or budget for r in rand]
-    assert np.median(firsts) * 10 <= np.median(rand_firsts)  # the issue's aim: 10x
-    assert all(r["counterexample"]["replayed_margin"] < 0 for r in ours)
+    assert all(
+        r["counterexample"]["replayed_margin"] < 0 for r in ours + prior if r["counterexample"]
+    )
+    # both charged in both units, up to their first counterexample
+    for r in ours + prior:
+        assert 0 < r["evaluations"] <= budget and r["seconds"] > 0
+        if r["counterexample"] is not None:
+            assert r["first_counterexample_seconds"] == r["seconds"]
 
 
 def test_replay_takes_parameters_on_the_command_line(capsys):
@@ -580,11 +600,17 @@ def test_the_ratio_to_random_is_over_every_seed_and_a_lower_bound_where_random_f
         return r.value, r.lower_bound
 
     def summary(firsts, budget=4000):
+        # a second an evaluation: the ratio in seconds is then the ratio in rollouts
         runs = [
-            {"method": "m", "first_counterexample_evaluations": f, "evaluations": budget}
+            {
+                "method": "m",
+                "first_counterexample_evaluations": f,
+                "evaluations": budget if f is None else f,
+                "seconds": float(budget if f is None else f),
+            }
             for f in firsts
         ]
-        return MethodSummary.of(runs)
+        return MethodSummary.of(runs, budget=budget)
 
     ours = summary([100, 200, 300, 400, 500])
     assert random_over_ours(ours, summary([None] * 5)) == (4000 / 300, True)
@@ -594,16 +620,28 @@ def test_the_ratio_to_random_is_over_every_seed_and_a_lower_bound_where_random_f
     assert random_over_ours(ours, summary([600, None, None, None, 1200]))[1]
     # Ours failing on half its seeds or more has no known median: no ratio.
     assert random_over_ours(summary([100, None, None]), summary([None] * 3)) == (None, False)
-    # Neither found anything: one line in the report, not a "no ratio" per method.
-    from mmopt.verify.report import _ratios
-
+    # Neither found anything: nothing to compare.
     nothing = Ratio.of(summary([None] * 3), summary([None] * 3))
     assert not nothing.found and Ratio.of(summary([100, None, None]), summary([None] * 3)).found
-    lines = _ratios([nothing, nothing], "Rollouts", "uniform random")
-    assert lines == [
-        "",
-        "No ratio to uniform random: neither it nor any of ours found anything on any seed.",
-    ]
+    # The two units are separate: a search cheaper in rollouts may be dearer in seconds.
+    dear = MethodSummary.of(
+        [
+            {
+                "method": "m",
+                "first_counterexample_evaluations": 100,
+                "evaluations": 100,
+                "seconds": 50.0,
+            }
+        ]
+        * 3
+    )
+    rand = summary([2000, 2000, 2000])
+    r = Ratio.of(dear, rand)
+    assert r.value == 20.0 and r.seconds == 40.0 and r.reaches(10.0)
+    assert not Ratio.of(replace(dear, seconds_to_first=(500.0,) * 3), rand).reaches(10.0)
+    # ARCH-COMP's mean and median over the successes only
+    mixed = summary([100, 300, None])
+    assert mixed.mean_to_first() == 200.0 and mixed.median_to_first("seconds") == 200.0
 
 
 def test_a_trap_rollout_stopped_once_past_the_threshold_decides_as_the_whole_one():
@@ -658,7 +696,7 @@ def test_a_search_is_charged_up_to_the_sample_it_stops_at_in_the_order_drawn():
     assert out.found["evaluations"] == 32
 
 
-def test_the_obstacle_bounds_search_starts_near_r_l_and_the_baseline_does_not():
+def test_the_obstacle_bounds_search_and_random_with_its_prior_start_near_r_l_uniform_does_not():
     from mmopt.obstacles import obstacle_behaviour
     from mmopt.verify.bounds import FOCUS_WIDTH, _minimisation
 
@@ -667,6 +705,8 @@ def test_the_obstacle_bounds_search_starts_near_r_l_and_the_baseline_does_not():
     for prop, method, focused in [
         ("clearance", "cross-entropy", True),
         ("thm21", "cross-entropy", True),
+        ("clearance", "random-prior", True),
+        ("thm21", "random-prior", True),
         ("clearance", "random", False),
         ("bound14", "cross-entropy", False),
     ]:

@@ -16,7 +16,8 @@ Margins are signed so that ``>= 0`` means the property held at every sample:
 - ``bound14_margin`` [m]: eq. (14), the least of ``rho(r_gb) - (R_min - |e|)`` and
   ``(R_max + |e|) - d(r_gb)``.
 - ``bound15_margin`` [m]: eq. (15) with v0 restored,
-  ``exp(-gamma t)|e(0)| + v0 (1 - exp(-gamma t))/gamma - |e(t)|``, gamma the continuous
+  ``exp(-gamma t)|e(0)| + v0 (1 - exp(-gamma t))/gamma - |e(t)|`` over the samples with
+  t > 0 (at t = 0 the bound is |e(0)| itself: a margin of exactly 0), gamma the continuous
   gain (:meth:`mmopt.Gains.gamma_continuous`), v0 the largest nominal speed
   (:meth:`mmopt.problem.Problem.peak_nominal_speed`).
 """
@@ -402,6 +403,8 @@ class MetricsAccumulator:
         gamma, v0 = _per_case(prm.gamma_c), _per_case(prm.v0_peak)
         decay = np.exp(-gamma * (blk.t - x["t0"][:, None]))
         b15 = decay * x["e0"][:, None] + v0 * (1.0 - decay) / gamma - e
+        # over t > 0 only: at t = 0 the bound is e(0) itself, a margin of 0 whatever holds
+        b15 = np.where(blk.t > x["t0"][:, None], b15, _INF)
         x["b15"] = np.minimum(x["b15"], _fold(b15, np.min))
 
         if prm.obstacles:

@@ -13,7 +13,8 @@ point, except for eq. (15), whose search starts it up to ``GRIPPER_OFFSET`` off 
 the bound as the paper states it, from e(0)), and over the parameter ranges and obstacle
 placements the problem file allows (``[verify] ranges``, :mod:`mmopt.ranges`), by the
 cross-entropy method on batched rollouts of each loop the verifier covers
-(:mod:`mmopt.verify.rollouts`), against uniform random states with the same budget. A
+(:mod:`mmopt.verify.rollouts`), against two baselines with the same budget: "random, same
+prior" (the search's own first draws, without refits) and uniform random states. A
 violation counts only when one run of the same loop from there (at ``REPLAY_HZ`` for the
 ideal rates) reports the same margin below ``-MARGIN_TOL``.
 """
@@ -56,6 +57,7 @@ from mmopt.verify.search import (
     check_methods,
     evaluate_starts,
     minimise_together,
+    settings_of,
 )
 from mmopt.verify.states import admissible, near_r_l, outside
 
@@ -92,9 +94,11 @@ REPLAY_HZ = 200.0
 MARGIN_TOL = 1e-6
 #: The obstacle bounds' searches (clearance, Theorem 2.1) start, and restart, from bases
 #: within this distance of the nearest obstacle's R_L [m] (:func:`near_r_l`), and draw the
-#: explored share of their refitted rounds there too; the random baseline draws from the
-#: whole space.
+#: explored share of their refitted rounds there too; so does "random, same prior", and
+#: uniform random draws from the whole space.
 FOCUS_WIDTH = 0.05
+#: The properties whose searches have that focus.
+FOCUSED = ("clearance", "thm21")
 
 
 def rollout_margins(
@@ -228,7 +232,7 @@ def _search(problem: Problem, prop: str, loop: Loop) -> _Search:
     def focus(values: dict[str, np.ndarray], b0: np.ndarray) -> np.ndarray:
         return near_r_l(problem, values, b0, FOCUS_WIDTH)
 
-    near_obstacles = prop in ("clearance", "thm21") and bool(problem.obstacles)
+    near_obstacles = prop in FOCUSED and bool(problem.obstacles)
     return _Search(admit, judge, confirm, focus if near_obstacles else None)
 
 
@@ -254,15 +258,15 @@ def _minimisation(
     batch: int,
     elite: int,
 ) -> tuple[Minimisation, Judge]:
-    settings = CrossEntropy(
+    ours = CrossEntropy(
         batch=batch,
         elite=elite,
-        uniform=method != "cross-entropy",
         stall_batches=STALL_BATCHES,
         stall_gain=STALL_GAIN,
         explore=EXPLORE,
         gripper_offset=GRIPPER_OFFSET if prop == "bound15" else 0.0,
     )
+    settings = settings_of(method, ours)
     admit, judge, confirm, focus = _search(problem, prop, loop)
     search = Minimisation(problem, budget, seed, settings, admit, -MARGIN_TOL, confirm, focus)
     return search, judge
@@ -283,10 +287,12 @@ def search_bounds(
     :mod:`mmopt.verify.search`), by each method and seed: the results by
     ``(prop, method, seed)``.
 
-    ``"cross-entropy"`` is the search, ``"random"`` the baseline: uniform states, the same
-    budget, no refits. All run in step (:func:`~mmopt.verify.search.minimise_together`):
-    their rollouts are one closed loop a round, and each result is what the search gives
-    alone (:func:`search_bound`).
+    ``"cross-entropy"`` is the search; the baselines, the same budget and no refits, are
+    ``"random-prior"`` (random, same prior: the search's own proposal, near R_L for the
+    obstacle bounds, the whole space for the others) and ``"random"`` (uniform states).
+    All run in step (:func:`~mmopt.verify.search.minimise_together`): their rollouts are
+    one closed loop a round, and each result is what the search gives alone
+    (:func:`search_bound`).
     """
     keys = [
         (prop, method, seed)

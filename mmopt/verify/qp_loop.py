@@ -36,12 +36,16 @@ from typing import Any
 import numpy as np
 
 from mmopt.control.qp import QPController, obstacle_margin
+from mmopt.control.qp.solve import solve_qp
+from mmopt.control.qp.state import SDOT
+from mmopt.errors import SolverFailed
 from mmopt.obstacles import obstacle_behaviour
 from mmopt.problem import Problem
 from mmopt.sim.cases import CaseStack
 from mmopt.sim.engine import Start, Tick, run
 from mmopt.sim.loop import simulate
 from mmopt.verify.coverage import admissible_cells, draw_in_cells, visited
+from mmopt.verify.results import QPStop
 from mmopt.verify.rollouts import Progress
 from mmopt.verify.search import (
     Batch,
@@ -200,6 +204,67 @@ def replay(problem: Problem, s0: float, b0: np.ndarray) -> dict[str, Any]:
         "command": f"mmopt replay {problem.source} --base {b0[0]:.6g} {b0[1]:.6g} "
         f"--s {s0:.6g} --controller qp",
     }
+
+
+#: A row is active where its slack is below this [its units].
+ACTIVE_TOL = 1e-6
+#: The replay's final span whose QPs :func:`explain_stop` reads [s].
+EXPLAIN_SPAN = 1.0
+_VARIABLES = ("v_bx", "v_by", "yaw_rate", *(f"q_dot_{k}" for k in range(1, 7)), "s_dot")
+
+
+def explain_stop(problem: Problem, s0: float, b0: np.ndarray) -> QPStop:
+    """The QP loop's :func:`replay` from (s0, b0), every QP recorded, and its last
+    ``EXPLAIN_SPAN``'s QPs solved again (through qpsolvers on the problem's solver) to say
+    which rows and bounds are active where progress stops (:class:`QPStop`)."""
+    p = _rollout_problem(problem, REPLAY_HORIZON, None)
+    p = replace(p, base_start=(float(b0[0]), float(b0[1])), s_start=float(s0))
+    built: list = []
+    trace = simulate(p, controller=QPController(p, record=built))
+    dt = float(np.median(np.diff(trace.col("t"))))  # the arm tick
+    last = built[-max(1, round(EXPLAIN_SPAN / dt)) :]
+    active: dict[str, int] = {}
+    bounds: dict[str, int] = {}
+    sdot, solved = 0.0, 0
+    for build in last:
+        try:
+            x = solve_qp(build, problem.qp.solver).x
+        except SolverFailed:
+            continue
+        solved += 1
+        sdot = max(sdot, float(x[SDOT]))
+        qp = build.problem
+        if qp.G is not None and len(qp.h):
+            for row in np.flatnonzero(qp.h - qp.G @ x <= ACTIVE_TOL).tolist():
+                active[build.rows[row]] = active.get(build.rows[row], 0) + 1
+        held = set(build.held)
+        for k, name in enumerate(_VARIABLES):
+            if k in held:
+                continue
+            at = []
+            if qp.lb is not None and x[k] - qp.lb[k] <= ACTIVE_TOL:
+                at.append(f"{name} at its lower bound ({qp.lb[k]:.3g})")
+            if qp.ub is not None and qp.ub[k] - x[k] <= ACTIVE_TOL:
+                at.append(f"{name} at its upper bound ({qp.ub[k]:.3g})")
+            for key in at:
+                bounds[key] = bounds.get(key, 0) + 1
+    n = max(solved, 1)
+    g, b = trace.xyz("g")[-1], trace.xyz("b")[-1]
+    r_gb = g - np.r_[b, 0.0]
+    clearance = trace.col("clearance")[-1] if "clearance" in trace.frame else None
+    joints = tuple(float(trace.col(f"q{k}")[-1]) for k in range(1, 7) if f"q{k}" in trace.frame)
+    return QPStop(
+        s=float(trace.col("s")[-1]),
+        b=(float(b[0]), float(b[1])),
+        sdot=sdot,
+        active={k: v / n for k, v in sorted(active.items(), key=lambda kv: -kv[1])},
+        at_bounds={k: v / n for k, v in sorted(bounds.items(), key=lambda kv: -kv[1])},
+        rho_gb=float(np.hypot(r_gb[0], r_gb[1])),
+        d_gb=float(np.linalg.norm(r_gb)),
+        clearance=None if clearance is None or not np.isfinite(clearance) else float(clearance),
+        joints=joints,
+        ticks=solved,
+    )
 
 
 def _qp_settings(method: str, batch: int, elite: int) -> CrossEntropy:

@@ -200,31 +200,70 @@ def _point(b: np.ndarray) -> tuple[float, float]:
     return (float(b[0]), float(b[1]))
 
 
-def every_s_proof(problem: Problem) -> tuple[bool, str]:
-    """Whether the saturated-gain argument (module docstring) proves "no deadlock" for every
-    s in [0, s_end], and the proof in words, or what keeps it from closing.
+#: What the proof of :func:`every_s_proof` proves, in words.
+PROVES = (
+    "no state with v_b = 0 and C = 0 (an equilibrium of eq. (5)-(6) and eq. (10): "
+    f"|v_b| <= {EQUILIBRIUM_TOL:g} V_max by the verifier's test, C exactly 0), at any s"
+)
 
-    A deadlock needs C = 0 (elsewhere the virtual vehicle moves). C = 0 means rho <= R_min
-    (eq. 2's gain saturated: R_min < R_LA) or d >= R_max; the latter with rho <= R_LG, where
-    the lower ramp could give |g_a| < 1, needs z^2 >= R_max^2 - R_LG^2. Below that height
-    along the whole path, |v_ba| = V_max wherever C = 0, so v_b = 0 under eq. (5) needs
-    v_bo = -v_ba exactly: eq. (6)'s condition, and the escape (when on) moves the base."""
-    bands = problem.bands
+
+def every_s_proof(problem: Problem) -> tuple[bool, str]:
+    """Whether the saturated-gain argument (module docstring) proves that no equilibrium
+    (v_b = 0 and C = 0) exists for any s in [0, s_end], and the proof in words with its
+    premises and their values, or "not proven: " and the premise that failed.
+
+    An equilibrium needs C = 0 (elsewhere the virtual vehicle moves). C = 0 means rho <=
+    R_min (eq. 2's gain saturated: R_min < R_LA) or d >= R_max; the latter with rho <= R_LG,
+    where the lower ramp could give |g_a| < 1, needs z^2 >= R_max^2 - R_LG^2. Below that
+    height along the whole path, |v_ba| = V_max wherever C = 0, so v_b = 0 under eq. (5)
+    needs v_bo = -v_ba: eq. (6)'s condition, and the escape (when on) moves the base.
+
+    In floating point the escape's test holds within ``escape.tol * V_max``
+    (:func:`mmopt.laws.escape_condition`): ``|v_ba + v_bo| <= tol V_max`` and
+    ``||v_ba| - V_max| <= tol V_max``. A state the equilibrium test accepts under eq. (5)
+    has ``|v_ba + v_bo| = 2 |v_b| <= 2 EQUILIBRIUM_TOL V_max``, and ``|v_ba|`` is V_max to a
+    few roundings (``V_max n`` with ``|n| = 1`` to 2 ulps, 8 eps bounds it), so the escape
+    fires at every such state only if ``tol >= max(2 EQUILIBRIUM_TOL, 8 eps)``: the third
+    premise. Below it a state can pass the equilibrium test and not the escape's, and the
+    argument does not close (with ``tol = 1e-15``, thousands of the cancelling lines'
+    points are such equilibria).
+
+    The property proved is the equilibrium's, not Theorem 4.3's "s_dot never stays 0": the
+    trap searches search that, with their own verdicts."""
+    bands, esc = problem.bands, problem.escape
     limit = math.sqrt(max(bands.r_max**2 - bands.r_lg**2, 0.0))
     z = problem.path.max_abs_z()
-    if not problem.escape.enabled:
-        return False, "the escape of eq. (6) is off, so a cancellation at C = 0 is not removed"
-    if not z < limit:
-        return False, (
-            f"the path rises to |z| = {z:.4g} m, not below "
-            f"sqrt(R_max^2 - R_LG^2) = {limit:.4g} m, where the lower ramp can cancel at C = 0"
+    floor = max(2.0 * EQUILIBRIUM_TOL, 8.0 * float(np.finfo(np.float64).eps))
+    premises = [
+        (
+            esc.enabled,
+            "the escape of eq. (6) is on",
+            f"escape.enabled = {str(esc.enabled).lower()}",
+        ),
+        (
+            z < limit,
+            "the path stays below the height where eq. (2)'s lower ramp meets C = 0",
+            f"its largest |z| is {z:.4g} m (exact), against sqrt(R_max^2 - R_LG^2) = {limit:.4g} m",
+        ),
+        (
+            esc.tol >= floor,
+            "the escape's tolerance covers the equilibrium test's in floating point",
+            f"escape.tol = {esc.tol:.3g}, against max(2 x {EQUILIBRIUM_TOL:g}, 8 eps) = "
+            f"{floor:.3g}",
+        ),
+    ]
+    failed = [(what, value) for ok, what, value in premises if not ok]
+    if failed:
+        return False, "not proven: " + "; ".join(
+            f"the premise that {what} fails ({value})" for what, value in failed
         )
+    listed = "; ".join(f"({k}) {what}: {value}" for k, (_, what, value) in enumerate(premises, 1))
     return True, (
-        f"s in [0, {problem.path.s_end:g}]: the path's "
-        f"largest |z| is {z:.4g} m (exact), below sqrt(R_max^2 - R_LG^2) = {limit:.4g} m, and "
-        "the escape is on, so wherever C = 0 the arm's gain is saturated (|v_ba| = V_max) and "
-        "any zero of eq. (5) meets eq. (6)'s condition, which the escape removes, whatever "
-        "the obstacles"
+        f"proven, for s in [0, {problem.path.s_end:g}] and the file's values: {PROVES}. "
+        f"Premises: {listed}. Wherever C = 0 the arm's gain is then saturated (|v_ba| = "
+        "V_max), so a zero of eq. (5) meets eq. (6)'s condition, which the escape removes, "
+        'whatever the obstacles. This is not Theorem 4.3\'s "s_dot never stays 0" (a trap), '
+        "searched on its own"
     )
 
 
@@ -399,8 +438,18 @@ def enumeration_report(problem: Problem, s_samples: int = 1000) -> dict:
         )
     confirmed = [c for c in counterexamples if c["replay"]["confirmed"]]
     proven, proof = every_s_proof(problem)
-    if confirmed:
+    if confirmed:  # no proof sentence beside a confirmed deadlock
         verdict = "violated"
+        proof = (
+            f"not proven: {len(res.deadlocks)} equilibria found at the sampled s, "
+            f"{len(confirmed)} of those replayed confirmed"
+            + (
+                " (the argument's premises hold, so one of its steps fails here: a defect "
+                "to report)"
+                if proven
+                else f" ({proof.removeprefix('not proven: ')})"
+            )
+        )
     elif proven:
         verdict = "none exists: proven for every s"
     else:

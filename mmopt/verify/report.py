@@ -46,6 +46,8 @@ from mmopt.problem import Problem, load_problem
 from mmopt.sim.loop import simulate
 from mmopt.sim.metrics import STALL_SPEED, compute_metrics
 from mmopt.verify.bounds import (
+    FOCUS_WIDTH,
+    FOCUSED,
     GRIPPER_OFFSET,
     REPLAY_HZ,
     own_margins,
@@ -57,7 +59,7 @@ from mmopt.verify.coverage import coverage
 from mmopt.verify.deadlock import baseline_annealing, baseline_random, search_equilibria
 from mmopt.verify.feasibility import path_feasibility
 from mmopt.verify.qp_loop import REPLAY_HORIZON as QP_REPLAY_HORIZON
-from mmopt.verify.qp_loop import SWEEP_CELLS, search_qp_traps_together, sweep_cells
+from mmopt.verify.qp_loop import SWEEP_CELLS, explain_stop, search_qp_traps_together, sweep_cells
 from mmopt.verify.regions import enumeration_report, search_by_regions
 from mmopt.verify.results import (
     BoundCounterexample,
@@ -78,6 +80,7 @@ from mmopt.verify.results import (
     Verification,
 )
 from mmopt.verify.rollouts import IDEAL_RATES, LOOPS, PAPER_RATES, Loop, replay_command
+from mmopt.verify.search import METHODS
 from mmopt.verify.shooting import search_traps_shooting_in
 from mmopt.verify.trap import replay_many as trap_replay_many
 from mmopt.verify.trap import search_traps_together
@@ -98,6 +101,14 @@ QP_SEEDS = 10
 
 #: A confirmed trap is replayed this long [s] to tell a long stall from a permanent one.
 LONG_REPLAY = 120.0
+
+#: The trap searches' baseline with their prior (module docstring of :mod:`.trap`).
+SAME_PRIOR_TRAPS = "uniform random initial states (random, same prior)"
+#: The deadlock verdict where the saturated-gain argument closes (what it proves:
+#: :data:`mmopt.verify.regions.PROVES`).
+PROVEN = "holds: proven for every s (no state with v_b = 0 and C = 0)"
+#: The ratio the searches aim at against "random, same prior", in both units.
+AIM = 10.0
 
 BOUND_NAMES = {
     "clearance": "obstacle clearance >= R_L",
@@ -152,6 +163,8 @@ def _trap_verdict(
     traps: list[dict[str, Any]],
     rand: list[dict[str, Any]],
     shots: list[dict[str, Any]],
+    trap_budget: int,
+    shooting_budget: int,
 ) -> TrapVerdict:
     """The verdict of the trap searches in ``loop`` (``traps``, the random baseline
     ``rand`` and multiple shooting ``shots``, a result per seed), each stall found
@@ -178,8 +191,9 @@ def _trap_verdict(
         )
     permanent = [c for c in found if not c.ends_within_long_replay]
     longest = max(found, key=lambda c: c.stall_s, default=None)
-    t_ours, t_rand = MethodSummary.of(traps), MethodSummary.of(rand)
-    t_shots = MethodSummary.of(shots, timed=True) if shots else None
+    t_ours = MethodSummary.of(traps, budget=trap_budget)
+    t_rand = MethodSummary.of(rand, budget=trap_budget, method=SAME_PRIOR_TRAPS)
+    t_shots = MethodSummary.of(shots, budget=shooting_budget) if shots else None
     ratios = tuple(Ratio.of(m, t_rand) for m in (t_ours, t_shots) if m is not None)
     if permanent:
         verdict = "violated"
@@ -200,6 +214,9 @@ def _trap_verdict(
         longest_stall_s=None if longest is None else longest.stall_s,
         shooting=t_shots,
         ratios=ratios,
+        prior="uniform over the admissible initial states (and the ranges): the "
+        "cross-entropy search's first round and restarts and multiple shooting's starts "
+        "are drawn so, so uniform random initial states are also random, same prior",
     )
 
 
@@ -208,15 +225,17 @@ def _bound_verdict(
     prop: str,
     loop: Loop,
     seeds: int,
-    ours: list[dict[str, Any]],
-    rand: list[dict[str, Any]],
+    runs: dict[str, list[dict[str, Any]]],
     restarts: dict[str, Any],
+    own_margin: float | None,
+    budget: int,
 ) -> BoundVerdict:
-    """The verdict of the searches for a violation of ``prop`` in ``loop``: cross-entropy
-    ``ours`` and the random baseline ``rand`` (a result per seed), and ``restarts``, the
-    problem's own run restarted (:func:`restart_own_run`)."""
-    runs = [*ours, *rand, restarts]
-    cover = coverage(problem, [x["visited"] for x in runs])
+    """The verdict of the searches for a violation of ``prop`` in ``loop``: ``runs`` by
+    method (cross-entropy, random with its prior, uniform random; a result per seed), and
+    ``restarts``, the problem's own run restarted (:func:`restart_own_run`), whose own
+    margin in this loop is ``own_margin``."""
+    every = [*(r for m in METHODS for r in runs[m]), restarts]
+    cover = coverage(problem, [x["visited"] for x in every])
     hits = [
         BoundCounterexample.of(
             c
@@ -226,21 +245,30 @@ def _bound_verdict(
                 )
             }
         )
-        for c in (x["counterexample"] for x in runs)
+        for c in (x["counterexample"] for x in every)
         if c is not None
     ]
-    margins = [x["worst_margin"] for x in runs if x["worst_margin"] is not None]
-    s_ours, s_rand = MethodSummary.of(ours), MethodSummary.of(rand)
+    margins = [x["worst_margin"] for x in every if x["worst_margin"] is not None]
+    ours, prior, rand = (MethodSummary.of(runs[m], budget=budget) for m in METHODS)
+    focused = prop in FOCUSED and bool(problem.obstacles)
     return BoundVerdict(
         verdict="violated" if hits else "not found within the budget",
         loop=loop.describe(problem, REPLAY_HZ if loop.ideal_hz is not None else None),
         seeds=seeds,
         worst_margin=min(margins) if margins else None,
-        search=s_ours,
-        baselines=(s_rand, MethodSummary.of([restarts])),
+        search=ours,
+        baselines=(prior, rand, MethodSummary.of([restarts])),
         counterexample=hits[0] if hits else None,
         coverage=cover,
-        ratio=Ratio.of(s_ours, s_rand),
+        own_run=OwnRun(LOOPS[loop.key].title, own_margin),
+        ratios=(Ratio.of(ours, prior), Ratio.of(ours, rand)),
+        prior=(
+            f"bases within {FOCUS_WIDTH * 100:g} cm of the nearest obstacle's R_L (the "
+            "search's first round and restarts, and a fifth of each refitted round)"
+            if focused
+            else "uniform over the admissible initial states: random, same prior is uniform "
+            "random here"
+        ),
     )
 
 
@@ -304,10 +332,8 @@ def _jobs(
             for seed in range(loop_seeds[key]):
                 args = (p, (IDEAL_RATES, PAPER_RATES), shooting_budget, seed)
                 jobs["shooting", seed] = Job(search_traps_shooting_in, args)
-        if loop.ideal_hz is None:  # the own run's margins and restarts: one simulation
-            jobs["own run", key] = Job(own_run_restarted, (p, loop))
-        else:
-            jobs["restarts", key] = Job(restart_own_run, (p, loop))
+        # the own run's margins in this loop and its restarts: one simulation
+        jobs["own run", key] = Job(own_run_restarted, (p, loop))
     jobs[("qp traps",)] = Job(search_qp_traps_together, (p, qp_budget, list(range(qp_seeds))))
     for seed in range(qp_seeds):
         jobs["qp sweep", seed] = Job(sweep_cells, (p, qp_sweep_cells, seed))
@@ -329,7 +355,7 @@ def verify(
     bound_budget: int = 2000,
     qp_budget: int = 32,
     qp_sweep_cells: int = SWEEP_CELLS,
-    shooting_budget: int = 300,
+    shooting_budget: int = 1000,
     bound_seeds: int | None = None,
     trap_seeds: int | None = None,
     region_samples: int = 1000,
@@ -345,7 +371,9 @@ def verify(
     likewise; at the problem's rates at most ``PAPER_RATE_SEEDS`` of them), and
     ``qp_budget`` the QP-loop trap search's rollouts per seed (over at most ``QP_SEEDS``
     seeds, each also sweeping ``qp_sweep_cells`` cells of the state space),
-    ``region_samples`` the path parameters at which the region enumeration is exact.
+    ``shooting_budget`` multiple shooting's rollout-equivalents per seed
+    (:mod:`mmopt.verify.shooting`), ``region_samples`` the path parameters at which the
+    region enumeration is exact.
     ``progress`` shows a bar (tqdm) of the searches run.
 
     The searches, a seed each, run in ``workers`` local processes (default: the machine's
@@ -409,11 +437,13 @@ def verify(
     ]
     if regions.counterexample is not None:
         counterexamples.append(regions.counterexample)
-    s_ours, s_regions, s_rand = (MethodSummary.of(r) for r in (ours, by_regions, rand))
+    s_ours, s_regions, s_rand = (
+        MethodSummary.of(r, budget=budget) for r in (ours, by_regions, rand)
+    )
     if counterexamples:
         verdict = "violated"
     elif regions.proven_for_every_s:
-        verdict = "holds: proven for every s"
+        verdict = PROVEN
     else:
         verdict = "not found within the budget"
     deadlock = Deadlock(
@@ -422,8 +452,7 @@ def verify(
         seeds=tuple(range(seeds)),
         search=s_ours,
         region_search=s_regions,
-        baselines=(s_rand, MethodSummary.of(anneal)),
-        ratios=(Ratio.of(s_ours, s_rand), Ratio.of(s_regions, s_rand)),
+        baselines=(s_rand, MethodSummary.of(anneal, budget=budget)),
         best_baseline_residual=min(r["best_residual"] for r in rand + anneal),
         counterexample=counterexamples[0] if counterexamples else None,
         candidates_failing_replay=sum(
@@ -432,7 +461,9 @@ def verify(
         + regions.failing_replay,
         enumeration=regions,
     )
-    own_run, done["restarts", PAPER_RATES.key] = done.pop(("own run", PAPER_RATES.key))
+    own_run = {}
+    for key in LOOPS:
+        own_run[key], done["restarts", key] = done.pop(("own run", key))
     trap_definition = (
         "a state from which the reference moves less than 1 % of v0 T over "
         f"the whole horizon T = 30 s (a stall) and has not moved on {LONG_REPLAY:g} s later "
@@ -446,6 +477,8 @@ def verify(
             [done["traps", key, "cross-entropy", seed] for seed in range(loop_seeds[key])],
             [done["traps", key, "random", seed] for seed in range(trap_seeds)],
             [done[k][key] for seed in range(trap_seeds) if (k := ("shooting", seed)) in done],
+            trap_budget,
+            shooting_budget,
         )
         for key, loop in LOOPS.items()
     }
@@ -465,28 +498,31 @@ def verify(
         "loop comes to a stop: over the last 10 s of a "
         f"{QP_REPLAY_HORIZON:g} s replay (the problem's solver) the reference advances less "
         "than 1 % of what those 10 s allow",
-        search=MethodSummary.of(qp_ours),
-        baselines=(MethodSummary.of(qp_rand), MethodSummary.of(qp_sweep)),
+        search=MethodSummary.of(qp_ours, budget=qp_budget),
+        baselines=(MethodSummary.of(qp_rand, budget=qp_budget), MethodSummary.of(qp_sweep)),
         best_score=min(r["best_score"] for r in qp_all),
         counterexample=qp_hits[0] if qp_hits else None,
         coverage=qp_cover,
+        stop=explain_stop(problem, qp_hits[0].s, np.array(qp_hits[0].b)) if qp_hits else None,
     )
-    own_loop = PAPER_RATES.describe(problem) + "; the problem's own start: one run"
     seeds_of = bound_loop_seeds
     bounds = {}
     for prop in BOUND_PROPERTIES:
         bounds[prop] = BoundProperty(
             name=BOUND_NAMES[prop],
-            own_run=OwnRun(own_loop, own_run[prop]),
             loops={
                 key: _bound_verdict(
                     problem,
                     prop,
                     loop,
                     bound_loop_seeds[key],
-                    [done["bounds", key, prop, "cross-entropy", n] for n in range(seeds_of[key])],
-                    [done["bounds", key, prop, "random", n] for n in range(seeds_of[key])],
+                    {
+                        m: [done["bounds", key, prop, m, n] for n in range(seeds_of[key])]
+                        for m in METHODS
+                    },
                     done["restarts", key][prop],
+                    own_run[key][prop],
+                    bound_budget,
                 )
                 for key, loop in LOOPS.items()
             },
@@ -519,50 +555,51 @@ def verify(
     return report
 
 
-def _ratios(ratios: Sequence[Ratio], cost: str, baseline: str) -> list[str]:
-    """Each of our searches' ratio in words: "at least" where it is a lower bound, and why;
-    none where ours has no known median; one line where nothing was found at all."""
-    lines = []
-    for r in ratios:
-        if not r.found:  # neither found anything: said once, below
-            continue
-        if r.value is None:
-            lines.append(
-                f"- {r.method}: no ratio (it found nothing on half its seeds or more, so its "
-                "median is not known)"
-            )
-        elif r.lower_bound:
-            lines.append(
-                f"- {r.method}: {_short_ratio(r)} (a lower bound: {baseline} found "
-                "nothing on half its seeds or more, and each of those seeds is counted at the "
-                "budget it spent)"
-            )
-        else:
-            lines.append(f"- {r.method}: {_short_ratio(r)} (the medians over every seed)")
-    if not lines:
-        return (
-            ["", f"No ratio to {baseline}: neither it nor any of ours found anything on any seed."]
-            if ratios
-            else []
-        )
-    return ["", f"{cost}, {baseline} over each of ours:", "", *lines]
+def _num(x: float | None, unit: str = "") -> str:
+    return "-" if x is None else f"{x:.3g}{unit}"
 
 
-def _short_ratio(r: Ratio | None) -> str:
-    """A ratio in a table cell: "-" where ours has no known median, "at least" where it is
-    a lower bound (the medians over every seed, as :func:`_ratios` says)."""
+def _ratio_cell(r: Ratio | None) -> str:
+    """A ratio in both units in a table cell: "-" where ours has no known median, "at
+    least" where the baseline's median is only a lower bound."""
     if r is None or r.value is None:
         return "-"
-    return f"at least {r.value:.3g}x" if r.lower_bound else f"{r.value:.3g}x"
+    at = "at least " if r.lower_bound else ""
+    return f"{at}{r.value:.3g}x / {at}{_num(r.seconds, 'x')}"
 
 
-def _method_table(methods: Sequence[MethodSummary], cost: str) -> list[str]:
-    """Markdown rows: each method's success over the seeds and its median cost."""
-    rows = [f"| method | success over seeds | {cost} |", "|---|---|---|"]
-    for s in methods:
-        med = s.median_evaluations_to_first
-        rows.append(f"| {s.method} | {s.success} | {'-' if med is None else f'{med:.0f}'} |")
-    return rows
+#: The columns of :func:`_arch_table` after its lead ones.
+ARCH_COLUMNS = (
+    "method | budget per seed | success | rollouts to the first: mean, median | "
+    "seconds to the first: mean, median | random, same prior over ours | "
+    "uniform random over ours"
+)
+
+
+def _arch_row(m: MethodSummary, ratios: Sequence[Ratio | None] = (None, None)) -> str:
+    """One method's row of :func:`_arch_table` (ratios: to the same prior, to uniform)."""
+    costs = [
+        f"{_num(m.mean_to_first(u))}, {_num(m.median_to_first(u))}"
+        for u in ("evaluations", "seconds")
+    ]
+    return (
+        f"{m.method} | {'-' if m.budget is None else m.budget} | {m.success} | {costs[0]} | "
+        f"{costs[1]} | {_ratio_cell(ratios[0])} | {_ratio_cell(ratios[1])}"
+    )
+
+
+ARCH_NOTE = (
+    "ARCH-COMP's form: success over the seeds at a fixed budget per seed, and the mean and "
+    "median cost to the first confirmed counterexample over the seeds that found one, in "
+    "rollout-equivalents (one evaluation of the loop over the whole horizon; for multiple "
+    "shooting every evaluation of its constraints and their Jacobian over the horizon that "
+    "CasADi counts, plus the rollout behind each start's initial guess) and in wall-clock "
+    "seconds (each search charged its own work and its share of the closed loops it ran "
+    "in). A ratio is a baseline's median cost over ours, both over every seed (a seed that "
+    'found nothing counts its whole spend), in rollouts / seconds: "at least" where the '
+    'baseline found nothing on half its seeds or more; "-" where ours did not find one '
+    "on half its seeds or more."
+)
 
 
 def _case(problem: Problem, c: dict[str, Any]) -> Problem:
@@ -611,82 +648,55 @@ def _enumeration_lines(e: Enumeration) -> list[str]:
             f"(progress {c.progress:.3g}, base motion {c.base_motion:.3g} m): "
             f"`{c.command}`"
         )
-    closes = "**Proven for every s**" if e.proven_for_every_s else "Not proven between the samples"
-    lines += ["", f"{closes}: {e.proof}."]
+    head = "**Proven**" if e.proven_for_every_s else "**Not proven**"
+    lines += ["", f"{head} for every s: {e.proof}."]
     return lines
 
 
-def _markdown(r: Verification) -> str:
-    f, d, qp = r.feasible_path, r.no_deadlock, r.no_qp_trap
+def _deadlock_lines(d: Deadlock) -> list[str]:
+    """The deadlock searches: the ARCH-COMP table without ratios, and why none."""
     lines = [
-        f"# Verification: `{r.problem}`",
         "",
-        f"Written by `mmopt verify {r.source}`; packages "
-        + ", ".join(f"{k} {v}" for k, v in r.versions.items())
-        + f"; {r.seconds:.1f} s on {r.workers} process{'es' if r.workers > 1 else ''}"
-        + (
-            f" ({sum(r.search_seconds.values()):.0f} s of searches: "
-            + ", ".join(f"{k} {v:.0f} s" for k, v in r.search_seconds.items())
-            + ")."
-            if r.search_seconds
-            else "."
-        ),
+        "## Deadlock search",
         "",
-        "| property | verdict | details |",
-        "|---|---|---|",
-        f"| feasible path ({f.definition}) | **{f.verdict}** | "
-        + (
-            f"least free cells {f.least_cells} on a {f.grid_step} m grid"
-            if f.failures_s is None
-            else "fails for s in [{:.3f}, {:.3f}]".format(*f.failures_s)
-        )
-        + " |",
-        f"| no deadlock (Theorem 4.3) | **{d.verdict}** | seeds {len(d.seeds)}, budget "
-        f"{d.budget_per_seed} evaluations each; region enumeration: "
-        f"{d.enumeration.verdict} ({d.enumeration.s_samples} values of s) |",
-        *(
-            f"| no trap (Theorem 4.3: s_dot never stays 0), {LOOPS[key].title} | "
-            f"**{t.verdict}** | {r.trap_definition}; initial states "
-            f"tried in {_cover(t.coverage)} |"
-            for key, t in r.no_trap.items()
-        ),
-        f"| no trap of the QP controller's loop | **{qp.verdict}** | {qp.definition}; least "
-        f"progress fraction {qp.best_score:.3g}; states tried in {_cover(qp.coverage)} |",
-        "",
-        "## Deadlock search against the baselines",
-        "",
-        *_method_table(
-            (*d.searches(), *d.baselines), "median evaluations to the first counterexample"
-        ),
-        *_ratios(d.ratios, "Evaluations", "uniform random sampling"),
+        "| method | budget per seed | success | evaluations to the first: mean, median "
+        "| seconds to the first: mean, median |",
+        "|---|---|---|---|---|",
+    ]
+    for m in (*d.searches(), *d.baselines):
+        costs = [
+            f"{_num(m.mean_to_first(u))}, {_num(m.median_to_first(u))}"
+            for u in ("evaluations", "seconds")
+        ]
+        lines.append(f"| {m.method} | {m.budget} | {m.success} | {costs[0]} | {costs[1]} |")
+    rand = d.baselines[0]
+    lines += [
         "",
         "An evaluation is one of the laws at one state (for IPOPT, of its objective; its "
         "gradients and the enumeration's closed-form steps on each line are not counted).",
-    ]
-    lines += [
+        "",
+        "No ratio to random sampling: a deadlock is a point or a segment of the (s, base) "
+        "space, a set of measure zero, so uniform sampling hits one with probability zero "
+        f"whatever its budget (here {rand.success} seeds of {rand.budget} evaluations), and a "
+        "ratio to it would be the budget chosen. The region enumeration does not sample: at "
+        "each of its values of s it takes every cancelling line (through the desired gripper "
+        "and each obstacle's closest point, where the two behaviours can cancel), cuts it at "
+        "the bands' and the field's breakpoints into pieces on which the laws are linear, "
+        "solves each piece with C = 0 in closed form and checks every root, breakpoint and "
+        "zero interval with the exact numpy laws; as a search it visits the values of s in a "
+        "seeded order.",
         "",
         f"Best residual any baseline reached: {d.best_baseline_residual:.3g} "
         "(a deadlock is a zero; every zero is replayed before it counts).",
         "",
         *_enumeration_lines(d.enumeration),
     ]
-    c = d.counterexample
-    if c is not None:
-        lines += [
-            "",
-            "### Counterexample (replayed in the numpy simulator)",
-            "",
-            f"- s = {c.s:.6g}, base at ({c.b[0]:.6g}, {c.b[1]:.6g}) m, "
-            + (
-                f"residual {c.residual:.3g}"
-                if c.residual is not None
-                else f"found by the region enumeration ({c.kind}, {c.region})"
-            ),
-            f"- replay: {c.progress:.3g} progress in s and {c.base_motion:.3g} m of "
-            "base motion over 20 s at ideal rates",
-            f"- replay it: `{c.command}`",
-        ]
-    lines += [
+    return lines
+
+
+def _bound_lines(r: Verification) -> list[str]:
+    """The bound searches: the verdicts with their own runs, then the ARCH-COMP table."""
+    lines = [
         "",
         "## Bound-violation searches",
         "",
@@ -696,27 +706,21 @@ def _markdown(r: Verification) -> str:
             for k, v in next(iter(r.bounds.values())).loops.items()
         )
         + ". Eq. (15) is searched from initial tracking errors up to "
-        f"{GRIPPER_OFFSET * 100:g} cm per axis. Beside each verdict stands the margin of the "
-        "problem's own run at its own rates (one run, not a search; < 0: broken there). "
-        "Rollouts, random over ours: the median rollouts to the first violation over every "
-        'seed, a seed that found none counting its whole budget; "at least" where random '
-        'found none on half its seeds or more; "-" where ours did not find one on half '
-        "its seeds or more.",
+        f"{GRIPPER_OFFSET * 100:g} cm per axis, and its margin is taken over t > 0 (at t = 0 "
+        "the bound is the error itself). Beside each verdict stands the margin of the "
+        "problem's own run in that loop (one run, not a search; < 0: broken there).",
         "",
-        "| property | loop | verdict | worst margin found | ours: success "
-        "| random: success | rollouts, random over ours | own run restarted "
-        "| search space covered | the problem's own run |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| property | loop | verdict | worst margin found | the problem's own run in this "
+        "loop | own run restarted | search space covered |",
+        "|---|---|---|---|---|---|---|",
     ]
     for b in r.bounds.values():
-        own = b.own_run.margin
-        own_text = "n/a" if own is None else f"{own:.3g}" + (" (**broken**)" if own < 0 else "")
         for key, v in b.loops.items():
-            worst = "n/a" if v.worst_margin is None else f"{v.worst_margin:.3g}"
+            own = v.own_run.margin
+            own_text = "n/a" if own is None else f"{own:.3g}" + (" (**broken**)" if own < 0 else "")
             lines.append(
-                f"| {b.name} | {LOOPS[key].title} | **{v.verdict}** | {worst} | "
-                f"{v.search.success} | {v.baselines[0].success} | {_short_ratio(v.ratio)} | "
-                f"{v.baselines[1].success} | {_cover(v.coverage)} | {own_text} |"
+                f"| {b.name} | {LOOPS[key].title} | **{v.verdict}** | {_num(v.worst_margin)} | "
+                f"{own_text} | {v.baselines[2].success} | {_cover(v.coverage)} |"
             )
             c = v.counterexample
             if c is not None:
@@ -730,36 +734,57 @@ def _markdown(r: Verification) -> str:
                         if params
                         else ""
                     )
-                    + f": `{c.command}` | | | | | | | |"
+                    + f": `{c.command}` | | | |"
                 )
+    lines += [
+        "",
+        "### The searches against the baselines",
+        "",
+        'Costs and ratios as under "Against random, same prior" above. The baselines draw '
+        "as the search's first round does, with no refits: "
+        '"random, same prior" from the search\'s own prior (for the obstacle bounds bases '
+        f"within {FOCUS_WIDTH * 100:g} cm of the nearest obstacle's R_L, the draws outside "
+        "that band free for both; for the others the whole space, so it is uniform random "
+        "there), uniform random from the whole space.",
+        "",
+        f"| property | loop | {ARCH_COLUMNS} |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for b in r.bounds.values():
+        for key, v in b.loops.items():
+            lines.append(f"| {b.name} | {LOOPS[key].title} | {_arch_row(v.search, v.ratios)} |")
+            lines += [f"| | | {_arch_row(m)} |" for m in v.baselines[:2]]
+    return lines
+
+
+def _trap_lines(r: Verification) -> list[str]:
+    """The trap searches in each loop: the ARCH-COMP table and the trap found."""
+    lines: list[str] = []
     for key, t in r.no_trap.items():
+        replayed = LOOPS[key].ideal_hz is None  # (the shooting's own loop: ideal rates)
         lines += [
             "",
             f"## Trap search against the baseline: {LOOPS[key].title}",
             "",
             f"The loop: {t.loop}; {t.seeds} seeds"
-            + (f" ({', '.join(others)})." if (others := _other_seeds(t)) else "."),
-            "",
-            *_method_table(
-                t.methods(), "median rollouts (shooting: IPOPT iterations) to the first trap"
+            + (f" ({', '.join(others)})." if (others := _other_seeds(t)) else ".")
+            + f" The searches' prior: {t.prior}."
+            + (
+                " Multiple shooting runs on the ideal-rate mirror; each trap it finds there "
+                "is replayed in this loop and counts only if trapped here."
+                if replayed and t.shooting is not None
+                else ""
             ),
+            "",
+            'Costs and ratios as under "Against random, same prior" above.',
+            "",
+            f"| {ARCH_COLUMNS} |",
+            "|---|---|---|---|---|---|---|",
         ]
-        if t.shooting is not None:
-            replayed = LOOPS[key].ideal_hz is None  # (the shooting's own loop: ideal rates)
-            lines += [
-                "",
-                "One rollout and one IPOPT iteration each evaluate the loop over the whole "
-                "horizon once (the iteration with the derivatives of every shooting interval, "
-                "so it costs more"
-                + (
-                    "; its loop is the ideal-rate mirror, and each trap it finds there is "
-                    "replayed in this loop and counts only if trapped here"
-                    if replayed
-                    else ""
-                )
-                + f"); the shooting search took {t.shooting.seconds:.0f} s in all.",
-            ]
-        lines += _ratios(t.ratios, "Rollouts", "uniform random initial states")
+        ratios = dict(zip((m.method for m in (t.search, t.shooting) if m), t.ratios, strict=True))
+        for m in t.methods():
+            same = ratios.get(m.method)
+            lines.append(f"| {_arch_row(m, (same, same))} |")
         if t.counterexample is not None:
             c = t.counterexample
             lines += [
@@ -783,6 +808,104 @@ def _markdown(r: Verification) -> str:
                 f"which {t.stalls_ending} end within {c.long_replay_s:g} s; the longest "
                 f"lasts {t.longest_stall_s:.1f} s (the one above).",
             ]
+    return lines
+
+
+def _aim_lines(r: Verification) -> list[str]:
+    """Each search's ratio to "random, same prior", and whether the aim is reached."""
+    ratios = r.against_same_prior()
+    lines = [
+        "",
+        "## Against random, same prior",
+        "",
+        f"The aim: each search at least {AIM:g}x cheaper than random sampling from the same "
+        "prior, in rollout-equivalents and in seconds (the median cost to the first "
+        "counterexample over every seed).",
+        "",
+        ARCH_NOTE,
+        "",
+    ]
+    if not ratios:
+        return [*lines, "Nothing was found by any search or baseline: there is no ratio."]
+    lines += ["| where | search | rollouts | seconds | aim reached |", "|---|---|---|---|---|"]
+    for where, x in ratios:
+        cells = _ratio_cell(x).split(" / ") if x.value is not None else ["-", "-"]
+        lines.append(
+            f"| {where} | {x.method} | {cells[0]} | {cells[1]} | "
+            f"{'yes' if x.reaches(AIM) else 'no'} |"
+        )
+    met = [w for w, x in ratios if x.reaches(AIM)]
+    lines += [
+        "",
+        f"Reached in both units by: {', '.join(met)}."
+        if met
+        else f"Not reached: no search is {AIM:g}x cheaper than random, same prior, in both units "
+        "on this problem.",
+    ]
+    return lines
+
+
+def _markdown(r: Verification) -> str:
+    f, d, qp = r.feasible_path, r.no_deadlock, r.no_qp_trap
+    e = d.enumeration
+    lines = [
+        f"# Verification: `{r.problem}`",
+        "",
+        f"Written by `mmopt verify {r.source}`; packages "
+        + ", ".join(f"{k} {v}" for k, v in r.versions.items())
+        + f"; {r.seconds:.1f} s on {r.workers} process{'es' if r.workers > 1 else ''}"
+        + (
+            f" ({sum(r.search_seconds.values()):.0f} s of searches: "
+            + ", ".join(f"{k} {v:.0f} s" for k, v in r.search_seconds.items())
+            + ")."
+            if r.search_seconds
+            else "."
+        ),
+        "",
+        "| property | verdict | details |",
+        "|---|---|---|",
+        f"| feasible path ({f.definition}) | **{f.verdict}** | "
+        + (
+            f"least free cells {f.least_cells} on a {f.grid_step} m grid"
+            if f.failures_s is None
+            else "fails for s in [{:.3f}, {:.3f}]".format(*f.failures_s)
+        )
+        + " |",
+        f"| no deadlock: no state with v_b = 0 and C = 0 short of the path's end (the "
+        f"equilibria of the reactive laws) | **{d.verdict}** | seeds {len(d.seeds)}, budget "
+        f"{d.budget_per_seed} evaluations each; region enumeration: {e.verdict} "
+        f"({e.s_samples} values of s); "
+        + ("proven: the premises below hold" if e.proven_for_every_s else e.proof)
+        + " |",
+        *(
+            f"| no trap (Theorem 4.3: s_dot never stays 0), {LOOPS[key].title} | "
+            f"**{t.verdict}** | searched, not proven: {r.trap_definition}; initial states "
+            f"tried in {_cover(t.coverage)} |"
+            for key, t in r.no_trap.items()
+        ),
+        f"| no trap of the QP controller's loop | **{qp.verdict}** | {qp.definition}; least "
+        f"progress fraction {qp.best_score:.3g}; states tried in {_cover(qp.coverage)} |",
+    ]
+    lines += _aim_lines(r)
+    lines += _deadlock_lines(d)
+    c = d.counterexample
+    if c is not None:
+        lines += [
+            "",
+            "### Counterexample (replayed in the numpy simulator)",
+            "",
+            f"- s = {c.s:.6g}, base at ({c.b[0]:.6g}, {c.b[1]:.6g}) m, "
+            + (
+                f"residual {c.residual:.3g}"
+                if c.residual is not None
+                else f"found by the region enumeration ({c.kind}, {c.region})"
+            ),
+            f"- replay: {c.progress:.3g} progress in s and {c.base_motion:.3g} m of "
+            "base motion over 20 s at ideal rates",
+            f"- replay it: `{c.command}`",
+        ]
+    lines += _bound_lines(r)
+    lines += _trap_lines(r)
     lines += _qp_trap_lines(qp)
     lines += [
         "",
@@ -806,7 +929,9 @@ def _qp_trap_lines(qp: QPTrapVerdict) -> list[str]:
         f"{qp.definition}. States tried in {_cover(qp.coverage)}; least progress fraction "
         f"{qp.best_score:.3g}.",
         "",
-        *_method_table((qp.search, *qp.baselines), "median rollouts to the first stop"),
+        f"| {ARCH_COLUMNS} |",
+        "|---|---|---|---|---|---|---|",
+        *(f"| {_arch_row(m)} |" for m in (qp.search, *qp.baselines)),
     ]
     c = qp.counterexample
     if c is not None:
@@ -817,6 +942,34 @@ def _qp_trap_lines(qp: QPTrapVerdict) -> list[str]:
             f"what they allow while the base moved {c.base_motion:.3g} m in all, with "
             f"{c.solver_failures} solver failures.",
             f"Replay it: `{c.command}`",
+        ]
+    if (w := qp.stop) is not None:
+        active = ", ".join(f"{k} ({100 * v:.0f} %)" for k, v in w.active.items()) or "none"
+        bounds = ", ".join(f"{k} ({100 * v:.0f} %)" for k, v in w.at_bounds.items()) or "none"
+        joints = ", ".join(f"{q:.3g}" for q in w.joints)
+        lines += [
+            "",
+            "### Why it stops",
+            "",
+            f"Where it stops: s = {w.s:.6g}, the base at ({w.b[0]:.4g}, {w.b[1]:.4g}) m, the "
+            f"gripper at rho = {w.rho_gb:.4g} m and d = {w.d_gb:.4g} m from the base, "
+            + (
+                "no obstacle"
+                if w.clearance is None
+                else f"the nearest obstacle {w.clearance:.3g} m away"
+            )
+            + f", the joints at ({joints}) rad.",
+            "",
+            f"The last second's {w.ticks} QPs of the replay, each solved again: the largest "
+            f"s_dot any chose is {w.sdot:.3g} 1/s. Rows active at their optima (share of those "
+            f"QPs): {active}. Variables at a bound: {bounds}.",
+            "",
+            "Progress stops because the QP's optimum sits at s_dot = 0 with these rows active: "
+            "moving the reference on would move the gripper's target, and the active rows "
+            "leave no direction in which the tracking task and the progress reward together "
+            "gain more than they cost, so the one-step QP holds still. It is a boundary "
+            "equilibrium of a QP with hard barrier rows (known for control-barrier-function "
+            "QPs), and the QP has nothing like eq. (6)'s perpendicular escape to leave it.",
         ]
     return lines
 

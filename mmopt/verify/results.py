@@ -12,6 +12,7 @@ JSON form they keep (``to_dict``); so are the region enumeration's account
 from __future__ import annotations
 
 import copy
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, fields
 from dataclasses import field as dc_field
@@ -260,9 +261,17 @@ class Enumeration:
         return out | {"counterexample": None if c is None else c.to_dict()}
 
 
+#: The units a search's cost is counted in: rollout-equivalents (the method's
+#: ``evaluations``: one evaluation of the loop over the whole horizon, or for the deadlock
+#: searches one of the laws at one state) and wall-clock seconds.
+UNITS = ("evaluations", "seconds")
+
+
 @dataclass(frozen=True)
 class MethodSummary:
-    """One method's runs over its seeds.
+    """One method's runs over its seeds, ARCH-COMP's way: success over the seeds at a fixed
+    budget, and the mean and median cost to the first counterexample over the successes,
+    in each of :data:`UNITS`.
 
     Attributes:
         method: What it is ("cross-entropy search over rollouts", ...).
@@ -270,8 +279,10 @@ class MethodSummary:
         seeds: How many seeds it ran.
         median_evaluations_to_first: The median cost to the first one, over the successes.
         evaluations_per_seed: What each seed spent.
-        seconds: Its time in all, where reported (multiple shooting).
+        seconds: Its wall-clock seconds in all (each seed's, added up).
         evaluations_to_first: Each seed's cost to its first one (None: it found none).
+        seconds_per_seed, seconds_to_first: The same in wall-clock seconds.
+        budget: Each seed's budget (None: not a budget of evaluations).
     """
 
     method: str
@@ -281,13 +292,31 @@ class MethodSummary:
     evaluations_per_seed: tuple[int, ...]
     seconds: float | None = None
     evaluations_to_first: tuple[int | None, ...] = ()
+    seconds_per_seed: tuple[float, ...] = ()
+    seconds_to_first: tuple[float | None, ...] = ()
+    budget: int | None = None
 
-    def median_over_seeds(self) -> tuple[float, bool]:
+    def _firsts(self, unit: str) -> tuple[list[float | None], list[float]]:
+        if unit == "evaluations":
+            return list(self.evaluations_to_first), [float(x) for x in self.evaluations_per_seed]
+        return list(self.seconds_to_first), list(self.seconds_per_seed)
+
+    def mean_to_first(self, unit: str = "evaluations") -> float | None:
+        """The mean cost to the first counterexample over the successes (None: none)."""
+        hits = [x for x in self._firsts(unit)[0] if x is not None]
+        return float(np.mean(hits)) if hits else None
+
+    def median_to_first(self, unit: str = "evaluations") -> float | None:
+        """The median cost to the first counterexample over the successes (None: none)."""
+        hits = [x for x in self._firsts(unit)[0] if x is not None]
+        return float(np.median(hits)) if hits else None
+
+    def median_over_seeds(self, unit: str = "evaluations") -> tuple[float, bool]:
         """The median cost to the first counterexample over every seed, a seed that found
         none counting what it spent; and whether that is only a lower bound (at least half
         the seeds found none, so the median is one of theirs: each would have needed more)."""
-        pairs = zip(self.evaluations_to_first, self.evaluations_per_seed, strict=True)
-        costs = [spent if first is None else first for first, spent in pairs]
+        firsts, spent = self._firsts(unit)
+        costs = [s if f is None else f for f, s in zip(firsts, spent, strict=True)]
         return float(np.median(costs)), 2 * (self.seeds - self.successes) >= self.seeds
 
     @property
@@ -296,61 +325,76 @@ class MethodSummary:
         return f"{self.successes}/{self.seeds}"
 
     @classmethod
-    def of(cls, runs: Sequence[dict[str, Any]], timed: bool = False) -> MethodSummary:
-        """From a search's per-seed results (``timed``: add their seconds up)."""
-        hits = [
-            r["first_counterexample_evaluations"]
-            for r in runs
-            if r["first_counterexample_evaluations"] is not None
-        ]
+    def of(
+        cls, runs: Sequence[dict[str, Any]], budget: int | None = None, method: str | None = None
+    ) -> MethodSummary:
+        """From a search's per-seed results (``method``: its name, if not theirs)."""
+        firsts = [r["first_counterexample_evaluations"] for r in runs]
+        hits = [f for f in firsts if f is not None]
+        seconds = [float(r.get("seconds", math.nan)) for r in runs]
         return cls(
-            method=runs[0]["method"],
+            method=runs[0]["method"] if method is None else method,
             successes=len(hits),
             seeds=len(runs),
             median_evaluations_to_first=float(np.median(hits)) if hits else None,
             evaluations_per_seed=tuple(int(r["evaluations"]) for r in runs),
-            seconds=float(sum(r["seconds"] for r in runs)) if timed else None,
-            evaluations_to_first=tuple(
-                None if (f := r["first_counterexample_evaluations"]) is None else int(f)
-                for r in runs
+            seconds=float(sum(seconds)),
+            evaluations_to_first=tuple(None if f is None else int(f) for f in firsts),
+            seconds_per_seed=tuple(seconds),
+            seconds_to_first=tuple(
+                None if f is None else float(r.get("first_counterexample_seconds", s))
+                for f, r, s in zip(firsts, runs, seconds, strict=True)
             ),
+            budget=budget,
         )
 
     def to_dict(self) -> dict[str, Any]:
-        out = asdict(self) | {"success": self.success}
-        out["evaluations_per_seed"] = list(self.evaluations_per_seed)
-        if self.seconds is None:
-            del out["seconds"]
+        out = _plain(self) | {"success": self.success}
+        for unit in UNITS:
+            out[f"mean_{unit}_to_first"] = self.mean_to_first(unit)
+            out[f"median_{unit}_to_first"] = self.median_to_first(unit)
         return out
 
 
 @dataclass(frozen=True)
 class Ratio:
-    """Uniform random search's cost over one of our searches (:func:`of`).
+    """A baseline's cost over one of our searches', in each of :data:`UNITS` (:func:`of`).
 
     Attributes:
-        method: Our search. value: Random's median cost over ours, both over every seed
-            (a seed that found nothing counts what it spent); None where ours found nothing
-            on half its seeds or more (its own median is then not known).
-        lower_bound: Whether ``value`` is only a lower bound: random found nothing on half
-            its seeds or more, so its median is a budget it spent, short of what it needed.
+        method: Our search. baseline: The baseline ("random, same prior", ...).
+        value: The baseline's median cost over ours in rollout-equivalents, both over every
+            seed (a seed that found nothing counts what it spent); None where ours found
+            nothing on half its seeds or more (its own median is then not known).
+        seconds: The same in wall-clock seconds.
+        lower_bound: Whether the values are only lower bounds: the baseline found nothing
+            on half its seeds or more, so its median is a budget it spent, short of what it
+            needed.
         found: Whether either found anything on any seed (where neither did, there is
             nothing to compare: the reports say so once rather than per method).
     """
 
     method: str
+    baseline: str
     value: float | None
+    seconds: float | None
     lower_bound: bool
     found: bool = True
 
     @classmethod
-    def of(cls, ours: MethodSummary, rand: MethodSummary) -> Ratio:
+    def of(cls, ours: MethodSummary, base: MethodSummary) -> Ratio:
         mine, mine_censored = ours.median_over_seeds()
-        theirs, censored = rand.median_over_seeds()
-        found = ours.successes + rand.successes > 0
+        theirs, censored = base.median_over_seeds()
+        mine_s, _ = ours.median_over_seeds("seconds")
+        theirs_s, _ = base.median_over_seeds("seconds")
+        found = ours.successes + base.successes > 0
         if mine_censored or mine <= 0:
-            return cls(ours.method, None, False, found)
-        return cls(ours.method, theirs / mine, censored, found)
+            return cls(ours.method, base.method, None, None, False, found)
+        seconds = theirs_s / mine_s if mine_s > 0 and math.isfinite(theirs_s / mine_s) else None
+        return cls(ours.method, base.method, theirs / mine, seconds, censored, found)
+
+    def reaches(self, aim: float) -> bool:
+        """Whether the ratio is at least ``aim`` in both units."""
+        return all(v is not None and v >= aim for v in (self.value, self.seconds))
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -387,8 +431,6 @@ class Deadlock:
     enumeration: Enumeration
     #: The region enumeration as a search with the same budget (s in a seeded order).
     region_search: MethodSummary | None = None
-    #: Random sampling's evaluations over each of ours (multistart IPOPT, the regions).
-    ratios: tuple[Ratio, ...] = ()
 
     def searches(self) -> tuple[MethodSummary, ...]:
         """Our searches: multistart IPOPT, then the region search (if run)."""
@@ -424,8 +466,11 @@ class TrapVerdict:
     coverage: Coverage
     longest_stall_s: float | None = None
     shooting: MethodSummary | None = None
-    #: Random initial states' rollouts over each of ours (cross-entropy, shooting).
+    #: The baseline with the searches' prior (uniform random initial states: the searches
+    #: draw their starts uniformly) over each of ours (cross-entropy, shooting).
     ratios: tuple[Ratio, ...] = ()
+    #: The searches' prior, in words.
+    prior: str = ""
 
     def methods(self) -> tuple[MethodSummary, ...]:
         """The search, multiple shooting (if run), then the baselines."""
@@ -439,6 +484,38 @@ class TrapVerdict:
 
 
 @dataclass(frozen=True)
+class QPStop:
+    """Why the QP controller's loop stops at a state: the QPs of the replay's last second,
+    each solved again (:func:`mmopt.verify.qp_loop.explain_stop`).
+
+    Attributes:
+        s, b: The path parameter and the base (x, y) [m] at the replay's end.
+        sdot: The largest s_dot any of those QPs chose [1/s].
+        active: Each constraint row active at those QPs' optima (within ``ACTIVE_TOL``),
+            by row name, with the share of the ticks at which it was.
+        at_bounds: The variables at a bound of the QP's box, likewise (``"s_dot >= 0"``).
+        rho_gb, d_gb: The gripper's distances from the base's axis and shoulder [m].
+        clearance: The base's least distance to an obstacle [m] (None: none).
+        joints: The arm's joints at the end [rad].
+        ticks: How many QPs the account rests on.
+    """
+
+    s: float
+    b: tuple[float, float]
+    sdot: float
+    active: dict[str, float]
+    at_bounds: dict[str, float]
+    rho_gb: float
+    d_gb: float
+    clearance: float | None
+    joints: tuple[float, ...]
+    ticks: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
 class QPTrapVerdict:
     """The trap search of the QP controller's loop (:mod:`mmopt.verify.qp_loop`)."""
 
@@ -449,6 +526,8 @@ class QPTrapVerdict:
     best_score: float
     counterexample: QPTrapCounterexample | None
     coverage: Coverage
+    #: Why the loop stops at the counterexample (:func:`mmopt.verify.qp_loop.explain_stop`).
+    stop: QPStop | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return _plain(self)
@@ -459,8 +538,11 @@ class BoundVerdict:
     """One bound's searches in one loop (:mod:`mmopt.verify.bounds`).
 
     Attributes:
-        baselines: The random baseline, then the problem's own run restarted.
-        ratio: The random baseline's rollouts over the search's.
+        baselines: "random, same prior", uniform random, then the problem's own run
+            restarted.
+        ratios: The two random baselines' cost over the search's (same prior first).
+        prior: The search's prior, in words (where its first draws come from).
+        own_run: The problem's own run in this loop (one run, not a search).
     """
 
     verdict: str
@@ -471,7 +553,9 @@ class BoundVerdict:
     baselines: tuple[MethodSummary, ...]
     counterexample: BoundCounterexample | None
     coverage: Coverage
-    ratio: Ratio | None = None
+    own_run: OwnRun
+    ratios: tuple[Ratio, ...] = ()
+    prior: str = ""
 
     def to_dict(self) -> dict[str, Any]:
         return _plain(self)
@@ -479,7 +563,8 @@ class BoundVerdict:
 
 @dataclass(frozen=True)
 class OwnRun:
-    """A bound's margin in the problem's own run at its own rates (one run, not a search)."""
+    """A bound's margin in the problem's own run in one loop (one run, not a search;
+    ``< 0``: broken there)."""
 
     loop: str
     margin: float | None
@@ -490,10 +575,9 @@ class OwnRun:
 
 @dataclass(frozen=True)
 class BoundProperty:
-    """One bound: its own run's margin beside its verdict in each loop (by loop key)."""
+    """One bound: its verdict in each loop (by loop key), each with its own run's margin."""
 
     name: str
-    own_run: OwnRun
     loops: dict[str, BoundVerdict]
 
     def to_dict(self) -> dict[str, Any]:
@@ -539,6 +623,17 @@ class Verification:
         out["no_qp_trap"] = self.no_qp_trap.verdict
         for name, b in self.bounds.items():
             out |= {f"bounds/{name}/{k}": v.verdict for k, v in b.loops.items()}
+        return out
+
+    def against_same_prior(self) -> list[tuple[str, Ratio]]:
+        """Each search's ratio to "random, same prior" where either found something, by
+        where it stands (``bounds/clearance/ideal_rates``, ``no_trap/paper_rates``)."""
+        out = []
+        for name, b in self.bounds.items():
+            for key, v in b.loops.items():
+                out += [(f"bounds/{name}/{key}", r) for r in v.ratios[:1] if r.found]
+        for key, t in self.no_trap.items():
+            out += [(f"no_trap/{key}", r) for r in t.ratios if r.found]
         return out
 
     def violated(self) -> list[str]:

@@ -10,12 +10,18 @@ its own parameters, the cases stacked as the closed loop stacks them
 after a restart, from the search's proposal: uniform, or uniform within a focus the search
 names), keeps the admissible samples, evaluates them, asks for a replay of those whose
 objective passes the threshold, in the order they were drawn, and refits a Gaussian to
-the elite (:func:`refit`). The random baseline is the same loop, uniform, without refits.
+the elite (:func:`refit`). The baselines are the same loop without refits: "random, same
+prior" draws from the search's own proposal (its focus, where it has one: the strongest
+naive method that knows what the search knows), uniform random from the whole space.
 
 Evaluations are counted one sample at a time: a round's rollouts run together, but a
 search that stops on a counterexample is charged the samples drawn up to it, as one that
 drew and rolled out one sample at a time would be (the refits come between rounds either
-way). The baseline is counted the same way.
+way). The baselines are counted the same way, and draws outside a focus count for neither.
+Wall-clock seconds are charged the same way: each search its own drawing, refits and
+confirmations, and its share of every closed loop it took part in (the round's rollouts
+and replays, by its share of their cases; a round it stopped in, up to the sample it
+stopped at), so that a search is charged what it would have spent in batches of its own.
 
 The searches differ only in what they evaluate and confirm (:mod:`.trap`, :mod:`.bounds`,
 :mod:`.qp_loop`) and in their :class:`CrossEntropy` settings.
@@ -26,7 +32,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -91,7 +97,10 @@ class CrossEntropy:
     Attributes:
         batch: Samples drawn per round.
         elite: Samples the Gaussian is refitted to.
-        uniform: Never refit: the uniform random baseline.
+        uniform: Never refit: a random baseline.
+        focused: Whether the proposal is the search's focus, where it has one (the
+            search and "random, same prior"); False: uniform over the whole space (the
+            uniform random baseline).
         restart_every: Restart from the uniform distribution after this many refits.
         stall_batches: Restart when the round's lowest rank has not improved by
             ``stall_gain`` over this many rounds (a search settled on a near miss).
@@ -113,6 +122,7 @@ class CrossEntropy:
     batch: int = 100
     elite: int = 10
     uniform: bool = False
+    focused: bool = True
     restart_every: int | None = None
     stall_batches: int | None = None
     stall_gain: float = 1e-4
@@ -164,7 +174,9 @@ class Batch:
 
 @dataclass(frozen=True)
 class Outcome:
-    """What a search spent and found."""
+    """What a search spent and found: ``evaluations`` (rollouts, counted as the module
+    docstring says) and ``seconds`` (its wall-clock share, likewise) up to its first
+    counterexample, or its whole budget where it found none."""
 
     evaluations: int
     drawn: int
@@ -183,6 +195,7 @@ class Outcome:
             "seed": seed,
             "counterexample": self.found,
             "first_counterexample_evaluations": None if self.found is None else self.evaluations,
+            "first_counterexample_seconds": None if self.found is None else self.seconds,
             "visited": self.visited,
         }
 
@@ -209,18 +222,29 @@ Focus = Callable[[dict[str, np.ndarray], np.ndarray], np.ndarray]
 Confirm = Callable[[Batch, list[int], Any], Iterable[dict[str, Any] | None]]
 
 
-#: The rollout searches' methods, by name: the search and the uniform random baseline.
+#: The rollout searches' methods, by name: the search and the two random baselines.
 METHODS = {
     "cross-entropy": "cross-entropy search over rollouts",
+    "random-prior": "random, same prior",
     "random": "uniform random initial states",
 }
 
 
-def check_methods(methods: Sequence[str]) -> Sequence[str]:
-    """``methods`` if each is one of :data:`METHODS`, else ConfigError."""
+def settings_of(method: str, search: CrossEntropy) -> CrossEntropy:
+    """The settings of ``method`` (:data:`METHODS`) beside the search's own: the search's;
+    "random, same prior": its draws, from its own proposal, without refits; uniform random:
+    the same from the whole space."""
+    if method == "cross-entropy":
+        return search
+    return replace(search, uniform=True, focused=method == "random-prior")
+
+
+def check_methods(methods: Sequence[str], allowed: Iterable[str] = METHODS) -> Sequence[str]:
+    """``methods`` if each is one of ``allowed`` (default :data:`METHODS`), else ConfigError."""
+    allowed = list(allowed)
     for method in methods:
-        if method not in METHODS:
-            raise ConfigError("method", method, "one of " + ", ".join(map(repr, METHODS)))
+        if method not in allowed:
+            raise ConfigError("method", method, "one of " + ", ".join(map(repr, allowed)))
     return methods
 
 
@@ -306,7 +330,7 @@ class Minimisation:
         self.focus = focus
         self.rng = np.random.default_rng(seed)
         self.base = CaseStack.of([problem])
-        self.t0 = time.perf_counter()
+        self.seconds = 0.0  # wall-clock seconds charged (module docstring)
         self.extra = ranges.dims(problem.verify_ranges) if settings.ranges else 0
         self.mean: np.ndarray | None = None
         self.cov: np.ndarray | None = None
@@ -325,6 +349,13 @@ class Minimisation:
     def next_batch(self) -> Batch | None:
         """The next round's admissible samples (rounds with none are drawn and counted,
         as the budget says); None when the search is done."""
+        t0 = time.perf_counter()
+        try:
+            return self._next_batch()
+        finally:
+            self.seconds += time.perf_counter() - t0
+
+    def _next_batch(self) -> Batch | None:
         cfg, problem = self.cfg, self.problem
         while not self.done and self._budget_left():
             if cfg.restart_every is not None and self.fits == cfg.restart_every:
@@ -382,7 +413,7 @@ class Minimisation:
         """``n`` samples of the search's proposal and their starts: uniform, or where the
         search has a ``focus``, uniform samples drawn until ``n`` of them lie in it (those
         outside are no evaluations: nothing is rolled out from them)."""
-        focused = self.focus is not None and not self.cfg.uniform
+        focused = self.focus is not None and self.cfg.focused
         grip = self.cfg.gripper_offset > 0.0
         draws = n * FOCUS_DRAWS if focused else n
         x = _sample(self.problem, draws, self.rng, None, None, self.extra, grip)
@@ -408,11 +439,18 @@ class Minimisation:
         most :data:`CONFIRM_PER_ROUND`."""
         return np.flatnonzero(objective < self.threshold)[:CONFIRM_PER_ROUND].tolist()
 
-    def take(self, batch: Batch, evaluation: Evaluation) -> None:
+    def take(self, batch: Batch, evaluation: Evaluation, seconds: float = 0.0) -> None:
         """The round's evaluation: replay the samples below the threshold, in the order they
         were drawn (at most :data:`CONFIRM_PER_ROUND`), the search ending on the first
         confirmed, charged up to that sample (:attr:`Batch.position`: what a search drawing
-        one sample at a time would have spent); then refit, restart or go on."""
+        one sample at a time would have spent); then refit, restart or go on. ``seconds``:
+        its share of the round's closed loops (module docstring), charged likewise."""
+        t0 = time.perf_counter()
+        share = self._take(batch, evaluation)
+        self.seconds += time.perf_counter() - t0 + seconds * share
+
+    def _take(self, batch: Batch, evaluation: Evaluation) -> float:
+        """:meth:`take`'s work; the share of the round's samples the search is charged."""
         cfg = self.cfg
         objective, rank, detail = evaluation
         self.tried |= coverage.visited(self.problem, batch.x[:, :3])
@@ -424,9 +462,9 @@ class Minimisation:
                     self.used = int(batch.position[k])
                 found["evaluations"] = self.used
                 self.found, self.done = found, True
-                return
+                return (k + 1) / len(batch.s0)
         if cfg.uniform:
-            return
+            return 1.0
         if cfg.stall_batches is not None:
             low = float(np.min(rank))
             self.stale = 0 if low < self.run_best - cfg.stall_gain else self.stale + 1
@@ -434,15 +472,15 @@ class Minimisation:
             if self.stale >= cfg.stall_batches:  # settled on a near miss: start afresh
                 self.mean = self.cov = None
                 self.run_best, self.stale = math.inf, 0
-                return
+                return 1.0
         if np.isfinite(rank).sum() >= cfg.elite:
             self.mean, self.cov = refit(batch.x, rank, cfg.elite)
             self.fits += 1
+        return 1.0
 
     def outcome(self) -> Outcome:
         """What the search spent and found."""
-        seconds = time.perf_counter() - self.t0
-        return Outcome(self.used, self.drawn, self.best, self.found, self.tried, seconds)
+        return Outcome(self.used, self.drawn, self.best, self.found, self.tried, self.seconds)
 
 
 def minimise(
@@ -461,7 +499,9 @@ def minimise(
     search's proposal, :class:`Minimisation`)."""
     search = Minimisation(problem, budget, seed, settings, admit, threshold, confirm, focus)
     while (batch := search.next_batch()) is not None:
-        search.take(batch, evaluate(batch))
+        t0 = time.perf_counter()
+        evaluation = evaluate(batch)
+        search.take(batch, evaluation, time.perf_counter() - t0)
     return search.outcome()
 
 
@@ -504,6 +544,7 @@ def minimise_together(
             extra["stop_above"] = np.concatenate(
                 [np.full(len(b.s0), math.inf if v is None else v) for b, v in each]
             )
+        t0 = time.perf_counter()
         measured = measure(
             CaseStack.concat([b.cases for b in unique]),
             np.concatenate([b.s0 for b in unique]),
@@ -512,6 +553,8 @@ def minimise_together(
             **extra,
         )
         ends = np.cumsum([0] + [len(b.s0) for b in unique])
+        # each search charged its batch's share of the loop: what it would pay alone
+        seconds = {i: (time.perf_counter() - t0) * len(b.s0) / ends[-1] for i, b in batches.items()}
         where = {key: slice(ends[j], ends[j + 1]) for j, key in enumerate(first)}
         judged = {
             i: searches[i][1](b, {k: v[where[keys[i]]] for k, v in measured.items()})
@@ -524,9 +567,13 @@ def minimise_together(
                 if (ks := searches[i][0].candidates(judged[i].objective))
             ]
             if pending:
+                t0 = time.perf_counter()
                 prefetch(pending)
+                per_start = (time.perf_counter() - t0) / sum(len(ks) for _, ks in pending)
+                for i in batches:  # the replays by their share of the starts
+                    seconds[i] += per_start * len(searches[i][0].candidates(judged[i].objective))
         for i, b in batches.items():
-            searches[i][0].take(b, judged[i])
+            searches[i][0].take(b, judged[i], seconds[i])
     return [search.outcome() for search, _ in searches]
 
 

@@ -14,8 +14,12 @@ IPOPT starts from a run of that loop from a random admissible state (a feasible
 trajectory), one start per restart, seeded. The loop is piecewise smooth (clips and
 switches), so IPOPT finds local minima on its plateaus; every solution's initial state is
 replayed in the closed loop at ideal rates (:func:`mmopt.verify.trap.replay`) and counts
-only if trapped there. The cost is counted in loop evaluations: each IPOPT iteration
-evaluates the whole horizon once, as one rollout of the cross-entropy search does.
+only if trapped there. The cost is counted in rollout-equivalents, the rollout searches'
+unit (one evaluation of the loop over the whole horizon): every evaluation of the
+constraints (the horizon's intervals) and of their Jacobian that CasADi's statistics report
+(``n_call_nlp_g``, ``n_call_nlp_jac_g``), plus the rollout that built each start's initial
+guess, plus one for each start drawn that is not admissible (as the random baseline counts
+its draws); a Jacobian costs more than a rollout, which the wall-clock seconds beside show.
 
 The same shooting searches the problem's own loop (:data:`~mmopt.verify.rollouts.PAPER_RATES`)
 as a model of it (:func:`search_traps_shooting_in`): a trap of the mirror counts there only
@@ -269,6 +273,13 @@ def shooting_nlp(problem: Problem) -> ShootingNLP:
     return _BUILT[key]
 
 
+def rollout_equivalents(stats: dict[str, Any]) -> int:
+    """One IPOPT solve's cost in rollout-equivalents (module docstring), from its
+    statistics: its evaluations of the constraints and of their Jacobian, and the rollout
+    that built its initial guess."""
+    return int(stats.get("n_call_nlp_g", 0)) + int(stats.get("n_call_nlp_jac_g", 0)) + 1
+
+
 #: The shooting's method, by the loop its candidates are replayed in.
 METHOD = {
     IDEAL_RATES.key: "multiple shooting (IPOPT on the CasADi mirror)",
@@ -282,8 +293,8 @@ def search_traps_shooting(
     seed: int = 0,
     nlp: ShootingNLP | None = None,
 ) -> dict[str, Any]:
-    """Multiple-shooting trap search (module docstring), restarted until ``budget`` loop
-    evaluations (IPOPT iterations) are spent or a trap is confirmed at ideal rates, over
+    """Multiple-shooting trap search (module docstring), restarted until ``budget``
+    rollout-equivalents are spent or a trap is confirmed at ideal rates, over
     initial states
     and the obstacle placements the problem's ``[verify] ranges`` allow. ``nlp`` is the
     problem's :func:`build_shooting` (default: :func:`shooting_nlp`, built once per
@@ -314,19 +325,22 @@ def search_traps_shooting_in(
     n_z = 6 * (nlp.nodes + 1)
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
-    used, best, starts = 0, math.inf, 0
+    used, iterations, best, starts = 0, 0, math.inf, 0
     out: dict[str, dict[str, Any]] = {}
 
     def result(loop: Loop, found: dict[str, Any] | None) -> dict[str, Any]:
+        seconds = time.perf_counter() - t0
         return {
             "method": METHOD[loop.key],
             "evaluations": used,
+            "iterations": iterations,
             "starts": starts,
-            "seconds": time.perf_counter() - t0,
+            "seconds": seconds,
             "seed": seed,
             "best_score": best,
             "counterexample": found,
             "first_counterexample_evaluations": None if found is None else used,
+            "first_counterexample_seconds": None if found is None else seconds,
         }
 
     drawn = _starts(p, nlp, rng)
@@ -346,7 +360,9 @@ def search_traps_shooting_in(
         x = np.array(sol["x"]).ravel()
         z = x[:n_z].reshape(6, nlp.nodes + 1, order="F")
         case = _placed_problem(p, nlp, np.clip(x[n_z:], nlp.lbx[n_z:], nlp.ubx[n_z:]))
-        used += max(int(nlp.solver.stats()["iter_count"]), 1)
+        stats = nlp.solver.stats()
+        iterations += int(stats["iter_count"])
+        used += rollout_equivalents(stats)
         starts += 1
         s_start, b_start = float(np.clip(z[0, 0], p.s_start, p.path.s_end)), z[1:3, 0]
         s_b = (np.array([s_start]), b_start[None])

@@ -11,9 +11,10 @@ The closed loop is rolled out for many initial states at once, in each of the lo
 verifier covers (:mod:`mmopt.verify.rollouts`: the problem's rates, ideal rates). The
 search is the cross-entropy method (sample, keep the elite with the least progress, refit
 a Gaussian, repeat), a standard falsification optimiser; the baseline is uniform random
-sampling with the same budget of rollouts. A candidate counts only when its replay (one
-run of the same loop, started there) shows it: progress below ``TRAP_FRACTION`` of what
-the horizon allows, s short of its end.
+sampling with the same budget of rollouts, which is also the baseline with the search's
+prior ("random, same prior": the search's first round and every restart are uniform). A
+candidate counts only when its replay (one run of the same loop, started there) shows it:
+progress below ``TRAP_FRACTION`` of what the horizon allows, s short of its end.
 
 The problem's ``[verify] ranges`` (parameters, obstacle placements) are searched with the
 initial states (:mod:`mmopt.verify.search`). The same trap is also sought by multiple
@@ -245,7 +246,7 @@ def search_traps_together(
     budget: int = 3000,
     seeds: Sequence[int] = (0,),
     loop: Loop = IDEAL_RATES,
-    methods: Sequence[str] = tuple(METHODS),
+    methods: Sequence[str] = ("cross-entropy", "random"),
     batch: int = 100,
     elite: int = 10,
     rounds: int = 5,
@@ -262,10 +263,10 @@ def search_traps_together(
         # stop once they pass it (their best_score is then capped there)
         "random": CrossEntropy(uniform=True, stop_above=TRAP_FRACTION),
     }
-    each = dict.fromkeys(METHODS, seeds)
+    each = dict.fromkeys(settings, seeds)
     if random_seeds is not None:
         each["random"] = random_seeds
-    keys = [(m, seed) for m in check_methods(methods) for seed in each[m]]
+    keys = [(m, seed) for m in check_methods(methods, settings) for seed in each[m]]
     searches = [_trap_search(problem, loop, budget, seed, settings[m]) for m, seed in keys]
     outcomes = minimise_together(searches, measure(loop), replay_candidates(loop))
     return {

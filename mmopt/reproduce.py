@@ -35,9 +35,9 @@ from mmopt.sweep import load_sweep, run_sweep
 from mmopt.verify.escape import escape_study
 from mmopt.verify.escape import figure as escape_figure
 from mmopt.verify.escape import markdown as escape_markdown
-from mmopt.verify.report import verify
+from mmopt.verify.report import AIM, verify
 from mmopt.verify.results import Verification
-from mmopt.verify.rollouts import LOOPS
+from mmopt.verify.rollouts import LOOPS, PAPER_RATES
 
 #: The paper-rate problem behind the canonical results.
 PAPER_PROBLEM = "paper_experiment.toml"
@@ -298,15 +298,18 @@ def reproduce_problem(
         f"(`{file.stem}/crosscheck/crosscheck.md`); verification: feasible path "
         f"{checked.feasible_path.verdict}, no deadlock {checked.no_deadlock.verdict}, "
         + _loop_verdicts(checked)
+        + f"; the QP controller's loop: no trap {checked.no_qp_trap.verdict}"
         + "; broken by the problem's own run at its rates: "
         + (
             ", ".join(
-                f"{k} ({v.own_run.margin:.3g})"
+                f"{k} ({m:.3g})"
                 for k, v in checked.bounds.items()
-                if v.own_run.margin is not None and v.own_run.margin < 0
+                if (m := v.loops[PAPER_RATES.key].own_run.margin) is not None and m < 0
             )
             or "none"
         )
+        + "; "
+        + _against_same_prior(checked)
         + f" (`{file.stem}/verify/verification.md`)"
     )
     claims = escape = None
@@ -524,6 +527,23 @@ def _each_job(
         if bar is not None:
             bar.close()
     return [o for o in out if o is not None], lines, seconds
+
+
+def _against_same_prior(checked: Verification) -> str:
+    """The searches' best ratio to "random, same prior" in words, and whether the aim of
+    :data:`~mmopt.verify.report.AIM` in both units is reached."""
+    ratios = [(w, r) for w, r in checked.against_same_prior() if r.value is not None]
+    if not ratios:
+        return "against random, same prior: no ratio (nothing found, or ours not on half its seeds)"
+    where, best = max(ratios, key=lambda wr: min(wr[1].value or 0.0, wr[1].seconds or 0.0))
+    at = "at least " if best.lower_bound else ""
+    met = [w for w, r in ratios if r.reaches(AIM)]
+    return (
+        f"against random, same prior: best {at}{best.value:.3g}x in rollouts, {at}"
+        + ("-" if best.seconds is None else f"{best.seconds:.3g}x")
+        + f" in seconds ({best.method}, {where}); the {AIM:g}x aim in both units "
+        + (f"reached by {', '.join(met)}" if met else "not reached")
+    )
 
 
 def _loop_verdicts(checked: Verification) -> str:

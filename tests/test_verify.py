@@ -54,6 +54,11 @@ def test_escape_switched_off_deadlock_found_in_10_of_10_seeds(fault_report):
     text = "\n".join(_deadlock_lines(d))
     assert "No ratio to random sampling" in text and "measure zero" in text
     assert "x |" not in text  # no ratio cell anywhere in the deadlock section
+    # a deadlock confirmed: no proof sentence anywhere in the report
+    from mmopt.verify.report import _markdown
+
+    assert not d.enumeration.proven_for_every_s and "**Proven**" not in _markdown(fault_report)
+    assert "whatever the obstacles" not in _markdown(fault_report)
 
 
 @pytest.mark.slow

@@ -648,8 +648,8 @@ def _enumeration_lines(e: Enumeration) -> list[str]:
             f"(progress {c.progress:.3g}, base motion {c.base_motion:.3g} m): "
             f"`{c.command}`"
         )
-    head = "**Proven**" if e.proven_for_every_s else "**Not proven**"
-    lines += ["", f"{head} for every s: {e.proof}."]
+    head, _, body = e.proof.partition(": " if e.proof.startswith("not proven") else ", ")
+    lines += ["", f"**{head.capitalize()}** for every s: {body}."]
     return lines
 
 

@@ -30,7 +30,7 @@ def fault_report():
         trap_seeds=1,
         qp_budget=2,
         qp_sweep_cells=4,
-        shooting_budget=10,
+        shooting_budget=30,
         region_samples=100,
         workers=1,
     )
@@ -87,7 +87,7 @@ def paper_report():
         bound_seeds=1,
         qp_budget=2,
         qp_sweep_cells=4,
-        shooting_budget=30,
+        shooting_budget=80,
         region_samples=200,
     )
 
@@ -192,12 +192,12 @@ def test_multiple_shooting_finds_the_capped_sum_trap_in_both_loops():
     from mmopt.verify.trap import replay
 
     problem = load_problem(PROBLEMS / "fault_capped_sum_trap.toml")
-    runs = search_traps_shooting_in(problem, (IDEAL_RATES, PAPER_RATES), budget=300, seed=2)
+    runs = search_traps_shooting_in(problem, (IDEAL_RATES, PAPER_RATES), budget=1000, seed=2)
     for loop in (IDEAL_RATES, PAPER_RATES):
         run = runs[loop.key]
         c = run["counterexample"]
         assert c is not None and c["replay"]["confirmed"] and c["replay"]["loop"] == loop.key
-        assert run["first_counterexample_evaluations"] <= 300
+        assert run["first_counterexample_evaluations"] <= 1000
         later = replay(problem, loop, c["s"], np.array(c["b"]), 120.0)
         assert later["confirmed"] and later["longest_stall"] > 60.0  # stuck most of 120 s
     assert "problem's rates" in runs[PAPER_RATES.key]["method"]
@@ -209,7 +209,7 @@ def test_multiple_shooting_finds_the_stall_next_to_the_saddle_of_eq_6_on_the_pap
     from mmopt.verify.trap import replay
 
     problem = load_problem(PROBLEMS / "paper_experiment.toml")
-    c = search_traps_shooting(problem, budget=300, seed=2)["counterexample"]
+    c = search_traps_shooting(problem, budget=1000, seed=2)["counterexample"]
     assert c is not None and c["replay"]["confirmed"]  # the reference stalls for 30 s
     # (the problem lets the verifier move the obstacle by up to 0.1 m: where it put it)
     b, obstacle = np.array(c["b"]), np.array(c["parameters"]["obstacles[0].at"])
@@ -233,7 +233,7 @@ def test_multiple_shooting_moves_the_obstacle_within_its_range_and_finds_a_stall
     problem = load_problem(PROBLEMS / "paper_experiment.toml")
     nlp = build_shooting(problem)
     assert [r.field for _, r in nlp.placed] == ["obstacles[0].at"]
-    c = search_traps_shooting(problem, budget=300, seed=3, nlp=nlp)["counterexample"]
+    c = search_traps_shooting(problem, budget=1000, seed=3, nlp=nlp)["counterexample"]
     assert c is not None
     at = np.array(c["parameters"]["obstacles[0].at"])
     _, allowed = nlp.placed[0]
@@ -266,7 +266,7 @@ def test_verify_writes_its_files_and_the_same_seed_gives_the_same_report(tmp_pat
                     "verify",
                     file,
                     *("--out", str(tmp_path / out), "--seeds", "1", "--budget", "1500"),
-                    *("--qp-budget", "2", "--qp-sweep-cells", "4", "--shooting-budget", "10"),
+                    *("--qp-budget", "2", "--qp-sweep-cells", "4", "--shooting-budget", "30"),
                     *(
                         "--bound-budget",
                         "100",
@@ -281,14 +281,7 @@ def test_verify_writes_its_files_and_the_same_seed_gives_the_same_report(tmp_pat
         assert main(["verify", file, *bad]) == 2
         assert f"{bad[0]} = {bad[1]}: expected a count >= 1" in capsys.readouterr().err
     reports = [json.loads((tmp_path / o / "verification.json").read_text()) for o in ("a", "b")]
-    for r in reports:
-        r.pop("seconds"), r.pop("search_seconds")
-        d = r["properties"]["no_deadlock"]
-        loops = r["properties"]["no_trap"]["loops"]
-        shooting = [loops[key]["shooting"] for key in ("ideal_rates", "paper_rates")]
-        for run in (d, d["enumeration"], *shooting):
-            run.pop("seconds", None)  # timings differ; everything else is the seed's
-    assert reports[0] == reports[1]
+    assert _untimed(reports[0]) == _untimed(reports[1])  # timings aside, the seed's
     html = (tmp_path / "a" / "verification.html").read_text()
     assert "data:image/png;base64," in html
     assert reports[0]["properties"]["no_deadlock"]["verdict"] in html
@@ -523,7 +516,7 @@ def test_the_searches_in_processes_give_the_report_they_give_in_one():
     problem = load_problem(PROBLEMS / "fault_capped_sum_trap.toml")
     budgets = dict(seeds=1, budget=200, trap_budget=40, bound_budget=40, qp_budget=1)
     budgets |= dict(qp_sweep_cells=2)
-    budgets |= dict(shooting_budget=5, region_samples=20)
+    budgets |= dict(shooting_budget=15, region_samples=20)
     one = verify(problem, workers=1, **budgets).to_dict()
     two = verify(problem, workers=2, **budgets).to_dict()
     assert _untimed(two) == _untimed(one)
@@ -540,7 +533,7 @@ def test_searches_run_in_step_give_what_each_gives_alone():
     problem = load_problem(PROBLEMS / "fault_capped_sum_trap.toml")  # ranges: a problem a sample
     props = ["clearance", "bound15"]  # bound15 starts the gripper off the desired point
     together = search_bounds(problem, 200, [0, 1], PAPER_RATES, props)
-    assert len(together) == 8
+    assert len(together) == 12  # 2 properties x 3 methods x 2 seeds
     for (prop, method, seed), r in together.items():
         alone = search_bound(problem, prop, 200, seed, method=method, loop=PAPER_RATES)
         assert _same(r, alone)
@@ -574,7 +567,7 @@ def test_the_escape_study_measures_the_saddles_stall_and_the_tolerance_that_ends
     from mmopt.verify.escape import escape_study, markdown
 
     paper = load_problem(PROBLEMS / "paper_experiment.toml")
-    study = escape_study(paper, (1e-9, 1e-2), seeds=1, budget=300, workers=1)
+    study = escape_study(paper, (1e-9, 1e-2), seeds=1, budget=1000, workers=1)
     assert study.longest(1e-9, "paper_rates") > 30.0  # the default: over a minute by the saddle
     assert study.longest(1e-2, "paper_rates") == 0.0  # a wider cone: none found
     assert study.needed("paper_rates") == 1e-2

@@ -123,14 +123,15 @@ def escape_study(
     problem: Problem,
     tolerances: Sequence[float] = TOLERANCES,
     seeds: int = 3,
-    budget: int = 300,
+    budget: int = 1000,
     within: float = 5.0,
     horizon: float = LONG_REPLAY,
     workers: int | None = None,
 ) -> EscapeStudy:
-    """The study of the module docstring: ``seeds`` shooting searches of ``budget`` IPOPT
-    iterations at each of ``tolerances``, each stall found replayed ``horizon`` seconds in
-    both loops; a search a job on ``workers`` local processes (:mod:`mmopt.parallel`)."""
+    """The study of the module docstring: ``seeds`` shooting searches of ``budget``
+    rollout-equivalents (:mod:`mmopt.verify.shooting`) at each of ``tolerances``, each
+    stall found replayed ``horizon`` seconds in both loops; a search a job on ``workers``
+    local processes (:mod:`mmopt.parallel`)."""
     jobs = [
         Job(_one, (problem, float(t), seed, budget, horizon))
         for t in tolerances
@@ -147,7 +148,7 @@ def markdown(study: EscapeStudy) -> str:
     lines = [
         f"# The escape's stalls against its tolerance: `{study.problem}`",
         "",
-        f"Multiple shooting ({study.seeds} seeds, {study.budget} IPOPT iterations each) at each "
+        f"Multiple shooting ({study.seeds} seeds, {study.budget} rollout-equivalents each) at each "
         f"`[escape] tol`; each 30 s stall found replayed {study.long_replay_s:g} s in both "
         "loops; its longest stall (the reference slower than 1e-4 m/s). 0: none found.",
         "",

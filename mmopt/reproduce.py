@@ -236,6 +236,12 @@ def reproduce_sweep(
         shutil.rmtree(out)
     fresh.rename(out)
     ok = frame[frame["status"] == "ok"]
+    if ok.empty:  # no metric columns to summarise: say what failed
+        first = str(frame["error"].iloc[0]) if "error" in frame and len(frame) else "no rows"
+        return (
+            f"- `{file.name}`: {len(frame)} cases, none ran: every case failed (the first: "
+            f"{first}) (`sweeps/{sweep.name}/`)"
+        )
     return (
         f"- `{file.name}`: {len(frame)} cases, {len(ok)} ran, "
         f"{int(ok['completed'].astype(bool).sum())} completed; t_final "
@@ -397,9 +403,10 @@ def reproduce(
     if missing := missing_extras():  # refused before any work, not after a problem's run
         lacking = "; ".join(f"{m}, for {why}" for m, why in missing.items())
         raise MmoptError(f'the canonical results need {lacking}: pip install -e ".[reproduce]"')
+    sweeps = _sweep_files(problems_dir.parent / "sweeps")
+    check_files(files, sweeps)  # a bad file refused in seconds, before any work
     results.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    sweeps = _sweep_files(problems_dir.parent / "sweeps")
     outcomes, sweep_lines, job_seconds = _each_job(
         files, sweeps, results, ideal_hz, progress, workers
     )
@@ -471,6 +478,22 @@ def _linked(markdown: str, results: Path) -> str:
     return re.sub(r"`([\w.-]+(?:/[\w.-]*)+)`", link, markdown)
 
 
+def check_files(files: Sequence[Path], sweeps: Sequence[Path]) -> None:
+    """Load every problem file and every sweep file (with its base problem and axes), as
+    the jobs will: the first that is not valid raises its error (naming the file, the
+    field, the value), before any work. Their warnings are the runs' to give, once."""
+    import warnings
+
+    from mmopt.problem import load_problem
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for file in files:
+            load_problem(file)
+        for file in sweeps:
+            load_sweep(file)
+
+
 def _or_failure(file: Path, outcome: Callable[[], ProblemOutcome]) -> ProblemOutcome:
     """``outcome()``, or, if it raises, a section that says what failed: one problem's
     failure is recorded in the summary and the others go on."""
@@ -519,7 +542,7 @@ def _each_job(
                     out[i] = _or_failure(files[i], done.result)
                 else:
                     i = done.index
-                    lines[i - len(files)] = done.result()
+                    lines[i - len(files)] = _sweep_or_failure(sweeps[i - len(files)], done.result)
                 seconds[i] = done.seconds
                 if bar is not None:
                     bar.update()
@@ -527,6 +550,15 @@ def _each_job(
         if bar is not None:
             bar.close()
     return [o for o in out if o is not None], lines, seconds
+
+
+def _sweep_or_failure(file: Path, line: Callable[[], str]) -> str:
+    """``line()``, or, if the sweep raises, its line saying what failed: a failed sweep
+    keeps its line in the summary and the others go on."""
+    try:
+        return line()
+    except Exception as err:
+        return f"- `{file.name}`: failed: {type(err).__name__}: {err}"
 
 
 def _against_same_prior(checked: Verification) -> str:

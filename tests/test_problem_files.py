@@ -505,3 +505,47 @@ def test_with_values_is_with_fields_without_the_parse(file):
         problem.with_values({"gains.v_max": -1.0})
     with pytest.raises(ProblemFileError):
         problem.with_values({"path.x1": "far"})
+
+
+def test_reproduce_refuses_a_bad_sweep_file_beside_good_problems_before_any_work(tmp_path, capsys):
+    import shutil
+    import time
+
+    problems, sweeps = tmp_path / "problems", tmp_path / "sweeps"
+    problems.mkdir()
+    sweeps.mkdir()
+    shutil.copy(PROBLEMS / "paper_experiment.toml", problems)
+    base = (problems / "paper_experiment.toml").as_posix()
+    (sweeps / "bad.toml").write_text(
+        f'name = "bad"\nbase = "{base}"\n[[axes]]\nfield = "gains.v_maxx"\nvalues = [0.1]\n'
+    )
+    t0 = time.monotonic()
+    assert main(["reproduce", "--problems", str(problems), "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "bad.toml" in err[0] and "v_maxx" in err[0], err
+    assert time.monotonic() - t0 < 30.0 and not (tmp_path / "r").exists()  # before any work
+
+
+def test_a_sweep_whose_every_case_fails_and_one_that_raises_keep_their_summary_lines(
+    tmp_path, monkeypatch
+):
+    from mmopt import reproduce as rep
+
+    base = tmp_path / "base.toml"
+    base.write_text(
+        (PROBLEMS / "paper_experiment.toml").read_text().replace("t_max = 250.0", "t_max = 2.0")
+    )
+    doomed = tmp_path / "doomed.toml"  # every start 3.5 m from the gripper: none can run
+    doomed.write_text(
+        f'name = "doomed"\nbase = "{base.as_posix()}"\n[[axes]]\nfield = "start.base"\n'
+        "values = [[-3.0, -2.0], [-2.0, -3.0]]\n"
+    )
+    line = rep.reproduce_sweep(doomed, tmp_path / "results")
+    assert "2 cases, none ran: every case failed" in line and "reach" in line, line
+
+    def boom(file, *args):
+        raise rep.MmoptError("a planted failure")
+
+    monkeypatch.setattr(rep, "reproduce_sweep", boom)
+    _, lines, _ = rep._each_job([], [doomed], tmp_path / "results", 1000.0, False, workers=1)
+    assert lines == ["- `doomed.toml`: failed: MmoptError: a planted failure"]

@@ -315,3 +315,71 @@ def test_a_workers_warnings_are_one_line_each_as_the_commands_are(tmp_path):
     assert done.returncode == 0, done.stderr
     lines = done.stderr.strip().splitlines()
     assert lines and all(x.startswith("mmopt sweep: warning: ") for x in lines), lines[:4]
+
+
+@pytest.mark.slow
+def test_foreign_stale_and_duplicate_chunks_are_moved_aside_and_their_cases_run_again(
+    sweep_file, whole, tmp_path
+):
+    """A chunk is results only if its digest and its case numbers are this sweep's: a
+    foreign chunk, a stale one of an older layout over a good one's name and a second copy
+    of a case are each moved aside (never over a file), their cases run again, and the
+    folder read as Parquet holds each case once."""
+    import shutil
+
+    from mmopt.sweep import load_sweep
+    from mmopt.sweep.store import write_chunk
+
+    out = tmp_path / "out"
+    run_sweep(sweep_file, out, workers=1, progress=False, summary=False)
+    sweep = load_sweep(sweep_file)
+    stranger_file = sweep_file.with_name("other.toml")
+    stranger_file.write_text(sweep_file.read_text().replace("[1.6]", "[0.4]"), encoding="utf-8")
+    stranger = load_sweep(stranger_file)
+    cases = out / "cases"
+
+    def bogus(case: int, value: float) -> pd.DataFrame:
+        frame = whole[whole["case"] == case].copy()
+        frame["t_final"] = value
+        return frame
+
+    (cases / "cases-000003-000003.parquet").unlink()
+    write_chunk(out, stranger, [3], bogus(3, -1.0), 0.0)  # another sweep's digest
+    scratch = tmp_path / "scratch"
+    write_chunk(scratch, sweep, [4], bogus(4, -2.0), 0.0)  # an older layout's, beside
+    shutil.copy(scratch / "cases" / "cases-000004-000004.parquet", out)
+    write_chunk(scratch, sweep, [5], bogus(5, -3.0), 0.0)  # a second copy of case 5
+    shutil.copy(
+        scratch / "cases" / "cases-000005-000005.parquet", cases / "cases-000005-000005-b.parquet"
+    )
+    write_chunk(
+        scratch, sweep, [7, 99], pd.concat([bogus(7, -4.0), bogus(7, -4.0).assign(case=99)]), 0.0
+    )
+    shutil.copy(
+        scratch / "cases" / "cases-000007-000099.parquet", cases
+    )  # case 99: not this sweep's
+    # between runs, the reader counts only what a run keeps
+    assert (read_results(out)["t_final"] > 0).all() and 3 not in set(read_results(out)["case"])
+    with pytest.warns(UserWarning) as caught:
+        again = run_sweep(sweep_file, out, workers=1, progress=False, summary=False)
+    pd.testing.assert_frame_equal(again, whole)
+    on_disk = pd.read_parquet(cases).sort_values("case").reset_index(drop=True)
+    assert sorted(on_disk["case"]) == list(range(8))  # each case once, in the folder too
+    pd.testing.assert_frame_equal(on_disk[whole.columns], whole, check_dtype=False)
+    for aside in (
+        "cases-000003-000003.parquet.foreign",
+        "cases-000004-000004.parquet.stale",
+        "cases-000005-000005-b.parquet.duplicate",
+        "cases-000007-000099.parquet.foreign",
+    ):
+        assert (out / aside).exists(), aside  # kept, not deleted
+    lines = [str(w.message) for w in caught]
+    assert all("\n" not in x and "run again" in x for x in lines) and len(lines) == 4, lines
+    # a move never replaces a file: the same faults again get numbered names
+    write_chunk(out, stranger, [3], bogus(3, -1.0), 0.0)
+    (cases / "cases-000003-000003.parquet").unlink()
+    write_chunk(out, stranger, [3], bogus(3, -1.0), 0.0)
+    with pytest.warns(UserWarning, match="digest"):
+        again = run_sweep(sweep_file, out, workers=1, progress=False, summary=False)
+    pd.testing.assert_frame_equal(again, whole)
+    assert (out / "cases-000003-000003.parquet.foreign.1").exists()

@@ -73,6 +73,24 @@ def test_paper_run_is_slower_than_its_time_optimal_retimings(paper_run):
     base_path = np.hypot(*np.diff(b, axis=0).T).sum()
     assert base_path / paper_run.problem.gains.v_max <= m.t_star < m.t_final
     assert m.t_final_over_t_star == pytest.approx(m.t_final / m.t_star)
+    # an independent lower bound: the same path with speed limits only, every joint's and the
+    # base's, each step at the pace of its slowest coordinate (toppra's T* adds the
+    # acceleration limits, so it can only be longer). At the joints' own limits the base's
+    # acceleration binds first; at a quarter of their speed limits the joints do: toppra's T* must
+    # then be above the bound that only the joints' limits make, which T* at the full
+    # limits is not (so the check would catch joint limits dropped on the way to toppra)
+    q = trace.frame[["q1", "q2", "q3"]].to_numpy()
+    base_step = np.hypot(*np.diff(b, axis=0).T) / paper_run.problem.gains.v_max
+
+    def speed_only(qd_max):
+        return np.maximum(base_step, (np.abs(np.diff(q, axis=0)) / qd_max[:3]).max(1)).sum()
+
+    qd = np.asarray(paper_run.problem.robot.puma().qd_max)
+    assert 0.97 * speed_only(qd) <= m.t_star
+    slow = paper_run.problem.with_fields({"robot.qd_max": (qd / 4).tolist()})
+    bound = speed_only(qd / 4)
+    assert bound > 1.2 * m.t_star  # the joints' speed limits alone make it longer
+    assert timeopt.whole_body(trace, slow).duration >= 0.97 * bound
     lim = paper_run.problem.timeopt
     assert paper_run.problem.path.length / lim.gripper_speed < m.t_star_gripper
 

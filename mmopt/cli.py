@@ -154,6 +154,7 @@ def _replay(args: argparse.Namespace) -> int:
     import numpy as np
 
     from mmopt.verify.deadlock import REPLAY_HORIZON, replay
+    from mmopt.verify.trap import HORIZON as TRAP_HORIZON
 
     if args.horizon is not None and not args.horizon > 0:
         raise ConfigError("--horizon", args.horizon, "a positive number of seconds")
@@ -168,13 +169,25 @@ def _replay(args: argparse.Namespace) -> int:
                 raise ConfigError("--set", item, "FIELD=VALUE, e.g. gains.v_max=0.2")
             try:
                 value = tomllib.loads(f"v = {text}")["v"]
-            except tomllib.TOMLDecodeError:
+            except (tomllib.TOMLDecodeError, ValueError, RecursionError):
                 raise ConfigError(
                     f"--set {field}", text, "a TOML value (a number or [x, y])"
                 ) from None
             settings[field.strip()] = value
         problem = problem.with_fields(settings)
 
+    # the replayed state validated as a problem file's [start] is (finite, in range, not
+    # inside an obstacle); the replays start there themselves
+    start = {"start.base": list(args.base), "start.s": args.s}
+    if args.gripper is not None:
+        start["start.gripper"] = list(args.gripper)
+    problem.with_fields(start)
+    if args.horizon is not None and args.horizon < TRAP_HORIZON:
+        raise ConfigError(
+            "--horizon",
+            args.horizon,
+            f"at least {TRAP_HORIZON:g} s, the trap's horizon (a shorter replay gives no verdict)",
+        )
     loop = LOOPS[args.loop]
     gripper = None if args.gripper is None else np.array(args.gripper)
     if args.bounds:

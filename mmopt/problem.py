@@ -586,6 +586,7 @@ def parse_problem(
         )
         if ranges is not None:
             return replace(problem, verify_ranges=ranges)
+        _check_duration(problem, file)
         _check_start(problem, file)
         _check_plausible(problem, file)
         if items is not None:  # each range's ends checked on the problem without them
@@ -619,6 +620,18 @@ def _check_plausible(problem: Problem, file: str) -> None:
         )
 
 
+def _check_duration(problem: Problem, file: str) -> None:
+    """A run shorter than one arm period runs no tick: refused, naming the period."""
+    period = 1.0 / float(problem.rates.arm_hz)  # type: ignore[arg-type]
+    if problem.sim.t_max < period:
+        raise ProblemFileError(
+            file,
+            "sim.t_max",
+            problem.sim.t_max,
+            f"at least one arm period, 1 / rates.arm_hz = {period:.6g} s (no tick runs in less)",
+        )
+
+
 def _check_start(problem: Problem, file: str) -> None:
     """A file's start inside an obstacle is refused; one within an obstacle's R_L (legal:
     Theorem 2.1's case) is warned of."""
@@ -640,6 +653,10 @@ def _check_start(problem: Problem, file: str) -> None:
             )
 
 
+#: The largest problem or sweep file read [bytes] (a 10^4-vertex polygon is about 0.3 MB).
+MAX_FILE_BYTES = 8 * 1024 * 1024
+
+
 def read_toml(path: str | FilePath, what: str = "problem file") -> dict[str, Any]:
     """The parsed TOML of ``path`` (``what`` it is, for the message).
 
@@ -648,17 +665,34 @@ def read_toml(path: str | FilePath, what: str = "problem file") -> dict[str, Any
     """
     file = str(path)
     try:
-        text = FilePath(path).read_text(encoding="utf-8")
+        with open(path, "rb") as f:
+            raw = f.read(MAX_FILE_BYTES + 1)
     except OSError as err:
         raise ProblemFileError(file, "file", file, f"a readable {what} ({err.strerror})") from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise ProblemFileError(
+            file, "file", f"more than {MAX_FILE_BYTES} bytes", f"a {what} of at most that size"
+        )
+    try:
+        text = raw.decode("utf-8")
     except UnicodeDecodeError as err:
         raise ProblemFileError(
             file, "file", f"byte {err.start}", f"a {what} in UTF-8 text ({err.reason})"
         ) from None
+    return parse_toml(text, file)
+
+
+def parse_toml(text: str, file: str) -> dict[str, Any]:
+    """``text`` parsed as TOML; :class:`ProblemFileError` naming ``file`` for anything that
+    is not (a syntax error, an integer literal past Python's digit limit, nesting too deep).
+    """
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ProblemFileError(file, "toml", str(err), "valid TOML") from None
+    except (ValueError, RecursionError, MemoryError) as err:  # what tomllib lets through
+        reason = str(err).split(";")[0] or type(err).__name__
+        raise ProblemFileError(file, "toml", reason, "valid TOML within Python's limits") from None
 
 
 def load_problem(path: str | FilePath) -> Problem:

@@ -549,3 +549,41 @@ def test_a_sweep_whose_every_case_fails_and_one_that_raises_keep_their_summary_l
     monkeypatch.setattr(rep, "reproduce_sweep", boom)
     _, lines, _ = rep._each_job([], [doomed], tmp_path / "results", 1000.0, False, workers=1)
     assert lines == ["- `doomed.toml`: failed: MmoptError: a planted failure"]
+
+
+def test_files_tomllib_lets_through_and_runs_with_no_tick_are_one_line(tmp_path, capsys):
+    cases = {
+        "digits.toml": 'name = "x"\nv = ' + "1" * 5000 + "\n",  # past Python's digit limit
+        "deep.toml": "a = " + "[" * 3000 + "]" * 3000 + "\n",  # nested past the recursion limit
+        "short.toml": GOOD.replace("t_max = 5.0", "t_max = 0.001"),  # below one arm period
+    }
+    for name, text in cases.items():
+        file = tmp_path / name
+        file.write_text(text)
+        assert main(["run", str(file), "--out", str(tmp_path / "o"), "--quiet"]) == 2, name
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and name in err[0] and "Traceback" not in err[0], err
+    big = tmp_path / "big.toml"  # a file past the size read is refused before parsing
+    big.write_bytes(b"# " + b"x" * (9 * 1024 * 1024) + b"\n")
+    assert main(["run", str(big), "--quiet"]) == 2
+    assert "more than" in capsys.readouterr().err
+
+
+def test_replay_validates_its_state_and_gives_no_trap_verdict_over_a_short_horizon(capsys):
+    paper = str(PROBLEMS / "paper_experiment.toml")
+    state = ["--base", "0.6", "0.26", "--s", "0.37"]
+    for extra, expected in (
+        (["--horizon", "1e-9", "--loop", "paper_rates"], "at least 30 s"),
+        (["--horizon", "29"], "at least 30 s"),
+    ):
+        assert main(["replay", paper, *state, *extra]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and expected in err[0], err
+    for bad, field in (
+        (["--base", "nan", "0.26", "--s", "0.37"], "start.base"),
+        (["--base", "0.6", "0.26", "--s", "7"], "start.s"),
+        (["--base", "1.0", "-0.2", "--s", "0.4"], "inside obstacles[0]"),
+    ):
+        assert main(["replay", paper, *bad]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and field in err[0], err

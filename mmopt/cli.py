@@ -16,7 +16,7 @@ from pathlib import Path
 from mmopt.bench import markdown, run_benchmarks
 from mmopt.control.factory import CONTROLLERS
 from mmopt.crosscheck import crosscheck
-from mmopt.errors import ConfigError, MmoptError, one_line_warnings, warning_prefix
+from mmopt.errors import ConfigError, MmoptError, one_line_warnings, printable, warning_prefix
 from mmopt.experiment import run_problem, stream_problem, time_optimal_report
 from mmopt.parallel import check_scheduler
 from mmopt.problem import load_problem
@@ -454,7 +454,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args))
     except MmoptError as err:
-        print(f"mmopt {args.command}: {err}", file=sys.stderr)
+        print(f"mmopt {args.command}: {printable(err)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"mmopt {args.command}: interrupted", file=sys.stderr)

@@ -15,6 +15,16 @@ import functools
 from typing import Any
 
 
+def printable(text: object) -> str:
+    """``text`` with every control character (a newline, a carriage return, an escape
+    sequence's ESC) written as its escape, so that a name taken from a file or the command
+    line cannot forge a second line of a message or drive the terminal."""
+    return "".join(
+        c if c.isprintable() or c == " " else c.encode("unicode_escape").decode("ascii")
+        for c in str(text)
+    )
+
+
 class MmoptError(Exception):
     """Base class of every exception mmopt raises on purpose."""
 
@@ -45,7 +55,7 @@ class ConfigError(MmoptError, ValueError):
         super().__init__(self._message())
 
     def _message(self) -> str:
-        return f"{self.field} = {self.value!r}: expected {self.expected}"
+        return printable(f"{self.field} = {self.value!r}: expected {self.expected}")
 
 
 class ProblemFileError(ConfigError):
@@ -60,7 +70,7 @@ class ProblemFileError(ConfigError):
         super().__init__(field, value, expected)
 
     def _message(self) -> str:
-        return f"{self.path}: {super()._message()}"
+        return f"{printable(self.path)}: {super()._message()}"
 
 
 class InputError(MmoptError, ValueError):
@@ -149,7 +159,7 @@ def one_line_warnings(prefix: str | None) -> Any:
         return previous
 
     def show(message, category, filename, lineno, file=None, line=None) -> None:
-        print(f"{prefix}: warning: {message}", file=file or sys.stderr)
+        print(f"{prefix}: warning: {printable(message)}", file=file or sys.stderr)
 
     warnings.showwarning = show
     return previous

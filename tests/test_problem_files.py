@@ -587,3 +587,14 @@ def test_replay_validates_its_state_and_gives_no_trap_verdict_over_a_short_horiz
         assert main(["replay", paper, *bad]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and field in err[0], err
+
+
+def test_a_name_holding_control_characters_cannot_forge_a_line_of_the_message(tmp_path, capsys):
+    text = GOOD + '\n[qp]\n"w_track\\nmmopt run: fine\\u001b[2J" = 1.0\n'
+    for name in ("key.toml", "odd\nname.toml"):
+        file = tmp_path / name
+        file.write_text(text)
+        assert main(["run", str(file), "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "\x1b" not in err, err
+        assert "w_track\\nmmopt run: fine\\x1b[2J" in err

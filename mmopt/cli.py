@@ -28,6 +28,7 @@ from mmopt.verify.qp_loop import REPLAY_WINDOW as QP_WINDOW
 from mmopt.verify.qp_loop import SWEEP_CELLS as QP_SWEEP_CELLS
 from mmopt.verify.qp_loop import replay as replay_qp
 from mmopt.verify.rollouts import LOOPS
+from mmopt.verify.trap import HORIZON as TRAP_HORIZON
 from mmopt.verify.trap import replay as replay_trap
 
 #: Where the commands write by default: a scratch folder that git ignores. Only
@@ -154,7 +155,6 @@ def _replay(args: argparse.Namespace) -> int:
     import numpy as np
 
     from mmopt.verify.deadlock import REPLAY_HORIZON, replay
-    from mmopt.verify.trap import HORIZON as TRAP_HORIZON
 
     if args.horizon is not None and not args.horizon > 0:
         raise ConfigError("--horizon", args.horizon, "a positive number of seconds")

@@ -30,7 +30,8 @@ ESCAPE_SIDES: tuple[str, ...] = ("left", "right")
 GRIPPER_FORMS: tuple[str, ...] = ("position", "velocity")
 RATE_PROFILES: tuple[str, ...] = ("paper", "ideal")
 V0_PROFILES: tuple[str, ...] = ("constant", "toppra")
-ARMS: tuple[str, ...] = ("puma560", "ideal")
+ARMS: tuple[str, ...] = ("puma560", "ideal", "urdf")
+BASES: tuple[str, ...] = ("holonomic", "differential")
 SERVOS: tuple[str, ...] = ("exact", "pd")  # the Puma's joint servo
 
 

@@ -27,6 +27,7 @@ Sections (all but ``[path]`` optional, paper values by default)::
 
 from __future__ import annotations
 
+import functools
 import math
 import tomllib
 import warnings
@@ -43,6 +44,7 @@ from mmopt.fields import set_field
 from mmopt.obstacles import Obstacle, PointObstacle, PolygonObstacle, SegmentObstacle
 from mmopt.params import (
     ARMS,
+    BASES,
     SERVOS,
     Bands,
     Escape,
@@ -59,6 +61,7 @@ from mmopt.params import (
 from mmopt.paths import Path, PolylinePath, SinusoidPath, SplinePath, check_height
 from mmopt.ranges import moved_obstacle, parse_ranges
 from mmopt.robot.puma560 import QD_MAX, QDD_MAX, Puma560
+from mmopt.robot.urdf import UrdfArmModel
 from mmopt.robot.workspace import check_bands
 from mmopt.timeopt import gripper_profile
 
@@ -97,31 +100,91 @@ class RobotSettings:
     """Which arm the simulator drives.
 
     Attributes:
-        arm: ``"puma560"`` (the paper's robot: IK, joint servo, limits, FK) or ``"ideal"``
-            (an ideal Cartesian positioner).
+        arm: ``"puma560"`` (the paper's robot: IK, joint servo, limits, FK), ``"ideal"``
+            (an ideal Cartesian positioner) or ``"urdf"`` (an arm a URDF describes,
+            :mod:`mmopt.robot.urdf`; what ``model`` or ``urdf`` makes it).
         servo: The Puma's joint servo: ``"exact"`` within a tick (speed-limited) or
             ``"pd"`` (a 1 kHz PD loop).
-        qd_max: The Puma's joint speed limits [rad/s], joints 1-6 (default
-            :data:`mmopt.robot.puma560.QD_MAX`, assumed values: set the rated ones here).
-        qdd_max: Its joint acceleration limits [rad/s^2] (the time-optimal baselines';
-            default :data:`mmopt.robot.puma560.QDD_MAX`, assumed likewise).
+        qd_max: The joint speed limits [rad/s], one per joint (the Puma's default
+            :data:`mmopt.robot.puma560.QD_MAX`, assumed values: set the rated ones here;
+            a URDF arm's from its URDF).
+        qdd_max: The joint acceleration limits [rad/s^2] (the time-optimal baselines';
+            the Puma's default :data:`mmopt.robot.puma560.QDD_MAX`, assumed likewise).
+        model: An example-robot-data robot by its loader name (``"ur5"``), or
+        urdf: a URDF file (relative to the problem file).
+        gripper_frame: The frame of ``model``/``urdf`` that follows the path.
+        mount: The arm's root on the base [m]; ``rpy``: its roll, pitch, yaw [rad].
+        base: ``"holonomic"`` (a differential-drive base is not supported yet).
     """
 
     arm: str = "puma560"
     servo: str = "exact"
-    qd_max: tuple[float, ...] = QD_MAX
-    qdd_max: tuple[float, ...] = QDD_MAX
+    qd_max: tuple[float, ...] | None = None
+    qdd_max: tuple[float, ...] | None = None
+    model: str | None = None
+    urdf: str | None = None
+    gripper_frame: str | None = None
+    mount: tuple[float, ...] = (0.0, 0.0, 0.0)
+    rpy: tuple[float, ...] = (0.0, 0.0, 0.0)
+    base: str = "holonomic"
 
     def __post_init__(self) -> None:
         check_choice("robot", "arm", self.arm, ARMS)
         check_choice("robot", "servo", self.servo, SERVOS)
-        puma = self.puma()  # checks the limits
-        object.__setattr__(self, "qd_max", tuple(puma.qd_max.tolist()))
-        object.__setattr__(self, "qdd_max", tuple(puma.qdd_max.tolist()))
+        check_choice("robot", "base", self.base, BASES)
+        if self.base != "holonomic":
+            raise ConfigError("robot.base", self.base, '"holonomic" (differential drive: not yet)')
+        for name in ("mount", "rpy"):
+            value = getattr(self, name)
+            if len(value) != 3 or not all(math.isfinite(v) and abs(v) <= 1e9 for v in value):
+                raise ConfigError(f"robot.{name}", list(value), "three finite numbers")
+            object.__setattr__(self, name, tuple(float(v) for v in value))
+        described = self.model is not None or self.urdf is not None
+        if described and self.arm == "puma560":
+            object.__setattr__(self, "arm", "urdf")
+        if self.arm == "urdf" and not described:
+            raise ConfigError("robot.arm", "urdf", "robot.model or robot.urdf beside it")
+        if self.arm == "urdf" or described:
+            arm = self.urdf_arm()  # loads and checks the arm, its frame and its limits
+            limits = (arm.qd_max, arm.qdd_max)
+        else:
+            puma = self.puma()  # checks the limits
+            limits = (puma.qd_max, puma.qdd_max)
+        object.__setattr__(self, "qd_max", tuple(limits[0].tolist()))
+        object.__setattr__(self, "qdd_max", tuple(limits[1].tolist()))
 
     def puma(self) -> Puma560:
         """The Puma 560 with these joint limits (a ConfigError names a bad limit)."""
-        return Puma560(self.qd_max, self.qdd_max)
+        if self.arm == "urdf":
+            raise ConfigError("robot.arm", "urdf", "the Puma 560 here (this needs the paper's arm)")
+        return Puma560(
+            QD_MAX if self.qd_max is None else self.qd_max,
+            QDD_MAX if self.qdd_max is None else self.qdd_max,
+        )
+
+    def urdf_arm(self) -> UrdfArmModel:
+        """The URDF arm of ``model`` or ``urdf`` (:class:`~mmopt.robot.urdf.UrdfArmModel`),
+        loaded once per process and settings."""
+        limits = []
+        for name in ("qd_max", "qdd_max"):
+            value = getattr(self, name)
+            if value is not None and not isinstance(value, list | tuple):
+                raise ConfigError(f"robot.{name}", value, "one positive number a joint")
+            limits.append(None if value is None else tuple(value))
+        return _urdf_arm(self.model, self.urdf, self.gripper_frame, self.mount, self.rpy, *limits)
+
+
+@functools.lru_cache(maxsize=32)
+def _urdf_arm(
+    model: str | None,
+    urdf: str | None,
+    frame: str | None,
+    mount: tuple[float, ...],
+    rpy: tuple[float, ...],
+    qd_max: tuple[float, ...] | None,
+    qdd_max: tuple[float, ...] | None,
+) -> UrdfArmModel:
+    return UrdfArmModel.load(model, urdf, frame, mount, rpy, qd_max, qdd_max)
 
 
 @dataclass(frozen=True)
@@ -524,15 +587,25 @@ def parse_problem(
         "gains": (Gains, ("v_max", "v0", "gamma"), ("gripper", "v0_profile"), ()),
         "escape": (Escape, ("tol", "kappa"), ("side",), ("enabled",)),
         "rates": (Rates, ("arm_hz", "base_hz", "odometry_hz"), ("profile",), ()),
-        "robot": (RobotSettings, (), ("arm", "servo"), ()),
+        "robot": (
+            RobotSettings,
+            (),
+            ("arm", "servo", "model", "urdf", "gripper_frame", "base"),
+            (),
+        ),
     }
     for key, (cls, nums, strs, bools) in sections.items():
         if (r := top.sub(key)) is not None:
             kw = r.kwargs(nums, strs, bools)
-            if key == "robot":  # the joint limits, six numbers each
+            if key == "robot":  # the joint limits, a number a joint
                 for limit in ("qd_max", "qdd_max"):
-                    if r._take(limit):  # checked by RobotSettings: six positive numbers
+                    if r._take(limit):  # checked by RobotSettings: one positive number a joint
                         kw[limit] = r.table.pop(limit)
+                for place in ("mount", "rpy"):
+                    if (value := r.point(place, 3, required=False)) is not None:
+                        kw[place] = tuple(value)
+                if kw.get("urdf") is not None:  # relative to the problem file
+                    kw["urdf"] = str(FilePath(file).parent / kw["urdf"])
             parts[key] = r.build(cls, **kw)
     if (r := top.sub("qp")) is not None:
         nums = ("w_track", "k_p", "w_progress", "w_base", "w_arm", "alpha", "eps", "yaw_rate_max")

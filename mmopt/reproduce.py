@@ -28,7 +28,7 @@ from mmopt.htmlpage import write_page
 from mmopt.io import write_json
 from mmopt.parallel import Job, executor
 from mmopt.params import Bands
-from mmopt.problem import Problem
+from mmopt.problem import Problem, load_problem
 from mmopt.robot.workspace import reach, workspace_grid
 from mmopt.sim.metrics import RunMetrics
 from mmopt.sweep import load_sweep, run_sweep
@@ -483,8 +483,6 @@ def check_files(files: Sequence[Path], sweeps: Sequence[Path]) -> None:
     the jobs will: the first that is not valid raises its error (naming the file, the
     field, the value), before any work. Their warnings are the runs' to give, once."""
     import warnings
-
-    from mmopt.problem import load_problem
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

@@ -184,11 +184,13 @@ def _configuration_parameter(
 def whole_body(trace: Any, problem: Any) -> TimeOptimal:
     """T* of a run: its whole-body path retimed under the robot's limits (module docstring).
 
-    Needs a trace of the Puma 560 (columns ``q1``-``q3``); with the ideal arm, the base's
-    path alone is retimed.
+    Takes the Puma 560's joints 1-3 (columns ``q1``-``q3``: its wrist holds still), a URDF
+    arm's every joint (:mod:`mmopt.robot.urdf`), each under ``[robot]``'s limits; with the
+    ideal arm, the base's path alone is retimed.
     """
     frame = trace.frame
-    cols = ["b_x", "b_y"] + [c for c in ("q1", "q2", "q3") if c in frame]
+    n = 3 if problem.robot.arm == "puma560" else len(problem.robot.qd_max or ())
+    cols = ["b_x", "b_y"] + [c for c in (f"q{k}" for k in range(1, n + 1)) if c in frame]
     u, pts, s_run = _configuration_parameter(
         frame[cols].to_numpy(dtype=np.float64), frame["s"].to_numpy(dtype=np.float64)
     )
@@ -198,17 +200,18 @@ def whole_body(trace: Any, problem: Any) -> TimeOptimal:
     grid = np.linspace(0.0, u[-1], n)
     sampled = np.stack([np.interp(grid, u, pts[:, j]) for j in range(pts.shape[1])], axis=1)
     base_accel = problem.timeopt.base_accel or problem.sim.base_accel_max or BASE_ACCEL_MAX
-    puma = problem.robot.puma()
+    qd_max, qdd_max = problem.robot.qd_max, problem.robot.qdd_max  # the arm's, filled in
     joints = range(2, len(cols))
     opt = retime(
         grid,
         sampled,
         speed_norms=[([0, 1], problem.gains.v_max)],
-        speed_box={j: float(puma.qd_max[j - 2]) for j in joints},
+        speed_box={j: float(qd_max[j - 2]) for j in joints},
         accel_norms=[([0, 1], base_accel)],
-        accel_box={j: float(puma.qdd_max[j - 2]) for j in joints},
+        accel_box={j: float(qdd_max[j - 2]) for j in joints},
         grid=problem.timeopt.grid,
-        what="whole-body path (base x, y" + (", joints 1-3)" if len(cols) > 2 else ")"),
+        what="whole-body path (base x, y"
+        + (f", joints 1-{len(cols) - 2})" if len(cols) > 2 else ")"),
     )
     return replace(opt, s=np.interp(opt.u, u, s_run))
 

@@ -386,7 +386,7 @@ def test_a_streamed_run_writes_the_trace_a_run_in_memory_keeps(tmp_path, capsys)
 
 def test_a_run_too_short_for_a_spectrum_still_reports(tmp_path, capsys):
     file = tmp_path / "short.toml"
-    file.write_text(GOOD.replace("t_max = 5.0", "t_max = 1e-9"))
+    file.write_text(GOOD.replace("t_max = 5.0", "t_max = 0.05"))  # three arm ticks
     assert main(["run", str(file), "--out", str(tmp_path / "o"), "--quiet"]) == 0
     assert "n/a (too few samples)" in capsys.readouterr().out
 

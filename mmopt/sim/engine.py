@@ -35,6 +35,7 @@ from mmopt.errors import ConfigError
 from mmopt.geometry import FloatArray, spherical_distance
 from mmopt.problem import Problem
 from mmopt.robot.arm import PumaArm
+from mmopt.robot.urdf import UrdfArm
 from mmopt.sim.arm import Arm, IdealArm
 from mmopt.sim.cases import CaseStack
 from mmopt.sim.platform import BaseStep
@@ -235,6 +236,8 @@ def make_arm(problem: Problem) -> Arm:
     """The arm a problem asks for (``[robot] arm``): the Puma 560 or an ideal positioner."""
     if problem.robot.arm == "ideal":
         return IdealArm()
+    if problem.robot.arm == "urdf":
+        return UrdfArm(problem.robot.urdf_arm())
     return PumaArm(problem.robot.puma(), servo=problem.robot.servo)  # type: ignore[arg-type]
 
 

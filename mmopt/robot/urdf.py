@@ -1,0 +1,337 @@
+"""An arm a URDF describes: its chain to the gripper frame, mounted on the base, in pinocchio.
+
+A robot is data (``[robot]`` of a problem file): an arm of example-robot-data by its loader
+name (``model = "ur5"``) or a URDF file (``urdf = "robots/arm.urdf"``), the frame that
+follows the path (``gripper_frame``) and where the arm's root sits on the base (``mount``
+[m], ``rpy`` [rad]). The joints that carry the gripper frame (its supporting chain) drive;
+every other joint (a mobile manipulator's wheels, head and fingers) is locked at the
+model's neutral configuration (:func:`pinocchio.buildReducedModel`).
+
+The paper's laws read the gripper from the arm's **shoulder**: the bands are spheres about
+it and cylinders about the vertical axis through it. For a URDF arm the shoulder is, by
+one rule, the point on the first revolute joint with a vertical axis (at the neutral
+configuration, in the base frame) at the height of the next joint's origin; an arm without
+one is refused. (For the Puma 560 the rule gives its DH shoulder: joint 1's axis at the
+height of joint 2.)
+
+The arm tracks a Cartesian target by damped least-squares differential IK on the gripper
+frame's position Jacobian (pinocchio's ``LOCAL_WORLD_ALIGNED`` frame Jacobian), the joints
+kept within their limits (:meth:`UrdfArmModel.ik_step`). A redundant arm's null space pulls
+towards its nominal configuration.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from mmopt.errors import ConfigError
+from mmopt.geometry import FloatArray
+
+#: The damping of the least-squares IK [m] (Nakamura's lambda: where the Jacobian's
+#: smallest singular value falls below it, the step is damped rather than amplified).
+DAMPING = 0.01
+#: The null-space pull towards the nominal configuration, per tick (a fraction of the gap).
+NULL_GAIN = 0.05
+#: An IK target counts as reached within this distance [m].
+REACH_TOL = 1e-6
+#: Joint speed and acceleration limits where the URDF gives none [rad/s, rad/s^2] (or m/s).
+DEFAULT_QD_MAX = 1.0
+DEFAULT_QDD_MAX = 2.0
+
+
+def _rpy(rpy: Sequence[float]) -> FloatArray:
+    return pin.rpy.rpyToMatrix(*map(float, rpy))
+
+
+def load_model(model: str | None, urdf: str | Path | None, field: str = "robot") -> pin.Model:
+    """The pinocchio model of an example-robot-data robot (``model``, its loader name) or
+    of a URDF file; a ConfigError naming the field where neither loads."""
+    if (model is None) == (urdf is None):
+        raise ConfigError(f"{field}.model", model, "one of robot.model or robot.urdf")
+    if urdf is not None:
+        try:
+            return pin.buildModelFromUrdf(str(urdf))
+        except (ValueError, RuntimeError, OSError) as err:
+            reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+            raise ConfigError(
+                f"{field}.urdf", str(urdf), f"a URDF file that loads ({reason})"
+            ) from None
+    try:
+        import example_robot_data
+    except ImportError:
+        raise ConfigError(
+            f"{field}.model",
+            model,
+            'a robot of example-robot-data, which is not installed (pip install -e ".[robots]")',
+        ) from None
+    try:
+        return example_robot_data.load(model).model
+    except (ValueError, RuntimeError, OSError, KeyError, AttributeError) as err:
+        raise ConfigError(
+            f"{field}.model", model, f"a loader name of example-robot-data ({err})"
+        ) from None
+
+
+@dataclass(frozen=True)
+class UrdfArmModel:
+    """The arm's chain to its gripper frame, in the base frame (module docstring).
+
+    Attributes:
+        model: The reduced pinocchio model (the chain's joints free, the rest locked).
+        frame: The gripper frame's index in it.
+        names: The chain's joint names, root first.
+        mount: The arm root's placement on the base (rotation (3, 3), translation (3,) [m]).
+        shoulder: The shoulder in the base frame (3,) [m] (module docstring).
+        q_min, q_max: Joint position limits (n,) [rad or m].
+        qd_max, qdd_max: Joint speed and acceleration limits (n,) [/s, /s^2].
+        q_nominal: Where the IK starts and a redundant arm's null space pulls (n,).
+    """
+
+    model: pin.Model
+    frame: int
+    names: tuple[str, ...]
+    mount_rotation: FloatArray
+    mount_translation: FloatArray
+    shoulder: FloatArray
+    q_min: FloatArray
+    q_max: FloatArray
+    qd_max: FloatArray
+    qdd_max: FloatArray
+    q_nominal: FloatArray
+
+    @property
+    def dof(self) -> int:
+        return int(self.model.nq)
+
+    @classmethod
+    def load(
+        cls,
+        model: str | None = None,
+        urdf: str | Path | None = None,
+        gripper_frame: str | None = None,
+        mount: Sequence[float] = (0.0, 0.0, 0.0),
+        rpy: Sequence[float] = (0.0, 0.0, 0.0),
+        qd_max: Sequence[float] | None = None,
+        qdd_max: Sequence[float] | None = None,
+    ) -> UrdfArmModel:
+        """The arm of ``model`` (example-robot-data) or ``urdf``, to ``gripper_frame``,
+        mounted at ``mount`` with ``rpy`` on the base; limits from the URDF unless given."""
+        full = load_model(model, urdf)
+        if gripper_frame is None or not full.existFrame(gripper_frame):
+            some = ", ".join(f.name for f in list(full.frames)[-8:])
+            raise ConfigError(
+                "robot.gripper_frame", gripper_frame, f"a frame of the model (its last: {some})"
+            )
+        parent = full.frames[full.getFrameId(gripper_frame)].parentJoint
+        chain = [j for j in full.supports[parent] if j > 0]
+        for j in chain:
+            if full.joints[j].nq != 1 or full.joints[j].nv != 1:
+                raise ConfigError(
+                    "robot.gripper_frame",
+                    gripper_frame,
+                    f"a frame on a chain of revolute and prismatic joints ({full.names[j]} is "
+                    f"a {full.joints[j].shortname()})",
+                )
+        locked = [j for j in range(1, full.njoints) if j not in chain]
+        reduced = pin.buildReducedModel(full, locked, pin.neutral(full)) if locked else full
+        n = reduced.nq
+        if n < 3:
+            raise ConfigError(
+                "robot.gripper_frame",
+                gripper_frame,
+                f"a frame on a chain of 3 joints or more ({n})",
+            )
+        q_min = np.asarray(reduced.lowerPositionLimit, dtype=np.float64).copy()
+        q_max = np.asarray(reduced.upperPositionLimit, dtype=np.float64).copy()
+        unbounded = ~(np.isfinite(q_min) & np.isfinite(q_max)) | (q_max <= q_min)
+        q_min[unbounded], q_max[unbounded] = -math.pi, math.pi
+        speed = np.asarray(reduced.velocityLimit, dtype=np.float64).copy()
+        speed[~(np.isfinite(speed) & (speed > 0))] = DEFAULT_QD_MAX
+        qd = _limits("robot.qd_max", qd_max, n, speed)
+        qdd = _limits("robot.qdd_max", qdd_max, n, np.full(n, DEFAULT_QDD_MAX))
+        names = tuple(reduced.names[j] for j in range(1, reduced.njoints))
+        R, t = _rpy(rpy), np.asarray(mount, dtype=np.float64)
+        shoulder = _shoulder(reduced, pin.neutral(reduced), R, t)
+        nominal = np.asarray(pin.neutral(reduced), dtype=np.float64).copy()
+        edge = 0.05 * (q_max - q_min)  # a neutral joint at or past a limit: the middle
+        off = (nominal < q_min + edge) | (nominal > q_max - edge)
+        nominal[off] = 0.5 * (q_min + q_max)[off]
+        return cls(
+            reduced,
+            reduced.getFrameId(gripper_frame),
+            names,
+            R,
+            t,
+            shoulder,
+            q_min,
+            q_max,
+            qd,
+            qdd,
+            nominal,
+        )
+
+    def fk(self, q: FloatArray) -> FloatArray:
+        """The gripper frame's positions (N, 3) from the shoulder, in the base frame [m],
+        for joints ``q`` (N, n)."""
+        q = np.atleast_2d(q)
+        data = self.model.createData()
+        out = np.empty((len(q), 3))
+        for k, qk in enumerate(q):
+            pin.framesForwardKinematics(self.model, data, qk)
+            out[k] = data.oMf[self.frame].translation
+        return out @ self.mount_rotation.T + self.mount_translation - self.shoulder
+
+    def jacobian(self, q: FloatArray) -> FloatArray:
+        """The position Jacobians (N, 3, n) of :meth:`fk` [m per unit of each joint]."""
+        q = np.atleast_2d(q)
+        data = self.model.createData()
+        out = np.empty((len(q), 3, self.dof))
+        frame = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        for k, qk in enumerate(q):
+            J = pin.computeFrameJacobian(self.model, data, qk, self.frame, frame)
+            out[k] = self.mount_rotation @ J[:3]
+        return out
+
+    def ik_step(
+        self,
+        q: FloatArray,
+        target: FloatArray,
+        room: FloatArray | None = None,
+        null_gain: float = NULL_GAIN,
+    ) -> FloatArray:
+        """One damped least-squares step of the joints ``q`` (N, n) towards gripper
+        ``target`` (N, 3) from the shoulder [m]: ``dq = J' (J J' + lambda^2 I)^-1 e``, plus
+        a redundant arm's null-space pull to ``q_nominal``, each joint's step within
+        ``room`` (N, n) if given (the speed limit over a tick), the joints within limits."""
+        q = np.atleast_2d(np.asarray(q, dtype=np.float64))
+        e = np.atleast_2d(target) - self.fk(q)
+        J = self.jacobian(q)
+        JJt = J @ np.swapaxes(J, 1, 2) + DAMPING**2 * np.eye(3)
+        dq = np.einsum(
+            "kij,kj->ki", np.swapaxes(J, 1, 2), np.linalg.solve(JJt, e[..., None])[..., 0]
+        )
+        if self.dof > 3 and null_gain > 0:  # the null space pulls to the nominal joints
+            pinv = np.swapaxes(J, 1, 2) @ np.linalg.inv(JJt)
+            null = np.eye(self.dof) - pinv @ J
+            dq = dq + np.einsum("kij,kj->ki", null, null_gain * (self.q_nominal - q))
+        if room is not None:
+            dq = np.clip(dq, -room, room)
+        return np.clip(q + dq, self.q_min, self.q_max)
+
+    def ik(
+        self, target: FloatArray, q0: FloatArray | None = None, steps: int = 200
+    ) -> tuple[FloatArray, np.ndarray]:
+        """Joints (N, n) placing the gripper at ``target`` (N, 3) from the shoulder, by
+        :meth:`ik_step` from ``q0`` (default: nominal), and which reach it within
+        :data:`REACH_TOL`."""
+        target = np.atleast_2d(np.asarray(target, dtype=np.float64))
+        q = np.tile(self.q_nominal, (len(target), 1)) if q0 is None else np.atleast_2d(q0).copy()
+        for k in range(steps):  # the null space's pull first, then the task alone
+            q = self.ik_step(q, target, null_gain=NULL_GAIN if k < steps // 2 else 0.0)
+            if k >= steps // 2 and (np.linalg.norm(self.fk(q) - target, axis=1) < REACH_TOL).all():
+                break
+        return q, np.linalg.norm(self.fk(q) - target, axis=1) < REACH_TOL
+
+
+def _limits(field: str, given: Sequence[float] | None, n: int, default: FloatArray) -> FloatArray:
+    if given is None:
+        return default
+    values = np.asarray(given, dtype=np.float64)
+    if values.shape != (n,) or not (np.isfinite(values) & (values > 0)).all():
+        raise ConfigError(field, list(given), f"{n} positive numbers, one per joint of the chain")
+    return values
+
+
+def _shoulder(model: pin.Model, q: FloatArray, R: FloatArray, t: FloatArray) -> FloatArray:
+    """The shoulder by the module docstring's rule, in the base frame (3,) [m]."""
+    data = model.createData()
+    pin.forwardKinematics(model, data, q)
+    for j in range(1, model.njoints):
+        if "R" not in model.joints[j].shortname():  # a prismatic joint: not a shoulder
+            continue
+        M = data.oMi[j]
+        axis = R @ M.rotation @ _axis(model.joints[j].shortname())
+        if abs(abs(axis[2]) - 1.0) > 1e-9:
+            continue
+        origin = R @ M.translation + t
+        height = R @ data.oMi[j + 1].translation + t if j + 1 < model.njoints else origin
+        return np.array([origin[0], origin[1], height[2]])
+    raise ConfigError(
+        "robot.gripper_frame", None, "a chain with a vertical revolute joint (the shoulder's axis)"
+    )
+
+
+def _axis(shortname: str) -> FloatArray:
+    """A revolute joint's axis in its own frame, from pinocchio's joint type."""
+    for letter, axis in (("X", (1.0, 0.0, 0.0)), ("Y", (0.0, 1.0, 0.0)), ("Z", (0.0, 0.0, 1.0))):
+        if shortname.endswith("R" + letter):
+            return np.array(axis)
+    return np.array([np.nan, np.nan, np.nan])  # an unaligned axis: never vertical here
+
+
+class UrdfArm:
+    """A URDF arm behind the simulator's :class:`~mmopt.sim.arm.Arm` interface, for N cases
+    at once (one arm per case; every array has the cases as its first axis).
+
+    Each arm tick's gripper command (from the shoulder, in the base frame) is tracked by
+    :data:`STEPS_PER_TICK` damped least-squares steps (:meth:`UrdfArmModel.ik_step`), the
+    joints' motion over the tick within their speed limits ("exact" servo: what the steps
+    ask is reached within the tick unless a limit stops it). The gripper is the forward
+    kinematics of the joints reached. A target the steps do not reach within
+    :data:`~mmopt.robot.urdf.REACH_TOL` at the end of the tick counts as unreachable when a
+    joint limit, not the speed limit, held it back.
+    """
+
+    def __init__(self, arm: UrdfArmModel) -> None:
+        self.arm = arm
+        self.q = arm.q_nominal[None].copy()
+        self.unreachable = np.zeros(1)
+        self.speed_limited = np.zeros(1, dtype=bool)
+        self._at = arm.fk(self.q)
+
+    def reset(self, r_gb: FloatArray) -> np.ndarray:
+        """Joints placing each gripper at ``r_gb`` (N, 3) [m] (:meth:`UrdfArmModel.ik`);
+        which it can reach (N,)."""
+        self.q, ok = self.arm.ik(np.atleast_2d(r_gb))
+        self.unreachable = np.zeros(len(self.q))
+        self.speed_limited = np.zeros(len(self.q), dtype=bool)
+        self._at = self.arm.fk(self.q)
+        return ok
+
+    def measure(self) -> FloatArray:
+        return self._at
+
+    def command(self, r_gb_target: FloatArray, dt: float) -> None:
+        q0 = self.q
+        room = np.tile(self.arm.qd_max * dt, (len(q0), 1))
+        q = q0
+        for _ in range(STEPS_PER_TICK):
+            q = self.arm.ik_step(q, r_gb_target, room - np.abs(q - q0))
+        self.speed_limited = np.any(np.abs(q - q0) >= self.arm.qd_max * dt * (1 - 1e-9), axis=1)
+        self.q = q
+        self._at = self.arm.fk(q)
+        missed = np.linalg.norm(self._at - r_gb_target, axis=1) > REACH_TOL
+        at_limit = np.any((q <= self.arm.q_min) | (q >= self.arm.q_max), axis=1)
+        self.unreachable = self.unreachable + (missed & at_limit & ~self.speed_limited)
+
+    def take(self, keep: np.ndarray) -> None:
+        self.q, self._at = self.q[keep], self._at[keep]
+        self.unreachable, self.speed_limited = self.unreachable[keep], self.speed_limited[keep]
+
+    def diagnostics(self) -> dict[str, FloatArray]:
+        """The joints (``q1`` ...), unreachable targets so far and whether a speed limit
+        acted, each (N,)."""
+        out = {f"q{i + 1}": self.q[:, i] for i in range(self.arm.dof)}
+        out["ik_unreachable"] = self.unreachable.astype(np.float64)
+        out["joint_speed_limited"] = self.speed_limited.astype(np.float64)
+        return out
+
+
+#: Damped least-squares steps per arm tick.
+STEPS_PER_TICK = 3

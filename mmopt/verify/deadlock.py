@@ -275,7 +275,13 @@ def search_equilibria(
             if value < ZERO:
                 bx = np.array(sol["x"]).ravel()
                 found.append(
-                    {"s": float(s), "b": bx.tolist(), "residual": value, "evaluations": evaluations}
+                    {
+                        "s": float(s),
+                        "b": bx.tolist(),
+                        "residual": value,
+                        "evaluations": evaluations,
+                        "at_seconds": time.perf_counter() - t0,
+                    }
                 )
                 if first is None:
                     first = evaluations
@@ -300,7 +306,9 @@ def search_record(
 ) -> dict[str, Any]:
     """A deadlock search's result, as the report reads it: its cost (``evaluations``, and
     the seconds since ``t0``), the zeros it ``found`` and those their replay ``confirmed``
-    (each record carries the evaluations spent when it was found)."""
+    (each record carries the evaluations and the seconds, ``at_seconds``, spent when it was
+    found)."""
+    first = next(iter(confirmed), None)
     return {
         "method": method,
         "evaluations": evaluations,
@@ -308,7 +316,8 @@ def search_record(
         "seed": seed,
         "candidates": found,
         "counterexamples": confirmed,
-        "first_counterexample_evaluations": next((c["evaluations"] for c in confirmed), None),
+        "first_counterexample_evaluations": None if first is None else first["evaluations"],
+        "first_counterexample_seconds": None if first is None else first["at_seconds"],
     }
 
 
@@ -322,16 +331,22 @@ def _box(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
 
 def baseline_random(problem: Problem, budget: int = 4000, seed: int = 0) -> dict[str, Any]:
     """Uniform random sampling of (b, s) over the search box, on the numpy laws."""
+    t0 = time.perf_counter()
     lo, hi = _box(problem)
     x = np.random.default_rng(seed).uniform(lo, hi, (budget, 3))
     values = residual_numpy(problem, x[:, :2], x[:, 2])
     hits = np.flatnonzero(values < ZERO)
+    seconds = time.perf_counter() - t0
+    first = int(hits[0]) + 1 if len(hits) else None
     return {
         "method": "uniform random sampling",
         "evaluations": budget,
+        "seconds": seconds,
         "seed": seed,
         "best_residual": float(values.min()),
-        "first_counterexample_evaluations": int(hits[0]) + 1 if len(hits) else None,
+        "first_counterexample_evaluations": first,
+        # the samples' evaluation is one array: charged up to the first, in proportion
+        "first_counterexample_seconds": None if first is None else seconds * first / budget,
     }
 
 
@@ -339,23 +354,26 @@ def baseline_annealing(problem: Problem, budget: int = 4000, seed: int = 0) -> d
     """scipy's dual annealing on (b, s), on the numpy laws, with the same budget."""
     from scipy.optimize import dual_annealing
 
+    t0 = time.perf_counter()
     lo, hi = _box(problem)
     count = {"n": 0}
-    hits: list[tuple[int, np.ndarray]] = []
+    hits: list[tuple[int, np.ndarray, float]] = []
 
     def objective(x: np.ndarray) -> float:
         count["n"] += 1
         value = float(residual_numpy(problem, x[None, :2], np.array([x[2]]))[0])
         if value < ZERO and len(hits) < 5:
-            hits.append((count["n"], x.copy()))
+            hits.append((count["n"], x.copy(), time.perf_counter() - t0))
         return value
 
     res = dual_annealing(objective, list(zip(lo, hi, strict=True)), maxfun=budget, seed=seed)
-    first = next((n for n, x in hits if replay(problem, x[:2], x[2])["confirmed"]), None)
+    first = next((h for h in hits if replay(problem, h[1][:2], h[1][2])["confirmed"]), None)
     return {
         "method": "dual annealing (scipy)",
         "evaluations": count["n"],
+        "seconds": time.perf_counter() - t0,
         "seed": seed,
         "best_residual": float(res.fun),
-        "first_counterexample_evaluations": first,
+        "first_counterexample_evaluations": None if first is None else first[0],
+        "first_counterexample_seconds": None if first is None else first[2],
     }

@@ -394,6 +394,7 @@ def search_by_regions(
             rep = replay(problem, np.array(eq.b), eq.s)
             record = {"s": eq.s, "b": list(eq.b), "kind": eq.kind, "region": eq.region}
             record |= {"evaluations": evaluations, "replay": rep}
+            record["at_seconds"] = time.perf_counter() - t0
             found.append(record)
             if rep["confirmed"]:
                 confirmed.append(record)

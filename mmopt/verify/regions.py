@@ -391,10 +391,10 @@ def search_by_regions(
             if not ok:
                 continue
             eq = cand.equilibrium(float(s), speed)
+            at_seconds = time.perf_counter() - t0  # the find's, before its replay
             rep = replay(problem, np.array(eq.b), eq.s)
             record = {"s": eq.s, "b": list(eq.b), "kind": eq.kind, "region": eq.region}
-            record |= {"evaluations": evaluations, "replay": rep}
-            record["at_seconds"] = time.perf_counter() - t0
+            record |= {"evaluations": evaluations, "replay": rep, "at_seconds": at_seconds}
             found.append(record)
             if rep["confirmed"]:
                 confirmed.append(record)

@@ -351,7 +351,7 @@ def enumerate_regions(problem: Problem, s_samples: int = 1000) -> RegionEnumerat
             + (
                 " (excluded by the saturated-gain argument: the height restriction holds and "
                 "the escape is on)"
-                if out.saturated_argument
+                if every_s_proof(problem)[0]  # (its floating-point premise too)
                 else ""
             )
         )

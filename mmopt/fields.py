@@ -18,7 +18,7 @@ from typing import Any
 from mmopt.errors import ProblemFileError
 
 #: One part of a field path: a key, optionally indexed (``obstacles[0]``).
-PART = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)(\[(\d+)\])?$")
+PART = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)(\[(\d+)\])?")  # matched whole: fullmatch
 
 #: What a field path looks like, in words (error messages).
 SHAPE = "names like gains.v_max or obstacles[0].at"
@@ -47,7 +47,7 @@ def set_field(
     parts = field.split(".") if isinstance(field, str) else [None]
     node: Any = data
     for depth, part in enumerate(parts):
-        m = PART.match(part) if isinstance(part, str) else None
+        m = PART.fullmatch(part) if isinstance(part, str) else None
         if m is None:
             raise ProblemFileError(file, where, field, SHAPE)
         key, index = m.group(1), m.group(3)

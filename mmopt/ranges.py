@@ -29,7 +29,7 @@ from mmopt.obstacles import PointObstacle
 
 #: The fields a range may vary: a parameter object's numeric fields, and point obstacles.
 SECTIONS = ("bands", "field", "gains", "escape")
-_OBSTACLE = re.compile(r"^obstacles\[(\d+)\]\.at$")
+_OBSTACLE = re.compile(r"obstacles\[(\d+)\]\.at")  # matched whole: fullmatch
 
 
 @dataclass(frozen=True)
@@ -168,7 +168,7 @@ def columns(ranges: tuple[Range, ...], u: np.ndarray) -> dict[str, np.ndarray]:
 
 def moved_obstacle(field: str) -> int | None:
     """The index of the point obstacle a range's ``field`` places, or None."""
-    m = _OBSTACLE.match(field)
+    m = _OBSTACLE.fullmatch(field)
     return None if m is None else int(m.group(1))
 
 

@@ -312,3 +312,18 @@ def test_a_warning_every_case_shares_is_said_once():
     texts = [str(w.message) for w in caught]
     assert len(texts) == 1, texts[:3]
     assert "escape_tolerance.toml: start.base" in texts[0] and " case " not in texts[0]
+
+
+@pytest.mark.parametrize("field", ["gains.v_max\\n", "name", "gains", "path"])
+def test_an_axis_on_no_single_value_of_the_file_is_refused_in_one_line(field, tmp_path, capsys):
+    # a field path is matched whole (a trailing newline is no gains.v_max), and an axis
+    # must set a value: not the problem's name, not a whole table
+    sweep = tmp_path / "s.toml"
+    sweep.write_text(
+        f'name = "s"\nbase = "{PAPER.as_posix()}"\n[[axes]]\nfield = "{field}"\n'
+        "values = [0.1, 0.2]\n"
+    )
+    assert main(["sweep", str(sweep), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "axes[0].field" in err[0], err
+    assert not (tmp_path / "o").exists()

@@ -341,6 +341,14 @@ def _check_fields(sweep: Sweep) -> None:
             sweep.source, "base", sweep.base_source, f"a valid problem ({err})"
         ) from None
     for i, axis in enumerate(sweep.axes):
+        top = axis.field.split(".")[0].split("[")[0]
+        if top in ("name", "description") or isinstance(sweep.base.get(axis.field), dict):
+            raise ProblemFileError(
+                sweep.source,
+                f"axes[{i}].field",
+                axis.field,
+                "a field holding a value (not the problem's name or description, not a table)",
+            )
         data = copy.deepcopy(sweep.base)
         try:
             set_field(data, axis.field, axis.values[0], sweep.source, f"axes[{i}].field")

@@ -287,6 +287,16 @@ class Problem:
         changed: dict[str, dict[str, Any]] = {}
         obstacles = list(self.obstacles)
         for field, value in settings.items():
+            numbers = value if isinstance(value, list | tuple) else [value]
+            for v in numbers:  # the files' limit on every number that enters
+                number = isinstance(v, int | float) and not isinstance(v, bool)
+                if number and not (math.isfinite(v) and abs(v) <= MAX_MAGNITUDE):
+                    raise ProblemFileError(
+                        self.source or "<problem>",
+                        field,
+                        value,
+                        f"finite numbers of magnitude <= {MAX_MAGNITUDE:g}",
+                    )
             if (k := moved_obstacle(field)) is not None:
                 if k < len(obstacles) and isinstance(obstacles[k], PointObstacle):
                     obstacles[k] = PointObstacle(at=tuple(value))

@@ -327,3 +327,33 @@ def test_an_axis_on_no_single_value_of_the_file_is_refused_in_one_line(field, tm
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "axes[0].field" in err[0], err
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize(
+    "axis, key",
+    [
+        ("range = { start = -1.7e308, stop = 1.7e308, step = 1e308 }", "range.start"),
+        ("range = { start = 0.0, stop = 1.0, step = 1e-12 }", "range.step"),
+        ("random = { low = 0.1, high = 0.2, n = 100000000000, seed = 1 }", "random.n"),
+        ("values = [0.1, 1e300]", "values"),
+    ],
+)
+def test_sweep_values_keep_the_files_limits_and_an_axis_fits_in_memory(axis, key, tmp_path, capsys):
+    sweep = tmp_path / "s.toml"
+    sweep.write_text(
+        f'name = "s"\nbase = "{PAPER.as_posix()}"\n[[axes]]\nfield = "gains.v_max"\n{axis}\n'
+    )
+    assert main(["sweep", str(sweep), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"axes[0].{key}" in err[0], err
+
+
+def test_with_values_keeps_the_files_limit_on_every_number():
+    from mmopt.errors import ProblemFileError
+    from mmopt.problem import load_problem
+
+    paper = load_problem(PAPER)
+    for field, value in (("gains.v_max", 1e300), ("obstacles[0].at", [1e308, 0.0])):
+        with pytest.raises(ProblemFileError, match="magnitude"):
+            paper.with_values({field: value})
+    assert paper.with_values({"gains.v_max": 0.25}).gains.v_max == 0.25

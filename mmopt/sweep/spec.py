@@ -49,7 +49,7 @@ import numpy as np
 from mmopt.errors import ConfigError, ProblemFileError
 from mmopt.fields import set_field
 from mmopt.params import check_name
-from mmopt.problem import Problem, parse_problem, read_toml
+from mmopt.problem import MAX_MAGNITUDE, Problem, parse_problem, read_toml
 
 ENGINES = ("batch", "scalar")
 CONTROLLERS = ("reactive", "qp")
@@ -160,8 +160,18 @@ class Sweep:
 
 
 # ------------------------------------------------------------------------------- parsing
+#: The most values one axis may take (its grid or draws are made in memory at load).
+MAX_AXIS_VALUES = 1_000_000
+
+
 def _number(v: Any) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+    """A finite number within the problem files' magnitude limit (``MAX_MAGNITUDE``)."""
+    return (
+        isinstance(v, int | float)
+        and not isinstance(v, bool)
+        and math.isfinite(v)
+        and abs(v) <= MAX_MAGNITUDE
+    )
 
 
 def _value(v: Any) -> bool:
@@ -219,19 +229,30 @@ def _axis(file: str, i: int, table: Any) -> Axis:
         start, stop = spec.pop("start", None), spec.pop("stop", None)
         num, step = spec.pop("num", None), spec.pop("step", None)
         if not (_number(start) and _number(stop)):
-            raise ProblemFileError(file, f"{name}.start", [start, stop], "numbers start and stop")
+            raise ProblemFileError(
+                file,
+                f"{name}.start",
+                [start, stop],
+                f"numbers start and stop, of magnitude <= {MAX_MAGNITUDE:g}",
+            )
         if spec:
             raise ProblemFileError(file, name, sorted(spec), "only start, stop and num or step")
         if (num is None) == (step is None):
             raise ProblemFileError(file, name, {"num": num, "step": step}, "one of num or step")
         if num is not None:
-            if isinstance(num, bool) or not isinstance(num, int) or num < 1:
-                raise ProblemFileError(file, f"{name}.num", num, "a whole number >= 1")
+            if isinstance(num, bool) or not isinstance(num, int) or not 1 <= num <= MAX_AXIS_VALUES:
+                raise ProblemFileError(
+                    file, f"{name}.num", num, f"a whole number from 1 to {MAX_AXIS_VALUES}"
+                )
             grid = np.linspace(start, stop, num)
         else:
             if not _number(step) or step <= 0 or stop < start:
                 raise ProblemFileError(
                     file, f"{name}.step", step, "a positive step, with stop >= start"
+                )
+            if (stop - start) / step + 1 > MAX_AXIS_VALUES:
+                raise ProblemFileError(
+                    file, f"{name}.step", step, f"a step giving at most {MAX_AXIS_VALUES} values"
                 )
             grid = np.arange(round((stop - start) / step + 1e-9) + 1) * step + start
         return Axis(field, tuple(float(f"{v:.12g}") for v in grid))  # 0.2, not 0.19999...
@@ -249,8 +270,8 @@ def _axis(file: str, i: int, table: Any) -> Axis:
         raise ProblemFileError(
             file, f"{name}.low", [low, high], "numbers (or points) low <= high, of one shape"
         )
-    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise ProblemFileError(file, f"{name}.n", n, "a whole number >= 1")
+    if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_AXIS_VALUES:
+        raise ProblemFileError(file, f"{name}.n", n, f"a whole number from 1 to {MAX_AXIS_VALUES}")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ProblemFileError(file, f"{name}.seed", seed, "a whole number >= 0 (it is required)")
     draws = np.random.default_rng(seed).uniform(lo.astype(float), hi.astype(float), (n, len(lo)))

@@ -79,7 +79,7 @@ random = { low = [0.8, -0.4], high = [1.2, 0.0], n = 2, seed = 7 }
         (
             '[[axes]]\nfield = "gains.v_max"\nrange = { start = 0.1, stop = 0.2, num = 0 }\n',
             "axes[0].range.num",
-            ">= 1",
+            "from 1 to 1000000",
         ),
         (
             '[[axes]]\nfield = "gains.v_max"\nrandom = { low = 0.1, high = 0.2, n = 3 }\n',

@@ -101,6 +101,12 @@ FOCUS_WIDTH = 0.05
 FOCUSED = ("clearance", "thm21")
 
 
+def focused(problem: Problem, prop: str) -> bool:
+    """Whether the search for a violation of ``prop`` draws from the focus near R_L (an
+    obstacle bound, on a problem with obstacles)."""
+    return prop in FOCUSED and bool(problem.obstacles)
+
+
 def rollout_margins(
     cases: CaseStack,
     loop: Loop,
@@ -232,8 +238,7 @@ def _search(problem: Problem, prop: str, loop: Loop) -> _Search:
     def focus(values: dict[str, np.ndarray], b0: np.ndarray) -> np.ndarray:
         return near_r_l(problem, values, b0, FOCUS_WIDTH)
 
-    near_obstacles = prop in FOCUSED and bool(problem.obstacles)
-    return _Search(admit, judge, confirm, focus if near_obstacles else None)
+    return _Search(admit, judge, confirm, focus if focused(problem, prop) else None)
 
 
 def measure(loop: Loop) -> Measure:

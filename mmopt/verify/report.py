@@ -47,9 +47,9 @@ from mmopt.sim.loop import simulate
 from mmopt.sim.metrics import STALL_SPEED, compute_metrics
 from mmopt.verify.bounds import (
     FOCUS_WIDTH,
-    FOCUSED,
     GRIPPER_OFFSET,
     REPLAY_HZ,
+    focused,
     own_margins,
     restart_own_run,
     search_bounds,
@@ -62,6 +62,7 @@ from mmopt.verify.qp_loop import REPLAY_HORIZON as QP_REPLAY_HORIZON
 from mmopt.verify.qp_loop import SWEEP_CELLS, explain_stop, search_qp_traps_together, sweep_cells
 from mmopt.verify.regions import enumeration_report, search_by_regions
 from mmopt.verify.results import (
+    UNITS,
     BoundCounterexample,
     BoundProperty,
     BoundVerdict,
@@ -250,7 +251,6 @@ def _bound_verdict(
     ]
     margins = [x["worst_margin"] for x in every if x["worst_margin"] is not None]
     ours, prior, rand = (MethodSummary.of(runs[m], budget=budget) for m in METHODS)
-    focused = prop in FOCUSED and bool(problem.obstacles)
     return BoundVerdict(
         verdict="violated" if hits else "not found within the budget",
         loop=loop.describe(problem, REPLAY_HZ if loop.ideal_hz is not None else None),
@@ -265,7 +265,7 @@ def _bound_verdict(
         prior=(
             f"bases within {FOCUS_WIDTH * 100:g} cm of the nearest obstacle's R_L (the "
             "search's first round and restarts, and a fifth of each refitted round)"
-            if focused
+            if focused(problem, prop)
             else "uniform over the admissible initial states: random, same prior is uniform "
             "random here"
         ),
@@ -559,32 +559,52 @@ def _num(x: float | None, unit: str = "") -> str:
     return "-" if x is None else f"{x:.3g}{unit}"
 
 
-def _ratio_cell(r: Ratio | None) -> str:
-    """A ratio in both units in a table cell: "-" where ours has no known median, "at
-    least" where the baseline's median is only a lower bound."""
+def _ratio_cells(r: Ratio | None) -> tuple[str, str]:
+    """A ratio in rollouts and in seconds, a cell each: "-" where ours has no known median,
+    "at least" where the baseline's median is only a lower bound."""
     if r is None or r.value is None:
-        return "-"
+        return "-", "-"
     at = "at least " if r.lower_bound else ""
-    return f"{at}{r.value:.3g}x / {at}{_num(r.seconds, 'x')}"
+    return f"{at}{r.value:.3g}x", "-" if r.seconds is None else f"{at}{r.seconds:.3g}x"
 
 
-#: The columns of :func:`_arch_table` after its lead ones.
+def _ratio_cell(r: Ratio | None) -> str:
+    """:func:`_ratio_cells` in one cell, rollouts / seconds ("-" where there is none)."""
+    cells = _ratio_cells(r)
+    return "-" if cells == ("-", "-") else " / ".join(cells)
+
+
+def _costs(m: MethodSummary) -> tuple[str, str]:
+    """A method's mean and median cost to its first counterexample, a cell per unit."""
+    return tuple(  # type: ignore[return-value]
+        f"{_num(m.mean_to_first(u))}, {_num(m.median_to_first(u))}" for u in UNITS
+    )
+
+
+#: The columns of :func:`_arch_row`.
 ARCH_COLUMNS = (
-    "method | budget per seed | success | rollouts to the first: mean, median | "
-    "seconds to the first: mean, median | random, same prior over ours | "
-    "uniform random over ours"
+    "method",
+    "budget per seed",
+    "success",
+    "rollouts to the first: mean, median",
+    "seconds to the first: mean, median",
+    "random, same prior over ours",
+    "uniform random over ours",
 )
 
 
+def _arch_header(*lead: str) -> list[str]:
+    """The header and rule of a table of :func:`_arch_row` rows after ``lead`` columns."""
+    columns = (*lead, *ARCH_COLUMNS)
+    return ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+
+
 def _arch_row(m: MethodSummary, ratios: Sequence[Ratio | None] = (None, None)) -> str:
-    """One method's row of :func:`_arch_table` (ratios: to the same prior, to uniform)."""
-    costs = [
-        f"{_num(m.mean_to_first(u))}, {_num(m.median_to_first(u))}"
-        for u in ("evaluations", "seconds")
-    ]
+    """One method's cells of :data:`ARCH_COLUMNS` (ratios: to the same prior, to uniform)."""
+    rollouts, seconds = _costs(m)
     return (
-        f"{m.method} | {'-' if m.budget is None else m.budget} | {m.success} | {costs[0]} | "
-        f"{costs[1]} | {_ratio_cell(ratios[0])} | {_ratio_cell(ratios[1])}"
+        f"{m.method} | {'-' if m.budget is None else m.budget} | {m.success} | {rollouts} | "
+        f"{seconds} | {_ratio_cell(ratios[0])} | {_ratio_cell(ratios[1])}"
     )
 
 
@@ -664,11 +684,8 @@ def _deadlock_lines(d: Deadlock) -> list[str]:
         "|---|---|---|---|---|",
     ]
     for m in (*d.searches(), *d.baselines):
-        costs = [
-            f"{_num(m.mean_to_first(u))}, {_num(m.median_to_first(u))}"
-            for u in ("evaluations", "seconds")
-        ]
-        lines.append(f"| {m.method} | {m.budget} | {m.success} | {costs[0]} | {costs[1]} |")
+        evaluations, seconds = _costs(m)
+        lines.append(f"| {m.method} | {m.budget} | {m.success} | {evaluations} | {seconds} |")
     rand = d.baselines[0]
     lines += [
         "",
@@ -747,8 +764,7 @@ def _bound_lines(r: Verification) -> list[str]:
         "that band free for both; for the others the whole space, so it is uniform random "
         "there), uniform random from the whole space.",
         "",
-        f"| property | loop | {ARCH_COLUMNS} |",
-        "|---|---|---|---|---|---|---|---|---|",
+        *_arch_header("property", "loop"),
     ]
     for b in r.bounds.values():
         for key, v in b.loops.items():
@@ -778,8 +794,7 @@ def _trap_lines(r: Verification) -> list[str]:
             "",
             'Costs and ratios as under "Against random, same prior" above.',
             "",
-            f"| {ARCH_COLUMNS} |",
-            "|---|---|---|---|---|---|---|",
+            *_arch_header(),
         ]
         ratios = dict(zip((m.method for m in (t.search, t.shooting) if m), t.ratios, strict=True))
         for m in t.methods():
@@ -829,9 +844,9 @@ def _aim_lines(r: Verification) -> list[str]:
         return [*lines, "Nothing was found by any search or baseline: there is no ratio."]
     lines += ["| where | search | rollouts | seconds | aim reached |", "|---|---|---|---|---|"]
     for where, x in ratios:
-        cells = _ratio_cell(x).split(" / ") if x.value is not None else ["-", "-"]
+        rollouts, seconds = _ratio_cells(x)
         lines.append(
-            f"| {where} | {x.method} | {cells[0]} | {cells[1]} | "
+            f"| {where} | {x.method} | {rollouts} | {seconds} | "
             f"{'yes' if x.reaches(AIM) else 'no'} |"
         )
     met = [w for w, x in ratios if x.reaches(AIM)]
@@ -929,8 +944,7 @@ def _qp_trap_lines(qp: QPTrapVerdict) -> list[str]:
         f"{qp.definition}. States tried in {_cover(qp.coverage)}; least progress fraction "
         f"{qp.best_score:.3g}.",
         "",
-        f"| {ARCH_COLUMNS} |",
-        "|---|---|---|---|---|---|---|",
+        *_arch_header(),
         *(f"| {_arch_row(m)} |" for m in (qp.search, *qp.baselines)),
     ]
     c = qp.counterexample

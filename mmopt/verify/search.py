@@ -561,17 +561,14 @@ def minimise_together(
             for i, b in batches.items()
         }
         if prefetch is not None:
-            pending = [
-                (b, ks)
-                for i, b in batches.items()
-                if (ks := searches[i][0].candidates(judged[i].objective))
-            ]
-            if pending:
+            asked = {i: searches[i][0].candidates(judged[i].objective) for i in batches}
+            asks = {i: ks for i, ks in asked.items() if ks}
+            if asks:
                 t0 = time.perf_counter()
-                prefetch(pending)
-                per_start = (time.perf_counter() - t0) / sum(len(ks) for _, ks in pending)
-                for i in batches:  # the replays by their share of the starts
-                    seconds[i] += per_start * len(searches[i][0].candidates(judged[i].objective))
+                prefetch([(batches[i], ks) for i, ks in asks.items()])
+                per_start = (time.perf_counter() - t0) / sum(map(len, asks.values()))
+                for i, ks in asks.items():  # the replays by their share of the starts
+                    seconds[i] += per_start * len(ks)
         for i, b in batches.items():
             searches[i][0].take(b, judged[i], seconds[i])
     return [search.outcome() for search, _ in searches]

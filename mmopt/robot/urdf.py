@@ -189,14 +189,22 @@ class UrdfArmModel:
 
     def jacobian(self, q: FloatArray) -> FloatArray:
         """The position Jacobians (N, 3, n) of :meth:`fk` [m per unit of each joint]."""
+        return self.kinematics(q)[1]
+
+    def kinematics(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """:meth:`fk` and :meth:`jacobian` of joints ``q`` (N, n) from one pass of
+        pinocchio's per case (its frame Jacobian places the frame on the way)."""
         q = np.atleast_2d(q)
         data = self.model.createData()
-        out = np.empty((len(q), 3, self.dof))
+        p, J = np.empty((len(q), 3)), np.empty((len(q), 3, self.dof))
         frame = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         for k, qk in enumerate(q):
-            J = pin.computeFrameJacobian(self.model, data, qk, self.frame, frame)
-            out[k] = self.mount_rotation @ J[:3]
-        return out
+            J[k] = (
+                self.mount_rotation
+                @ pin.computeFrameJacobian(self.model, data, qk, self.frame, frame)[:3]
+            )
+            p[k] = data.oMf[self.frame].translation
+        return p @ self.mount_rotation.T + self.mount_translation - self.shoulder, J
 
     def ik_step(
         self,
@@ -210,8 +218,19 @@ class UrdfArmModel:
         a redundant arm's null-space pull to ``q_nominal``, each joint's step within
         ``room`` (N, n) if given (the speed limit over a tick), the joints within limits."""
         q = np.atleast_2d(np.asarray(q, dtype=np.float64))
-        e = np.atleast_2d(target) - self.fk(q)
-        J = self.jacobian(q)
+        return self._step(q, *self.kinematics(q), target, room, null_gain)
+
+    def _step(
+        self,
+        q: FloatArray,
+        p: FloatArray,
+        J: FloatArray,
+        target: FloatArray,
+        room: FloatArray | None,
+        null_gain: float,
+    ) -> FloatArray:
+        """:meth:`ik_step` from the gripper ``p`` and Jacobians ``J`` at ``q``."""
+        e = np.atleast_2d(target) - p
         JJt = J @ np.swapaxes(J, 1, 2) + DAMPING**2 * np.eye(3)
         dq = np.einsum(
             "kij,kj->ki", np.swapaxes(J, 1, 2), np.linalg.solve(JJt, e[..., None])[..., 0]
@@ -232,11 +251,13 @@ class UrdfArmModel:
         :data:`REACH_TOL`."""
         target = np.atleast_2d(np.asarray(target, dtype=np.float64))
         q = np.tile(self.q_nominal, (len(target), 1)) if q0 is None else np.atleast_2d(q0).copy()
+        p, J = self.kinematics(q)
         for k in range(steps):  # the null space's pull first, then the task alone
-            q = self.ik_step(q, target, null_gain=NULL_GAIN if k < steps // 2 else 0.0)
-            if k >= steps // 2 and (np.linalg.norm(self.fk(q) - target, axis=1) < REACH_TOL).all():
+            q = self._step(q, p, J, target, None, NULL_GAIN if k < steps // 2 else 0.0)
+            p, J = self.kinematics(q)
+            if k >= steps // 2 and (np.linalg.norm(p - target, axis=1) < REACH_TOL).all():
                 break
-        return q, np.linalg.norm(self.fk(q) - target, axis=1) < REACH_TOL
+        return q, np.linalg.norm(p - target, axis=1) < REACH_TOL
 
 
 def _limits(field: str, given: Sequence[float] | None, n: int, default: FloatArray) -> FloatArray:
@@ -308,14 +329,15 @@ class UrdfArm:
         return self._at
 
     def command(self, r_gb_target: FloatArray, dt: float) -> None:
-        q0 = self.q
+        q0 = q = self.q
         room = np.tile(self.arm.qd_max * dt, (len(q0), 1))
-        q = q0
+        p, J = self.arm.kinematics(q)
         for _ in range(STEPS_PER_TICK):
-            q = self.arm.ik_step(q, r_gb_target, room - np.abs(q - q0))
+            q = self.arm._step(q, p, J, r_gb_target, room - np.abs(q - q0), NULL_GAIN)
+            p, J = self.arm.kinematics(q)
         self.speed_limited = np.any(np.abs(q - q0) >= self.arm.qd_max * dt * (1 - 1e-9), axis=1)
         self.q = q
-        self._at = self.arm.fk(q)
+        self._at = p
         missed = np.linalg.norm(self._at - r_gb_target, axis=1) > REACH_TOL
         at_limit = np.any((q <= self.arm.q_min) | (q >= self.arm.q_max), axis=1)
         self.unreachable = self.unreachable + (missed & at_limit & ~self.speed_limited)

@@ -230,8 +230,7 @@ def run_sweep(
         left = sorted(set(range(len(sweep))) - done)
         _refuse_if_long(sweep, left, workers or os.cpu_count() or 1)
     with locked(out):
-        prepare(sweep, out)
-        missing = set(range(len(sweep))) - done_cases(out)
+        missing = set(range(len(sweep))) - prepare(sweep, out)
         tasks = _chunks(missing, sweep.chunk_size)
         run = executor(workers, scheduler, len(tasks))
         bar = None

@@ -144,8 +144,10 @@ def _chunk_digest(file: Path) -> str | None:
     return _chunk_info(file).get("digest")
 
 
-def prepare(sweep: Sweep, out: Path) -> None:
-    """Make ``out`` this sweep's directory (or check that it is).
+def prepare(sweep: Sweep, out: Path) -> set[int]:
+    """Make ``out`` this sweep's directory (or check that it is), its chunk files vetted
+    (module docstring); the cases they hold results for (:func:`done_cases`'s, from the
+    same reading).
 
     Raises:
         ConfigError: if ``out`` holds another sweep's results, or a manifest that cannot be
@@ -187,7 +189,8 @@ def prepare(sweep: Sweep, out: Path) -> None:
     tmp = out / f".{MANIFEST}.tmp"
     tmp.write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
     os.replace(tmp, manifest)
-    _vet(out, record["digest"], len(sweep), move=True)
+    kept = _vet(out, record["digest"], len(sweep), move=True)  # (no executor failure rows)
+    return {int(c) for frame in kept for c in frame["case"]}
 
 
 def _span(name: str) -> tuple[int, int] | None:

@@ -113,8 +113,16 @@ class RobotSettings:
         model: An example-robot-data robot by its loader name (``"ur5"``), or
         urdf: a URDF file (relative to the problem file).
         gripper_frame: The frame of ``model``/``urdf`` that follows the path.
-        mount: The arm's root on the base [m]; ``rpy``: its roll, pitch, yaw [rad].
-        base: ``"holonomic"`` (a differential-drive base is not supported yet).
+        mount: The arm's root on the base [m]; ``rpy``: its roll, pitch, yaw [rad]. On a
+            differential base both are in the base's own frame, which turns with it.
+        base: ``"holonomic"`` or ``"differential"`` (a unicycle whose point ``lead`` ahead
+            of its axle the laws drive: :class:`mmopt.sim.platform.UnicycleStep`,
+            docs/differential_base.md).
+        lead: How far ahead of a differential base's axle its driven point lies [m]
+            (default :data:`LEAD`): the base position r_b the laws, the bands and the
+            obstacles see, and the arm's axis.
+        base_speed_max: A differential base's forward speed limit [m/s] (None: none).
+        turn_rate_max: A differential base's turn-rate limit [rad/s] (None: none).
     """
 
     arm: str = "puma560"
@@ -127,13 +135,23 @@ class RobotSettings:
     mount: tuple[float, ...] = (0.0, 0.0, 0.0)
     rpy: tuple[float, ...] = (0.0, 0.0, 0.0)
     base: str = "holonomic"
+    lead: float | None = None
+    base_speed_max: float | None = None
+    turn_rate_max: float | None = None
 
     def __post_init__(self) -> None:
         check_choice("robot", "arm", self.arm, ARMS)
         check_choice("robot", "servo", self.servo, SERVOS)
         check_choice("robot", "base", self.base, BASES)
-        if self.base != "holonomic":
-            raise ConfigError("robot.base", self.base, '"holonomic" (differential drive: not yet)')
+        for name in ("lead", "base_speed_max", "turn_rate_max"):
+            if (value := getattr(self, name)) is None:
+                continue
+            if self.base != "differential":
+                needs = 'no value unless robot.base = "differential"'
+                raise ConfigError(f"robot.{name}", value, needs)
+            object.__setattr__(self, name, check_positive("robot", name, value))
+        if self.lead is not None and self.lead > MAX_LEAD:
+            raise ConfigError("robot.lead", self.lead, f"at most {MAX_LEAD:g} m")
         for name in ("mount", "rpy"):
             value = getattr(self, name)
             if len(value) != 3 or not all(math.isfinite(v) and abs(v) <= 1e9 for v in value):
@@ -152,6 +170,11 @@ class RobotSettings:
             limits = (puma.qd_max, puma.qdd_max)
         object.__setattr__(self, "qd_max", tuple(limits[0].tolist()))
         object.__setattr__(self, "qdd_max", tuple(limits[1].tolist()))
+
+    @property
+    def lead_m(self) -> float:
+        """A differential base's lead [m] (``lead``, or :data:`LEAD`)."""
+        return LEAD if self.lead is None else self.lead
 
     def puma(self) -> Puma560:
         """The Puma 560 with these joint limits (a ConfigError names a bad limit)."""
@@ -172,6 +195,12 @@ class RobotSettings:
                 raise ConfigError(f"robot.{name}", value, "one positive number a joint")
             limits.append(None if value is None else tuple(value))
         return _urdf_arm(self.model, self.urdf, self.gripper_frame, self.mount, self.rpy, *limits)
+
+
+#: A differential base's default lead: its driven point this far ahead of the axle [m].
+LEAD = 0.2
+#: The longest lead accepted [m].
+MAX_LEAD = 2.0
 
 
 @functools.lru_cache(maxsize=32)
@@ -200,6 +229,7 @@ class Problem:
         s_start: The starting path parameter.
         gripper_start: The gripper's start [x, y, z] [m] (z from the shoulder's height, as
             r_dg), or None: on the desired point r_dg(s_start) (zero tracking error).
+        heading_start: A differential base's starting heading [rad] (0: along +x).
         deliberate: True if the path is meant to break the height restriction.
         source: The file the problem was read from, if any.
         verify_ranges: Parameter ranges and obstacle placements the bound searches may vary
@@ -218,6 +248,7 @@ class Problem:
     base_start: tuple[float, float] = (0.0, -0.6)
     s_start: float = 0.0
     gripper_start: tuple[float, float, float] | None = None
+    heading_start: float = 0.0
     sim: SimSettings = dc_field(default_factory=SimSettings)
     robot: RobotSettings = dc_field(default_factory=RobotSettings)
     qp: QPSettings = dc_field(default_factory=QPSettings)
@@ -234,6 +265,17 @@ class Problem:
             check_bands(self.bands)
         if not 0.0 <= self.s_start < self.path.s_end:
             raise ConfigError("start.s", self.s_start, f"a value in [0, {self.path.s_end:.4g})")
+        if not math.isfinite(self.heading_start) or abs(self.heading_start) > 1e3:
+            raise ConfigError("start.heading", self.heading_start, "a finite angle [rad]")
+        if self.heading_start != 0.0 and self.robot.base != "differential":
+            raise ConfigError(
+                "start.heading", self.heading_start, '0 unless robot.base = "differential"'
+            )
+        if self.robot.base == "differential":
+            for name in ("base_lag", "base_accel_max"):
+                if (value := getattr(self.sim, name)) > 0.0:
+                    needs = '0 on a differential base (robot.base = "differential")'
+                    raise ConfigError(f"sim.{name}", value, needs)
 
     def v0_table(self) -> tuple[Any, Any]:
         """The toppra speed profile (s grid, v0 [m/s]) of ``gains.v0_profile = "toppra"``,
@@ -339,6 +381,8 @@ class Problem:
         data["start"] = {"base": list(self.base_start), "s": self.s_start}
         if self.gripper_start is not None:
             data["start"]["gripper"] = list(self.gripper_start)
+        if self.heading_start != 0.0:
+            data["start"]["heading"] = self.heading_start
         if self.verify_ranges:
             data["verify"] = {"ranges": [r.to_data() for r in self.verify_ranges]}
         return data
@@ -599,7 +643,7 @@ def parse_problem(
         "rates": (Rates, ("arm_hz", "base_hz", "odometry_hz"), ("profile",), ()),
         "robot": (
             RobotSettings,
-            (),
+            ("lead", "base_speed_max", "turn_rate_max"),
             ("arm", "servo", "model", "urdf", "gripper_frame", "base"),
             (),
         ),
@@ -656,6 +700,8 @@ def parse_problem(
             parts["s_start"] = s
         if (gripper := r.point("gripper", 3, required=False)) is not None:
             parts["gripper_start"] = tuple(gripper)
+        if (heading := r.number("heading")) is not None:
+            parts["heading_start"] = heading
         r.done()
     top.done()
     try:

@@ -98,7 +98,7 @@ def test_a_problem_files_robot_is_data_and_a_bad_one_is_one_line(tmp_path, capsy
     for old, new, field in (
         ('gripper_frame = "tool0"', 'gripper_frame = "wrist"', "robot.gripper_frame"),
         ('model = "ur5"', 'model = "ur55"', "robot.model"),
-        ("[robot]", '[robot]\nbase = "differential"', "robot.base"),
+        ("[robot]", '[robot]\nbase = "legged"', "robot.base"),
         ("[robot]", "[robot]\nmount_z = 1.0", "robot.mount_z"),
     ):
         bad = tmp_path / "bad.toml"

@@ -38,7 +38,7 @@ from mmopt.robot.arm import PumaArm
 from mmopt.robot.urdf import UrdfArm
 from mmopt.sim.arm import Arm, IdealArm
 from mmopt.sim.cases import CaseStack
-from mmopt.sim.platform import BaseStep
+from mmopt.sim.platform import BaseStep, UnicycleStep
 
 #: The finest time grid the loop accepts [Hz].
 MAX_GRID_HZ = 100_000
@@ -108,11 +108,13 @@ class Start(NamedTuple):
         s: Path parameters (N,).
         b: Bases (N, 2) [m].
         r_g: Grippers (N, 3) [m], or None: each on its desired point r_dg(s).
+        theta: Differential bases' headings (N,) [rad], or None: 0.
     """
 
     s: FloatArray
     b: FloatArray
     r_g: FloatArray | None = None
+    theta: FloatArray | None = None
 
     @classmethod
     def of(cls, problems: Sequence[Problem]) -> Start:
@@ -128,7 +130,11 @@ class Start(NamedTuple):
                 ],
                 dtype=np.float64,
             )
-        return cls(s, np.array([p.base_start for p in problems], dtype=np.float64), r_g)
+        b = np.array([p.base_start for p in problems], dtype=np.float64)
+        theta = None
+        if any(p.heading_start != 0.0 for p in problems):
+            theta = np.array([p.heading_start for p in problems], dtype=np.float64)
+        return cls(s, b, r_g, theta)
 
 
 class Tick(NamedTuple):
@@ -146,6 +152,7 @@ class Tick(NamedTuple):
         err: Tracking errors |r_dg - r_g| (M,) [m].
         diagnostics: The arm's and the controller's per-tick columns, each (M,)
             (:class:`Diagnostics`: gathered when first read, within the tick).
+        theta: The bases' headings (M,) [rad] (a holonomic base keeps 0).
     """
 
     t: float
@@ -161,6 +168,16 @@ class Tick(NamedTuple):
     bv: FloatArray
     err: FloatArray
     diagnostics: Mapping[str, FloatArray]
+    theta: FloatArray | None = None
+
+
+def turned(r: FloatArray, theta: FloatArray) -> FloatArray:
+    """Vectors ``r`` (N, 3) turned by ``theta`` (N,) [rad] about the vertical."""
+    c, s = np.cos(theta), np.sin(theta)
+    out = np.array(r, dtype=np.float64)
+    out[:, 0] = c * r[:, 0] - s * r[:, 1]
+    out[:, 1] = s * r[:, 0] + c * r[:, 1]
+    return out
 
 
 class Diagnostics(Mapping[str, FloatArray]):
@@ -286,9 +303,23 @@ def run(
 
     s = np.array(start.s, dtype=np.float64)
     b = np.array(start.b, dtype=np.float64)
+    theta = np.zeros(n_all) if start.theta is None else np.array(start.theta, dtype=np.float64)
     r_g = path.position(s) if start.r_g is None else np.asarray(start.r_g, dtype=np.float64)
     r_gb0 = r_g - lift(b)
-    reachable = np.asarray(arm.reset(r_gb0), dtype=bool)
+    # a differential base carries its arm round as it turns: the arm's commands and
+    # measurements in the base's frame, the loop's in the world's
+    unicycle = None
+    if p0.robot.base == "differential":
+        robot = p0.robot
+        unicycle = UnicycleStep.of(h, robot.lead_m, robot.base_speed_max, robot.turn_rate_max)
+    reachable = np.asarray(
+        arm.reset(r_gb0 if unicycle is None else turned(r_gb0, -theta)), dtype=bool
+    )
+
+    def measured() -> FloatArray:
+        r_gb = arm.measure()
+        return r_gb if unicycle is None else turned(r_gb, theta)
+
     idx = np.arange(n_all)
     bv = np.zeros((n_all, 2))
     b_hat = b.copy()
@@ -303,8 +334,9 @@ def run(
     step = BaseStep.of(h, cases.lag, cases.accel_max)
 
     def keep_only(keep: np.ndarray) -> None:
-        nonlocal idx, cases, s, b, bv, b_hat, completed, t_final, noise, rngs, cmd, step
+        nonlocal idx, cases, s, b, bv, theta, b_hat, completed, t_final, noise, rngs, cmd, step
         idx, cases, s, b, bv = idx[keep], cases.take(keep), s[keep], b[keep], bv[keep]
+        theta = theta[keep]
         step = BaseStep.of(h, cases.lag, cases.accel_max)
         b_hat, completed, t_final, noise = b_hat[keep], completed[keep], t_final[keep], noise[keep]
         arm.take(keep)
@@ -346,22 +378,25 @@ def run(
                     )
                 b_hat = b + noise[:, k]
         if n % schedule.base_every == 0:
-            cmd = controller.base_batch(cases, s, b_hat, arm.measure())
+            cmd = controller.base_batch(cases, s, b_hat, measured())
         assert cmd is not None
         if n % schedule.arm_every == 0:
-            r_gb = arm.measure()
+            r_gb = measured()
             out = controller.arm_batch(cases, s, b_hat, r_gb, cmd.v_b, dt_arm)
             r_dg = path.position(s)
             err = spherical_distance(r_dg - lift(b) - r_gb)
             if observers or until is not None:
                 diagnostics = Diagnostics(arm, controller)
-                tick = Tick(t, idx, cases, s, out, cmd, r_dg, r_gb, b, b_hat, bv, err, diagnostics)
+                tick = Tick(
+                    t, idx, cases, s, out, cmd, r_dg, r_gb, b, b_hat, bv, err, diagnostics, theta
+                )
                 for o in observers:
                     o.tick(tick)
             was_done = completed  # a case that has ended runs this last tick, then leaves
             ending = bool(was_done.any())
             s = np.where(was_done, s, out.s_next) if ending else out.s_next
-            arm.command(out.r_gb_target, dt_arm)
+            target = out.r_gb_target
+            arm.command(target if unicycle is None else turned(target, -theta), dt_arm)
             reached = s >= path.s_end
             if reached.any():
                 newly = reached & ~was_done
@@ -374,7 +409,10 @@ def run(
                 finish(was_done)
                 if not len(idx):
                     break
-        b, bv = step(b, bv, cmd.v_b[:, :2])
+        if unicycle is None:
+            b, bv = step(b, bv, cmd.v_b[:, :2])
+        else:
+            b, theta, bv = unicycle(b, theta, cmd.v_b[:, :2])
         if bar is not None and n % hz == 0:
             bar.update(1)
     if bar is not None:  # every case ended before t_max: the bar ends where they did

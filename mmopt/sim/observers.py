@@ -133,6 +133,7 @@ def trace_rows(tick: Tick, extra: Sequence[str]) -> np.ndarray:
     seen[:, :2] -= tick.b_hat
     block[:, 24] = spherical_distance(seen)
     block[:, 25] = np.nan  # clearance: from the bases, once the rows are assembled
+    block[:, 26] = 0.0 if tick.theta is None else tick.theta
     for k, name in enumerate(extra, start=len(COLUMNS)):
         block[:, k] = tick.diagnostics[name]
     return block

@@ -1,7 +1,9 @@
-"""The mobile base: a holonomic point with optional velocity lag and acceleration limit."""
+"""The mobile base: a holonomic point with optional velocity lag and acceleration limit,
+or a differential-drive base (a unicycle) driven at a point ahead of its axle."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -87,3 +89,65 @@ def base_step(
         position advances by the trapezoid, exact for a constant acceleration.
     """
     return BaseStep.of(h, lag, accel_max)(position, velocity, v_cmd)
+
+
+@dataclass(frozen=True)
+class UnicycleStep:
+    """The step of differential-drive bases by ``h`` [s]; vectorised over cases.
+
+    A unicycle (axle midpoint ``a``, heading ``theta``) moves only along its heading:
+    ``a' = v (cos theta, sin theta)``, ``theta' = omega``. The laws command a planar
+    velocity ``v_b`` of the point ``p = a + lead (cos theta, sin theta)`` ahead of the axle
+    (the standard feedback linearisation): at every step the base's own controller turns it
+    into ``v = v_b . (cos theta, sin theta)``, ``omega = v_b . (-sin theta, cos theta) /
+    lead``, each clipped to its limit, under which ``p' = v_b`` exactly while no limit
+    binds. The step integrates the unicycle exactly for the held ``(v, omega)`` (an arc),
+    so the axle never moves sideways; ``p`` departs from ``v_b h`` by O(h^2).
+    """
+
+    h: float
+    lead: float
+    speed_max: float
+    turn_max: float
+
+    @classmethod
+    def of(
+        cls, h: float, lead: float, speed_max: float | None, turn_max: float | None
+    ) -> UnicycleStep:
+        """The step by ``h`` [s] of bases driven ``lead`` [m] ahead of the axle, with the
+        forward speed [m/s] and turn-rate [rad/s] limits (None: none)."""
+        return cls(
+            h,
+            lead,
+            math.inf if speed_max is None else speed_max,
+            math.inf if turn_max is None else turn_max,
+        )
+
+    def wheels(self, theta: FloatArray, v_cmd: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """``(v, omega)`` (...) [m/s], [rad/s]: the unicycle's commands that move the driven
+        point at ``v_cmd`` (..., 2) from headings ``theta`` (...), within the limits."""
+        c, s = np.cos(theta), np.sin(theta)
+        v = np.clip(c * v_cmd[..., 0] + s * v_cmd[..., 1], -self.speed_max, self.speed_max)
+        omega = (c * v_cmd[..., 1] - s * v_cmd[..., 0]) / self.lead
+        return v, np.clip(omega, -self.turn_max, self.turn_max)
+
+    def __call__(
+        self, position: FloatArray, theta: FloatArray, v_cmd: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """``(position, theta, velocity)`` after the step: the driven points (..., 2) [m],
+        the headings (...) [rad] and the axles' velocities (..., 2) [m/s] (along the new
+        headings), from ``position``, ``theta`` under the commands ``v_cmd`` (..., 2)."""
+        v, omega = self.wheels(theta, v_cmd)
+        h, lead = self.h, self.lead
+        turn = omega * h
+        theta1 = theta + turn
+        c0, s0, c1, s1 = np.cos(theta), np.sin(theta), np.cos(theta1), np.sin(theta1)
+        # the arc's chord over the turn: v h (sin(turn)/turn) along the mean heading
+        small = np.abs(turn) < 1e-8
+        safe = np.where(small, 1.0, turn)
+        along = v * h * np.where(small, 1.0 - turn**2 / 6.0, np.sin(turn) / safe)
+        mid = theta + 0.5 * turn
+        axle = position - lead * np.stack([c0, s0], axis=-1)
+        axle = axle + along[..., None] * np.stack([np.cos(mid), np.sin(mid)], axis=-1)
+        heading = np.stack([c1, s1], axis=-1)
+        return axle + lead * heading, theta1, v[..., None] * heading

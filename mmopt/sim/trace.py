@@ -33,11 +33,12 @@ COLUMNS: dict[str, str] = {
     "vbo_x": "obstacle behaviour v_bo, x [m/s]",
     "vbo_y": "obstacle behaviour v_bo, y [m/s]",
     "escape": "eq. (6) made the base command (1) or eq. (5) did (0)",
-    "bv_x": "base velocity, x [m/s]",
+    "bv_x": "base velocity, x [m/s] (a differential base's axle)",
     "bv_y": "base velocity, y [m/s]",
     "err": "tracking error |r_dg - r_g| [m]",
     "err_seen": "tracking error as the controller sees it, |r_dgb(odometry) - r_gb| [m]",
     "clearance": "base centre to the nearest obstacle [m] (inf: none)",
+    "b_theta": "base heading [rad] (a differential base's; a holonomic base keeps 0)",
 }
 
 

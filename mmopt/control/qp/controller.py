@@ -27,12 +27,25 @@ from mmopt.control.qp.recovery import recovery_qp
 from mmopt.control.qp.solve import CHECK_TOL, solve_qp
 from mmopt.control.qp.state import QD, SDOT, VB, QPState
 from mmopt.control.qp.tasks import Task, default_tasks
-from mmopt.errors import SolverFailed
+from mmopt.errors import ConfigError, SolverFailed
 from mmopt.geometry import FloatArray
 from mmopt.params import QPSettings
 from mmopt.problem import Problem
 from mmopt.robot.arm import Q_NOMINAL
 from mmopt.robot.model import WholeBody
+
+
+def unsupported(problem: Problem) -> ConfigError | None:
+    """Why the QP controller cannot drive ``problem``'s robot, as the error it raises, or
+    None: it drives the Puma 560 (or an ideal arm, in the Puma's kinematics) on a holonomic
+    base."""
+    robot = problem.robot
+    if robot.arm == "urdf":
+        return ConfigError("robot.arm", "urdf", "the Puma 560 here (the QP drives its joints)")
+    if robot.base != "holonomic":
+        needs = '"holonomic" here (the QP\'s base variables are a planar velocity)'
+        return ConfigError("robot.base", robot.base, needs)
+    return None
 
 
 class QPController(Controller):
@@ -70,6 +83,8 @@ class QPController(Controller):
     ) -> None:
         self.problem = problem
         self.settings = problem.qp if settings is None else settings
+        if (refused := unsupported(problem)) is not None:
+            raise refused
         self.body = WholeBody(problem.robot.puma())
         self.puma = self.body.puma
         self.tasks = list(default_tasks(self.settings) if tasks is None else tasks)

@@ -1,0 +1,126 @@
+"""A differential-drive base: the unicycle plant against its own geometry (no lateral
+motion, the driven point at the commanded velocity), the limits, the refusals, and runs
+on it (an ideal arm, and a UR5 carried round as the base turns)."""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from mmopt.control.qp.controller import QPController
+from mmopt.errors import ConfigError
+from mmopt.problem import load_problem
+from mmopt.sim.loop import simulate
+from mmopt.sim.metrics import compute_metrics
+from mmopt.sim.platform import UnicycleStep
+
+DATA = Path(__file__).resolve().parent / "data" / "robots"
+PAPER = Path(__file__).resolve().parents[1] / "problems" / "paper_experiment.toml"
+
+finite = st.floats(-1.0, 1.0)
+
+
+def _lateral(theta: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """The component of planar velocities ``v`` (n, 2) across the headings ``theta``."""
+    return -np.sin(theta) * v[:, 0] + np.cos(theta) * v[:, 1]
+
+
+@settings(max_examples=200, deadline=None)
+@given(finite, finite, st.floats(-math.pi, math.pi), finite, finite, st.floats(0.05, 1.0))
+def test_the_axle_moves_along_its_heading_only(x, y, theta, vx, vy, lead):
+    step = UnicycleStep.of(1.0 / 130.0, lead, None, None)
+    p0, th0, v = np.array([[x, y]]), np.array([theta]), np.array([[vx, vy]])
+    p1, th1, bv = step(p0, th0, v)
+    axle0 = p0 - lead * np.c_[np.cos(th0), np.sin(th0)]
+    axle1 = p1 - lead * np.c_[np.cos(th1), np.sin(th1)]
+    chord = axle1 - axle0  # an arc's chord lies along the mean heading
+    assert abs(_lateral(0.5 * (th0 + th1), chord)[0]) <= 1e-15
+    assert abs(_lateral(th1, bv)[0]) <= 1e-15  # the velocity it reports: along the heading
+
+
+def test_the_driven_point_moves_at_the_commanded_velocity_to_second_order():
+    rng = np.random.default_rng(0)
+    p, theta = rng.uniform(-1, 1, (50, 2)), rng.uniform(-math.pi, math.pi, 50)
+    v = rng.uniform(-0.3, 0.3, (50, 2))
+    errors = []
+    for h in (1e-2, 1e-3):
+        p1, _, _ = UnicycleStep.of(h, 0.2, None, None)(p, theta, v)
+        errors.append(np.abs(p1 - p - v * h).max())
+    assert errors[0] > 0.0 and 80.0 < errors[0] / errors[1] < 120.0  # O(h^2): 10x h, 100x
+
+
+def test_the_limits_bind_and_the_point_then_lags_the_command():
+    step = UnicycleStep.of(0.01, 0.2, 0.1, 0.5)
+    theta = np.zeros(3)
+    v_cmd = np.array([[0.3, 0.0], [0.0, 0.3], [0.05, 0.05]])
+    v, omega = step.wheels(theta, v_cmd)
+    np.testing.assert_allclose(v, [0.1, 0.0, 0.05])  # the speed limit binds on the first
+    np.testing.assert_allclose(omega, [0.0, 0.5, 0.25])  # the turn-rate limit on the second
+
+
+def _differential(extra: dict | None = None):
+    return load_problem(PAPER).with_fields(
+        {"robot.arm": "ideal", "robot.base": "differential", "sim.base_lag": 0.0} | (extra or {})
+    )
+
+
+def test_an_ideal_arm_on_a_differential_base_runs_the_papers_path_with_the_bands_held():
+    problem = _differential({"sim.t_max": 60.0})
+    trace = simulate(problem)
+    m = compute_metrics(trace, problem)
+    theta = trace.col("b_theta")
+    assert np.ptp(theta) > 0.5  # it turns to follow the path
+    assert np.abs(_lateral(theta, trace.xyz("bv"))).max() <= 1e-9
+    assert m.bound14_margin > 0.0 and m.min_obstacle_clearance > problem.field.r_l
+    assert m.s_final > 0.3
+
+
+def test_a_ur5_is_carried_round_by_the_base_it_is_mounted_on():
+    from mmopt.experiment import run_problem
+
+    problem = load_problem(DATA / "ur5_differential.toml").with_fields({"sim.t_max": 30.0})
+    run = run_problem(problem, None, figures=False)
+    frame = run.trace.frame
+    assert run.metrics.bound14_margin > 0.0 and run.metrics.max_tracking_error < 0.06
+    # the gripper is the arm's forward kinematics turned by the base's heading
+    q = frame[[f"q{k}" for k in range(1, 7)]].to_numpy()[-5:]
+    theta = frame["b_theta"].to_numpy()[-5:]
+    fk = problem.robot.urdf_arm().fk(q)
+    c, s = np.cos(theta), np.sin(theta)
+    turned = np.c_[c * fk[:, 0] - s * fk[:, 1], s * fk[:, 0] + c * fk[:, 1], fk[:, 2]]
+    g = frame[["g_x", "g_y", "g_z"]].to_numpy()[-5:]
+    b = np.c_[frame[["b_x", "b_y"]].to_numpy()[-5:], np.zeros(5)]
+    np.testing.assert_allclose(turned, g - b, atol=1e-9)
+    assert np.abs(fk - (g - b)).max() > 1e-3  # (unturned, it would not be)
+
+
+@pytest.mark.parametrize(
+    ("fields", "field"),
+    [
+        ({"robot.lead": 0.3}, "robot.lead"),  # on a holonomic base
+        ({"start.heading": 0.5}, "start.heading"),
+        ({"robot.base": "differential", "sim.base_lag": 0.5}, "sim.base_lag"),
+        ({"robot.base": "differential", "sim.base_lag": 0.0, "robot.lead": 5.0}, "robot.lead"),
+    ],
+)
+def test_what_a_differential_base_cannot_take_is_refused_naming_the_field(fields, field):
+    with pytest.raises(ConfigError) as err:
+        load_problem(PAPER).with_fields(fields)
+    assert field in str(err.value) and "\n" not in str(err.value)
+
+
+def test_the_qp_controller_refuses_a_differential_base_in_one_line():
+    with pytest.raises(ConfigError) as err:
+        QPController(_differential())
+    assert err.value.field == "robot.base" and "planar velocity" in str(err.value)
+
+
+def test_what_the_qp_controller_cannot_drive_is_named_and_the_verifier_skips_its_loop():
+    from mmopt.control.qp.controller import unsupported
+
+    assert unsupported(load_problem(PAPER)) is None
+    assert unsupported(_differential()).field == "robot.base"
+    assert unsupported(load_problem(DATA / "ur5_holonomic.toml")).field == "robot.arm"

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import base64
 import io
+import math
 import os
 import time
 from collections.abc import Sequence
@@ -39,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from mmopt.control.qp.controller import unsupported
 from mmopt.htmlpage import render_page
 from mmopt.io import write_json
 from mmopt.parallel import Finished, Job, check_workers, run_all
@@ -295,6 +297,10 @@ def own_run_restarted(
     return margins, restart_own_run(problem, loop, trace)
 
 
+#: A search that did not run (the QP controller's loop on a robot it cannot drive).
+NOT_RUN = MethodSummary("not run", 0, 0, None, ())
+
+
 def _jobs(
     problem: Problem,
     seeds: int,
@@ -334,7 +340,8 @@ def _jobs(
                 jobs["shooting", seed] = Job(search_traps_shooting_in, args)
         # the own run's margins in this loop and its restarts: one simulation
         jobs["own run", key] = Job(own_run_restarted, (p, loop))
-    jobs[("qp traps",)] = Job(search_qp_traps_together, (p, qp_budget, list(range(qp_seeds))))
+    if qp_seeds:  # (none where the QP controller cannot drive the robot)
+        jobs[("qp traps",)] = Job(search_qp_traps_together, (p, qp_budget, list(range(qp_seeds))))
     for seed in range(qp_seeds):
         jobs["qp sweep", seed] = Job(sweep_cells, (p, qp_sweep_cells, seed))
     for seed in range(seeds):
@@ -397,7 +404,8 @@ def verify(
         if len(feas.failures)
         else None,
     )
-    qp_seeds = min(seeds, QP_SEEDS)
+    qp_refused = unsupported(problem)
+    qp_seeds = 0 if qp_refused is not None else min(seeds, QP_SEEDS)
     loop_seeds = {key: _loop_seeds(key, trap_seeds) for key in LOOPS}
     bound_loop_seeds = {key: _loop_seeds(key, bound_seeds) for key in LOOPS}
     jobs = _jobs(
@@ -493,14 +501,24 @@ def verify(
         if r["counterexample"] is not None
     ]
     qp_loop = QPTrapVerdict(
-        verdict="violated" if qp_hits else "not found within the budget",
+        verdict=(
+            "violated"
+            if qp_hits
+            else "not found within the budget"
+            if qp_refused is None
+            else f"not covered on this robot: {qp_refused}"
+        ),
         definition="a state inside the QP's constraints from which the QP controller's "
         "loop comes to a stop: over the last 10 s of a "
         f"{QP_REPLAY_HORIZON:g} s replay (the problem's solver) the reference advances less "
         "than 1 % of what those 10 s allow",
-        search=MethodSummary.of(qp_ours, budget=qp_budget),
-        baselines=(MethodSummary.of(qp_rand, budget=qp_budget), MethodSummary.of(qp_sweep)),
-        best_score=min(r["best_score"] for r in qp_all),
+        search=MethodSummary.of(qp_ours, budget=qp_budget) if qp_seeds else NOT_RUN,
+        baselines=(
+            (MethodSummary.of(qp_rand, budget=qp_budget), MethodSummary.of(qp_sweep))
+            if qp_seeds
+            else ()
+        ),
+        best_score=min((r["best_score"] for r in qp_all), default=math.nan),
         counterexample=qp_hits[0] if qp_hits else None,
         coverage=qp_cover,
         stop=explain_stop(problem, qp_hits[0].s, np.array(qp_hits[0].b)) if qp_hits else None,
@@ -898,8 +916,13 @@ def _markdown(r: Verification) -> str:
             f"tried in {_cover(t.coverage)} |"
             for key, t in r.no_trap.items()
         ),
-        f"| no trap of the QP controller's loop | **{qp.verdict}** | {qp.definition}; least "
-        f"progress fraction {qp.best_score:.3g}; states tried in {_cover(qp.coverage)} |",
+        f"| no trap of the QP controller's loop | **{qp.verdict}** | "
+        + (
+            f"{qp.definition}; least progress fraction {qp.best_score:.3g}; states tried in "
+            f"{_cover(qp.coverage)} |"
+            if qp.search.seeds
+            else "not searched |"
+        ),
     ]
     lines += _aim_lines(r)
     lines += _deadlock_lines(d)
@@ -921,7 +944,8 @@ def _markdown(r: Verification) -> str:
         ]
     lines += _bound_lines(r)
     lines += _trap_lines(r)
-    lines += _qp_trap_lines(qp)
+    if qp.search.seeds:
+        lines += _qp_trap_lines(qp)
     lines += [
         "",
         f"Candidates that failed their replay (not counted): {d.candidates_failing_replay}.",

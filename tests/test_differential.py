@@ -124,3 +124,18 @@ def test_what_the_qp_controller_cannot_drive_is_named_and_the_verifier_skips_its
     assert unsupported(load_problem(PAPER)) is None
     assert unsupported(_differential()).field == "robot.base"
     assert unsupported(load_problem(DATA / "ur5_holonomic.toml")).field == "robot.arm"
+
+
+def test_the_verifiers_rollouts_start_a_differential_base_at_the_problems_heading():
+    from mmopt.verify import bounds
+    from mmopt.verify.rollouts import PAPER_RATES
+
+    s0, b0 = 0.3, np.array([0.1, -0.6])
+    margins = {}
+    for heading in (0.7, 0.0):
+        p = _differential({"start.heading": heading}) if heading else _differential()
+        one = bounds.replay(p, PAPER_RATES, s0, b0)  # a run of the problem from there
+        many = bounds.replay_many([p], PAPER_RATES, np.array([s0]), b0[None])  # a rollout
+        assert one["bound15"] == float(many["bound15"][0])
+        margins[heading] = one["bound15"]
+    assert margins[0.7] != margins[0.0]  # (the heading matters to the arm's start)

@@ -218,6 +218,8 @@ def rollout(
     """N rollouts of ``loop`` (at ``hz`` if given: :meth:`Loop.stack`) from (s0, b0,
     gripper), case k in ``cases``' (the problems as they are, stacked), for ``horizon``
     seconds, reported to ``observers``; ``until`` as the engine's
-    (:func:`~mmopt.sim.engine.run`)."""
-    start = Start(s0, b0, gripper)
+    (:func:`~mmopt.sim.engine.run`). A differential base starts at the problem's heading,
+    as :func:`start_problem`'s replays do."""
+    heading = cases.first.heading_start
+    start = Start(s0, b0, gripper, None if heading == 0.0 else np.full(len(s0), heading))
     return run(loop.stack(cases, hz), start, observers=observers, t_max=horizon, until=until)

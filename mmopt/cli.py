@@ -20,6 +20,7 @@ from mmopt.errors import ConfigError, MmoptError, one_line_warnings, printable, 
 from mmopt.experiment import run_problem, stream_problem, time_optimal_report
 from mmopt.parallel import check_scheduler
 from mmopt.problem import load_problem
+from mmopt.robot_report import write_robot
 from mmopt.sweep import load_sweep, run_sweep
 from mmopt.sweep.store import done_cases
 from mmopt.verify.bounds import replay as replay_bounds
@@ -226,6 +227,15 @@ def _replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _robot(args: argparse.Namespace) -> int:
+    problem = load_problem(args.problem)
+    out = _out(args.out, RUNS / problem.name / "robot")
+    summary, written = write_robot(problem, out)
+    print("\n".join(summary.lines()))
+    print(f"wrote {out}/ ({', '.join(p.name for p in written)})")
+    return 0
+
+
 def _timeopt(args: argparse.Namespace) -> int:
     problem = load_problem(args.problem)
     out = _out(args.out, RUNS / problem.name / "timeopt")
@@ -402,6 +412,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--quiet", action="store_true", help="as on every command (a replay prints one line)"
     )
     rpl.set_defaults(func=_replay)
+
+    rob = sub.add_parser(
+        "robot", help="a problem's robot: joints, limits, reach, bands, a workspace figure"
+    )
+    rob.add_argument("problem", help="a problem file (TOML)")
+    rob.add_argument("--out", help="output folder (default runs/<problem>/robot)")
+    rob.add_argument("--quiet", action="store_true", help="(it shows no progress bars)")
+    rob.set_defaults(func=_robot)
 
     top = sub.add_parser(
         "timeopt", help="time-optimal baselines (toppra) of a run, and the v0(s) option"

@@ -183,22 +183,34 @@ def fig_spectrum_against_lag(runs: Sequence[Any], odometry_hz: float) -> Figure:
     return fig
 
 
-def fig_workspace(grid, bands, reach) -> Figure:
-    """The wrist centre's reachable and dextrous workspace about the shoulder, bands drawn.
+def fig_workspace(
+    grid,
+    bands,
+    reach,
+    title: str = "Puma 560 wrist-centre workspace, the paper's bands",
+    dextrous: bool = True,
+) -> Figure:
+    """An arm's reachable (and dextrous) workspace about the shoulder, bands drawn.
 
     Args:
-        grid: A :class:`mmopt.robot.workspace.WorkspaceGrid` (with orientations sampled).
+        grid: A :class:`mmopt.robot.workspace.WorkspaceGrid` (with orientations sampled,
+            if ``dextrous``).
         bands: The distance bands to draw.
-        reach: The analytic :class:`mmopt.robot.workspace.Reach`.
+        reach: The arm's :class:`mmopt.robot.workspace.Reach`.
+        title: What the figure shows (the height restriction's note is added).
+        dextrous: Whether to draw the dextrous workspace beside the reachable one.
     """
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4.6), sharey=True, layout="constrained")
-    extent = (grid.rho[0], grid.rho[-1], grid.z[0], grid.z[-1])
-    panels = (
-        (grid.reachable, "reachable (fraction of azimuths)"),
-        (grid.dextrous, "dextrous (fraction of orientations reachable)"),
+    panels = [(grid.reachable, "reachable (fraction of azimuths)")]
+    if dextrous:
+        panels.append((grid.dextrous, "dextrous (fraction of orientations reachable)"))
+    width = 10 if dextrous else 7
+    fig, axes = plt.subplots(
+        1, len(panels), figsize=(width, 4.6), sharey=True, layout="constrained", squeeze=False
     )
+    axes = axes[0]
+    extent = (grid.rho[0], grid.rho[-1], grid.z[0], grid.z[-1])
     t = np.linspace(-np.pi / 2, np.pi / 2, 200)
-    for ax, (values, title) in zip(axes, panels, strict=True):
+    for ax, (values, panel) in zip(axes, panels, strict=True):
         im = ax.imshow(
             values, origin="lower", extent=extent, aspect="equal", cmap="Greens", vmin=0, vmax=1
         )
@@ -212,13 +224,13 @@ def fig_workspace(grid, bands, reach) -> Figure:
             ax.axhline(sign * bands.z_limit, color="0.4", lw=0.8, ls="-.")
         ax.set_xlim(extent[0], extent[1])
         ax.set_ylim(extent[2], extent[3])
-        ax.set_xlabel("rho from joint 1's axis [m]")
-        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("rho from the shoulder's vertical axis [m]")
+        ax.set_title(panel, fontsize=10)
         fig.colorbar(im, ax=ax, shrink=0.8)
     axes[0].set_ylabel("z above the shoulder [m]")
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, fontsize=7, loc="outside right center")
-    fig.suptitle("Puma 560 wrist-centre workspace, the paper's bands and height restriction (-.)")
+    fig.suptitle(f"{title} and height restriction (-.)")
     return fig
 
 

@@ -61,8 +61,10 @@ from mmopt.params import (
 from mmopt.paths import Path, PolylinePath, SinusoidPath, SplinePath, check_height
 from mmopt.ranges import moved_obstacle, parse_ranges
 from mmopt.robot.puma560 import QD_MAX, QDD_MAX, Puma560
+from mmopt.robot.reach import derived_bands, sampled_reach
 from mmopt.robot.urdf import UrdfArmModel
-from mmopt.robot.workspace import check_bands
+from mmopt.robot.workspace import Reach, check_bands
+from mmopt.robot.workspace import reach as puma_reach
 from mmopt.timeopt import gripper_profile
 
 #: The sections :meth:`Problem.with_values` sets by :func:`dataclasses.replace`.
@@ -172,6 +174,29 @@ class RobotSettings:
         object.__setattr__(self, "qdd_max", tuple(limits[1].tolist()))
 
     @property
+    def arm_name(self) -> str:
+        """The arm in words: "the Puma 560", "an ideal arm", "ur5", or the URDF file."""
+        if self.arm == "urdf":
+            return self.model or FilePath(self.urdf or "").name
+        return "the Puma 560" if self.arm == "puma560" else "an ideal arm"
+
+    def reach(self) -> Reach | None:
+        """The arm's reach about its shoulder (:mod:`mmopt.robot.reach`): the Puma's
+        analytic one (its wrist centre), a URDF arm's sampled one (its gripper frame, worked
+        out once per process and settings); None for an ideal arm."""
+        if self.arm == "puma560":
+            return puma_reach(self.puma())
+        if self.arm == "urdf":
+            return _sampled_reach(self)
+        return None
+
+    def derived_bands(self) -> Bands | None:
+        """The bands :func:`mmopt.robot.reach.derived_bands` gives for this arm (None for
+        an ideal arm): a URDF arm's default bands."""
+        r = self.reach()
+        return None if r is None else derived_bands(r)
+
+    @property
     def lead_m(self) -> float:
         """A differential base's lead [m] (``lead``, or :data:`LEAD`)."""
         return LEAD if self.lead is None else self.lead
@@ -195,6 +220,11 @@ class RobotSettings:
                 raise ConfigError(f"robot.{name}", value, "one positive number a joint")
             limits.append(None if value is None else tuple(value))
         return _urdf_arm(self.model, self.urdf, self.gripper_frame, self.mount, self.rpy, *limits)
+
+
+@functools.lru_cache(maxsize=32)
+def _sampled_reach(robot: RobotSettings) -> Reach:
+    return sampled_reach(robot.urdf_arm())
 
 
 #: A differential base's default lead: its driven point this far ahead of the axle [m].
@@ -263,6 +293,8 @@ class Problem:
         check_height(self.path, self.bands, self.deliberate)
         if self.robot.arm == "puma560":
             check_bands(self.bands)
+        elif self.robot.arm == "urdf":
+            check_bands(self.bands, arm=(self.robot.arm_name, self.robot.reach()))
         if not 0.0 <= self.s_start < self.path.s_end:
             raise ConfigError("start.s", self.s_start, f"a value in [0, {self.path.s_end:.4g})")
         if not math.isfinite(self.heading_start) or abs(self.heading_start) > 1e3:
@@ -661,6 +693,8 @@ def parse_problem(
                 if kw.get("urdf") is not None:  # relative to the problem file
                     kw["urdf"] = str(FilePath(file).parent / kw["urdf"])
             parts[key] = r.build(cls, **kw)
+    if "bands" not in parts and "robot" in parts and parts["robot"].arm == "urdf":
+        parts["bands"] = parts["robot"].derived_bands()  # (the rule of mmopt.robot.reach)
     if (r := top.sub("qp")) is not None:
         nums = ("w_track", "k_p", "w_progress", "w_base", "w_arm", "alpha", "eps", "yaw_rate_max")
         nums += ("base_lag", "odometry_noise")

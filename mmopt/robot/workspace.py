@@ -66,8 +66,11 @@ def _default_reach() -> Reach:
     return reach(Puma560())
 
 
-def check_bands(bands: Bands, puma: Puma560 | None = None) -> None:
-    """Refuse bands that leave the wrist centre's reachable workspace.
+def check_bands(
+    bands: Bands, puma: Puma560 | None = None, *, arm: tuple[str, Reach] | None = None
+) -> None:
+    """Refuse bands that leave the arm's reachable workspace: the Puma 560's (``puma``, by
+    default the paper's), or ``arm``, a name and its reach (a URDF arm's sampled one).
 
     The bands let the desired gripper range over ``rho >= R_min`` and ``d <= R_max`` about
     the shoulder; that region must lie in the reachable shell.
@@ -75,12 +78,12 @@ def check_bands(bands: Bands, puma: Puma560 | None = None) -> None:
     Raises:
         ConfigError: naming the band and by how much it leaves the workspace.
     """
-    r = reach(puma)
+    name, r = ("the Puma 560", reach(puma)) if arm is None else arm
     if bands.r_max > r.d_max:
         raise ConfigError(
             "bands.r_max",
             bands.r_max,
-            f"at most the Puma 560's reach from the shoulder, {r.d_max:.4f} m "
+            f"at most {name}'s reach from the shoulder, {r.d_max:.4f} m "
             f"(it lies {bands.r_max - r.d_max:.4f} m beyond)",
         )
     inner = max(r.d_min, r.rho_min)
@@ -88,7 +91,7 @@ def check_bands(bands: Bands, puma: Puma560 | None = None) -> None:
         raise ConfigError(
             "bands.r_min",
             bands.r_min,
-            f"at least the Puma 560's inner reach from the shoulder, {inner:.4f} m "
+            f"at least {name}'s inner reach from the shoulder, {inner:.4f} m "
             f"(it lies {inner - bands.r_min:.4f} m inside)",
         )
 

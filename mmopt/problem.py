@@ -120,9 +120,10 @@ class RobotSettings:
         base: ``"holonomic"`` or ``"differential"`` (a unicycle whose point ``lead`` ahead
             of its axle the laws drive: :class:`mmopt.sim.platform.UnicycleStep`,
             docs/differential_base.md).
-        lead: How far ahead of a differential base's axle its driven point lies [m]
-            (default :data:`LEAD`): the base position r_b the laws, the bands and the
-            obstacles see, and the arm's axis.
+        lead: How far ahead of a differential base's axle its driven point lies [m]: the
+            base position r_b the laws, the bands and the obstacles see, and the arm's
+            axis (default: a URDF arm's shoulder, where the URDF puts it; else
+            :data:`LEAD`; :meth:`lead_xy`).
         base_speed_max: A differential base's forward speed limit [m/s] (None: none).
         turn_rate_max: A differential base's turn-rate limit [rad/s] (None: none).
     """
@@ -152,8 +153,8 @@ class RobotSettings:
                 needs = 'no value unless robot.base = "differential"'
                 raise ConfigError(f"robot.{name}", value, needs)
             object.__setattr__(self, name, check_positive("robot", name, value))
-        if self.lead is not None and self.lead > MAX_LEAD:
-            raise ConfigError("robot.lead", self.lead, f"at most {MAX_LEAD:g} m")
+        if self.lead is not None and not MIN_LEAD <= self.lead <= MAX_LEAD:
+            raise ConfigError("robot.lead", self.lead, f"a lead in [{MIN_LEAD:g}, {MAX_LEAD:g}] m")
         for name in ("mount", "rpy"):
             value = getattr(self, name)
             if len(value) != 3 or not all(math.isfinite(v) and abs(v) <= 1e9 for v in value):
@@ -172,6 +173,8 @@ class RobotSettings:
             limits = (puma.qd_max, puma.qdd_max)
         object.__setattr__(self, "qd_max", tuple(limits[0].tolist()))
         object.__setattr__(self, "qdd_max", tuple(limits[1].tolist()))
+        if self.base == "differential":
+            self.lead_xy()  # refuses a shoulder too close to the axle to steer by
 
     @property
     def arm_name(self) -> str:
@@ -196,10 +199,28 @@ class RobotSettings:
         r = self.reach()
         return None if r is None else derived_bands(r)
 
-    @property
-    def lead_m(self) -> float:
-        """A differential base's lead [m] (``lead``, or :data:`LEAD`)."""
-        return LEAD if self.lead is None else self.lead
+    def lead_xy(self) -> tuple[float, float]:
+        """A differential base's driven point in its frame, from the axle midpoint [m]:
+        ``(lead, 0)`` where ``lead`` is set; else a URDF arm's shoulder (the point the laws
+        move is the arm's axis; the URDF's base frame on the axle midpoint); else
+        ``(LEAD, 0)``.
+
+        Raises:
+            ConfigError: if the shoulder is less than :data:`MIN_LEAD` ahead of the axle.
+        """
+        if self.lead is not None:
+            return (self.lead, 0.0)
+        if self.arm != "urdf":
+            return (LEAD, 0.0)
+        x, y = (float(v) for v in self.urdf_arm().shoulder[:2])
+        if x < MIN_LEAD:
+            raise ConfigError(
+                "robot.lead",
+                None,
+                f"a lead >= {MIN_LEAD:g} m here: the arm's shoulder is {x:.4g} m ahead of the "
+                "axle, too little to steer the base by",
+            )
+        return (x, y)
 
     def puma(self) -> Puma560:
         """The Puma 560 with these joint limits (a ConfigError names a bad limit)."""
@@ -229,6 +250,8 @@ def _sampled_reach(robot: RobotSettings) -> Reach:
 
 #: A differential base's default lead: its driven point this far ahead of the axle [m].
 LEAD = 0.2
+#: The least lead a differential base is steered by [m].
+MIN_LEAD = 0.05
 #: The longest lead accepted [m].
 MAX_LEAD = 2.0
 

@@ -109,8 +109,10 @@ def summarise(problem: Problem) -> RobotSummary:
         shoulder = tuple(float(x) for x in puma.shoulder)
     details: dict[str, float | None] = {}
     if robot.base == "differential":
+        lead = robot.lead_xy()
         details = {
-            "lead": robot.lead_m,
+            "lead_x": lead[0],
+            "lead_y": lead[1],
             "base_speed_max": robot.base_speed_max,
             "turn_rate_max": robot.turn_rate_max,
         }

@@ -29,13 +29,23 @@ def _lateral(theta: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 @settings(max_examples=200, deadline=None)
-@given(finite, finite, st.floats(-math.pi, math.pi), finite, finite, st.floats(0.05, 1.0))
-def test_the_axle_moves_along_its_heading_only(x, y, theta, vx, vy, lead):
-    step = UnicycleStep.of(1.0 / 130.0, lead, None, None)
+@given(
+    finite,
+    finite,
+    st.floats(-math.pi, math.pi),
+    finite,
+    finite,
+    st.floats(0.05, 1.0),
+    st.floats(-0.2, 0.2),
+)
+def test_the_axle_moves_along_its_heading_only(x, y, theta, vx, vy, lead, lateral):
+    step = UnicycleStep.of(1.0 / 130.0, (lead, lateral), None, None)
     p0, th0, v = np.array([[x, y]]), np.array([theta]), np.array([[vx, vy]])
     p1, th1, bv = step(p0, th0, v)
-    axle0 = p0 - lead * np.c_[np.cos(th0), np.sin(th0)]
-    axle1 = p1 - lead * np.c_[np.cos(th1), np.sin(th1)]
+    axle0, axle1 = (
+        p0 - step._offset(np.cos(th0), np.sin(th0)),
+        p1 - step._offset(np.cos(th1), np.sin(th1)),
+    )
     chord = axle1 - axle0  # an arc's chord lies along the mean heading
     assert abs(_lateral(0.5 * (th0 + th1), chord)[0]) <= 1e-15
     assert abs(_lateral(th1, bv)[0]) <= 1e-15  # the velocity it reports: along the heading
@@ -45,15 +55,16 @@ def test_the_driven_point_moves_at_the_commanded_velocity_to_second_order():
     rng = np.random.default_rng(0)
     p, theta = rng.uniform(-1, 1, (50, 2)), rng.uniform(-math.pi, math.pi, 50)
     v = rng.uniform(-0.3, 0.3, (50, 2))
-    errors = []
-    for h in (1e-2, 1e-3):
-        p1, _, _ = UnicycleStep.of(h, 0.2, None, None)(p, theta, v)
-        errors.append(np.abs(p1 - p - v * h).max())
-    assert errors[0] > 0.0 and 80.0 < errors[0] / errors[1] < 120.0  # O(h^2): 10x h, 100x
+    for lead in ((0.2, 0.0), (0.093, 0.014)):  # on the heading's line, and beside it
+        errors = []
+        for h in (1e-2, 1e-3):
+            p1, _, _ = UnicycleStep.of(h, lead, None, None)(p, theta, v)
+            errors.append(np.abs(p1 - p - v * h).max())
+        assert errors[0] > 0.0 and 80.0 < errors[0] / errors[1] < 120.0  # O(h^2)
 
 
 def test_the_limits_bind_and_the_point_then_lags_the_command():
-    step = UnicycleStep.of(0.01, 0.2, 0.1, 0.5)
+    step = UnicycleStep.of(0.01, (0.2, 0.0), 0.1, 0.5)
     theta = np.zeros(3)
     v_cmd = np.array([[0.3, 0.0], [0.0, 0.3], [0.05, 0.05]])
     v, omega = step.wheels(theta, v_cmd)

@@ -311,7 +311,7 @@ def run(
     unicycle = None
     if p0.robot.base == "differential":
         robot = p0.robot
-        unicycle = UnicycleStep.of(h, robot.lead_m, robot.base_speed_max, robot.turn_rate_max)
+        unicycle = UnicycleStep.of(h, robot.lead_xy(), robot.base_speed_max, robot.turn_rate_max)
     reachable = np.asarray(
         arm.reset(r_gb0 if unicycle is None else turned(r_gb0, -theta)), dtype=bool
     )

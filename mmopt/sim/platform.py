@@ -97,28 +97,37 @@ class UnicycleStep:
 
     A unicycle (axle midpoint ``a``, heading ``theta``) moves only along its heading:
     ``a' = v (cos theta, sin theta)``, ``theta' = omega``. The laws command a planar
-    velocity ``v_b`` of the point ``p = a + lead (cos theta, sin theta)`` ahead of the axle
-    (the standard feedback linearisation): at every step the base's own controller turns it
-    into ``v = v_b . (cos theta, sin theta)``, ``omega = v_b . (-sin theta, cos theta) /
-    lead``, each clipped to its limit, under which ``p' = v_b`` exactly while no limit
-    binds. The step integrates the unicycle exactly for the held ``(v, omega)`` (an arc),
-    so the axle never moves sideways; ``p`` departs from ``v_b h`` by O(h^2).
+    velocity ``v_b`` of the point ``p = a + R(theta) lead`` at the offset ``lead = (l_x,
+    l_y)`` in the base's frame (ahead of the axle by l_x > 0; the standard feedback
+    linearisation): at every step the base's own controller turns it into wheel commands.
+    With ``u = R(theta)^T v_b`` (the command in the base's frame), ``omega = u_y / l_x`` and
+    ``v = u_x + omega l_y``, each clipped to its limit, under which ``p' = v_b`` exactly
+    while no limit binds. The step integrates the unicycle exactly for the held
+    ``(v, omega)`` (an arc), so the axle never moves sideways; ``p`` departs from ``v_b h``
+    by O(h^2).
     """
 
     h: float
-    lead: float
+    lead: tuple[float, float]
     speed_max: float
     turn_max: float
 
     @classmethod
     def of(
-        cls, h: float, lead: float, speed_max: float | None, turn_max: float | None
+        cls,
+        h: float,
+        lead: tuple[float, float],
+        speed_max: float | None,
+        turn_max: float | None,
     ) -> UnicycleStep:
-        """The step by ``h`` [s] of bases driven ``lead`` [m] ahead of the axle, with the
-        forward speed [m/s] and turn-rate [rad/s] limits (None: none)."""
+        """The step by ``h`` [s] of bases driven at ``lead`` [m] (in the base's frame, from
+        the axle midpoint; ``lead[0] > 0``), with the forward speed [m/s] and turn-rate
+        [rad/s] limits (None: none)."""
+        if not lead[0] > 0.0:
+            raise ValueError(f"a driven point ahead of the axle (lead {lead})")
         return cls(
             h,
-            lead,
+            (float(lead[0]), float(lead[1])),
             math.inf if speed_max is None else speed_max,
             math.inf if turn_max is None else turn_max,
         )
@@ -127,9 +136,16 @@ class UnicycleStep:
         """``(v, omega)`` (...) [m/s], [rad/s]: the unicycle's commands that move the driven
         point at ``v_cmd`` (..., 2) from headings ``theta`` (...), within the limits."""
         c, s = np.cos(theta), np.sin(theta)
-        v = np.clip(c * v_cmd[..., 0] + s * v_cmd[..., 1], -self.speed_max, self.speed_max)
-        omega = (c * v_cmd[..., 1] - s * v_cmd[..., 0]) / self.lead
-        return v, np.clip(omega, -self.turn_max, self.turn_max)
+        u_x = c * v_cmd[..., 0] + s * v_cmd[..., 1]
+        u_y = c * v_cmd[..., 1] - s * v_cmd[..., 0]
+        omega = np.clip(u_y / self.lead[0], -self.turn_max, self.turn_max)
+        v = np.clip(u_x + omega * self.lead[1], -self.speed_max, self.speed_max)
+        return v, omega
+
+    def _offset(self, c: FloatArray, s: FloatArray) -> FloatArray:
+        """``R(theta) lead`` (..., 2) for headings with cosines ``c`` and sines ``s``."""
+        l_x, l_y = self.lead
+        return np.stack([c * l_x - s * l_y, s * l_x + c * l_y], axis=-1)
 
     def __call__(
         self, position: FloatArray, theta: FloatArray, v_cmd: FloatArray
@@ -138,7 +154,7 @@ class UnicycleStep:
         the headings (...) [rad] and the axles' velocities (..., 2) [m/s] (along the new
         headings), from ``position``, ``theta`` under the commands ``v_cmd`` (..., 2)."""
         v, omega = self.wheels(theta, v_cmd)
-        h, lead = self.h, self.lead
+        h = self.h
         turn = omega * h
         theta1 = theta + turn
         c0, s0, c1, s1 = np.cos(theta), np.sin(theta), np.cos(theta1), np.sin(theta1)
@@ -147,7 +163,6 @@ class UnicycleStep:
         safe = np.where(small, 1.0, turn)
         along = v * h * np.where(small, 1.0 - turn**2 / 6.0, np.sin(turn) / safe)
         mid = theta + 0.5 * turn
-        axle = position - lead * np.stack([c0, s0], axis=-1)
+        axle = position - self._offset(c0, s0)
         axle = axle + along[..., None] * np.stack([np.cos(mid), np.sin(mid)], axis=-1)
-        heading = np.stack([c1, s1], axis=-1)
-        return axle + lead * heading, theta1, v[..., None] * heading
+        return axle + self._offset(c1, s1), theta1, v[..., None] * np.stack([c1, s1], axis=-1)

@@ -48,6 +48,8 @@ import tempfile
 from pathlib import Path
 from typing import Any, NamedTuple
 
+import numpy as np
+
 #: The compiler's flags: optimised, IEEE arithmetic as written (module docstring).
 FLAGS = ("-O2", "-ffp-contract=off", "-fPIC", "-shared")
 #: The longest a compile may take [s] before it counts as failed.
@@ -167,3 +169,19 @@ def _say(reason: str) -> None:
     if reason not in _said:
         _said.add(reason)
         _log.warning("mmopt.native: %s", reason)
+
+
+def bind(fn: Any, n: int | None = None) -> tuple[Any, np.ndarray, np.ndarray, tuple]:
+    """``fn`` (one vector in, one out; mapped over ``n`` cases if given) bound once to an
+    input and an output array ((n, inputs) and (n, outputs): CasADi's column-major
+    matrices are numpy's rows): ``(evaluate, arg, out, keep)``, ``keep`` the buffer and its
+    owner, to be kept alive with them."""
+    if n is None:
+        arg, out = np.empty(fn.nnz_in(0)), np.empty(fn.nnz_out(0))
+    else:
+        arg, out = np.empty((n, fn.nnz_in(0))), np.empty((n, fn.nnz_out(0)))
+        fn = fn.map(n)
+    buffer, evaluate = fn.buffer()
+    buffer.set_arg(0, memoryview(arg))
+    buffer.set_res(0, memoryview(out))
+    return evaluate, arg, out, (buffer, fn)

@@ -15,23 +15,28 @@ one is refused. (For the Puma 560 the rule gives its DH shoulder: joint 1's axis
 height of joint 2.)
 
 The arm tracks a Cartesian target by damped least-squares differential IK on the gripper
-frame's position Jacobian (pinocchio's ``LOCAL_WORLD_ALIGNED`` frame Jacobian), the joints
-kept within their limits (:meth:`UrdfArmModel.ik_step`). A redundant arm's null space pulls
-towards its nominal configuration.
+frame's position Jacobian, the joints kept within their limits
+(:meth:`UrdfArmModel.ik_step`), for N cases at once: the chain's forward kinematics and
+Jacobian (:class:`Chain`, read from pinocchio's model) are compiled to machine code and
+mapped over the cases. A redundant arm's null space pulls towards its nominal
+configuration.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
 
 from mmopt.errors import ConfigError
 from mmopt.geometry import FloatArray
+from mmopt.native import bind, native
 
 #: The damping of the least-squares IK [m] (Nakamura's lambda: where the Jacobian's
 #: smallest singular value falls below it, the step is damped rather than amplified).
@@ -79,6 +84,93 @@ def load_model(model: str | None, urdf: str | Path | None, field: str = "robot")
 
 
 @dataclass(frozen=True)
+class Chain:
+    """A serial chain read from a pinocchio model (:meth:`of`): each joint's placement in
+    its parent's frame, its axis in its own frame and whether it turns (revolute) or slides
+    (prismatic), and the gripper frame's placement in the last joint's; its kinematics as
+    CasADi expressions (:meth:`symbolic`), which :class:`UrdfArmModel` compiles and maps
+    over N cases (``tests/test_urdf.py`` holds them to pinocchio's own)."""
+
+    rotations: FloatArray  # (n, 3, 3)
+    translations: FloatArray  # (n, 3)
+    axes: FloatArray  # (n, 3)
+    revolute: np.ndarray  # (n,)
+    frame_rotation: FloatArray  # (3, 3)
+    frame_translation: FloatArray  # (3,)
+
+    @classmethod
+    def of(cls, model: pin.Model, frame: int) -> Chain:
+        """The chain of ``model`` (a serial chain: joint j's parent is j - 1) to ``frame``."""
+        n = model.njoints - 1
+        if list(model.parents)[1:] != list(range(n)) or model.frames[frame].parentJoint != n:
+            raise ConfigError(
+                "robot.gripper_frame", model.frames[frame].name, "a frame at a serial chain's end"
+            )
+        axes, revolute = [], []
+        for j in range(1, n + 1):
+            kind, axis = _joint_axis(model.joints[j])
+            axes.append(axis)
+            revolute.append(kind == "R")
+        placement = model.frames[frame].placement
+        return cls(
+            np.array([model.jointPlacements[j].rotation for j in range(1, n + 1)]),
+            np.array([model.jointPlacements[j].translation for j in range(1, n + 1)]),
+            np.array(axes),
+            np.array(revolute),
+            np.array(placement.rotation),
+            np.array(placement.translation),
+        )
+
+    def symbolic(self, q: Any) -> tuple[Any, Any]:
+        """The frame's position (3,) in the chain's root frame and its position Jacobian
+        (3, n) as CasADi expressions of the joints ``q`` (n,) [rad or m]."""
+        import casadi as ca
+
+        R, p = ca.DM.eye(3), ca.DM.zeros(3)
+        axes, origins = [], []
+        for j in range(len(self.axes)):
+            p = p + R @ self.translations[j]
+            R = R @ self.rotations[j]
+            a = self.axes[j]
+            axes.append(R @ a)
+            origins.append(p)
+            if self.revolute[j]:
+                K = ca.DM(_skew(a))
+                R = R @ (ca.DM.eye(3) + ca.sin(q[j]) * K + (1.0 - ca.cos(q[j])) * (K @ K))
+            else:
+                p = p + axes[-1] * q[j]
+        tip = p + R @ self.frame_translation
+        columns = [
+            ca.cross(z, tip - o) if turns else z
+            for z, o, turns in zip(axes, origins, self.revolute, strict=True)
+        ]
+        return tip, ca.horzcat(*columns)
+
+
+def _skew(axis: FloatArray) -> FloatArray:
+    """The cross-product matrix (3, 3) of ``axis`` (3,)."""
+    return np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+
+
+def _joint_axis(joint: pin.JointModel) -> tuple[str, FloatArray]:
+    """A one-dof joint's kind (``"R"``, ``"P"``) and unit axis in its own frame."""
+    name = joint.shortname()
+    for kind in ("R", "P"):
+        for letter, axis in (
+            ("X", (1.0, 0.0, 0.0)),
+            ("Y", (0.0, 1.0, 0.0)),
+            ("Z", (0.0, 0.0, 1.0)),
+        ):
+            if name == f"JointModel{kind}{letter}":
+                return kind, np.array(axis)
+    unaligned = {"JointModelRevoluteUnaligned": "R", "JointModelPrismaticUnaligned": "P"}
+    if name in unaligned:
+        axis = np.asarray(joint.extract().axis, dtype=np.float64)
+        return unaligned[name], axis / np.linalg.norm(axis)
+    raise ConfigError("robot.gripper_frame", name, "a chain of revolute and prismatic joints")
+
+
+@dataclass(frozen=True)
 class UrdfArmModel:
     """The arm's chain to its gripper frame, in the base frame (module docstring).
 
@@ -104,6 +196,7 @@ class UrdfArmModel:
     qd_max: FloatArray
     qdd_max: FloatArray
     q_nominal: FloatArray
+    chain: Chain
 
     @property
     def dof(self) -> int:
@@ -174,37 +267,50 @@ class UrdfArmModel:
             qd,
             qdd,
             nominal,
+            Chain.of(reduced, reduced.getFrameId(gripper_frame)),
         )
 
     def fk(self, q: FloatArray) -> FloatArray:
         """The gripper frame's positions (N, 3) from the shoulder, in the base frame [m],
         for joints ``q`` (N, n)."""
-        q = np.atleast_2d(q)
-        data = self.model.createData()
-        out = np.empty((len(q), 3))
-        for k, qk in enumerate(q):
-            pin.framesForwardKinematics(self.model, data, qk)
-            out[k] = data.oMf[self.frame].translation
-        return out @ self.mount_rotation.T + self.mount_translation - self.shoulder
+        return self.kinematics(q)[0]
 
     def jacobian(self, q: FloatArray) -> FloatArray:
         """The position Jacobians (N, 3, n) of :meth:`fk` [m per unit of each joint]."""
         return self.kinematics(q)[1]
 
     def kinematics(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """:meth:`fk` and :meth:`jacobian` of joints ``q`` (N, n) from one pass of
-        pinocchio's per case (its frame Jacobian places the frame on the way)."""
-        q = np.atleast_2d(q)
-        data = self.model.createData()
-        p, J = np.empty((len(q), 3)), np.empty((len(q), 3, self.dof))
-        frame = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-        for k, qk in enumerate(q):
-            J[k] = (
-                self.mount_rotation
-                @ pin.computeFrameJacobian(self.model, data, qk, self.frame, frame)[:3]
-            )
-            p[k] = data.oMf[self.frame].translation
-        return p @ self.mount_rotation.T + self.mount_translation - self.shoulder, J
+        """:meth:`fk` and :meth:`jacobian` of joints ``q`` (N, n), every case at once: the
+        chain's kinematics (:meth:`Chain.symbolic`) compiled to machine code
+        (:func:`mmopt.native.native`), mapped over the N cases and called through a buffer
+        bound once per N."""
+        q = np.atleast_2d(np.asarray(q, dtype=np.float64))
+        n = len(q)
+        if (bound := self._bound.get(n)) is None:
+            bound = self._bound[n] = bind(self._compiled, n)
+        evaluate, arg, out, _ = bound
+        arg[:] = q
+        evaluate()
+        J = out[:, 3:].reshape(n, self.dof, 3).transpose(0, 2, 1)
+        return out[:, :3].copy(), J.copy()
+
+    @functools.cached_property
+    def _bound(self) -> dict[int, tuple]:
+        """:func:`~mmopt.native.bind` of the compiled kinematics, by the cases' number."""
+        return {}
+
+    @functools.cached_property
+    def _compiled(self) -> Any:
+        """The kinematics of :meth:`kinematics` as one compiled CasADi Function of q (n,)
+        -> (the gripper from the shoulder (3,), then its Jacobian's columns end to end (3 n,)),
+        built on first use."""
+        import casadi as ca
+
+        q = ca.SX.sym("q", self.dof)
+        tip, J = self.chain.symbolic(q)
+        R = ca.DM(self.mount_rotation)
+        p = R @ tip + self.mount_translation - self.shoulder
+        return native(ca.Function("urdf_kinematics", [q], [ca.vertcat(p, ca.vec(R @ J))]))
 
     def ik_step(
         self,

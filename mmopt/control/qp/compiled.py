@@ -40,6 +40,7 @@ from mmopt.control.qp.limits import UNBOUNDED, Limit
 from mmopt.control.qp.state import N_VARS, QPState
 from mmopt.control.qp.tasks import Task
 from mmopt.geometry import FloatArray
+from mmopt.native import bind
 
 
 class SymbolicState(NamedTuple):
@@ -157,22 +158,6 @@ class CompiledCache:
                 self._items.pop(next(iter(self._items)))
             self._items[full] = make()
         return self._items[full]
-
-
-def bind(fn: Any, n: int | None = None) -> tuple[Any, FloatArray, FloatArray, tuple]:
-    """``fn`` (one vector in, one out; mapped over ``n`` cases if given) bound once to an
-    input and an output array ((n, inputs) and (n, outputs): CasADi's column-major
-    matrices are numpy's rows): ``(evaluate, arg, out, keep)``, ``keep`` the buffer and its
-    owner, to be kept alive with them."""
-    if n is None:
-        arg, out = np.empty(fn.nnz_in(0)), np.empty(fn.nnz_out(0))
-    else:
-        arg, out = np.empty((n, fn.nnz_in(0))), np.empty((n, fn.nnz_out(0)))
-        fn = fn.map(n)
-    buffer, evaluate = fn.buffer()
-    buffer.set_arg(0, memoryview(arg))
-    buffer.set_res(0, memoryview(out))
-    return evaluate, arg, out, (buffer, fn)
 
 
 def bind_outputs(fn: Any) -> tuple[Any, FloatArray, tuple[FloatArray, ...], tuple]:

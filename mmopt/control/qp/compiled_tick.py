@@ -44,7 +44,6 @@ from mmopt.control.qp.compiled import (
     CompiledCache,
     SymbolicState,
     assemble,
-    bind,
     bind_outputs,
     compilable,
     fingerprint,
@@ -56,7 +55,7 @@ from mmopt.control.qp.solve import CHECK_TOL
 from mmopt.control.qp.state import N_VARS
 from mmopt.control.qp.tasks import Task
 from mmopt.geometry import FloatArray
-from mmopt.native import native
+from mmopt.native import bind, native
 from mmopt.robot.puma560 import Puma560
 
 

@@ -141,8 +141,12 @@ class RobotSettings:
     lead: float | None = None
     base_speed_max: float | None = None
     turn_rate_max: float | None = None
+    #: The joint limits the settings were given (the others are the arm's own).
+    given_limits: tuple[str, ...] = dc_field(default=(), init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        given = tuple(n for n in ("qd_max", "qdd_max") if getattr(self, n) is not None)
+        object.__setattr__(self, "given_limits", given)
         check_choice("robot", "arm", self.arm, ARMS)
         check_choice("robot", "servo", self.servo, SERVOS)
         check_choice("robot", "base", self.base, BASES)
@@ -427,6 +431,9 @@ class Problem:
             data["description"] = self.description
         for key in ("bands", "field", "gains", "escape", "rates", "robot", "qp", "timeopt"):
             data[key] = _table(getattr(self, key))
+        if self.robot.arm == "urdf":  # a URDF arm's own limits stay its URDF's, not data
+            for limit in {"qd_max", "qdd_max"} - set(self.robot.given_limits):
+                data["robot"].pop(limit, None)
         data["sim"] = _table(self.sim)
         path = _PATH_KINDS[type(self.path)]
         data["path"] = {"kind": path, **_table(self.path)}

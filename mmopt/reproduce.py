@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from mmopt.control.qp.controller import unsupported
 from mmopt.crosscheck import crosscheck
 from mmopt.errors import ConfigError, MmoptError
 from mmopt.experiment import (
@@ -30,6 +31,7 @@ from mmopt.parallel import Job, executor
 from mmopt.params import Bands
 from mmopt.problem import Problem, load_problem
 from mmopt.robot.workspace import reach, workspace_grid
+from mmopt.robot_report import write_robot
 from mmopt.sim.metrics import RunMetrics
 from mmopt.sweep import load_sweep, run_sweep
 from mmopt.verify.escape import escape_study
@@ -270,6 +272,7 @@ class ProblemOutcome:
     name: str | None = None
     bands: Bands | None = None
     escape: str | None = None
+    robot_row: str | None = None
 
 
 def reproduce_problem(
@@ -287,21 +290,29 @@ def reproduce_problem(
         )
     except ConfigError as err:  # a problem refused on purpose (documented in its file)
         return ProblemOutcome(file.name, f"- `{file.name}`: refused: {err}")
-    cross = crosscheck(res.problem, results / file.stem / "crosscheck", progress=progress)
+    refused = unsupported(res.problem)  # (the QP controller drives the Puma only, for now)
+    cross = None
+    if refused is None:
+        cross = crosscheck(res.problem, results / file.stem / "crosscheck", progress=progress)
     topt = time_optimal_report(res, results / file.stem / "timeopt", progress=progress)
     # One process per problem: ``mmopt reproduce --workers`` runs the problems side by side.
     checked = verify(res.problem, results / file.stem / "verify", progress=progress, workers=1)
-    qp = cross.side("qp")
     m = res.metrics
+    if cross is None:
+        qp_text = f"QP controller: not covered on this robot ({refused})"
+    else:
+        qp = cross.side("qp")
+        qp_text = (
+            f"QP controller: completed {qp['completed']}, t_final {qp['t_final']:.1f} s, max "
+            f"error {100 * qp['max_tracking_error']:.2f} cm, solver failures "
+            f"{qp['solver_failures']} (`{file.stem}/crosscheck/crosscheck.md`)"
+        )
     section = (
         f"- `{file.name}` ({res.trace.info['arm']}): completed {m.completed}, "
         f"t_final {m.t_final:.1f} s, "
         f"max error {100 * m.max_tracking_error:.2f} cm, min clearance "
         + ("n/a" if m.min_obstacle_clearance is None else f"{m.min_obstacle_clearance:.3f} m")
-        + f", longest stall {m.longest_stall:.1f} s; QP controller: completed "
-        f"{qp['completed']}, t_final {qp['t_final']:.1f} s, max error "
-        f"{100 * qp['max_tracking_error']:.2f} cm, solver failures {qp['solver_failures']} "
-        f"(`{file.stem}/crosscheck/crosscheck.md`); verification: feasible path "
+        + f", longest stall {m.longest_stall:.1f} s; {qp_text}; verification: feasible path "
         f"{checked.feasible_path.verdict}, no deadlock {checked.no_deadlock.verdict}, "
         + _loop_verdicts(checked)
         + f"; the QP controller's loop: no trap {checked.no_qp_trap.verdict}"
@@ -338,6 +349,25 @@ def reproduce_problem(
         res.problem.name,
         res.problem.bands,
         escape,
+        _robot_row(file, res, results),
+    )
+
+
+def _robot_row(file: Path, res: Any, results: Path) -> str:
+    """The problem's row of the robots' table: its robot (:mod:`mmopt.robot_report`, its
+    workspace figure written beside its run) and how its own run kept the bands."""
+    summary, written = write_robot(res.problem, results / file.stem / "robot")
+    m, r = res.metrics, summary.reach
+    lateral = res.trace.max_lateral_speed()
+    return (
+        f"| `{file.stem}` | {summary.arm} | {summary.base} | {len(summary.joints)} | "
+        + ("-" if r is None else f"{r.d_max:.3f}")
+        + f" | {summary.bands.r_min:.3f} ... {summary.bands.r_max:.3f} | {m.completed} | "
+        f"{m.bound14_margin:.4f} | "
+        + ("n/a" if m.min_obstacle_clearance is None else f"{m.min_obstacle_clearance:.3f}")
+        + f" | {'-' if lateral is None else f'{lateral:.1e}'} | "
+        + (f"`{written[-1].relative_to(results)}`" if len(written) > 1 else "-")
+        + " |"
     )
 
 
@@ -443,6 +473,21 @@ def reproduce(
         "",
     ]
     text += _robot_section(results, paper.bands if paper is not None else None)
+    text += [
+        "## Every robot",
+        "",
+        "Each problem's robot (`mmopt robot`; joints, limits and the derived bands in "
+        "`<problem>/robot/robot.json`) and what its own run at the problem's rates kept: "
+        "eq. (14)'s margin (>= 0: the bands held), the least obstacle clearance (R_L "
+        "held above the problem's R_L) and, on a differential base, the largest speed of "
+        "its axle across its heading.",
+        "",
+        "| problem | arm | base | joints | reach [m] | bands [m] | completed | eq. (14) "
+        "margin [m] | clearance [m] | lateral speed [m/s] | workspace |",
+        "|---|---|---|---:|---:|---|---|---:|---:|---:|---|",
+        *(o.robot_row for o in outcomes if o.robot_row is not None),
+        "",
+    ]
     text += _sweep_lines(sweep_lines)
     t_all = time.perf_counter() - t0
     names = [f"`{f.stem}`" for f in files] + [f"sweep `{f.stem}`" for f in sweeps]

@@ -84,7 +84,7 @@ def test_an_ideal_arm_on_a_differential_base_runs_the_papers_path_with_the_bands
     m = compute_metrics(trace, problem)
     theta = trace.col("b_theta")
     assert np.ptp(theta) > 0.5  # it turns to follow the path
-    assert np.abs(_lateral(theta, trace.xyz("bv"))).max() <= 1e-9
+    assert trace.max_lateral_speed() <= 1e-9
     assert m.bound14_margin > 0.0 and m.min_obstacle_clearance > problem.field.r_l
     assert m.s_final > 0.3
 

@@ -1,8 +1,10 @@
 """The closed loop reproduces, on every problem in problems/, the traces and metrics
 recorded before the engine was reorganised (tests/data/engine_reference/, recorded at
-commit 52187f9 by ``python tests/test_engine_reference.py --record``): positions to 1e-9 m,
-every metric to 1e-9 (but eq. (15)'s margin where it was the t = 0 sample's 0: it is now
-taken over t > 0).
+commit 52187f9 by ``python tests/test_engine_reference.py --record``; the robots' problems,
+ur5_holonomic, panda_holonomic and tiago_differential, when they were added): positions
+to 1e-9 m, every metric to 1e-9 (but eq. (15)'s margin where it was the t = 0 sample's 0:
+it is now taken over t > 0). ``--record`` writes the problems that have no reference yet
+and leaves the others as they are.
 """
 
 import json
@@ -67,9 +69,11 @@ def test_the_loop_reproduces_the_recorded_trace_and_metrics(file):
 
 
 def record() -> None:
-    """Write the reference (run once, before a change that must preserve behaviour)."""
+    """Write the reference of every problem that has none (run once, when it is added)."""
     REFERENCE.mkdir(parents=True, exist_ok=True)
     for file in PROBLEMS:
+        if (REFERENCE / f"{file.stem}.parquet").exists():
+            continue
         frame, metrics = _run(file)
         frame[COLUMNS].to_parquet(REFERENCE / f"{file.stem}.parquet", compression="zstd")
         text = json.dumps(metrics, indent=1, sort_keys=True) + "\n"

@@ -17,6 +17,7 @@ from mmopt.control.qp import (
     max_violation,
     solve_qp,
 )
+from mmopt.control.qp.controller import unsupported
 from mmopt.problem import load_problem
 from mmopt.sim import simulate
 from mmopt.sim.metrics import compute_metrics
@@ -24,7 +25,9 @@ from mmopt.sim.metrics import compute_metrics
 #: The tests share heavy module fixtures: one xdist worker runs them all.
 pytestmark = pytest.mark.xdist_group("qp_paper_run")
 PROBLEMS = Path(__file__).resolve().parent.parent / "problems"
-FILES = sorted(p.name for p in PROBLEMS.glob("*.toml"))
+#: The problems whose robot the QP controller drives (the others are refused in one line:
+#: tests/test_differential.py, tests/test_urdf.py).
+FILES = sorted(p.name for p in PROBLEMS.glob("*.toml") if unsupported(load_problem(p)) is None)
 BACKENDS = [
     s
     for s in ("osqp", "daqp", "quadprog", "clarabel", "proxqp", "piqp", "highs")

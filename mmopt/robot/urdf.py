@@ -45,6 +45,8 @@ DAMPING = 0.01
 NULL_GAIN = 0.05
 #: An IK target counts as reached within this distance [m].
 REACH_TOL = 1e-6
+#: The IK's restarts from drawn configurations, for targets it does not reach from its start.
+IK_RESTARTS = 8
 #: Joint speed and acceleration limits where the URDF gives none [rad/s, rad/s^2] (or m/s).
 DEFAULT_QD_MAX = 1.0
 DEFAULT_QDD_MAX = 2.0
@@ -337,33 +339,68 @@ class UrdfArmModel:
     ) -> FloatArray:
         """:meth:`ik_step` from the gripper ``p`` and Jacobians ``J`` at ``q``."""
         e = np.atleast_2d(target) - p
-        JJt = J @ np.swapaxes(J, 1, 2) + DAMPING**2 * np.eye(3)
-        dq = np.einsum(
-            "kij,kj->ki", np.swapaxes(J, 1, 2), np.linalg.solve(JJt, e[..., None])[..., 0]
-        )
-        if self.dof > 3 and null_gain > 0:  # the null space pulls to the nominal joints
-            pinv = np.swapaxes(J, 1, 2) @ np.linalg.inv(JJt)
-            null = np.eye(self.dof) - pinv @ J
-            dq = dq + np.einsum("kij,kj->ki", null, null_gain * (self.q_nominal - q))
+        dq = self._dls(q, J, e, null_gain)
+        # a joint at a limit that the step would push past it is held there: its column
+        # leaves the Jacobian and the others take the whole error (the clipping alone
+        # would throw that joint's share away, step after step)
+        blocked = ((q <= self.q_min) & (dq < 0.0)) | ((q >= self.q_max) & (dq > 0.0))
+        if blocked.any():
+            rows = blocked.any(axis=1)
+            dq[rows] = self._dls(q[rows], J[rows] * ~blocked[rows, None, :], e[rows], null_gain)
+            dq[rows] = np.where(blocked[rows], 0.0, dq[rows])
         if room is not None:
             dq = np.clip(dq, -room, room)
         return np.clip(q + dq, self.q_min, self.q_max)
 
+    def _dls(self, q: FloatArray, J: FloatArray, e: FloatArray, null_gain: float) -> FloatArray:
+        """The damped least-squares step (N, n) for the errors ``e`` (N, 3) with Jacobians
+        ``J`` (N, 3, n), plus a redundant arm's null-space pull to ``q_nominal``."""
+        Jt = np.swapaxes(J, 1, 2)
+        JJt = J @ Jt + DAMPING**2 * np.eye(3)
+        dq = np.einsum("kij,kj->ki", Jt, np.linalg.solve(JJt, e[..., None])[..., 0])
+        if self.dof > 3 and null_gain > 0:  # the null space pulls to the nominal joints
+            null = np.eye(self.dof) - Jt @ np.linalg.inv(JJt) @ J
+            dq = dq + np.einsum("kij,kj->ki", null, null_gain * (self.q_nominal - q))
+        return dq
+
     def ik(
-        self, target: FloatArray, q0: FloatArray | None = None, steps: int = 200
+        self,
+        target: FloatArray,
+        q0: FloatArray | None = None,
+        steps: int = 200,
+        restarts: int = IK_RESTARTS,
     ) -> tuple[FloatArray, np.ndarray]:
         """Joints (N, n) placing the gripper at ``target`` (N, 3) from the shoulder, by
         :meth:`ik_step` from ``q0`` (default: nominal), and which reach it within
-        :data:`REACH_TOL`."""
+        :data:`REACH_TOL`. Those not reached are tried again from up to ``restarts``
+        joint configurations drawn within the limits (seeded: the same every call), each
+        keeping the closest it came."""
         target = np.atleast_2d(np.asarray(target, dtype=np.float64))
         q = np.tile(self.q_nominal, (len(target), 1)) if q0 is None else np.atleast_2d(q0).copy()
+        q, err = self._descend(q, target, steps)
+        rng = np.random.default_rng(0)
+        for _ in range(restarts):
+            missed = np.flatnonzero(err >= REACH_TOL)
+            if not len(missed):
+                break
+            start = rng.uniform(self.q_min, self.q_max, (len(missed), self.dof))
+            q_new, err_new = self._descend(start, target[missed], steps)
+            better = err_new < err[missed]
+            q[missed[better]], err[missed[better]] = q_new[better], err_new[better]
+        return q, err < REACH_TOL
+
+    def _descend(
+        self, q: FloatArray, target: FloatArray, steps: int
+    ) -> tuple[FloatArray, FloatArray]:
+        """:meth:`ik_step` from ``q`` for at most ``steps`` steps (the null space's pull in
+        the first half, the task alone in the second): the joints and their errors [m]."""
         p, J = self.kinematics(q)
-        for k in range(steps):  # the null space's pull first, then the task alone
+        for k in range(steps):
             q = self._step(q, p, J, target, None, NULL_GAIN if k < steps // 2 else 0.0)
             p, J = self.kinematics(q)
             if k >= steps // 2 and (np.linalg.norm(p - target, axis=1) < REACH_TOL).all():
                 break
-        return q, np.linalg.norm(p - target, axis=1) < REACH_TOL
+        return q, np.linalg.norm(p - target, axis=1)
 
 
 def _limits(field: str, given: Sequence[float] | None, n: int, default: FloatArray) -> FloatArray:

@@ -100,6 +100,7 @@ def simulate_batch(
                 "problem": p.name,
                 "completed": bool(c),
                 "t_final": float(t),
+                "base": p.robot.base,
                 "rates_hz": {"arm": p.rates.arm_hz},
             }
             for p, c, t in zip(problems, end.completed, end.t_final, strict=True)

@@ -105,6 +105,7 @@ def _info(problem: Problem, controller: Controller, arm: Arm, end: Any) -> dict[
         "problem": problem.name,
         "controller": type(controller).__name__,
         "arm": type(arm).__name__,
+        "base": problem.robot.base,
         "rates_hz": {"arm": rates.arm_hz, "base": rates.base_hz, "odometry": rates.odometry_hz},
         "grid_hz": Schedule.of(problem).hz,
         "completed": bool(end.completed[0]),

@@ -66,6 +66,15 @@ class Trace:
         names = [f"{prefix}_{a}" for a in "xyz" if f"{prefix}_{a}" in self.frame]
         return self.frame[names].to_numpy(dtype=np.float64)
 
+    def max_lateral_speed(self) -> float | None:
+        """The largest speed of the base across its heading [m/s], ``|-sin(b_theta) bv_x
+        + cos(b_theta) bv_y|`` (a differential base's axle: 0 but for rounding); None for a
+        trace of a holonomic base (``info["base"]``), whose heading means nothing."""
+        if self.info.get("base") != "differential":
+            return None
+        theta, v = self.col("b_theta"), self.xyz("bv")
+        return float(np.abs(-np.sin(theta) * v[:, 0] + np.cos(theta) * v[:, 1]).max())
+
     def to_parquet(self, path: str | Path) -> None:
         """Write the samples, with ``info`` in the file's metadata."""
         import pyarrow as pa

@@ -129,3 +129,22 @@ def test_the_papers_problem_with_a_ur5_keeps_the_bands_and_r_l(tmp_path):
     b = np.c_[frame[["b_x", "b_y"]].to_numpy()[-5:], np.zeros(5)]
     np.testing.assert_allclose(arm.fk(q), g - b, atol=1e-9)
     assert m.t_star is not None and m.t_star < m.t_final  # toppra on its six joints
+
+
+def test_the_ik_reaches_every_reachable_target_the_nominal_start_alone_misses():
+    arm = UrdfArmModel.load("tiago", gripper_frame="arm_tool_link")
+    q = np.random.default_rng(3).uniform(arm.q_min, arm.q_max, (60, arm.dof))
+    targets = arm.fk(q)  # reachable by construction
+    _, alone = arm.ik(targets, restarts=0)
+    assert not alone.all()  # (from the nominal joints alone, some are missed)
+    reached, ok = arm.ik(targets)
+    assert ok.all() and np.abs(arm.fk(reached) - targets).max() < 1e-6
+    assert (reached >= arm.q_min).all() and (reached <= arm.q_max).all()
+
+
+def test_an_arm_swapped_into_a_problem_takes_its_own_urdfs_limits():
+    problem = load_problem(DATA / "ur5_holonomic.toml")
+    panda = problem.with_fields({"robot.model": "panda", "robot.gripper_frame": "panda_hand"})
+    assert len(panda.robot.qd_max) == 7 and panda.robot.qd_max[0] == 2.175  # the Panda's URDF
+    slow = problem.with_fields({"robot.qd_max": [1.0] * 6})  # a limit given stays given
+    assert slow.robot.qd_max == (1.0,) * 6 and slow.with_fields({}) == slow

@@ -323,45 +323,58 @@ class UrdfArmModel:
     ) -> FloatArray:
         """One damped least-squares step of the joints ``q`` (N, n) towards gripper
         ``target`` (N, 3) from the shoulder [m]: ``dq = J' (J J' + lambda^2 I)^-1 e``, plus
-        a redundant arm's null-space pull to ``q_nominal``, each joint's step within
-        ``room`` (N, n) if given (the speed limit over a tick), the joints within limits."""
+        a redundant arm's null-space pull to ``q_nominal`` with ``null_gain``; a joint at a
+        limit that the step would push past it is held there, its column out of J (the
+        others take the whole error); each joint's step within ``room`` (N, n) if given
+        (the speed limit over a tick), the joints within their limits. Every case at once,
+        compiled like :meth:`kinematics` (:meth:`_step_function`)."""
         q = np.atleast_2d(np.asarray(q, dtype=np.float64))
-        return self._step(q, *self.kinematics(q), target, room, null_gain)
+        n = len(q)
+        if (bound := self._bound_steps.get(n)) is None:
+            bound = self._bound_steps[n] = bind(self._step_function, n)
+        evaluate, arg, out, _ = bound
+        d = self.dof
+        arg[:, :d] = q
+        arg[:, d : d + 3] = target
+        arg[:, d + 3 : 2 * d + 3] = np.inf if room is None else room
+        arg[:, -1] = null_gain
+        evaluate()
+        return out.copy()
 
-    def _step(
-        self,
-        q: FloatArray,
-        p: FloatArray,
-        J: FloatArray,
-        target: FloatArray,
-        room: FloatArray | None,
-        null_gain: float,
-    ) -> FloatArray:
-        """:meth:`ik_step` from the gripper ``p`` and Jacobians ``J`` at ``q``."""
-        e = np.atleast_2d(target) - p
-        dq = self._dls(q, J, e, null_gain)
-        # a joint at a limit that the step would push past it is held there: its column
-        # leaves the Jacobian and the others take the whole error (the clipping alone
-        # would throw that joint's share away, step after step)
-        blocked = ((q <= self.q_min) & (dq < 0.0)) | ((q >= self.q_max) & (dq > 0.0))
-        if blocked.any():
-            rows = blocked.any(axis=1)
-            dq[rows] = self._dls(q[rows], J[rows] * ~blocked[rows, None, :], e[rows], null_gain)
-            dq[rows] = np.where(blocked[rows], 0.0, dq[rows])
-        if room is not None:
-            dq = np.clip(dq, -room, room)
-        return np.clip(q + dq, self.q_min, self.q_max)
+    @functools.cached_property
+    def _bound_steps(self) -> dict[int, tuple]:
+        """:func:`~mmopt.native.bind` of the compiled step, by the cases' number."""
+        return {}
 
-    def _dls(self, q: FloatArray, J: FloatArray, e: FloatArray, null_gain: float) -> FloatArray:
-        """The damped least-squares step (N, n) for the errors ``e`` (N, 3) with Jacobians
-        ``J`` (N, 3, n), plus a redundant arm's null-space pull to ``q_nominal``."""
-        Jt = np.swapaxes(J, 1, 2)
-        JJt = J @ Jt + DAMPING**2 * np.eye(3)
-        dq = np.einsum("kij,kj->ki", Jt, np.linalg.solve(JJt, e[..., None])[..., 0])
-        if self.dof > 3 and null_gain > 0:  # the null space pulls to the nominal joints
-            null = np.eye(self.dof) - Jt @ np.linalg.inv(JJt) @ J
-            dq = dq + np.einsum("kij,kj->ki", null, null_gain * (self.q_nominal - q))
-        return dq
+    @functools.cached_property
+    def _step_function(self) -> Any:
+        """:meth:`ik_step` of one case as a compiled CasADi Function of ``(q (n), target
+        (3), room (n), null_gain)`` end to end -> q after the step (n,)."""
+        import casadi as ca
+
+        d = self.dof
+        x = ca.SX.sym("x", 2 * d + 4)
+        q, target, room, gain = x[:d], x[d : d + 3], x[d + 3 : 2 * d + 3], x[-1]
+        tip, J = self.chain.symbolic(q)
+        R = ca.DM(self.mount_rotation)
+        e = target - (R @ tip + self.mount_translation - self.shoulder)
+        J = R @ J
+
+        def dls(J: Any) -> Any:
+            inverse = ca.inv(J @ J.T + DAMPING**2 * ca.DM.eye(3))
+            step = J.T @ (inverse @ e)
+            if d > 3:  # the null space pulls to the nominal joints
+                step = step + (ca.DM.eye(d) - J.T @ inverse @ J) @ (gain * (self.q_nominal - q))
+            return step
+
+        dq = dls(J)
+        at_low, at_high = q <= self.q_min, q >= self.q_max
+        blocked = ca.logic_or(ca.logic_and(at_low, dq < 0), ca.logic_and(at_high, dq > 0))
+        free = 1.0 - blocked
+        dq = dls(J @ ca.diag(free)) * free
+        dq = ca.fmin(ca.fmax(dq, -room), room)
+        q_next = ca.fmin(ca.fmax(q + dq, self.q_min), self.q_max)
+        return native(ca.Function("urdf_ik_step", [x], [q_next]))
 
     def ik(
         self,
@@ -394,13 +407,11 @@ class UrdfArmModel:
     ) -> tuple[FloatArray, FloatArray]:
         """:meth:`ik_step` from ``q`` for at most ``steps`` steps (the null space's pull in
         the first half, the task alone in the second): the joints and their errors [m]."""
-        p, J = self.kinematics(q)
         for k in range(steps):
-            q = self._step(q, p, J, target, None, NULL_GAIN if k < steps // 2 else 0.0)
-            p, J = self.kinematics(q)
-            if k >= steps // 2 and (np.linalg.norm(p - target, axis=1) < REACH_TOL).all():
+            q = self.ik_step(q, target, None, NULL_GAIN if k < steps // 2 else 0.0)
+            if k >= steps // 2 and (np.linalg.norm(self.fk(q) - target, axis=1) < REACH_TOL).all():
                 break
-        return q, np.linalg.norm(p - target, axis=1)
+        return q, np.linalg.norm(self.fk(q) - target, axis=1)
 
 
 def _limits(field: str, given: Sequence[float] | None, n: int, default: FloatArray) -> FloatArray:
@@ -474,10 +485,9 @@ class UrdfArm:
     def command(self, r_gb_target: FloatArray, dt: float) -> None:
         q0 = q = self.q
         room = np.tile(self.arm.qd_max * dt, (len(q0), 1))
-        p, J = self.arm.kinematics(q)
         for _ in range(STEPS_PER_TICK):
-            q = self.arm._step(q, p, J, r_gb_target, room - np.abs(q - q0), NULL_GAIN)
-            p, J = self.arm.kinematics(q)
+            q = self.arm.ik_step(q, r_gb_target, room - np.abs(q - q0), NULL_GAIN)
+        p = self.arm.fk(q)
         self.speed_limited = np.any(np.abs(q - q0) >= self.arm.qd_max * dt * (1 - 1e-9), axis=1)
         self.q = q
         self._at = p

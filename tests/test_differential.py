@@ -150,3 +150,11 @@ def test_the_verifiers_rollouts_start_a_differential_base_at_the_problems_headin
         assert one["bound15"] == float(many["bound15"][0])
         margins[heading] = one["bound15"]
     assert margins[0.7] != margins[0.0]  # (the heading matters to the arm's start)
+
+
+def test_the_verifier_says_what_it_cannot_cover_on_a_robot():
+    from mmopt.verify.report import not_covered_on
+
+    assert not_covered_on(load_problem(PAPER)) == []
+    said = not_covered_on(_differential())
+    assert len(said) == 2 and "QP controller's loop" in said[0] and "heading" in said[1]

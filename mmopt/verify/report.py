@@ -98,6 +98,26 @@ NOT_YET = [
     "cross-entropy and random states on a small budget, and a sweep of the grid's cells)",
 ]
 
+
+def not_covered_on(problem: Problem) -> list[str]:
+    """What the searches cannot cover on ``problem``'s robot, in words (the report's list
+    of what is not searched yet)."""
+    out = []
+    if (refused := unsupported(problem)) is not None:
+        out.append(
+            f"the QP controller's loop: the QP controller cannot drive this robot ({refused})"
+        )
+    if problem.robot.base == "differential":
+        out.append(
+            "a differential base's own kinematics in the CasADi mirror (multiple shooting, "
+            "the deadlock search and the region enumeration move the driven point as a "
+            "holonomic base, which it is while no wheel limit binds; every candidate is "
+            "replayed in the loop that runs, the unicycle with it), and its heading as a "
+            "search dimension (every start takes the problem's heading)"
+        )
+    return out
+
+
 #: Seeds of the QP-loop trap searches (its rollouts run at once, the QP controller serving
 #: them together: :func:`mmopt.verify.qp_loop.rollouts`).
 QP_SEEDS = 10
@@ -555,7 +575,9 @@ def verify(
         no_qp_trap=qp_loop,
         bounds=bounds,
         not_yet_searched=tuple(
-            NOT_YET + [f"in the region enumeration: {x}" for x in regions.not_covered]
+            NOT_YET
+            + not_covered_on(problem)
+            + [f"in the region enumeration: {x}" for x in regions.not_covered]
         ),
         seconds=time.perf_counter() - t0,
         search_seconds=dict(sorted(spent.items(), key=lambda kv: -kv[1])),

@@ -12,6 +12,7 @@ import sys
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from mmopt.bench import markdown, run_benchmarks
 from mmopt.control.factory import CONTROLLERS
@@ -94,6 +95,8 @@ def _run(args: argparse.Namespace) -> int:
     )
     if m.solver_failures:
         print(f"the QP solver failed on {m.solver_failures} of {m.solver_calls} ticks")
+    for broken in _broken(m, problem):
+        print(f"{problem.name}: warning: {broken}")
     extra = (", animation.gif" if args.animate else "") + (
         ", replay3d.html" if args.replay3d else ""
     )
@@ -225,6 +228,19 @@ def _replay(args: argparse.Namespace) -> int:
         f"base moved {rep['base_motion']:.3g} m: {verdict}"
     )
     return 0
+
+
+def _broken(m: Any, problem: Any) -> list[str]:
+    """What a run broke of the bands and the obstacles' R_L (its metrics say by how much)."""
+    out = []
+    if m.bound14_margin is not None and m.bound14_margin < 0:
+        out.append(f"the bands broken: eq. (14) margin {m.bound14_margin:.3g} m (bound14_margin)")
+    clearance = m.min_obstacle_clearance
+    if clearance is not None and clearance < problem.field.r_l:
+        out.append(f"R_L entered: clearance {clearance:.3g} m < R_L {problem.field.r_l:g} m")
+    if m.thm21_margin is not None and m.thm21_margin < 0:
+        out.append(f"Theorem 2.1 broken: margin {m.thm21_margin:.3g} m/s (thm21_margin)")
+    return out
 
 
 def _robot(args: argparse.Namespace) -> int:

@@ -221,8 +221,8 @@ class RobotSettings:
             raise ConfigError(
                 "robot.lead",
                 None,
-                f"a lead >= {MIN_LEAD:g} m here: the arm's shoulder is {x:.4g} m ahead of the "
-                "axle, too little to steer the base by",
+                f"a lead >= {MIN_LEAD:g} m here (or the arm mounted ahead of the axle, "
+                f"robot.mount's x): its shoulder is {x:.4g} m ahead, too little to steer by",
             )
         return (x, y)
 

@@ -148,3 +148,21 @@ def test_an_arm_swapped_into_a_problem_takes_its_own_urdfs_limits():
     assert len(panda.robot.qd_max) == 7 and panda.robot.qd_max[0] == 2.175  # the Panda's URDF
     slow = problem.with_fields({"robot.qd_max": [1.0] * 6})  # a limit given stays given
     assert slow.robot.qd_max == (1.0,) * 6 and slow.with_fields({}) == slow
+
+
+def test_a_frame_named_like_its_joint_is_the_links():
+    arm = UrdfArmModel.load("z1", gripper_frame="gripperStator")  # a joint and a link of one name
+    assert arm.model.frames[arm.frame].type == pin.FrameType.BODY
+
+
+def test_a_run_that_breaks_the_bands_or_enters_r_l_says_so():
+    from types import SimpleNamespace
+
+    from mmopt.cli import _broken
+
+    problem = load_problem(DATA / "ur5_holonomic.toml")
+    held = SimpleNamespace(bound14_margin=0.1, min_obstacle_clearance=0.4, thm21_margin=None)
+    assert _broken(held, problem) == []
+    broke = SimpleNamespace(bound14_margin=-0.004, min_obstacle_clearance=0.2, thm21_margin=-0.1)
+    said = _broken(broke, problem)
+    assert len(said) == 3 and "eq. (14)" in said[0] and "R_L entered" in said[1]

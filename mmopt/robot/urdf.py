@@ -218,12 +218,12 @@ class UrdfArmModel:
         """The arm of ``model`` (example-robot-data) or ``urdf``, to ``gripper_frame``,
         mounted at ``mount`` with ``rpy`` on the base; limits from the URDF unless given."""
         full = load_model(model, urdf)
-        if gripper_frame is None or not full.existFrame(gripper_frame):
+        if gripper_frame is None or _frame(full, gripper_frame) is None:
             some = ", ".join(f.name for f in list(full.frames)[-8:])
             raise ConfigError(
                 "robot.gripper_frame", gripper_frame, f"a frame of the model (its last: {some})"
             )
-        parent = full.frames[full.getFrameId(gripper_frame)].parentJoint
+        parent = full.frames[_frame(full, gripper_frame)].parentJoint
         chain = [j for j in full.supports[parent] if j > 0]
         for j in chain:
             if full.joints[j].nq != 1 or full.joints[j].nv != 1:
@@ -259,7 +259,7 @@ class UrdfArmModel:
         nominal[off] = 0.5 * (q_min + q_max)[off]
         return cls(
             reduced,
-            reduced.getFrameId(gripper_frame),
+            _frame(reduced, gripper_frame),
             names,
             R,
             t,
@@ -269,7 +269,7 @@ class UrdfArmModel:
             qd,
             qdd,
             nominal,
-            Chain.of(reduced, reduced.getFrameId(gripper_frame)),
+            Chain.of(reduced, _frame(reduced, gripper_frame)),
         )
 
     def fk(self, q: FloatArray) -> FloatArray:
@@ -412,6 +412,14 @@ class UrdfArmModel:
             if k >= steps // 2 and (np.linalg.norm(self.fk(q) - target, axis=1) < REACH_TOL).all():
                 break
         return q, np.linalg.norm(self.fk(q) - target, axis=1)
+
+
+def _frame(model: pin.Model, name: str) -> int | None:
+    """The index of ``model``'s frame ``name`` (None: none): where a URDF names a link and
+    a joint alike (several frames of one name), the link's (the body frame)."""
+    ids = [i for i, f in enumerate(model.frames) if f.name == name]
+    bodies = [i for i in ids if model.frames[i].type == pin.FrameType.BODY]
+    return (bodies or ids or [None])[0]
 
 
 def _limits(field: str, given: Sequence[float] | None, n: int, default: FloatArray) -> FloatArray:

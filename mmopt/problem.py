@@ -844,6 +844,19 @@ def _check_start(problem: Problem, file: str) -> None:
                 f"obstacles[{k}], within its R_L = {problem.field.r_l} m",
                 stacklevel=3,
             )
+    s = np.array([problem.s_start])
+    gripper = (
+        problem.path.position(s)[0] if problem.gripper_start is None else problem.gripper_start
+    )
+    r_gb = np.asarray(gripper, dtype=np.float64) - np.r_[base, 0.0]
+    rho, d, bands = float(np.hypot(r_gb[0], r_gb[1])), float(np.linalg.norm(r_gb)), problem.bands
+    if rho < bands.r_min or d > bands.r_max:
+        warnings.warn(
+            f"{file}: start.base = {list(problem.base_start)} puts the gripper's start outside "
+            f"the bands (rho {rho:.4g} m, R_min {bands.r_min:.4g} m; d {d:.4g} m, R_max "
+            f"{bands.r_max:.4g} m): eq. (14) is broken from t = 0",
+            stacklevel=3,
+        )
 
 
 #: The largest problem or sweep file read [bytes] (a 10^4-vertex polygon is about 0.3 MB).

@@ -15,6 +15,7 @@ from mmopt.problem import load_problem
 from mmopt.robot.urdf import UrdfArmModel
 
 DATA = Path(__file__).resolve().parent / "data" / "robots"
+ROOT = Path(__file__).resolve().parents[1]
 ARMS = [("ur5", "tool0"), ("panda", "panda_hand"), ("tiago", "arm_tool_link")]
 MOUNT, RPY = (0.1, -0.2, 0.45), (0.0, 0.0, 0.3)
 
@@ -166,3 +167,16 @@ def test_a_run_that_breaks_the_bands_or_enters_r_l_says_so():
     broke = SimpleNamespace(bound14_margin=-0.004, min_obstacle_clearance=0.2, thm21_margin=-0.1)
     said = _broken(broke, problem)
     assert len(said) == 3 and "eq. (14)" in said[0] and "R_L entered" in said[1]
+
+
+def test_a_start_outside_the_bands_is_warned_of(tmp_path):
+    text = (ROOT / "problems" / "ur5_holonomic.toml").read_text()
+    ur10 = tmp_path / "ur10.toml"  # the UR10's derived R_min (0.605 m) passes the start's 0.6
+    ur10.write_text(text.replace('model = "ur5"', 'model = "ur10"'))
+    with pytest.warns(UserWarning, match="outside the bands"):
+        load_problem(ur10)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        load_problem(ROOT / "problems" / "ur5_holonomic.toml")  # (its own start is inside)

@@ -180,3 +180,13 @@ def test_a_start_outside_the_bands_is_warned_of(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         load_problem(ROOT / "problems" / "ur5_holonomic.toml")  # (its own start is inside)
+
+
+def test_a_cases_ik_is_the_same_alone_as_in_a_batch():
+    # a rollout's start (a batch) and its replay (alone) must be the same run
+    arm = UrdfArmModel.load("tiago", gripper_frame="arm_tool_link")
+    targets = arm.fk(np.random.default_rng(5).uniform(arm.q_min, arm.q_max, (12, arm.dof)))
+    together, ok = arm.ik(targets)
+    for k in range(len(targets)):
+        alone, ok_k = arm.ik(targets[k : k + 1])
+        assert ok_k[0] == ok[k] and np.array_equal(alone[0], together[k])

@@ -391,26 +391,31 @@ class UrdfArmModel:
         target = np.atleast_2d(np.asarray(target, dtype=np.float64))
         q = np.tile(self.q_nominal, (len(target), 1)) if q0 is None else np.atleast_2d(q0).copy()
         q, err = self._descend(q, target, steps)
-        rng = np.random.default_rng(0)
-        for _ in range(restarts):
+        for start in self._restarts[:restarts]:  # each case's own, whatever the batch
             missed = np.flatnonzero(err >= REACH_TOL)
             if not len(missed):
                 break
-            start = rng.uniform(self.q_min, self.q_max, (len(missed), self.dof))
-            q_new, err_new = self._descend(start, target[missed], steps)
+            q_new, err_new = self._descend(np.tile(start, (len(missed), 1)), target[missed], steps)
             better = err_new < err[missed]
             q[missed[better]], err[missed[better]] = q_new[better], err_new[better]
         return q, err < REACH_TOL
 
+    @functools.cached_property
+    def _restarts(self) -> FloatArray:
+        """The IK's restart configurations (:data:`IK_RESTARTS`, n), drawn once within the
+        limits (seeded): every case tries the same ones in the same order, so that a case's
+        IK is the same alone as in any batch."""
+        rng = np.random.default_rng(0)
+        return rng.uniform(self.q_min, self.q_max, (IK_RESTARTS, self.dof))
+
     def _descend(
         self, q: FloatArray, target: FloatArray, steps: int
     ) -> tuple[FloatArray, FloatArray]:
-        """:meth:`ik_step` from ``q`` for at most ``steps`` steps (the null space's pull in
-        the first half, the task alone in the second): the joints and their errors [m]."""
+        """``steps`` steps of :meth:`ik_step` from ``q`` (the null space's pull in the first
+        half, the task alone in the second), every case all of them, so that each comes out
+        the same alone as in any batch: the joints and their errors [m]."""
         for k in range(steps):
             q = self.ik_step(q, target, None, NULL_GAIN if k < steps // 2 else 0.0)
-            if k >= steps // 2 and (np.linalg.norm(self.fk(q) - target, axis=1) < REACH_TOL).all():
-                break
         return q, np.linalg.norm(self.fk(q) - target, axis=1)
 
 

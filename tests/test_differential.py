@@ -158,3 +158,25 @@ def test_the_verifier_says_what_it_cannot_cover_on_a_robot():
     assert not_covered_on(load_problem(PAPER)) == []
     said = not_covered_on(_differential())
     assert len(said) == 2 and "QP controller's loop" in said[0] and "heading" in said[1]
+
+
+@pytest.mark.slow
+def test_the_tiago_on_its_differential_base_is_verified_with_what_is_not_covered_said(tmp_path):
+    from mmopt.verify.report import verify
+
+    problem = load_problem(PAPER.parent / "tiago_differential.toml")
+    checked = verify(
+        problem,
+        tmp_path,
+        seeds=1,
+        budget=200,
+        trap_budget=60,
+        bound_budget=60,
+        shooting_budget=150,
+        region_samples=50,
+        workers=1,
+    )
+    verdicts = checked.verdicts()
+    assert verdicts["no_qp_trap"].startswith("not covered on this robot")
+    assert any("differential base" in x for x in checked.not_yet_searched)
+    assert (tmp_path / "verification.md").is_file()

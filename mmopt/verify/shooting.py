@@ -39,6 +39,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from mmopt.errors import ConfigError
 from mmopt.obstacles import PointObstacle
 from mmopt.problem import Problem
 from mmopt.ranges import moved_obstacle
@@ -378,7 +379,13 @@ def search_traps_shooting_in(
         if fraction >= TRAP_FRACTION:
             continue
         for loop in loops:
-            if loop.key in out or not (rep := replay(case, loop, s_start, b_start))["confirmed"]:
+            if loop.key in out:
+                continue
+            try:
+                rep = replay(case, loop, s_start, b_start)
+            except ConfigError:  # a start of the mirror that this loop's arm cannot take:
+                continue  # not a state the loop can be in
+            if not rep["confirmed"]:
                 continue
             found: dict[str, Any] = {"s": s_start, "b": b_start.tolist()}
             if nlp.placed:

@@ -4,7 +4,9 @@ Time advances on a grid of step ``h = 1 / lcm(arm_hz, base_hz, odometry_hz)`` so
 every loop's ticks fall on grid points (the paper's 65, 2 and 5 Hz give h = 1/130 s). At a
 grid point the loops run in the order: odometry sample, base command, arm tick; then each
 base moves for h under the command in force (:class:`mmopt.sim.platform.BaseStep`: its lag
-and acceleration limit). The N cases of one family (:mod:`mmopt.sim.cases`) advance
+and acceleration limit; a differential base by :class:`~mmopt.sim.platform.UnicycleStep`,
+its arm carried round as it turns: the arm's commands and readings turned into the base's
+frame and back). The N cases of one family (:mod:`mmopt.sim.cases`) advance
 together as (N, ...) arrays, with no loop over cases inside a step: the controller's batch
 forms (:meth:`mmopt.control.base.Controller.base_batch`, ``arm_batch``), the arms' (the
 Puma 560's vectorised IK and servo, or ideal positioners, :mod:`mmopt.sim.arm`), each

@@ -850,7 +850,7 @@ def _check_start(problem: Problem, file: str) -> None:
     )
     r_gb = np.asarray(gripper, dtype=np.float64) - np.r_[base, 0.0]
     rho, d, bands = float(np.hypot(r_gb[0], r_gb[1])), float(np.linalg.norm(r_gb)), problem.bands
-    if rho < bands.r_min or d > bands.r_max:
+    if rho < bands.r_min - START_TOL or d > bands.r_max + START_TOL:
         warnings.warn(
             f"{file}: start.base = {list(problem.base_start)} puts the gripper's start outside "
             f"the bands (rho {rho:.4g} m, R_min {bands.r_min:.4g} m; d {d:.4g} m, R_max "
@@ -859,6 +859,9 @@ def _check_start(problem: Problem, file: str) -> None:
         )
 
 
+#: How far outside the bands a start may lie and count as on them [m] (a state a search
+#: found on R_max, written out to 17 digits, is on it).
+START_TOL = 1e-6
 #: The largest problem or sweep file read [bytes] (a 10^4-vertex polygon is about 0.3 MB).
 MAX_FILE_BYTES = 8 * 1024 * 1024
 

@@ -167,13 +167,15 @@ def test_the_sweep_killed_leaves_no_worker_and_resumes(sweep_file, whole, tmp_pa
 
 @pytest.mark.slow
 def test_ctrl_c_stops_the_workers_at_once_and_the_rerun_resumes(tmp_path):
-    """Two chunks of four whole paper runs by the scalar simulator (about 10 s a chunk):
-    Ctrl-C a few seconds into them must end the sweep well before either could finish."""
+    """Two chunks of four paper runs on a path twice the paper's length, by the scalar
+    simulator (10 s a chunk or more: four of the paper's own length took under 5 s of CPU on
+    an idle machine, too little to be inside them after the workers' imports): Ctrl-C a few
+    seconds into them must end the sweep well before either could finish."""
     f = tmp_path / "long.toml"
     f.write_text(
         f'name = "long"\nbase = "{PAPER.as_posix()}"\n'
         + BODY.replace("chunk_size = 1", 'chunk_size = 4\nengine = "scalar"').replace(
-            "[1.6]", "[3.0]"
+            "[1.6]", "[6.0]"
         ),
         encoding="utf-8",
     )

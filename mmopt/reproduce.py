@@ -48,6 +48,7 @@ PAPER_PROBLEM = "paper_experiment.toml"
 EXTRAS = {
     "meshcat": "the paper's run in 3D (replay3d.html; the replay extra)",
     "daqp": "the QP loop's rollouts, many cases at once, as results/ was made (the qp extra)",
+    "example_robot_data": "the UR5, Panda and TIAGo of problems/ (the robots extra)",
 }
 
 

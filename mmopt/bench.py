@@ -258,6 +258,65 @@ def bench_robot(quick: bool) -> list[Entry]:
     return [Entry.compared(name, per_call(fn), "us", label, baseline) for name, fn in rows]
 
 
+#: The URDF arms of :func:`bench_urdf`: (example-robot-data loader, gripper frame).
+URDF_ARMS = (("ur5", "tool0"), ("panda", "panda_hand"), ("tiago", "arm_tool_link"))
+
+
+@benchmark("urdf")
+def bench_urdf(quick: bool) -> list[Entry]:
+    """A URDF arm's gripper and Jacobian for a batch of cases (a rollout round's), by the
+    compiled chain mapped over them (:meth:`UrdfArmModel.kinematics`), against pinocchio
+    case by case (``computeFrameJacobian``, the gripper frame placed on the way); and one
+    damped least-squares IK step of the batch. Each arm where example-robot-data is here."""
+    import importlib.util
+
+    import pinocchio as pin
+
+    from mmopt.robot.urdf import UrdfArmModel
+
+    if importlib.util.find_spec("example_robot_data") is None:
+        return []
+    n = 100
+    out = []
+    for name, frame in URDF_ARMS:
+        arm = UrdfArmModel.load(name, gripper_frame=frame)
+        q = np.random.default_rng(0).uniform(arm.q_min, arm.q_max, (n, arm.dof))
+        data, world = arm.model.createData(), pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+        def by_pinocchio(arm=arm, q=q, data=data, world=world) -> None:
+            for qk in q:
+                pin.computeFrameJacobian(arm.model, data, qk, arm.frame, world)
+                _ = data.oMf[arm.frame].translation
+
+        target = arm.fk(q[::-1])
+        arm.kinematics(q), arm.ik_step(q, target)  # (compiled before it is timed)
+        repeats = 20 if quick else 200
+        ours, step, theirs = best_times(
+            [
+                lambda arm=arm, q=q: arm.kinematics(q),
+                lambda arm=arm, q=q, t=target: arm.ik_step(q, t),
+                by_pinocchio,
+            ],
+            repeats,
+        )
+        label = f"pinocchio computeFrameJacobian, {n} cases one by one"
+        out.append(
+            Entry.compared(
+                f"{name}: gripper + Jacobian, {n} cases at once",
+                ours * 1e3,
+                "ms",
+                label,
+                theirs * 1e3,
+            )
+        )
+        out.append(
+            Entry.compared(
+                f"{name}: one IK step, {n} cases at once", step * 1e3, "ms", label, theirs * 1e3
+            )
+        )
+    return out
+
+
 def _qp_problem(quick: bool, solver: str) -> Problem:
     """The paper's problem over its first 5 s (quick) or 30 s, with ``[qp] solver``: the
     QP benchmarks' run."""

@@ -24,6 +24,7 @@ def test_bench_quick_writes_json_and_markdown(tmp_path, capsys):
         "closed-loop evaluation",
         "bound searches at",
         "toppra",
+        "ur5: gripper + Jacobian",
     ):
         assert any(topic in n for n in names), topic
     for e in report["benchmarks"]:

@@ -41,6 +41,7 @@ from mmopt.problem import Problem, load_problem
 from mmopt.robot import Puma560
 from mmopt.robot.arm import Q_NOMINAL
 from mmopt.robot.model import FLANGE, WholeBody
+from mmopt.robot.urdf import UrdfArmModel
 from mmopt.sim.batch import simulate_batch
 from mmopt.sim.loop import simulate
 from mmopt.sim.metrics import compute_metrics
@@ -271,8 +272,6 @@ def bench_urdf(quick: bool) -> list[Entry]:
     import importlib.util
 
     import pinocchio as pin
-
-    from mmopt.robot.urdf import UrdfArmModel
 
     if importlib.util.find_spec("example_robot_data") is None:
         return []

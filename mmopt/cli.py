@@ -493,6 +493,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"mmopt {args.command}: interrupted", file=sys.stderr)
         return 130
+    except OSError as err:  # a write that failed: read-only, disk full, no such folder
+        where = f"{err.filename}: " if err.filename else ""
+        reason = err.strerror or str(err)
+        print(f"mmopt {args.command}: {printable(where + reason)}", file=sys.stderr)
+        return 2
     finally:
         one_line_warnings(prefix)
         warnings.showwarning = shown

@@ -598,3 +598,22 @@ def test_a_name_holding_control_characters_cannot_forge_a_line_of_the_message(tm
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and "\x1b" not in err, err
         assert "w_track\\nmmopt run: fine\\x1b[2J" in err
+
+
+@pytest.mark.parametrize("command", ["run", "timeopt"])
+def test_a_write_that_fails_is_one_line_naming_the_path(command, tmp_path, capsys, monkeypatch):
+    import errno
+
+    from mmopt import experiment
+
+    def full(path, data):  # the disk full as the first JSON file is written
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+
+    monkeypatch.setattr(experiment, "write_json", full)
+    short = tmp_path / "short.toml"
+    short.write_text(
+        (PROBLEMS / "paper_experiment.toml").read_text().replace("t_max = 250.0", "t_max = 3.0")
+    )
+    assert main([command, str(short), "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "No space left on device" in err[0] and ".json" in err[0], err

@@ -188,31 +188,66 @@ class SegmentObstacle(Obstacle):
 MIN_POLYGON_AREA = 1e-12
 
 
+#: Candidate edge pairs tested at once by :func:`_crossing_edges` (bounds its memory).
+PAIR_BLOCK = 1 << 20
+
+
 def _crossing_edges(v: FloatArray) -> tuple[int, int] | None:
-    """The first two non-adjacent edges of the closed polygon ``v`` (n, 2) that meet."""
+    """The first (lowest ``(i, j)``) two non-adjacent edges of the closed polygon ``v``
+    (n, 2) that meet: crossing, or touching (an end on the other, collinear). A sweep over
+    the edges sorted by their least x pairs only those whose boxes overlap, and the pairs
+    are tested in vectorised blocks: about O(n log n) for a polygon whose edges do not all
+    span one strip (10^4 vertices of a circle: a few milliseconds)."""
     n = len(v)
+    p, q = v, np.roll(v, -1, axis=0)  # edge i runs from p[i] to q[i]
+    lo, hi = np.minimum(p, q), np.maximum(p, q)
+    order = np.argsort(lo[:, 0], kind="stable")
+    ends = np.searchsorted(lo[order, 0], hi[order, 0], side="right")  # x-overlaps run to here
+    counts = np.maximum(ends - np.arange(n) - 1, 0)
+    found: tuple[int, int] | None = None
+    start = 0
+    while start < n:  # positions [start, stop) whose pairs fit one block
+        total = np.cumsum(counts[start:])
+        stop = start + max(1, int(np.searchsorted(total, PAIR_BLOCK, side="right")))
+        rows = np.repeat(np.arange(start, stop), counts[start:stop])
+        first = np.cumsum(counts[start:stop]) - counts[start:stop]
+        cols = rows + 1 + np.arange(len(rows)) - np.repeat(first, counts[start:stop])
+        i, j = order[rows], order[cols]
+        i, j = np.minimum(i, j), np.maximum(i, j)
+        keep = (j - i > 1) & ~((i == 0) & (j == n - 1))  # not adjacent
+        keep &= (lo[i, 1] <= hi[j, 1]) & (lo[j, 1] <= hi[i, 1])  # their boxes meet in y
+        i, j = i[keep], j[keep]
+        hit = _meet(p[i], q[i], p[j], q[j])
+        if hit.any():
+            k = np.lexsort((j[hit], i[hit]))[0]
+            pair = (int(i[hit][k]), int(j[hit][k]))
+            found = pair if found is None or pair < found else found
+        start = stop
+    return found
 
-    def orient(a: FloatArray, b: FloatArray, c: FloatArray) -> float:
-        return float(np.sign((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])))
 
-    def on(a: FloatArray, b: FloatArray, c: FloatArray) -> bool:  # c on segment a-b, collinear
-        in_x = min(a[0], b[0]) <= c[0] <= max(a[0], b[0])
-        return bool(in_x and min(a[1], b[1]) <= c[1] <= max(a[1], b[1]))
+def _meet(a: FloatArray, b: FloatArray, c: FloatArray, d: FloatArray) -> np.ndarray:
+    """Whether segments a-b and c-d (each (m, 2)) meet: cross, or touch collinearly."""
 
-    for i in range(n):
-        p, q = v[i], v[(i + 1) % n]
-        for j in range(i + 2, n):
-            if i == 0 and j == n - 1:
-                continue  # adjacent through the closing edge
-            r, t = v[j], v[(j + 1) % n]
-            o1, o2, o3, o4 = orient(p, q, r), orient(p, q, t), orient(r, t, p), orient(r, t, q)
-            if o1 * o2 < 0 and o3 * o4 < 0:
-                return i, j
-            if (o1 == 0 and on(p, q, r)) or (o2 == 0 and on(p, q, t)):
-                return i, j
-            if (o3 == 0 and on(r, t, p)) or (o4 == 0 and on(r, t, q)):
-                return i, j
-    return None
+    def orient(u: FloatArray, w: FloatArray, z: FloatArray) -> FloatArray:
+        cross = (w[:, 0] - u[:, 0]) * (z[:, 1] - u[:, 1]) - (w[:, 1] - u[:, 1]) * (
+            z[:, 0] - u[:, 0]
+        )
+        return np.sign(cross)
+
+    def on(u: FloatArray, w: FloatArray, z: FloatArray) -> np.ndarray:  # z on u-w, collinear
+        return (
+            (np.minimum(u[:, 0], w[:, 0]) <= z[:, 0])
+            & (z[:, 0] <= np.maximum(u[:, 0], w[:, 0]))
+            & (np.minimum(u[:, 1], w[:, 1]) <= z[:, 1])
+            & (z[:, 1] <= np.maximum(u[:, 1], w[:, 1]))
+        )
+
+    o1, o2, o3, o4 = orient(a, b, c), orient(a, b, d), orient(c, d, a), orient(c, d, b)
+    proper = (o1 * o2 < 0) & (o3 * o4 < 0)
+    touch = ((o1 == 0) & on(a, b, c)) | ((o2 == 0) & on(a, b, d))
+    touch |= ((o3 == 0) & on(c, d, a)) | ((o4 == 0) & on(c, d, b))
+    return proper | touch
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mmopt import (
@@ -79,3 +79,44 @@ def test_no_obstacles_means_no_repulsion():
 def test_bad_obstacles_are_config_errors(make):
     with pytest.raises(ConfigError, match="obstacle"):
         make()
+
+
+def _crossing_by_every_pair(v):
+    """The first crossing pair of edges by testing every pair (the definition, O(n^2))."""
+    from mmopt.obstacles import _meet
+
+    n = len(v)
+    for i in range(n):
+        for j in range(i + 2, n):
+            if i == 0 and j == n - 1:
+                continue
+            a, b = v[i][None], v[(i + 1) % n][None]
+            c, d = v[j][None], v[(j + 1) % n][None]
+            if _meet(a, b, c, d)[0]:
+                return i, j
+    return None
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.lists(st.tuples(st.integers(-4, 4), st.integers(-4, 4)), min_size=3, max_size=9, unique=True)
+)
+def test_the_polygon_sweep_finds_the_first_crossing_every_pair_finds(points):
+    # integer vertices: many collinear touches and crossings, the hard cases
+    from mmopt.obstacles import _crossing_edges
+
+    v = np.asarray(points, dtype=np.float64)
+    assert _crossing_edges(v) == _crossing_by_every_pair(v)
+
+
+def test_a_polygon_of_twelve_thousand_vertices_is_checked_and_a_crossing_found():
+    from mmopt.obstacles import _crossing_edges
+
+    t = np.linspace(0.0, 2 * np.pi, 12000, endpoint=False)
+    circle = np.c_[np.cos(t), np.sin(t)]
+    PolygonObstacle(vertices=tuple(map(tuple, circle)))  # simple: accepted
+    bowtie = circle.copy()
+    bowtie[[100, 6100]] = bowtie[[6100, 100]]  # two vertices swapped across: edges cross
+    assert _crossing_edges(bowtie) is not None
+    with pytest.raises(ConfigError, match="simple polygon"):
+        PolygonObstacle(vertices=tuple(map(tuple, bowtie)))

@@ -218,12 +218,13 @@ class UrdfArmModel:
         """The arm of ``model`` (example-robot-data) or ``urdf``, to ``gripper_frame``,
         mounted at ``mount`` with ``rpy`` on the base; limits from the URDF unless given."""
         full = load_model(model, urdf)
-        if gripper_frame is None or _frame(full, gripper_frame) is None:
+        found = None if gripper_frame is None else _frame(full, gripper_frame)
+        if found is None:
             some = ", ".join(f.name for f in list(full.frames)[-8:])
             raise ConfigError(
                 "robot.gripper_frame", gripper_frame, f"a frame of the model (its last: {some})"
             )
-        parent = full.frames[_frame(full, gripper_frame)].parentJoint
+        parent = full.frames[found].parentJoint
         chain = [j for j in full.supports[parent] if j > 0]
         for j in chain:
             if full.joints[j].nq != 1 or full.joints[j].nv != 1:
@@ -257,9 +258,11 @@ class UrdfArmModel:
         edge = 0.05 * (q_max - q_min)  # a neutral joint at or past a limit: the middle
         off = (nominal < q_min + edge) | (nominal > q_max - edge)
         nominal[off] = 0.5 * (q_min + q_max)[off]
+        frame = _frame(reduced, gripper_frame)
+        assert frame is not None  # (the reduced model keeps the chain's frames)
         return cls(
             reduced,
-            _frame(reduced, gripper_frame),
+            frame,
             names,
             R,
             t,
@@ -269,7 +272,7 @@ class UrdfArmModel:
             qd,
             qdd,
             nominal,
-            Chain.of(reduced, _frame(reduced, gripper_frame)),
+            Chain.of(reduced, frame),
         )
 
     def fk(self, q: FloatArray) -> FloatArray:
@@ -283,36 +286,53 @@ class UrdfArmModel:
 
     def kinematics(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
         """:meth:`fk` and :meth:`jacobian` of joints ``q`` (N, n), every case at once: the
-        chain's kinematics (:meth:`Chain.symbolic`) compiled to machine code
-        (:func:`mmopt.native.native`), mapped over the N cases and called through a buffer
-        bound once per N."""
+        chain's kinematics (:meth:`_symbolic`) compiled to machine code
+        (:func:`mmopt.native.native`), mapped over the N cases (:meth:`_mapped`)."""
         q = np.atleast_2d(np.asarray(q, dtype=np.float64))
         n = len(q)
-        if (bound := self._bound.get(n)) is None:
-            bound = self._bound[n] = bind(self._compiled, n)
-        evaluate, arg, out, _ = bound
-        arg[:] = q
-        evaluate()
+        out = self._mapped("kinematics", q)
         J = out[:, 3:].reshape(n, self.dof, 3).transpose(0, 2, 1)
         return out[:, :3].copy(), J.copy()
 
+    def _mapped(self, name: str, arg: FloatArray) -> FloatArray:
+        """The compiled function ``name`` (:meth:`_functions`) of each row of ``arg``
+        (N, inputs), through a buffer bound once per N: its rows (N, outputs), rewritten
+        by the next call."""
+        key = (name, len(arg))
+        if (bound := self._bound.get(key)) is None:
+            bound = self._bound[key] = bind(self._functions[name], len(arg))
+        evaluate, arg_buffer, out, _ = bound
+        arg_buffer[:] = arg
+        evaluate()
+        return out
+
     @functools.cached_property
-    def _bound(self) -> dict[int, tuple]:
-        """:func:`~mmopt.native.bind` of the compiled kinematics, by the cases' number."""
+    def _bound(self) -> dict[tuple[str, int], tuple]:
+        """:func:`~mmopt.native.bind` of each compiled function, by name and cases' number."""
         return {}
 
-    @functools.cached_property
-    def _compiled(self) -> Any:
-        """The kinematics of :meth:`kinematics` as one compiled CasADi Function of q (n,)
-        -> (the gripper from the shoulder (3,), then its Jacobian's columns end to end (3 n,)),
-        built on first use."""
+    def _symbolic(self, q: Any) -> tuple[Any, Any]:
+        """The gripper from the shoulder in the base frame (3,) and its Jacobian (3, n), as
+        CasADi expressions of the joints ``q`` (:meth:`Chain.symbolic`, mounted)."""
         import casadi as ca
 
-        q = ca.SX.sym("q", self.dof)
         tip, J = self.chain.symbolic(q)
         R = ca.DM(self.mount_rotation)
-        p = R @ tip + self.mount_translation - self.shoulder
-        return native(ca.Function("urdf_kinematics", [q], [ca.vertcat(p, ca.vec(R @ J))]))
+        return R @ tip + self.mount_translation - self.shoulder, R @ J
+
+    @functools.cached_property
+    def _functions(self) -> dict[str, Any]:
+        """The compiled functions, built on first use: ``"kinematics"``, q (n,) -> (the
+        gripper from the shoulder (3,), then its Jacobian's columns end to end (3 n,));
+        ``"ik_step"``, :meth:`ik_step` of one case, ``(q (n), target (3), room (n),
+        null_gain)`` end to end -> q after the step (n,)."""
+        import casadi as ca
+
+        d = self.dof
+        q = ca.SX.sym("q", d)
+        p, J = self._symbolic(q)
+        kinematics = ca.Function("urdf_kinematics", [q], [ca.vertcat(p, ca.vec(J))])
+        return {"kinematics": native(kinematics), "ik_step": native(self._step_function())}
 
     def ik_step(
         self,
@@ -327,38 +347,26 @@ class UrdfArmModel:
         limit that the step would push past it is held there, its column out of J (the
         others take the whole error); each joint's step within ``room`` (N, n) if given
         (the speed limit over a tick), the joints within their limits. Every case at once,
-        compiled like :meth:`kinematics` (:meth:`_step_function`)."""
+        compiled like :meth:`kinematics` (:meth:`_step_function`, :meth:`_mapped`)."""
         q = np.atleast_2d(np.asarray(q, dtype=np.float64))
-        n = len(q)
-        if (bound := self._bound_steps.get(n)) is None:
-            bound = self._bound_steps[n] = bind(self._step_function, n)
-        evaluate, arg, out, _ = bound
         d = self.dof
+        arg = np.empty((len(q), 2 * d + 4))
         arg[:, :d] = q
         arg[:, d : d + 3] = target
         arg[:, d + 3 : 2 * d + 3] = np.inf if room is None else room
         arg[:, -1] = null_gain
-        evaluate()
-        return out.copy()
+        return self._mapped("ik_step", arg).copy()
 
-    @functools.cached_property
-    def _bound_steps(self) -> dict[int, tuple]:
-        """:func:`~mmopt.native.bind` of the compiled step, by the cases' number."""
-        return {}
-
-    @functools.cached_property
     def _step_function(self) -> Any:
-        """:meth:`ik_step` of one case as a compiled CasADi Function of ``(q (n), target
-        (3), room (n), null_gain)`` end to end -> q after the step (n,)."""
+        """:meth:`ik_step` of one case as a CasADi Function of ``(q (n), target (3), room
+        (n), null_gain)`` end to end -> q after the step (n,)."""
         import casadi as ca
 
         d = self.dof
         x = ca.SX.sym("x", 2 * d + 4)
         q, target, room, gain = x[:d], x[d : d + 3], x[d + 3 : 2 * d + 3], x[-1]
-        tip, J = self.chain.symbolic(q)
-        R = ca.DM(self.mount_rotation)
-        e = target - (R @ tip + self.mount_translation - self.shoulder)
-        J = R @ J
+        p, J = self._symbolic(q)
+        e = target - p
 
         def dls(J: Any) -> Any:
             inverse = ca.inv(J @ J.T + DAMPING**2 * ca.DM.eye(3))
@@ -374,7 +382,7 @@ class UrdfArmModel:
         dq = dls(J @ ca.diag(free)) * free
         dq = ca.fmin(ca.fmax(dq, -room), room)
         q_next = ca.fmin(ca.fmax(q + dq, self.q_min), self.q_max)
-        return native(ca.Function("urdf_ik_step", [x], [q_next]))
+        return ca.Function("urdf_ik_step", [x], [q_next])
 
     def ik(
         self,

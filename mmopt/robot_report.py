@@ -3,18 +3,20 @@ bands it uses and those the rule of :mod:`mmopt.robot.reach` derives (``mmopt ro
 
 from __future__ import annotations
 
+import functools
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from mmopt.geometry import FloatArray
 from mmopt.io import write_json
 from mmopt.params import Bands
 from mmopt.problem import Problem
 from mmopt.robot.puma560 import Puma560
 from mmopt.robot.reach import sampled_workspace
-from mmopt.robot.workspace import Reach, workspace_grid
+from mmopt.robot.workspace import Reach, WorkspaceGrid, workspace_grid
 
 #: Joint samples behind a URDF arm's workspace figure.
 FIGURE_SAMPLES = 100_000
@@ -129,6 +131,19 @@ def summarise(problem: Problem) -> RobotSummary:
     )
 
 
+@functools.cache
+def _puma_workspace(extent: float) -> WorkspaceGrid:
+    """The Puma 560's wrist-centre workspace on :func:`write_robot`'s grid out to
+    ``extent`` [m], computed once per process (it depends on the joints' position limits,
+    the same for every problem: a process reproducing several Puma problems draws one)."""
+    return workspace_grid(*_grid(extent), Puma560())
+
+
+def _grid(extent: float) -> tuple[FloatArray, FloatArray]:
+    """The workspace figure's cell centres out to ``extent`` [m]: rho (45,), z (81,)."""
+    return np.linspace(0.0, extent, 45), np.linspace(-extent, extent, 81)
+
+
 def write_robot(problem: Problem, out: Path) -> tuple[RobotSummary, list[Path]]:
     """Describe ``problem``'s robot into ``out``: ``robot.json`` and, for an arm with
     joints, ``workspace.png`` (its reachable workspace about the shoulder, the bands drawn)."""
@@ -143,13 +158,12 @@ def write_robot(problem: Problem, out: Path) -> tuple[RobotSummary, list[Path]]:
     if summary.reach is None:
         return summary, written
     extent = 1.1 * summary.reach.d_max
-    rho, z = np.linspace(0.0, extent, 45), np.linspace(-extent, extent, 81)
     robot = problem.robot
     if robot.arm == "urdf":
-        grid = sampled_workspace(robot.urdf_arm(), rho, z, samples=FIGURE_SAMPLES)
+        grid = sampled_workspace(robot.urdf_arm(), *_grid(extent), samples=FIGURE_SAMPLES)
         title = f"{summary.arm} {robot.gripper_frame}: sampled workspace, bands"
-    else:
-        grid = workspace_grid(rho, z, robot.puma() if robot.arm == "puma560" else Puma560())
+    else:  # (the Puma's: an ideal arm has no reach)
+        grid = _puma_workspace(extent)
         title = "Puma 560 wrist centre: workspace, bands"
     fig = fig_workspace(grid, problem.bands, summary.reach, title=title, dextrous=False)
     written.append(out / "workspace.png")

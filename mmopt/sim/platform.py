@@ -135,7 +135,12 @@ class UnicycleStep:
     def wheels(self, theta: FloatArray, v_cmd: FloatArray) -> tuple[FloatArray, FloatArray]:
         """``(v, omega)`` (...) [m/s], [rad/s]: the unicycle's commands that move the driven
         point at ``v_cmd`` (..., 2) from headings ``theta`` (...), within the limits."""
-        c, s = np.cos(theta), np.sin(theta)
+        return self._wheels(np.cos(theta), np.sin(theta), v_cmd)
+
+    def _wheels(
+        self, c: FloatArray, s: FloatArray, v_cmd: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """:meth:`wheels` from the headings' cosines ``c`` and sines ``s``."""
         u_x = c * v_cmd[..., 0] + s * v_cmd[..., 1]
         u_y = c * v_cmd[..., 1] - s * v_cmd[..., 0]
         omega = np.clip(u_y / self.lead[0], -self.turn_max, self.turn_max)
@@ -153,11 +158,12 @@ class UnicycleStep:
         """``(position, theta, velocity)`` after the step: the driven points (..., 2) [m],
         the headings (...) [rad] and the axles' velocities (..., 2) [m/s] (along the new
         headings), from ``position``, ``theta`` under the commands ``v_cmd`` (..., 2)."""
-        v, omega = self.wheels(theta, v_cmd)
+        c0, s0 = np.cos(theta), np.sin(theta)
+        v, omega = self._wheels(c0, s0, v_cmd)
         h = self.h
         turn = omega * h
         theta1 = theta + turn
-        c0, s0, c1, s1 = np.cos(theta), np.sin(theta), np.cos(theta1), np.sin(theta1)
+        c1, s1 = np.cos(theta1), np.sin(theta1)
         # the arc's chord over the turn: v h (sin(turn)/turn) along the mean heading
         small = np.abs(turn) < 1e-8
         safe = np.where(small, 1.0, turn)

@@ -11,7 +11,7 @@ where the two differ most are listed with what each controller was doing there.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +19,6 @@ import numpy as np
 
 from mmopt import laws
 from mmopt.control.qp import (
-    VB,
     JointPositionLimit,
     ObstacleBarrier,
     QPController,
@@ -48,6 +47,7 @@ COMPARED = {
     "base_effort": "m^2/s",
     "stall_time": "s",
     "solver_failures": "",
+    "max_lateral_speed": "m/s",
 }
 
 
@@ -169,6 +169,8 @@ class Crosscheck:
         base_efforts: Each run's base effort [m^2/s] (:func:`base_effort`).
         pointwise: Both commands on states of the reactive run.
         figures: The figure files written, by name.
+        lateral_speeds: Each run's largest base speed across its heading [m/s]
+            (:meth:`~mmopt.sim.trace.Trace.max_lateral_speed`; None on a holonomic base).
     """
 
     problem: str
@@ -176,10 +178,12 @@ class Crosscheck:
     base_efforts: dict[str, float]
     pointwise: Pointwise
     figures: tuple[str, ...]
+    lateral_speeds: dict[str, float | None] = field(default_factory=dict)
 
     def side(self, controller: str) -> dict[str, Any]:
         """The compared metrics (:data:`COMPARED`) of one controller's run."""
         m = self.runs[controller].to_dict() | {"base_effort": self.base_efforts[controller]}
+        m["max_lateral_speed"] = self.lateral_speeds.get(controller)
         m["solver_failures"] = m["solver_failures"] or 0  # the reactive controller solves none
         return {k: m.get(k) for k in COMPARED}
 
@@ -203,11 +207,11 @@ def base_effort(trace: Trace) -> float:
     return float((v**2).sum() * dt)
 
 
-def _row_state(trace: Trace, i: int) -> tuple[float, np.ndarray, np.ndarray]:
+def _row_state(trace: Trace, i: int) -> tuple[float, np.ndarray, np.ndarray, float]:
     f = trace.frame.iloc[i]
     b_hat = np.array([f.bhat_x, f.bhat_y])
     r_gb = np.array([f.g_x - f.b_x, f.g_y - f.b_y, f.g_z])
-    return float(f.s), b_hat, r_gb
+    return float(f.s), b_hat, r_gb, float(getattr(f, "b_theta", 0.0))
 
 
 def pointwise(trace: Trace, problem: Problem, samples: int = 200) -> Pointwise:
@@ -217,18 +221,19 @@ def pointwise(trace: Trace, problem: Problem, samples: int = 200) -> Pointwise:
     hold = 1.0 / problem.rates.base_hz
     rows = []
     for i in np.linspace(0, len(trace) - 1, samples).astype(int):
-        s, b_hat, r_gb = _row_state(trace, i)
+        s, b_hat, r_gb, theta = _row_state(trace, i)
         cmd = reactive.base_command(s, b_hat, r_gb)
+        qp.headings(np.array([theta]))
         state = qp._state(s, b_hat, r_gb, np.zeros(3), 1.0 / problem.rates.arm_hz, hold)
         build = qp.build(state)
         base_rows = build.rows_of(ObstacleBarrier, SpeedPolygon)
         x = np.zeros(build.problem.P.shape[0])
-        x[VB] = cmd.v_b[:2]
+        x[:3] = qp.base_variables(cmd.v_b[:2])
         G, h = build.problem.G[base_rows], build.problem.h[base_rows]
         violation = float(np.max(G @ x - h, initial=0.0))
         try:
             sol = solve_qp(build, qp.settings.solver, qp.settings.eps)
-            v_qp = sol.x[VB]
+            v_qp = qp.driven_velocity(sol.x)
             slack = build.problem.h - build.problem.G @ sol.x
             tight = [(k, build.limit_of_row(k)) for k in np.flatnonzero(slack < 1e-7)]
             active = [
@@ -334,6 +339,7 @@ def crosscheck(
         base_efforts={name: base_effort(res.trace) for name, res in runs.items()},
         pointwise=point,
         figures=tuple(f.name for f in figures),
+        lateral_speeds={name: res.trace.max_lateral_speed() for name, res in runs.items()},
     )
     write_json(out / "crosscheck.json", report.to_dict(samples=True))
     md = _markdown(report)

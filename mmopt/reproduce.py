@@ -15,7 +15,6 @@ from typing import Any
 
 import numpy as np
 
-from mmopt.control.qp.controller import unsupported
 from mmopt.crosscheck import crosscheck
 from mmopt.errors import ConfigError, MmoptError
 from mmopt.experiment import (
@@ -291,23 +290,17 @@ def reproduce_problem(
         )
     except ConfigError as err:  # a problem refused on purpose (documented in its file)
         return ProblemOutcome(file.name, f"- `{file.name}`: refused: {err}")
-    refused = unsupported(res.problem)  # (the QP controller drives the Puma only, for now)
-    cross = None
-    if refused is None:
-        cross = crosscheck(res.problem, results / file.stem / "crosscheck", progress=progress)
+    cross = crosscheck(res.problem, results / file.stem / "crosscheck", progress=progress)
     topt = time_optimal_report(res, results / file.stem / "timeopt", progress=progress)
     # One process per problem: ``mmopt reproduce --workers`` runs the problems side by side.
     checked = verify(res.problem, results / file.stem / "verify", progress=progress, workers=1)
     m = res.metrics
-    if cross is None:
-        qp_text = f"QP controller: not covered on this robot ({refused})"
-    else:
-        qp = cross.side("qp")
-        qp_text = (
-            f"QP controller: completed {qp['completed']}, t_final {qp['t_final']:.1f} s, max "
-            f"error {100 * qp['max_tracking_error']:.2f} cm, solver failures "
-            f"{qp['solver_failures']} (`{file.stem}/crosscheck/crosscheck.md`)"
-        )
+    qp = cross.side("qp")
+    qp_text = (
+        f"QP controller: completed {qp['completed']}, t_final {qp['t_final']:.1f} s, max "
+        f"error {100 * qp['max_tracking_error']:.2f} cm, solver failures "
+        f"{qp['solver_failures']} (`{file.stem}/crosscheck/crosscheck.md`)"
+    )
     section = (
         f"- `{file.name}` ({res.trace.info['arm']}): completed {m.completed}, "
         f"t_final {m.t_final:.1f} s, "
@@ -350,26 +343,37 @@ def reproduce_problem(
         res.problem.name,
         res.problem.bands,
         escape,
-        _robot_row(file, res, results),
+        _robot_row(file, res, results, cross),
     )
 
 
-def _robot_row(file: Path, res: Any, results: Path) -> str:
+def _robot_row(file: Path, res: Any, results: Path, cross: Any) -> str:
     """The problem's row of the robots' table: its robot (:mod:`mmopt.robot_report`, its
-    workspace figure written beside its run) and how its own run kept the bands."""
+    workspace figure written beside its run), how its own run kept the bands, and how the
+    QP controller's run (the cross-check's) kept them."""
     summary, written = write_robot(res.problem, results / file.stem / "robot")
     m, r = res.metrics, summary.reach
     lateral = res.trace.max_lateral_speed()
+    qp, bands = cross.side("qp"), res.problem.bands
+    qp_band = min(qp["min_rho_gb"] - bands.r_min, bands.r_max - qp["max_d_gb"])
+    qp_lateral = qp["max_lateral_speed"]
     return (
         f"| `{file.stem}` | {summary.arm} | {summary.base} | {len(summary.joints)} | "
         + ("-" if r is None else f"{r.d_max:.3f}")
         + f" | {summary.bands.r_min:.3f} ... {summary.bands.r_max:.3f} | {m.completed} | "
         f"{m.bound14_margin:.4f} | "
-        + ("n/a" if m.min_obstacle_clearance is None else f"{m.min_obstacle_clearance:.3f}")
-        + f" | {'-' if lateral is None else f'{lateral:.1e}'} | "
+        + _clearance(m.min_obstacle_clearance)
+        + f" | {'-' if lateral is None else f'{lateral:.1e}'} | {qp['completed']} | "
+        f"{qp_band:.4f} | "
+        + _clearance(qp["min_obstacle_clearance"])
+        + f" | {'-' if qp_lateral is None else f'{qp_lateral:.1e}'} | "
         + (f"`{written[-1].relative_to(results)}`" if len(written) > 1 else "-")
         + " |"
     )
+
+
+def _clearance(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.3f}"
 
 
 def _spectrum_lag(problem: Problem, out: Path, progress: bool) -> list[SpectrumAtLag]:
@@ -481,11 +485,14 @@ def reproduce(
         "`<problem>/robot/robot.json`) and what its own run at the problem's rates kept: "
         "eq. (14)'s margin (>= 0: the bands held), the least obstacle clearance (R_L "
         "held above the problem's R_L) and, on a differential base, the largest speed of "
-        "its axle across its heading.",
+        "its axle across its heading. Then the same for the QP controller's run (the "
+        "cross-check's), whose bands are hard constraints: its band margin is the least of "
+        "rho - R_min and R_max - d over the run.",
         "",
         "| problem | arm | base | joints | reach [m] | bands [m] | completed | eq. (14) "
-        "margin [m] | clearance [m] | lateral speed [m/s] | workspace |",
-        "|---|---|---|---:|---:|---|---|---:|---:|---:|---|",
+        "margin [m] | clearance [m] | lateral speed [m/s] | QP: completed | QP: band "
+        "margin [m] | QP: clearance [m] | QP: lateral speed [m/s] | workspace |",
+        "|---|---|---|---:|---:|---|---|---:|---:|---:|---|---:|---:|---:|---|",
         *(o.robot_row for o in outcomes if o.robot_row is not None),
         "",
     ]

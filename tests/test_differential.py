@@ -123,18 +123,58 @@ def test_what_a_differential_base_cannot_take_is_refused_naming_the_field(fields
     assert field in str(err.value) and "\n" not in str(err.value)
 
 
-def test_the_qp_controller_refuses_a_differential_base_in_one_line():
-    with pytest.raises(ConfigError) as err:
-        QPController(_differential())
-    assert err.value.field == "robot.base" and "planar velocity" in str(err.value)
+@settings(max_examples=100, deadline=None)
+@given(
+    st.floats(-math.pi, math.pi),
+    st.floats(0.05, 1.0),
+    st.floats(-0.2, 0.2),
+    st.floats(-0.5, 0.5),
+    st.floats(-1.0, 1.0),
+)
+def test_the_qp_controllers_base_map_is_the_unicycles_driven_point(theta, lx, ly, v, omega):
+    # The QP's base variables (v, lateral 0, omega) map to the driven point's world
+    # velocity by base_map: held to the point's motion under the unicycle's exact arc
+    # (a central difference over +-h: O(h^2)), and inverted where the QP holds the base.
+    ctrl = QPController(_differential({"robot.lead": lx}))
+    ctrl.lead = (lx, ly)
+    ctrl.headings(np.array([theta]))
+    B = ctrl._base_map()
+
+    def point(t: float) -> np.ndarray:  # the driven point after t [s] of (v, omega)
+        th = theta + omega * t
+        if abs(omega) > 1e-12:
+            axle = (v / omega) * np.array([np.sin(th) - np.sin(theta), np.cos(theta) - np.cos(th)])
+        else:
+            axle = v * t * np.array([np.cos(theta), np.sin(theta)])
+        c, s = np.cos(th), np.sin(th)
+        return axle + np.array([c * lx - s * ly, s * lx + c * ly])
+
+    h = 1e-4
+    moved = (point(h) - point(-h)) / (2 * h)
+    x = np.array([v, 0.0, omega])
+    assert np.allclose(B @ x, moved, atol=1e-6)
+    assert np.allclose(ctrl.driven_velocity(np.r_[x, np.zeros(7)]), moved, atol=1e-6)
+    assert np.allclose(ctrl.base_variables(B @ x), x, atol=1e-9)
 
 
-def test_what_the_qp_controller_cannot_drive_is_named_and_the_verifier_skips_its_loop():
-    from mmopt.control.qp.controller import unsupported
+def test_the_qp_controller_drives_a_differential_base_without_lateral_motion():
+    # an ideal arm on the paper's path, and the TIAGo: the bands and R_L as hard
+    # constraints, the axle never across its heading, the base turning to steer
+    from mmopt.control.qp.solve import CHECK_TOL
 
-    assert unsupported(load_problem(PAPER)) is None
-    assert unsupported(_differential()).field == "robot.base"
-    assert unsupported(load_problem(DATA / "ur5_holonomic.toml")).field == "robot.arm"
+    for problem in (
+        _differential({"sim.t_max": 40.0}),
+        load_problem(PAPER.parent / "tiago_differential.toml").with_fields({"sim.t_max": 40.0}),
+    ):
+        ctrl = QPController(problem)
+        trace = simulate(problem, controller=ctrl)
+        m = compute_metrics(trace, problem)
+        assert ctrl.failures == 0 and m.s_final > 0.3, problem.name
+        assert m.min_rho_gb >= problem.bands.r_min - CHECK_TOL
+        assert m.max_d_gb <= problem.bands.r_max + CHECK_TOL
+        assert trace.col("clearance").min() >= problem.field.r_l - CHECK_TOL
+        assert trace.max_lateral_speed() <= 1e-9
+        assert np.ptp(trace.col("b_theta")) > 0.2  # it turns
 
 
 def test_the_verifiers_rollouts_start_a_differential_base_at_the_problems_heading():
@@ -157,7 +197,7 @@ def test_the_verifier_says_what_it_cannot_cover_on_a_robot():
 
     assert not_covered_on(load_problem(PAPER)) == []
     said = not_covered_on(_differential())
-    assert len(said) == 2 and "QP controller's loop" in said[0] and "heading" in said[1]
+    assert len(said) == 2 and "QP loop's sweep" in said[0] and "heading" in said[1]
 
 
 @pytest.mark.slow
@@ -173,10 +213,11 @@ def test_the_tiago_on_its_differential_base_is_verified_with_what_is_not_covered
         trap_budget=60,
         bound_budget=60,
         shooting_budget=150,
+        qp_budget=8,
         region_samples=50,
         workers=1,
     )
     verdicts = checked.verdicts()
-    assert verdicts["no_qp_trap"].startswith("not covered on this robot")
+    assert verdicts["no_qp_trap"] in ("not found within the budget", "violated")
     assert any("differential base" in x for x in checked.not_yet_searched)
     assert (tmp_path / "verification.md").is_file()

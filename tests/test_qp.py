@@ -17,7 +17,6 @@ from mmopt.control.qp import (
     max_violation,
     solve_qp,
 )
-from mmopt.control.qp.controller import unsupported
 from mmopt.problem import load_problem
 from mmopt.sim import simulate
 from mmopt.sim.metrics import compute_metrics
@@ -25,9 +24,8 @@ from mmopt.sim.metrics import compute_metrics
 #: The tests share heavy module fixtures: one xdist worker runs them all.
 pytestmark = pytest.mark.xdist_group("qp_paper_run")
 PROBLEMS = Path(__file__).resolve().parent.parent / "problems"
-#: The problems whose robot the QP controller drives (the others are refused in one line:
-#: tests/test_differential.py, tests/test_urdf.py).
-FILES = sorted(p.name for p in PROBLEMS.glob("*.toml") if unsupported(load_problem(p)) is None)
+#: Every committed problem (the QP controller drives every robot they name).
+FILES = sorted(p.name for p in PROBLEMS.glob("*.toml"))
 BACKENDS = [
     s
     for s in ("osqp", "daqp", "quadprog", "clarabel", "proxqp", "piqp", "highs")
@@ -238,14 +236,22 @@ def _states_of(problem, t_max):
 
 
 @pytest.mark.parametrize(
-    "file", ["paper_experiment.toml", "two_obstacles.toml", "corridor.toml", "infeasible_path.toml"]
+    "file",
+    [
+        "paper_experiment.toml",
+        "two_obstacles.toml",
+        "corridor.toml",
+        "infeasible_path.toml",
+        "panda_holonomic.toml",  # 7 joints, every one free
+        "tiago_differential.toml",  # (v, omega) through the base map
+    ],
 )
 def test_the_compiled_qp_is_the_objects_qp(file):
     # Two implementations of one tick's QP: the tasks' and limits' numpy methods
     # (build_qp) and their CasADi expressions compiled into one function per structure.
     # Same rows, names, blocks and numbers (to rounding), at base and arm ticks, with
     # point, wall and polygon obstacles.
-    from mmopt.control.qp.build import build_qp, held_variables
+    from mmopt.control.qp.build import build_qp
     from mmopt.control.qp.compiled import CompiledBuild, compilable
 
     ctrl, states = _states_of(load_problem(PROBLEMS / file), 3.0)
@@ -253,7 +259,7 @@ def test_the_compiled_qp_is_the_objects_qp(file):
     compiled = CompiledBuild(ctrl.tasks, ctrl.limits)
     kinds = set()
     for state in states:
-        held = held_variables(state, ctrl.settings.yaw_rate_max)
+        held = ctrl.held(state)
         ours, theirs = compiled(state, held), build_qp(state, ctrl.tasks, ctrl.limits, held)
         assert ours.rows == theirs.rows and ours.held == theirs.held
         assert ours.blocks == theirs.blocks
@@ -280,7 +286,7 @@ def test_the_compiled_qp_is_the_objects_qp(file):
     # a second build of equal tasks and limits reuses the compiled functions, and its
     # blocks name its own limit objects
     again = CompiledBuild(ctrl.tasks, ctrl.limits)
-    held = held_variables(states[0], ctrl.settings.yaw_rate_max)
+    held = ctrl.held(states[0])
     assert again(states[0], held).blocks[0][0] is ctrl.limits[0]
 
 

@@ -107,11 +107,10 @@ def test_a_problem_files_robot_is_data_and_a_bad_one_is_one_line(tmp_path, capsy
         assert main(["run", str(bad), "--quiet"]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and field in err[0] and "Traceback" not in err[0], err
-    # the QP controller drives the Puma 560 only, for now: refused in one line
+    # the QP controller drives it too
     short = tmp_path / "short.toml"
     short.write_text(text.replace("t_max = 250.0", "t_max = 2.0"))
-    assert main(["run", str(short), "--controller", "qp", "--quiet"]) == 2
-    assert "Puma 560" in capsys.readouterr().err
+    assert main(["run", str(short), "--controller", "qp", "--quiet"]) == 0
 
 
 def test_the_papers_problem_with_a_ur5_keeps_the_bands_and_r_l(tmp_path):

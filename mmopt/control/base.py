@@ -83,6 +83,13 @@ class Controller(ABC):
             dt: The arm tick [s].
         """
 
+    def headings(self, theta: FloatArray) -> None:
+        """The bases' headings (N,) [rad], told before each base and arm tick on a
+        differential base (its wheels' odometry knows them; the arm's readings and
+        commands are turned by them). Nothing is done with them by default: the paper's
+        laws see the world's axes only."""
+        return None
+
     def diagnostics(self) -> dict[str, float]:
         """Per-tick columns the trace records (the QP's solver counts, say); none here."""
         return {}

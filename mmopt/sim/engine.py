@@ -379,6 +379,8 @@ def run(
                         ]
                     )
                 b_hat = b + noise[:, k]
+        if unicycle is not None and (n % schedule.base_every == 0 or n % schedule.arm_every == 0):
+            controller.headings(theta)
         if n % schedule.base_every == 0:
             cmd = controller.base_batch(cases, s, b_hat, measured())
         assert cmd is not None

@@ -36,8 +36,8 @@ from typing import Any
 import numpy as np
 
 from mmopt.control.qp import QPController, obstacle_margin
+from mmopt.control.qp.controller import tick_compiles
 from mmopt.control.qp.solve import solve_qp
-from mmopt.control.qp.state import SDOT
 from mmopt.errors import SolverFailed
 from mmopt.obstacles import obstacle_behaviour
 from mmopt.problem import Problem
@@ -66,6 +66,9 @@ WINDOW = 5.0
 MAX_DRAWS = 50
 #: Admissible cells a seed's sweep rolls out from (:func:`sweep_cells`).
 SWEEP_CELLS = 128
+#: The sweep's cells a seed where the QP controller serves one rollout at a time
+#: (:func:`serves_at_once`), each rollout a loop of its own.
+SERIAL_SWEEP_CELLS = 16
 #: The replay's length and final window [s].
 REPLAY_HORIZON = 40.0
 REPLAY_WINDOW = 10.0
@@ -166,6 +169,12 @@ def _fast_solver() -> str | None:
     return None
 
 
+def serves_at_once(problem: Problem) -> bool:
+    """Whether the QP controller serves a search round's rollouts at once on ``problem``'s
+    robot (:func:`rollouts`: its whole tick compiled, :func:`tick_compiles`, on DAQP)."""
+    return tick_compiles(problem) and _fast_solver() == "daqp"
+
+
 def _inside_qp_set(problem: Problem, b0: np.ndarray) -> np.ndarray:
     if not problem.obstacles:
         return np.ones(len(b0), dtype=bool)
@@ -210,7 +219,11 @@ def replay(problem: Problem, s0: float, b0: np.ndarray) -> dict[str, Any]:
 ACTIVE_TOL = 1e-6
 #: The replay's final span whose QPs :func:`explain_stop` reads [s].
 EXPLAIN_SPAN = 1.0
-_VARIABLES = ("v_bx", "v_by", "yaw_rate", *(f"q_dot_{k}" for k in range(1, 7)), "s_dot")
+
+
+def _variables(joints: int) -> tuple[str, ...]:
+    """The QP's variables' names, for an arm of ``joints`` joints."""
+    return ("v_bx", "v_by", "yaw_rate", *(f"q_dot_{k}" for k in range(1, joints + 1)), "s_dot")
 
 
 def explain_stop(problem: Problem, s0: float, b0: np.ndarray) -> QPStop:
@@ -232,13 +245,13 @@ def explain_stop(problem: Problem, s0: float, b0: np.ndarray) -> QPStop:
         except SolverFailed:
             continue
         solved += 1
-        sdot = max(sdot, float(x[SDOT]))
+        sdot = max(sdot, float(x[-1]))  # (s_dot: the last variable)
         qp = build.problem
         if qp.G is not None and len(qp.h):
             for row in np.flatnonzero(qp.h - qp.G @ x <= ACTIVE_TOL).tolist():
                 active[build.rows[row]] = active.get(build.rows[row], 0) + 1
         held = set(build.held)
-        for k, name in enumerate(_VARIABLES):
+        for k, name in enumerate(_variables(len(x) - 4)):
             if k in held:
                 continue
             at = []
@@ -252,7 +265,8 @@ def explain_stop(problem: Problem, s0: float, b0: np.ndarray) -> QPStop:
     g, b = trace.xyz("g")[-1], trace.xyz("b")[-1]
     r_gb = g - np.r_[b, 0.0]
     clearance = trace.col("clearance")[-1] if "clearance" in trace.frame else None
-    joints = tuple(float(trace.col(f"q{k}")[-1]) for k in range(1, 7) if f"q{k}" in trace.frame)
+    names = [c for c in trace.frame.columns if c[:1] == "q" and c[1:].isdigit()]
+    joints = tuple(float(trace.col(c)[-1]) for c in names)
     return QPStop(
         s=float(trace.col("s")[-1]),
         b=(float(b[0]), float(b[1])),

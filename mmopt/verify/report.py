@@ -40,7 +40,6 @@ from typing import Any
 
 import numpy as np
 
-from mmopt.control.qp.controller import unsupported
 from mmopt.htmlpage import render_page
 from mmopt.io import write_json
 from mmopt.parallel import Finished, Job, check_workers, run_all
@@ -61,7 +60,14 @@ from mmopt.verify.coverage import coverage
 from mmopt.verify.deadlock import baseline_annealing, baseline_random, search_equilibria
 from mmopt.verify.feasibility import path_feasibility
 from mmopt.verify.qp_loop import REPLAY_HORIZON as QP_REPLAY_HORIZON
-from mmopt.verify.qp_loop import SWEEP_CELLS, explain_stop, search_qp_traps_together, sweep_cells
+from mmopt.verify.qp_loop import (
+    SERIAL_SWEEP_CELLS,
+    SWEEP_CELLS,
+    explain_stop,
+    search_qp_traps_together,
+    serves_at_once,
+    sweep_cells,
+)
 from mmopt.verify.regions import enumeration_report, search_by_regions
 from mmopt.verify.results import (
     UNITS,
@@ -103,9 +109,11 @@ def not_covered_on(problem: Problem) -> list[str]:
     """What the searches cannot cover on ``problem``'s robot, in words (the report's list
     of what is not searched yet)."""
     out = []
-    if (refused := unsupported(problem)) is not None:
+    if not serves_at_once(problem):
         out.append(
-            f"the QP controller's loop: the QP controller cannot drive this robot ({refused})"
+            f"half the QP loop's sweep: {SERIAL_SWEEP_CELLS} cells a seed on this robot, "
+            f"not {SWEEP_CELLS} (its QP controller serves one rollout at a time; the "
+            "Puma's on a holonomic base serves a search round's at once)"
         )
     if problem.robot.base == "differential":
         out.append(
@@ -381,7 +389,7 @@ def verify(
     trap_budget: int = 3000,
     bound_budget: int = 2000,
     qp_budget: int = 32,
-    qp_sweep_cells: int = SWEEP_CELLS,
+    qp_sweep_cells: int | None = None,
     shooting_budget: int = 1000,
     bound_seeds: int | None = None,
     trap_seeds: int | None = None,
@@ -397,7 +405,9 @@ def verify(
     over ``bound_seeds`` seeds (default: ``seeds``; the trap searches over ``trap_seeds``,
     likewise; at the problem's rates at most ``PAPER_RATE_SEEDS`` of them), and
     ``qp_budget`` the QP-loop trap search's rollouts per seed (over at most ``QP_SEEDS``
-    seeds, each also sweeping ``qp_sweep_cells`` cells of the state space),
+    seeds, each also sweeping ``qp_sweep_cells`` cells of the state space; default
+    ``SWEEP_CELLS``, or ``SERIAL_SWEEP_CELLS`` where the QP controller serves one rollout at
+    a time, :func:`serves_at_once`),
     ``shooting_budget`` multiple shooting's rollout-equivalents per seed
     (:mod:`mmopt.verify.shooting`), ``region_samples`` the path parameters at which the
     region enumeration is exact.
@@ -424,8 +434,9 @@ def verify(
         if len(feas.failures)
         else None,
     )
-    qp_refused = unsupported(problem)
-    qp_seeds = 0 if qp_refused is not None else min(seeds, QP_SEEDS)
+    qp_seeds = min(seeds, QP_SEEDS)
+    if qp_sweep_cells is None:
+        qp_sweep_cells = SWEEP_CELLS if serves_at_once(problem) else SERIAL_SWEEP_CELLS
     loop_seeds = {key: _loop_seeds(key, trap_seeds) for key in LOOPS}
     bound_loop_seeds = {key: _loop_seeds(key, bound_seeds) for key in LOOPS}
     jobs = _jobs(
@@ -521,13 +532,7 @@ def verify(
         if r["counterexample"] is not None
     ]
     qp_loop = QPTrapVerdict(
-        verdict=(
-            "violated"
-            if qp_hits
-            else "not found within the budget"
-            if qp_refused is None
-            else f"not covered on this robot: {qp_refused}"
-        ),
+        verdict="violated" if qp_hits else "not found within the budget",
         definition="a state inside the QP's constraints from which the QP controller's "
         "loop comes to a stop: over the last 10 s of a "
         f"{QP_REPLAY_HORIZON:g} s replay (the problem's solver) the reference advances less "

@@ -21,8 +21,8 @@ from typing import NamedTuple
 import numpy as np
 import qpsolvers
 
-from mmopt.control.qp.limits import UNBOUNDED, Limit
-from mmopt.control.qp.state import N_VARS, QPState
+from mmopt.control.qp.limits import Limit
+from mmopt.control.qp.state import N_VARS, YAW, Layout, QPState
 from mmopt.control.qp.tasks import Task
 from mmopt.geometry import FloatArray
 
@@ -70,14 +70,15 @@ def build_qp(
 ) -> QPBuild:
     """The QP of one tick: the tasks' summed objective under the limits' rows and boxes,
     the ``held`` variables (index -> value) fixed by equalities."""
-    P = np.zeros((N_VARS, N_VARS))
-    q = np.zeros(N_VARS)
+    n = Layout.of(state).n
+    P = np.zeros((n, n))
+    q = np.zeros(n)
     for task in tasks:
         H, c = task.objective(state)
         P += H
         q += c
     Gs, hs, made = [], [], []
-    lb, ub = UNBOUNDED.lower.copy(), UNBOUNDED.upper.copy()
+    lb, ub = np.full(n, -np.inf), np.full(n, np.inf)
     for lim in limits:
         if (con := lim.constraint(state)) is not None:
             Gs.append(con.G)
@@ -88,12 +89,12 @@ def build_qp(
             np.minimum(ub, box.upper, out=ub)
     held = {} if held is None else held
     index = tuple(held)
-    k = free_variables(index)[1]
+    k = free_variables(index, n)[1]
     lb[k], ub[k] = -OPEN, OPEN
-    G = np.concatenate(Gs) if Gs else np.zeros((0, N_VARS))
+    G = np.concatenate(Gs) if Gs else np.zeros((0, n))
     h = np.concatenate(hs) if hs else np.zeros(0)
     b = np.fromiter(held.values(), dtype=np.float64, count=len(index))
-    qp = qpsolvers.Problem(P, q, G, h, _unit_rows(index), b, lb, ub)
+    qp = qpsolvers.Problem(P, q, G, h, _unit_rows(index, n), b, lb, ub)
     made_rows = tuple(made)
     try:
         names, blocks = _layout_once(made_rows)
@@ -117,13 +118,13 @@ def _layout(made: tuple[tuple[Limit, int], ...]) -> tuple[tuple[str, ...], tuple
 _layout_once = lru_cache(maxsize=64)(_layout)
 
 
-def _unit_rows(index: tuple[int, ...]) -> np.ndarray:
-    return _units(index).copy()
+def _unit_rows(index: tuple[int, ...], n: int = N_VARS) -> np.ndarray:
+    return _units(index, n).copy()
 
 
 @cache
-def _units(index: tuple[int, ...]) -> np.ndarray:
-    A = np.zeros((len(index), N_VARS))
+def _units(index: tuple[int, ...], n: int) -> np.ndarray:
+    A = np.zeros((len(index), n))
     A[np.arange(len(index)), list(index)] = 1.0
     return A
 
@@ -156,16 +157,17 @@ class FreeForm(NamedTuple):
 
 
 @cache
-def free_variables(index: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
-    """The free variables of a tick holding ``index``, and the held ones, as indices."""
-    free = np.array([i for i in range(N_VARS) if i not in index], dtype=np.intp)
+def free_variables(index: tuple[int, ...], n: int = N_VARS) -> tuple[np.ndarray, np.ndarray]:
+    """The free variables of a tick holding ``index`` in a QP of ``n`` variables, and the
+    held ones, as indices."""
+    free = np.array([i for i in range(n) if i not in index], dtype=np.intp)
     free.flags.writeable = False
     return free, np.array(index, dtype=np.intp)
 
 
 def kept_rows(build: QPBuild) -> tuple[bool, ...]:
     """Which rows of ``build``'s G have a free variable (its free form keeps them)."""
-    free, _ = free_variables(build.held)
+    free, _ = free_variables(build.held, build.problem.P.shape[0])
     return tuple(build.problem.G.take(free, axis=1).any(axis=1).tolist())
 
 
@@ -179,11 +181,12 @@ class FreeIndex:
     """
 
     def __init__(self, build: QPBuild, kept: tuple[bool, ...]) -> None:
-        f, k = free_variables(build.held)
+        n = build.problem.P.shape[0]
+        f, k = free_variables(build.held, n)
         has_free = np.array(kept, dtype=bool)
         rows, aside = np.flatnonzero(has_free), np.flatnonzero(~has_free)
         self.free, self.held, self.rows, self.aside, self.kept = f, k, rows, aside, kept
-        n = N_VARS
+        self.n = n
         self.ff = (f[:, None] * n + f[None, :]).ravel()  # P[f][:, f]
         self.fk = (f[:, None] * n + k[None, :]).ravel()  # P[f][:, k]
         self.rf = (rows[:, None] * n + f[None, :]).ravel()  # G[rows][:, f]
@@ -219,7 +222,7 @@ class FreeIndex:
     def expand(self, build: QPBuild, y: FloatArray) -> FloatArray:
         """The full x of a free solution ``y``: the held values, and ``y`` at the free
         variables."""
-        x = np.empty(N_VARS)
+        x = np.empty(self.n)
         x[self.held] = build.problem.b
         x[self.free] = y
         return x
@@ -241,14 +244,46 @@ def _row_names(lim: Limit, n: int) -> list[str]:
     return [lim.name] if n == 1 else [f"{lim.name}[{k}]" for k in range(n)]
 
 
-def held_variables(state: QPState, yaw_rate_max: float) -> dict[int, float]:
-    """The variables a tick holds: the wrist joints (the paper positions the wrist
-    centre), the yaw if its rate bound is 0 or at arm ticks, and at arm ticks the base
-    velocity, the command in force."""
-    held = {3 + j: 0.0 for j in range(3, 6)}
+#: The Puma's wrist joints, held (the paper positions its wrist centre).
+WRIST = (3, 4, 5)
+
+
+def held_variables(
+    state: QPState,
+    yaw_rate_max: float,
+    joints_held: tuple[int, ...] = WRIST,
+    differential: bool = False,
+) -> dict[int, float]:
+    """The variables a tick holds: the joints ``joints_held`` (the Puma's wrist by
+    default; none for an arm whose every joint moves its gripper), the yaw if its rate
+    bound is 0 or at arm ticks, and at arm ticks the base velocity, the command in force.
+    On a ``differential`` base the lateral velocity always (the wheels do not slip), the
+    yaw never at base ticks (the base turns to steer), and at arm ticks the forward
+    speed and yaw rate that give the driven point the command in force (``base_map``
+    inverted)."""
+    lay = Layout.of(state)
+    held = {lay.qd.start + j: 0.0 for j in joints_held}
+    if differential:
+        held[1] = 0.0
+        if state.hold is None:
+            assert state.base_map is not None
+            v, omega = wheel_speeds(state.base_map, state.v_b)
+            held[0], held[YAW] = v, omega
+        return held
     if yaw_rate_max == 0.0:
-        held[2] = 0.0
+        held[YAW] = 0.0
     if state.hold is None:
-        held[2] = 0.0
+        held[YAW] = 0.0
         held[0], held[1] = state.v_b[0], state.v_b[1]  # (floats, or expressions: .compiled)
     return held
+
+
+def wheel_speeds(base_map: FloatArray, v_b: FloatArray) -> tuple[float, float]:
+    """The forward speed [m/s] and yaw rate [rad/s] ``(v, omega)`` that give a differential
+    base's driven point the velocity ``v_b`` (2,) [m/s]: ``v_b = base_map (v, 0, omega)``,
+    ``base_map`` (2, 3) (:attr:`QPState.base_map`; numbers or expressions)."""
+    B = base_map
+    a, b, c, d = B[0, 0], B[0, 2], B[1, 0], B[1, 2]
+    det = a * d - b * c
+    u0, u1 = v_b[0], v_b[1]
+    return (d * u0 - b * u1) / det, (a * u1 - c * u0) / det

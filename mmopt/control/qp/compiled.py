@@ -36,8 +36,8 @@ from mmopt.control.qp.build import (
     _unit_rows,
     free_variables,
 )
-from mmopt.control.qp.limits import UNBOUNDED, Limit
-from mmopt.control.qp.state import N_VARS, QPState
+from mmopt.control.qp.limits import Limit
+from mmopt.control.qp.state import Layout, QPState
 from mmopt.control.qp.tasks import Task
 from mmopt.geometry import FloatArray
 from mmopt.native import bind
@@ -45,7 +45,8 @@ from mmopt.native import bind
 
 class SymbolicState(NamedTuple):
     """A :class:`~mmopt.control.qp.state.QPState` of CasADi symbols (the same fields and
-    shapes: vectors as columns, ``J_arm`` 3x6; ``hold`` None at arm ticks)."""
+    shapes: vectors as columns, ``J_arm`` 3xn; ``hold`` None at arm ticks, ``base_map``
+    None on a holonomic base)."""
 
     dt: Any
     hold: Any
@@ -60,6 +61,7 @@ class SymbolicState(NamedTuple):
     offsets: tuple
     v0: Any
     path_speed: Any
+    base_map: Any = None
 
 
 def _defines(obj: object, name: str, base: type) -> bool:
@@ -95,8 +97,10 @@ def _symbols(state: QPState) -> tuple[SymbolicState, Any]:
             values[name] = None
         elif name == "offsets":
             values[name] = tuple((sym(f"dist{k}", 1), sym(f"away{k}", 2)) for k in range(len(v)))
-        elif name == "J_arm":
-            values[name] = ca.reshape(sym(name, 18), 6, 3).T  # packed row by row
+        elif name == "J_arm":  # packed row by row
+            values[name] = ca.reshape(sym(name, v.size), v.shape[1], 3).T
+        elif name == "base_map":
+            values[name] = ca.reshape(sym(name, 6), 3, 2).T
         else:
             values[name] = sym(name, int(np.size(v)))
     return SymbolicState(**values), ca.vertcat(*parts)
@@ -113,6 +117,8 @@ def pack(state: QPState, out: FloatArray | None = None) -> FloatArray:
     for dist, away in state.offsets:
         parts += [(dist,), away]
     parts.append((state.v0, state.path_speed))
+    if state.base_map is not None:
+        parts.append(state.base_map.ravel())
     return np.concatenate(parts, out=out)
 
 
@@ -180,17 +186,20 @@ class _Structure:
     packed state, then the held values) and output vector, and the row names and blocks
     of its G (CasADi's function is shared; each build has its own buffer)."""
 
-    def __init__(self, compiled: _Compiled, limits: Sequence[Limit], index: tuple) -> None:
+    def __init__(
+        self, compiled: _Compiled, limits: Sequence[Limit], index: tuple, n_vars: int
+    ) -> None:
         m = compiled.m
         self.evaluate, self.arg, self.out, self._keep = bind(compiled.fn)
         self.n_state = len(self.arg) - len(index)
         self.m, self.kept = m, compiled.kept
         self.names, self.blocks = _layout(tuple((limits[i], k) for i, k in compiled.made))
-        self.free, self.held = free_variables(index)
+        self.free, self.held = free_variables(index, n_vars)
+        self.n_vars = N = n_vars
         n, k = len(self.free), sum(compiled.kept)
-        sizes = [N_VARS * N_VARS, N_VARS, m * N_VARS, m, N_VARS, N_VARS]
+        sizes = [N * N, N, m * N, m, N, N]
         sizes += [n * n, n, k * n, k, n, n, 1]
-        self.shapes = [(N_VARS, N_VARS), None, (m, N_VARS), None, None, None]
+        self.shapes = [(N, N), None, (m, N), None, None, None]
         self.shapes += [(n, n), None, (k, n), None, None, None, None]
         self.ends = np.cumsum(sizes)[:-1].tolist()
 
@@ -222,14 +231,15 @@ class CompiledBuild:
         st = self._structures.get(key)
         if st is None:
             compiled = self._compiled(key, state)
-            st = self._structures[key] = _Structure(compiled, self.limits, index)
+            n_vars = Layout.of(state).n
+            st = self._structures[key] = _Structure(compiled, self.limits, index, n_vars)
         b = np.fromiter(held.values(), dtype=np.float64, count=len(index))
         pack(state, st.arg[: st.n_state])
         st.arg[st.n_state :] = b
         st.evaluate()
         P, q, G, h, lb, ub, *free = st.arrays()
-        qp = qpsolvers.Problem(P, q, G, h, _unit_rows(index), b, lb, ub)
-        x_held = np.zeros(N_VARS)
+        qp = qpsolvers.Problem(P, q, G, h, _unit_rows(index, st.n_vars), b, lb, ub)
+        x_held = np.zeros(st.n_vars)
         x_held[st.held] = b
         form = FreeForm(*free[:6], st.free, st.kept, x_held, float(free[6][0]))
         return QPBuild(qp, st.names, st.blocks, index, form)
@@ -261,12 +271,13 @@ def assemble(
     gave (its position among ``limits``, rows) in order."""
     import casadi as ca
 
-    P, q = ca.SX.zeros(N_VARS, N_VARS), ca.SX.zeros(N_VARS)
+    n = Layout.of(sym).n
+    P, q = ca.SX.zeros(n, n), ca.SX.zeros(n)
     for task in tasks:
         H, c = task.objective_expr(sym)
         P, q = P + _sx(H), q + _sx(c)
     Gs, hs, made = [], [], []
-    lb, ub = _sx(UNBOUNDED.lower), _sx(UNBOUNDED.upper)
+    lb, ub = _sx(np.full(n, -np.inf)), _sx(np.full(n, np.inf))
     for i, lim in enumerate(limits):
         if (con := lim.constraint_expr(sym)) is not None:
             G_k = _sx(con.G)
@@ -275,9 +286,9 @@ def assemble(
             made.append((i, G_k.size1()))
         if (box := lim.box_expr(sym)) is not None:
             lb, ub = ca.fmax(lb, _sx(box.lower)), ca.fmin(ub, _sx(box.upper))
-    for i in free_variables(index)[1].tolist():
+    for i in free_variables(index, n)[1].tolist():
         lb[i], ub[i] = -OPEN, OPEN
-    G = ca.vertcat(*Gs) if Gs else ca.SX(0, N_VARS)
+    G = ca.vertcat(*Gs) if Gs else ca.SX(0, n)
     h = ca.vertcat(*hs) if hs else ca.SX(0, 1)
     return P, q, G, h, lb, ub, tuple(made)
 
@@ -304,7 +315,7 @@ def free_form_expr(qp: tuple, index: tuple[int, ...], b: Any) -> FreeFormExpr:
     import casadi as ca
 
     P, q, G, h, lb, ub = qp
-    free, fixed = (v.tolist() for v in free_variables(index))
+    free, fixed = (v.tolist() for v in free_variables(index, P.size1()))
     G_free = G[:, free]
     kept = tuple(
         any(not G_free[r, j].is_zero() for j in range(len(free))) for r in range(G.size1())

@@ -5,6 +5,11 @@ Each tick poses one QP (:mod:`.build`) over ``x = (v_b, yaw_rate, q_dot, s_dot)`
 (:mod:`.state`): the tasks' objective (:mod:`.tasks`) under the limits (:mod:`.limits`).
 Base commands are taken at base ticks (the base is a variable then); at arm ticks the base
 velocity is the command in force (held), and the arm and the virtual vehicle are solved for.
+It drives the Puma 560 (its closed-form IK; its wrist joints held, the paper positioning the
+wrist centre) and any URDF arm (every joint free; its joints estimated by damped
+least-squares steps), on a holonomic base or a differential one, whose base variables are
+its forward speed and yaw rate (the lateral speed held at 0) mapped to the driven point's
+velocity by ``base_map`` (:mod:`.state`).
 """
 
 from __future__ import annotations
@@ -17,7 +22,7 @@ import numpy as np
 
 from mmopt import laws
 from mmopt.control.base import ArmCommand, BaseCommand, Controller
-from mmopt.control.qp.build import QPBuild, build_qp, held_variables
+from mmopt.control.qp.build import WRIST, QPBuild, build_qp, held_variables, wheel_speeds
 from mmopt.control.qp.compiled import CompiledBuild, compilable
 from mmopt.control.qp.compiled_tick import CompiledOSQPTick, CompiledTick
 from mmopt.control.qp.daqp_solver import DAQPSolver
@@ -25,27 +30,23 @@ from mmopt.control.qp.limits import Limit, default_limits
 from mmopt.control.qp.osqp_solver import OSQPSolver
 from mmopt.control.qp.recovery import recovery_qp
 from mmopt.control.qp.solve import CHECK_TOL, solve_qp
-from mmopt.control.qp.state import QD, SDOT, VB, QPState
+from mmopt.control.qp.state import QD, SDOT, VB, Layout, QPState
 from mmopt.control.qp.tasks import Task, default_tasks
-from mmopt.errors import ConfigError, SolverFailed
+from mmopt.errors import SolverFailed
 from mmopt.geometry import FloatArray
 from mmopt.params import QPSettings
 from mmopt.problem import Problem
 from mmopt.robot.arm import Q_NOMINAL
 from mmopt.robot.model import WholeBody
+from mmopt.robot.puma560 import Q_MAX, Q_MIN
+from mmopt.robot.urdf import STEPS_PER_TICK
 
 
-def unsupported(problem: Problem) -> ConfigError | None:
-    """Why the QP controller cannot drive ``problem``'s robot, as the error it raises, or
-    None: it drives the Puma 560 (or an ideal arm, in the Puma's kinematics) on a holonomic
-    base."""
-    robot = problem.robot
-    if robot.arm == "urdf":
-        return ConfigError("robot.arm", "urdf", "the Puma 560 here (the QP drives its joints)")
-    if robot.base != "holonomic":
-        needs = '"holonomic" here (the QP\'s base variables are a planar velocity)'
-        return ConfigError("robot.base", robot.base, needs)
-    return None
+def tick_compiles(problem: Problem) -> bool:
+    """Whether the QP controller compiles its whole tick on ``problem``'s robot
+    (:mod:`.compiled_tick`, the Puma's closed-form IK in it): the Puma 560, or an ideal
+    arm in its kinematics, on a holonomic base. Elsewhere the QP alone is compiled."""
+    return problem.robot.arm != "urdf" and problem.robot.base == "holonomic"
 
 
 class QPController(Controller):
@@ -83,13 +84,24 @@ class QPController(Controller):
     ) -> None:
         self.problem = problem
         self.settings = problem.qp if settings is None else settings
-        if (refused := unsupported(problem)) is not None:
-            raise refused
-        self.body = WholeBody(problem.robot.puma())
-        self.puma = self.body.puma
-        self.tasks = list(default_tasks(self.settings) if tasks is None else tasks)
+        robot = problem.robot
+        self.urdf = robot.urdf_arm() if robot.arm == "urdf" else None
+        self.differential = robot.base == "differential"
+        self.lead = robot.lead_xy() if self.differential else (0.0, 0.0)
+        self._theta = np.zeros(1)  # the bases' headings, as the loop tells them
+        if self.urdf is None:
+            self.body = WholeBody(robot.puma())
+            self.puma = self.body.puma
+            arm_limits = (self.puma.qd_max, np.asarray(Q_MIN), np.asarray(Q_MAX))
+            self.joints_held: tuple[int, ...] = WRIST
+        else:
+            u = self.urdf
+            arm_limits = (u.qd_max, u.q_min, u.q_max)
+            self.joints_held = ()  # every joint moves the gripper
+        joints = len(arm_limits[0])
+        self.tasks = list(default_tasks(self.settings, joints) if tasks is None else tasks)
         self.limits = list(
-            default_limits(problem, self.settings, self.puma.qd_max) if limits is None else limits
+            default_limits(problem, self.settings, *arm_limits) if limits is None else limits
         )
         # the QP compiled per structure when every task and limit gives its expression
         # (:mod:`.compiled`; the same QP as build_qp's), else built by build_qp
@@ -102,7 +114,7 @@ class QPController(Controller):
         # solve), unless every QP is to be recorded (the records are the ordinary path's
         # QPBuilds)
         self._tick: CompiledTick | None = None
-        if self._compiled is not None and record is None:
+        if self._compiled is not None and record is None and tick_compiles(problem):
             args = (self.tasks, self.limits, self.puma, self.settings.yaw_rate_max)
             if self.settings.solver == "daqp":
                 self._tick = CompiledTick(*args)
@@ -112,7 +124,7 @@ class QPController(Controller):
             self._tick.prepare(len(problem.obstacles))
         self.compiled_ticks = 0  # ticks the compiled tick answered
         self._batch: _Cases | None = None  # the loop's cases, when served at once
-        self.q = Q_NOMINAL.copy()
+        self.q = Q_NOMINAL.copy() if self.urdf is None else self.urdf.q_nominal.copy()
         self.failures = 0
         self.solves = 0  # QPs posed (base and arm ticks); failures counts those that failed
         self.last_failure = ""
@@ -131,7 +143,51 @@ class QPController(Controller):
         self.recoveries = 0  # ticks outside the constraints, answered by the recovery QP
         self.record = record  # if a list, every QPBuild solved is appended to it
 
+    def headings(self, theta: FloatArray) -> None:
+        self._theta = np.asarray(theta, dtype=np.float64)
+
+    def _turn(self) -> FloatArray:
+        """The base's rotation (3, 3) about the vertical: the world's axes from the base's
+        (the identity on a holonomic base)."""
+        c, s = math.cos(float(self._theta[0])), math.sin(float(self._theta[0]))
+        return np.array(((c, -s, 0.0), (s, c, 0.0), (0.0, 0.0, 1.0)))
+
+    def _base_map(self) -> FloatArray | None:
+        """A differential base's map (2, 3) from (v, lateral, omega) to the driven point's
+        world velocity, ``R(theta) [[1, 0, -l_y], [0, 1, l_x]]``; None on a holonomic one."""
+        if not self.differential:
+            return None
+        lx, ly = self.lead
+        return self._turn()[:2, :2] @ np.array(((1.0, 0.0, -ly), (0.0, 1.0, lx)))
+
+    def driven_velocity(self, x: FloatArray) -> FloatArray:
+        """The world velocity (2,) [m/s] of the base point the laws move, from a solution
+        ``x``: its base velocity, or on a differential base ``base_map`` times (v, 0,
+        omega)."""
+        B = self._base_map()
+        return x[VB].copy() if B is None else B @ x[:3]
+
+    def base_variables(self, v_b: FloatArray) -> FloatArray:
+        """The base variables (3,) that give the driven point the velocity ``v_b`` (2,)
+        [m/s]: :meth:`driven_velocity` inverted (the yaw rate 0 on a holonomic base)."""
+        B = self._base_map()
+        if B is None:
+            return np.array((v_b[0], v_b[1], 0.0))
+        v, omega = wheel_speeds(B, v_b)
+        return np.array((v, 0.0, omega))
+
     def _joints(self, r_gb: FloatArray) -> FloatArray:
+        """The controller's estimate of the arm's joints from the measured gripper: the
+        Puma's IK branch nearest the last estimate, or a URDF arm's damped least-squares
+        steps from it (:meth:`~mmopt.robot.urdf.UrdfArmModel.ik_step`, the null space
+        pulled as the arm's own servo pulls it)."""
+        if self.urdf is not None:
+            body = self._turn().T @ np.asarray(r_gb[:3], dtype=np.float64)
+            q = self.q[None]
+            for _ in range(STEPS_PER_TICK):
+                q = self.urdf.ik_step(q, body[None])
+            self.q = q[0]
+            return self.q
         d1 = float(self.puma.d[0])  # the wrist centre in the arm's frame: r_gb above the shoulder
         wrist = (float(r_gb[0]), float(r_gb[1]), float(r_gb[2]) + d1)
         q123, ok = self.puma.ik_wrist_nearest_one(wrist, self.q)
@@ -178,18 +234,31 @@ class QPController(Controller):
             r_gb=r_gb,
             e=e,
             q=q,
-            J_arm=self.body.arm_jacobian(q),
+            J_arm=self._jacobian(q),
             b_hat=b_hat,
             v_b=np.array((v_b[0], v_b[1]), dtype=np.float64),
             offsets=offsets,
             v0=float(p.nominal_speed(s)),
             path_speed=math.hypot(dr_ds[0], dr_ds[1], dr_ds[2]),
+            base_map=self._base_map(),
+        )
+
+    def _jacobian(self, q: FloatArray) -> FloatArray:
+        """The gripper's position Jacobian (3, n) in the world's axes at joints ``q``."""
+        if self.urdf is None:
+            return self.body.arm_jacobian(q)
+        return self._turn() @ self.urdf.jacobian(q[None])[0]
+
+    def held(self, state: QPState) -> dict[int, float]:
+        """The variables ``state``'s tick holds, for this robot (:func:`held_variables`)."""
+        return held_variables(
+            state, self.settings.yaw_rate_max, self.joints_held, self.differential
         )
 
     def build(self, state: QPState) -> QPBuild:
         """The QP of ``state``: this controller's tasks and limits (:func:`build_qp`, or
         its compiled form)."""
-        held = held_variables(state, self.settings.yaw_rate_max)
+        held = self.held(state)
         if self._compiled is not None:
             return self._compiled(state, held)
         return build_qp(state, self.tasks, self.limits, held)
@@ -283,7 +352,9 @@ class QPController(Controller):
         p = self.problem
         hold = 1.0 / p.rates.base_hz
         x = self._tick_answer(s, r_b_hat, r_gb, np.zeros(3), 1.0 / p.rates.arm_hz, hold)[0]
-        v = np.zeros(3) if x is None else np.r_[x[VB], 0.0]  # fallback: hold the base
+        v = np.zeros(3)  # fallback: hold the base
+        if x is not None:
+            v[:2] = self.driven_velocity(x)
         nan = np.full(3, np.nan)  # the QP has no separate behaviours
         return BaseCommand(v, nan, nan, False)
 
@@ -294,8 +365,9 @@ class QPController(Controller):
         coordination = laws.coordination_factor_one(r_dgb, self.problem.bands)
         if x is None:  # safe fallback: the reference stops, the arm holds
             return ArmCommand(0.0, s, coordination, r_gb.copy())
-        s_dot = float(x[SDOT])
-        target = r_gb + (J_arm @ x[QD]) * dt
+        lay = Layout(J_arm.shape[1])
+        s_dot = float(x[lay.sdot])
+        target = r_gb + (J_arm @ x[lay.qd]) * dt
         return ArmCommand(s_dot, min(s + s_dot * dt, self.problem.path.s_end), coordination, target)
 
     # ------------------------------------------------------- N cases: the compiled tick

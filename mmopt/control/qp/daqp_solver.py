@@ -34,7 +34,7 @@ class _Structure:
     def __init__(self, build: QPBuild) -> None:
         import daqp  # an optional backend (the qp extra): imported only when chosen
 
-        self.held = free_variables(build.held)[1]
+        self.held = free_variables(build.held, build.problem.P.shape[0])[1]
         self.n, m = len(build.problem.q), len(build.problem.h)
         self.upper, self.lower = np.empty(self.n + m), np.full(self.n + m, -np.inf)
         self.sense = np.zeros(self.n + m, dtype=np.int32)

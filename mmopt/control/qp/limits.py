@@ -30,9 +30,10 @@ import math
 from typing import NamedTuple
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from mmopt import laws
-from mmopt.control.qp.state import N_VARS, QD, SDOT, VB, YAW, QPState
+from mmopt.control.qp.state import N_VARS, VB, YAW, Layout, QPState
 from mmopt.geometry import FloatArray
 from mmopt.params import QPSettings
 from mmopt.problem import Problem
@@ -53,9 +54,15 @@ class Box(NamedTuple):
     upper: FloatArray
 
     @classmethod
-    def on(cls, index: int | slice, lower: FloatArray | float, upper: FloatArray | float) -> Box:
-        """A box on the variables ``index`` only."""
-        lo, hi = UNBOUNDED.lower.copy(), UNBOUNDED.upper.copy()
+    def on(
+        cls,
+        index: int | slice,
+        lower: FloatArray | float,
+        upper: FloatArray | float,
+        n: int = N_VARS,
+    ) -> Box:
+        """A box on the variables ``index`` only, of a QP of ``n`` variables."""
+        lo, hi = np.full(n, -np.inf), np.full(n, np.inf)
         lo[index], hi[index] = lower, upper
         return cls(lo, hi)
 
@@ -86,18 +93,35 @@ class Limit:
         return None
 
 
-#: No bounds on any variable (read-only; a box starts from a copy).
-UNBOUNDED = Box(np.full(N_VARS, -np.inf), np.full(N_VARS, np.inf))
-UNBOUNDED.lower.flags.writeable = UNBOUNDED.upper.flags.writeable = False
-
-
-def _row(index: int | slice, coeffs: FloatArray | float) -> FloatArray:
-    c = _ZERO_ROW.copy()
+def _row(index: int | slice, coeffs: FloatArray | float, n: int) -> FloatArray:
+    c = np.zeros((1, n))
     c[0, index] = coeffs
     return c
 
 
-_ZERO_ROW = np.zeros((1, N_VARS))
+def _base_rows(coeffs: FloatArray, state: QPState) -> FloatArray:
+    """Rows (m, n) on the base variables of the driven point's velocity's ``coeffs``
+    (m, 2): the coefficients themselves on a holonomic base, through ``base_map`` on a
+    differential one."""
+    rows = np.zeros((len(coeffs), Layout.of(state).n))
+    if state.base_map is None:
+        rows[:, VB] = coeffs
+    else:
+        rows[:, :3] = coeffs @ state.base_map
+    return rows
+
+
+def _base_rows_expr(coeffs, state):
+    """:func:`_base_rows` of CasADi coefficients (rows of the compiled QP)."""
+    import casadi as ca
+
+    coeffs = ca.SX(coeffs)
+    rows = ca.SX.zeros(coeffs.shape[0], Layout.of(state).n)
+    if state.base_map is None:
+        rows[:, VB] = coeffs
+    else:
+        rows[:, :3] = coeffs @ state.base_map
+    return rows
 
 
 def spectral_norm(J: FloatArray) -> float:
@@ -138,20 +162,20 @@ def _smith_largest(entries, ops, clip):
     return mean + 2.0 * spread * ops.cos(angle)
 
 
-def _row_expr(index: int | slice, coeffs):
+def _row_expr(index: int | slice, coeffs, n: int):
     """:func:`_row` of CasADi coefficients (a row of the compiled QP)."""
     import casadi as ca
 
-    row = ca.SX.zeros(1, N_VARS)
+    row = ca.SX.zeros(1, n)
     row[0, index] = coeffs
     return row
 
 
-def _box_expr(index: int | slice, lower, upper) -> Box:
+def _box_expr(index: int | slice, lower, upper, n: int) -> Box:
     """:meth:`Box.on` of CasADi bounds (a box of the compiled QP)."""
     import casadi as ca
 
-    lo, hi = ca.SX(ca.DM(UNBOUNDED.lower)), ca.SX(ca.DM(UNBOUNDED.upper))
+    lo, hi = ca.SX(ca.DM(np.full(n, -np.inf))), ca.SX(ca.DM(np.full(n, np.inf)))
     lo[index], hi[index] = lower, upper
     return Box(lo, hi)
 
@@ -177,7 +201,8 @@ class UpperBand(Limit):
         speed = spectral_norm(state.J_arm) * self.qd_norm + self.yaw_rate_max * d
         delta = speed * state.dt
         r_eff = self.r_max - delta**2 / (2.0 * self.r_max)
-        row = _row(QD, (r / d) @ state.J_arm)
+        lay = Layout.of(state)
+        row = _row(lay.qd, (r / d) @ state.J_arm, lay.n)
         return Constraint(row, np.array((self.alpha * (r_eff - d),)))
 
     def constraint_expr(self, state) -> Constraint:
@@ -188,7 +213,9 @@ class UpperBand(Limit):
         speed = spectral_norm_expr(state.J_arm) * self.qd_norm + self.yaw_rate_max * d
         delta = speed * state.dt
         r_eff = self.r_max - delta**2 / (2.0 * self.r_max)
-        return Constraint(_row_expr(QD, (r / d).T @ state.J_arm), self.alpha * (r_eff - d))
+        lay = Layout.of(state)
+        row = _row_expr(lay.qd, (r / d).T @ state.J_arm, lay.n)
+        return Constraint(row, self.alpha * (r_eff - d))
 
 
 class LowerBand(Limit):
@@ -202,8 +229,8 @@ class LowerBand(Limit):
     def constraint(self, state: QPState) -> Constraint:
         r = state.r_gb
         rho = math.hypot(r[0], r[1])
-        J = state.J_arm
-        row = _row(QD, (J[0] * (-r[0] / rho)) - J[1] * (r[1] / rho))
+        J, lay = state.J_arm, Layout.of(state)
+        row = _row(lay.qd, (J[0] * (-r[0] / rho)) - J[1] * (r[1] / rho), lay.n)
         return Constraint(row, np.array((self.alpha * (rho - self.r_min),)))
 
     def constraint_expr(self, state) -> Constraint:
@@ -211,26 +238,30 @@ class LowerBand(Limit):
 
         r, J = state.r_gb, state.J_arm
         rho = ca.hypot(r[0], r[1])
-        row = _row_expr(QD, J[0, :] * (-r[0] / rho) - J[1, :] * (r[1] / rho))
+        lay = Layout.of(state)
+        row = _row_expr(lay.qd, J[0, :] * (-r[0] / rho) - J[1, :] * (r[1] / rho), lay.n)
         return Constraint(row, self.alpha * (rho - self.r_min))
 
 
 class JointPositionLimit(Limit):
-    """The Puma's joint ranges, as barriers: rows ``joint<j>_max``, ``joint<j>_min``."""
+    """The arm's joint ranges (the Puma's by default), as barriers: rows
+    ``joint<j>_max``, ``joint<j>_min``."""
 
     name = "joint"
 
-    def __init__(self, alpha: float, q_min: FloatArray = Q_MIN, q_max: FloatArray = Q_MAX):
+    def __init__(self, alpha: float, q_min: ArrayLike = Q_MIN, q_max: ArrayLike = Q_MAX):
         self.alpha = alpha
         self.q_min, self.q_max = np.asarray(q_min), np.asarray(q_max)
-        G = np.zeros((12, N_VARS))
-        G[0::2, QD] = np.eye(6)
-        G[1::2, QD] = -np.eye(6)
+        n = len(self.q_min)
+        lay = Layout(n)
+        G = np.zeros((2 * n, lay.n))
+        G[0::2, lay.qd] = np.eye(n)
+        G[1::2, lay.qd] = -np.eye(n)
         self._G = G
-        self.rows = tuple(f"joint{j + 1}_{end}" for j in range(6) for end in ("max", "min"))
+        self.rows = tuple(f"joint{j + 1}_{end}" for j in range(n) for end in ("max", "min"))
 
     def constraint(self, state: QPState) -> Constraint:
-        h = np.empty(12)
+        h = np.empty(len(self._G))
         h[0::2] = self.alpha * (self.q_max - state.q)
         h[1::2] = self.alpha * (state.q - self.q_min)
         return Constraint(self._G, h)
@@ -238,7 +269,7 @@ class JointPositionLimit(Limit):
     def constraint_expr(self, state) -> Constraint:
         import casadi as ca
 
-        h = ca.SX.zeros(12)
+        h = ca.SX.zeros(len(self._G))
         h[0::2] = self.alpha * (ca.DM(self.q_max) - state.q)
         h[1::2] = self.alpha * (state.q - ca.DM(self.q_min))
         return Constraint(self._G, h)
@@ -266,7 +297,8 @@ class ObstacleBarrier(Limit):
             return None
         dist, away = state.offsets[self.index]
         rate = min(self.alpha, 1.0 / state.hold)
-        return Constraint(_row(VB, -away), np.array([rate * (dist - self.r_l - self.margin)]))
+        row = _base_rows(-np.asarray(away)[None], state)
+        return Constraint(row, np.array([rate * (dist - self.r_l - self.margin)]))
 
     def constraint_expr(self, state) -> Constraint | None:
         import casadi as ca
@@ -275,32 +307,65 @@ class ObstacleBarrier(Limit):
             return None
         dist, away = state.offsets[self.index]
         rate = ca.fmin(self.alpha, 1.0 / state.hold)
-        return Constraint(_row_expr(VB, -away.T), rate * (dist - self.r_l - self.margin))
+        row = _base_rows_expr(-away.T, state)
+        return Constraint(row, rate * (dist - self.r_l - self.margin))
 
 
 class SpeedPolygon(Limit):
     """``|v_b| <= V_max``: a polygon of ``sides`` inside the disc at base ticks (rows
-    ``speed[k]``), and the box ``|v_bx|, |v_by| <= V_max`` always."""
+    ``speed[k]``), and on a holonomic base the box ``|v_bx|, |v_by| <= V_max`` always. On a
+    differential base ``v_b`` is the driven point's velocity (``base_map`` times the base
+    variables): the same polygon, through the map."""
 
     name = "speed"
 
-    def __init__(self, v_max: float, sides: int) -> None:
-        self.v_max, self.sides = v_max, sides
+    def __init__(
+        self, v_max: float, sides: int, joints: int = 6, differential: bool = False
+    ) -> None:
+        self.v_max, self.sides, self.differential = v_max, sides, differential
         angles = [2.0 * math.pi * (k + 0.5) / sides for k in range(sides)]
-        G = np.zeros((sides, N_VARS))
-        G[:, VB] = [(math.cos(t), math.sin(t)) for t in angles]
+        self._coeffs = np.array([(math.cos(t), math.sin(t)) for t in angles])
+        n = Layout(joints).n
+        G = np.zeros((sides, n))
+        G[:, VB] = self._coeffs
         self._G, self._h = G, np.full(sides, v_max * math.cos(math.pi / sides))
-        self._box = Box.on(VB, -v_max, v_max)
+        self._box = None if differential else Box.on(VB, -v_max, v_max, n)
         self.rows = tuple(f"speed[{k}]" for k in range(sides))
 
     def constraint(self, state: QPState) -> Constraint | None:
-        return None if state.hold is None else Constraint(self._G, self._h)
+        if state.hold is None:
+            return None
+        if state.base_map is None:
+            return Constraint(self._G, self._h)
+        return Constraint(_base_rows(self._coeffs, state), self._h)
+
+    def constraint_expr(self, state) -> Constraint | None:
+        if state.hold is None or state.base_map is None:
+            return self.constraint(state)  # the rows depend on the tick's kind only
+        return Constraint(_base_rows_expr(self._coeffs, state), self._h)
+
+    def box(self, state: QPState) -> Box | None:
+        return self._box
+
+    box_expr = box  # a constant box
+
+
+class WheelLimit(Limit):
+    """A differential base's own limits: ``|v| <= speed_max`` forward [m/s] and
+    ``|omega| <= turn_rate_max`` [rad/s] (inf: none)."""
+
+    name = "wheels"
+
+    def __init__(self, speed_max: float, turn_rate_max: float, joints: int = 6) -> None:
+        lo, hi = np.full(Layout(joints).n, -np.inf), np.full(Layout(joints).n, np.inf)
+        lo[0], hi[0] = -speed_max, speed_max
+        lo[YAW], hi[YAW] = -turn_rate_max, turn_rate_max
+        self._box = Box(lo, hi)
 
     def box(self, state: QPState) -> Box:
         return self._box
 
-    # the rows and box depend on the tick's kind only, not on the state's values
-    constraint_expr, box_expr = constraint, box
+    box_expr = box  # a constant box
 
 
 class JointSpeedLimit(Limit):
@@ -309,7 +374,8 @@ class JointSpeedLimit(Limit):
     name = "joint_speed"
 
     def __init__(self, qd_max: FloatArray) -> None:
-        self._box = Box.on(QD, -np.asarray(qd_max), np.asarray(qd_max))
+        lay = Layout(len(qd_max))
+        self._box = Box.on(lay.qd, -np.asarray(qd_max), np.asarray(qd_max), lay.n)
 
     def box(self, state: QPState) -> Box:
         return self._box
@@ -322,8 +388,8 @@ class YawRateLimit(Limit):
 
     name = "yaw_rate"
 
-    def __init__(self, yaw_rate_max: float) -> None:
-        self._box = Box.on(YAW, -yaw_rate_max, yaw_rate_max)
+    def __init__(self, yaw_rate_max: float, joints: int = 6) -> None:
+        self._box = Box.on(YAW, -yaw_rate_max, yaw_rate_max, Layout(joints).n)
 
     def box(self, state: QPState) -> Box:
         return self._box
@@ -337,25 +403,49 @@ class ProgressLimit(Limit):
     name = "progress"
 
     def box(self, state: QPState) -> Box:
-        return Box.on(SDOT, 0.0, state.v0 / max(state.path_speed, laws.MIN_PATH_SPEED))
+        lay = Layout.of(state)
+        top = state.v0 / max(state.path_speed, laws.MIN_PATH_SPEED)
+        return Box.on(lay.sdot, 0.0, top, lay.n)
 
     def box_expr(self, state) -> Box:
         import casadi as ca
 
-        return _box_expr(SDOT, 0.0, state.v0 / ca.fmax(state.path_speed, laws.MIN_PATH_SPEED))
+        lay = Layout.of(state)
+        top = state.v0 / ca.fmax(state.path_speed, laws.MIN_PATH_SPEED)
+        return _box_expr(lay.sdot, 0.0, top, lay.n)
 
 
-def default_limits(problem: Problem, settings: QPSettings, qd_max: FloatArray) -> list[Limit]:
-    """The controller's limits for ``problem`` (module docstring), in the QP's row order."""
+def default_limits(
+    problem: Problem,
+    settings: QPSettings,
+    qd_max: FloatArray,
+    q_min: ArrayLike = Q_MIN,
+    q_max: ArrayLike = Q_MAX,
+) -> list[Limit]:
+    """The controller's limits for ``problem`` (module docstring), in the QP's row order,
+    for an arm with the joint limits given (the Puma's by default; its joint count is
+    ``len(qd_max)``). A differential base takes :class:`WheelLimit` for the yaw rate's."""
     a = settings.alpha
     margin = obstacle_margin(problem)
+    joints = len(qd_max)
+    robot = problem.robot
+    differential = robot.base == "differential"
+    if differential:  # (the polygon on the driven point bounds the turn rate by V_max / l_x)
+        turn = problem.gains.v_max / robot.lead_xy()[0]
+        if robot.turn_rate_max is not None:
+            turn = min(turn, robot.turn_rate_max)
+        speed = math.inf if robot.base_speed_max is None else robot.base_speed_max
+        base: Limit = WheelLimit(speed, turn, joints)
+    else:
+        turn = settings.yaw_rate_max
+        base = YawRateLimit(turn, joints)
     return [
-        UpperBand(problem.bands.r_max, a, qd_max, settings.yaw_rate_max),
+        UpperBand(problem.bands.r_max, a, qd_max, turn),
         LowerBand(problem.bands.r_min, a),
-        JointPositionLimit(a),
+        JointPositionLimit(a, q_min, q_max),
         *(ObstacleBarrier(k, problem.field.r_l, margin, a) for k in range(len(problem.obstacles))),
-        SpeedPolygon(problem.gains.v_max, settings.sides),
+        SpeedPolygon(problem.gains.v_max, settings.sides, joints, differential),
         JointSpeedLimit(qd_max),
-        YawRateLimit(settings.yaw_rate_max),
+        base,
         ProgressLimit(),
     ]

@@ -8,7 +8,8 @@ A :class:`Task` gives its term of the cost ``1/2 x' H x + c' x`` at a tick as an
     w_base |v_b|^2 + w_arm |q_dot|^2                 regularisation (:class:`Regularisation`)
     - w_progress |r'_dg| s_dot                      progress along the path (:class:`Progress`)
 
-``v_g = v_b + yaw_rate z x r_gb + J_arm q_dot`` is the gripper's velocity.
+``v_g = v_b + yaw_rate z x r_gb + J_arm q_dot`` is the gripper's velocity (on a differential
+base ``v_b`` is the driven point's, ``base_map`` times the base variables).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from mmopt.control.qp.state import N_VARS, QD, SDOT, VB, YAW, QPState
+from mmopt.control.qp.state import VB, YAW, Layout, QPState
 from mmopt.geometry import FloatArray
 from mmopt.params import QPSettings
 
@@ -55,29 +56,38 @@ class GripperTracking(Task):
         self.weight, self.k_p = float(weight), float(k_p)
 
     def objective(self, state: QPState) -> Objective:
+        lay = Layout.of(state)
         r = state.r_gb
-        M = _BASE_MAP.copy()  # v_g - r'_dg s_dot = M x
-        M[0, YAW], M[1, YAW] = -r[1], r[0]
-        M[:, QD] = state.J_arm
-        M[:, SDOT] = -state.dr_ds
+        M = np.zeros((3, lay.n))  # v_g - r'_dg s_dot = M x
+        if state.base_map is None:
+            M[0, 0] = M[1, 1] = 1.0
+            M[0, YAW], M[1, YAW] = -r[1], r[0]
+        else:
+            M[:2, :3] = state.base_map
+            M[0, YAW] -= r[1]
+            M[1, YAW] += r[0]
+        M[:, lay.qd] = state.J_arm
+        M[:, lay.sdot] = -state.dr_ds
         w = 2.0 * self.weight
         return Objective(w * (M.T @ M), (-w * self.k_p) * (M.T @ state.e))
 
     def objective_expr(self, state) -> Objective:
         import casadi as ca
 
+        lay = Layout.of(state)
         r = state.r_gb
-        M = ca.SX(ca.DM(_BASE_MAP))
-        M[0, YAW], M[1, YAW] = -r[1], r[0]
-        M[:, QD] = state.J_arm
-        M[:, SDOT] = -state.dr_ds
+        M = ca.SX.zeros(3, lay.n)
+        if state.base_map is None:
+            M[0, 0] = M[1, 1] = 1.0
+            M[0, YAW], M[1, YAW] = -r[1], r[0]
+        else:
+            M[:2, :3] = state.base_map
+            M[0, YAW] = M[0, YAW] - r[1]
+            M[1, YAW] = M[1, YAW] + r[0]
+        M[:, lay.qd] = state.J_arm
+        M[:, lay.sdot] = -state.dr_ds
         w = 2.0 * self.weight
         return Objective(w * (M.T @ M), (-w * self.k_p) * (M.T @ state.e))
-
-
-#: The base velocity's part of the gripper velocity map (the rest is filled per tick).
-_BASE_MAP = np.zeros((3, N_VARS))
-_BASE_MAP[:2, VB] = np.eye(2)
 
 
 class Regularisation(Task):
@@ -86,16 +96,17 @@ class Regularisation(Task):
 
     name = "regularisation"
 
-    def __init__(self, w_base: float, w_arm: float) -> None:
-        reg = np.zeros(N_VARS)
+    def __init__(self, w_base: float, w_arm: float, joints: int = 6) -> None:
+        lay = Layout(joints)
+        reg = np.zeros(lay.n)
         reg[VB] = w_base
         reg[YAW] = w_base
-        reg[QD] = w_arm
-        reg[SDOT] = 1e-9
+        reg[lay.qd] = w_arm
+        reg[lay.sdot] = 1e-9
         self._H = 2.0 * np.diag(reg)
 
     def objective(self, state: QPState) -> Objective:
-        return Objective(self._H, np.zeros(N_VARS))
+        return Objective(self._H, np.zeros(len(self._H)))
 
     objective_expr = objective  # a constant term
 
@@ -109,22 +120,24 @@ class Progress(Task):
         self.weight = float(weight)
 
     def objective(self, state: QPState) -> Objective:
-        c = np.zeros(N_VARS)
-        c[SDOT] = -self.weight * state.path_speed
-        return Objective(np.zeros((N_VARS, N_VARS)), c)
+        lay = Layout.of(state)
+        c = np.zeros(lay.n)
+        c[lay.sdot] = -self.weight * state.path_speed
+        return Objective(np.zeros((lay.n, lay.n)), c)
 
     def objective_expr(self, state) -> Objective:
         import casadi as ca
 
-        c = ca.SX.zeros(N_VARS)
-        c[SDOT] = -self.weight * state.path_speed
-        return Objective(np.zeros((N_VARS, N_VARS)), c)
+        lay = Layout.of(state)
+        c = ca.SX.zeros(lay.n)
+        c[lay.sdot] = -self.weight * state.path_speed
+        return Objective(np.zeros((lay.n, lay.n)), c)
 
 
-def default_tasks(settings: QPSettings) -> list[Task]:
-    """The controller's tasks with the weights of ``[qp]``."""
+def default_tasks(settings: QPSettings, joints: int = 6) -> list[Task]:
+    """The controller's tasks with the weights of ``[qp]``, for an arm of ``joints``."""
     return [
         GripperTracking(settings.w_track, settings.k_p),
-        Regularisation(settings.w_base, settings.w_arm),
+        Regularisation(settings.w_base, settings.w_arm, joints),
         Progress(settings.w_progress),
     ]

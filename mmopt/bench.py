@@ -40,7 +40,7 @@ from mmopt.params import Bands, Gains
 from mmopt.problem import Problem, load_problem
 from mmopt.robot import Puma560
 from mmopt.robot.arm import Q_NOMINAL
-from mmopt.robot.model import FLANGE, WholeBody
+from mmopt.robot.model import BASE_SPEED, BASE_YAW_RATE, FLANGE, WholeBody
 from mmopt.robot.urdf import UrdfArmModel
 from mmopt.sim.batch import simulate_batch
 from mmopt.sim.loop import simulate
@@ -328,16 +328,17 @@ def _qp_ticks(
     solver: str = "osqp",
     record: list | None = None,
     pink: _PinkTick | None = None,
+    problem: Problem | None = None,
 ) -> tuple[Problem, QPController, dict[str, float]]:
-    """The paper's problem run by the QP controller on ``solver``, each tick timed from
-    entry to return of base_command/arm_command, and by part: the joints and Jacobian
-    (kinematics), the QP's build, the solve; or, for the ticks the compiled tick answered
-    (DAQP), its one evaluation (each per tick, [us]). ``record``, if a list, collects every
-    tick's QP (the controller then builds each, not compiling the tick). ``pink``, if given
-    (a :class:`_PinkTick`), runs at every arm tick of the loop too, before the controller's
-    tick at even ticks and after it at odd ones, and is timed as ``"pink"``: the two ticks
-    side by side in the same closed loop."""
-    problem = _qp_problem(quick, solver)
+    """The paper's problem (or ``problem``) run by the QP controller on ``solver``, each
+    tick timed from entry to return of base_command/arm_command, and by part: the joints
+    and Jacobian (kinematics), the QP's build, the solve; or, for the ticks the compiled
+    tick answered, its one evaluation (each per tick, [us]). ``record``, if a list,
+    collects every tick's QP (the controller then builds each, not compiling the tick).
+    ``pink``, if given (a :class:`_PinkTick`), runs at every arm tick of the loop too,
+    before the controller's tick at even ticks and after it at odd ones, and is timed as
+    ``"pink"``: the two ticks side by side in the same closed loop."""
+    problem = _qp_problem(quick, solver) if problem is None else problem
     ctrl = QPController(problem, record=record)
     spent = {"tick": 0.0, "kinematics": 0.0, "build": 0.0, "solve": 0.0, "pink": 0.0}
 
@@ -386,11 +387,41 @@ def _qp_ticks(
     return problem, ctrl, per_tick
 
 
+def _whole_body(problem: Problem) -> tuple[Any, str, FloatArray]:
+    """The pinocchio model of ``problem``'s robot that pink is given: the Puma's 9-DOF
+    WholeBody model (a planar base, x, y and yaw, under the arm), or a URDF arm's chain
+    mounted on the same planar base; the frame that follows the path; the start's joints."""
+    import pinocchio as pin
+
+    base = np.array([problem.base_start[0], problem.base_start[1], 0.0])
+    speeds = [BASE_SPEED, BASE_SPEED, BASE_YAW_RATE]
+    if problem.robot.arm != "urdf":
+        body = WholeBody(problem.robot.puma())
+        body.model.velocityLimit[:] = np.r_[speeds, body.puma.qd_max]
+        return body.model, FLANGE, body.configuration(base, Q_NOMINAL)
+    arm = problem.robot.urdf_arm()
+    planar = pin.Model()
+    joint = 0
+    for name, kind in (("base_x", pin.JointModelPX), ("base_y", pin.JointModelPY)):
+        joint = planar.addJoint(joint, kind(), pin.SE3.Identity(), name)
+    joint = planar.addJoint(joint, pin.JointModelRZ(), pin.SE3.Identity(), "base_yaw")
+    planar.addFrame(pin.Frame("mount", joint, 0, pin.SE3.Identity(), pin.FrameType.OP_FRAME))
+    placement = pin.SE3(arm.mount_rotation, arm.mount_translation)
+    model = pin.appendModel(planar, arm.model, planar.getFrameId("mount"), placement)
+    model.velocityLimit[:] = np.r_[speeds, arm.qd_max]
+    model.lowerPositionLimit[:3], model.upperPositionLimit[:3] = -1e3, 1e3
+    frame = arm.model.frames[arm.frame].name
+    return model, frame, np.r_[base, arm.q_nominal]
+
+
 class _PinkTick:
-    """pink's ``solve_ik`` plus integration on mmopt's 9-DOF WholeBody model, one tick per
-    call at the arm's rate: a flange position task at the paper's path's offset at ``s``
-    from its start (as mmopt's gripper tracks it), a posture task, configuration and
-    velocity limits (:meth:`available`: whether pink and the solver are installed)."""
+    """pink's ``solve_ik`` plus integration on the robot's whole-body model
+    (:func:`_whole_body`: the paper's 9-DOF WholeBody model, or a URDF arm on a planar
+    base), one tick per call at the arm's rate: a position task on the gripper frame at the
+    problem's path's offset at ``s`` from its start (as mmopt's gripper tracks it), a
+    posture task, configuration and velocity limits (:meth:`available`: whether pink and
+    the solver are installed). On a differential base pink is given the planar base: it has
+    no nonholonomic constraint (a QP no larger than it would be with one)."""
 
     def __init__(self, problem: Problem, solver: str) -> None:
         import pink
@@ -398,20 +429,16 @@ class _PinkTick:
         from pink.limits import ConfigurationLimit, VelocityLimit
         from pink.tasks import FrameTask, PostureTask
 
-        body = WholeBody(problem.robot.puma())
-        model = body.model
-        model.velocityLimit[:] = np.r_[0.2, 0.2, 0.5, body.puma.qd_max]
-        q0 = body.configuration(
-            np.array([problem.base_start[0], problem.base_start[1], 0.0]), Q_NOMINAL
-        )
+        model, frame, q0 = _whole_body(problem)
         self.config = pink.Configuration(model, model.createData(), q0)
-        self.frame = FrameTask(FLANGE, position_cost=1.0, orientation_cost=0.0)
+        self.frame_name = frame
+        self.frame = FrameTask(frame, position_cost=1.0, orientation_cost=0.0)
         posture = PostureTask(cost=1e-3)
         posture.set_target(q0)
         self.tasks = [self.frame, posture]
         self.limits = [ConfigurationLimit(model), VelocityLimit(model)]
         self.dt = 1.0 / problem.rates.arm_hz
-        self.start = self.config.get_transform_frame_to_world(FLANGE)
+        self.start = self.config.get_transform_frame_to_world(frame)
         self.path, self.solver = problem.path, solver
         self.origin = problem.path.position(0.0)
         self._pink, self._pin = pink, pin
@@ -747,7 +774,55 @@ def bench_qp(quick: bool) -> list[Entry]:
                     f"QP solve, {solver} via qpsolvers ({label})", t, "us", "OSQP kept warm", ours
                 )
             )
-    return entries + _bench_qp_build(quick)
+    return entries + _bench_qp_build(quick) + _bench_qp_robots(quick)
+
+
+#: The committed problems whose robots the per-robot QP benchmark times.
+ROBOT_PROBLEMS = ("ur5_holonomic", "panda_holonomic", "tiago_differential")
+
+
+def _bench_qp_robots(quick: bool) -> list[Entry]:
+    """The QP controller's tick on each robot of :data:`ROBOT_PROBLEMS` (the tick compiled:
+    OSQP kept warm, and DAQP where installed) against pink's on the same model
+    (:class:`_PinkTick`), both at every arm tick of the controller's closed loop, the least
+    of :data:`TICK_ROUNDS` rounds each."""
+    import qpsolvers
+
+    pink_solvers = [k for k in ("quadprog", "daqp") if _PinkTick.available(k)]
+    if not pink_solvers:
+        return []
+    ours_solvers = [k for k in ("osqp", "daqp") if k in qpsolvers.available_solvers]
+    entries = []
+    for name in ROBOT_PROBLEMS:
+        problem = load_problem(PROBLEMS / f"{name}.toml")
+        problem = problem.with_fields({"sim.t_max": 5.0 if quick else 20.0})
+        ours: dict[str, float] = {}
+        pink: dict[str, float] = {}
+        for _ in range(1 if quick else TICK_ROUNDS):
+            for solver in ours_solvers:
+                run = problem.with_fields({"qp.solver": solver})
+                for pink_solver in pink_solvers:
+                    beside = _PinkTick(run, pink_solver)
+                    parts = _qp_ticks(quick, solver, pink=beside, problem=run)[2]
+                    pink[pink_solver] = min(pink.get(pink_solver, math.inf), parts["pink"])
+                    ours[solver] = min(ours.get(solver, math.inf), parts["tick"])
+        fastest = min(pink, key=lambda k: pink[k])
+        robot = problem.robot
+        entries += [
+            Entry.compared(
+                f"QP controller tick, whole, {name} ({robot.arm_name}, {robot.base} base; "
+                f"{solver.upper()}, the tick compiled), in the closed loop",
+                us,
+                "us",
+                f"pink's fastest backend ({fastest}) beside it in the same closed loop, the "
+                "same model (the arm on a planar base)",
+                pink[fastest],
+                at_least=2.0,
+                why="a tick at most 0.5x pink's on the same model",
+            )
+            for solver, us in ours.items()
+        ]
+    return entries
 
 
 def _bench_qp_build(quick: bool) -> list[Entry]:

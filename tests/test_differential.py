@@ -197,7 +197,7 @@ def test_the_verifier_says_what_it_cannot_cover_on_a_robot():
 
     assert not_covered_on(load_problem(PAPER)) == []
     said = not_covered_on(_differential())
-    assert len(said) == 2 and "QP loop's sweep" in said[0] and "heading" in said[1]
+    assert len(said) == 1 and "heading" in said[0]
 
 
 @pytest.mark.slow

@@ -350,15 +350,18 @@ def test_the_osqp_tick_compiled_up_to_the_solve_runs_as_the_ordinary_path(paper_
         assert gap <= 1e-9, f"{column} departs from the ordinary path by {gap:.3g}"
 
 
+@pytest.mark.parametrize(("joints", "theta"), [(6, None), (7, 0.4)])  # the Puma; a TIAGo-like
 @pytest.mark.parametrize("n_obstacles", [0, 2])
 @pytest.mark.parametrize("hold", [None, 0.5])
-def test_one_cases_inputs_are_packed_in_the_order_the_compiled_tick_takes_them(hold, n_obstacles):
+def test_one_cases_inputs_are_packed_in_the_order_the_compiled_tick_takes_them(
+    hold, n_obstacles, joints, theta
+):
     from mmopt.control.qp.compiled_tick import _inputs, _pack
 
     rng = np.random.default_rng(3)
     offsets = [(float(rng.normal()), rng.normal(size=2)) for _ in range(n_obstacles)]
-    parts = [rng.normal(size=k) for k in (3, 3, 3, 2, 2, 6)]
-    inputs = (0.1, hold, *parts, offsets, 0.2, 1.3)
+    parts = [rng.normal(size=k) for k in (3, 3, 3, 2, 2, joints)]
+    inputs = (0.1, hold, *parts, theta, offsets, 0.2, 1.3)
     flat = [np.atleast_1d(p) for p in _inputs(*inputs)]
     arg = np.full(sum(len(p) for p in flat), np.nan)
     _pack(arg, inputs)
@@ -640,8 +643,58 @@ def test_the_qp_controller_serves_n_cases_at_once_as_it_serves_each_alone():
     )
     assert end.completed.tolist() == [False, False, False, True]
     assert ctrl._batch is not None and ctrl.compiled_ticks > 0
-    recovered = 0
-    for k in range(n):
+    _assert_each_alone(problem, s0, starts, together)
+    recovered = sum(rows[-1][4] > 0 for rows in together.rows)
+    assert recovered >= 1  # the start inside R_L needed the recovery QP
+    # its cases are one run's: another run of its own is refused, saying why
+    with pytest.raises(ValueError, match="one controller per run"):
+        run(CaseStack.of([problem]).take([0, 0]), Start(s0[:2], starts[:2]), controller=ctrl)
+
+
+@pytest.mark.parametrize("solver", ["osqp", *(["daqp"] if "daqp" in BACKENDS else [])])
+@pytest.mark.parametrize("name", ["panda_holonomic", "tiago_differential"])
+def test_the_compiled_tick_of_a_urdf_arm_and_a_differential_base_is_the_ordinary_path(name, solver):
+    # The tick compiled with the arm's damped least-squares estimate, its frame Jacobian
+    # and (the TIAGo) the heading's base map in it, against the controller building and
+    # solving each QP from its numpy state (every QP recorded: no compiled tick).
+    problem = load_problem(PROBLEMS / f"{name}.toml")
+    problem = problem.with_fields({"sim.t_max": 15.0, "qp.solver": solver})
+    fast = QPController(problem)
+    trace = simulate(problem, controller=fast)
+    plain = simulate(problem, controller=QPController(problem, record=[]))
+    assert fast.compiled_ticks == fast.solves > 0 and fast.failures == 0
+    for column in ("g_x", "g_y", "g_z", "b_x", "b_y", "b_theta", "s"):
+        gap = np.abs(trace.col(column) - plain.col(column)).max()
+        assert gap <= 1e-7, f"{column} departs from the ordinary path by {gap:.3g}"
+
+
+@pytest.mark.skipif("daqp" not in BACKENDS, reason="daqp not installed")
+def test_a_differential_urdf_robots_cases_are_served_at_once_as_each_alone():
+    from mmopt.sim.cases import CaseStack
+    from mmopt.sim.engine import Start, run
+
+    problem = load_problem(PROBLEMS / "tiago_differential.toml")
+    problem = problem.with_fields({"qp.solver": "daqp", "sim.t_max": 8.0})
+    s0 = np.array([0.0, 0.1, 0.2])
+    starts = np.array(problem.base_start) + np.array([[0.0, 0.0], [0.05, 0.0], [0.0, -0.05]])
+    starts += problem.path.position(s0)[:, :2] - problem.path.position(0.0)[:2]
+    together, ctrl = _Path(3), QPController(problem)
+    run(
+        CaseStack.of([problem]).take([0, 0, 0]),
+        Start(s0, starts),
+        controller=ctrl,
+        observers=[together],
+    )
+    assert ctrl._batch is not None and ctrl.compiled_ticks > 0
+    _assert_each_alone(problem, s0, starts, together)
+
+
+def _assert_each_alone(problem, s0, starts, together):
+    """Each case of a run served at once (``together``'s rows) is its run alone, to 1e-9."""
+    from mmopt.sim.cases import CaseStack
+    from mmopt.sim.engine import Start, run
+
+    for k in range(len(s0)):
         alone = _Path(1)
         one = replace(problem, base_start=tuple(starts[k]), s_start=float(s0[k]))
         run(
@@ -653,8 +706,3 @@ def test_the_qp_controller_serves_n_cases_at_once_as_it_serves_each_alone():
         a, b = np.array(together.rows[k]), np.array(alone.rows[0])
         assert a.shape == b.shape
         assert np.abs(a - b).max() <= 1e-9, f"case {k} departs by {np.abs(a - b).max():.3g}"
-        recovered += a[-1, 4] > 0
-    assert recovered >= 1  # the start inside R_L needed the recovery QP
-    # its cases are one run's: another run of its own is refused, saying why
-    with pytest.raises(ValueError, match="one controller per run"):
-        run(CaseStack.of([problem]).take([0, 0]), Start(s0[:2], starts[:2]), controller=ctrl)

@@ -311,6 +311,19 @@ class UrdfArmModel:
         """:func:`~mmopt.native.bind` of each compiled function, by name and cases' number."""
         return {}
 
+    def kinematics_expr(self, q: Any) -> tuple[Any, Any]:
+        """:meth:`kinematics` of one case as CasADi expressions of the joints ``q`` (n,):
+        the gripper from the shoulder in the base frame (3,) and its Jacobian (3, n)."""
+        return self._symbolic(q)
+
+    def ik_step_expr(self, q: Any, target: Any, null_gain: float = NULL_GAIN) -> Any:
+        """:meth:`ik_step` of one case as a CasADi expression of the joints ``q`` (n,) and
+        the ``target`` (3,), without a speed limit: the joints after the step (n,)."""
+        import casadi as ca
+
+        room = ca.DM.inf(self.dof)
+        return self._step_function()(ca.vertcat(q, target, room, null_gain))
+
     def _symbolic(self, q: Any) -> tuple[Any, Any]:
         """The gripper from the shoulder in the base frame (3,) and its Jacobian (3, n), as
         CasADi expressions of the joints ``q`` (:meth:`Chain.symbolic`, mounted)."""

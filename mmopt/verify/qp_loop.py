@@ -36,7 +36,6 @@ from typing import Any
 import numpy as np
 
 from mmopt.control.qp import QPController, obstacle_margin
-from mmopt.control.qp.controller import tick_compiles
 from mmopt.control.qp.solve import solve_qp
 from mmopt.errors import SolverFailed
 from mmopt.obstacles import obstacle_behaviour
@@ -66,9 +65,6 @@ WINDOW = 5.0
 MAX_DRAWS = 50
 #: Admissible cells a seed's sweep rolls out from (:func:`sweep_cells`).
 SWEEP_CELLS = 128
-#: The sweep's cells a seed where the QP controller serves one rollout at a time
-#: (:func:`serves_at_once`), each rollout a loop of its own.
-SERIAL_SWEEP_CELLS = 16
 #: The replay's length and final window [s].
 REPLAY_HORIZON = 40.0
 REPLAY_WINDOW = 10.0
@@ -167,12 +163,6 @@ def _fast_solver() -> str | None:
         stacklevel=2,
     )
     return None
-
-
-def serves_at_once(problem: Problem) -> bool:
-    """Whether the QP controller serves a search round's rollouts at once on ``problem``'s
-    robot (:func:`rollouts`: its whole tick compiled, :func:`tick_compiles`, on DAQP)."""
-    return tick_compiles(problem) and _fast_solver() == "daqp"
 
 
 def _inside_qp_set(problem: Problem, b0: np.ndarray) -> np.ndarray:

@@ -60,14 +60,7 @@ from mmopt.verify.coverage import coverage
 from mmopt.verify.deadlock import baseline_annealing, baseline_random, search_equilibria
 from mmopt.verify.feasibility import path_feasibility
 from mmopt.verify.qp_loop import REPLAY_HORIZON as QP_REPLAY_HORIZON
-from mmopt.verify.qp_loop import (
-    SERIAL_SWEEP_CELLS,
-    SWEEP_CELLS,
-    explain_stop,
-    search_qp_traps_together,
-    serves_at_once,
-    sweep_cells,
-)
+from mmopt.verify.qp_loop import SWEEP_CELLS, explain_stop, search_qp_traps_together, sweep_cells
 from mmopt.verify.regions import enumeration_report, search_by_regions
 from mmopt.verify.results import (
     UNITS,
@@ -109,12 +102,6 @@ def not_covered_on(problem: Problem) -> list[str]:
     """What the searches cannot cover on ``problem``'s robot, in words (the report's list
     of what is not searched yet)."""
     out = []
-    if not serves_at_once(problem):
-        out.append(
-            f"half the QP loop's sweep: {SERIAL_SWEEP_CELLS} cells a seed on this robot, "
-            f"not {SWEEP_CELLS} (its QP controller serves one rollout at a time; the "
-            "Puma's on a holonomic base serves a search round's at once)"
-        )
     if problem.robot.base == "differential":
         out.append(
             "a differential base's own kinematics in the CasADi mirror (multiple shooting, "
@@ -368,7 +355,7 @@ def _jobs(
                 jobs["shooting", seed] = Job(search_traps_shooting_in, args)
         # the own run's margins in this loop and its restarts: one simulation
         jobs["own run", key] = Job(own_run_restarted, (p, loop))
-    if qp_seeds:  # (none where the QP controller cannot drive the robot)
+    if qp_seeds:
         jobs[("qp traps",)] = Job(search_qp_traps_together, (p, qp_budget, list(range(qp_seeds))))
     for seed in range(qp_seeds):
         jobs["qp sweep", seed] = Job(sweep_cells, (p, qp_sweep_cells, seed))
@@ -389,7 +376,7 @@ def verify(
     trap_budget: int = 3000,
     bound_budget: int = 2000,
     qp_budget: int = 32,
-    qp_sweep_cells: int | None = None,
+    qp_sweep_cells: int = SWEEP_CELLS,
     shooting_budget: int = 1000,
     bound_seeds: int | None = None,
     trap_seeds: int | None = None,
@@ -405,9 +392,7 @@ def verify(
     over ``bound_seeds`` seeds (default: ``seeds``; the trap searches over ``trap_seeds``,
     likewise; at the problem's rates at most ``PAPER_RATE_SEEDS`` of them), and
     ``qp_budget`` the QP-loop trap search's rollouts per seed (over at most ``QP_SEEDS``
-    seeds, each also sweeping ``qp_sweep_cells`` cells of the state space; default
-    ``SWEEP_CELLS``, or ``SERIAL_SWEEP_CELLS`` where the QP controller serves one rollout at
-    a time, :func:`serves_at_once`),
+    seeds, each also sweeping ``qp_sweep_cells`` cells of the state space),
     ``shooting_budget`` multiple shooting's rollout-equivalents per seed
     (:mod:`mmopt.verify.shooting`), ``region_samples`` the path parameters at which the
     region enumeration is exact.
@@ -435,8 +420,6 @@ def verify(
         else None,
     )
     qp_seeds = min(seeds, QP_SEEDS)
-    if qp_sweep_cells is None:
-        qp_sweep_cells = SWEEP_CELLS if serves_at_once(problem) else SERIAL_SWEEP_CELLS
     loop_seeds = {key: _loop_seeds(key, trap_seeds) for key in LOOPS}
     bound_loop_seeds = {key: _loop_seeds(key, bound_seeds) for key in LOOPS}
     jobs = _jobs(

@@ -4,11 +4,12 @@ A tick's work is a chain of small steps: the arm's joints by the nearest IK bran
 Jacobian, the QP of the tasks and limits, its free form, the solve, the check. Each is a
 few numpy calls, and in a Python loop their overhead, not their arithmetic, is the tick's
 time. :func:`tick_expressions` writes the chain up to the solve as one CasADi function per
-structure (base or arm tick, and the obstacles): the IK and the wrist centre's Jacobian of
-:class:`~mmopt.robot.puma560.Puma560` as expressions (``ik_wrist_nearest_expr``,
-``wrist_centre_expr``), the QP assembled from the tasks' and limits' expressions
-(:func:`~mmopt.control.qp.compiled.assemble`), the held variables substituted. Then, by
-the controller's solver:
+structure (base or arm tick, and the obstacles): the arm's joints and Jacobian as
+expressions (:class:`TickArm`: the Puma's nearest IK branch and wrist-centre Jacobian,
+:class:`PumaTickArm`; a URDF arm's damped least-squares steps and frame Jacobian,
+:class:`UrdfTickArm`), turned by a differential base's heading, the QP assembled from the
+tasks' and limits' expressions (:func:`~mmopt.control.qp.compiled.assemble`), the held
+variables substituted. Then, by the controller's solver:
 
 - ``"daqp"`` (:class:`CompiledTick`): DAQP (CasADi's own ``conic`` plugin) on the free
   form, inside the same function, and the largest amount by which the answer breaks a row
@@ -34,12 +35,13 @@ side by side.
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
 
-from mmopt.control.qp.build import free_variables, held_variables
+from mmopt.control.qp.build import WRIST, free_variables, held_variables
 from mmopt.control.qp.compiled import (
     CompiledCache,
     SymbolicState,
@@ -52,18 +54,85 @@ from mmopt.control.qp.compiled import (
 from mmopt.control.qp.limits import Limit
 from mmopt.control.qp.osqp_solver import OSQP_INFTY, Warm
 from mmopt.control.qp.solve import CHECK_TOL
-from mmopt.control.qp.state import N_VARS
+from mmopt.control.qp.state import Layout
 from mmopt.control.qp.tasks import Task
 from mmopt.geometry import FloatArray
 from mmopt.native import bind, native
+from mmopt.robot.arm import Q_NOMINAL
 from mmopt.robot.puma560 import Puma560
+from mmopt.robot.urdf import STEPS_PER_TICK, UrdfArmModel
+
+
+class TickArm(ABC):
+    """The arm's part of a compiled tick: the controller's estimate of its joints from the
+    measured gripper and the gripper's Jacobian, as CasADi expressions (what
+    ``QPController._joints`` and ``_jacobian`` compute).
+
+    Attributes:
+        joints: The arm's joints. joints_held: Those the QP holds (indices among them).
+        nominal: Where the estimate starts (joints,) [rad or m].
+        key: What the expressions depend on, pickled into the compiled functions' key.
+    """
+
+    joints: int
+    joints_held: tuple[int, ...]
+    nominal: FloatArray
+    key: Any
+
+    @abstractmethod
+    def expressions(self, r_gb: Any, q_ref: Any) -> tuple[Any, Any, Any]:
+        """The joints' estimate (joints,), whether it was found (1 or 0) and the
+        gripper's Jacobian (3, joints), from the gripper ``r_gb`` (3,) measured in the
+        base's frame and the last estimate ``q_ref`` (joints,)."""
+
+
+class PumaTickArm(TickArm):
+    """The Puma 560's: the IK branch of the measured wrist centre nearest the last
+    estimate (``ik_wrist_nearest_expr``; the wrist joints kept, and held in the QP) and
+    the wrist centre's Jacobian."""
+
+    joints, joints_held = 6, WRIST
+    nominal = Q_NOMINAL
+
+    def __init__(self, puma: Puma560) -> None:
+        self.puma, self.key = puma, ("puma", puma._wrist)
+
+    def expressions(self, r_gb: Any, q_ref: Any) -> tuple[Any, Any, Any]:
+        import casadi as ca
+
+        puma = self.puma
+        wrist = ca.vertcat(r_gb[0], r_gb[1], r_gb[2] + float(puma.d[0]))
+        q123, ok = puma.ik_wrist_nearest_expr(wrist, q_ref)
+        q = ca.vertcat(q123, q_ref[3:])
+        joints = ca.SX.sym("q", 6)
+        jacobian = ca.jacobian(puma.wrist_centre_expr(joints), joints)
+        return q, ok, ca.Function("wrist_jacobian", [joints], [jacobian])(q)
+
+
+class UrdfTickArm(TickArm):
+    """A URDF arm's: :data:`~mmopt.robot.urdf.STEPS_PER_TICK` damped least-squares steps
+    from the last estimate towards the measured gripper
+    (:meth:`~mmopt.robot.urdf.UrdfArmModel.ik_step_expr`), every joint free, and the
+    frame Jacobian there."""
+
+    joints_held = ()
+
+    def __init__(self, arm: UrdfArmModel, key: Any) -> None:
+        self.arm, self.key = arm, ("urdf", key)
+        self.joints, self.nominal = arm.dof, arm.q_nominal
+
+    def expressions(self, r_gb: Any, q_ref: Any) -> tuple[Any, Any, Any]:
+        q = q_ref
+        for _ in range(STEPS_PER_TICK):
+            q = self.arm.ik_step_expr(q, r_gb)
+        return q, 1.0, self.arm.kinematics_expr(q)[1]
 
 
 class TickAnswer(NamedTuple):
     """One compiled tick's answer: the QP's optimum (the full x), the arm's joints
-    estimated (6,) [rad] and whether the IK found them (else the previous ones), the
-    wrist centre's Jacobian (3, 6) [m/rad], and the largest amount by which x breaks a
-    row or bound of the tick's QP (NaN or inf: no solution)."""
+    estimated (n,) and whether they were found (else the previous ones), the gripper's
+    Jacobian (3, n) in the world's axes, and the largest amount by which x breaks a row or
+    bound of the tick's QP (NaN or inf: no solution)."""
 
     x: FloatArray
     q: FloatArray
@@ -74,9 +143,11 @@ class TickAnswer(NamedTuple):
     solve_time: float = math.nan
 
 
-#: Outputs of the compiled tick, one after another: x, q, ik_ok, J_arm (row by row),
-#: violation.
-_SIZES = (N_VARS, 6, 1, 18, 1)
+def _sizes(joints: int) -> tuple[int, ...]:
+    """The sizes of the compiled tick's outputs, one after another: x, q, ik_ok, J_arm
+    (row by row), violation."""
+    return (Layout(joints).n, joints, 1, 3 * joints, 1)
+
 
 #: Compiled ticks by (tasks, limits, arm and yaw bound pickled; structure).
 _COMPILED = CompiledCache(32)
@@ -91,14 +162,18 @@ def _inputs(
     b_hat: Any,
     v_b: Any,
     q_ref: Any,
+    theta: Any,
     offsets: Sequence[tuple[Any, Any]],
     v0: Any,
     path_speed: Any,
 ) -> list:
     """The compiled tick's inputs in the order of its symbols (:meth:`CompiledTick._compile`):
-    ``hold`` only at base ticks, each obstacle's distance and away direction."""
+    ``hold`` only at base ticks, ``theta`` only on a differential base, each obstacle's
+    distance and away direction."""
     parts = [dt] if hold is None else [dt, hold]
     parts += [r_dg, dr_ds, r_gb, b_hat, v_b, q_ref]
+    if theta is not None:
+        parts.append(theta)
     for dist, away in offsets:
         parts += [dist, away]
     return [*parts, v0, path_speed]
@@ -115,7 +190,7 @@ def _pack(arg: FloatArray, inputs: Sequence[Any]) -> None:
     """One case's inputs written into ``arg`` in :func:`_inputs`' order, each in its place
     (no array made: a tick's arithmetic is smaller than its arrays' making; a test holds
     this against :func:`_inputs`)."""
-    dt, hold, r_dg, dr_ds, r_gb, b_hat, v_b, q_ref, offsets, v0, path_speed = inputs
+    dt, hold, r_dg, dr_ds, r_gb, b_hat, v_b, q_ref, theta, offsets, v0, path_speed = inputs
     arg[0] = dt
     i = 1
     if hold is not None:
@@ -126,8 +201,12 @@ def _pack(arg: FloatArray, inputs: Sequence[Any]) -> None:
     arg[i + 6 : i + 9] = r_gb
     arg[i + 9 : i + 11] = b_hat
     arg[i + 11 : i + 13] = v_b
-    arg[i + 13 : i + 19] = q_ref
-    i += 19
+    n = len(q_ref)
+    arg[i + 13 : i + 13 + n] = q_ref
+    i += 13 + n
+    if theta is not None:
+        arg[i] = theta
+        i += 1
     for dist, away in offsets:
         arg[i] = dist
         arg[i + 1 : i + 3] = away
@@ -141,7 +220,10 @@ class CompiledTick:
 
     Args:
         tasks, limits: The controller's (:func:`~mmopt.control.qp.compiled.compilable`).
-        puma: The arm (its IK and Jacobian). yaw_rate_max: ``[qp] yaw_rate_max`` [rad/s].
+        arm: The arm's joints and Jacobian (:class:`TickArm`).
+        yaw_rate_max: ``[qp] yaw_rate_max`` [rad/s].
+        lead: A differential base's driven point from its axle (l_x, l_y) [m]; None on a
+            holonomic base.
     """
 
     #: The solver the compiled function ends in (part of its cache key).
@@ -150,16 +232,23 @@ class CompiledTick:
     batched = True
 
     def __init__(
-        self, tasks: Sequence[Task], limits: Sequence[Limit], puma: Puma560, yaw_rate_max: float
+        self,
+        tasks: Sequence[Task],
+        limits: Sequence[Limit],
+        arm: TickArm,
+        yaw_rate_max: float,
+        lead: tuple[float, float] | None = None,
     ) -> None:
         if not compilable(tasks, limits):
             raise ValueError("CompiledTick: a task or limit gives no CasADi expression")
-        self.tasks, self.limits, self.puma = list(tasks), list(limits), puma
-        self.yaw_rate_max = float(yaw_rate_max)
+        self.tasks, self.limits, self.arm = list(tasks), list(limits), arm
+        self.yaw_rate_max, self.lead = float(yaw_rate_max), lead
         self._bound: dict[tuple, tuple] = {}  # per structure: (evaluate, arg, out, buffer)
         self._maps: dict[tuple, tuple] = {}  # the same, mapped, per (structure, cases)
-        self._fingerprint = fingerprint(self.tasks, self.limits, puma._wrist, self.yaw_rate_max)
-        self._ends = np.cumsum(_SIZES)[:-1].tolist()
+        self._fingerprint = fingerprint(
+            self.tasks, self.limits, arm.key, self.yaw_rate_max, self.lead
+        )
+        self._ends = np.cumsum(_sizes(arm.joints))[:-1].tolist()
 
     def __call__(
         self,
@@ -171,15 +260,17 @@ class CompiledTick:
         b_hat: FloatArray,
         v_b: FloatArray,
         q_ref: FloatArray,
+        theta: float | None,
         offsets: Sequence[tuple[float, FloatArray]],
         v0: float,
         path_speed: float,
     ) -> TickAnswer:
         """The tick of the controller's state (the fields of
         :class:`~mmopt.control.qp.state.QPState`, with the joints' last estimate
-        ``q_ref`` (6,) in place of ``q`` and ``J_arm``, which it works out)."""
+        ``q_ref`` (n,) in place of ``q`` and ``J_arm``, which it works out, and on a
+        differential base its heading ``theta`` [rad] in place of ``base_map``)."""
         key = (hold is None, len(offsets))
-        inputs = (dt, hold, r_dg, dr_ds, r_gb, b_hat, v_b, q_ref, offsets, v0, path_speed)
+        inputs = (dt, hold, r_dg, dr_ds, r_gb, b_hat, v_b, q_ref, theta, offsets, v0, path_speed)
         return self._answer(key, self._evaluate(key, inputs))
 
     def _evaluate(self, key: tuple, inputs: Sequence[Any]) -> Any:
@@ -200,7 +291,7 @@ class CompiledTick:
     def _answer(self, key: tuple, out: FloatArray) -> TickAnswer:
         """The tick's answer from the function's output ``out`` (copied: it is rewritten)."""
         x, q, ok, J, worst = np.split(out.copy(), self._ends)
-        return TickAnswer(x, q, bool(ok[0]), J.reshape(3, 6), float(worst[0]))
+        return TickAnswer(x, q, bool(ok[0]), J.reshape(3, -1), float(worst[0]))
 
     def batch(
         self,
@@ -212,6 +303,7 @@ class CompiledTick:
         b_hat: FloatArray,
         v_b: FloatArray,
         q_ref: FloatArray,
+        theta: FloatArray | None,
         offsets: Sequence[tuple[FloatArray, FloatArray]],
         v0: FloatArray | float,
         path_speed: FloatArray,
@@ -228,11 +320,13 @@ class CompiledTick:
                 self._maps.pop(next(iter(self._maps)))
             bound = self._maps[key, n] = bind(self._function(key), n)
         evaluate, arg, out, _ = bound
-        parts = _inputs(dt, hold, r_dg, dr_ds, r_gb, b_hat, v_b, q_ref, offsets, v0, path_speed)
+        parts = _inputs(
+            dt, hold, r_dg, dr_ds, r_gb, b_hat, v_b, q_ref, theta, offsets, v0, path_speed
+        )
         np.concatenate([_column(p, n) for p in parts], axis=1, out=arg)
         evaluate()
         x, q, ok, J, worst = np.split(out.copy(), self._ends, axis=1)
-        return TickAnswer(x, q, ok[:, 0] > 0.5, J.reshape(n, 3, 6), worst[:, 0])
+        return TickAnswer(x, q, ok[:, 0] > 0.5, J.reshape(n, 3, -1), worst[:, 0])
 
     def prepare(self, n_obstacles: int) -> None:
         """Compile (or take from the process's cache) and bind both structures of a
@@ -261,7 +355,7 @@ class CompiledTick:
         qp = {"h": ca.Sparsity.dense(n, n), "a": ca.Sparsity.dense(m, n)}
         daqp = ca.conic("tick_daqp", "daqp", qp, {"error_on_fail": False})
         y = daqp(h=H_f, g=g_f, a=A_f, lba=-ca.inf * ca.DM.ones(m), uba=u_f, lbx=lo_f, ubx=up_f)["x"]
-        x = x_held + ca.mtimes(_expansion(ex.free), y)
+        x = x_held + ca.mtimes(_expansion(ex.free, Layout(self.arm.joints).n), y)
         worst = ca.mmax(ca.vertcat(ca.mtimes(G, x) - h, lb - x, x - ub))
         return ca.Function("tick", [arg], [ca.vertcat(x, q, ok, J, worst)])
 
@@ -278,7 +372,7 @@ class CompiledOSQPTick(CompiledTick):
     ordinary way (its fallback tolerance, the recovery QP).
 
     Args:
-        tasks, limits, puma, yaw_rate_max: As :class:`CompiledTick`'s.
+        tasks, limits, arm, yaw_rate_max, lead: As :class:`CompiledTick`'s.
         settings: OSQP's settings (:class:`~mmopt.control.qp.osqp_solver.OSQPSolver`'s).
     """
 
@@ -289,11 +383,12 @@ class CompiledOSQPTick(CompiledTick):
         self,
         tasks: Sequence[Task],
         limits: Sequence[Limit],
-        puma: Puma560,
+        arm: TickArm,
         yaw_rate_max: float,
         settings: dict[str, Any],
+        lead: tuple[float, float] | None = None,
     ) -> None:
-        super().__init__(tasks, limits, puma, yaw_rate_max)
+        super().__init__(tasks, limits, arm, yaw_rate_max, lead)
         self.settings = dict(settings)
         self.warm: dict[tuple, WarmOSQP] = {}
 
@@ -375,7 +470,7 @@ class WarmOSQP(Warm):
             worst = info.prim_res  # a bound on every row's violation (osqp_solver)
             worst = worst if math.isfinite(worst) else math.inf
             x[self.free] = y  # x: the held values, zeros where free
-        J_arm = J.reshape(3, 6).copy()
+        J_arm = J.reshape(3, -1).copy()
         return TickAnswer(
             x, joints.copy(), ok.item() > 0.5, J_arm, worst, info.iter, info.solve_time
         )
@@ -409,39 +504,52 @@ def tick_expressions(tick: CompiledTick, arm_tick: bool, n_obstacles: int) -> Ti
     dt = sym("dt", 1)
     hold = None if arm_tick else sym("hold", 1)
     r_dg, dr_ds, r_gb = sym("r_dg", 3), sym("dr_ds", 3), sym("r_gb", 3)
-    b_hat, v_b, q_ref = sym("b_hat", 2), sym("v_b", 2), sym("q_ref", 6)
+    arm = tick.arm
+    b_hat, v_b, q_ref = sym("b_hat", 2), sym("v_b", 2), sym("q_ref", arm.joints)
+    theta = None if tick.lead is None else sym("theta", 1)
     offsets = tuple((sym(f"dist{k}", 1), sym(f"away{k}", 2)) for k in range(n_obstacles))
     v0, path_speed = sym("v0", 1), sym("path_speed", 1)
-    # the controller's kinematics (QPController._joints and _state)
-    puma = tick.puma
-    wrist = ca.vertcat(r_gb[0], r_gb[1], r_gb[2] + float(puma.d[0]))
-    q123, ok = puma.ik_wrist_nearest_expr(wrist, q_ref)
-    q = ca.vertcat(q123, q_ref[3:])
-    joints = ca.SX.sym("q", 6)
-    jacobian = ca.jacobian(puma.wrist_centre_expr(joints), joints)
-    J = ca.Function("wrist_jacobian", [joints], [jacobian])(q)
+    # the controller's kinematics (QPController._joints, _jacobian, _base_map)
+    base_map = None
+    if theta is None or tick.lead is None:
+        q, ok, J = arm.expressions(r_gb, q_ref)
+    else:
+        c, s = ca.cos(theta), ca.sin(theta)
+        turn = ca.vertcat(ca.horzcat(c, -s, 0), ca.horzcat(s, c, 0), ca.horzcat(0, 0, 1))
+        q, ok, J = arm.expressions(turn.T @ r_gb, q_ref)
+        J = turn @ J
+        lx, ly = tick.lead
+        base_map = turn[:2, :2] @ ca.DM([[1.0, 0.0, -ly], [0.0, 1.0, lx]])
     e = r_dg - r_gb - ca.vertcat(b_hat, 0.0)
-    state = SymbolicState(dt, hold, r_dg, dr_ds, r_gb, e, q, J, b_hat, v_b, offsets, v0, path_speed)
-    held = held_variables(state, tick.yaw_rate_max)  # type: ignore[arg-type]
+    state = SymbolicState(
+        dt, hold, r_dg, dr_ds, r_gb, e, q, J, b_hat, v_b, offsets, v0, path_speed, base_map
+    )
+    held = held_variables(
+        state,  # type: ignore[arg-type]
+        tick.yaw_rate_max,
+        arm.joints_held,
+        differential=theta is not None,
+    )
     index = tuple(held)
     P, c, G, h, lb, ub, _ = assemble(tick.tasks, tick.limits, state, index)
-    free = free_variables(index)[0].tolist()
+    n_vars = Layout(arm.joints).n
+    free = free_variables(index, n_vars)[0].tolist()
     b = ca.vertcat(*(ca.SX(held[i]) for i in index))
-    x_held = ca.SX.zeros(N_VARS)
+    x_held = ca.SX.zeros(n_vars)
     for i, k in enumerate(index):
         x_held[k] = b[i]
     form = free_form_expr((P, c, G, h, lb, ub), index, b)
-    outputs = [*form[:6], x_held, G, h, lb, ub, q, ok, ca.reshape(J.T, -1, 1)]
+    outputs = [*form[:6], x_held, G, h, lb, ub, q, ca.SX(ok), ca.reshape(J.T, -1, 1)]
     outputs = [ca.densify(v) for v in outputs] + [form.slack_set_aside]
     data = ca.Function("tick_data", [ca.vertcat(*parts)], outputs)
     return TickExpressions(data, free, form.G.size1())
 
 
-def _expansion(free: list[int]) -> Any:
-    """The (N_VARS, n) matrix that puts a free solution's entries in their places of x."""
+def _expansion(free: list[int], n_vars: int) -> Any:
+    """The (n_vars, n) matrix that puts a free solution's entries in their places of x."""
     import casadi as ca
 
-    E = ca.DM.zeros(N_VARS, len(free))
+    E = ca.DM.zeros(n_vars, len(free))
     for j, i in enumerate(free):
         E[i, j] = 1.0
     return E

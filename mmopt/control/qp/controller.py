@@ -24,13 +24,19 @@ from mmopt import laws
 from mmopt.control.base import ArmCommand, BaseCommand, Controller
 from mmopt.control.qp.build import WRIST, QPBuild, build_qp, held_variables, wheel_speeds
 from mmopt.control.qp.compiled import CompiledBuild, compilable
-from mmopt.control.qp.compiled_tick import CompiledOSQPTick, CompiledTick
+from mmopt.control.qp.compiled_tick import (
+    CompiledOSQPTick,
+    CompiledTick,
+    PumaTickArm,
+    TickArm,
+    UrdfTickArm,
+)
 from mmopt.control.qp.daqp_solver import DAQPSolver
 from mmopt.control.qp.limits import Limit, default_limits
 from mmopt.control.qp.osqp_solver import OSQPSolver
 from mmopt.control.qp.recovery import recovery_qp
 from mmopt.control.qp.solve import CHECK_TOL, solve_qp
-from mmopt.control.qp.state import QD, SDOT, VB, Layout, QPState
+from mmopt.control.qp.state import VB, YAW, Layout, QPState
 from mmopt.control.qp.tasks import Task, default_tasks
 from mmopt.errors import SolverFailed
 from mmopt.geometry import FloatArray
@@ -40,13 +46,6 @@ from mmopt.robot.arm import Q_NOMINAL
 from mmopt.robot.model import WholeBody
 from mmopt.robot.puma560 import Q_MAX, Q_MIN
 from mmopt.robot.urdf import STEPS_PER_TICK
-
-
-def tick_compiles(problem: Problem) -> bool:
-    """Whether the QP controller compiles its whole tick on ``problem``'s robot
-    (:mod:`.compiled_tick`, the Puma's closed-form IK in it): the Puma 560, or an ideal
-    arm in its kinematics, on a holonomic base. Elsewhere the QP alone is compiled."""
-    return problem.robot.arm != "urdf" and problem.robot.base == "holonomic"
 
 
 class QPController(Controller):
@@ -114,12 +113,17 @@ class QPController(Controller):
         # solve), unless every QP is to be recorded (the records are the ordinary path's
         # QPBuilds)
         self._tick: CompiledTick | None = None
-        if self._compiled is not None and record is None and tick_compiles(problem):
-            args = (self.tasks, self.limits, self.puma, self.settings.yaw_rate_max)
+        self.arm: TickArm = (
+            PumaTickArm(self.puma) if self.urdf is None else UrdfTickArm(self.urdf, robot)
+        )
+        if self._compiled is not None and record is None:
+            args = (self.tasks, self.limits, self.arm, self.settings.yaw_rate_max)
+            lead = self.lead if self.differential else None
             if self.settings.solver == "daqp":
-                self._tick = CompiledTick(*args)
+                self._tick = CompiledTick(*args, lead)
             elif self.settings.solver == "osqp":
-                self._tick = CompiledOSQPTick(*args, OSQPSolver(self.settings.eps).settings)
+                osqp_settings = OSQPSolver(self.settings.eps).settings
+                self._tick = CompiledOSQPTick(*args, osqp_settings, lead)
         if self._tick is not None:
             self._tick.prepare(len(problem.obstacles))
         self.compiled_ticks = 0  # ticks the compiled tick answered
@@ -328,6 +332,7 @@ class QPController(Controller):
                 b_hat,
                 v_b[:2],
                 self.q,
+                float(self._theta[0]) if self.differential else None,
                 offsets,
                 float(p.nominal_speed(s)),
                 math.hypot(*dr_ds),
@@ -382,7 +387,7 @@ class QPController(Controller):
         over them): from the first call with more than one case, on a controller that has
         the compiled tick. (Without it, the default: one case at a time.)"""
         if self._batch is None and n > 1 and self.batched:
-            self._batch = _Cases(n)
+            self._batch = _Cases(n, self.arm.nominal)
         if self._batch is not None and len(self._batch.q) != n:
             raise ValueError(
                 f"this QP controller serves the {len(self._batch.q)} cases of a run and was "
@@ -417,6 +422,7 @@ class QPController(Controller):
             b_hat,
             v_b[:, :2],
             cases.q,
+            self._theta if self.differential else None,
             offsets,
             p.nominal_speed(s),
             np.linalg.norm(dr_ds, axis=-1),
@@ -425,11 +431,15 @@ class QPController(Controller):
         x, q, J = ans.x, ans.q, ans.J_arm
         good = ans.violation <= CHECK_TOL  # (NaN: no solution)
         failed = np.zeros(len(s), dtype=bool)
+        headings = self._theta
         for k in np.flatnonzero(~good):  # the ordinary path, one case
             self.q = cases.q[k].copy()
             failures, recoveries = self.failures, self.recoveries
+            if self.differential:
+                self._theta = headings[k : k + 1]
             state = self._state(float(s[k]), r_b_hat[k], r_gb[k], v_b[k], dt, hold)
             xk = self._solve(state)
+            self._theta = headings
             q[k], J[k] = self.q, state.J_arm
             cases.failures[k] += self.failures - failures
             cases.recoveries[k] += self.recoveries - recoveries
@@ -453,7 +463,13 @@ class QPController(Controller):
             s, r_b_hat, r_gb, np.zeros((n, 3)), 1.0 / p.rates.arm_hz, hold
         )
         v = np.zeros((n, 3))
-        v[:, :2] = np.where(failed[:, None], 0.0, x[:, VB])  # fallback: hold the base
+        moved = x[:, VB]
+        if self.differential:  # the driven point's velocity, base_map x per case
+            lx, ly = self.lead
+            forward, across = x[:, 0] - ly * x[:, YAW], x[:, 1] + lx * x[:, YAW]
+            c, si = np.cos(self._theta), np.sin(self._theta)
+            moved = np.stack((c * forward - si * across, si * forward + c * across), axis=1)
+        v[:, :2] = np.where(failed[:, None], 0.0, moved)  # fallback: hold the base
         nan = np.full((n, 3), np.nan)
         return BaseCommand(v, nan, nan, np.zeros(n, dtype=bool))
 
@@ -462,8 +478,9 @@ class QPController(Controller):
             return super().arm_batch(cases, s, r_b_hat, r_gb, v_b, dt)
         x, failed, J, r_dgb = self._batch_answer(s, r_b_hat, r_gb, v_b, dt, None)
         coordination = laws.coordination_factor(r_dgb, self.problem.bands)
-        s_dot = np.where(failed, 0.0, x[:, SDOT])  # fallback: the reference stops
-        moved = np.einsum("nij,nj->ni", J, x[:, QD]) * dt
+        lay = Layout(J.shape[2])
+        s_dot = np.where(failed, 0.0, x[:, lay.sdot])  # fallback: the reference stops
+        moved = np.einsum("nij,nj->ni", J, x[:, lay.qd]) * dt
         target = r_gb + np.where(failed[:, None], 0.0, moved)  # and the arm holds
         s_next = np.minimum(s + s_dot * dt, self.problem.path.s_end)
         return ArmCommand(s_dot, s_next, coordination, target)
@@ -502,10 +519,10 @@ class QPController(Controller):
 
 class _Cases:
     """What the controller keeps per case when it serves N at once: the joints' estimate
-    (N, 6) [rad] and each case's QPs, failures and recovery QPs so far."""
+    (N, n) and each case's QPs, failures and recovery QPs so far."""
 
-    def __init__(self, n: int) -> None:
-        self.q = np.tile(Q_NOMINAL, (n, 1))
+    def __init__(self, n: int, nominal: FloatArray) -> None:
+        self.q = np.tile(nominal, (n, 1))
         self.solves = np.zeros(n, dtype=np.int64)
         self.failures = np.zeros(n, dtype=np.int64)
         self.recoveries = np.zeros(n, dtype=np.int64)

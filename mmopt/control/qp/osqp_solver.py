@@ -22,7 +22,9 @@ or the residual is above ``CHECK_TOL``, the tick is solved again at :data:`EPS_F
 
 from __future__ import annotations
 
+import io
 import math
+import sys
 import warnings
 from functools import cache
 from typing import Any
@@ -123,12 +125,28 @@ class Warm:
     def solved(self) -> tuple[Any, FloatArray, Any]:
         """OSQP's info, answer and its result (the wrapped object's solution, or the
         wrapper's result) for the data in place."""
-        if self.direct is None:
-            res = self.solver.solve(raise_error=False)
-            return res.info, res.x, res
-        self.direct.solve()
+        out, sys.stdout = sys.stdout, _SILENT  # (OSQP says "Polishing not needed" there)
+        try:
+            if self.direct is None:
+                res = self.solver.solve(raise_error=False)
+                return res.info, res.x, res
+            self.direct.solve()
+        finally:
+            sys.stdout = out
         solution = self.direct.solution
         return self.direct.info, solution.x, solution
+
+
+class _Silent(io.TextIOBase):
+    """A text stream that keeps nothing: where OSQP's own line is sent, which it writes
+    to Python's standard output whatever its ``verbose`` setting, at a solve whose
+    optimum has no active constraint (its polishing then not needed)."""
+
+    def write(self, text: str) -> int:
+        return len(text)
+
+
+_SILENT = _Silent()
 
 
 class WarmStructure(Warm):

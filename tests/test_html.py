@@ -3,6 +3,7 @@
 import base64
 from pathlib import Path
 
+import numpy as np
 import pytest
 from browser import Elements, dom, near, screenshot
 
@@ -117,3 +118,47 @@ def test_the_3d_replay_in_chromium_shows_the_robot(short_run, tmp_path):
     shot = screenshot(page, tmp_path / "replay3d.png", tmp_path / "profile")
     assert near(shot, COLOURS["base"], 0.2) > 500  # the XR4000 base
     assert near(shot, COLOURS["link"], 0.15) > 200  # the Puma's links
+
+
+@pytest.fixture(scope="module", params=["ur5_holonomic", "tiago_differential"])
+def robot_run(request):
+    problem = load_problem(PROBLEMS / f"{request.param}.toml").with_fields({"sim.t_max": 8.0})
+    return problem, simulate(problem)
+
+
+def test_a_urdf_arms_replay_draws_its_meshes_where_the_run_put_its_gripper(robot_run):
+    # Each of the URDF's visual objects is in the scene once, and the meshes are posed by
+    # the same joints, mount and heading as mmopt's gripper: pinocchio's gripper frame,
+    # carried by the pose the replay gives the base, is the trace's gripper.
+    import pinocchio as pin
+
+    from mmopt.replay3d import _Scene, _urdf_scene
+    from mmopt.robot.urdf import load_visuals
+
+    problem, trace = robot_run
+    robot, arm = problem.robot, problem.robot.urdf_arm()
+    model, visuals = load_visuals(robot.model, robot.urdf, arm)
+    scene = _Scene()
+    poses, top = _urdf_scene(scene, problem, trace)
+    shapes = [c for c in scene.commands if b"/mmopt/arm/" in c and b"set_object" in c]
+    assert len(shapes) == len(visuals.geometryObjects)
+    data = model.createData()
+    frame = model.getFrameId(arm.model.frames[arm.frame].name)
+    mounted = pin.SE3(arm.mount_rotation, arm.mount_translation)
+    f = trace.frame
+    for i in np.linspace(0, len(f) - 1, 6).astype(int):
+        base = pin.SE3(poses(int(i))["/mmopt/base"])
+        q = f[[f"q{j}" for j in range(1, arm.dof + 1)]].to_numpy()[i]
+        pin.framesForwardKinematics(model, data, q)
+        drawn = (base * mounted * data.oMf[frame]).translation
+        g = f[["g_x", "g_y", "g_z"]].to_numpy()[i] + np.array([0.0, 0.0, top])
+        assert np.allclose(drawn, g, atol=1e-9), (i, drawn, g)
+
+
+def test_a_urdf_arms_replay_in_chromium_handles_every_mesh(robot_run, tmp_path):
+    problem, trace = robot_run
+    page = write_replay(problem, trace, tmp_path / "replay3d.html")
+    seen = Elements(dom(page, tmp_path / "profile"))
+    assert int(seen.body["data-replay-commands"]) > 20  # every command, every mesh, handled
+    shot = screenshot(page, tmp_path / "replay3d.png", tmp_path / "profile")
+    assert shot.std() > 0.05  # drawn, not a blank page

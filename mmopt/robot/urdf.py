@@ -85,6 +85,27 @@ def load_model(model: str | None, urdf: str | Path | None, field: str = "robot")
         ) from None
 
 
+def load_visuals(
+    model: str | None, urdf: str | Path | None, arm: UrdfArmModel
+) -> tuple[pin.Model, pin.GeometryModel]:
+    """The model and visual objects (meshes and shapes) of ``model`` (example-robot-data)
+    or ``urdf``, reduced as ``arm``'s: its chain's joints free, in its order, the others
+    locked at the neutral configuration (the locked parts drawn where they stand)."""
+    if urdf is not None:
+        full, visuals = pin.buildModelsFromUrdf(
+            str(urdf), [str(Path(urdf).parent)], geometry_types=pin.GeometryType.VISUAL
+        )
+    else:
+        import example_robot_data
+
+        robot = example_robot_data.load(model)
+        full, visuals = robot.model, robot.visual_model
+    locked = [j for j in range(1, full.njoints) if full.names[j] not in arm.names]
+    if not locked:
+        return full, visuals
+    return pin.buildReducedModel(full, visuals, locked, pin.neutral(full))
+
+
 @dataclass(frozen=True)
 class Chain:
     """A serial chain read from a pinocchio model (:meth:`of`): each joint's placement in

@@ -25,6 +25,7 @@ from mmopt import laws, timeopt
 from mmopt.control.qp import CHECK_TOL, QPController, max_violation, solve_qp
 from mmopt.control.qp.build import FreeIndex, build_qp, held_variables, kept_rows
 from mmopt.control.qp.compiled import CompiledBuild
+from mmopt.control.qp.compiled_tick import CompiledOSQPTick
 from mmopt.control.qp.daqp_solver import DAQPSolver
 from mmopt.control.qp.osqp_solver import (
     EPS,
@@ -544,7 +545,7 @@ def _tick_osqp_data(quick: bool) -> list[tuple[Any, tuple[np.ndarray, ...]]]:
     problem = _qp_problem(quick, "osqp")
     ctrl = QPController(problem)
     tick = ctrl._tick
-    assert tick is not None and not tick.batched  # the OSQP tick
+    assert isinstance(tick, CompiledOSQPTick)  # the OSQP tick
     seen: list[tuple[tuple, tuple[np.ndarray, ...]]] = []
     evaluate = tick._evaluate
 

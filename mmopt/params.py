@@ -357,6 +357,11 @@ class QPSettings:
         odometry_noise: The odometry noise (one standard deviation) it allows for there
             [m]. Both are the controller's own assumptions: ``[sim]`` holds the plant's
             truth, which a controller cannot know, and the QP controller does not read it.
+        escape: Eq. (6) carried into the QP: where the reference has stalled over a base
+            period with the base within a period's travel of an obstacle's barrier, that
+            base tick asks the base for ``kappa V_max`` at least (eq. (6)'s speed, from
+            ``[escape]``) along the obstacle's tangent, on the side the path runs
+            (:class:`~mmopt.control.qp.limits.EscapeSpeed`).
     """
 
     w_track: float = 1.0
@@ -371,9 +376,12 @@ class QPSettings:
     yaw_rate_max: float = 0.0
     base_lag: float = 0.0
     odometry_noise: float = 0.0
+    escape: bool = True
 
     def __post_init__(self) -> None:
         _coerce_floats(self, "qp", ("w_track", "k_p", "w_base", "w_arm", "alpha"), positive=True)
+        if not isinstance(self.escape, bool):
+            raise ConfigError("qp.escape", self.escape, "true or false")
         for name in ("base_lag", "odometry_noise"):
             object.__setattr__(self, name, check_non_negative("qp", name, getattr(self, name)))
         if self.eps is not None:

@@ -728,7 +728,7 @@ def parse_problem(
     if (r := top.sub("qp")) is not None:
         nums = ("w_track", "k_p", "w_progress", "w_base", "w_arm", "alpha", "eps", "yaw_rate_max")
         nums += ("base_lag", "odometry_noise")
-        kw = r.kwargs(numbers=nums, strings=("solver",))
+        kw = r.kwargs(numbers=nums, strings=("solver",), booleans=("escape",))
         if (sides := r.integer("sides")) is not None:
             kw["sides"] = sides
         parts["qp"] = r.build(QPSettings, **kw)

@@ -118,6 +118,7 @@ BAD = {
         "at most",
     ),
     "a QP solver that is not installed": (GOOD + '[qp]\nsolver = "nope"\n', "qp.solver", "osqp"),
+    "an escape that is not a switch": (GOOD + "[qp]\nescape = 1\n", "qp.escape", "true or false"),
 }
 
 

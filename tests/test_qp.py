@@ -12,6 +12,7 @@ from mmopt import ConfigError, SolverFailed
 from mmopt.control.qp import (
     CHECK_TOL,
     SDOT,
+    VB,
     QPController,
     free_form,
     max_violation,
@@ -361,7 +362,8 @@ def test_one_cases_inputs_are_packed_in_the_order_the_compiled_tick_takes_them(
     rng = np.random.default_rng(3)
     offsets = [(float(rng.normal()), rng.normal(size=2)) for _ in range(n_obstacles)]
     parts = [rng.normal(size=k) for k in (3, 3, 3, 2, 2, joints)]
-    inputs = (0.1, hold, *parts, theta, offsets, 0.2, 1.3)
+    escape = None if hold is None else rng.normal(size=2)
+    inputs = (0.1, hold, *parts, theta, offsets, 0.2, 1.3, escape)
     flat = [np.atleast_1d(p) for p in _inputs(*inputs)]
     arg = np.full(sum(len(p) for p in flat), np.nan)
     _pack(arg, inputs)
@@ -706,3 +708,37 @@ def _assert_each_alone(problem, s0, starts, together):
         a, b = np.array(together.rows[k]), np.array(alone.rows[0])
         assert a.shape == b.shape
         assert np.abs(a - b).max() <= 1e-9, f"case {k} departs by {np.abs(a - b).max():.3g}"
+
+
+def test_the_qp_escape_asks_the_base_along_the_obstacle_only_where_the_loop_has_stalled():
+    # eq. (6) in the QP: at a base tick after a stalled base period with the base at an
+    # obstacle's barrier, the row t . v_b >= kappa V_max, t the obstacle's tangent on the
+    # side the path runs; a zero row otherwise; none with [qp] escape off
+    from mmopt.control.qp import EscapeSpeed
+
+    problem = load_problem(PROBLEMS / "paper_experiment.toml")
+    ctrl = QPController(problem)
+    (ob,) = problem.obstacles
+    hold, v = 1.0 / problem.rates.base_hz, problem.gains.v_max
+    b = np.array(ob.at) + 0.6 * np.array([-0.8, 0.6])  # 0.6 m from it, up the path
+    at = ob.offset(b)
+    gap = float(at.distance) - problem.field.r_l - ctrl._margin
+    assert 0.0 < gap < v * hold  # within a base period's travel of its barrier
+    offsets = ((at.distance, at.away[:2]),)
+    dr_ds = np.array([1.0, 0.0, 0.0])  # the path runs +x
+    t = ctrl._escape(dr_ds, b, offsets, hold, 0.0)
+    assert np.isclose(np.linalg.norm(t), 1.0) and abs(t @ at.away[:2]) < 1e-12
+    assert t @ dr_ds[:2] > 0.5  # the side the path runs
+    assert not ctrl._escape(dr_ds, b, offsets, hold, 0.01).any()  # not stalled
+    far = b - np.array([1.0, 0.0])
+    assert not ctrl._escape(dr_ds, far, ctrl._offsets(far, hold), hold, 0.0).any()
+    assert ctrl._escape(dr_ds, b, offsets, None, 0.0) is None  # arm ticks
+    off = QPController(problem.with_fields({"qp.escape": False}))
+    assert not any(isinstance(lim, EscapeSpeed) for lim in off.limits)
+    assert off._escape(dr_ds, b, offsets, hold, 0.0) is None
+    # the row holds at the QP's optimum, the base at kappa V_max along t at least
+    state = ctrl._state(0.4, b, np.array([0.55, 0.0, 0.0]), np.zeros(3), 1 / 65, hold, t)
+    build = ctrl.build(state)
+    assert len(build.rows_of(EscapeSpeed)) == 1
+    x = solve_qp(build, EXACT).x
+    assert x[VB] @ t >= problem.escape.kappa * v - 1e-9

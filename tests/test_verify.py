@@ -377,16 +377,20 @@ def test_qp_loop_search_reports_its_coverage_and_the_paper_problems_stop_is_expl
     assert run["evaluations"] == 8  # (a budget this small says nothing of the loop)
     c = coverage(paper, [run["visited"]])
     assert 0 < c.covered_cells <= 8 and 0 < c.fraction < 1
-    # the positive control: the QP loop does stop on the paper's problem (the stop the full
-    # search finds), and the account says why: the lower band and joint 1's upper limit
-    # active at every QP of the last second, s_dot at its bound 0
+    # the positive control: without eq. (6)'s escape the QP loop does stop on the paper's
+    # problem (the stop the full search found), and the account says why: the lower band
+    # and joint 1's upper limit active at every QP of the last second, s_dot at its bound 0
     s0, b0 = 0.368917, np.array([0.616603, 0.259756])
-    assert replay(paper, s0, b0)["confirmed"]
-    why = explain_stop(paper, s0, b0)
+    plain = paper.with_fields({"qp.escape": False})
+    assert replay(plain, s0, b0)["confirmed"]
+    why = explain_stop(plain, s0, b0)
     assert why.ticks > 0 and why.sdot < 1e-9
     assert why.active["band_lower"] == 1.0 and why.active["joint1_max"] == 1.0
     assert why.rho_gb == pytest.approx(paper.bands.r_min, abs=1e-6)
     assert any(k.startswith("s_dot at its lower bound") for k in why.at_bounds)
+    # with it (the default) the base goes round the obstacle and the reference moves on
+    released = replay(paper, s0, b0)
+    assert not released["confirmed"] and released["fraction_of_allowed"] > 0.5
 
 
 def test_the_qp_loop_sweep_rolls_out_one_state_a_cell_and_finds_the_stall():
@@ -863,3 +867,22 @@ def test_the_qp_loop_says_when_its_rollouts_cannot_be_batched(monkeypatch):
     monkeypatch.setattr(qpsolvers, "available_solvers", without)
     with pytest.warns(UserWarning, match=r"one case at a time.*\[qp\]"):
         assert _fast_solver() is None
+
+
+@pytest.mark.slow
+def test_the_qp_loop_search_that_found_the_papers_trap_finds_none_with_the_escape():
+    # mmopt verify's QP-loop searches at their budget (cross-entropy and random states,
+    # 32 rollouts each on 10 seeds; a sweep of 128 cells on each seed): without eq. (6)'s
+    # escape in the QP they find the paper's trap (the positive control), with it none
+    from mmopt.verify.qp_loop import SWEEP_CELLS, search_qp_traps_together, sweep_cells
+    from mmopt.verify.report import QP_SEEDS
+
+    def found(problem) -> int:
+        seeds = list(range(QP_SEEDS))
+        runs = [*search_qp_traps_together(problem, 32, seeds).values()]
+        runs += [sweep_cells(problem, SWEEP_CELLS, seed) for seed in seeds]
+        return sum(r["counterexample"] is not None for r in runs)
+
+    paper = load_problem(PROBLEMS / "paper_experiment.toml")
+    assert found(paper.with_fields({"qp.escape": False})) >= 1
+    assert found(paper) == 0

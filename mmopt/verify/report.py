@@ -34,6 +34,7 @@ import math
 import os
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -96,6 +97,33 @@ NOT_YET = [
     "the QP controller's loop by multiple shooting (its trap searches roll the loop out: "
     "cross-entropy and random states on a small budget, and a sweep of the grid's cells)",
 ]
+
+
+def _qp_verdict(
+    problem: Problem, done: dict, suffix: str, qp_seeds: int, qp_budget: int
+) -> QPTrapVerdict:
+    """The QP loop's verdict from its searches' results in ``done`` (the jobs ``"qp
+    traps" + suffix`` and ``"qp sweep" + suffix``), its first stop explained."""
+    ours = [done["qp traps" + suffix, "cross-entropy", seed] for seed in range(qp_seeds)]
+    rand = [done["qp traps" + suffix, "random", seed] for seed in range(qp_seeds)]
+    swept = [done["qp sweep" + suffix, seed] for seed in range(qp_seeds)]
+    every = ours + rand + swept
+    hits = [QPTrapCounterexample.of(r["counterexample"]) for r in every if r["counterexample"]]
+    return QPTrapVerdict(
+        verdict="violated" if hits else "not found within the budget",
+        definition="a state inside the QP's constraints from which the QP controller's "
+        "loop comes to a stop: over the last 10 s of a "
+        f"{QP_REPLAY_HORIZON:g} s replay (the problem's solver) the reference advances less "
+        "than 1 % of what those 10 s allow",
+        search=MethodSummary.of(ours, budget=qp_budget) if qp_seeds else NOT_RUN,
+        baselines=(
+            (MethodSummary.of(rand, budget=qp_budget), MethodSummary.of(swept)) if qp_seeds else ()
+        ),
+        best_score=min((r["best_score"] for r in every), default=math.nan),
+        counterexample=hits[0] if hits else None,
+        coverage=coverage(problem, [r["visited"] for r in every]),
+        stop=explain_stop(problem, hits[0].s, np.array(hits[0].b)) if hits else None,
+    )
 
 
 def not_covered_on(problem: Problem) -> list[str]:
@@ -359,6 +387,12 @@ def _jobs(
         jobs[("qp traps",)] = Job(search_qp_traps_together, (p, qp_budget, list(range(qp_seeds))))
     for seed in range(qp_seeds):
         jobs["qp sweep", seed] = Job(sweep_cells, (p, qp_sweep_cells, seed))
+    if qp_seeds and p.qp.escape:  # the positive control: the same searches, no escape
+        plain = p.with_fields({"qp.escape": False})
+        seeds_ = list(range(qp_seeds))
+        jobs[("qp traps plain",)] = Job(search_qp_traps_together, (plain, qp_budget, seeds_))
+        for seed in range(qp_seeds):
+            jobs["qp sweep plain", seed] = Job(sweep_cells, (plain, qp_sweep_cells, seed))
     for seed in range(seeds):
         jobs["deadlock", seed] = Job(search_equilibria, (p, budget, seed))
         jobs["deadlock regions", seed] = Job(search_by_regions, (p, budget, seed, region_samples))
@@ -447,7 +481,8 @@ def verify(
     names = list(jobs)
     bar = _Progress(len(jobs), problem.name, progress)
     done = dict(zip(jobs, run_all(list(jobs.values()), workers, scheduler, step), strict=True))
-    for name in [k for k in done if k[0] in ("bounds", "traps", "qp traps")]:  # by seed
+    by_seed = ("bounds", "traps", "qp traps", "qp traps plain")
+    for name in [k for k in done if k[0] in by_seed]:  # by seed
         done |= {(*name[:2], *k): v for k, v in done.pop(name).items()}
     ours = [done["deadlock", seed] for seed in range(seeds)]
     by_regions = [done["deadlock regions", seed] for seed in range(seeds)]
@@ -504,33 +539,11 @@ def verify(
         )
         for key, loop in LOOPS.items()
     }
-    qp_ours = [done["qp traps", "cross-entropy", seed] for seed in range(qp_seeds)]
-    qp_rand = [done["qp traps", "random", seed] for seed in range(qp_seeds)]
-    qp_sweep = [done["qp sweep", seed] for seed in range(qp_seeds)]
-    qp_all = qp_ours + qp_rand + qp_sweep
-    qp_cover = coverage(problem, [r["visited"] for r in qp_all])
-    qp_hits = [
-        QPTrapCounterexample.of(r["counterexample"])
-        for r in qp_all
-        if r["counterexample"] is not None
-    ]
-    qp_loop = QPTrapVerdict(
-        verdict="violated" if qp_hits else "not found within the budget",
-        definition="a state inside the QP's constraints from which the QP controller's "
-        "loop comes to a stop: over the last 10 s of a "
-        f"{QP_REPLAY_HORIZON:g} s replay (the problem's solver) the reference advances less "
-        "than 1 % of what those 10 s allow",
-        search=MethodSummary.of(qp_ours, budget=qp_budget) if qp_seeds else NOT_RUN,
-        baselines=(
-            (MethodSummary.of(qp_rand, budget=qp_budget), MethodSummary.of(qp_sweep))
-            if qp_seeds
-            else ()
-        ),
-        best_score=min((r["best_score"] for r in qp_all), default=math.nan),
-        counterexample=qp_hits[0] if qp_hits else None,
-        coverage=qp_cover,
-        stop=explain_stop(problem, qp_hits[0].s, np.array(qp_hits[0].b)) if qp_hits else None,
-    )
+    qp_loop = _qp_verdict(problem, done, "", qp_seeds, qp_budget)
+    if ("qp sweep plain", 0) in done:
+        plain = problem.with_fields({"qp.escape": False})
+        control = _qp_verdict(plain, done, " plain", qp_seeds, qp_budget)
+        qp_loop = replace(qp_loop, without_escape=control)
     seeds_of = bound_loop_seeds
     bounds = {}
     for prop in BOUND_PROPERTIES:
@@ -929,7 +942,13 @@ def _markdown(r: Verification) -> str:
         f"| no trap of the QP controller's loop | **{qp.verdict}** | "
         + (
             f"{qp.definition}; least progress fraction {qp.best_score:.3g}; states tried in "
-            f"{_cover(qp.coverage)} |"
+            f"{_cover(qp.coverage)}"
+            + (
+                ""
+                if (plain := qp.without_escape) is None
+                else f"; without `[qp] escape` the same searches: {plain.verdict}"
+            )
+            + " |"
             if qp.search.seeds
             else "not searched |"
         ),
@@ -969,14 +988,43 @@ def _markdown(r: Verification) -> str:
 
 
 def _qp_trap_lines(qp: QPTrapVerdict) -> list[str]:
-    """The QP controller's loop: its searches against the baselines, and its stop."""
+    """The QP controller's loop: its searches against the baselines, and its stop; where
+    the QP has eq. (6)'s escape, the same searches on the QP without it beside them (the
+    positive control)."""
+    escape = qp.without_escape is not None
     lines = [
         "",
         "## Trap search of the QP controller's loop",
         "",
         f"The loop: the problem's rates with the QP controller in place of the laws; "
-        f"{qp.definition}. States tried in {_cover(qp.coverage)}; least progress fraction "
-        f"{qp.best_score:.3g}.",
+        f"{qp.definition}."
+        + (
+            " The QP has eq. (6)'s escape (`[qp] escape`): where the reference has stalled "
+            "over a base period at an obstacle's barrier, the base is asked along the "
+            "obstacle's tangent at kappa V_max at least."
+            if escape
+            else ""
+        ),
+        *_qp_search_lines(qp, "###", escape),
+    ]
+    if qp.without_escape is not None:
+        lines += [
+            "",
+            "### The positive control: the same searches on the QP without the escape",
+            "",
+            "`[qp] escape = false`, every other setting the problem's: what these searches "
+            "find where the escape is not there to leave a stop.",
+            *_qp_search_lines(qp.without_escape, "####", False),
+        ]
+    return lines
+
+
+def _qp_search_lines(qp: QPTrapVerdict, level: str, escape: bool) -> list[str]:
+    """One QP-loop verdict's searches, its stop (replayed) and why it stops."""
+    lines = [
+        "",
+        f"Verdict: {qp.verdict}. States tried in {_cover(qp.coverage)}; least progress "
+        f"fraction {qp.best_score:.3g}.",
         "",
         *_arch_header(),
         *(f"| {_arch_row(m)} |" for m in (qp.search, *qp.baselines)),
@@ -997,7 +1045,7 @@ def _qp_trap_lines(qp: QPTrapVerdict) -> list[str]:
         joints = ", ".join(f"{q:.3g}" for q in w.joints)
         lines += [
             "",
-            "### Why it stops",
+            f"{level} Why it stops",
             "",
             f"Where it stops: s = {w.s:.6g}, the base at ({w.b[0]:.4g}, {w.b[1]:.4g}) m, the "
             f"gripper at rho = {w.rho_gb:.4g} m and d = {w.d_gb:.4g} m from the base, "
@@ -1017,7 +1065,14 @@ def _qp_trap_lines(qp: QPTrapVerdict) -> list[str]:
             "leave no direction in which the tracking task and the progress reward together "
             "gain more than they cost, so the one-step QP holds still. It is a boundary "
             "equilibrium of a QP with hard barrier rows (known for control-barrier-function "
-            "QPs), and the QP has nothing like eq. (6)'s perpendicular escape to leave it.",
+            "QPs), "
+            + (
+                "which the escape does not leave: it acts only where the base is within a "
+                "base period's travel of an obstacle's barrier."
+                if escape
+                else "and this QP has nothing like eq. (6)'s perpendicular escape to leave "
+                "it (`[qp] escape` adds it)."
+            ),
         ]
     return lines
 

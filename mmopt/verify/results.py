@@ -528,6 +528,9 @@ class QPTrapVerdict:
     coverage: Coverage
     #: Why the loop stops at the counterexample (:func:`mmopt.verify.qp_loop.explain_stop`).
     stop: QPStop | None = None
+    #: The positive control where the QP has eq. (6)'s escape (``[qp] escape``): the same
+    #: searches on the QP without it.
+    without_escape: QPTrapVerdict | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return _plain(self)

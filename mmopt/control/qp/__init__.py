@@ -11,6 +11,7 @@ from mmopt.control.qp.controller import QPController
 from mmopt.control.qp.limits import (
     Box,
     Constraint,
+    EscapeSpeed,
     JointPositionLimit,
     JointSpeedLimit,
     Limit,
@@ -44,6 +45,7 @@ __all__ = [
     "YAW",
     "Box",
     "Constraint",
+    "EscapeSpeed",
     "FreeForm",
     "GripperTracking",
     "JointPositionLimit",

@@ -62,6 +62,7 @@ class SymbolicState(NamedTuple):
     v0: Any
     path_speed: Any
     base_map: Any = None
+    escape: Any = None
 
 
 def _defines(obj: object, name: str, base: type) -> bool:
@@ -119,6 +120,8 @@ def pack(state: QPState, out: FloatArray | None = None) -> FloatArray:
     parts.append((state.v0, state.path_speed))
     if state.base_map is not None:
         parts.append(state.base_map.ravel())
+    if state.escape is not None:
+        parts.append(state.escape)
     return np.concatenate(parts, out=out)
 
 

@@ -143,6 +143,11 @@ class TickAnswer(NamedTuple):
     solve_time: float = math.nan
 
 
+#: The escape direction of a base tick without one.
+_NO_ESCAPE = np.zeros(2)
+_NO_ESCAPE.flags.writeable = False
+
+
 def _sizes(joints: int) -> tuple[int, ...]:
     """The sizes of the compiled tick's outputs, one after another: x, q, ik_ok, J_arm
     (row by row), violation."""
@@ -166,17 +171,19 @@ def _inputs(
     offsets: Sequence[tuple[Any, Any]],
     v0: Any,
     path_speed: Any,
+    escape: Any = None,
 ) -> list:
     """The compiled tick's inputs in the order of its symbols (:meth:`CompiledTick._compile`):
     ``hold`` only at base ticks, ``theta`` only on a differential base, each obstacle's
-    distance and away direction."""
+    distance and away direction, and at base ticks the ``escape`` direction."""
     parts = [dt] if hold is None else [dt, hold]
     parts += [r_dg, dr_ds, r_gb, b_hat, v_b, q_ref]
     if theta is not None:
         parts.append(theta)
     for dist, away in offsets:
         parts += [dist, away]
-    return [*parts, v0, path_speed]
+    parts += [v0, path_speed]
+    return parts if escape is None else [*parts, escape]
 
 
 def _column(value: Any, n: int) -> FloatArray:
@@ -190,7 +197,7 @@ def _pack(arg: FloatArray, inputs: Sequence[Any]) -> None:
     """One case's inputs written into ``arg`` in :func:`_inputs`' order, each in its place
     (no array made: a tick's arithmetic is smaller than its arrays' making; a test holds
     this against :func:`_inputs`)."""
-    dt, hold, r_dg, dr_ds, r_gb, b_hat, v_b, q_ref, theta, offsets, v0, path_speed = inputs
+    dt, hold, r_dg, dr_ds, r_gb, b_hat, v_b, q_ref, theta, offsets, v0, path_speed, escape = inputs
     arg[0] = dt
     i = 1
     if hold is not None:
@@ -213,6 +220,8 @@ def _pack(arg: FloatArray, inputs: Sequence[Any]) -> None:
         i += 3
     arg[i] = v0
     arg[i + 1] = path_speed
+    if escape is not None:
+        arg[i + 2 : i + 4] = escape
 
 
 class CompiledTick:
@@ -264,13 +273,31 @@ class CompiledTick:
         offsets: Sequence[tuple[float, FloatArray]],
         v0: float,
         path_speed: float,
+        escape: FloatArray | None = None,
     ) -> TickAnswer:
         """The tick of the controller's state (the fields of
         :class:`~mmopt.control.qp.state.QPState`, with the joints' last estimate
         ``q_ref`` (n,) in place of ``q`` and ``J_arm``, which it works out, and on a
-        differential base its heading ``theta`` [rad] in place of ``base_map``)."""
+        differential base its heading ``theta`` [rad] in place of ``base_map``; at a base
+        tick the ``escape`` direction, zeros if None)."""
         key = (hold is None, len(offsets))
-        inputs = (dt, hold, r_dg, dr_ds, r_gb, b_hat, v_b, q_ref, theta, offsets, v0, path_speed)
+        if hold is not None and escape is None:
+            escape = _NO_ESCAPE
+        inputs = (
+            dt,
+            hold,
+            r_dg,
+            dr_ds,
+            r_gb,
+            b_hat,
+            v_b,
+            q_ref,
+            theta,
+            offsets,
+            v0,
+            path_speed,
+            escape,
+        )
         return self._answer(key, self._evaluate(key, inputs))
 
     def _evaluate(self, key: tuple, inputs: Sequence[Any]) -> Any:
@@ -307,6 +334,7 @@ class CompiledTick:
         offsets: Sequence[tuple[FloatArray, FloatArray]],
         v0: FloatArray | float,
         path_speed: FloatArray,
+        escape: FloatArray | None = None,
     ) -> TickAnswer:
         """:meth:`__call__` for N cases at once: (N, ...) arrays (``offsets`` per obstacle,
         distances (N,) and away directions (N, 2)); the compiled function mapped over the
@@ -314,6 +342,8 @@ class CompiledTick:
         arrays."""
         n = len(r_dg)
         key = (hold is None, len(offsets))
+        if hold is not None and escape is None:
+            escape = np.zeros((n, 2))
         bound = self._maps.get((key, n))
         if bound is None:
             if len(self._maps) >= _COMPILED.size:
@@ -321,7 +351,7 @@ class CompiledTick:
             bound = self._maps[key, n] = bind(self._function(key), n)
         evaluate, arg, out, _ = bound
         parts = _inputs(
-            dt, hold, r_dg, dr_ds, r_gb, b_hat, v_b, q_ref, theta, offsets, v0, path_speed
+            dt, hold, r_dg, dr_ds, r_gb, b_hat, v_b, q_ref, theta, offsets, v0, path_speed, escape
         )
         np.concatenate([_column(p, n) for p in parts], axis=1, out=arg)
         evaluate()
@@ -509,6 +539,7 @@ def tick_expressions(tick: CompiledTick, arm_tick: bool, n_obstacles: int) -> Ti
     theta = None if tick.lead is None else sym("theta", 1)
     offsets = tuple((sym(f"dist{k}", 1), sym(f"away{k}", 2)) for k in range(n_obstacles))
     v0, path_speed = sym("v0", 1), sym("path_speed", 1)
+    escape = None if arm_tick else sym("escape", 2)
     # the controller's kinematics (QPController._joints, _jacobian, _base_map)
     base_map = None
     if theta is None or tick.lead is None:
@@ -522,7 +553,7 @@ def tick_expressions(tick: CompiledTick, arm_tick: bool, n_obstacles: int) -> Ti
         base_map = turn[:2, :2] @ ca.DM([[1.0, 0.0, -ly], [0.0, 1.0, lx]])
     e = r_dg - r_gb - ca.vertcat(b_hat, 0.0)
     state = SymbolicState(
-        dt, hold, r_dg, dr_ds, r_gb, e, q, J, b_hat, v_b, offsets, v0, path_speed, base_map
+        dt, hold, r_dg, dr_ds, r_gb, e, q, J, b_hat, v_b, offsets, v0, path_speed, base_map, escape
     )
     held = held_variables(
         state,  # type: ignore[arg-type]

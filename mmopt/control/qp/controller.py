@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -32,7 +33,7 @@ from mmopt.control.qp.compiled_tick import (
     UrdfTickArm,
 )
 from mmopt.control.qp.daqp_solver import DAQPSolver
-from mmopt.control.qp.limits import Limit, default_limits
+from mmopt.control.qp.limits import Limit, default_limits, obstacle_margin
 from mmopt.control.qp.osqp_solver import OSQPSolver
 from mmopt.control.qp.recovery import recovery_qp
 from mmopt.control.qp.solve import CHECK_TOL, solve_qp
@@ -46,6 +47,10 @@ from mmopt.robot.arm import Q_NOMINAL
 from mmopt.robot.model import WholeBody
 from mmopt.robot.puma560 import Q_MAX, Q_MIN
 from mmopt.robot.urdf import STEPS_PER_TICK
+
+#: The reference's speed below which the loop counts as stalled over a base period [m/s]
+#: (:meth:`QPController._escape`).
+STALL = 1e-3
 
 
 class QPController(Controller):
@@ -99,6 +104,8 @@ class QPController(Controller):
             self.joints_held = ()  # every joint moves the gripper
         joints = len(arm_limits[0])
         self.tasks = list(default_tasks(self.settings, joints) if tasks is None else tasks)
+        self._margin = obstacle_margin(problem)
+        self._since = math.inf  # the reference's top speed since the last base tick [m/s]
         self.limits = list(
             default_limits(problem, self.settings, *arm_limits) if limits is None else limits
         )
@@ -213,6 +220,40 @@ class QPController(Controller):
             for o in (ob.offset(b_hat) for ob in self.problem.obstacles)
         )
 
+    def _escape(
+        self,
+        dr_ds: FloatArray,
+        b_hat: FloatArray,
+        offsets: tuple[tuple[Any, FloatArray], ...],
+        hold: float | None,
+        since: Any,
+    ) -> FloatArray | None:
+        """The state's ``escape`` direction at a base tick (None at arm ticks, or with
+        ``[qp] escape`` off): where the reference's top speed since the last base tick,
+        ``since`` [m/s], is below :data:`STALL` and the nearest obstacle's barrier (its R_L
+        plus the QP's margin) is within a base period's travel at V_max, that obstacle's
+        unit tangent on the side the path runs (``dr_ds``, the path's derivative here;
+        ``[escape] side`` where the path runs straight at the obstacle); else zeros. For
+        one base ``b_hat`` (2,) or N (N, 2), ``since`` (N,)."""
+        if hold is None or not self.settings.escape:
+            return None
+        out = np.zeros(np.shape(b_hat))
+        if not offsets:
+            return out
+        p = self.problem
+        slack = np.stack([np.asarray(d, dtype=np.float64) for d, _ in offsets], axis=-1)
+        slack = slack - p.field.r_l - self._margin
+        k = np.argmin(slack, axis=-1)
+        away = np.stack([a for _, a in offsets], axis=-2)  # (..., K, 2)
+        away = np.take_along_axis(away, np.asarray(k)[..., None, None], axis=-2)[..., 0, :]
+        near = np.take_along_axis(slack, np.asarray(k)[..., None], axis=-1)[..., 0]
+        tangent = np.stack((away[..., 1], -away[..., 0]), axis=-1)  # -away turned left
+        side = 1.0 if p.escape.side == "left" else -1.0
+        dot = (np.asarray(dr_ds)[..., :2] * tangent).sum(axis=-1)
+        sign = np.where(dot > 0.0, 1.0, np.where(dot < 0.0, -1.0, side))
+        on = (near < p.gains.v_max * hold) & (np.asarray(since) < STALL)
+        return np.where(on[..., None], sign[..., None] * tangent, out)
+
     def _state(
         self,
         s: float,
@@ -221,7 +262,10 @@ class QPController(Controller):
         v_b: FloatArray,
         dt: float,
         hold: float | None,
+        escape: FloatArray | None = None,
     ) -> QPState:
+        """The QP's state from the controller's view (``escape`` at a base tick: the
+        direction :meth:`_escape` gave; None: zeros)."""
         p = self.problem
         q = self._joints(r_gb)
         r_dg, dr_ds = p.path.position(s), p.path.derivative(s)
@@ -245,6 +289,11 @@ class QPController(Controller):
             v0=float(p.nominal_speed(s)),
             path_speed=math.hypot(dr_ds[0], dr_ds[1], dr_ds[2]),
             base_map=self._base_map(),
+            escape=(
+                escape
+                if escape is not None or hold is None or not self.settings.escape
+                else np.zeros(2)
+            ),
         )
 
     def _jacobian(self, q: FloatArray) -> FloatArray:
@@ -316,12 +365,18 @@ class QPController(Controller):
     ) -> tuple[FloatArray | None, FloatArray, FloatArray, FloatArray]:
         """One tick: the QP's optimum (None: the safe fallback), the Jacobian it used,
         the measured r_gb and ``r_dg - (b_hat, 0)``. By the compiled tick where there is
-        one and its answer keeps every constraint; else built and solved (:meth:`_solve`)."""
+        one and its answer keeps every constraint; else built and solved (:meth:`_solve`).
+        At a base tick the stall since the last one decides eq. (6)'s escape
+        (:meth:`_escape`)."""
+        p = self.problem
+        r_dg = p.path.position(s)
+        b_hat = np.asarray(r_b_hat, dtype=np.float64)[:2]  # (a view: read, not kept)
+        offsets = self._offsets(b_hat, hold)
+        escape = self._escape(p.path.derivative(s), b_hat, offsets, hold, self._since)
+        if hold is not None:
+            self._since = 0.0
         if self._tick is not None:
-            p = self.problem
-            r_dg, dr_ds = p.path.position(s), p.path.derivative(s)
-            b_hat = np.asarray(r_b_hat, dtype=np.float64)[:2]  # (a view: read, not kept)
-            offsets = self._offsets(b_hat, hold)
+            dr_ds = p.path.derivative(s)
             t0 = time.perf_counter()
             ans = self._tick(
                 dt,
@@ -336,6 +391,7 @@ class QPController(Controller):
                 offsets,
                 float(p.nominal_speed(s)),
                 math.hypot(*dr_ds),
+                escape,
             )
             spent = time.perf_counter() - t0
             if ans.violation <= CHECK_TOL:  # (NaN, inf: no solution; done the ordinary way)
@@ -350,7 +406,7 @@ class QPController(Controller):
                 r_dgb = r_dg.copy()
                 r_dgb[:2] -= b_hat
                 return ans.x, ans.J_arm, r_gb[:3], r_dgb  # (r_gb the caller's: read only)
-        state = self._state(s, r_b_hat, r_gb, v_b, dt, hold)
+        state = self._state(s, r_b_hat, r_gb, v_b, dt, hold, escape)
         return self._solve(state), state.J_arm, state.r_gb, state.e + state.r_gb
 
     def base_command(self, s: float, r_b_hat: FloatArray, r_gb: FloatArray) -> BaseCommand:
@@ -372,6 +428,8 @@ class QPController(Controller):
             return ArmCommand(0.0, s, coordination, r_gb.copy())
         lay = Layout(J_arm.shape[1])
         s_dot = float(x[lay.sdot])
+        speed = s_dot * math.hypot(*self.problem.path.derivative(s))
+        self._since = max(self._since, speed)
         target = r_gb + (J_arm @ x[lay.qd]) * dt
         return ArmCommand(s_dot, min(s + s_dot * dt, self.problem.path.s_end), coordination, target)
 
@@ -412,6 +470,9 @@ class QPController(Controller):
         r_dg, dr_ds = p.path.position(s), p.path.derivative(s)
         b_hat = r_b_hat[:, :2]
         offsets = self._offsets(b_hat, hold)
+        escape = self._escape(dr_ds, b_hat, offsets, hold, cases.since)
+        if hold is not None:
+            cases.since = np.zeros(len(s))
         t0 = time.perf_counter()
         ans = self._tick.batch(
             dt,
@@ -426,6 +487,7 @@ class QPController(Controller):
             offsets,
             p.nominal_speed(s),
             np.linalg.norm(dr_ds, axis=-1),
+            escape,
         )
         self.backend_time = (time.perf_counter() - t0) / len(s)
         x, q, J = ans.x, ans.q, ans.J_arm
@@ -437,7 +499,8 @@ class QPController(Controller):
             failures, recoveries = self.failures, self.recoveries
             if self.differential:
                 self._theta = headings[k : k + 1]
-            state = self._state(float(s[k]), r_b_hat[k], r_gb[k], v_b[k], dt, hold)
+            mine = None if escape is None else escape[k]
+            state = self._state(float(s[k]), r_b_hat[k], r_gb[k], v_b[k], dt, hold, mine)
             xk = self._solve(state)
             self._theta = headings
             q[k], J[k] = self.q, state.J_arm
@@ -480,6 +543,10 @@ class QPController(Controller):
         coordination = laws.coordination_factor(r_dgb, self.problem.bands)
         lay = Layout(J.shape[2])
         s_dot = np.where(failed, 0.0, x[:, lay.sdot])  # fallback: the reference stops
+        speed = s_dot * np.linalg.norm(self.problem.path.derivative(s), axis=-1)
+        cases_now = self._batch
+        assert cases_now is not None  # (batch mode)
+        cases_now.since = np.maximum(cases_now.since, speed)
         moved = np.einsum("nij,nj->ni", J, x[:, lay.qd]) * dt
         target = r_gb + np.where(failed[:, None], 0.0, moved)  # and the arm holds
         s_next = np.minimum(s + s_dot * dt, self.problem.path.s_end)
@@ -523,6 +590,7 @@ class _Cases:
 
     def __init__(self, n: int, nominal: FloatArray) -> None:
         self.q = np.tile(nominal, (n, 1))
+        self.since = np.full(n, np.inf)  # the reference's top speed since a base tick
         self.solves = np.zeros(n, dtype=np.int64)
         self.failures = np.zeros(n, dtype=np.int64)
         self.recoveries = np.zeros(n, dtype=np.int64)
@@ -531,4 +599,5 @@ class _Cases:
         out = _Cases.__new__(_Cases)
         out.q, out.solves = self.q[keep], self.solves[keep]
         out.failures, out.recoveries = self.failures[keep], self.recoveries[keep]
+        out.since = self.since[keep]
         return out

@@ -16,6 +16,8 @@ itself per tick, ``g_next >= (1 - alpha dt) g``, linearised at the current state
   polygons too) plus a margin for what the controller cannot see
   (:func:`obstacle_margin`); the base command is held for a base period, over which the
   straight-line motion must keep the half-plane;
+- :class:`EscapeSpeed` (``[qp] escape``): eq. (6) carried into the QP, the base along an
+  obstacle's tangent at ``kappa V_max`` at least where the loop has stalled at its barrier;
 - :class:`SpeedPolygon`: ``|v_b| <= V_max`` as a polygon inside the disc;
 - :class:`JointSpeedLimit`, :class:`YawRateLimit`, :class:`ProgressLimit`: bounds on the
   joint speeds, the yaw rate, and ``0 <= s_dot <= v0 / |r'_dg|``.
@@ -311,6 +313,35 @@ class ObstacleBarrier(Limit):
         return Constraint(row, rate * (dist - self.r_l - self.margin))
 
 
+class EscapeSpeed(Limit):
+    """Eq. (6) carried into the QP, at base ticks: ``t . v_b >= speed |t|``, ``t`` the
+    state's ``escape`` direction (an obstacle's unit tangent where the loop has stalled at
+    its barrier; zeros otherwise, the row then ``0 <= 0``). The base moves along the
+    obstacle at ``speed`` at least, as eq. (6) moves it perpendicular to ``v_ba``: a
+    one-step QP with hard barrier rows otherwise holds still at such a boundary
+    equilibrium."""
+
+    name = "escape"
+
+    def __init__(self, speed: float) -> None:
+        self.speed = float(speed)
+
+    def constraint(self, state: QPState) -> Constraint | None:
+        if state.hold is None or state.escape is None:
+            return None
+        t = np.asarray(state.escape, dtype=np.float64)
+        h = -self.speed * math.hypot(t[0], t[1])
+        return Constraint(_base_rows(-t[None], state), np.array([h]))
+
+    def constraint_expr(self, state) -> Constraint | None:
+        import casadi as ca
+
+        if state.hold is None or state.escape is None:
+            return None
+        t = state.escape
+        return Constraint(_base_rows_expr(-t.T, state), -self.speed * ca.norm_2(t))
+
+
 class SpeedPolygon(Limit):
     """``|v_b| <= V_max``: a polygon of ``sides`` inside the disc at base ticks (rows
     ``speed[k]``), and on a holonomic base the box ``|v_bx|, |v_by| <= V_max`` always. On a
@@ -444,6 +475,7 @@ def default_limits(
         LowerBand(problem.bands.r_min, a),
         JointPositionLimit(a, q_min, q_max),
         *(ObstacleBarrier(k, problem.field.r_l, margin, a) for k in range(len(problem.obstacles))),
+        *([EscapeSpeed(problem.escape.kappa * problem.gains.v_max)] if settings.escape else []),
         SpeedPolygon(problem.gains.v_max, settings.sides, joints, differential),
         JointSpeedLimit(qd_max),
         base,

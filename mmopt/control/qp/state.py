@@ -80,3 +80,4 @@ class QPState(NamedTuple):
     v0: float
     path_speed: float
     base_map: FloatArray | None = None
+    escape: FloatArray | None = None

@@ -201,7 +201,7 @@ def replay(problem: Problem, s0: float, b0: np.ndarray) -> dict[str, Any]:
         "solver_failures": ctrl.failures,
         "confirmed": fraction < TRAP_FRACTION and not trace.info["completed"],
         "command": f"mmopt replay {problem.source} --base {b0[0]:.6g} {b0[1]:.6g} "
-        f"--s {s0:.6g} --controller qp",
+        f"--s {s0:.6g} --controller qp" + ("" if problem.qp.escape else " --set qp.escape=false"),
     }
 
 

@@ -118,14 +118,13 @@ def _crosscheck(args: argparse.Namespace) -> int:
 
 
 def _verify(args: argparse.Namespace) -> int:
-    from mmopt.verify.report import verify
+    from mmopt.verify.report import check_count, verify
 
     counts = ("seeds", "budget", "trap_budget", "bound_budget", "qp_budget", "qp_sweep_cells")
-    counts += ("shooting_budget",)
-    for name in (*counts, "region_samples", "workers"):
-        value = getattr(args, name)
-        if value is not None and value < 1:
-            raise ConfigError(f"--{name.replace('_', '-')}", value, "a count >= 1")
+    for name in (*counts, "shooting_budget", "region_samples"):
+        check_count(name, getattr(args, name), f"--{name.replace('_', '-')}")
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError("--workers", args.workers, "a count >= 1")
     if args.scheduler is not None:
         check_scheduler(args.scheduler)
     problem = load_problem(args.problem)

@@ -277,9 +277,15 @@ def test_verify_writes_its_files_and_the_same_seed_gives_the_same_report(tmp_pat
             == code
         )
     assert "violated: no_deadlock" in capsys.readouterr().err
-    for bad in (("--seeds", "0"), ("--bound-budget", "-1"), ("--workers", "0")):
+    for bad, expected in (
+        (("--seeds", "0"), "a whole number from 1 to 1000"),
+        (("--bound-budget", "-1"), "a whole number from 1 to 1000000"),
+        (("--budget", "1000000000000"), "a whole number from 1 to 1000000"),  # bounded
+        (("--workers", "0"), "a count >= 1"),
+    ):
         assert main(["verify", file, *bad]) == 2
-        assert f"{bad[0]} = {bad[1]}: expected a count >= 1" in capsys.readouterr().err
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err == [f"mmopt verify: {bad[0]} = {bad[1]}: expected {expected}"], err
     reports = [json.loads((tmp_path / o / "verification.json").read_text()) for o in ("a", "b")]
     assert _untimed(reports[0]) == _untimed(reports[1])  # timings aside, the seed's
     html = (tmp_path / "a" / "verification.html").read_text()

@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from mmopt.errors import ConfigError
 from mmopt.htmlpage import render_page
 from mmopt.io import write_json
 from mmopt.parallel import Finished, Job, check_workers, run_all
@@ -97,6 +98,23 @@ NOT_YET = [
     "the QP controller's loop by multiple shooting (its trap searches roll the loop out: "
     "cross-entropy and random states on a small budget, and a sweep of the grid's cells)",
 ]
+
+
+#: The most seeds a search takes (each a process's job).
+MAX_SEEDS = 1000
+#: The most of any other count (evaluations, rollouts, cells, samples per seed): what the
+#: searches keep per evaluation stays within memory (a few hundred bytes each).
+MAX_COUNT = 1_000_000
+
+
+def check_count(name: str, value: Any, flag: str | None = None) -> int:
+    """``value`` as a whole-number count of ``name`` from 1 to its cap (:data:`MAX_SEEDS`
+    for seeds, :data:`MAX_COUNT` for the others); a ConfigError naming ``flag`` (or the
+    name) otherwise."""
+    cap = MAX_SEEDS if name.endswith("seeds") else MAX_COUNT
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or not 1 <= value <= cap:
+        raise ConfigError(flag or name, value, f"a whole number from 1 to {cap}")
+    return int(value)
 
 
 def _qp_verdict(
@@ -437,6 +455,14 @@ def verify(
     (:mod:`mmopt.parallel`); the report is the same either way.
     """
     check_workers(workers)
+    counts = {"seeds": seeds, "budget": budget, "trap_budget": trap_budget}
+    counts |= {"bound_budget": bound_budget, "qp_budget": qp_budget}
+    counts |= {"qp_sweep_cells": qp_sweep_cells, "shooting_budget": shooting_budget}
+    counts |= {"bound_seeds": bound_seeds, "trap_seeds": trap_seeds}
+    counts |= {"region_samples": region_samples}
+    for name, value in counts.items():
+        if value is not None:
+            check_count(name, value)
     if not isinstance(problem, Problem):
         problem = load_problem(problem)
     bound_seeds = seeds if bound_seeds is None else bound_seeds

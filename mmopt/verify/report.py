@@ -455,14 +455,15 @@ def verify(
     (:mod:`mmopt.parallel`); the report is the same either way.
     """
     check_workers(workers)
-    counts = {"seeds": seeds, "budget": budget, "trap_budget": trap_budget}
+    counts: dict[str, int | None] = {"seeds": seeds, "budget": budget}
+    counts["trap_budget"] = trap_budget
     counts |= {"bound_budget": bound_budget, "qp_budget": qp_budget}
     counts |= {"qp_sweep_cells": qp_sweep_cells, "shooting_budget": shooting_budget}
     counts |= {"bound_seeds": bound_seeds, "trap_seeds": trap_seeds}
     counts |= {"region_samples": region_samples}
-    for name, value in counts.items():
+    for count, value in counts.items():
         if value is not None:
-            check_count(name, value)
+            check_count(count, value)
     if not isinstance(problem, Problem):
         problem = load_problem(problem)
     bound_seeds = seeds if bound_seeds is None else bound_seeds

@@ -742,3 +742,18 @@ def test_the_qp_escape_asks_the_base_along_the_obstacle_only_where_the_loop_has_
     assert len(build.rows_of(EscapeSpeed)) == 1
     x = solve_qp(build, EXACT).x
     assert x[VB] @ t >= problem.escape.kappa * v - 1e-9
+
+
+def test_the_escape_direction_of_n_bases_is_each_ones():
+    # the batched form (the compiled tick serving N cases) against one base at a time,
+    # with two obstacles: the nearest one's tangent where it applies, zeros elsewhere
+    problem = load_problem(PROBLEMS / "two_obstacles.toml")
+    ctrl, hold = QPController(problem), 1.0 / problem.rates.base_hz
+    bases = np.array([[0.5, 0.0], [1.0, 0.3], [2.0, -0.4], [1.3, -0.2]])
+    dr_ds = np.tile([1.0, 0.0, 0.0], (len(bases), 1))
+    since = np.array([0.0, 0.0, 0.0, 0.01])  # the last one has not stalled
+    many = ctrl._escape(dr_ds, bases, ctrl._offsets(bases, hold), hold, since)
+    for k, b in enumerate(bases):
+        one = ctrl._escape(dr_ds[k], b, ctrl._offsets(b, hold), hold, since[k])
+        assert np.array_equal(one, many[k]), k
+    assert np.abs(many).sum() > 0 and not many[3].any()

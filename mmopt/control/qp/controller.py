@@ -23,7 +23,7 @@ import numpy as np
 
 from mmopt import laws
 from mmopt.control.base import ArmCommand, BaseCommand, Controller
-from mmopt.control.qp.build import WRIST, QPBuild, build_qp, held_variables, wheel_speeds
+from mmopt.control.qp.build import QPBuild, build_qp, held_variables, wheel_speeds
 from mmopt.control.qp.compiled import CompiledBuild, compilable
 from mmopt.control.qp.compiled_tick import (
     CompiledOSQPTick,
@@ -37,13 +37,12 @@ from mmopt.control.qp.limits import Limit, default_limits, obstacle_margin
 from mmopt.control.qp.osqp_solver import OSQPSolver
 from mmopt.control.qp.recovery import recovery_qp
 from mmopt.control.qp.solve import CHECK_TOL, solve_qp
-from mmopt.control.qp.state import VB, YAW, Layout, QPState
+from mmopt.control.qp.state import VB, Layout, QPState
 from mmopt.control.qp.tasks import Task, default_tasks
 from mmopt.errors import SolverFailed
 from mmopt.geometry import FloatArray
 from mmopt.params import QPSettings
 from mmopt.problem import Problem
-from mmopt.robot.arm import Q_NOMINAL
 from mmopt.robot.model import WholeBody
 from mmopt.robot.puma560 import Q_MAX, Q_MIN
 from mmopt.robot.urdf import STEPS_PER_TICK
@@ -93,17 +92,17 @@ class QPController(Controller):
         self.differential = robot.base == "differential"
         self.lead = robot.lead_xy() if self.differential else (0.0, 0.0)
         self._theta = np.zeros(1)  # the bases' headings, as the loop tells them
+        # the arm as the QP sees it: its joints, those held, its limits (TickArm)
         if self.urdf is None:
             self.body = WholeBody(robot.puma())
             self.puma = self.body.puma
+            self.arm: TickArm = PumaTickArm(self.puma)
             arm_limits = (self.puma.qd_max, np.asarray(Q_MIN), np.asarray(Q_MAX))
-            self.joints_held: tuple[int, ...] = WRIST
         else:
             u = self.urdf
+            self.arm = UrdfTickArm(u, robot)
             arm_limits = (u.qd_max, u.q_min, u.q_max)
-            self.joints_held = ()  # every joint moves the gripper
-        joints = len(arm_limits[0])
-        self.tasks = list(default_tasks(self.settings, joints) if tasks is None else tasks)
+        self.tasks = list(default_tasks(self.settings, self.arm.joints) if tasks is None else tasks)
         self._margin = obstacle_margin(problem)
         self._since = math.inf  # the reference's top speed since the last base tick [m/s]
         self.limits = list(
@@ -120,9 +119,6 @@ class QPController(Controller):
         # solve), unless every QP is to be recorded (the records are the ordinary path's
         # QPBuilds)
         self._tick: CompiledTick | None = None
-        self.arm: TickArm = (
-            PumaTickArm(self.puma) if self.urdf is None else UrdfTickArm(self.urdf, robot)
-        )
         if self._compiled is not None and record is None:
             args = (self.tasks, self.limits, self.arm, self.settings.yaw_rate_max)
             lead = self.lead if self.differential else None
@@ -135,7 +131,7 @@ class QPController(Controller):
             self._tick.prepare(len(problem.obstacles))
         self.compiled_ticks = 0  # ticks the compiled tick answered
         self._batch: _Cases | None = None  # the loop's cases, when served at once
-        self.q = Q_NOMINAL.copy() if self.urdf is None else self.urdf.q_nominal.copy()
+        self.q = np.array(self.arm.nominal, dtype=np.float64)
         self.failures = 0
         self.solves = 0  # QPs posed (base and arm ticks); failures counts those that failed
         self.last_failure = ""
@@ -165,11 +161,17 @@ class QPController(Controller):
 
     def _base_map(self) -> FloatArray | None:
         """A differential base's map (2, 3) from (v, lateral, omega) to the driven point's
-        world velocity, ``R(theta) [[1, 0, -l_y], [0, 1, l_x]]``; None on a holonomic one."""
-        if not self.differential:
-            return None
+        world velocity at the (first) heading; None on a holonomic one."""
+        return self._base_maps(self._theta[0]) if self.differential else None
+
+    def _base_maps(self, theta: FloatArray) -> FloatArray:
+        """``R(theta) [[1, 0, -l_y], [0, 1, l_x]]`` for headings ``theta`` (...,): the
+        maps (..., 2, 3) from a differential base's variables to its driven point's world
+        velocity."""
         lx, ly = self.lead
-        return self._turn()[:2, :2] @ np.array(((1.0, 0.0, -ly), (0.0, 1.0, lx)))
+        c, s = np.cos(theta), np.sin(theta)
+        rotation = np.stack((np.stack((c, -s), -1), np.stack((s, c), -1)), -2)  # (..., 2, 2)
+        return rotation @ np.array(((1.0, 0.0, -ly), (0.0, 1.0, lx)))
 
     def driven_velocity(self, x: FloatArray) -> FloatArray:
         """The world velocity (2,) [m/s] of the base point the laws move, from a solution
@@ -289,11 +291,9 @@ class QPController(Controller):
             v0=float(p.nominal_speed(s)),
             path_speed=math.hypot(dr_ds[0], dr_ds[1], dr_ds[2]),
             base_map=self._base_map(),
-            escape=(
-                escape
-                if escape is not None or hold is None or not self.settings.escape
-                else np.zeros(2)
-            ),
+            escape=np.zeros(2)
+            if escape is None and hold is not None and self.settings.escape
+            else escape,
         )
 
     def _jacobian(self, q: FloatArray) -> FloatArray:
@@ -305,7 +305,7 @@ class QPController(Controller):
     def held(self, state: QPState) -> dict[int, float]:
         """The variables ``state``'s tick holds, for this robot (:func:`held_variables`)."""
         return held_variables(
-            state, self.settings.yaw_rate_max, self.joints_held, self.differential
+            state, self.settings.yaw_rate_max, self.arm.joints_held, self.differential
         )
 
     def build(self, state: QPState) -> QPBuild:
@@ -369,14 +369,14 @@ class QPController(Controller):
         At a base tick the stall since the last one decides eq. (6)'s escape
         (:meth:`_escape`)."""
         p = self.problem
-        r_dg = p.path.position(s)
+        r_dg, dr_ds = p.path.position(s), p.path.derivative(s)
+        path_speed = math.hypot(*dr_ds)
         b_hat = np.asarray(r_b_hat, dtype=np.float64)[:2]  # (a view: read, not kept)
         offsets = self._offsets(b_hat, hold)
-        escape = self._escape(p.path.derivative(s), b_hat, offsets, hold, self._since)
+        escape = self._escape(dr_ds, b_hat, offsets, hold, self._since)
         if hold is not None:
             self._since = 0.0
         if self._tick is not None:
-            dr_ds = p.path.derivative(s)
             t0 = time.perf_counter()
             ans = self._tick(
                 dt,
@@ -390,7 +390,7 @@ class QPController(Controller):
                 float(self._theta[0]) if self.differential else None,
                 offsets,
                 float(p.nominal_speed(s)),
-                math.hypot(*dr_ds),
+                path_speed,
                 escape,
             )
             spent = time.perf_counter() - t0
@@ -403,11 +403,21 @@ class QPController(Controller):
                 if ans.ik_ok:
                     self.q = ans.q
                 self._x = ans.x
+                self._stalled(hold, ans.x, path_speed)
                 r_dgb = r_dg.copy()
                 r_dgb[:2] -= b_hat
                 return ans.x, ans.J_arm, r_gb[:3], r_dgb  # (r_gb the caller's: read only)
         state = self._state(s, r_b_hat, r_gb, v_b, dt, hold, escape)
-        return self._solve(state), state.J_arm, state.r_gb, state.e + state.r_gb
+        x = self._solve(state)
+        self._stalled(hold, x, path_speed)
+        return x, state.J_arm, state.r_gb, state.e + state.r_gb
+
+    def _stalled(self, hold: float | None, x: FloatArray | None, path_speed: float) -> None:
+        """At an arm tick, the reference's speed ``s_dot |r'_dg|`` (s_dot the last
+        variable; 0 where the tick fell back) into the top speed since the last base tick
+        (:meth:`_escape`'s stall)."""
+        if hold is None and x is not None:
+            self._since = max(self._since, float(x[-1]) * path_speed)
 
     def base_command(self, s: float, r_b_hat: FloatArray, r_gb: FloatArray) -> BaseCommand:
         p = self.problem
@@ -428,8 +438,6 @@ class QPController(Controller):
             return ArmCommand(0.0, s, coordination, r_gb.copy())
         lay = Layout(J_arm.shape[1])
         s_dot = float(x[lay.sdot])
-        speed = s_dot * math.hypot(*self.problem.path.derivative(s))
-        self._since = max(self._since, speed)
         target = r_gb + (J_arm @ x[lay.qd]) * dt
         return ArmCommand(s_dot, min(s + s_dot * dt, self.problem.path.s_end), coordination, target)
 
@@ -513,6 +521,9 @@ class QPController(Controller):
         self.solves += int(good.sum())
         self.compiled_ticks += int(good.sum())
         cases.q, cases.solves = q, cases.solves + 1
+        if hold is None:  # the reference's speed into the stall's top speed (_stalled)
+            speed = np.where(failed, 0.0, x[:, -1]) * np.linalg.norm(dr_ds, axis=-1)
+            cases.since = np.maximum(cases.since, speed)
         r_dgb = r_dg.copy()
         r_dgb[:, :2] -= b_hat
         return x, failed, J, r_dgb
@@ -528,10 +539,7 @@ class QPController(Controller):
         v = np.zeros((n, 3))
         moved = x[:, VB]
         if self.differential:  # the driven point's velocity, base_map x per case
-            lx, ly = self.lead
-            forward, across = x[:, 0] - ly * x[:, YAW], x[:, 1] + lx * x[:, YAW]
-            c, si = np.cos(self._theta), np.sin(self._theta)
-            moved = np.stack((c * forward - si * across, si * forward + c * across), axis=1)
+            moved = np.einsum("nij,nj->ni", self._base_maps(self._theta), x[:, :3])
         v[:, :2] = np.where(failed[:, None], 0.0, moved)  # fallback: hold the base
         nan = np.full((n, 3), np.nan)
         return BaseCommand(v, nan, nan, np.zeros(n, dtype=bool))
@@ -543,10 +551,6 @@ class QPController(Controller):
         coordination = laws.coordination_factor(r_dgb, self.problem.bands)
         lay = Layout(J.shape[2])
         s_dot = np.where(failed, 0.0, x[:, lay.sdot])  # fallback: the reference stops
-        speed = s_dot * np.linalg.norm(self.problem.path.derivative(s), axis=-1)
-        cases_now = self._batch
-        assert cases_now is not None  # (batch mode)
-        cases_now.since = np.maximum(cases_now.since, speed)
         moved = np.einsum("nij,nj->ni", J, x[:, lay.qd]) * dt
         target = r_gb + np.where(failed[:, None], 0.0, moved)  # and the arm holds
         s_next = np.minimum(s + s_dot * dt, self.problem.path.s_end)

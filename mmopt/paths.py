@@ -9,6 +9,7 @@ parametrisation. Outside ``[0, s_end]`` the parameter is clamped.
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 from dataclasses import dataclass, field
 from itertools import pairwise
 from typing import Protocol, runtime_checkable
@@ -154,6 +155,7 @@ class PolylinePath:
     _cum: FloatArray = field(init=False, repr=False, compare=False)
     _span: FloatArray = field(init=False, repr=False, compare=False)
     _delta: FloatArray = field(init=False, repr=False, compare=False)
+    _rows: tuple = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         p = _points(self.points, "path.points", 2)
@@ -172,10 +174,21 @@ class PolylinePath:
         # differences position and derivative took point by point, once)
         object.__setattr__(self, "_span", np.diff(self._cum))
         object.__setattr__(self, "_delta", np.diff(p, axis=0))
+        # the same, as floats, for one point at a time (a controller's tick)
+        rows = (self._cum[1:-1], self._cum, self._span, p, self._delta)
+        object.__setattr__(self, "_rows", tuple(a.tolist() for a in rows))
 
     @property
     def s_end(self) -> float:
         return float(self._cum[-1])
+
+    def _one(self, s: float) -> tuple[int, float]:
+        """For one point: its segment and its fraction along it (the arithmetic of the
+        arrays' form, in floats)."""
+        inner, cum, span = self._rows[:3]
+        u = min(max(s, 0.0), cum[-1])
+        i = bisect_right(inner, u)
+        return i, (u - cum[i]) / span[i]
 
     @property
     def length(self) -> float:
@@ -188,11 +201,20 @@ class PolylinePath:
         return u, np.searchsorted(self._cum[1:-1], u, side="right")
 
     def position(self, s: ArrayLike) -> FloatArray:
+        if isinstance(s, float):  # one point: float arithmetic, as the arrays' below
+            i, t = self._one(s)
+            (x, y, z), (dx, dy, dz) = self._rows[3][i], self._rows[4][i]
+            return np.array((x + t * dx, y + t * dy, z + t * dz))
         u, i = self._segment(s)
         t = (u - self._cum[i]) / self._span[i]
         return self._p[i] + t[..., None] * self._delta[i]
 
     def derivative(self, s: ArrayLike) -> FloatArray:
+        if isinstance(s, float):
+            i = self._one(s)[0]
+            span = self._rows[2][i]
+            dx, dy, dz = self._rows[4][i]
+            return np.array((dx / span, dy / span, dz / span))
         _, i = self._segment(s)
         return self._delta[i] / self._span[i][..., None]
 

@@ -28,6 +28,18 @@ def test_derivative_matches_central_differences(name):
 
 
 @pytest.mark.parametrize("name", PATHS)
+def test_one_point_is_the_arrays_answer_to_the_bit(name):
+    """A float ``s`` (a controller's tick) takes the scalar arithmetic where a path has
+    one: the same numbers as the arrays' form, at vertices and beyond both ends too."""
+    path = PATHS[name]
+    s = np.r_[np.linspace(-0.5, path.s_end + 0.5, 301), getattr(path, "_cum", [])]
+    for fn in (path.position, path.derivative):
+        many = fn(s)
+        one = np.array([fn(float(u)) for u in s])
+        np.testing.assert_array_equal(one, many)
+
+
+@pytest.mark.parametrize("name", PATHS)
 def test_arc_length_matches_a_fine_polyline(name):
     path = PATHS[name]
     s = np.linspace(0, path.s_end, 200001)

@@ -258,6 +258,7 @@ class CompiledTick:
             self.tasks, self.limits, arm.key, self.yaw_rate_max, self.lead
         )
         self._ends = np.cumsum(_sizes(arm.joints))[:-1].tolist()
+        self._slices = tuple(map(slice, [0, *self._ends], [*self._ends, None]))
 
     def __call__(
         self,
@@ -317,8 +318,11 @@ class CompiledTick:
 
     def _answer(self, key: tuple, out: FloatArray) -> TickAnswer:
         """The tick's answer from the function's output ``out`` (copied: it is rewritten)."""
-        x, q, ok, J, worst = np.split(out.copy(), self._ends)
-        return TickAnswer(x, q, bool(ok[0]), J.reshape(3, -1), float(worst[0]))
+        x, q, ok, J, worst = self._slices
+        out = out.copy()
+        return TickAnswer(
+            out[x], out[q], bool(out[ok][0]), out[J].reshape(3, -1), float(out[worst][0])
+        )
 
     def batch(
         self,

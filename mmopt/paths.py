@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from bisect import bisect_right
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from itertools import pairwise
 from typing import Protocol, runtime_checkable
 
@@ -293,3 +293,16 @@ def check_height(path: Path, bands: Bands, deliberate: bool = False) -> float:
             "Section 2.1), or path.deliberate = true to run it anyway",
         )
     return margin
+
+
+def raised(path: Path, dz: float) -> Path:
+    """``path`` moved up by ``dz`` [m] (down for a negative one): the same kind, its heights
+    changed where it states them (a sinusoid's ``z``, a polyline's points, a spline's
+    waypoints), so every answer of the path, ``max_abs_z`` too, stays exact."""
+    if isinstance(path, SinusoidPath):
+        return replace(path, z=path.z + dz)
+    if isinstance(path, PolylinePath):
+        return PolylinePath(tuple((x, y, z + dz) for x, y, z in path.points))
+    if isinstance(path, SplinePath):
+        return SplinePath(tuple((x, y, z + dz) for x, y, z in path.waypoints))
+    raise TypeError(f"raised: a path of mmopt.paths, not {type(path).__name__}")

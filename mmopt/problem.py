@@ -58,8 +58,9 @@ from mmopt.params import (
     check_non_negative,
     check_positive,
 )
-from mmopt.paths import Path, PolylinePath, SinusoidPath, SplinePath, check_height
+from mmopt.paths import Path, PolylinePath, SinusoidPath, SplinePath, check_height, raised
 from mmopt.ranges import moved_obstacle, parse_ranges
+from mmopt.robot.model import MOUNT_HEIGHT
 from mmopt.robot.puma560 import QD_MAX, QDD_MAX, Puma560
 from mmopt.robot.reach import derived_bands, sampled_reach
 from mmopt.robot.urdf import UrdfArmModel
@@ -235,6 +236,15 @@ class RobotSettings:
             QDD_MAX if self.qdd_max is None else self.qdd_max,
         )
 
+    def shoulder_height(self) -> float:
+        """The shoulder's height above the floor [m]: a URDF arm's where its mount puts it
+        (the base frame's origin on the floor); the Puma's (and the ideal positioner's in
+        its place) d1 above its mounting surface, :data:`~mmopt.robot.model.MOUNT_HEIGHT`
+        above the floor."""
+        if self.arm == "urdf":
+            return float(self.urdf_arm().shoulder[2])
+        return MOUNT_HEIGHT + float(Puma560().d[0])
+
     def urdf_arm(self) -> UrdfArmModel:
         """The URDF arm of ``model`` or ``urdf`` (:class:`~mmopt.robot.urdf.UrdfArmModel`),
         loaded once per process and settings."""
@@ -288,6 +298,11 @@ class Problem:
             r_dg), or None: on the desired point r_dg(s_start) (zero tracking error).
         heading_start: A differential base's starting heading [rad] (0: along +x).
         deliberate: True if the path is meant to break the height restriction.
+        from_floor: The path and the gripper's start as a file with ``[path] heights =
+            "floor"`` gives them, their heights from the floor (None: from the shoulder,
+            the paper's). Then ``path`` and ``gripper_start`` are made from them, lowered
+            by the robot's shoulder height (:meth:`RobotSettings.shoulder_height`): the
+            task stays where it is in the room when the mount moves.
         source: The file the problem was read from, if any.
         verify_ranges: Parameter ranges and obstacle placements the bound searches may vary
             (``[verify] ranges``; :mod:`mmopt.ranges`).
@@ -312,11 +327,18 @@ class Problem:
     timeopt: TimeOptSettings = dc_field(default_factory=TimeOptSettings)
     verify_ranges: tuple = ()
     deliberate: bool = False
+    from_floor: tuple[Path, tuple[float, float, float] | None] | None = None
     source: str | None = None
     _v0_table: list = dc_field(default_factory=list, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         check_name("name", self.name)
+        if self.from_floor is not None:  # (the shoulder's frame made from the floor's)
+            path, gripper = self.from_floor
+            dz = -self.robot.shoulder_height()
+            object.__setattr__(self, "path", raised(path, dz))
+            if gripper is not None:
+                object.__setattr__(self, "gripper_start", (gripper[0], gripper[1], gripper[2] + dz))
         check_height(self.path, self.bands, self.deliberate)
         if self.robot.arm == "puma560":
             check_bands(self.bands)
@@ -435,14 +457,18 @@ class Problem:
             for limit in {"qd_max", "qdd_max"} - set(self.robot.given_limits):
                 data["robot"].pop(limit, None)
         data["sim"] = _table(self.sim)
-        path = _PATH_KINDS[type(self.path)]
-        data["path"] = {"kind": path, **_table(self.path)}
+        path, gripper = (
+            (self.path, self.gripper_start) if self.from_floor is None else self.from_floor
+        )
+        data["path"] = {"kind": _PATH_KINDS[type(path)], **_table(path)}
+        if self.from_floor is not None:
+            data["path"]["heights"] = "floor"
         if self.deliberate:
             data["path"]["deliberate"] = True
         data["obstacles"] = [_obstacle_data(o) for o in self.obstacles]
         data["start"] = {"base": list(self.base_start), "s": self.s_start}
-        if self.gripper_start is not None:
-            data["start"]["gripper"] = list(self.gripper_start)
+        if gripper is not None:
+            data["start"]["gripper"] = list(gripper)
         if self.heading_start != 0.0:
             data["start"]["heading"] = self.heading_start
         if self.verify_ranges:
@@ -657,6 +683,10 @@ def _in_file(file: str, err: ConfigError) -> ProblemFileError:
     return ProblemFileError(file, err.field, err.value, err.expected)
 
 
+#: Where a path's heights are measured from (``[path] heights``).
+HEIGHTS = ("shoulder", "floor")
+
+
 def _read_path(r: _Reader) -> tuple[Path, bool]:
     kind = r.string("kind", required=True)
     deliberate = bool(r.boolean("deliberate"))
@@ -745,6 +775,9 @@ def parse_problem(
     r = top.sub("path")
     if r is None:
         raise ProblemFileError(file, "path", None, "a [path] table (the desired gripper path)")
+    heights = r.string("heights") or "shoulder"
+    if heights not in HEIGHTS:
+        raise r.error("heights", heights, "one of 'shoulder' (the paper's), 'floor'")
     path, deliberate = _read_path(r)
     obstacles = top.table.pop("obstacles", []) if top._take("obstacles") else []
     if not isinstance(obstacles, list):
@@ -768,6 +801,8 @@ def parse_problem(
             parts["heading_start"] = heading
         r.done()
     top.done()
+    if heights == "floor":
+        parts["from_floor"] = (path, parts.get("gripper_start"))
     try:
         problem = Problem(
             name=name,

@@ -82,7 +82,7 @@ def replay_html(problem: Problem, trace: Trace, fps: float = FPS) -> str:
         legend = f"Grey: the {problem.robot.arm_name} (its URDF's meshes); red: the gripper"
     else:
         body = WholeBody(problem.robot.puma())
-        top = body.mount_height + float(body.puma.d[0])
+        top = problem.robot.shoulder_height()
         _static(scene, problem, trace, body, top)
         poses = _puma_poses(trace, body)
         legend = "Orange: the XR4000 base; grey: the Puma 560; red: the\ngripper (wrist centre)"
@@ -387,7 +387,7 @@ def _urdf_scene(
     arm = robot.urdf_arm()
     model, visuals = load_visuals(robot.model, robot.urdf, arm)
     shoulder = arm.shoulder
-    top = float(shoulder[2])
+    top = robot.shoulder_height()
     _world(scene, problem, trace, top)
     mount = arm.mount_translation
     if mount[2] > PEDESTAL_MIN:  # the arm on a pedestal of the mount's height

@@ -618,3 +618,26 @@ def test_a_write_that_fails_is_one_line_naming_the_path(command, tmp_path, capsy
     assert main([command, str(short), "--out", str(tmp_path / "out"), "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "No space left on device" in err[0] and ".json" in err[0], err
+
+
+def test_a_path_given_from_the_floor_stays_in_the_room_when_the_mount_moves():
+    """``[path] heights = "floor"``: the path (and the gripper's start) are lowered by the
+    shoulder's height, so moving the arm's mount moves the path the laws see, not the task;
+    the file's data keeps the heights from the floor (a round trip gives the same problem)."""
+    ur5 = load_problem(PROBLEMS / "ur5_holonomic.toml")
+    floor = {"path.heights": "floor", "path.z": 0.7, "start.gripper": [0.0, 0.0, 0.65]}
+    low, high = (ur5.with_fields({**floor, "robot.mount": [0.0, 0.0, z]}) for z in (0.40, 0.55))
+    assert high.robot.shoulder_height() - low.robot.shoulder_height() == pytest.approx(0.15)
+    for p in (low, high):
+        assert p.robot.shoulder_height() == pytest.approx(p.robot.mount[2] + 0.089159)
+        assert p.path.z + p.robot.shoulder_height() == pytest.approx(0.7, abs=1e-15)
+        assert p.gripper_start[2] + p.robot.shoulder_height() == pytest.approx(0.65, abs=1e-15)
+        again = parse_problem(p.to_data(), p.source)
+        assert again == p and again.to_data()["path"]["heights"] == "floor"
+    assert high.path.z == pytest.approx(low.path.z - 0.15)
+    paper = load_problem(PROBLEMS / "paper_experiment.toml")  # the Puma: d1 on its mount
+    lifted = paper.with_fields({"path.heights": "floor", "path.z": paper.path.z + 1.3718})
+    assert lifted.path.z == pytest.approx(paper.path.z, abs=1e-12)
+    assert "heights" not in paper.to_data()["path"]  # the paper's: from the shoulder
+    with pytest.raises(ProblemFileError, match=r"path\.heights.*'shoulder'.*'floor'"):
+        ur5.with_fields({"path.heights": "ceiling"})

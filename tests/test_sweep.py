@@ -357,3 +357,18 @@ def test_with_values_keeps_the_files_limit_on_every_number():
         with pytest.raises(ProblemFileError, match="magnitude"):
             paper.with_values({field: value})
     assert paper.with_values({"gains.v_max": 0.25}).gains.v_max == 0.25
+
+
+def test_a_point_axis_plots_the_coordinates_that_move():
+    """A mount-height axis varies the point's z only: the summary's axis is its z column
+    (one axis: a line), not the fixed x and y."""
+    from mmopt.sweep.spec import Axis
+
+    mount = Axis("robot.mount", [[0.0, 0.0, 0.3], [0.0, 0.0, 0.5]])
+    assert mount.columns() == ["robot.mount.x", "robot.mount.y", "robot.mount.z"]
+    assert mount.varying() == ["robot.mount.z"]
+    assert Axis("gains.v_max", [0.2]).varying() == []
+    assert Axis("obstacles[0].at", [[1.0, 0.0], [1.0, 0.1], [1.2, 0.1]]).varying() == [
+        "obstacles[0].at.x",
+        "obstacles[0].at.y",
+    ]

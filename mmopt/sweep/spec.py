@@ -76,6 +76,14 @@ class Axis:
             return [f"{self.field}.{'xyz'[k]}" for k in range(len(v))]
         return [self.field]
 
+    def varying(self) -> list[str]:
+        """The columns of :meth:`columns` whose value changes along the axis (a point's
+        coordinates that move: a mount height's z, not its fixed x and y)."""
+        cols = self.columns()
+        if len(cols) == 1:
+            return cols if len(self.values) > 1 else []
+        return [c for k, c in enumerate(cols) if len({v[k] for v in self.values}) > 1]
+
 
 @dataclass(frozen=True)
 class Sweep:

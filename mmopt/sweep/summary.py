@@ -39,9 +39,9 @@ SPREAD = (
 
 
 def numeric_axes(sweep: Sweep, frame: pd.DataFrame) -> list[str]:
-    """The result columns of the sweep's axes that hold numbers (points give x and y),
-    those of axes with more than one value (an axis of one value fixes a field)."""
-    cols = [c for a in sweep.axes if len(a.values) > 1 for c in a.columns()]
+    """The result columns of the sweep's axes that hold numbers and change along them
+    (a point's coordinates that move; an axis of one value fixes a field)."""
+    cols = [c for a in sweep.axes for c in a.varying()]
     return [c for c in cols if c in frame and pd.api.types.is_numeric_dtype(frame[c])]
 
 

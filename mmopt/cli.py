@@ -317,7 +317,10 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="simulate a problem file, write trace, metrics and figures")
     run.add_argument("problem", help="a problem file (TOML)")
     run.add_argument(
-        "--controller", default="reactive", choices=CONTROLLERS, help="reactive (default) or qp"
+        "--controller",
+        default="reactive",
+        choices=CONTROLLERS,
+        help="reactive (default), qp or mpc",
     )
     run.add_argument("--out", help="output folder (default runs/<problem>/<controller>)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")

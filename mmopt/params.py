@@ -317,6 +317,14 @@ class Rates:
     base_hz: float | None = None
     odometry_hz: float | None = None
 
+    def hz(self) -> tuple[float, float, float]:
+        """The arm's, the base's and the odometry's rates [Hz] (the profile's where unset)."""
+        return (
+            float(self.arm_hz or 0.0),
+            float(self.base_hz or 0.0),
+            float(self.odometry_hz or 0.0),
+        )
+
     def __post_init__(self) -> None:
         check_choice("rates", "profile", self.profile, RATE_PROFILES)
         defaults = dict(
@@ -407,6 +415,83 @@ class QPSettings:
                     + ", ".join(sorted(qpsolvers.available_solvers))
                     + " (pip install 'mmopt[qp]' adds daqp, quadprog and clarabel)",
                 )
+
+
+#: The longest MPC horizon, in stages (``[mpc] horizon / step``).
+MAX_MPC_STAGES = 200
+#: The MPC's QP backends: DAQP (CasADi's), OSQP kept warm, or an installed qpsolvers one.
+MPC_SOLVERS_NOTE = "daqp, osqp or an installed qpsolvers backend"
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """The model-predictive controller's horizon, weights and solver (``[mpc]`` in a
+    problem; :mod:`mmopt.control.mpc`).
+
+    Attributes:
+        horizon: How far ahead it plans [s].
+        step: Its stages' length after the first, which is one arm tick [s].
+        w_track: Weight of the gripper's distance from the path's linearisation at each
+            stage, ``|r_dg(s_k) - r_g,k|^2`` [1/m^2].
+        w_progress: Reward per metre of path the horizon's end reaches [1/m].
+        w_arm: Regularisation of the joint speeds [1/(rad/s)^2].
+        w_base: Regularisation of the base commands [1/(m/s)^2].
+        margin: How far inside the bands and the obstacles' R_L the plan keeps [m] (the
+            linearisations' error and a base tick's surprise).
+        base_lag: The base's first-order velocity lag the controller assumes [s] (its
+            model of the base between odometry samples; ``[sim]`` holds the plant's
+            truth, which the controller does not read).
+        base_accel: The base's acceleration limit the plan keeps [m/s^2] (0: none); the
+            XR4000's assumed figure by default, the time-optimal baselines'
+            (:data:`mmopt.robot.model.BASE_ACCEL_MAX`). The joints keep their
+            ``qdd_max``.
+        solver: ``"daqp"`` (CasADi's plugin, in the compiled call), ``"osqp"`` (kept
+            warm) or an installed qpsolvers backend.
+        eps: OSQP's absolute and relative tolerance.
+    """
+
+    horizon: float = 2.0
+    step: float = 0.2
+    w_track: float = 1e4
+    w_progress: float = 0.3
+    w_arm: float = 1e-3
+    w_base: float = 1e-2
+    margin: float = 0.005
+    base_lag: float = 0.0
+    base_accel: float = 0.5
+    solver: str = "daqp"
+    eps: float = 1e-5
+
+    def __post_init__(self) -> None:
+        _coerce_floats(self, "mpc", ("horizon", "step", "eps"), positive=True)
+        names = ("w_track", "w_progress", "w_arm", "w_base", "margin", "base_lag", "base_accel")
+        for name in names:
+            object.__setattr__(self, name, check_non_negative("mpc", name, getattr(self, name)))
+        if self.step > self.horizon:
+            raise ConfigError("mpc.step", self.step, f"at most the horizon ({self.horizon:g} s)")
+        if self.stages > MAX_MPC_STAGES:
+            raise ConfigError(
+                "mpc.horizon",
+                self.horizon,
+                f"at most {MAX_MPC_STAGES} stages of mpc.step = {self.step:g} s",
+            )
+        if not isinstance(self.solver, str):
+            raise ConfigError("mpc.solver", self.solver, MPC_SOLVERS_NOTE)
+        if self.solver not in ("daqp", "osqp"):
+            import qpsolvers  # only here: 0.3 s to import
+
+            if self.solver not in qpsolvers.available_solvers:
+                raise ConfigError(
+                    "mpc.solver",
+                    self.solver,
+                    "daqp, osqp or an installed qpsolvers backend: "
+                    + ", ".join(sorted(qpsolvers.available_solvers)),
+                )
+
+    @property
+    def stages(self) -> int:
+        """The horizon's stages: one arm tick, then ``step`` after step to ``horizon``."""
+        return 1 + math.ceil(self.horizon / self.step - 1e-9)
 
 
 #: The finest time-optimal grid a problem may ask for (the default is 400).

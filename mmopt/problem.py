@@ -49,6 +49,7 @@ from mmopt.params import (
     Bands,
     Escape,
     Gains,
+    MPCSettings,
     ObstacleField,
     QPSettings,
     Rates,
@@ -69,7 +70,7 @@ from mmopt.robot.workspace import reach as puma_reach
 from mmopt.timeopt import gripper_profile
 
 #: The sections :meth:`Problem.with_values` sets by :func:`dataclasses.replace`.
-_SECTIONS = ("bands", "field", "gains", "escape", "rates", "robot", "qp", "timeopt", "sim")
+_SECTIONS = ("bands", "field", "gains", "escape", "rates", "robot", "qp", "mpc", "timeopt", "sim")
 
 
 @dataclass(frozen=True)
@@ -324,6 +325,7 @@ class Problem:
     sim: SimSettings = dc_field(default_factory=SimSettings)
     robot: RobotSettings = dc_field(default_factory=RobotSettings)
     qp: QPSettings = dc_field(default_factory=QPSettings)
+    mpc: MPCSettings = dc_field(default_factory=MPCSettings)
     timeopt: TimeOptSettings = dc_field(default_factory=TimeOptSettings)
     verify_ranges: tuple = ()
     deliberate: bool = False
@@ -451,7 +453,7 @@ class Problem:
         data: dict[str, Any] = {"name": self.name}
         if self.description:
             data["description"] = self.description
-        for key in ("bands", "field", "gains", "escape", "rates", "robot", "qp", "timeopt"):
+        for key in ("bands", "field", "gains", "escape", "rates", "robot", "qp", "mpc", "timeopt"):
             data[key] = _table(getattr(self, key))
         if self.robot.arm == "urdf":  # a URDF arm's own limits stay its URDF's, not data
             for limit in {"qd_max", "qdd_max"} - set(self.robot.given_limits):
@@ -762,6 +764,10 @@ def parse_problem(
         if (sides := r.integer("sides")) is not None:
             kw["sides"] = sides
         parts["qp"] = r.build(QPSettings, **kw)
+    if (r := top.sub("mpc")) is not None:
+        nums = ("horizon", "step", "w_track", "w_progress", "w_arm", "w_base", "margin")
+        kw = r.kwargs(numbers=(*nums, "base_lag", "base_accel", "eps"), strings=("solver",))
+        parts["mpc"] = r.build(MPCSettings, **kw)
     if (r := top.sub("timeopt")) is not None:
         kw = r.kwargs(numbers=("gripper_speed", "gripper_accel", "base_accel"))
         if (n := r.integer("grid")) is not None:

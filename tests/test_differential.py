@@ -142,10 +142,10 @@ def test_the_qp_controllers_base_map_is_the_unicycles_driven_point(theta, lx, ly
 
     def point(t: float) -> np.ndarray:  # the driven point after t [s] of (v, omega)
         th = theta + omega * t
-        if abs(omega) > 1e-12:
-            axle = (v / omega) * np.array([np.sin(th) - np.sin(theta), np.cos(theta) - np.cos(th)])
-        else:
-            axle = v * t * np.array([np.cos(theta), np.sin(theta)])
+        # the arc's chord, (v / omega) 2 sin(omega t / 2) along theta + omega t / 2, written
+        # without the cancellation of sin(th) - sin(theta) at small omega
+        mid = theta + 0.5 * omega * t
+        axle = v * t * np.sinc(omega * t / (2 * np.pi)) * np.array([np.cos(mid), np.sin(mid)])
         c, s = np.cos(th), np.sin(th)
         return axle + np.array([c * lx - s * ly, s * lx + c * ly])
 

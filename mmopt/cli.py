@@ -113,7 +113,7 @@ def _crosscheck(args: argparse.Namespace) -> int:
     out = _out(args.out, RUNS / problem.name / "crosscheck")
     crosscheck(problem, out, progress=not args.quiet)
     print((out / "crosscheck.md").read_text(encoding="utf-8"))
-    print(f"wrote {out}/ (crosscheck.md, crosscheck.json, figures, both runs)")
+    print(f"wrote {out}/ (crosscheck.md, crosscheck.json, figures, each controller's run)")
     return 0
 
 
@@ -337,7 +337,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.set_defaults(func=_run)
 
-    cross = sub.add_parser("crosscheck", help="both controllers on a problem, compared")
+    cross = sub.add_parser(
+        "crosscheck", help="the reactive, QP and MPC controllers on a problem, compared"
+    )
     cross.add_argument("problem", help="a problem file (TOML)")
     cross.add_argument("--out", help="output folder (default runs/<problem>/crosscheck)")
     cross.add_argument("--quiet", action="store_true", help="no progress bars")

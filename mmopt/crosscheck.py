@@ -1,8 +1,11 @@
-"""``mmopt crosscheck``: the reactive controller and the QP controller on the same problem.
+"""``mmopt crosscheck``: the reactive, the QP and the MPC controller on the same problem.
 
-Two comparisons. Side by side: both controllers run in the same simulator and their
-metrics are tabled (completion, tracking error, clearance, the gripper's rho and d from the
-base, base path length and effort, stalls, solver failures). Pointwise: on states sampled
+Two comparisons. Side by side: the three controllers run in the same simulator and their
+metrics are tabled (completion, T_final over the reactive run's time-optimal T*, tracking
+error, eq. (14)'s band margin, clearance, the gripper's rho and d from the base, base path
+length and effort, stalls, solver failures, each controller's tick time: median and 99th
+percentile of its base and arm ticks, timed where the loop calls them); a controller that
+refuses the problem's robot is named with its reason. Pointwise: on states sampled
 from the reactive run, both base commands are computed from the same state; the reactive
 command is tested against the QP's feasible set (its base rows: obstacle half-planes with
 their margin, the speed polygon; the band rows do not involve the base), and the states
@@ -11,6 +14,7 @@ where the two differ most are listed with what each controller was doing there.
 
 from __future__ import annotations
 
+import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,6 +22,8 @@ from typing import Any
 import numpy as np
 
 from mmopt import laws
+from mmopt.control.base import Controller
+from mmopt.control.factory import make_controller
 from mmopt.control.qp import (
     JointPositionLimit,
     ObstacleBarrier,
@@ -26,7 +32,7 @@ from mmopt.control.qp import (
     solve_qp,
 )
 from mmopt.control.reactive import ReactiveController
-from mmopt.errors import SolverFailed
+from mmopt.errors import ConfigError, SolverFailed
 from mmopt.experiment import RunResult, run_problem
 from mmopt.htmlpage import write_page
 from mmopt.io import cell, write_json
@@ -38,6 +44,7 @@ from mmopt.sim.trace import Trace
 COMPARED = {
     "completed": "",
     "t_final": "s",
+    "t_final_over_t_star": "",
     "max_tracking_error": "m",
     "median_tracking_error": "m",
     "min_obstacle_clearance": "m",
@@ -45,10 +52,45 @@ COMPARED = {
     "max_d_gb": "m",
     "base_path_length": "m",
     "base_effort": "m^2/s",
+    "bound14_margin": "m",
     "stall_time": "s",
     "solver_failures": "",
     "max_lateral_speed": "m/s",
+    "tick_median": "ms",
+    "tick_p99": "ms",
 }
+#: The controllers compared, in the report's order.
+CONTROLLERS = ("reactive", "qp", "mpc")
+
+
+class TickTimer:
+    """The wall time of each of a controller's ticks, as the loop calls them (its batch
+    forms: one call a tick for all the cases) [s]; put in place by :meth:`timing`."""
+
+    def __init__(self) -> None:
+        self.seconds: list[float] = []
+
+    def timing(self, controller: Controller) -> Controller:
+        """``controller`` with its ticks timed into :attr:`seconds` (itself, changed)."""
+        for name in ("base_batch", "arm_batch"):
+            fn = getattr(controller, name)
+
+            def timed(*args: Any, _fn: Any = fn) -> Any:
+                t0 = time.perf_counter()
+                try:
+                    return _fn(*args)
+                finally:
+                    self.seconds.append(time.perf_counter() - t0)
+
+            setattr(controller, name, timed)
+        return controller
+
+    def summary(self) -> dict[str, float | None]:
+        """The ticks' median and 99th percentile [ms] (None without a tick)."""
+        if not self.seconds:
+            return {"tick_median": None, "tick_p99": None}
+        ms = 1e3 * np.asarray(self.seconds)
+        return {"tick_median": float(np.median(ms)), "tick_p99": float(np.percentile(ms, 99))}
 
 
 @dataclass(frozen=True)
@@ -165,12 +207,17 @@ class Crosscheck:
 
     Attributes:
         problem: The problem's name.
-        runs: Each controller's run metrics (``"reactive"``, ``"qp"``).
+        runs: Each controller's run metrics (``"reactive"``, ``"qp"``, ``"mpc"``: those
+            that ran).
         base_efforts: Each run's base effort [m^2/s] (:func:`base_effort`).
         pointwise: Both commands on states of the reactive run.
         figures: The figure files written, by name.
         lateral_speeds: Each run's largest base speed across its heading [m/s]
             (:meth:`~mmopt.sim.trace.Trace.max_lateral_speed`; None on a holonomic base).
+        ticks: Each run's tick times (:meth:`TickTimer.summary`).
+        refused: The controllers that did not run, with why (their one-line error).
+        t_star: The reactive run's whole-body time-optimal T* [s] (None if not found):
+            every run's ``t_final_over_t_star`` is over it, one bound for the three.
     """
 
     problem: str
@@ -179,19 +226,26 @@ class Crosscheck:
     pointwise: Pointwise
     figures: tuple[str, ...]
     lateral_speeds: dict[str, float | None] = field(default_factory=dict)
+    ticks: dict[str, dict[str, float | None]] = field(default_factory=dict)
+    refused: dict[str, str] = field(default_factory=dict)
+    t_star: float | None = None
 
     def side(self, controller: str) -> dict[str, Any]:
         """The compared metrics (:data:`COMPARED`) of one controller's run."""
         m = self.runs[controller].to_dict() | {"base_effort": self.base_efforts[controller]}
         m["max_lateral_speed"] = self.lateral_speeds.get(controller)
         m["solver_failures"] = m["solver_failures"] or 0  # the reactive controller solves none
+        m["t_final_over_t_star"] = None if self.t_star is None else m["t_final"] / self.t_star
+        m |= self.ticks.get(controller, {})
         return {k: m.get(k) for k in COMPARED}
 
     def to_dict(self, samples: bool = False) -> dict[str, Any]:
         """The flat form written to ``crosscheck.json`` (``samples``: every state too)."""
         out = {
             "problem": self.problem,
+            "t_star": self.t_star,
             "side_by_side": {name: self.side(name) for name in self.runs},
+            "refused": dict(self.refused),
             "pointwise": self.pointwise.to_dict(),
             "figures": list(self.figures),
         }
@@ -283,13 +337,14 @@ def _figure(
     s = np.linspace(0.0, problem.path.s_end, 600)
     curve = problem.path.position(s)
     ax.plot(curve[:, 0], curve[:, 1], color="0.6", lw=2.5, alpha=0.5, label="gripper curve")
-    for (name, res), color in zip(runs.items(), ("C3", "C2"), strict=True):
+    colors = {"reactive": "C3", "qp": "C2", "mpc": "C0"}
+    for name, res in runs.items():
         b = res.trace.xyz("b")
-        ax.plot(b[:, 0], b[:, 1], color=color, label=f"base, {name}")
+        ax.plot(b[:, 0], b[:, 1], color=colors.get(name, "C4"), label=f"base, {name}")
     _draw_obstacles(ax, problem)
     ax.set_aspect("equal")
     ax.legend(fontsize=8)
-    ax.set_title(f"{problem.name}: base paths of both controllers")
+    ax.set_title(f"{problem.name}: base paths of the controllers")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     fig.tight_layout()
@@ -322,15 +377,27 @@ def _figure(
 def crosscheck(
     problem: Problem | str | Path, out: Path, samples: int = 200, progress: bool = False
 ) -> Crosscheck:
-    """Run both controllers on ``problem``, compare them, write ``out/crosscheck.{md,json}``
-    and figures; returns what was found (:class:`Crosscheck`)."""
+    """Run the three controllers on ``problem``, compare them, write
+    ``out/crosscheck.{md,json}`` and figures; returns what was found (:class:`Crosscheck`).
+    A controller that refuses the problem's robot (a ConfigError at its making) is
+    recorded with its reason; the reactive one never does."""
     if not isinstance(problem, Problem):
         problem = load_problem(problem)
     out.mkdir(parents=True, exist_ok=True)
-    runs = {
-        name: run_problem(problem, out / name, figures=False, progress=progress, controller=name)
-        for name in ("reactive", "qp")
-    }
+    runs: dict[str, RunResult] = {}
+    timers: dict[str, TickTimer] = {}
+    refused: dict[str, str] = {}
+    for name in CONTROLLERS:
+        try:
+            controller = make_controller(problem, name)
+        except ConfigError as err:
+            refused[name] = str(err)
+            continue
+        timers[name] = TickTimer()
+        controller = timers[name].timing(controller)
+        runs[name] = run_problem(
+            problem, out / name, figures=False, progress=progress, controller=controller
+        )
     point = pointwise(runs["reactive"].trace, problem, samples)
     figures = _figure(runs, point, problem, out)
     report = Crosscheck(
@@ -340,6 +407,9 @@ def crosscheck(
         pointwise=point,
         figures=tuple(f.name for f in figures),
         lateral_speeds={name: res.trace.max_lateral_speed() for name, res in runs.items()},
+        ticks={name: t.summary() for name, t in timers.items()},
+        refused=refused,
+        t_star=runs["reactive"].metrics.t_star,
     )
     write_json(out / "crosscheck.json", report.to_dict(samples=True))
     md = _markdown(report)
@@ -368,14 +438,20 @@ def _markdown(report: Crosscheck) -> str:
     lines = [
         f"# Cross-check: `{report.problem}`",
         "",
-        "The paper's reactive controller and the QP whole-body controller, same problem, same "
-        "simulator (`mmopt crosscheck`).",
+        "The paper's reactive controller, the QP whole-body controller and the "
+        "model-predictive controller, same problem, same simulator (`mmopt crosscheck`). "
+        "T_final / T* is over the reactive run's whole-body time-optimal T* "
+        + ("(not found)" if report.t_star is None else f"({report.t_star:.1f} s)")
+        + ", one bound for the three; the tick times are each controller's base and arm "
+        "ticks, timed where the loop calls them.",
         "",
-        "| metric | unit | reactive | qp |",
-        "|---|---|---:|---:|",
+        "| metric | unit | " + " | ".join(side) + " |",
+        "|---|---|" + "---:|" * len(side),
     ]
     for k, unit in COMPARED.items():
-        lines.append(f"| {k} | {unit} | {_fmt(side['reactive'][k])} | {_fmt(side['qp'][k])} |")
+        lines.append(f"| {k} | {unit} | " + " | ".join(_fmt(v[k]) for v in side.values()) + " |")
+    for name, why in report.refused.items():
+        lines += ["", f"- `{name}` did not run on this problem: {cell(why)}"]
     lines += [
         "",
         "## Pointwise, on states of the reactive run",

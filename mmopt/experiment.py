@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from mmopt import timeopt
+from mmopt.control.base import Controller
 from mmopt.control.factory import make_controller
 from mmopt.errors import MmoptError
 from mmopt.geometry import spherical_distance
@@ -55,11 +56,12 @@ def run_problem(
     figures: bool = True,
     progress: bool = False,
     animate: bool = False,
-    controller: str = "reactive",
+    controller: str | Controller = "reactive",
     baselines: bool = True,
     replay3d: bool = False,
 ) -> RunResult:
-    """Simulate a problem with the ``"reactive"`` or ``"qp"`` controller; write its files
+    """Simulate a problem with the ``"reactive"``, ``"qp"`` or ``"mpc"`` controller (or a
+    controller of one's own, made for ``problem``); write its files
     if ``out`` is given. With ``baselines``, the metrics gain the time-optimal T* and
     T_final / T* (:func:`mmopt.timeopt.metrics`).
 
@@ -69,7 +71,9 @@ def run_problem(
     """
     if not isinstance(problem, Problem):
         problem = load_problem(problem)
-    trace = simulate(problem, make_controller(problem, controller), progress=progress)
+    if isinstance(controller, str):
+        controller = make_controller(problem, controller)
+    trace = simulate(problem, controller, progress=progress)
     metrics = compute_metrics(trace, problem)
     optima = None
     if baselines:

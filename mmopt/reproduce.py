@@ -25,7 +25,7 @@ from mmopt.experiment import (
     time_optimal_report,
 )
 from mmopt.htmlpage import write_page
-from mmopt.io import write_json
+from mmopt.io import cell, write_json
 from mmopt.parallel import Job, executor
 from mmopt.params import Bands
 from mmopt.problem import Problem, load_problem
@@ -273,6 +273,7 @@ class ProblemOutcome:
     bands: Bands | None = None
     escape: str | None = None
     robot_row: str | None = None
+    controller_rows: tuple[str, ...] = ()
 
 
 def reproduce_problem(
@@ -344,7 +345,29 @@ def reproduce_problem(
         res.problem.bands,
         escape,
         _robot_row(file, res, results, cross),
+        _controller_rows(file, cross),
     )
+
+
+def _controller_rows(file: Path, cross: Any) -> tuple[str, ...]:
+    """The problem's rows of the three controllers' table (the cross-check's runs)."""
+
+    def num(v: Any, fmt: str, scale: float = 1.0) -> str:
+        return "n/a" if v is None else format(scale * v, fmt)
+
+    rows = []
+    for name in cross.runs:
+        m = cross.side(name)
+        rows.append(
+            f"| `{file.stem}` | {name} | {m['completed']} | {num(m['t_final'], '.1f')} | "
+            f"{num(m['t_final_over_t_star'], '.2f')} | "
+            f"{num(m['max_tracking_error'], '.2f', 100.0)} | {num(m['bound14_margin'], '.4f')} | "
+            f"{num(m['min_obstacle_clearance'], '.3f')} | {num(m['tick_median'], '.3f')} | "
+            f"{num(m['tick_p99'], '.3f')} | {m['solver_failures']} |"
+        )
+    for name, why in cross.refused.items():
+        rows.append(f"| `{file.stem}` | {name} | did not run: {cell(why)} |" + " |" * 8)
+    return tuple(rows)
 
 
 def _robot_row(file: Path, res: Any, results: Path, cross: Any) -> str:
@@ -475,6 +498,22 @@ def reproduce(
         "| eq. (14) margin [m] (const / v0(s)) | eq. (15) margin [m] (const / v0(s)) |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
         *(o.timeopt_row for o in outcomes if o.timeopt_row is not None),
+        "",
+    ]
+    text += [
+        "## Three controllers",
+        "",
+        "The reactive, the QP and the MPC controller on each problem at its rates (the "
+        "cross-checks: `<problem>/crosscheck/crosscheck.md`): T_final over the reactive "
+        "run's whole-body time-optimal T*, one bound for the three; eq. (14)'s margin "
+        "(>= 0: the bands held); the least obstacle clearance (R_L held above the "
+        "problem's R_L); each controller's tick, median and 99th percentile, timed where "
+        "the loop calls it; its solver failures.",
+        "",
+        "| problem | controller | completed | T_final [s] | T_final/T* | max error [cm] | "
+        "eq. (14) margin [m] | clearance [m] | tick median [ms] | tick p99 [ms] | failures |",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        *(row for o in outcomes for row in o.controller_rows),
         "",
     ]
     text += _robot_section(results, paper.bands if paper is not None else None)

@@ -142,10 +142,11 @@ def test_the_paper_run_completes_with_the_bands_and_r_l_held(paper, paper_run):
 
 
 def test_its_trace_counts_the_solves_and_the_tick_times(paper_run):
-    _, trace, _ = paper_run
+    ctrl, trace, m = paper_run
     f = trace.frame
-    assert f["mpc_solves"].is_monotonic_increasing and (f["mpc_failures"] == 0).all()
+    assert f["qp_solves"].is_monotonic_increasing and (f["qp_failures"] == 0).all()
     assert (f["mpc_tick_us"] > 0).all()
+    assert m.solver_calls == ctrl.solves and m.solver_failures == 0
 
 
 def test_a_urdf_arm_runs_under_it_too():
@@ -168,7 +169,7 @@ def test_a_failed_solve_falls_back_safely_and_is_counted(paper):
     arm = ctrl.arm_command(0.0, r_b, far, cmd.v_b, 1 / 65)
     assert arm.s_dot == 0.0 and arm.s_next == 0.0
     np.testing.assert_array_equal(arm.r_gb_target, far)
-    assert ctrl.failures == 2 and ctrl.diagnostics()["mpc_failures"] == 2.0
+    assert ctrl.failures == 2 and ctrl.diagnostics()["qp_failures"] == 2.0
 
 
 @pytest.mark.parametrize(

@@ -146,7 +146,9 @@ def test_crosscheck_writes_its_report(tmp_path, capsys):
     import json
 
     report = json.loads((tmp_path / "cc" / "crosscheck.json").read_text())
-    assert set(report["side_by_side"]) == {"reactive", "qp"}
+    assert set(report["side_by_side"]) == {"reactive", "qp", "mpc"} and not report["refused"]
+    for side in report["side_by_side"].values():  # each ran, its ticks timed
+        assert side["tick_median"] > 0 and side["tick_p99"] >= side["tick_median"]
     assert len(report["samples"]) == 200 and report["pointwise"]["largest"]
     for name in ("crosscheck.md", "crosscheck.html", "base_paths.png", "command_difference.png"):
         assert (tmp_path / "cc" / name).exists()

@@ -14,7 +14,7 @@ At each tick the controller
    ``sigma_0``; at a base tick, the first free base command ``c_1``, held for the period.
 
 A failed solve falls back as the QP controller's does (the base held at zero, the
-reference stopped, the arm still) and is counted (``mpc_failures``).
+reference stopped, the arm still) and is counted (the trace's ``qp_failures``).
 """
 
 from __future__ import annotations
@@ -391,13 +391,15 @@ class MPCController(Controller):
         self._plan = (t + self.tau[1:], s.copy(), p.reshape(H, 3).copy(), b.reshape(H, 2).copy())
 
     def diagnostics(self) -> dict[str, float]:
-        """Per-tick columns for the trace: the horizons solved, the failures, the last
-        solve's iterations and the last tick's time [us]."""
+        """Per-tick columns for the trace: the horizons' QPs posed and the failed solves so
+        far (the QP controller's column names: the run's ``solver_calls`` and
+        ``solver_failures`` count them), the last solve's iterations (-1 on DAQP, which
+        CasADi's plugin does not report) and the last tick's time [us]."""
         last = self.tick_times[-1] if self.tick_times else 0.0
         return {
-            "mpc_solves": float(self.solves),
-            "mpc_failures": float(self.failures),
-            "mpc_iterations": float(self.iterations),
+            "qp_solves": float(self.solves),
+            "qp_failures": float(self.failures),
+            "qp_iterations": float(self.iterations),
             "mpc_tick_us": 1e6 * last,
         }
 

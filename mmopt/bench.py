@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from mmopt import laws, timeopt
+from mmopt.control.mpc import MPCController
 from mmopt.control.qp import CHECK_TOL, QPController, max_violation, solve_qp
 from mmopt.control.qp.build import FreeIndex, build_qp, held_variables, kept_rows
 from mmopt.control.qp.compiled import CompiledBuild
@@ -33,6 +34,7 @@ from mmopt.control.qp.osqp_solver import (
     WarmStructure,
     structure_key,
 )
+from mmopt.control.timing import TickTimer
 from mmopt.errors import ConfigError
 from mmopt.geometry import FloatArray
 from mmopt.htmlpage import write_page
@@ -860,6 +862,76 @@ def _bench_qp_build(quick: bool) -> list[Entry]:
             "build_qp: the tasks' and limits' numpy methods",
             t_obj / n * 1e6,
         )
+    ]
+
+
+#: The MPC tick's aims (issue: a median of at most 5 ms, a 99th percentile under the
+#: arm's period at 65 Hz) [ms].
+MPC_MEDIAN_AIM = 5.0
+
+
+@benchmark("mpc")
+def bench_mpc(quick: bool) -> list[Entry]:
+    """The MPC controller's tick, median and 99th percentile, beside the QP controller's
+    (DAQP where installed, else OSQP: its fastest) on the same problem and rates: the
+    paper's, each tick timed where the loop calls it (:class:`~mmopt.control.timing.TickTimer`),
+    both runs in turn, the least of :data:`TICK_ROUNDS` rounds each (the MPC's full run:
+    18 s simulated; the QP's over the same 18 s)."""
+    import qpsolvers
+
+    problem = load_problem(PROBLEMS / "paper_experiment.toml")
+    problem = problem.with_fields({"sim.t_max": 5.0 if quick else 20.0})
+    qp_solver = "daqp" if "daqp" in qpsolvers.available_solvers else "osqp"
+    qp_problem = problem.with_fields({"qp.solver": qp_solver})
+    MPCController(problem)  # (its horizon compiled once, outside the timing)
+    best: dict[str, dict[str, float]] = {}
+    for _ in range(1 if quick else TICK_ROUNDS):
+        for name, make in (
+            ("mpc", lambda: MPCController(problem)),
+            ("qp", lambda: QPController(qp_problem)),
+        ):
+            timer = TickTimer()
+            simulate(problem if name == "mpc" else qp_problem, controller=timer.timing(make()))
+            ticks = timer.summary()
+            if name not in best or ticks["tick_median"] < best[name]["tick_median"]:
+                best[name] = {k: float(v or math.nan) for k, v in ticks.items()}
+    mpc, qp = best["mpc"], best["qp"]
+    period = 1e3 / float(problem.rates.hz()[0])
+    what = "the paper's problem at its rates, each base and arm tick timed in the loop"
+    return [
+        Entry.compared(
+            f"MPC controller tick, median ({what})",
+            mpc["tick_median"],
+            "ms",
+            f"the aim: {MPC_MEDIAN_AIM:g} ms",
+            MPC_MEDIAN_AIM,
+            at_least=1.0,
+            why=f"a median of at most {MPC_MEDIAN_AIM:g} ms",
+        ),
+        Entry.compared(
+            f"MPC controller tick, 99th percentile ({what})",
+            mpc["tick_p99"],
+            "ms",
+            f"the arm's period ({period:.1f} ms at 65 Hz)",
+            period,
+            at_least=1.0,
+            why="under the arm's period",
+        ),
+        Entry.compared(
+            f"MPC controller tick, median ({what})",
+            mpc["tick_median"],
+            "ms",
+            f"the QP controller's tick median ({qp_solver.upper()}, the tick compiled), the "
+            "same problem and rates",
+            qp["tick_median"],
+        ),
+        Entry.compared(
+            f"MPC controller tick, 99th percentile ({what})",
+            mpc["tick_p99"],
+            "ms",
+            f"the QP controller's tick 99th percentile ({qp_solver.upper()})",
+            qp["tick_p99"],
+        ),
     ]
 
 

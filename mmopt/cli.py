@@ -25,6 +25,7 @@ from mmopt.robot_report import write_robot
 from mmopt.sweep import load_sweep, run_sweep
 from mmopt.sweep.store import done_cases
 from mmopt.verify.bounds import replay as replay_bounds
+from mmopt.verify.mpc_loop import MPC_BUDGET, MPC_SEEDS
 from mmopt.verify.qp_loop import REPLAY_HORIZON as QP_HORIZON
 from mmopt.verify.qp_loop import REPLAY_WINDOW as QP_WINDOW
 from mmopt.verify.qp_loop import SWEEP_CELLS as QP_SWEEP_CELLS
@@ -121,6 +122,7 @@ def _verify(args: argparse.Namespace) -> int:
     from mmopt.verify.report import check_count, verify
 
     counts = ("seeds", "budget", "trap_budget", "bound_budget", "qp_budget", "qp_sweep_cells")
+    counts += ("mpc_budget",)
     for name in (*counts, "shooting_budget", "region_samples"):
         check_count(name, getattr(args, name), f"--{name.replace('_', '-')}")
     if args.workers is not None and args.workers < 1:
@@ -138,6 +140,7 @@ def _verify(args: argparse.Namespace) -> int:
         bound_budget=args.bound_budget,
         qp_budget=args.qp_budget,
         qp_sweep_cells=args.qp_sweep_cells,
+        mpc_budget=args.mpc_budget,
         shooting_budget=args.shooting_budget,
         region_samples=args.region_samples,
         progress=not args.quiet,
@@ -202,11 +205,12 @@ def _replay(args: argparse.Namespace) -> int:
         return 0
     if gripper is not None:
         raise ConfigError("--gripper", args.gripper, "--bounds with it (a bound replay)")
-    if args.controller == "qp":
-        rep = replay_qp(problem, args.s, np.array(args.base))
-        verdict = "a deadlock of the QP loop" if rep["confirmed"] else "no deadlock"
+    if args.controller in ("qp", "mpc"):
+        rep = replay_qp(problem, args.s, np.array(args.base), args.controller)
+        name = args.controller.upper()
+        verdict = f"a deadlock of the {name} loop" if rep["confirmed"] else "no deadlock"
         print(
-            f"over {QP_HORIZON:g} s with the QP controller: the reference advanced "
+            f"over {QP_HORIZON:g} s with the {name} controller: the reference advanced "
             f"{rep['progress_in_window']:.3g} m in the last {QP_WINDOW:g} s, the base moved "
             f"{rep['base_motion']:.3g} m, "
             f"{rep['solver_failures']} solver failures: {verdict}"
@@ -363,6 +367,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="QP-loop search rollouts per seed, at most 10 seeds (default 32)",
     )
     ver.add_argument(
+        "--mpc-budget",
+        type=int,
+        default=MPC_BUDGET,
+        help=f"MPC-loop trap-search and bound rollouts per seed, at most {MPC_SEEDS} seeds "
+        f"(default {MPC_BUDGET})",
+    )
+    ver.add_argument(
         "--qp-sweep-cells",
         type=int,
         default=QP_SWEEP_CELLS,
@@ -417,7 +428,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="the gripper's start [m] (a bound replay; default: on the desired point)",
     )
     rpl.add_argument(
-        "--controller", default="reactive", choices=CONTROLLERS, help="qp: the QP controller"
+        "--controller",
+        default="reactive",
+        choices=CONTROLLERS,
+        help="qp, mpc: the QP or the MPC controller's loop",
     )
     rpl.add_argument(
         "--bounds", action="store_true", help="replay as a bound search does: print the margins"

@@ -29,6 +29,7 @@ def fault_report():
         bound_seeds=1,
         trap_seeds=1,
         qp_budget=2,
+        mpc_budget=1,
         qp_sweep_cells=4,
         shooting_budget=30,
         region_samples=100,
@@ -86,6 +87,7 @@ def paper_report():
         trap_seeds=2,
         bound_seeds=1,
         qp_budget=2,
+        mpc_budget=1,
         qp_sweep_cells=4,
         shooting_budget=80,
         region_samples=200,
@@ -525,6 +527,7 @@ def test_the_searches_in_processes_give_the_report_they_give_in_one():
     as the searches one after another in this process."""
     problem = load_problem(PROBLEMS / "fault_capped_sum_trap.toml")
     budgets = dict(seeds=1, budget=200, trap_budget=40, bound_budget=40, qp_budget=1)
+    budgets |= dict(mpc_budget=1)
     budgets |= dict(qp_sweep_cells=2)
     budgets |= dict(shooting_budget=15, region_samples=20)
     one = verify(problem, workers=1, **budgets).to_dict()

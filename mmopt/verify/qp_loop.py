@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from mmopt.control.factory import make_controller
 from mmopt.control.qp import QPController, obstacle_margin
 from mmopt.control.qp.solve import solve_qp
 from mmopt.errors import SolverFailed
@@ -70,6 +71,12 @@ REPLAY_HORIZON = 40.0
 REPLAY_WINDOW = 10.0
 
 
+def _controller(problem: Problem, controller: str) -> Any:
+    """The loop's controller for ``problem``: the QP controller (``"qp"``) or the MPC
+    (``"mpc"``), the two whose loops these searches roll out."""
+    return make_controller(problem, controller)
+
+
 def _rollout(
     problem: Problem,
     s0: float,
@@ -77,13 +84,14 @@ def _rollout(
     horizon: float,
     window: float,
     solver: str | None,
+    controller: str = "qp",
 ) -> tuple[Any, Any, float, float]:
-    """The QP controller's loop from (s0, b0) for ``horizon`` as one run: the trace, the
+    """The ``controller``'s loop from (s0, b0) for ``horizon`` as one run: the trace, the
     controller, the arc length travelled in the final ``window`` and its fraction of what
     the window allows (:func:`mmopt.verify.trap.score`)."""
     p = _rollout_problem(problem, horizon, solver)
     p = replace(p, base_start=(float(b0[0]), float(b0[1])), s_start=float(s0))
-    ctrl = QPController(p)
+    ctrl = _controller(p, controller)
     trace = simulate(p, controller=ctrl)
     t, s = trace.col("t"), trace.col("s")
     late = t >= t[-1] - window
@@ -128,24 +136,25 @@ def rollouts(
     horizon: float = HORIZON,
     window: float = WINDOW,
     solver: str | None = None,
+    controller: str = "qp",
 ) -> np.ndarray:
-    """N rollouts of the QP controller's loop from (s0, b0) at once, through the one
+    """N rollouts of the ``controller``'s loop from (s0, b0) at once, through the one
     closed loop (the QP controller serving the N cases at once, its compiled tick mapped
-    over them, when ``solver`` is DAQP; a controller that cannot, on another solver, runs
-    them one loop each): the progress over each one's final ``window`` as a fraction of
-    what the window allows; inf for a rollout that reached the path's end or whose start
-    the arm cannot take."""
+    over them, when ``solver`` is DAQP; a controller that cannot, the MPC or the QP on
+    another solver, runs them one loop each): the progress over each one's final
+    ``window`` as a fraction of what the window allows; inf for a rollout that reached the
+    path's end or whose start the arm cannot take."""
     p = _rollout_problem(problem, horizon, solver)
-    controller = QPController(p)
-    if len(s0) > 1 and not controller.batched:
+    ctrl = _controller(p, controller)
+    if len(s0) > 1 and not getattr(ctrl, "batched", False):
         one = [
-            rollouts(problem, s0[k : k + 1], b0[k : k + 1], horizon, window, solver)
+            rollouts(problem, s0[k : k + 1], b0[k : k + 1], horizon, window, solver, controller)
             for k in range(len(s0))
         ]
         return np.concatenate(one)
     cases = CaseStack.repeat(p, len(s0))
     progress = WindowProgress(len(s0), horizon - window)
-    end = run(cases, Start(s0, b0), controller=controller, observers=[progress])
+    end = run(cases, Start(s0, b0), controller=ctrl, observers=[progress])
     fraction = score(problem, np.nan_to_num(progress.s_from), progress.arc, window)
     return np.where(end.completed | ~end.reachable, math.inf, fraction)
 
@@ -178,21 +187,24 @@ def _admit(problem: Problem, s0: np.ndarray, b0: np.ndarray) -> np.ndarray:
     return admissible(problem, s0, b0) & _inside_qp_set(problem, b0) & (s0 < problem.path.s_end)
 
 
-def _confirmed(problem: Problem, s0: float, b0: np.ndarray, score: float) -> dict[str, Any] | None:
-    """A QP-loop counterexample from (s0, b0), scored ``score``, if its :func:`replay`
+def _confirmed(
+    problem: Problem, s0: float, b0: np.ndarray, score: float, controller: str = "qp"
+) -> dict[str, Any] | None:
+    """A loop's counterexample from (s0, b0), scored ``score``, if its :func:`replay`
     confirms it; else None."""
-    rep = replay(problem, s0, b0)
+    rep = replay(problem, s0, b0, controller)
     if not rep["confirmed"]:
         return None
     return {"s": s0, "b": b0.tolist(), "score": score, "replay": rep}
 
 
-def replay(problem: Problem, s0: float, b0: np.ndarray) -> dict[str, Any]:
-    """The simulator with the QP controller (the problem's solver) from (s0, b0): trapped
-    if over the last :data:`REPLAY_WINDOW` of :data:`REPLAY_HORIZON` the reference advances
-    less than ``TRAP_FRACTION`` of what the window allows, short of the path's end."""
+def replay(problem: Problem, s0: float, b0: np.ndarray, controller: str = "qp") -> dict[str, Any]:
+    """The simulator with the QP controller (the problem's solver), or the MPC, from
+    (s0, b0): trapped if over the last :data:`REPLAY_WINDOW` of :data:`REPLAY_HORIZON` the
+    reference advances less than ``TRAP_FRACTION`` of what the window allows, short of the
+    path's end."""
     trace, ctrl, travelled, fraction = _rollout(
-        problem, s0, b0, REPLAY_HORIZON, REPLAY_WINDOW, None
+        problem, s0, b0, REPLAY_HORIZON, REPLAY_WINDOW, None, controller
     )
     return {
         "progress_in_window": travelled,
@@ -201,7 +213,8 @@ def replay(problem: Problem, s0: float, b0: np.ndarray) -> dict[str, Any]:
         "solver_failures": ctrl.failures,
         "confirmed": fraction < TRAP_FRACTION and not trace.info["completed"],
         "command": f"mmopt replay {problem.source} --base {b0[0]:.6g} {b0[1]:.6g} "
-        f"--s {s0:.6g} --controller qp" + ("" if problem.qp.escape else " --set qp.escape=false"),
+        f"--s {s0:.6g} --controller {controller}"
+        + ("" if problem.qp.escape or controller != "qp" else " --set qp.escape=false"),
     }
 
 
@@ -283,9 +296,9 @@ def _qp_settings(method: str, batch: int, elite: int) -> CrossEntropy:
 
 
 def _qp_search(
-    problem: Problem, budget: int, seed: int, settings: CrossEntropy
+    problem: Problem, budget: int, seed: int, settings: CrossEntropy, controller: str = "qp"
 ) -> tuple[Minimisation, Judge]:
-    """One QP-loop trap search a round at a time (:class:`Minimisation`) and its judge."""
+    """One loop's trap search a round at a time (:class:`Minimisation`) and its judge."""
 
     def admit(cases: CaseStack, s0: np.ndarray, b0: np.ndarray) -> np.ndarray:
         return _admit(problem, s0, b0)
@@ -295,19 +308,22 @@ def _qp_search(
         return Evaluation(scores, scores, scores)
 
     def confirm(batch: Batch, ks: list[int], scores: np.ndarray) -> Iterator[dict | None]:
-        return (_confirmed(problem, float(batch.s0[k]), batch.b0[k], float(scores[k])) for k in ks)
+        return (
+            _confirmed(problem, float(batch.s0[k]), batch.b0[k], float(scores[k]), controller)
+            for k in ks
+        )
 
     search = Minimisation(problem, budget, seed, settings, admit, TRAP_FRACTION, confirm)
     return search, judge
 
 
-def _measure(problem: Problem) -> Measure:
-    """The QP-loop searches' measure: each rollout's score (:func:`rollouts`, on DAQP where
-    it is installed)."""
-    solver = _fast_solver()
+def _measure(problem: Problem, controller: str = "qp") -> Measure:
+    """The loop searches' measure: each rollout's score (:func:`rollouts`; the QP's on
+    DAQP where it is installed)."""
+    solver = _fast_solver() if controller == "qp" else None
 
     def run(cases, s0, b0, gripper, **_: Any) -> dict[str, np.ndarray]:
-        return {"score": rollouts(problem, s0, b0, HORIZON, WINDOW, solver)}
+        return {"score": rollouts(problem, s0, b0, HORIZON, WINDOW, solver, controller)}
 
     return run
 
@@ -342,19 +358,24 @@ def search_qp_traps_together(
     seeds: Sequence[int] = (0,),
     batch: int = 8,
     elite: int = 3,
+    controller: str = "qp",
 ) -> dict[tuple[str, int], dict[str, Any]]:
     """:func:`search_qp_traps` by each method and seed, in step
     (:func:`~mmopt.verify.search.minimise_together`: one closed loop a round for every
     search's batch, a batch the two methods of a seed both draw rolled out once), by
-    ``(method, seed)``. Each result is what the search gives alone."""
+    ``(method, seed)``. Each result is what the search gives alone. ``controller="mpc"``:
+    the same searches of the MPC's loop (its rollouts one loop each)."""
     keys = [(method, seed) for seed in seeds for method in METHOD_NAMES]
     searches = [
-        _qp_search(problem, budget, seed, _qp_settings(method, batch, elite))
+        _qp_search(problem, budget, seed, _qp_settings(method, batch, elite), controller)
         for method, seed in keys
     ]
-    outcomes = minimise_together(searches, _measure(problem))
+    outcomes = minimise_together(searches, _measure(problem, controller))
+    loop = "MPC-loop" if controller == "mpc" else "QP-loop"
     return {
-        (m, seed): o.result(METHOD_NAMES[m], seed, best_score=o.best, states_drawn=o.drawn)
+        (m, seed): o.result(
+            METHOD_NAMES[m].replace("QP-loop", loop), seed, best_score=o.best, states_drawn=o.drawn
+        )
         for (m, seed), o in zip(keys, outcomes, strict=True)
     }
 

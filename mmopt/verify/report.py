@@ -20,6 +20,8 @@ not found within the budget):
   multiple shooting, :mod:`mmopt.verify.shooting`), against random initial states; stalls
   that end are reported as such.
 - ``no_qp_trap``: the same for the QP controller's loop (:mod:`mmopt.verify.qp_loop`).
+- ``no_mpc_trap``, ``mpc_bounds``: the MPC controller's loop, its traps by the same search
+  and its bounds from random states, small budgets (:mod:`mmopt.verify.mpc_loop`).
 - ``bounds``: clearance, Theorem 2.1, eq. (14), eq. (15) (:mod:`mmopt.verify.bounds`).
 
 Every search reports how much of its space it started from (:mod:`mmopt.verify.coverage`);
@@ -41,9 +43,10 @@ from typing import Any
 
 import numpy as np
 
+from mmopt.control.mpc import MPCController
 from mmopt.errors import ConfigError
 from mmopt.htmlpage import render_page
-from mmopt.io import write_json
+from mmopt.io import cell, write_json
 from mmopt.parallel import Finished, Job, check_workers, run_all
 from mmopt.problem import Problem, load_problem
 from mmopt.sim.loop import simulate
@@ -61,6 +64,8 @@ from mmopt.verify.bounds import PROPERTIES as BOUND_PROPERTIES
 from mmopt.verify.coverage import coverage
 from mmopt.verify.deadlock import baseline_annealing, baseline_random, search_equilibria
 from mmopt.verify.feasibility import path_feasibility
+from mmopt.verify.mpc_loop import MPC_BATCH, MPC_BUDGET, MPC_ELITE, MPC_SEEDS, bound_rollouts
+from mmopt.verify.qp_loop import HORIZON as QP_ROLLOUT_HORIZON
 from mmopt.verify.qp_loop import REPLAY_HORIZON as QP_REPLAY_HORIZON
 from mmopt.verify.qp_loop import SWEEP_CELLS, explain_stop, search_qp_traps_together, sweep_cells
 from mmopt.verify.regions import enumeration_report, search_by_regions
@@ -75,6 +80,7 @@ from mmopt.verify.results import (
     Enumeration,
     Feasibility,
     MethodSummary,
+    MPCBoundVerdict,
     OwnRun,
     QPTrapCounterexample,
     QPTrapVerdict,
@@ -141,6 +147,42 @@ def _qp_verdict(
         counterexample=hits[0] if hits else None,
         coverage=coverage(problem, [r["visited"] for r in every]),
         stop=explain_stop(problem, hits[0].s, np.array(hits[0].b)) if hits else None,
+    )
+
+
+def _mpc_verdict(problem: Problem, done: dict, seeds: int, budget: int) -> QPTrapVerdict:
+    """The MPC loop's trap verdict from its searches' results in ``done``."""
+    ours = [done["mpc traps", "cross-entropy", seed] for seed in range(seeds)]
+    rand = [done["mpc traps", "random", seed] for seed in range(seeds)]
+    every = ours + rand
+    hits = [QPTrapCounterexample.of(r["counterexample"]) for r in every if r["counterexample"]]
+    return QPTrapVerdict(
+        verdict="violated" if hits else "not found within the budget",
+        definition="a state inside the QP's obstacle margin from which the MPC controller's "
+        "loop comes to a stop: over the last 10 s of a "
+        f"{QP_REPLAY_HORIZON:g} s replay the reference advances less than 1 % of what those "
+        "10 s allow",
+        search=MethodSummary.of(ours, budget=budget),
+        baselines=(MethodSummary.of(rand, budget=budget),),
+        best_score=min((r["best_score"] for r in every), default=math.nan),
+        counterexample=hits[0] if hits else None,
+        coverage=coverage(problem, [r["visited"] for r in every]),
+    )
+
+
+def _mpc_bounds(results: list[dict[str, Any]]) -> MPCBoundVerdict:
+    """The MPC loop's bound verdict from its seeds' rollouts (:func:`bound_rollouts`)."""
+    hits = [r["counterexample"] for r in results if r["counterexample"] is not None]
+    n = sum(r["rollouts"] for r in results)
+    return MPCBoundVerdict(
+        verdict="violated" if hits else f"not found in {n} rollouts",
+        method=results[0]["method"].split(",")[0] + f", {n} rollouts in all" if results else "none",
+        rollouts=n,
+        worst_band_margin=min(r["worst_band_margin"] for r in results),
+        worst_clearance_margin=min(r["worst_clearance_margin"] for r in results),
+        counterexample=min(hits, key=lambda c: min(c["band_margin"], c["clearance_margin"]))
+        if hits
+        else None,
     )
 
 
@@ -429,6 +471,7 @@ def verify(
     bound_budget: int = 2000,
     qp_budget: int = 32,
     qp_sweep_cells: int = SWEEP_CELLS,
+    mpc_budget: int = MPC_BUDGET,
     shooting_budget: int = 1000,
     bound_seeds: int | None = None,
     trap_seeds: int | None = None,
@@ -445,6 +488,8 @@ def verify(
     likewise; at the problem's rates at most ``PAPER_RATE_SEEDS`` of them), and
     ``qp_budget`` the QP-loop trap search's rollouts per seed (over at most ``QP_SEEDS``
     seeds, each also sweeping ``qp_sweep_cells`` cells of the state space),
+    ``mpc_budget`` the MPC loop's trap search's rollouts per seed and its bound check's
+    (over at most ``MPC_SEEDS`` seeds; :mod:`mmopt.verify.mpc_loop`),
     ``shooting_budget`` multiple shooting's rollout-equivalents per seed
     (:mod:`mmopt.verify.shooting`), ``region_samples`` the path parameters at which the
     region enumeration is exact.
@@ -457,7 +502,7 @@ def verify(
     check_workers(workers)
     counts: dict[str, int | None] = {"seeds": seeds, "budget": budget}
     counts["trap_budget"] = trap_budget
-    counts |= {"bound_budget": bound_budget, "qp_budget": qp_budget}
+    counts |= {"bound_budget": bound_budget, "qp_budget": qp_budget, "mpc_budget": mpc_budget}
     counts |= {"qp_sweep_cells": qp_sweep_cells, "shooting_budget": shooting_budget}
     counts |= {"bound_seeds": bound_seeds, "trap_seeds": trap_seeds}
     counts |= {"region_samples": region_samples}
@@ -498,6 +543,16 @@ def verify(
         bound_loop_seeds,
         bound_budget,
     )
+    mpc_seeds, mpc_not_run = min(seeds, MPC_SEEDS), None
+    try:
+        MPCController(problem)  # (whether it drives this robot; its horizon compiled once)
+    except ConfigError as err:
+        mpc_seeds, mpc_not_run = 0, str(err)
+    if mpc_seeds:
+        args = (problem, mpc_budget, list(range(mpc_seeds)), MPC_BATCH, MPC_ELITE, "mpc")
+        jobs[("mpc traps",)] = Job(search_qp_traps_together, args)
+    for seed in range(mpc_seeds):
+        jobs["mpc bounds", seed] = Job(bound_rollouts, (problem, mpc_budget, seed))
     spent: dict[str, float] = {}
 
     def step(finished: Finished) -> None:
@@ -508,7 +563,7 @@ def verify(
     names = list(jobs)
     bar = _Progress(len(jobs), problem.name, progress)
     done = dict(zip(jobs, run_all(list(jobs.values()), workers, scheduler, step), strict=True))
-    by_seed = ("bounds", "traps", "qp traps", "qp traps plain")
+    by_seed = ("bounds", "traps", "qp traps", "qp traps plain", "mpc traps")
     for name in [k for k in done if k[0] in by_seed]:  # by seed
         done |= {(*name[:2], *k): v for k, v in done.pop(name).items()}
     ours = [done["deadlock", seed] for seed in range(seeds)]
@@ -571,6 +626,10 @@ def verify(
         plain = problem.with_fields({"qp.escape": False})
         control = _qp_verdict(plain, done, " plain", qp_seeds, qp_budget)
         qp_loop = replace(qp_loop, without_escape=control)
+    mpc_trap = mpc_bound = None
+    if mpc_seeds:
+        mpc_trap = _mpc_verdict(problem, done, mpc_seeds, mpc_budget)
+        mpc_bound = _mpc_bounds([done["mpc bounds", seed] for seed in range(mpc_seeds)])
     seeds_of = bound_loop_seeds
     bounds = {}
     for prop in BOUND_PROPERTIES:
@@ -611,6 +670,9 @@ def verify(
         search_seconds=dict(sorted(spent.items(), key=lambda kv: -kv[1])),
         workers=1 if workers == 1 or len(jobs) == 1 else (workers or os.cpu_count() or 1),
         versions=_versions(),
+        no_mpc_trap=mpc_trap,
+        mpc_bounds=mpc_bound,
+        mpc_not_run=mpc_not_run,
     )
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
@@ -979,6 +1041,18 @@ def _markdown(r: Verification) -> str:
             if qp.search.seeds
             else "not searched |"
         ),
+        *(
+            [
+                f"| no trap of the MPC controller's loop | **{m.verdict}** | {m.definition}; "
+                f"least progress fraction {m.best_score:.3g}; small budget, no positive "
+                "control yet |",
+                f"| the MPC loop keeps eq. (14) and R_L | **{mb.verdict}** | {mb.method}: "
+                f"least eq. (14) margin {mb.worst_band_margin:.3g} m, least clearance over "
+                f"R_L {mb.worst_clearance_margin:.3g} m |",
+            ]
+            if (m := r.no_mpc_trap) is not None and (mb := r.mpc_bounds) is not None
+            else [f"| the MPC controller's loop | not run | {cell(r.mpc_not_run or '')} |"]
+        ),
     ]
     lines += _aim_lines(r)
     lines += _deadlock_lines(d)
@@ -1002,6 +1076,7 @@ def _markdown(r: Verification) -> str:
     lines += _trap_lines(r)
     if qp.search.seeds:
         lines += _qp_trap_lines(qp)
+    lines += _mpc_lines(r)
     lines += [
         "",
         f"Candidates that failed their replay (not counted): {d.candidates_failing_replay}.",
@@ -1012,6 +1087,41 @@ def _markdown(r: Verification) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _mpc_lines(r: Verification) -> list[str]:
+    """The MPC controller's loop: its trap search against random states, its bounds from
+    random states; or why it was not run on this robot."""
+    lines = ["", "## The MPC controller's loop", ""]
+    if r.mpc_not_run is not None:
+        return [*lines, f"Not run on this robot: {r.mpc_not_run}."]
+    t, b = r.no_mpc_trap, r.mpc_bounds
+    if t is None or b is None:
+        return []
+    lines += [
+        "The loop: the problem's rates with the MPC controller (`--controller mpc`) in "
+        "place of the laws, rolled out from states inside the QP's obstacle margin (the QP "
+        "loop's prior). These are small budgets (an MPC rollout is one loop of a horizon "
+        "QP a tick), and neither check has a positive control yet: read a clean verdict as "
+        "what these rollouts saw, no more.",
+        "",
+        f"### Traps: {t.definition}",
+        *_qp_search_lines(t, "####", False)[:7],
+        "",
+        f"### Bounds: eq. (14) and R_L, {b.method}",
+        "",
+        f"Verdict: {b.verdict}. Least eq. (14) margin {b.worst_band_margin:.4g} m, least "
+        f"clearance over R_L {b.worst_clearance_margin:.4g} m (each rollout "
+        f"{QP_ROLLOUT_HORIZON:g} s at the problem's rates, exact odometry).",
+    ]
+    if (c := b.counterexample) is not None:
+        lines += [
+            "",
+            f"Broken from s = {c['s']:.6g}, base at ({c['b'][0]:.6g}, {c['b'][1]:.6g}) m: "
+            f"eq. (14) margin {c['band_margin']:.3g} m, clearance over R_L "
+            f"{c['clearance_margin']:.3g} m. Replay it: `{c['command']}`",
+        ]
+    return lines
 
 
 def _qp_trap_lines(qp: QPTrapVerdict) -> list[str]:

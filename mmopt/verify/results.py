@@ -537,6 +537,33 @@ class QPTrapVerdict:
 
 
 @dataclass(frozen=True)
+class MPCBoundVerdict:
+    """The MPC loop's bounds from uniform random admissible states
+    (:func:`mmopt.verify.mpc_loop.bound_rollouts`): eq. (14) and R_L at the problem's rates.
+
+    Attributes:
+        verdict: ``"violated"`` (a rollout broke one; its state replayed below) or ``"not
+            found in N rollouts"``: a random search, not an optimisation.
+        method: How the states were drawn.
+        rollouts: How many were rolled out.
+        worst_band_margin, worst_clearance_margin: The least eq. (14) margin and the least
+            clearance over R_L over them [m].
+        counterexample: The worst state (``s``, ``b``, the margins, the replay
+            ``command``) where one is below 0, else None.
+    """
+
+    verdict: str
+    method: str
+    rollouts: int
+    worst_band_margin: float
+    worst_clearance_margin: float
+    counterexample: dict[str, Any] | None
+
+    def to_dict(self) -> dict[str, Any]:
+        return _plain(self)
+
+
+@dataclass(frozen=True)
 class BoundVerdict:
     """One bound's searches in one loop (:mod:`mmopt.verify.bounds`).
 
@@ -615,6 +642,11 @@ class Verification:
     versions: dict[str, str]
     search_seconds: dict[str, float] = dc_field(default_factory=dict)
     workers: int = 1
+    #: The MPC controller's loop (:mod:`mmopt.verify.mpc_loop`): its trap search and its
+    #: bounds, or why it was not run on this robot (``mpc_not_run``).
+    no_mpc_trap: QPTrapVerdict | None = None
+    mpc_bounds: MPCBoundVerdict | None = None
+    mpc_not_run: str | None = None
 
     def verdicts(self) -> dict[str, str]:
         """Every verdict by name (``no_trap/paper_rates``, ``bounds/bound15/ideal_rates``)."""
@@ -624,6 +656,10 @@ class Verification:
         }
         out |= {f"no_trap/{k}": v.verdict for k, v in self.no_trap.items()}
         out["no_qp_trap"] = self.no_qp_trap.verdict
+        if self.no_mpc_trap is not None:
+            out["no_mpc_trap"] = self.no_mpc_trap.verdict
+        if self.mpc_bounds is not None:
+            out["mpc_bounds"] = self.mpc_bounds.verdict
         for name, b in self.bounds.items():
             out |= {f"bounds/{name}/{k}": v.verdict for k, v in b.loops.items()}
         return out

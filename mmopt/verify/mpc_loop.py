@@ -1,0 +1,90 @@
+"""The MPC controller's closed loop under the verifier: its traps and its bounds.
+
+The trap search is the QP loop's (:mod:`mmopt.verify.qp_loop`: cross-entropy over
+rollouts from admissible states, uniform random states with the same budget as the
+baseline, every candidate replayed), run on the MPC's loop with a small budget (an MPC
+rollout runs one loop at a time, a horizon QP a tick). The bounds: the MPC keeps eq. (14)
+and R_L as constraints of its horizon, so the check is whether its loop breaks them at the
+problem's rates from states it did not start the problem in: :func:`bound_rollouts` rolls
+the loop out from uniform random admissible states (the QP loop's prior) and records each
+rollout's least eq. (14) margin and least clearance over R_L. It is a random search, not
+an optimisation: its verdict says so, with its count.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from mmopt.control.mpc import MPCController
+from mmopt.problem import Problem
+from mmopt.sim.loop import simulate
+from mmopt.sim.metrics import compute_metrics
+from mmopt.verify.coverage import admissible_cells, draw_in_cells
+from mmopt.verify.qp_loop import HORIZON, _admit
+from mmopt.verify.states import states
+
+#: Rollouts of a bound check (a seed's).
+BOUND_ROLLOUTS = 8
+
+
+#: The MPC loop's searches: seeds, rollouts a seed (the trap search's, and as many for
+#: the bounds), a trap-search round's batch and its elite (an MPC rollout is one loop of a
+#: horizon QP a tick: small budgets).
+MPC_SEEDS = 2
+MPC_BUDGET = 4
+MPC_BATCH = 4
+MPC_ELITE = 2
+
+
+def bound_rollouts(
+    problem: Problem, rollouts: int = BOUND_ROLLOUTS, seed: int = 0
+) -> dict[str, Any]:
+    """The MPC loop from ``rollouts`` uniform admissible states (one in each of as many
+    random admissible cells of the coverage grid, inside the QP's obstacle margin), each
+    :data:`~mmopt.verify.qp_loop.HORIZON` at the problem's rates with exact odometry: the
+    least eq. (14) margin and the least clearance over R_L of each [m]; the worst state,
+    with its replay command, where either is below 0."""
+    t0 = time.perf_counter()
+    rng = np.random.default_rng([seed, 20261224])
+    allowed = np.argwhere(admissible_cells(problem))
+    pick = allowed[rng.permutation(len(allowed))[: 4 * rollouts]]
+    s0, b0 = states(problem, draw_in_cells(problem, pick, rng))
+    ok = _admit(problem, s0, b0)
+    s0, b0 = s0[ok][:rollouts], b0[ok][:rollouts]
+    band, clearance = [], []
+    for s, b in zip(s0.tolist(), b0, strict=True):
+        p = replace(
+            problem,
+            base_start=(float(b[0]), float(b[1])),
+            s_start=float(s),
+            sim=replace(problem.sim, t_max=HORIZON, odometry_noise=0.0),
+        )
+        m = compute_metrics(simulate(p, controller=MPCController(p)), p)
+        band.append(math.inf if m.bound14_margin is None else m.bound14_margin)
+        c = m.min_obstacle_clearance
+        clearance.append(math.inf if c is None else c - problem.field.r_l)
+    worst = int(np.argmin(np.minimum(band, clearance))) if band else None
+    broken = worst is not None and min(band[worst], clearance[worst]) < 0.0
+    return {
+        "method": f"uniform random admissible states, {len(band)} rollouts of {HORIZON:g} s",
+        "rollouts": len(band),
+        "worst_band_margin": min(band, default=math.inf),
+        "worst_clearance_margin": min(clearance, default=math.inf),
+        "counterexample": None
+        if not broken
+        else {
+            "s": float(s0[worst]),
+            "b": b0[worst].tolist(),
+            "band_margin": band[worst],
+            "clearance_margin": clearance[worst],
+            "command": f"mmopt replay {problem.source} --base {b0[worst][0]:.6g} "
+            f"{b0[worst][1]:.6g} --s {float(s0[worst]):.6g} --controller mpc",
+        },
+        "seconds": time.perf_counter() - t0,
+        "seed": seed,
+    }

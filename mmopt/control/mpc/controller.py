@@ -42,7 +42,6 @@ from mmopt.control.mpc.horizon import (
 from mmopt.control.qp.compiled import bind_outputs
 from mmopt.control.qp.compiled_tick import PumaTickArm, TickArm, UrdfTickArm
 from mmopt.control.qp.osqp_solver import OSQP_INFTY
-from mmopt.errors import ConfigError
 from mmopt.geometry import FloatArray
 from mmopt.native import native
 from mmopt.params import MPCSettings
@@ -84,7 +83,9 @@ class BaseModel:
 
 
 class MPCController(Controller):
-    """The model-predictive controller (module docstring), on a holonomic base.
+    """The model-predictive controller (module docstring), on a holonomic base or a
+    differential one (its wheels' speeds and the arm's turning with it in the horizon,
+    linearised about the last plan's headings).
 
     Args:
         problem: The problem; ``[mpc]`` its settings unless ``settings`` is given.
@@ -94,10 +95,9 @@ class MPCController(Controller):
         self.problem = p = problem
         self.settings = st = problem.mpc if settings is None else settings
         robot = p.robot
-        if robot.base == "differential":
-            raise ConfigError(
-                "robot.base", robot.base, "a holonomic base for the MPC controller (for now)"
-            )
+        self.differential = robot.base == "differential"
+        self.lead = robot.lead_xy() if self.differential else None
+        self._theta = float(p.heading_start)  # the heading, as the loop tells it [rad]
         if robot.arm == "urdf":
             u = robot.urdf_arm()
             self.arm: TickArm = UrdfTickArm(u, robot)
@@ -136,6 +136,9 @@ class MPCController(Controller):
             q_min=tuple(float(np.asarray(q_min)[i]) for i in free),
             q_max=tuple(float(np.asarray(q_max)[i]) for i in free),
             s_end=p.path.s_end,
+            lead=self.lead,
+            speed_max=math.inf if robot.base_speed_max is None else robot.base_speed_max,
+            turn_max=math.inf if robot.turn_rate_max is None else robot.turn_rate_max,
         )
         self.horizon: HorizonQP = _horizon(self.shape, self.constants)
         self._data = bind_outputs(self.horizon.data)
@@ -150,7 +153,8 @@ class MPCController(Controller):
         self.model = BaseModel(st.base_lag)
         self._arm_ticks = 0
         self._base_ticks = 0
-        self._plan: tuple[FloatArray, ...] | None = None  # times, s, p (H, 3), b (H, 2)
+        # the last plan: its stages' end times, s, p (H, 3), b (H, 2), theta (H,)
+        self._plan: tuple[FloatArray, ...] | None = None
         self._solver: Any = None
         self._x: FloatArray | None = None
         self._qd_last = np.zeros(len(self.free))  # the joint speeds last executed
@@ -161,6 +165,15 @@ class MPCController(Controller):
         self.solve_time = 0.0  # the whole ticks' [s]
         self.tick_times: list[float] = []  # each tick's [s]
         self.last_failure = ""
+
+    def headings(self, theta: FloatArray) -> None:
+        self._theta = float(np.asarray(theta).ravel()[0])
+
+    def _turn(self) -> FloatArray:
+        """The base's rotation (3, 3) about the vertical at its heading (the identity on a
+        holonomic base)."""
+        c, s = math.cos(self._theta), math.sin(self._theta)
+        return np.array(((c, -s, 0.0), (s, c, 0.0), (0.0, 0.0, 1.0)))
 
     # ------------------------------------------------------------------ the two ticks
     def base_command(self, s: float, r_b_hat: FloatArray, r_gb: FloatArray) -> BaseCommand:
@@ -231,13 +244,14 @@ class MPCController(Controller):
         # 1. the joints and the Jacobian
         evaluate, arg, outs, _ = self._arm
         n = self.arm.joints
-        arg[:3] = r_gb[:3]
+        turn = self._turn()
+        arg[:3] = turn.T @ np.asarray(r_gb[:3], dtype=np.float64)  # (the arm's own frame)
         arg[3 : 3 + n] = self.q
         evaluate()
         q, ok, J = outs
         if ok[0] > 0.5:
             self.q = q.copy()
-        J = J.reshape(3, n)[:, self.free]  # (written row by row)
+        J = turn @ J.reshape(3, n)[:, self.free]  # (written row by row; the world's axes)
         # 2. the base now: the last odometry sample moved on by the model
         t_odo = math.floor(t * self._odometry_hz + 1e-9) / self._odometry_hz
         x_odo, _ = self.model.state(t_odo)
@@ -250,11 +264,13 @@ class MPCController(Controller):
             sbar = np.full(H, float(s))
             pbar = np.tile(p0, (H, 1))
             bbar = np.tile(b0, (H, 1))
+            thbar = np.full(H, self._theta)
         else:
-            times, s_plan, p_plan, b_plan = self._plan
+            times, s_plan, p_plan, b_plan, th_plan = self._plan
             sbar = np.interp(ends, times, s_plan)
             pbar = np.stack([np.interp(ends, times, p_plan[:, i]) for i in range(3)], -1)
             bbar = np.stack([np.interp(ends, times, b_plan[:, i]) for i in range(2)], -1)
+            thbar = np.interp(ends, times, th_plan)
         r, tangent = self._secants(sbar)
         n_up = pbar / np.maximum(np.linalg.norm(pbar, axis=1, keepdims=True), 1e-9)
         n_low = pbar[:, :2] / np.maximum(np.linalg.norm(pbar[:, :2], axis=1, keepdims=True), 1e-9)
@@ -282,7 +298,24 @@ class MPCController(Controller):
             n_low=n_low,
             away=away,
             rhs=rhs,
+            **self._turning(p0, pbar, thbar),
         )
+
+    def _turning(self, p0: FloatArray, pbar: FloatArray, thbar: FloatArray) -> dict[str, Any]:
+        """A differential base's parameters (:class:`Parameters`' ``zp``, ``wheels``,
+        ``theta0``) from the last plan's gripper ``pbar`` (H, 3) and headings ``thbar``
+        (H,) at the stages' ends, taken at each stage's start; zeros on a holonomic base."""
+        H = self.shape.stages
+        if self.lead is None:
+            return {"zp": np.zeros((H, 3)), "wheels": np.zeros((H, 2, 2)), "theta0": 0.0}
+        start = np.vstack((p0, pbar[:-1]))
+        zp = np.stack((-start[:, 1], start[:, 0], np.zeros(H)), -1)  # z x p
+        theta = np.r_[self._theta, thbar[:-1]]
+        lx, ly = self.lead
+        c, s = np.cos(theta), np.sin(theta)
+        RT = np.stack((np.stack((c, s), -1), np.stack((-s, c), -1)), -2)  # R(theta)^T
+        wheels = np.array(((1.0, ly / lx), (0.0, 1.0 / lx))) @ RT  # (v, omega) per cbar
+        return {"zp": zp, "wheels": wheels, "theta0": self._theta}
 
     def _secants(self, sbar: FloatArray) -> tuple[FloatArray, FloatArray]:
         """The path's points at ``sbar`` (H,) and, after the first stage's tangent, its
@@ -382,13 +415,14 @@ class MPCController(Controller):
     def _keep_plan(self, t: float, x: FloatArray) -> None:
         """The plan's states at its stages' ends (:attr:`HorizonQP.plan`), with their
         times, for the next tick's linearisations and the arm's command."""
-        evaluate, arg, (s, p, b), _ = self._plan_fn
+        evaluate, arg, (s, p, b, theta), _ = self._plan_fn
         k = len(self._params)
         arg[:k] = self._params
         arg[k:] = x
         evaluate()
         H = self.shape.stages
-        self._plan = (t + self.tau[1:], s.copy(), p.reshape(H, 3).copy(), b.reshape(H, 2).copy())
+        ends = t + self.tau[1:]
+        self._plan = (ends, s.copy(), p.reshape(H, 3).copy(), b.reshape(H, 2).copy(), theta.copy())
 
     def diagnostics(self) -> dict[str, float]:
         """Per-tick columns for the trace: the horizons' QPs posed and the failed solves so

@@ -117,7 +117,9 @@ class Constants(NamedTuple):
     """What the horizon's QP is built with once: stage lengths [s], the lag [s], the
     weights, the bands less the margin [m], R_L plus the margin [m], the margin [m], the
     speed polygon, the joint limits (free joints: speeds, accelerations, ranges), the
-    base's acceleration limit [m/s^2] (0: none), the base period [s] and the path's end."""
+    base's acceleration limit [m/s^2] (0: none), the base period [s] and the path's end;
+    on a differential base its driven point ``lead`` (l_x, l_y) [m] and its wheels' speed
+    [m/s] and turn-rate [rad/s] limits (None: a holonomic base)."""
 
     h: tuple[float, ...]
     tau: float
@@ -138,6 +140,9 @@ class Constants(NamedTuple):
     q_min: tuple[float, ...]
     q_max: tuple[float, ...]
     s_end: float
+    lead: tuple[float, float] | None = None
+    speed_max: float = math.inf
+    turn_max: float = math.inf
 
 
 class Parameters(NamedTuple):
@@ -156,6 +161,11 @@ class Parameters(NamedTuple):
         n_low: The lower band's horizontal normal there (H, 2).
         away: Per obstacle, the unit direction from it at the last plan's base (K, H, 2).
         rhs: Per obstacle, R_L + margin - its distance there + away . bbar (K, H).
+        zp: A differential base's turning of the gripper: ``z x pbar`` at each stage's
+            start (H, 3) [m] (zeros on a holonomic base).
+        wheels: The maps from the driven point's velocity to the wheels' ``(v, omega)``
+            at the last plan's heading at each stage's start (H, 2, 2).
+        theta0: The heading now [rad].
     """
 
     q0: FloatArray
@@ -174,13 +184,16 @@ class Parameters(NamedTuple):
     n_low: FloatArray
     away: FloatArray
     rhs: FloatArray
+    zp: FloatArray
+    wheels: FloatArray
+    theta0: float
 
 
 def parameter_sizes(shape: Shape) -> tuple[int, ...]:
     """The sizes of :class:`Parameters`' fields, flattened, in order."""
     H, n, K, J = shape
     sizes = (n, 3 * n, 3, 1, 2, 2, 2, n, H * (J + 1), 3 * H, 3 * H, H, 3 * H, 2 * H)
-    return (*sizes, 2 * K * H, K * H)
+    return (*sizes, 2 * K * H, K * H, 3 * H, 4 * H, 1)
 
 
 def pack(values: Parameters, out: FloatArray) -> None:
@@ -202,8 +215,10 @@ class HorizonQP(NamedTuple):
         solve: ``parameters -> (x, worst)``: the QP solved by DAQP (CasADi's plugin) in
             the same call, and the most any row or bound of it is broken by at x (NaN or
             inf: no solution).
-        plan: ``(parameters, x) -> (s (H,), p (H, 3), b (H, 2))`` (its one input the two
-            end to end): the states at the stages' ends, row by row.
+        plan: ``(parameters, x) -> (s (H,), p (H, 3), b (H, 2), theta (H,))`` (its one
+            input the two end to end): the states at the stages' ends, row by row (theta:
+            a differential base's heading; on a holonomic base the wheels' maps are
+            zeros and it stays theta0).
         shape: Its sizes. lower, upper: The variables' boxes.
     """
 
@@ -257,7 +272,8 @@ def build(shape: Shape, c: Constants) -> HorizonQP:
     for size in sizes:
         parts.append(par[i : i + size])
         i += size
-    q0, Jf, p0, s0, b0, v0, c0, qd_last, W, r, t, sbar, n_up, n_low, away, rhs = parts
+    q0, Jf, p0, s0, b0, v0, c0, qd_last, W, r, t, sbar, n_up, n_low, away, rhs, *more = parts
+    zp, wheels, theta0 = more
     Jm = ca.reshape(Jf, n, 3).T  # (row-major (3, n) flattened)
     Wm = ca.reshape(W, J + 1, H).T  # (H, J + 1)
     # selections of x: the joint speeds (Hn), the path's rates (H), the commands (2J)
@@ -277,6 +293,26 @@ def build(shape: Shape, c: Constants) -> HorizonQP:
     Mb = ca.kron(GW[:, 1:], ca.DM.eye(2)) @ Sc  # (2H, nv)
     b_free = ca.kron(ones_h, b0) + ca.kron(ca.DM(gb), v0) + ca.kron(GW[:, 0], c0)
     p_free = ca.kron(ones_h, p0)
+    # a differential base: the wheels' (v, omega) of each stage's mean command, at the last
+    # plan's heading; the arm turns with the base, p moving by omega z x pbar
+    CW = ca.kron(Wm[:, 1:], ca.DM.eye(2)) @ Sc  # each stage's mean command (2H, nv)
+    c_free = ca.kron(Wm[:, 0], c0)
+    A_w = ca.reshape(wheels, 4 * H, 1)
+    rows_v = ca.vertcat(*[ca.horzcat(*[A_w[4 * k + j] for j in (0, 1)]) for k in range(H)])
+    rows_w = ca.vertcat(*[ca.horzcat(*[A_w[4 * k + j] for j in (2, 3)]) for k in range(H)])
+    blocks2 = ca.DM(np.kron(np.eye(H), np.ones((1, 2))))
+    Av = blocks2 @ ca.diag(ca.vec(rows_v.T))  # (H, 2H): v_k = row k . cbar_k
+    Aw = blocks2 @ ca.diag(ca.vec(rows_w.T))
+    Mv_w, v_w = Av @ CW, Av @ c_free  # the wheels' forward speeds (H, nv), (H,)
+    Mom, om = Aw @ CW, Aw @ c_free  # their turn rates
+    ones_tri = ca.DM(np.tril(np.ones((H, H))))
+    Mth = ones_tri @ ca.diag(ca.DM(h)) @ Mom  # the headings at the stages' ends
+    th_free = theta0 * ones_h + ones_tri @ ca.diag(ca.DM(h)) @ om
+    if c.lead is not None:
+        Zb = ca.diag(zp) @ ca.DM(np.kron(np.eye(H), np.ones((3, 1))))  # (3H, H)
+        turn = ca.kron(ones_tri, ca.DM.eye(3)) @ Zb @ ca.diag(ca.DM(h))
+        Mp = Mp + turn @ Mom
+        p_free = p_free + turn @ om
     Z = ca.DM(np.kron(np.eye(H), np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])))
     T = ca.diag(t) @ ca.DM(np.kron(np.eye(H), np.ones((3, 1))))  # (3H, H): t_k in block k
     # the contouring error e = a + E x
@@ -290,7 +326,6 @@ def build(shape: Shape, c: Constants) -> HorizonQP:
     g = g + ca.DM(SLACK_WEIGHT * eye[shape.n - 3 :].sum(0))
     # the rows
     blocks3 = ca.DM(np.kron(np.eye(H), np.ones((1, 3))))
-    blocks2 = ca.DM(np.kron(np.eye(H), np.ones((1, 2))))
     N_up = blocks3 @ ca.diag(n_up)
     N_low = blocks3 @ ca.diag(ca.vec(ca.vertcat(ca.reshape(n_low, 2, H), ca.DM.zeros(1, H))))
     band = ca.DM(eye[[shape.n - 3] * H])  # (H, nv): the band slack, in every row
@@ -308,6 +343,10 @@ def build(shape: Shape, c: Constants) -> HorizonQP:
         (ca.diag(speed) @ Ms, -ca.inf * ones_h, TRUST + speed * (sbar - s0)),
         (Ms[H - 1, :], -ca.inf, c.s_end - s0),
     ]
+    if c.lead is not None:  # the wheels' limits, at the last plan's headings
+        for M, free, top in ((Mv_w, v_w, c.speed_max), (Mom, om, c.turn_max)):
+            if math.isfinite(top):
+                rows.append((M, -top - free, top - free))
     # the joints' accelerations: qd_k - qd_{k-1} within qdd_max times the stages' mean
     # length (qd_{-1}: the speeds the last tick executed)
     qdd = np.asarray(c.qdd_max)
@@ -323,8 +362,6 @@ def build(shape: Shape, c: Constants) -> HorizonQP:
     if c.base_accel > 0.0 and c.tau > 0.0:
         # the lag's acceleration at each stage's start, (cbar_k - v_k) / tau, its largest in
         # the stage
-        CW = ca.kron(Wm[:, 1:], ca.DM.eye(2)) @ Sc  # each stage's mean command (2H, nv)
-        c_free = ca.kron(Wm[:, 0], c0)
         V = ca.kron(ca.DM(np.r_[np.zeros((1, H)), Gv[:-1]]), ca.DM.eye(2))  # v_k per cbar
         v_free = ca.vertcat(v0, ca.kron(ca.DM(gv[:-1]), v0)) + V @ c_free
         Oct = ca.DM(np.kron(np.eye(H), octagon))
@@ -360,7 +397,9 @@ def build(shape: Shape, c: Constants) -> HorizonQP:
     g = ca.densify(g)
     data = ca.Function("mpc_horizon", [par], [Hess, g, G, lo, hi])
     states = ca.Function(
-        "mpc_states", [par, x], [s0 * ones_h + Ms @ x, p_free + Mp @ x, b_free + Mb @ x]
+        "mpc_states",
+        [par, x],
+        [s0 * ones_h + Ms @ x, p_free + Mp @ x, b_free + Mb @ x, th_free + Mth @ x],
     )
     z = ca.MX.sym("z", par.numel() + nv)
     plan = ca.Function("mpc_plan", [z], list(states(z[: par.numel()], z[par.numel() :])))

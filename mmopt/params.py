@@ -445,6 +445,11 @@ class MPCSettings:
             XR4000's assumed figure by default, the time-optimal baselines'
             (:data:`mmopt.robot.model.BASE_ACCEL_MAX`). The joints keep their
             ``qdd_max``.
+        turn_rate_max: On a differential base, the turn rate the plan keeps within
+            [rad/s] (the arm turns with the base: at 0.2 rad/s a gripper 0.6 m out is
+            carried at 0.12 m/s, which the arm takes up; on tiago_differential 0.5 rad/s
+            left 5.3 cm of tracking error, 0.2 rad/s 0.31 cm), and the robot's own
+            ``turn_rate_max`` where lower.
         solver: ``"daqp"`` (CasADi's plugin, in the compiled call), ``"osqp"`` (kept
             warm) or an installed qpsolvers backend.
         eps: OSQP's absolute and relative tolerance.
@@ -459,12 +464,16 @@ class MPCSettings:
     margin: float = 0.005
     base_lag: float = 0.0
     base_accel: float = 0.5
+    turn_rate_max: float = 0.2
     solver: str = "daqp"
     eps: float = 1e-5
 
     def __post_init__(self) -> None:
         _coerce_floats(self, "mpc", ("horizon", "step", "eps"), positive=True)
         names = ("w_track", "w_progress", "w_arm", "w_base", "margin", "base_lag", "base_accel")
+        object.__setattr__(
+            self, "turn_rate_max", check_positive("mpc", "turn_rate_max", self.turn_rate_max)
+        )
         for name in names:
             object.__setattr__(self, name, check_non_negative("mpc", name, getattr(self, name)))
         if self.step > self.horizon:

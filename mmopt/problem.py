@@ -766,7 +766,8 @@ def parse_problem(
         parts["qp"] = r.build(QPSettings, **kw)
     if (r := top.sub("mpc")) is not None:
         nums = ("horizon", "step", "w_track", "w_progress", "w_arm", "w_base", "margin")
-        kw = r.kwargs(numbers=(*nums, "base_lag", "base_accel", "eps"), strings=("solver",))
+        nums += ("base_lag", "base_accel", "turn_rate_max", "eps")
+        kw = r.kwargs(numbers=nums, strings=("solver",))
         parts["mpc"] = r.build(MPCSettings, **kw)
     if (r := top.sub("timeopt")) is not None:
         kw = r.kwargs(numbers=("gripper_speed", "gripper_accel", "base_accel"))

@@ -12,7 +12,7 @@ import qpsolvers
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mmopt import ConfigError, ProblemFileError
+from mmopt import ProblemFileError
 from mmopt.cli import main
 from mmopt.control.mpc import BaseModel, MPCController
 from mmopt.control.mpc.horizon import command_index, lag_response, stage_index
@@ -101,7 +101,7 @@ def test_the_condensed_plan_is_the_dynamics_stepped_stage_by_stage(paper):
 
     pack(P, ctrl._params)
     ctrl._keep_plan(0.0, x)
-    _, s_plan, p_plan, b_plan = ctrl._plan
+    _, s_plan, p_plan, b_plan, _ = ctrl._plan
     commands = [P.c0] + [x[command_index(shape, j)] for j in range(1, shape.periods + 1)]
     s, p, b, v = P.s0, P.p0.copy(), P.b0.copy(), P.v0.copy()
     for k, hk in enumerate(c.h):
@@ -196,7 +196,40 @@ def test_a_bad_mpc_section_in_a_file_exits_2(tmp_path, capsys):
     assert len(err) == 1 and "mpc.horizon" in err[0]
 
 
-def test_a_differential_base_is_refused_in_one_line():
+def test_a_differential_base_runs_without_lateral_motion():
+    """The TIAGo on its differential base under the MPC: the wheels' map and the arm's
+    turning in the horizon; its axle never moves sideways, the bands and R_L hold, the
+    tracking error stays within 2 cm (the first 8 s)."""
+    tiago = load_problem(PROBLEMS / "tiago_differential.toml").with_fields({"sim.t_max": 8.0})
+    ctrl = MPCController(tiago)
+    trace = simulate(tiago, controller=ctrl)
+    m = compute_metrics(trace, tiago)
+    assert trace.max_lateral_speed() <= 1e-9
+    assert m.bound14_margin >= 0.0 and m.min_obstacle_clearance >= tiago.field.r_l
+    assert m.max_tracking_error <= 0.02 and m.s_final > 1.0
+    assert np.abs(np.diff(trace.col("b_theta"))).max() <= 0.2 * (1 / 65) + 1e-9  # the turn cap
+
+
+def test_on_a_differential_base_the_plan_turns_the_arm_with_the_base():
+    """The TIAGo's plan (CasADi) against the same stages stepped in numpy: the wheels'
+    turn rate of each stage's mean command, the heading, and the gripper carried round by
+    it (``omega z x pbar``) beside the joints' motion."""
     tiago = load_problem(PROBLEMS / "tiago_differential.toml")
-    with pytest.raises(ConfigError, match=r"robot\.base.*holonomic"):
-        MPCController(tiago)
+    ctrl, P = _horizon_at_a_tick(tiago)
+    shape, c = ctrl.shape, ctrl.constants
+    x = np.random.default_rng(1).uniform(-0.1, 0.1, shape.n)
+    from mmopt.control.mpc.horizon import pack
+
+    pack(P, ctrl._params)
+    ctrl._keep_plan(0.0, x)
+    _, _, p_plan, b_plan, th_plan = ctrl._plan
+    commands = [P.c0] + [x[command_index(shape, j)] for j in range(1, shape.periods + 1)]
+    p, b, th = P.p0.copy(), P.b0.copy(), P.theta0
+    for k, hk in enumerate(c.h):
+        cbar = sum(P.W[k, j] * commands[j] for j in range(shape.periods + 1))
+        omega = P.wheels[k][1] @ cbar
+        p = p + hk * (P.J @ x[stage_index(shape, k).qd] + omega * P.zp[k])
+        b, th = b + hk * cbar, th + hk * omega
+        np.testing.assert_allclose(p_plan[k], p, atol=1e-12)
+        np.testing.assert_allclose(b_plan[k], b, atol=1e-12)
+        assert th_plan[k] == pytest.approx(th, abs=1e-12)

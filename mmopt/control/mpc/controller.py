@@ -138,7 +138,9 @@ class MPCController(Controller):
             s_end=p.path.s_end,
             lead=self.lead,
             speed_max=math.inf if robot.base_speed_max is None else robot.base_speed_max,
-            turn_max=math.inf if robot.turn_rate_max is None else robot.turn_rate_max,
+            turn_max=min(
+                st.turn_rate_max, math.inf if robot.turn_rate_max is None else robot.turn_rate_max
+            ),
         )
         self.horizon: HorizonQP = _horizon(self.shape, self.constants)
         self._data = bind_outputs(self.horizon.data)
@@ -205,7 +207,14 @@ class MPCController(Controller):
         self._qd_last = x[first.qd].copy()
         sigma = float(x[first.sigma])
         s_next = min(s + sigma * dt, self.problem.path.s_end)
-        return ArmCommand(sigma, s_next, coordination, self._plan[2][0].copy())
+        target = self._plan[2][0].copy()
+        if self.lead is not None:  # the loop turns the command by the heading now: the
+            # gripper's target turned back by the plan's turn over the tick lands where
+            # the plan has it once the base has turned
+            turn = float(self._plan[4][0]) - self._theta
+            c, s_ = math.cos(turn), math.sin(turn)
+            target[:2] = (c * target[0] + s_ * target[1], -s_ * target[0] + c * target[1])
+        return ArmCommand(sigma, s_next, coordination, target)
 
     # ---------------------------------------------------------------------- the solve
     def _tick(

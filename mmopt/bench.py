@@ -892,9 +892,9 @@ def bench_mpc(quick: bool) -> list[Entry]:
         ):
             timer = TickTimer()
             simulate(problem if name == "mpc" else qp_problem, controller=timer.timing(make()))
-            ticks = timer.summary()
+            ticks = {k: float(v or math.nan) for k, v in timer.summary().items()}
             if name not in best or ticks["tick_median"] < best[name]["tick_median"]:
-                best[name] = {k: float(v or math.nan) for k, v in ticks.items()}
+                best[name] = ticks
     mpc, qp = best["mpc"], best["qp"]
     period = 1e3 / float(problem.rates.hz()[0])
     what = "the paper's problem at its rates, each base and arm tick timed in the loop"

@@ -122,7 +122,7 @@ def _verify(args: argparse.Namespace) -> int:
     from mmopt.verify.report import check_count, verify
 
     counts = ("seeds", "budget", "trap_budget", "bound_budget", "qp_budget", "qp_sweep_cells")
-    counts += ("mpc_budget",)
+    counts = (*counts, "mpc_budget")
     for name in (*counts, "shooting_budget", "region_samples"):
         check_count(name, getattr(args, name), f"--{name.replace('_', '-')}")
     if args.workers is not None and args.workers < 1:

@@ -68,8 +68,8 @@ def bound_rollouts(
         band.append(math.inf if m.bound14_margin is None else m.bound14_margin)
         c = m.min_obstacle_clearance
         clearance.append(math.inf if c is None else c - problem.field.r_l)
-    worst = int(np.argmin(np.minimum(band, clearance))) if band else None
-    broken = worst is not None and min(band[worst], clearance[worst]) < 0.0
+    worst = int(np.argmin(np.minimum(band, clearance))) if band else 0
+    broken = bool(band) and min(band[worst], clearance[worst]) < 0.0
     return {
         "method": f"uniform random admissible states, {len(band)} rollouts of {HORIZON:g} s",
         "rollouts": len(band),

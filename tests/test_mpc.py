@@ -233,3 +233,14 @@ def test_on_a_differential_base_the_plan_turns_the_arm_with_the_base():
         np.testing.assert_allclose(p_plan[k], p, atol=1e-12)
         np.testing.assert_allclose(b_plan[k], b, atol=1e-12)
         assert th_plan[k] == pytest.approx(th, abs=1e-12)
+
+
+def test_the_mpc_bound_check_skips_starts_the_arm_cannot_take():
+    """On the TIAGo, some admissible states put the gripper beyond the arm: the bound
+    check counts them and rolls out the others (the engine's rollouts skip them too)."""
+    from mmopt.verify.mpc_loop import bound_rollouts
+
+    tiago = load_problem(PROBLEMS / "tiago_differential.toml")
+    out = bound_rollouts(tiago, rollouts=3, seed=0)
+    assert out["unreachable"] >= 1 and out["rollouts"] + out["unreachable"] == 3
+    assert out["worst_band_margin"] >= 0.0 and out["counterexample"] is None

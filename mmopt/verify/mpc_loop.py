@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from mmopt.control.mpc import MPCController
+from mmopt.errors import ConfigError
 from mmopt.problem import Problem
 from mmopt.sim.loop import simulate
 from mmopt.sim.metrics import compute_metrics
@@ -48,7 +49,8 @@ def bound_rollouts(
     random admissible cells of the coverage grid, inside the QP's obstacle margin), each
     :data:`~mmopt.verify.qp_loop.HORIZON` at the problem's rates with exact odometry: the
     least eq. (14) margin and the least clearance over R_L of each [m]; the worst state,
-    with its replay command, where either is below 0."""
+    with its replay command, where either is below 0. A start the arm cannot take is
+    skipped and counted (``unreachable``), as the engine's rollouts skip it."""
     t0 = time.perf_counter()
     rng = np.random.default_rng([seed, 20261224])
     allowed = np.argwhere(admissible_cells(problem))
@@ -56,23 +58,31 @@ def bound_rollouts(
     s0, b0 = states(problem, draw_in_cells(problem, pick, rng))
     ok = _admit(problem, s0, b0)
     s0, b0 = s0[ok][:rollouts], b0[ok][:rollouts]
-    band, clearance = [], []
-    for s, b in zip(s0.tolist(), b0, strict=True):
+    band, clearance, rolled, unreachable = [], [], [], 0
+    for k, (s, b) in enumerate(zip(s0.tolist(), b0, strict=True)):
         p = replace(
             problem,
             base_start=(float(b[0]), float(b[1])),
             s_start=float(s),
             sim=replace(problem.sim, t_max=HORIZON, odometry_noise=0.0),
         )
-        m = compute_metrics(simulate(p, controller=MPCController(p)), p)
+        try:
+            trace = simulate(p, controller=MPCController(p))
+        except ConfigError:  # a start the arm cannot take (the engine's rollouts skip it)
+            unreachable += 1
+            continue
+        m = compute_metrics(trace, p)
+        rolled.append(k)
         band.append(math.inf if m.bound14_margin is None else m.bound14_margin)
         c = m.min_obstacle_clearance
         clearance.append(math.inf if c is None else c - problem.field.r_l)
-    worst = int(np.argmin(np.minimum(band, clearance))) if band else 0
-    broken = bool(band) and min(band[worst], clearance[worst]) < 0.0
+    least = int(np.argmin(np.minimum(band, clearance))) if band else 0
+    broken = bool(band) and min(band[least], clearance[least]) < 0.0
+    worst = rolled[least] if band else 0  # (its start among the states drawn)
     return {
         "method": f"uniform random admissible states, {len(band)} rollouts of {HORIZON:g} s",
         "rollouts": len(band),
+        "unreachable": unreachable,
         "worst_band_margin": min(band, default=math.inf),
         "worst_clearance_margin": min(clearance, default=math.inf),
         "counterexample": None
@@ -80,8 +90,8 @@ def bound_rollouts(
         else {
             "s": float(s0[worst]),
             "b": b0[worst].tolist(),
-            "band_margin": band[worst],
-            "clearance_margin": clearance[worst],
+            "band_margin": band[least],
+            "clearance_margin": clearance[least],
             "command": f"mmopt replay {problem.source} --base {b0[worst][0]:.6g} "
             f"{b0[worst][1]:.6g} --s {float(s0[worst]):.6g} --controller mpc",
         },

@@ -94,8 +94,9 @@ def _run(args: argparse.Namespace) -> int:
             + ")"
         )
     )
+    solver = "the MPC's horizon QP" if args.controller == "mpc" else "the QP solver"
     if m.solver_failures:
-        print(f"the QP solver failed on {m.solver_failures} of {m.solver_calls} ticks")
+        print(f"{solver} failed on {m.solver_failures} of {m.solver_calls} ticks")
     for broken in _broken(m, problem):
         print(f"{problem.name}: warning: {broken}")
     extra = (", animation.gif" if args.animate else "") + (
@@ -104,7 +105,7 @@ def _run(args: argparse.Namespace) -> int:
     what = "trace.parquet, streamed; metrics.json" if args.stream else "trace.parquet, metrics.json"
     print(f"wrote {out}/ ({what}{'' if args.stream else ', figures'}{extra})")
     if m.solver_calls and m.solver_failures == m.solver_calls:
-        print(f"mmopt run: the QP solver failed on every tick ({m.solver_calls})", file=sys.stderr)
+        print(f"mmopt run: {solver} failed on every tick ({m.solver_calls})", file=sys.stderr)
         return 1
     return 0
 

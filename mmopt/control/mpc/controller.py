@@ -66,15 +66,16 @@ class BaseModel:
         ]
 
     def state(self, t: float) -> tuple[FloatArray, FloatArray]:
-        """The model's position and velocity at time ``t`` [s]."""
-        for t0, x0, v0, c in reversed(self._segments):
-            if t >= t0 - 1e-12 or t0 == self._segments[0][0]:
-                d = t - t0
-                if self.tau <= 0.0:
-                    return x0 + c * d, c.copy()
-                a = math.exp(-d / self.tau)
-                return x0 + c * d + (v0 - c) * self.tau * (1.0 - a), c + (v0 - c) * a
-        raise AssertionError("unreachable")
+        """The model's position and velocity at time ``t`` [s], from the last command sent
+        at or before ``t`` (the earliest kept, for a time before it)."""
+        t0, x0, v0, c = next(
+            (seg for seg in reversed(self._segments) if seg[0] <= t + 1e-12), self._segments[0]
+        )
+        d = t - t0
+        if self.tau <= 0.0:
+            return x0 + c * d, c.copy()
+        a = math.exp(-d / self.tau)
+        return x0 + c * d + (v0 - c) * self.tau * (1.0 - a), c + (v0 - c) * a
 
     def command(self, t: float, c: FloatArray) -> None:
         """The command ``c`` (2,) [m/s] sent at ``t`` [s], held until the next."""

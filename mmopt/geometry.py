@@ -6,6 +6,8 @@ the vector's (3 for points in space, 2 for points in the plane).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -98,6 +100,13 @@ def unit_planar(v: FloatArray, length: FloatArray | None = None) -> FloatArray:
     scaled = v / np.where(m > 0.0, m, 1.0)
     norm = np.hypot(scaled[..., 0], scaled[..., 1])[..., None]
     return scaled / np.where(norm > 0.0, norm, 1.0)
+
+
+def yaw_matrix(theta: float) -> FloatArray:
+    """The rotation (3, 3) by ``theta`` [rad] about the vertical: a base's axes to the
+    world's at heading ``theta``."""
+    c, s = math.cos(theta), math.sin(theta)
+    return np.array(((c, -s, 0.0), (s, c, 0.0), (0.0, 0.0, 1.0)))
 
 
 def turn_left(v: FloatArray) -> FloatArray:

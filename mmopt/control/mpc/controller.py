@@ -42,7 +42,7 @@ from mmopt.control.mpc.horizon import (
 from mmopt.control.qp.compiled import bind_outputs
 from mmopt.control.qp.compiled_tick import PumaTickArm, TickArm, UrdfTickArm
 from mmopt.control.qp.osqp_solver import OSQP_INFTY
-from mmopt.geometry import FloatArray
+from mmopt.geometry import FloatArray, turn_left, yaw_matrix
 from mmopt.native import native
 from mmopt.params import MPCSettings
 from mmopt.problem import Problem
@@ -165,18 +165,11 @@ class MPCController(Controller):
         self.solves = 0
         self.failures = 0
         self.iterations = 0
-        self.solve_time = 0.0  # the whole ticks' [s]
         self.tick_times: list[float] = []  # each tick's [s]
         self.last_failure = ""
 
     def headings(self, theta: FloatArray) -> None:
         self._theta = float(np.asarray(theta).ravel()[0])
-
-    def _turn(self) -> FloatArray:
-        """The base's rotation (3, 3) about the vertical at its heading (the identity on a
-        holonomic base)."""
-        c, s = math.cos(self._theta), math.sin(self._theta)
-        return np.array(((c, -s, 0.0), (s, c, 0.0), (0.0, 0.0, 1.0)))
 
     # ------------------------------------------------------------------ the two ticks
     def base_command(self, s: float, r_b_hat: FloatArray, r_gb: FloatArray) -> BaseCommand:
@@ -212,9 +205,7 @@ class MPCController(Controller):
         if self.lead is not None:  # the loop turns the command by the heading now: the
             # gripper's target turned back by the plan's turn over the tick lands where
             # the plan has it once the base has turned
-            turn = float(self._plan[4][0]) - self._theta
-            c, s_ = math.cos(turn), math.sin(turn)
-            target[:2] = (c * target[0] + s_ * target[1], -s_ * target[0] + c * target[1])
+            target = yaw_matrix(self._theta - float(self._plan[4][0])) @ target
         return ArmCommand(sigma, s_next, coordination, target)
 
     # ---------------------------------------------------------------------- the solve
@@ -236,9 +227,7 @@ class MPCController(Controller):
                 self._keep_plan(t, x)
             return x
         finally:
-            spent = time.perf_counter() - t0
-            self.solve_time += spent
-            self.tick_times.append(spent)
+            self.tick_times.append(time.perf_counter() - t0)
 
     def _parameters(
         self,
@@ -254,7 +243,7 @@ class MPCController(Controller):
         # 1. the joints and the Jacobian
         evaluate, arg, outs, _ = self._arm
         n = self.arm.joints
-        turn = self._turn()
+        turn = yaw_matrix(self._theta)  # (the identity on a holonomic base)
         arg[:3] = turn.T @ np.asarray(r_gb[:3], dtype=np.float64)  # (the arm's own frame)
         arg[3 : 3 + n] = self.q
         evaluate()
@@ -319,7 +308,7 @@ class MPCController(Controller):
         if self.lead is None:
             return {"zp": np.zeros((H, 3)), "wheels": np.zeros((H, 2, 2)), "theta0": 0.0}
         start = np.vstack((p0, pbar[:-1]))
-        zp = np.stack((-start[:, 1], start[:, 0], np.zeros(H)), -1)  # z x p
+        zp = turn_left(start)  # z x p
         theta = np.r_[self._theta, thbar[:-1]]
         lx, ly = self.lead
         c, s = np.cos(theta), np.sin(theta)
@@ -386,7 +375,7 @@ class MPCController(Controller):
         Px = Hd[self._triu]  # (the upper triangle, column by column)
         Ax = np.r_[G, np.eye(n)].T.ravel()  # ([G; I], column by column)
         if self._solver is None:
-            self._solver = _osqp(n, len(low), self.settings.eps, Px, g, Ax, low, up)
+            self._solver = _osqp(self._triu, len(low), self.settings.eps, Px, g, Ax, low, up)
         else:
             self._solver.update(Px=Px, q=g, Ax=Ax, l=low, u=up)
             if self._x is not None:
@@ -471,15 +460,23 @@ def _arm_function(arm: TickArm) -> Any:
     return native(fn)
 
 
-def _osqp(n: int, m: int, eps: float, Px: Any, q: Any, Ax: Any, low: Any, up: Any) -> Any:
-    """OSQP set up on the horizon's dense patterns (P's upper triangle, ``[G; I]``) and
-    its first tick's data."""
+def _osqp(
+    triu: tuple[np.ndarray, np.ndarray],
+    m: int,
+    eps: float,
+    Px: Any,
+    q: Any,
+    Ax: Any,
+    low: Any,
+    up: Any,
+) -> Any:
+    """OSQP set up on the horizon's dense patterns (P's upper triangle, its entries
+    ``triu`` column by column; ``[G; I]``, ``m`` rows) and its first tick's data."""
     import osqp
     import scipy.sparse as sp
 
-    rows, cols = np.triu_indices(n)
-    order = np.lexsort((rows, cols))  # column by column
-    P = sp.csc_matrix((Px, (rows[order], cols[order])), shape=(n, n))
+    n = len(q)
+    P = sp.csc_matrix((Px, triu), shape=(n, n))
     A = sp.csc_matrix(np.ones((m, n)))
     A.data[:] = Ax
     solver = osqp.OSQP()

@@ -40,7 +40,7 @@ from mmopt.control.qp.solve import CHECK_TOL, solve_qp
 from mmopt.control.qp.state import VB, Layout, QPState
 from mmopt.control.qp.tasks import Task, default_tasks
 from mmopt.errors import SolverFailed
-from mmopt.geometry import FloatArray
+from mmopt.geometry import FloatArray, yaw_matrix
 from mmopt.params import QPSettings
 from mmopt.problem import Problem
 from mmopt.robot.model import WholeBody
@@ -156,8 +156,7 @@ class QPController(Controller):
     def _turn(self) -> FloatArray:
         """The base's rotation (3, 3) about the vertical: the world's axes from the base's
         (the identity on a holonomic base)."""
-        c, s = math.cos(float(self._theta[0])), math.sin(float(self._theta[0]))
-        return np.array(((c, -s, 0.0), (s, c, 0.0), (0.0, 0.0, 1.0)))
+        return yaw_matrix(float(self._theta[0]))
 
     def _base_map(self) -> FloatArray | None:
         """A differential base's map (2, 3) from (v, lateral, omega) to the driven point's

@@ -25,13 +25,7 @@ from mmopt.errors import ConfigError
 from mmopt.problem import Problem
 from mmopt.sim.loop import simulate
 from mmopt.sim.metrics import compute_metrics
-from mmopt.verify.coverage import admissible_cells, draw_in_cells
-from mmopt.verify.qp_loop import HORIZON, _admit
-from mmopt.verify.states import states
-
-#: Rollouts of a bound check (a seed's).
-BOUND_ROLLOUTS = 8
-
+from mmopt.verify.qp_loop import HORIZON, cell_starts
 
 #: The MPC loop's searches: seeds, rollouts a seed (the trap search's, and as many for
 #: the bounds), a trap-search round's batch and its elite (an MPC rollout is one loop of a
@@ -42,22 +36,17 @@ MPC_BATCH = 4
 MPC_ELITE = 2
 
 
-def bound_rollouts(
-    problem: Problem, rollouts: int = BOUND_ROLLOUTS, seed: int = 0
-) -> dict[str, Any]:
-    """The MPC loop from ``rollouts`` uniform admissible states (one in each of as many
-    random admissible cells of the coverage grid, inside the QP's obstacle margin), each
+def bound_rollouts(problem: Problem, rollouts: int = MPC_BUDGET, seed: int = 0) -> dict[str, Any]:
+    """The MPC loop from ``rollouts`` uniform admissible states (the first the searches
+    admit, inside the QP's obstacle margin, of one in each of four times as many random
+    admissible cells of the coverage grid: :func:`~mmopt.verify.qp_loop.cell_starts`), each
     :data:`~mmopt.verify.qp_loop.HORIZON` at the problem's rates with exact odometry: the
     least eq. (14) margin and the least clearance over R_L of each [m]; the worst state,
     with its replay command, where either is below 0. A start the arm cannot take is
     skipped and counted (``unreachable``), as the engine's rollouts skip it."""
     t0 = time.perf_counter()
-    rng = np.random.default_rng([seed, 20261224])
-    allowed = np.argwhere(admissible_cells(problem))
-    pick = allowed[rng.permutation(len(allowed))[: 4 * rollouts]]
-    s0, b0 = states(problem, draw_in_cells(problem, pick, rng))
-    ok = _admit(problem, s0, b0)
-    s0, b0 = s0[ok][:rollouts], b0[ok][:rollouts]
+    _, _, s0, b0 = cell_starts(problem, 4 * rollouts, np.random.default_rng([seed, 20261224]))
+    s0, b0 = s0[:rollouts], b0[:rollouts]
     band, clearance, rolled, unreachable = [], [], [], 0
     for k, (s, b) in enumerate(zip(s0.tolist(), b0, strict=True)):
         p = replace(

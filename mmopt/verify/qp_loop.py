@@ -380,6 +380,21 @@ def search_qp_traps_together(
     }
 
 
+def cell_starts(
+    problem: Problem, cells: int, rng: np.random.Generator
+) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+    """One uniform state in each of ``cells`` admissible cells of the coverage grid
+    (:mod:`mmopt.verify.coverage`), drawn at random without replacement, and of those the
+    starts the loop searches admit (:func:`_admit`): how many were drawn, their points in
+    the search space, s0 and b0."""
+    allowed = np.argwhere(admissible_cells(problem))
+    pick = allowed[rng.permutation(len(allowed))[:cells]]
+    x = draw_in_cells(problem, pick, rng)
+    s0, b0 = states(problem, x)
+    ok = _admit(problem, s0, b0)
+    return len(pick), x[ok], s0[ok], b0[ok]
+
+
 def sweep_cells(problem: Problem, cells: int = SWEEP_CELLS, seed: int = 0) -> dict[str, Any]:
     """The QP loop rolled out from one uniform state in each of ``cells`` admissible
     cells of the coverage grid (:mod:`mmopt.verify.coverage`), drawn at random without
@@ -388,13 +403,7 @@ def sweep_cells(problem: Problem, cells: int = SWEEP_CELLS, seed: int = 0) -> di
     leave of the state space, a sweep covers: with :data:`SWEEP_CELLS` cells a seed, ten
     seeds between them try about half the admissible cells."""
     t0 = time.perf_counter()
-    rng = np.random.default_rng([seed, 20261217])
-    allowed = np.argwhere(admissible_cells(problem))
-    pick = allowed[rng.permutation(len(allowed))[:cells]]
-    x = draw_in_cells(problem, pick, rng)
-    s0, b0 = states(problem, x)
-    ok = _admit(problem, s0, b0)
-    x, s0, b0 = x[ok], s0[ok], b0[ok]
+    drawn, x, s0, b0 = cell_starts(problem, cells, np.random.default_rng([seed, 20261217]))
     scores = rollouts(problem, s0, b0, HORIZON, WINDOW, _fast_solver())
     found = None
     for k in np.argsort(scores):
@@ -405,7 +414,7 @@ def sweep_cells(problem: Problem, cells: int = SWEEP_CELLS, seed: int = 0) -> di
     return {
         "method": f"a sweep: one uniform state in each of {cells} random admissible cells",
         "best_score": float(scores.min()) if len(scores) else math.inf,
-        "states_drawn": len(pick),
+        "states_drawn": drawn,
         "evaluations": len(s0),
         "seconds": time.perf_counter() - t0,
         "seed": seed,

@@ -123,51 +123,62 @@ def check_count(name: str, value: Any, flag: str | None = None) -> int:
     return int(value)
 
 
+def _loop_trap_verdict(
+    problem: Problem,
+    done: dict,
+    search: str,
+    seeds: int,
+    budget: int,
+    definition: str,
+    sweep: str | None = None,
+    explain: bool = False,
+) -> QPTrapVerdict:
+    """A controller loop's trap verdict from its searches' results in ``done``: the jobs
+    ``search`` (cross-entropy and random, by seed) and, where given, ``sweep`` (the cells'
+    sweep, by seed); with ``explain``, the first stop explained (:func:`explain_stop`: the
+    QP controller's rows)."""
+    ours = [done[search, "cross-entropy", seed] for seed in range(seeds)]
+    rand = [done[search, "random", seed] for seed in range(seeds)]
+    swept = [] if sweep is None else [done[sweep, seed] for seed in range(seeds)]
+    every = ours + rand + swept
+    hits = [QPTrapCounterexample.of(r["counterexample"]) for r in every if r["counterexample"]]
+    baselines = [MethodSummary.of(rand, budget=budget)] + (
+        [MethodSummary.of(swept)] if sweep is not None else []
+    )
+    return QPTrapVerdict(
+        verdict="violated" if hits else "not found within the budget",
+        definition=definition,
+        search=MethodSummary.of(ours, budget=budget) if seeds else NOT_RUN,
+        baselines=tuple(baselines) if seeds else (),
+        best_score=min((r["best_score"] for r in every), default=math.nan),
+        counterexample=hits[0] if hits else None,
+        coverage=coverage(problem, [r["visited"] for r in every]),
+        stop=explain_stop(problem, hits[0].s, np.array(hits[0].b)) if hits and explain else None,
+    )
+
+
 def _qp_verdict(
     problem: Problem, done: dict, suffix: str, qp_seeds: int, qp_budget: int
 ) -> QPTrapVerdict:
     """The QP loop's verdict from its searches' results in ``done`` (the jobs ``"qp
     traps" + suffix`` and ``"qp sweep" + suffix``), its first stop explained."""
-    ours = [done["qp traps" + suffix, "cross-entropy", seed] for seed in range(qp_seeds)]
-    rand = [done["qp traps" + suffix, "random", seed] for seed in range(qp_seeds)]
-    swept = [done["qp sweep" + suffix, seed] for seed in range(qp_seeds)]
-    every = ours + rand + swept
-    hits = [QPTrapCounterexample.of(r["counterexample"]) for r in every if r["counterexample"]]
-    return QPTrapVerdict(
-        verdict="violated" if hits else "not found within the budget",
-        definition="a state inside the QP's constraints from which the QP controller's "
-        "loop comes to a stop: over the last 10 s of a "
-        f"{QP_REPLAY_HORIZON:g} s replay (the problem's solver) the reference advances less "
-        "than 1 % of what those 10 s allow",
-        search=MethodSummary.of(ours, budget=qp_budget) if qp_seeds else NOT_RUN,
-        baselines=(
-            (MethodSummary.of(rand, budget=qp_budget), MethodSummary.of(swept)) if qp_seeds else ()
-        ),
-        best_score=min((r["best_score"] for r in every), default=math.nan),
-        counterexample=hits[0] if hits else None,
-        coverage=coverage(problem, [r["visited"] for r in every]),
-        stop=explain_stop(problem, hits[0].s, np.array(hits[0].b)) if hits else None,
+    definition = (
+        "a state inside the QP's constraints from which the QP controller's loop comes to a "
+        f"stop: over the last 10 s of a {QP_REPLAY_HORIZON:g} s replay (the problem's solver) "
+        "the reference advances less than 1 % of what those 10 s allow"
     )
+    search, sweep = "qp traps" + suffix, "qp sweep" + suffix
+    return _loop_trap_verdict(problem, done, search, qp_seeds, qp_budget, definition, sweep, True)
 
 
 def _mpc_verdict(problem: Problem, done: dict, seeds: int, budget: int) -> QPTrapVerdict:
-    """The MPC loop's trap verdict from its searches' results in ``done``."""
-    ours = [done["mpc traps", "cross-entropy", seed] for seed in range(seeds)]
-    rand = [done["mpc traps", "random", seed] for seed in range(seeds)]
-    every = ours + rand
-    hits = [QPTrapCounterexample.of(r["counterexample"]) for r in every if r["counterexample"]]
-    return QPTrapVerdict(
-        verdict="violated" if hits else "not found within the budget",
-        definition="a state inside the QP's obstacle margin from which the MPC controller's "
-        "loop comes to a stop: over the last 10 s of a "
-        f"{QP_REPLAY_HORIZON:g} s replay the reference advances less than 1 % of what those "
-        "10 s allow",
-        search=MethodSummary.of(ours, budget=budget),
-        baselines=(MethodSummary.of(rand, budget=budget),),
-        best_score=min((r["best_score"] for r in every), default=math.nan),
-        counterexample=hits[0] if hits else None,
-        coverage=coverage(problem, [r["visited"] for r in every]),
+    """The MPC loop's trap verdict from its searches' results in ``done`` (no sweep)."""
+    definition = (
+        "a state inside the QP's obstacle margin from which the MPC controller's loop comes "
+        f"to a stop: over the last 10 s of a {QP_REPLAY_HORIZON:g} s replay the reference "
+        "advances less than 1 % of what those 10 s allow"
     )
+    return _loop_trap_verdict(problem, done, "mpc traps", seeds, budget, definition)
 
 
 def _mpc_bounds(results: list[dict[str, Any]]) -> MPCBoundVerdict:

@@ -78,6 +78,28 @@ def check_name(field: str, value: object) -> str:
     return value
 
 
+def check_backend(
+    field: str,
+    solver: object,
+    own: tuple[str, ...],
+    expected: str,
+    kind: str | None = None,
+    hint: str = "",
+) -> str:
+    """``solver`` if it is one of ``own`` (always there) or an installed qpsolvers backend;
+    else ConfigError naming ``field``: ``kind`` (default ``expected``) for a value that is
+    not a name, ``expected``, the installed backends and ``hint`` for one not installed."""
+    if not isinstance(solver, str):
+        raise ConfigError(field, solver, kind or expected)
+    if solver not in own:
+        import qpsolvers  # only here: 0.3 s to import
+
+        if solver not in qpsolvers.available_solvers:
+            installed = ", ".join(sorted(qpsolvers.available_solvers))
+            raise ConfigError(field, solver, f"{expected}: {installed}{hint}")
+    return solver
+
+
 def check_choice(owner: str, name: str, value: object, choices: tuple[str, ...]) -> str:
     """``value`` if it is one of ``choices``, else ConfigError naming ``owner.name``."""
     if value not in choices:
@@ -402,19 +424,14 @@ class QPSettings:
         )
         if isinstance(self.sides, bool) or not isinstance(self.sides, int) or self.sides < 4:
             raise ConfigError("qp.sides", self.sides, "a whole number >= 4")
-        if not isinstance(self.solver, str):
-            raise ConfigError("qp.solver", self.solver, "the name of a qpsolvers backend")
-        if self.solver != "osqp":  # osqp is a dependency; another must be installed
-            import qpsolvers  # only here: 0.3 s to import
-
-            if self.solver not in qpsolvers.available_solvers:
-                raise ConfigError(
-                    "qp.solver",
-                    self.solver,
-                    "an installed qpsolvers backend: "
-                    + ", ".join(sorted(qpsolvers.available_solvers))
-                    + " (pip install 'mmopt[qp]' adds daqp, quadprog and clarabel)",
-                )
+        check_backend(  # osqp is a dependency; another must be installed
+            "qp.solver",
+            self.solver,
+            ("osqp",),
+            "an installed qpsolvers backend",
+            "the name of a qpsolvers backend",
+            " (pip install 'mmopt[qp]' adds daqp, quadprog and clarabel)",
+        )
 
 
 #: The longest MPC horizon, in stages (``[mpc] horizon / step``).
@@ -484,18 +501,7 @@ class MPCSettings:
                 self.horizon,
                 f"at most {MAX_MPC_STAGES} stages of mpc.step = {self.step:g} s",
             )
-        if not isinstance(self.solver, str):
-            raise ConfigError("mpc.solver", self.solver, MPC_SOLVERS_NOTE)
-        if self.solver not in ("daqp", "osqp"):
-            import qpsolvers  # only here: 0.3 s to import
-
-            if self.solver not in qpsolvers.available_solvers:
-                raise ConfigError(
-                    "mpc.solver",
-                    self.solver,
-                    "daqp, osqp or an installed qpsolvers backend: "
-                    + ", ".join(sorted(qpsolvers.available_solvers)),
-                )
+        check_backend("mpc.solver", self.solver, ("daqp", "osqp"), MPC_SOLVERS_NOTE)
 
     @property
     def stages(self) -> int:

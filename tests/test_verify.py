@@ -342,6 +342,30 @@ def test_bound_search_finds_the_clearance_broken_by_two_close_obstacles():
     )
 
 
+def test_the_narrow_gap_fault_breaks_r_l_from_a_small_set():
+    # The planted fault for search to matter: R_L is broken from a set that fills at most
+    # 1e-3 of the obstacle bounds' prior (bases within FOCUS_WIDTH of R_L; the draws of
+    # "random, same prior"), and from some of it, confirmed by the 200 Hz replay.
+    from mmopt.verify.bounds import MARGIN_TOL, _minimisation, replay_many, rollout_margins
+
+    def violated(problem, n):
+        prior, _ = _minimisation(problem, "clearance", n, 0, "random-prior", IDEAL_RATES, n, 10)
+        b = prior.next_batch()
+        margin = rollout_margins(b.cases, IDEAL_RATES, b.s0, b.b0)["clearance"]
+        return b, np.flatnonzero(margin < -MARGIN_TOL)
+
+    problem = load_problem(PROBLEMS / "fault_narrow_gap.toml")
+    batch, hits = violated(problem, 20_000)
+    assert len(batch.s0) > 10_000
+    assert 0 < len(hits) <= 1e-3 * len(batch.s0), len(hits)
+    replayed = replay_many([problem] * len(hits), IDEAL_RATES, batch.s0[hits], batch.b0[hits])
+    assert (replayed["clearance"] < -MARGIN_TOL).any()
+    # the positive control: 4 cm closer together, the obstacles break R_L from a wide set
+    closer = problem.with_values({"obstacles[0].at": [2.0, 0.3], "obstacles[1].at": [2.0, -0.3]})
+    wide, wide_hits = violated(closer, 2000)
+    assert len(wide_hits) > 10 * len(hits) / len(batch.s0) * len(wide.s0)
+
+
 def test_initial_states_behind_a_wall_are_not_admissible():
     from mmopt.verify.states import admissible
 

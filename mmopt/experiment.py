@@ -110,6 +110,8 @@ TIMEOPT_KEYS = (
     "t_star",
     "t_final_over_t_star",
     "t_final_over_t_star_gripper",
+    "t_star_limit_exceeded",
+    "t_star_limit_ratio",
     "max_tracking_error",
     "mean_tracking_error",
     "min_obstacle_clearance",
@@ -200,6 +202,7 @@ def time_optimal_report(run: RunResult, out: Path, progress: bool = False) -> di
         f"({report['v0_profile_range'][0]:.3f} to {report['v0_profile_range'][1]:.3f} m/s) "
         f"instead of v0 = {problem.gains.v0} m/s.",
         "",
+        *_excess_lines(run.metrics),
         "| metric | constant v0 | v0(s) from toppra |",
         "|---|---:|---:|",
         *(
@@ -212,6 +215,25 @@ def time_optimal_report(run: RunResult, out: Path, progress: bool = False) -> di
     ]
     (out / "timeopt.md").write_text("\n".join(lines), encoding="utf-8")
     return report
+
+
+def _excess_lines(m: RunMetrics) -> list[str]:
+    """What the constant-v0 run's peak over T*'s limits says of T* (:class:`mmopt.timeopt.
+    LimitExcess`)."""
+    if m.t_star_limit_ratio is None or m.t_star_limit_ratio <= 1.0:
+        return []
+    return [
+        f"The run itself goes past a limit T* keeps: its {m.t_star_limit_exceeded} peaks at "
+        f"{m.t_star_limit_ratio:.3g} times the limit (the simulated arm limits joint speeds "
+        "only, and the base changes its velocity within a tick). T* is the least time of a "
+        "robot that keeps every limit, not a lower bound on this run"
+        + (
+            f": here T_final / T* = {m.t_final_over_t_star:.2f}."
+            if m.t_final_over_t_star is not None and m.t_final_over_t_star < 1.0
+            else "."
+        ),
+        "",
+    ]
 
 
 def paper_observations(

@@ -65,13 +65,17 @@ def _timeopt_row(name: str, report: dict[str, Any]) -> str:
     def end(m: dict[str, Any]) -> str:
         return f(m["t_final"]) + ("" if m["completed"] else " (unfinished)")
 
+    ratio = c.get("t_star_limit_ratio")
+    excess = "n/a" if ratio is None else f"{ratio:.3g} ({c['t_star_limit_exceeded']})"
+
     return (
         f"| {name} | {end(c)} | {f(report['t_star_whole_body'])} | "
         f"{f(c['t_final_over_t_star'], fmt='.2f')} | {f(report['t_star_gripper'])} | "
         f"{f(c['t_final_over_t_star_gripper'], fmt='.2f')} | {end(t)} | "
         f"{f(c['max_tracking_error'], 100, '.2f')} / {f(t['max_tracking_error'], 100, '.2f')} | "
         f"{f(c['bound14_margin'], fmt='.4f')} / {f(t['bound14_margin'], fmt='.4f')} | "
-        f"{f(c['bound15_margin'], fmt='.4f')} / {f(t['bound15_margin'], fmt='.4f')} |"
+        f"{f(c['bound15_margin'], fmt='.4f')} / {f(t['bound15_margin'], fmt='.4f')} | "
+        f"{excess} |"
     )
 
 
@@ -491,12 +495,16 @@ def reproduce(
         "T*: the run's whole-body path retimed under the robot's limits; T*_g: the gripper "
         "path alone under the Cartesian limits of `[timeopt]`. Then the same problem with "
         '`v0_profile = "toppra"` (the virtual vehicle\'s nominal speed from the gripper '
-        "path's time-optimal profile). Details and s(t) figures: `<problem>/timeopt/`.",
+        "path's time-optimal profile). Details and s(t) figures: `<problem>/timeopt/`. "
+        "The last column: the constant-v0 run's peak over the limit of T*'s it goes "
+        "furthest past (the simulated arms limit joint speeds only): above 1, T* is the "
+        "least time of a robot that keeps every limit, not a lower bound on that run.",
         "",
         "| problem | T_final [s] | T* [s] | T_final/T* | T*_g [s] | T_final/T*_g "
         "| v0(s): T_final [s] | max error [cm] (const / v0(s)) "
-        "| eq. (14) margin [m] (const / v0(s)) | eq. (15) margin [m] (const / v0(s)) |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| eq. (14) margin [m] (const / v0(s)) | eq. (15) margin [m] (const / v0(s)) "
+        "| run's peak over a T* limit |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
         *(o.timeopt_row for o in outcomes if o.timeopt_row is not None),
         "",
     ]

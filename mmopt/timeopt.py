@@ -169,6 +169,56 @@ def retime(
     return TimeOptimal(float(t[-1]), gridpoints, sd, t, what)
 
 
+@dataclass(frozen=True)
+class LimitExcess:
+    """How far a run goes past the limits its whole-body T* keeps (:func:`whole_body`):
+    the run's peak over each limit, sampled at its trace's rate (speeds as each tick's
+    mean, accelerations as the change of those means over a tick). A ratio above 1 is a
+    limit the simulated robot does not keep (its arms limit joint speeds only; its base
+    changes velocity at a base tick within one tick, or through the lag): T* is then the
+    least time of a robot that keeps every limit, not a lower bound on this run.
+
+    Attributes:
+        ratios: The peak over the limit, by limit ("joint 3 acceleration", "base speed").
+    """
+
+    ratios: dict[str, float]
+
+    @property
+    def worst(self) -> tuple[str, float]:
+        """The limit the run goes furthest past, and by how much."""
+        return max(self.ratios.items(), key=lambda kv: kv[1])
+
+    @classmethod
+    def of(cls, trace: Any, problem: Any) -> LimitExcess:
+        frame = trace.frame
+        t = frame["t"].to_numpy(dtype=np.float64)
+        dt = np.diff(t)
+        if len(dt) < 2:
+            return cls({})
+        ratios = {}
+        b = frame[["b_x", "b_y"]].to_numpy(dtype=np.float64)
+        v = np.diff(b, axis=0) / dt[:, None]
+        a = np.diff(v, axis=0) / dt[1:, None]
+        ratios["base speed"] = float(np.linalg.norm(v, axis=1).max() / problem.gains.v_max)
+        ratios["base acceleration"] = float(np.linalg.norm(a, axis=1).max() / _base_accel(problem))
+        for j in range(len(problem.robot.qd_max or ()) if problem.robot.arm != "ideal" else 0):
+            if (col := f"q{j + 1}") not in frame or (problem.robot.arm == "puma560" and j >= 3):
+                continue
+            qd = np.diff(frame[col].to_numpy(dtype=np.float64)) / dt
+            qdd = np.diff(qd) / dt[1:]
+            ratios[f"joint {j + 1} speed"] = float(np.abs(qd).max() / problem.robot.qd_max[j])
+            ratios[f"joint {j + 1} acceleration"] = float(
+                np.abs(qdd).max() / problem.robot.qdd_max[j]
+            )
+        return cls(ratios)
+
+
+def _base_accel(problem: Any) -> float:
+    """The base's acceleration limit T* keeps [m/s^2]."""
+    return problem.timeopt.base_accel or problem.sim.base_accel_max or BASE_ACCEL_MAX
+
+
 # -------------------------------------------------------------------------------- paths
 def _configuration_parameter(
     points: FloatArray, s: FloatArray
@@ -199,7 +249,7 @@ def whole_body(trace: Any, problem: Any) -> TimeOptimal:
     n = 2 * problem.timeopt.grid
     grid = np.linspace(0.0, u[-1], n)
     sampled = np.stack([np.interp(grid, u, pts[:, j]) for j in range(pts.shape[1])], axis=1)
-    base_accel = problem.timeopt.base_accel or problem.sim.base_accel_max or BASE_ACCEL_MAX
+    base_accel = _base_accel(problem)
     qd_max, qdd_max = problem.robot.qd_max, problem.robot.qdd_max  # the arm's, filled in
     joints = range(2, len(cols))
     opt = retime(
@@ -263,14 +313,18 @@ def metrics(
     grip: TimeOptimal | None = None,
 ) -> dict[str, Any]:
     """A run's time-optimal baselines: T* of its whole-body path and of the gripper path
-    alone (computed unless given), and T_final over each (None where the run did not
-    finish)."""
+    alone (computed unless given), T_final over each (None where the run did not
+    finish), and the limit of T*'s the run goes furthest past (:class:`LimitExcess`)."""
     whole = whole_body(trace, problem) if whole is None else whole
     grip = gripper_alone(problem) if grip is None else grip
     done = bool(trace.info["completed"])
     t_final = float(trace.info["t_final"])
+    excess = LimitExcess.of(trace, problem)
+    worst = excess.worst if excess.ratios else (None, None)
     return {
         "t_star": whole.duration,
+        "t_star_limit_exceeded": worst[0],
+        "t_star_limit_ratio": worst[1],
         "t_final_over_t_star": t_final / whole.duration if done else None,
         "t_star_gripper": grip.duration,
         "t_final_over_t_star_gripper": t_final / grip.duration if done else None,

@@ -129,3 +129,30 @@ def test_a_polyline_path_retimes_too():
     p = replace(load_problem(PROBLEMS / "paper_experiment.toml"), path=path, obstacles=())
     opt = timeopt.gripper_alone(p)
     assert opt.duration > path.length / p.timeopt.gripper_speed
+
+
+def test_a_runs_peak_over_t_stars_limits_is_measured_per_limit():
+    from types import SimpleNamespace
+
+    import pandas as pd
+
+    problem = load_problem(PROBLEMS / "paper_experiment.toml")
+    qdd_max, qd_max = problem.robot.qdd_max, problem.robot.qd_max
+    t = np.arange(0.0, 0.1, 1.0 / 650.0)
+    a = 3.0 * qdd_max[1]  # joint 2 at three times its acceleration limit, from rest
+    frame = pd.DataFrame(
+        {"t": t, "b_x": 0.1 * t, "b_y": 0.0 * t, "q1": 0.0 * t, "q2": 0.5 * a * t**2, "q3": 0 * t}
+    )
+    excess = timeopt.LimitExcess.of(SimpleNamespace(frame=frame), problem)
+    assert excess.worst == ("joint 2 acceleration", pytest.approx(3.0, rel=1e-6))
+    assert excess.ratios["joint 2 speed"] < 1.0
+    assert excess.ratios["base speed"] == pytest.approx(0.1 / problem.gains.v_max, rel=1e-9)
+    assert excess.ratios["base acceleration"] == pytest.approx(0.0, abs=1e-9)
+    speed = a * (t[-1] - 0.5 / 650.0) / qd_max[1]  # the last tick's mean speed
+    assert excess.ratios["joint 2 speed"] == pytest.approx(speed, rel=1e-9)
+    assert "joint 4 acceleration" not in excess.ratios  # T* holds the Puma's wrist still
+    # held within its limits, the same motion is reported under 1
+    frame["q2"] = 0.5 * (0.5 * qdd_max[1]) * t**2
+    assert timeopt.LimitExcess.of(SimpleNamespace(frame=frame), problem).ratios[
+        "joint 2 acceleration"
+    ] == pytest.approx(0.5, rel=1e-9)

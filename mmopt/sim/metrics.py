@@ -127,6 +127,9 @@ class RunMetrics:
         solver_calls: QPs the controller posed (None for a controller without a solver).
         t_star, t_final_over_t_star, t_star_gripper, t_final_over_t_star_gripper: The
             time-optimal baselines (:func:`mmopt.timeopt.metrics`), where computed.
+        t_star_limit_exceeded, t_star_limit_ratio: The limit of T*'s the run goes
+            furthest past, and the run's peak over it (above 1: T* keeps a limit the run
+            does not, and is no lower bound on it; :class:`mmopt.timeopt.LimitExcess`).
         t_star_error: Why the baselines could not be computed, where they could not.
     """
 
@@ -160,6 +163,8 @@ class RunMetrics:
     t_final_over_t_star: float | None = None
     t_star_gripper: float | None = None
     t_final_over_t_star_gripper: float | None = None
+    t_star_limit_exceeded: str | None = None
+    t_star_limit_ratio: float | None = None
     t_star_error: str | None = None
 
     def to_dict(self) -> dict[str, Any]:

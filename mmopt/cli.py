@@ -311,14 +311,12 @@ def _version() -> str:
         return "(not installed)"
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="mmopt",
-        description="Reactive mobile manipulation: run, verify and compare the paper's controller.",
-    )
-    parser.add_argument("--version", action="version", version=f"mmopt {_version()}")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+#: The subcommands' parsers, each added by its ``_add_<command>``.
+Commands = argparse._SubParsersAction  # (argparse exports no public name for it)
 
+
+def _add_run(sub: Commands) -> None:
+    """The ``mmopt run`` command's arguments."""
     run = sub.add_parser("run", help="simulate a problem file, write trace, metrics and figures")
     run.add_argument("problem", help="a problem file (TOML)")
     run.add_argument(
@@ -342,6 +340,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.set_defaults(func=_run)
 
+
+def _add_crosscheck(sub: Commands) -> None:
+    """The ``mmopt crosscheck`` command's arguments."""
     cross = sub.add_parser(
         "crosscheck", help="the reactive, QP and MPC controllers on a problem, compared"
     )
@@ -350,6 +351,9 @@ def build_parser() -> argparse.ArgumentParser:
     cross.add_argument("--quiet", action="store_true", help="no progress bars")
     cross.set_defaults(func=_crosscheck)
 
+
+def _add_verify(sub: Commands) -> None:
+    """The ``mmopt verify`` command's arguments."""
     ver = sub.add_parser("verify", help="search for deadlocks, check feasibility, write a report")
     ver.add_argument("problem", help="a problem file (TOML)")
     ver.add_argument("--out", help="output folder (default runs/<problem>/verify)")
@@ -409,6 +413,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ver.set_defaults(func=_verify)
 
+
+def _add_replay(sub: Commands) -> None:
+    """The ``mmopt replay`` command's arguments."""
     rpl = sub.add_parser("replay", help="replay a state in the simulator (verification reports)")
     rpl.add_argument("problem", help="a problem file (TOML)")
     rpl.add_argument("--base", type=float, nargs=2, required=True, metavar=("X", "Y"))
@@ -448,6 +455,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rpl.set_defaults(func=_replay)
 
+
+def _add_robot(sub: Commands) -> None:
+    """The ``mmopt robot`` command's arguments."""
     rob = sub.add_parser(
         "robot", help="a problem's robot: joints, limits, reach, bands, a workspace figure"
     )
@@ -456,6 +466,9 @@ def build_parser() -> argparse.ArgumentParser:
     rob.add_argument("--quiet", action="store_true", help="(it shows no progress bars)")
     rob.set_defaults(func=_robot)
 
+
+def _add_timeopt(sub: Commands) -> None:
+    """The ``mmopt timeopt`` command's arguments."""
     top = sub.add_parser(
         "timeopt", help="time-optimal baselines (toppra) of a run, and the v0(s) option"
     )
@@ -464,6 +477,9 @@ def build_parser() -> argparse.ArgumentParser:
     top.add_argument("--quiet", action="store_true", help="no progress bars")
     top.set_defaults(func=_timeopt)
 
+
+def _add_sweep(sub: Commands) -> None:
+    """The ``mmopt sweep`` command's arguments."""
     swp = sub.add_parser("sweep", help="run a parameter sweep (resumable), write a Parquet table")
     swp.add_argument("sweep", help="a sweep file (TOML)")
     swp.add_argument("--out", help="output folder (default runs/sweeps/<name>)")
@@ -477,6 +493,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     swp.set_defaults(func=_sweep)
 
+
+def _add_reproduce(sub: Commands) -> None:
+    """The ``mmopt reproduce`` command's arguments."""
     rep = sub.add_parser("reproduce", help="regenerate the canonical results/ from problems/")
     rep.add_argument("--problems", default="problems", help="folder of problem files")
     rep.add_argument("--out", default=str(RESULTS), help="results folder (default results)")
@@ -489,6 +508,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rep.set_defaults(func=_reproduce)
 
+
+def _add_bench(sub: Commands) -> None:
+    """The ``mmopt bench`` command's arguments."""
     bench = sub.add_parser("bench", help="run the speed benchmarks, write runs/bench/")
     bench.add_argument("--out", help="output folder (default runs/bench)")
     bench.add_argument(
@@ -497,6 +519,27 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--only", nargs="+", metavar="NAME", help="run only these benchmarks")
     bench.add_argument("--quiet", action="store_true", help="no progress bar, no table printed")
     bench.set_defaults(func=_bench)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="mmopt",
+        description="Reactive mobile manipulation: run, verify and compare the paper's controller.",
+    )
+    parser.add_argument("--version", action="version", version=f"mmopt {_version()}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for add in (
+        _add_run,
+        _add_crosscheck,
+        _add_verify,
+        _add_replay,
+        _add_robot,
+        _add_timeopt,
+        _add_sweep,
+        _add_reproduce,
+        _add_bench,
+    ):
+        add(sub)
     return parser
 
 

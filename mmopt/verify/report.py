@@ -219,6 +219,13 @@ QP_SEEDS = 10
 #: A confirmed trap is replayed this long [s] to tell a long stall from a permanent one.
 LONG_REPLAY = 120.0
 
+#: What a trap is, as the reports say it.
+TRAP_DEFINITION = (
+    "a state from which the reference moves less than 1 % of v0 T over "
+    f"the whole horizon T = 30 s (a stall) and has not moved on {LONG_REPLAY:g} s later "
+    "(a trap)"
+)
+
 #: The trap searches' baseline with their prior (module docstring of :mod:`.trap`).
 SAME_PRIOR_TRAPS = "uniform random initial states (random, same prior)"
 #: The deadlock verdict where the saturated-gain argument closes (what it proves:
@@ -526,16 +533,6 @@ def verify(
     trap_seeds = seeds if trap_seeds is None else trap_seeds
     t0 = time.perf_counter()
     feas = path_feasibility(problem)
-    feasible = Feasibility(
-        verdict="holds" if feas.feasible else "violated",
-        definition="F(s) non-empty at every sampled s and consecutive sets overlap",
-        samples=len(feas.s),
-        grid_step=feas.step,
-        least_cells=int(feas.cells.min()),
-        failures_s=(float(feas.failures.min()), float(feas.failures.max()))
-        if len(feas.failures)
-        else None,
-    )
     qp_seeds = min(seeds, QP_SEEDS)
     loop_seeds = {key: _loop_seeds(key, trap_seeds) for key in LOOPS}
     bound_loop_seeds = {key: _loop_seeds(key, bound_seeds) for key in LOOPS}
@@ -554,16 +551,7 @@ def verify(
         bound_loop_seeds,
         bound_budget,
     )
-    mpc_seeds, mpc_not_run = min(seeds, MPC_SEEDS), None
-    try:
-        MPCController(problem)  # (whether it drives this robot; its horizon compiled once)
-    except ConfigError as err:
-        mpc_seeds, mpc_not_run = 0, str(err)
-    if mpc_seeds:
-        args = (problem, mpc_budget, list(range(mpc_seeds)), MPC_BATCH, MPC_ELITE, "mpc")
-        jobs[("mpc traps",)] = Job(search_qp_traps_together, args)
-    for seed in range(mpc_seeds):
-        jobs["mpc bounds", seed] = Job(bound_rollouts, (problem, mpc_budget, seed))
+    mpc_seeds, mpc_not_run = _mpc_jobs(problem, jobs, min(seeds, MPC_SEEDS), mpc_budget)
     spent: dict[str, float] = {}
 
     def step(finished: Finished) -> None:
@@ -577,6 +565,107 @@ def verify(
     by_seed = ("bounds", "traps", "qp traps", "qp traps plain", "mpc traps")
     for name in [k for k in done if k[0] in by_seed]:  # by seed
         done |= {(*name[:2], *k): v for k, v in done.pop(name).items()}
+    deadlock, counterexamples = _deadlock_verdict(done, seeds, budget)
+    own_run = {}
+    for key in LOOPS:
+        own_run[key], done["restarts", key] = done.pop(("own run", key))
+    traps = {
+        key: _trap_verdict(
+            problem,
+            loop,
+            loop_seeds[key],
+            [done["traps", key, "cross-entropy", seed] for seed in range(loop_seeds[key])],
+            [done["traps", key, "random", seed] for seed in range(trap_seeds)],
+            [done[k][key] for seed in range(trap_seeds) if (k := ("shooting", seed)) in done],
+            trap_budget,
+            shooting_budget,
+        )
+        for key, loop in LOOPS.items()
+    }
+    qp_loop = _qp_verdict(problem, done, "", qp_seeds, qp_budget)
+    if ("qp sweep plain", 0) in done:
+        plain = problem.with_fields({"qp.escape": False})
+        control = _qp_verdict(plain, done, " plain", qp_seeds, qp_budget)
+        qp_loop = replace(qp_loop, without_escape=control)
+    mpc_trap = mpc_bound = None
+    if mpc_seeds:
+        mpc_trap = _mpc_verdict(problem, done, mpc_seeds, mpc_budget)
+        mpc_bound = _mpc_bounds([done["mpc bounds", seed] for seed in range(mpc_seeds)])
+    bounds = _bound_properties(problem, done, bound_loop_seeds, own_run, bound_budget)
+    report = Verification(
+        problem=problem.name,
+        source=problem.source,
+        feasible_path=_feasibility(feas),
+        no_deadlock=deadlock,
+        trap_definition=TRAP_DEFINITION,
+        no_trap=traps,
+        no_qp_trap=qp_loop,
+        bounds=bounds,
+        not_yet_searched=tuple(
+            NOT_YET
+            + not_covered_on(problem)
+            + [f"in the region enumeration: {x}" for x in deadlock.enumeration.not_covered]
+        ),
+        seconds=time.perf_counter() - t0,
+        search_seconds=dict(sorted(spent.items(), key=lambda kv: -kv[1])),
+        workers=1 if workers == 1 or len(jobs) == 1 else (workers or os.cpu_count() or 1),
+        versions=_versions(),
+        no_mpc_trap=mpc_trap,
+        mpc_bounds=mpc_bound,
+        mpc_not_run=mpc_not_run,
+    )
+    if out is not None:
+        _write(out, report, _figure(problem, feas, counterexamples))
+    return report
+
+
+def _write(out: Path, report: Verification, figure: str) -> None:
+    """The report's files in ``out``: ``verification.json``, ``.md`` and ``.html`` (with
+    ``figure``, a PNG as base64)."""
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "verification.json", report.to_dict())
+    md = _markdown(report)
+    (out / "verification.md").write_text(md, encoding="utf-8")
+    (out / "verification.html").write_text(_html(md, figure), encoding="utf-8")
+
+
+def _feasibility(feas: Any) -> Feasibility:
+    """The path feasibility's verdict (:func:`~mmopt.verify.feasibility.path_feasibility`)."""
+    return Feasibility(
+        verdict="holds" if feas.feasible else "violated",
+        definition="F(s) non-empty at every sampled s and consecutive sets overlap",
+        samples=len(feas.s),
+        grid_step=feas.step,
+        least_cells=int(feas.cells.min()),
+        failures_s=(float(feas.failures.min()), float(feas.failures.max()))
+        if len(feas.failures)
+        else None,
+    )
+
+
+def _mpc_jobs(
+    problem: Problem, jobs: dict[tuple[Any, ...] | str, Job], seeds: int, budget: int
+) -> tuple[int, str | None]:
+    """The MPC loop's searches added to ``jobs`` (its trap searches' seeds in one job, a
+    bound check a seed), where the MPC controller drives the problem's robot: the seeds
+    they run, and why none do where it does not."""
+    try:
+        MPCController(problem)  # (whether it drives this robot; its horizon compiled once)
+    except ConfigError as err:
+        return 0, str(err)
+    if seeds:
+        args = (problem, budget, list(range(seeds)), MPC_BATCH, MPC_ELITE, "mpc")
+        jobs[("mpc traps",)] = Job(search_qp_traps_together, args)
+    for seed in range(seeds):
+        jobs["mpc bounds", seed] = Job(bound_rollouts, (problem, budget, seed))
+    return seeds, None
+
+
+def _deadlock_verdict(
+    done: dict[Any, Any], seeds: int, budget: int
+) -> tuple[Deadlock, list[DeadlockCounterexample]]:
+    """The deadlock searches' and the region enumeration's verdict from their jobs'
+    results in ``done``, with every deadlock they confirmed."""
     ours = [done["deadlock", seed] for seed in range(seeds)]
     by_regions = [done["deadlock regions", seed] for seed in range(seeds)]
     rand = [done["deadlock random", seed] for seed in range(seeds)]
@@ -611,89 +700,40 @@ def verify(
         + regions.failing_replay,
         enumeration=regions,
     )
-    own_run = {}
-    for key in LOOPS:
-        own_run[key], done["restarts", key] = done.pop(("own run", key))
-    trap_definition = (
-        "a state from which the reference moves less than 1 % of v0 T over "
-        f"the whole horizon T = 30 s (a stall) and has not moved on {LONG_REPLAY:g} s later "
-        "(a trap)"
-    )
-    traps = {
-        key: _trap_verdict(
-            problem,
-            loop,
-            loop_seeds[key],
-            [done["traps", key, "cross-entropy", seed] for seed in range(loop_seeds[key])],
-            [done["traps", key, "random", seed] for seed in range(trap_seeds)],
-            [done[k][key] for seed in range(trap_seeds) if (k := ("shooting", seed)) in done],
-            trap_budget,
-            shooting_budget,
-        )
-        for key, loop in LOOPS.items()
-    }
-    qp_loop = _qp_verdict(problem, done, "", qp_seeds, qp_budget)
-    if ("qp sweep plain", 0) in done:
-        plain = problem.with_fields({"qp.escape": False})
-        control = _qp_verdict(plain, done, " plain", qp_seeds, qp_budget)
-        qp_loop = replace(qp_loop, without_escape=control)
-    mpc_trap = mpc_bound = None
-    if mpc_seeds:
-        mpc_trap = _mpc_verdict(problem, done, mpc_seeds, mpc_budget)
-        mpc_bound = _mpc_bounds([done["mpc bounds", seed] for seed in range(mpc_seeds)])
-    seeds_of = bound_loop_seeds
-    bounds = {}
-    for prop in BOUND_PROPERTIES:
-        bounds[prop] = BoundProperty(
+    return deadlock, counterexamples
+
+
+def _bound_properties(
+    problem: Problem,
+    done: dict[Any, Any],
+    seeds: dict[str, int],
+    own_run: dict[str, dict[str, float | None]],
+    budget: int,
+) -> dict[str, BoundProperty]:
+    """Each bound property's verdicts, a loop each, from the searches' results in ``done``
+    (``seeds`` by loop), the own run restarted and its margins (``own_run`` by loop)."""
+    return {
+        prop: BoundProperty(
             name=BOUND_NAMES[prop],
             loops={
                 key: _bound_verdict(
                     problem,
                     prop,
                     loop,
-                    bound_loop_seeds[key],
+                    seeds[key],
                     {
-                        m: [done["bounds", key, prop, m, n] for n in range(seeds_of[key])]
+                        m: [done["bounds", key, prop, m, n] for n in range(seeds[key])]
                         for m in METHODS
                     },
                     done["restarts", key][prop],
                     own_run[key][prop],
-                    bound_budget,
+                    budget,
                 )
                 for key, loop in LOOPS.items()
             },
         )
-    report = Verification(
-        problem=problem.name,
-        source=problem.source,
-        feasible_path=feasible,
-        no_deadlock=deadlock,
-        trap_definition=trap_definition,
-        no_trap=traps,
-        no_qp_trap=qp_loop,
-        bounds=bounds,
-        not_yet_searched=tuple(
-            NOT_YET
-            + not_covered_on(problem)
-            + [f"in the region enumeration: {x}" for x in regions.not_covered]
-        ),
-        seconds=time.perf_counter() - t0,
-        search_seconds=dict(sorted(spent.items(), key=lambda kv: -kv[1])),
-        workers=1 if workers == 1 or len(jobs) == 1 else (workers or os.cpu_count() or 1),
-        versions=_versions(),
-        no_mpc_trap=mpc_trap,
-        mpc_bounds=mpc_bound,
-        mpc_not_run=mpc_not_run,
-    )
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-        write_json(out / "verification.json", report.to_dict())
-        md = _markdown(report)
-        (out / "verification.md").write_text(md, encoding="utf-8")
-        (out / "verification.html").write_text(
-            _html(md, _figure(problem, feas, counterexamples)), encoding="utf-8"
-        )
-    return report
+        for prop in BOUND_PROPERTIES
+    }
 
 
 def _num(x: float | None, unit: str = "") -> str:

@@ -113,6 +113,22 @@ MAX_SEEDS = 1000
 MAX_COUNT = 1_000_000
 
 
+#: :func:`verify`'s counts, as its arguments name them, in their order.
+COUNTS = (
+    "seeds",
+    "budget",
+    "trap_budget",
+    "bound_budget",
+    "qp_budget",
+    "qp_sweep_cells",
+    "mpc_budget",
+    "shooting_budget",
+    "bound_seeds",
+    "trap_seeds",
+    "region_samples",
+)
+
+
 def check_count(name: str, value: Any, flag: str | None = None) -> int:
     """``value`` as a whole-number count of ``name`` from 1 to its cap (:data:`MAX_SEEDS`
     for seeds, :data:`MAX_COUNT` for the others); a ConfigError naming ``flag`` (or the
@@ -518,14 +534,11 @@ def verify(
     (:mod:`mmopt.parallel`); the report is the same either way.
     """
     check_workers(workers)
-    counts: dict[str, int | None] = {"seeds": seeds, "budget": budget}
-    counts["trap_budget"] = trap_budget
-    counts |= {"bound_budget": bound_budget, "qp_budget": qp_budget, "mpc_budget": mpc_budget}
-    counts |= {"qp_sweep_cells": qp_sweep_cells, "shooting_budget": shooting_budget}
-    counts |= {"bound_seeds": bound_seeds, "trap_seeds": trap_seeds}
-    counts |= {"region_samples": region_samples}
-    for count, value in counts.items():
-        if value is not None:
+    counts: list[int | None] = [seeds, budget, trap_budget, bound_budget, qp_budget]
+    counts += [qp_sweep_cells, mpc_budget]
+    counts += [shooting_budget, bound_seeds, trap_seeds, region_samples]
+    for count, value in zip(COUNTS, counts, strict=True):
+        if value is not None:  # (None: the default)
             check_count(count, value)
     if not isinstance(problem, Problem):
         problem = load_problem(problem)
@@ -552,19 +565,7 @@ def verify(
         bound_budget,
     )
     mpc_seeds, mpc_not_run = _mpc_jobs(problem, jobs, min(seeds, MPC_SEEDS), mpc_budget)
-    spent: dict[str, float] = {}
-
-    def step(finished: Finished) -> None:
-        group = _group(names[finished.index])
-        spent[group] = spent.get(group, 0.0) + finished.seconds
-        bar(finished)
-
-    names = list(jobs)
-    bar = _Progress(len(jobs), problem.name, progress)
-    done = dict(zip(jobs, run_all(list(jobs.values()), workers, scheduler, step), strict=True))
-    by_seed = ("bounds", "traps", "qp traps", "qp traps plain", "mpc traps")
-    for name in [k for k in done if k[0] in by_seed]:  # by seed
-        done |= {(*name[:2], *k): v for k, v in done.pop(name).items()}
+    done, spent = _run_jobs(jobs, problem.name, workers, scheduler, progress)
     deadlock, counterexamples = _deadlock_verdict(done, seeds, budget)
     own_run = {}
     for key in LOOPS:
@@ -582,11 +583,7 @@ def verify(
         )
         for key, loop in LOOPS.items()
     }
-    qp_loop = _qp_verdict(problem, done, "", qp_seeds, qp_budget)
-    if ("qp sweep plain", 0) in done:
-        plain = problem.with_fields({"qp.escape": False})
-        control = _qp_verdict(plain, done, " plain", qp_seeds, qp_budget)
-        qp_loop = replace(qp_loop, without_escape=control)
+    qp_loop = _qp_loop_verdict(problem, done, qp_seeds, qp_budget)
     mpc_trap = mpc_bound = None
     if mpc_seeds:
         mpc_trap = _mpc_verdict(problem, done, mpc_seeds, mpc_budget)
@@ -617,6 +614,43 @@ def verify(
     if out is not None:
         _write(out, report, _figure(problem, feas, counterexamples))
     return report
+
+
+def _run_jobs(
+    jobs: dict[tuple[Any, ...] | str, Job],
+    title: str,
+    workers: int | None,
+    scheduler: str | None,
+    progress: bool,
+) -> tuple[dict[Any, Any], dict[str, float]]:
+    """Run ``jobs`` (:func:`~mmopt.parallel.run_all`): their results by name (a job that
+    ran many seeds, each seed's under its own name), and the seconds spent by search."""
+    spent: dict[str, float] = {}
+    names = list(jobs)
+    bar = _Progress(len(jobs), title, progress)
+
+    def step(finished: Finished) -> None:
+        group = _group(names[finished.index])
+        spent[group] = spent.get(group, 0.0) + finished.seconds
+        bar(finished)
+
+    done = dict(zip(jobs, run_all(list(jobs.values()), workers, scheduler, step), strict=True))
+    by_seed = ("bounds", "traps", "qp traps", "qp traps plain", "mpc traps")
+    for name in [k for k in done if k[0] in by_seed]:  # by seed
+        done |= {(*name[:2], *k): v for k, v in done.pop(name).items()}
+    return done, spent
+
+
+def _qp_loop_verdict(
+    problem: Problem, done: dict[Any, Any], seeds: int, budget: int
+) -> QPTrapVerdict:
+    """The QP controller's loop's trap verdict, with its positive control (the same
+    searches without ``[qp] escape``) where they ran."""
+    verdict = _qp_verdict(problem, done, "", seeds, budget)
+    if ("qp sweep plain", 0) not in done:
+        return verdict
+    plain = problem.with_fields({"qp.escape": False})
+    return replace(verdict, without_escape=_qp_verdict(plain, done, " plain", seeds, budget))
 
 
 def _write(out: Path, report: Verification, figure: str) -> None:

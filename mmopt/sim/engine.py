@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from typing import NamedTuple, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
@@ -260,6 +260,75 @@ def make_arm(problem: Problem) -> Arm:
     return PumaArm(problem.robot.puma(), servo=problem.robot.servo)  # type: ignore[arg-type]
 
 
+@dataclass(slots=True)
+class _Running:
+    """The loop's state of the cases still running (each array's first axis a case), kept
+    together so that the cases that end leave every array at once (:meth:`keep`).
+
+    Attributes:
+        idx: Each case's index among all the loop's cases.
+        cases: Their problems, stacked.
+        s, b, bv, theta: The path parameter, the base's position (N, 2) [m] and velocity
+            (N, 2) [m/s] and heading (N,) [rad].
+        b_hat: The odometry's base position (N, 2) [m].
+        completed, t_final: Whether each reached the path's end, and when [s].
+        noise, rngs: The odometry noise drawn ahead (N, NOISE_BLOCK, 2) [m], each case's
+            generator (empty without noise).
+        cmd: The base command in force.
+        step: The base's step (:class:`~mmopt.sim.platform.BaseStep`) of these cases.
+    """
+
+    idx: np.ndarray
+    cases: CaseStack
+    s: FloatArray
+    b: FloatArray
+    bv: FloatArray
+    theta: FloatArray
+    b_hat: FloatArray
+    completed: np.ndarray
+    t_final: FloatArray
+    noise: FloatArray
+    rngs: list[np.random.Generator]
+    cmd: BaseCommand | None
+    step: BaseStep
+
+    def keep(self, keep: np.ndarray, h: float) -> None:
+        """Keep the cases ``keep`` (a mask) only."""
+        self.idx, self.cases, self.s = self.idx[keep], self.cases.take(keep), self.s[keep]
+        self.b, self.bv, self.theta, self.b_hat = (
+            self.b[keep],
+            self.bv[keep],
+            self.theta[keep],
+            self.b_hat[keep],
+        )
+        self.completed, self.t_final, self.noise = (
+            self.completed[keep],
+            self.t_final[keep],
+            self.noise[keep],
+        )
+        self.step = BaseStep.of(h, self.cases.lag, self.cases.accel_max)
+        if self.rngs:
+            self.rngs = [r for r, k in zip(self.rngs, keep, strict=True) if k]
+        if self.cmd is not None:
+            self.cmd = BaseCommand(*(np.asarray(v)[keep] for v in self.cmd))
+
+    def odometry(self, n: int, every: int) -> None:
+        """The odometry's sample at tick ``n`` (one each ``every`` ticks): the base's
+        position, plus each case's noise where it has some (drawn NOISE_BLOCK at a time)."""
+        self.b_hat = self.b.copy()
+        if not self.rngs:
+            return
+        k = (n // every) % NOISE_BLOCK
+        if k == 0:
+            self.noise = np.stack(
+                [
+                    r.normal(0.0, sigma, (NOISE_BLOCK, 2))
+                    for r, sigma in zip(self.rngs, self.cases.noise, strict=True)
+                ]
+            )
+        self.b_hat = self.b + self.noise[:, k]
+
+
 def run(
     cases: CaseStack,
     start: Start,
@@ -317,112 +386,113 @@ def run(
     reachable = np.asarray(
         arm.reset(r_gb0 if unicycle is None else turned(r_gb0, -theta)), dtype=bool
     )
+    noisy = bool(np.any(cases.noise > 0.0))
+    run_ = _Running(
+        idx=np.arange(n_all),
+        cases=cases,
+        s=s,
+        b=b,
+        bv=np.zeros((n_all, 2)),
+        theta=theta,
+        b_hat=b.copy(),
+        completed=np.zeros(n_all, dtype=bool),
+        t_final=np.full(n_all, t_max),
+        noise=np.zeros((n_all, NOISE_BLOCK if noisy else 0, 2)),  # (drawn only if noisy)
+        rngs=[np.random.default_rng(seed) for seed in cases.seeds] if noisy else [],
+        cmd=None,
+        step=BaseStep.of(h, cases.lag, cases.accel_max),
+    )
+    done_all, t_all = run_.completed.copy(), run_.t_final.copy()
 
     def measured() -> FloatArray:
         r_gb = arm.measure()
-        return r_gb if unicycle is None else turned(r_gb, theta)
-
-    idx = np.arange(n_all)
-    bv = np.zeros((n_all, 2))
-    b_hat = b.copy()
-    completed = np.zeros(n_all, dtype=bool)
-    t_final = np.full(n_all, t_max)
-    done_all, t_all = completed.copy(), t_final.copy()
-    noisy = bool(np.any(cases.noise > 0.0))
-    rngs = [np.random.default_rng(seed) for seed in cases.seeds] if noisy else []
-    noise = np.zeros((n_all, NOISE_BLOCK if noisy else 0, 2))  # (drawn only if noisy)
-    cmd: BaseCommand | None = None
-
-    step = BaseStep.of(h, cases.lag, cases.accel_max)
+        return r_gb if unicycle is None else turned(r_gb, run_.theta)
 
     def keep_only(keep: np.ndarray) -> None:
-        nonlocal idx, cases, s, b, bv, theta, b_hat, completed, t_final, noise, rngs, cmd, step
-        idx, cases, s, b, bv = idx[keep], cases.take(keep), s[keep], b[keep], bv[keep]
-        theta = theta[keep]
-        step = BaseStep.of(h, cases.lag, cases.accel_max)
-        b_hat, completed, t_final, noise = b_hat[keep], completed[keep], t_final[keep], noise[keep]
+        run_.keep(keep, h)
         arm.take(keep)
         controller.take(keep)
-        if noisy:
-            rngs = [r for r, k in zip(rngs, keep, strict=True) if k]
-        if cmd is not None:
-            cmd = BaseCommand(*(np.asarray(v)[keep] for v in cmd))
 
     def finish(done: np.ndarray) -> None:
-        end = Finish(done, idx[done], cases, completed[done], t_final[done])
+        r = run_
+        end = Finish(done, r.idx[done], r.cases, r.completed[done], r.t_final[done])
         done_all[end.idx], t_all[end.idx] = end.completed, end.t_final
         for o in observers:
             o.finish(end)
         keep_only(~done)
 
+    def arm_tick(t: float, cmd: BaseCommand) -> None:
+        """The arm's tick at ``t`` [s]: its command, the observers told, the cases that
+        reached the path's end (or that ``until`` stops) finished after it."""
+        r = run_
+        r_gb = measured()
+        out = controller.arm_batch(r.cases, r.s, r.b_hat, r_gb, cmd.v_b, dt_arm)
+        r_dg = path.position(r.s)
+        err = spherical_distance(r_dg - lift(r.b) - r_gb)
+        if observers or until is not None:
+            diagnostics = Diagnostics(arm, controller)
+            tick = Tick(
+                t, r.idx, r.cases, r.s, out, cmd, r_dg, r_gb, r.b, r.b_hat, r.bv, err,
+                diagnostics, r.theta,
+            )  # fmt: skip
+            for o in observers:
+                o.tick(tick)
+        was_done = r.completed  # a case that has ended runs this last tick, then leaves
+        ending = bool(was_done.any())
+        r.s = np.where(was_done, r.s, out.s_next) if ending else out.s_next
+        target = out.r_gb_target
+        arm.command(target if unicycle is None else turned(target, -r.theta), dt_arm)
+        reached = r.s >= path.s_end
+        if reached.any():
+            newly = reached & ~was_done
+            r.completed = was_done | newly
+            r.t_final = np.where(newly, t + dt_arm, r.t_final)
+        if until is not None and (stop := until(tick) & ~was_done).any():
+            r.t_final = np.where(stop & ~r.completed, t + dt_arm, r.t_final)
+            was_done, ending = was_done | stop, True
+        if ending:
+            finish(was_done)
+
     if not reachable.all():
         keep_only(reachable)
-
-    bar = None
-    if progress is not None:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=round(t_max), unit="s simulated", desc=progress, delay=2.0)
+    bar = _bar(t_max, progress)
     for n in range(math.ceil(t_max * hz) + 1):
-        if not len(idx):
+        if not len(run_.idx):
             break
-        t = n * h
         if n % schedule.odometry_every == 0:
-            b_hat = b.copy()
-            if noisy:
-                k = (n // schedule.odometry_every) % NOISE_BLOCK
-                if k == 0:
-                    noise = np.stack(
-                        [
-                            r.normal(0.0, sigma, (NOISE_BLOCK, 2))
-                            for r, sigma in zip(rngs, cases.noise, strict=True)
-                        ]
-                    )
-                b_hat = b + noise[:, k]
+            run_.odometry(n, schedule.odometry_every)
         if unicycle is not None and (n % schedule.base_every == 0 or n % schedule.arm_every == 0):
-            controller.headings(theta)
+            controller.headings(run_.theta)
         if n % schedule.base_every == 0:
-            cmd = controller.base_batch(cases, s, b_hat, measured())
+            run_.cmd = controller.base_batch(run_.cases, run_.s, run_.b_hat, measured())
+        cmd = run_.cmd
         assert cmd is not None
         if n % schedule.arm_every == 0:
-            r_gb = measured()
-            out = controller.arm_batch(cases, s, b_hat, r_gb, cmd.v_b, dt_arm)
-            r_dg = path.position(s)
-            err = spherical_distance(r_dg - lift(b) - r_gb)
-            if observers or until is not None:
-                diagnostics = Diagnostics(arm, controller)
-                tick = Tick(
-                    t, idx, cases, s, out, cmd, r_dg, r_gb, b, b_hat, bv, err, diagnostics, theta
-                )
-                for o in observers:
-                    o.tick(tick)
-            was_done = completed  # a case that has ended runs this last tick, then leaves
-            ending = bool(was_done.any())
-            s = np.where(was_done, s, out.s_next) if ending else out.s_next
-            target = out.r_gb_target
-            arm.command(target if unicycle is None else turned(target, -theta), dt_arm)
-            reached = s >= path.s_end
-            if reached.any():
-                newly = reached & ~was_done
-                completed = was_done | newly
-                t_final = np.where(newly, t + dt_arm, t_final)
-            if until is not None and (stop := until(tick) & ~was_done).any():
-                t_final = np.where(stop & ~completed, t + dt_arm, t_final)
-                was_done, ending = was_done | stop, True
-            if ending:
-                finish(was_done)
-                if not len(idx):
-                    break
+            arm_tick(n * h, cmd)
+            if not len(run_.idx):
+                break
+            cmd = run_.cmd  # (the cases that ended gone from it)
+            assert cmd is not None
         if unicycle is None:
-            b, bv = step(b, bv, cmd.v_b[:, :2])
+            run_.b, run_.bv = run_.step(run_.b, run_.bv, cmd.v_b[:, :2])
         else:
-            b, theta, bv = unicycle(b, theta, cmd.v_b[:, :2])
+            run_.b, run_.theta, run_.bv = unicycle(run_.b, run_.theta, cmd.v_b[:, :2])
         if bar is not None and n % hz == 0:
             bar.update(1)
     if bar is not None:  # every case ended before t_max: the bar ends where they did
         bar.total = bar.n
         bar.refresh()
         bar.close()
-    if len(idx):
-        finish(np.ones(len(idx), dtype=bool))
+    if len(run_.idx):
+        finish(np.ones(len(run_.idx), dtype=bool))
     return LoopEnd(done_all, t_all, reachable, r_gb0)
+
+
+def _bar(t_max: float, label: str | None) -> Any:
+    """A progress bar (tqdm) of ``t_max`` simulated seconds labelled ``label``, shown
+    after 2 s; None without a label."""
+    if label is None:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=round(t_max), unit="s simulated", desc=label, delay=2.0)

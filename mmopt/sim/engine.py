@@ -292,6 +292,35 @@ class _Running:
     cmd: BaseCommand | None
     step: BaseStep
 
+    @classmethod
+    def of(
+        cls,
+        cases: CaseStack,
+        s: FloatArray,
+        b: FloatArray,
+        theta: FloatArray,
+        t_max: float,
+        h: float,
+    ) -> _Running:
+        """Every case at its start, at rest, not ended (``t_final`` = ``t_max``)."""
+        n = len(cases)
+        noisy = bool(np.any(cases.noise > 0.0))
+        return cls(
+            idx=np.arange(n),
+            cases=cases,
+            s=s,
+            b=b,
+            bv=np.zeros((n, 2)),
+            theta=theta,
+            b_hat=b.copy(),
+            completed=np.zeros(n, dtype=bool),
+            t_final=np.full(n, t_max),
+            noise=np.zeros((n, NOISE_BLOCK if noisy else 0, 2)),  # (drawn only if noisy)
+            rngs=[np.random.default_rng(seed) for seed in cases.seeds] if noisy else [],
+            cmd=None,
+            step=BaseStep.of(h, cases.lag, cases.accel_max),
+        )
+
     def keep(self, keep: np.ndarray, h: float) -> None:
         """Keep the cases ``keep`` (a mask) only."""
         self.idx, self.cases, self.s = self.idx[keep], self.cases.take(keep), self.s[keep]
@@ -327,6 +356,116 @@ class _Running:
                 ]
             )
         self.b_hat = self.b + self.noise[:, k]
+
+
+class _Loop:
+    """What drives the running cases (:class:`_Running`) through their arm ticks and
+    ends: the arm, the controller, the observers, ``until``, a differential base's step
+    (None: holonomic), and how every case ended (``done_all``, ``t_all``, all the cases')."""
+
+    def __init__(
+        self,
+        running: _Running,
+        arm: Arm,
+        controller: Controller,
+        observers: Sequence[Observer],
+        until: Callable[[Tick], np.ndarray] | None,
+        unicycle: UnicycleStep | None,
+        schedule: Schedule,
+    ) -> None:
+        self.r, self.arm, self.controller = running, arm, controller
+        self.observers, self.until, self.unicycle = observers, until, unicycle
+        self.schedule, self.h, self.dt_arm = schedule, schedule.h, schedule.dt_arm
+        self.path = running.cases.path
+        self.done_all, self.t_all = running.completed.copy(), running.t_final.copy()
+
+    def measured(self) -> FloatArray:
+        """The grippers as the arm measures them, in the world's frame (N, 3) [m]."""
+        r_gb = self.arm.measure()
+        return r_gb if self.unicycle is None else turned(r_gb, self.r.theta)
+
+    def keep_only(self, keep: np.ndarray) -> None:
+        """Keep the cases ``keep`` only, in the state, the arm and the controller."""
+        self.r.keep(keep, self.h)
+        self.arm.take(keep)
+        self.controller.take(keep)
+
+    def finish(self, done: np.ndarray) -> None:
+        """End the cases ``done``: recorded, the observers told, dropped."""
+        r = self.r
+        end = Finish(done, r.idx[done], r.cases, r.completed[done], r.t_final[done])
+        self.done_all[end.idx], self.t_all[end.idx] = end.completed, end.t_final
+        for o in self.observers:
+            o.finish(end)
+        self.keep_only(~done)
+
+    def arm_tick(self, t: float, cmd: BaseCommand) -> None:
+        """The arm's tick at ``t`` [s]: its command, the observers told, the cases that
+        reached the path's end (or that ``until`` stops) finished after it."""
+        r, arm, controller, dt_arm = self.r, self.arm, self.controller, self.dt_arm
+        r_gb = self.measured()
+        out = controller.arm_batch(r.cases, r.s, r.b_hat, r_gb, cmd.v_b, dt_arm)
+        r_dg = self.path.position(r.s)
+        err = spherical_distance(r_dg - lift(r.b) - r_gb)
+        if self.observers or self.until is not None:
+            diagnostics = Diagnostics(arm, controller)
+            tick = Tick(
+                t, r.idx, r.cases, r.s, out, cmd, r_dg, r_gb, r.b, r.b_hat, r.bv, err,
+                diagnostics, r.theta,
+            )  # fmt: skip
+            for o in self.observers:
+                o.tick(tick)
+        was_done = r.completed  # a case that has ended runs this last tick, then leaves
+        ending = bool(was_done.any())
+        r.s = np.where(was_done, r.s, out.s_next) if ending else out.s_next
+        target = out.r_gb_target
+        arm.command(target if self.unicycle is None else turned(target, -r.theta), dt_arm)
+        reached = r.s >= self.path.s_end
+        if reached.any():
+            newly = reached & ~was_done
+            r.completed = was_done | newly
+            r.t_final = np.where(newly, t + dt_arm, r.t_final)
+        if self.until is not None and (stop := self.until(tick) & ~was_done).any():
+            r.t_final = np.where(stop & ~r.completed, t + dt_arm, r.t_final)
+            was_done, ending = was_done | stop, True
+        if ending:
+            self.finish(was_done)
+
+    def go(self, t_max: float, progress: str | None) -> None:
+        """Tick until every case has ended or ``t_max`` [s] has passed (those still running
+        then end there, not completed); ``progress``: a bar's label (:func:`_bar`)."""
+        r, sch, unicycle, controller = self.r, self.schedule, self.unicycle, self.controller
+        hz = sch.hz
+        bar = _bar(t_max, progress)
+        for n in range(math.ceil(t_max * hz) + 1):
+            if not len(r.idx):
+                break
+            if n % sch.odometry_every == 0:
+                r.odometry(n, sch.odometry_every)
+            if unicycle is not None and (n % sch.base_every == 0 or n % sch.arm_every == 0):
+                controller.headings(r.theta)
+            if n % sch.base_every == 0:
+                r.cmd = controller.base_batch(r.cases, r.s, r.b_hat, self.measured())
+            cmd = r.cmd
+            assert cmd is not None
+            if n % sch.arm_every == 0:
+                self.arm_tick(n * sch.h, cmd)
+                if not len(r.idx):
+                    break
+                cmd = r.cmd  # (the cases that ended gone from it)
+                assert cmd is not None
+            if unicycle is None:
+                r.b, r.bv = r.step(r.b, r.bv, cmd.v_b[:, :2])
+            else:
+                r.b, r.theta, r.bv = unicycle(r.b, r.theta, cmd.v_b[:, :2])
+            if bar is not None and n % hz == 0:
+                bar.update(1)
+        if bar is not None:  # every case ended before t_max: the bar ends where they did
+            bar.total = bar.n
+            bar.refresh()
+            bar.close()
+        if len(r.idx):
+            self.finish(np.ones(len(r.idx), dtype=bool))
 
 
 def run(
@@ -368,7 +507,7 @@ def run(
     t_max = p0.sim.t_max if t_max is None else t_max
     controller = ReactiveController(p0) if controller is None else controller
     arm = make_arm(p0) if arm is None else arm
-    h, dt_arm, hz = schedule.h, schedule.dt_arm, schedule.hz
+    h = schedule.h
     path = cases.path
     n_all = len(cases)
 
@@ -386,106 +525,12 @@ def run(
     reachable = np.asarray(
         arm.reset(r_gb0 if unicycle is None else turned(r_gb0, -theta)), dtype=bool
     )
-    noisy = bool(np.any(cases.noise > 0.0))
-    run_ = _Running(
-        idx=np.arange(n_all),
-        cases=cases,
-        s=s,
-        b=b,
-        bv=np.zeros((n_all, 2)),
-        theta=theta,
-        b_hat=b.copy(),
-        completed=np.zeros(n_all, dtype=bool),
-        t_final=np.full(n_all, t_max),
-        noise=np.zeros((n_all, NOISE_BLOCK if noisy else 0, 2)),  # (drawn only if noisy)
-        rngs=[np.random.default_rng(seed) for seed in cases.seeds] if noisy else [],
-        cmd=None,
-        step=BaseStep.of(h, cases.lag, cases.accel_max),
-    )
-    done_all, t_all = run_.completed.copy(), run_.t_final.copy()
-
-    def measured() -> FloatArray:
-        r_gb = arm.measure()
-        return r_gb if unicycle is None else turned(r_gb, run_.theta)
-
-    def keep_only(keep: np.ndarray) -> None:
-        run_.keep(keep, h)
-        arm.take(keep)
-        controller.take(keep)
-
-    def finish(done: np.ndarray) -> None:
-        r = run_
-        end = Finish(done, r.idx[done], r.cases, r.completed[done], r.t_final[done])
-        done_all[end.idx], t_all[end.idx] = end.completed, end.t_final
-        for o in observers:
-            o.finish(end)
-        keep_only(~done)
-
-    def arm_tick(t: float, cmd: BaseCommand) -> None:
-        """The arm's tick at ``t`` [s]: its command, the observers told, the cases that
-        reached the path's end (or that ``until`` stops) finished after it."""
-        r = run_
-        r_gb = measured()
-        out = controller.arm_batch(r.cases, r.s, r.b_hat, r_gb, cmd.v_b, dt_arm)
-        r_dg = path.position(r.s)
-        err = spherical_distance(r_dg - lift(r.b) - r_gb)
-        if observers or until is not None:
-            diagnostics = Diagnostics(arm, controller)
-            tick = Tick(
-                t, r.idx, r.cases, r.s, out, cmd, r_dg, r_gb, r.b, r.b_hat, r.bv, err,
-                diagnostics, r.theta,
-            )  # fmt: skip
-            for o in observers:
-                o.tick(tick)
-        was_done = r.completed  # a case that has ended runs this last tick, then leaves
-        ending = bool(was_done.any())
-        r.s = np.where(was_done, r.s, out.s_next) if ending else out.s_next
-        target = out.r_gb_target
-        arm.command(target if unicycle is None else turned(target, -r.theta), dt_arm)
-        reached = r.s >= path.s_end
-        if reached.any():
-            newly = reached & ~was_done
-            r.completed = was_done | newly
-            r.t_final = np.where(newly, t + dt_arm, r.t_final)
-        if until is not None and (stop := until(tick) & ~was_done).any():
-            r.t_final = np.where(stop & ~r.completed, t + dt_arm, r.t_final)
-            was_done, ending = was_done | stop, True
-        if ending:
-            finish(was_done)
-
+    run_ = _Running.of(cases, s, b, theta, t_max, h)
+    loop = _Loop(run_, arm, controller, observers, until, unicycle, schedule)
     if not reachable.all():
-        keep_only(reachable)
-    bar = _bar(t_max, progress)
-    for n in range(math.ceil(t_max * hz) + 1):
-        if not len(run_.idx):
-            break
-        if n % schedule.odometry_every == 0:
-            run_.odometry(n, schedule.odometry_every)
-        if unicycle is not None and (n % schedule.base_every == 0 or n % schedule.arm_every == 0):
-            controller.headings(run_.theta)
-        if n % schedule.base_every == 0:
-            run_.cmd = controller.base_batch(run_.cases, run_.s, run_.b_hat, measured())
-        cmd = run_.cmd
-        assert cmd is not None
-        if n % schedule.arm_every == 0:
-            arm_tick(n * h, cmd)
-            if not len(run_.idx):
-                break
-            cmd = run_.cmd  # (the cases that ended gone from it)
-            assert cmd is not None
-        if unicycle is None:
-            run_.b, run_.bv = run_.step(run_.b, run_.bv, cmd.v_b[:, :2])
-        else:
-            run_.b, run_.theta, run_.bv = unicycle(run_.b, run_.theta, cmd.v_b[:, :2])
-        if bar is not None and n % hz == 0:
-            bar.update(1)
-    if bar is not None:  # every case ended before t_max: the bar ends where they did
-        bar.total = bar.n
-        bar.refresh()
-        bar.close()
-    if len(run_.idx):
-        finish(np.ones(len(run_.idx), dtype=bool))
-    return LoopEnd(done_all, t_all, reachable, r_gb0)
+        loop.keep_only(reachable)
+    loop.go(t_max, progress)
+    return LoopEnd(loop.done_all, loop.t_all, reachable, r_gb0)
 
 
 def _bar(t_max: float, label: str | None) -> Any:

@@ -716,18 +716,10 @@ def _read_obstacle(r: _Reader) -> Obstacle:
     raise r.error("kind", kind, "one of 'point', 'segment', 'polygon'")
 
 
-def parse_problem(
-    data: dict[str, Any], file: str = "<problem>", *, ranges: tuple | None = None
-) -> Problem:
-    """A validated Problem from the parsed TOML ``data`` (``file`` names it in errors).
-
-    ``ranges``, if given, are the problem's ``verify_ranges`` instead of its ``[verify]``
-    section, and a start near an obstacle is not warned of: the verifier's own cases of an
-    already checked problem (:func:`mmopt.ranges.cases`).
-    """
-    top = _Reader(file, "", data)
-    name = top.string("name", required=True)
-    description = top.string("description") or ""
+def _read_settings(top: _Reader, file: str) -> dict[str, Any]:
+    """The problem file's settings sections (``[bands]`` ... ``[sim]``), each built and
+    checked, by the Problem field each sets; a URDF arm's bands derived where the file
+    gives none."""
     parts: dict[str, Any] = {}
     sections = {
         "bands": (Bands, ("r_min", "r_la", "r_lg", "r_ug", "r_ua", "r_max"), (), ()),
@@ -779,6 +771,38 @@ def parse_problem(
         if (seed := r.integer("seed")) is not None:
             kw["seed"] = seed
         parts["sim"] = r.build(SimSettings, **kw)
+    return parts
+
+
+def _read_start(top: _Reader) -> dict[str, Any]:
+    """The ``[start]`` section's values, by the Problem field each sets."""
+    parts: dict[str, Any] = {}
+    if (r := top.sub("start")) is not None:
+        if (base := r.point("base", 2, required=False)) is not None:
+            parts["base_start"] = tuple(base)
+        if (s := r.number("s")) is not None:
+            parts["s_start"] = s
+        if (gripper := r.point("gripper", 3, required=False)) is not None:
+            parts["gripper_start"] = tuple(gripper)
+        if (heading := r.number("heading")) is not None:
+            parts["heading_start"] = heading
+        r.done()
+    return parts
+
+
+def parse_problem(
+    data: dict[str, Any], file: str = "<problem>", *, ranges: tuple | None = None
+) -> Problem:
+    """A validated Problem from the parsed TOML ``data`` (``file`` names it in errors).
+
+    ``ranges``, if given, are the problem's ``verify_ranges`` instead of its ``[verify]``
+    section, and a start near an obstacle is not warned of: the verifier's own cases of an
+    already checked problem (:func:`mmopt.ranges.cases`).
+    """
+    top = _Reader(file, "", data)
+    name = top.string("name", required=True)
+    description = top.string("description") or ""
+    parts = _read_settings(top, file)
     r = top.sub("path")
     if r is None:
         raise ProblemFileError(file, "path", None, "a [path] table (the desired gripper path)")
@@ -797,16 +821,7 @@ def parse_problem(
         if r._take("ranges"):
             items = r.table.pop("ranges")
         r.done()
-    if (r := top.sub("start")) is not None:
-        if (base := r.point("base", 2, required=False)) is not None:
-            parts["base_start"] = tuple(base)
-        if (s := r.number("s")) is not None:
-            parts["s_start"] = s
-        if (gripper := r.point("gripper", 3, required=False)) is not None:
-            parts["gripper_start"] = tuple(gripper)
-        if (heading := r.number("heading")) is not None:
-            parts["heading_start"] = heading
-        r.done()
+    parts |= _read_start(top)
     top.done()
     if heights == "floor":
         parts["from_floor"] = (path, parts.get("gripper_start"))

@@ -263,8 +263,7 @@ def build(shape: Shape, c: Constants) -> HorizonQP:
     matrix expressions (MX): a few dozen dense products a tick, whatever the horizon."""
     import casadi as ca
 
-    H, n, K, J = shape
-    nv = shape.n
+    H, nv = shape.stages, shape.n
     sizes = parameter_sizes(shape)
     par = ca.MX.sym("p", sum(sizes))
     x = ca.MX.sym("x", nv)
@@ -272,8 +271,70 @@ def build(shape: Shape, c: Constants) -> HorizonQP:
     for size in sizes:
         parts.append(par[i : i + size])
         i += size
-    q0, Jf, p0, s0, b0, v0, c0, qd_last, W, r, t, sbar, n_up, n_low, away, rhs, *more = parts
-    zp, wheels, theta0 = more
+    st = _condensed(shape, c, parts)
+    Hess, g, speed = _cost(shape, c, st, x, parts)
+    rows = _rows(shape, c, st, parts, speed)
+    s0, ones_h = parts[3], ca.DM.ones(H, 1)
+    Ms, Mp, Mb, Mth = st.Ms, st.Mp, st.Mb, st.Mth
+    p_free, b_free, th_free = st.p_free, st.b_free, st.th_free
+    G = ca.vertcat(*[ca.densify(m) for m, _, _ in rows])
+    lo = ca.vertcat(*[ca.densify(ca.MX(v)) for _, v, _ in rows])
+    hi = ca.vertcat(*[ca.densify(ca.MX(v)) for _, _, v in rows])
+    Hess = ca.densify(Hess)
+    g = ca.densify(g)
+    data = ca.Function("mpc_horizon", [par], [Hess, g, G, lo, hi])
+    states = ca.Function(
+        "mpc_states",
+        [par, x],
+        [s0 * ones_h + Ms @ x, p_free + Mp @ x, b_free + Mb @ x, th_free + Mth @ x],
+    )
+    z = ca.MX.sym("z", par.numel() + nv)
+    plan = ca.Function("mpc_plan", [z], list(states(z[: par.numel()], z[par.numel() :])))
+    lower, upper = _bounds(shape, c)
+    return HorizonQP(data, _daqp(data, lower, upper), plan, shape, lower, upper)
+
+
+class _Condensed(NamedTuple):
+    """The horizon's states as affine maps of the decisions x (``M @ x + free``, CasADi
+    MX), and the selections of x (module docstring: the condensed form).
+
+    Attributes:
+        Sq, Ss, Sc: x's joint speeds (Hn), path rates (H) and base commands (2J).
+        Mq: The joints' displacements (Hn). Mp, p_free: The gripper (3H). Ms: s - s0 (H).
+        Mb, b_free: The base's positions at the stages' ends (2H).
+        CW, c_free: Each stage's mean base command (2H).
+        Mv_w, v_w, Mom, om: A differential base's forward speeds and turn rates (H).
+        Mth, th_free: Its headings at the stages' ends (H).
+    """
+
+    Sq: Any
+    Ss: Any
+    Sc: Any
+    Mq: Any
+    Mp: Any
+    Ms: Any
+    Mb: Any
+    b_free: Any
+    p_free: Any
+    CW: Any
+    c_free: Any
+    Mv_w: Any
+    v_w: Any
+    Mom: Any
+    om: Any
+    Mth: Any
+    th_free: Any
+
+
+def _condensed(shape: Shape, c: Constants, parts: list[Any]) -> _Condensed:
+    """The states of :class:`_Condensed` from the parameters' ``parts``
+    (:func:`parameter_sizes`' order)."""
+    import casadi as ca
+
+    H, n, _, J = shape
+    nv = shape.n
+    Jf, p0, b0, v0, c0, W = parts[1], parts[2], parts[4], parts[5], parts[6], parts[8]
+    zp, wheels, theta0 = parts[16:19]
     Jm = ca.reshape(Jf, n, 3).T  # (row-major (3, n) flattened)
     Wm = ca.reshape(W, J + 1, H).T  # (H, J + 1)
     # selections of x: the joint speeds (Hn), the path's rates (H), the commands (2J)
@@ -283,7 +344,7 @@ def build(shape: Shape, c: Constants) -> HorizonQP:
     Sc = ca.DM(eye[H * shape.stage_vars : H * shape.stage_vars + 2 * J])
     h = np.asarray(c.h)
     L = ca.DM(np.tril(np.ones((H, H))) * h[None, :])  # state k: inputs j <= k, times h_j
-    Gb, gb, Gv, gv = lag_response(c.h, c.tau)
+    Gb, gb, _, _ = lag_response(c.h, c.tau)
     ones_h = ca.DM.ones(H, 1)
     # the states: the joints, the gripper, s, the base (x, y per stage, end to end)
     Mq = ca.kron(L, ca.DM.eye(n)) @ Sq  # joint displacements (Hn, nv)
@@ -313,6 +374,22 @@ def build(shape: Shape, c: Constants) -> HorizonQP:
         turn = ca.kron(ones_tri, ca.DM.eye(3)) @ Zb @ ca.diag(ca.DM(h))
         Mp = Mp + turn @ Mom
         p_free = p_free + turn @ om
+    return _Condensed(
+        Sq, Ss, Sc, Mq, Mp, Ms, Mb, b_free, p_free, CW, c_free, Mv_w, v_w, Mom, om, Mth, th_free
+    )
+
+
+def _cost(shape: Shape, c: Constants, st: _Condensed, x: Any, parts: list[Any]) -> tuple:
+    """The contouring cost's Hessian and gradient in x, and ``|r'_dg(sbar_k)|`` (H,)."""
+    import casadi as ca
+
+    H = shape.stages
+    eye = np.eye(shape.n)
+    ones_h = ca.DM.ones(H, 1)
+    s0, r, t, sbar = parts[3], parts[9], parts[10], parts[11]
+    Ss, Sq, Sc, Ms, Mb, Mp, b_free, p_free = (
+        st.Ss, st.Sq, st.Sc, st.Ms, st.Mb, st.Mp, st.b_free, st.p_free
+    )  # fmt: skip
     Z = ca.DM(np.kron(np.eye(H), np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])))
     T = ca.diag(t) @ ca.DM(np.kron(np.eye(H), np.ones((3, 1))))  # (3H, H): t_k in block k
     # the contouring error e = a + E x
@@ -324,7 +401,64 @@ def build(shape: Shape, c: Constants) -> HorizonQP:
     Hess = 2.0 * c.w_track * (E.T @ E) + ca.hessian(reg, x)[0]
     g = 2.0 * c.w_track * (E.T @ a) - (c.w_progress / H) * (Ms.T @ speed)
     g = g + ca.DM(SLACK_WEIGHT * eye[shape.n - 3 :].sum(0))
-    # the rows
+    return Hess, g, speed
+
+
+def _base_accel_rows(
+    shape: Shape, c: Constants, st: _Condensed, parts: list[Any], accel: Any
+) -> list[tuple[Any, Any, Any]]:
+    """The base's acceleration rows (``[mpc] base_accel``; none at 0): on a lagging base
+    the lag's acceleration at each stage's start, without a lag each command's change
+    over a base period; within the octagon inscribed in the disc, ``accel`` the slack."""
+    import casadi as ca
+
+    H, _, _, J = shape
+    _, _, Gv, gv = lag_response(c.h, c.tau)
+    v0, c0 = parts[5], parts[6]
+    Sc, CW, c_free = st.Sc, st.CW, st.c_free
+    rows: list[tuple[Any, Any, Any]] = []
+    octagon = np.stack((np.cos(np.arange(8) * np.pi / 4), np.sin(np.arange(8) * np.pi / 4)), -1)
+    inside = math.cos(math.pi / 8)  # (the octagon inscribed in the disc)
+    if c.base_accel > 0.0 and c.tau > 0.0:
+        # the lag's acceleration at each stage's start, (cbar_k - v_k) / tau, its largest in
+        # the stage
+        V = ca.kron(ca.DM(np.r_[np.zeros((1, H)), Gv[:-1]]), ca.DM.eye(2))  # v_k per cbar
+        v_free = ca.vertcat(v0, ca.kron(ca.DM(gv[:-1]), v0)) + V @ c_free
+        Oct = ca.DM(np.kron(np.eye(H), octagon))
+        bound = c.base_accel * c.tau * inside * ca.DM.ones(8 * H, 1)
+        gap = Oct @ (CW - V @ CW) - accel[: 8 * H, :]
+        rows.append((gap, -ca.inf * ca.DM.ones(8 * H, 1), bound - Oct @ (c_free - v_free)))
+    elif c.base_accel > 0.0:
+        # a base without lag: each command's change from the last within base_accel times a
+        # base period (its mean acceleration over the period)
+        Dc = ca.DM(np.kron(np.eye(J) - np.eye(J, k=-1), np.eye(2))) @ Sc
+        Oct = ca.DM(np.kron(np.eye(J), octagon))
+        first = ca.kron(ca.DM(np.eye(J)[:, :1]), ca.DM(octagon) @ c0)
+        bound = c.base_accel * c.base_period * inside * ca.DM.ones(8 * J, 1)
+        change = Oct @ Dc - accel[: 8 * J, :]
+        rows.append((change, -ca.inf * ca.DM.ones(8 * J, 1), bound + first))
+    return rows
+
+
+def _rows(
+    shape: Shape, c: Constants, st: _Condensed, parts: list[Any], speed: Any
+) -> list[tuple[Any, Any, Any]]:
+    """The horizon's rows ``(M, lo, hi)``, ``lo <= M x <= hi``: the bands, the joints'
+    ranges, s's trust region and end, a differential base's wheels, the joints' and the
+    base's accelerations, the obstacles, the speed polygon."""
+    import casadi as ca
+
+    H, n, K, J = shape
+    eye = np.eye(shape.n)
+    ones_h = ca.DM.ones(H, 1)
+    h = np.asarray(c.h)
+    q0, s0, qd_last = parts[0], parts[3], parts[7]
+    sbar, n_up, n_low, away, rhs = parts[11:16]
+    Sq, Sc, Mq, Mp, Ms, Mb, b_free, p_free = (
+        st.Sq, st.Sc, st.Mq, st.Mp, st.Ms, st.Mb, st.b_free, st.p_free
+    )  # fmt: skip
+    Mv_w, v_w, Mom, om = st.Mv_w, st.v_w, st.Mom, st.om
+    blocks2 = ca.DM(np.kron(np.eye(H), np.ones((1, 2))))
     blocks3 = ca.DM(np.kron(np.eye(H), np.ones((1, 3))))
     N_up = blocks3 @ ca.diag(n_up)
     N_low = blocks3 @ ca.diag(ca.vec(ca.vertcat(ca.reshape(n_low, 2, H), ca.DM.zeros(1, H))))
@@ -357,26 +491,7 @@ def build(shape: Shape, c: Constants) -> HorizonQP:
     soft = ca.DM(eye[[shape.n - 1] * H * n])  # (the acceleration slack: module docstring)
     rows.append((D @ Sq - soft, -ca.inf * ca.DM.ones(H * n, 1), room + first))
     rows.append((D @ Sq + soft, -room + first, ca.inf * ca.DM.ones(H * n, 1)))
-    octagon = np.stack((np.cos(np.arange(8) * np.pi / 4), np.sin(np.arange(8) * np.pi / 4)), -1)
-    inside = math.cos(math.pi / 8)  # (the octagon inscribed in the disc)
-    if c.base_accel > 0.0 and c.tau > 0.0:
-        # the lag's acceleration at each stage's start, (cbar_k - v_k) / tau, its largest in
-        # the stage
-        V = ca.kron(ca.DM(np.r_[np.zeros((1, H)), Gv[:-1]]), ca.DM.eye(2))  # v_k per cbar
-        v_free = ca.vertcat(v0, ca.kron(ca.DM(gv[:-1]), v0)) + V @ c_free
-        Oct = ca.DM(np.kron(np.eye(H), octagon))
-        bound = c.base_accel * c.tau * inside * ca.DM.ones(8 * H, 1)
-        gap = Oct @ (CW - V @ CW) - accel[: 8 * H, :]
-        rows.append((gap, -ca.inf * ca.DM.ones(8 * H, 1), bound - Oct @ (c_free - v_free)))
-    elif c.base_accel > 0.0:
-        # a base without lag: each command's change from the last within base_accel times a
-        # base period (its mean acceleration over the period)
-        Dc = ca.DM(np.kron(np.eye(J) - np.eye(J, k=-1), np.eye(2))) @ Sc
-        Oct = ca.DM(np.kron(np.eye(J), octagon))
-        first = ca.kron(ca.DM(np.eye(J)[:, :1]), ca.DM(octagon) @ c0)
-        bound = c.base_accel * c.base_period * inside * ca.DM.ones(8 * J, 1)
-        change = Oct @ Dc - accel[: 8 * J, :]
-        rows.append((change, -ca.inf * ca.DM.ones(8 * J, 1), bound + first))
+    rows += _base_accel_rows(shape, c, st, parts, accel)
     for o in range(K):
         A_o = blocks2 @ ca.diag(away[o * 2 * H : (o + 1) * 2 * H])
         rhs_o = rhs[o * H : (o + 1) * H] - A_o @ b_free
@@ -390,21 +505,7 @@ def build(shape: Shape, c: Constants) -> HorizonQP:
             c.v_max * math.cos(math.pi / c.sides) * ca.DM.ones(J * c.sides, 1),
         )
     )
-    G = ca.vertcat(*[ca.densify(m) for m, _, _ in rows])
-    lo = ca.vertcat(*[ca.densify(ca.MX(v)) for _, v, _ in rows])
-    hi = ca.vertcat(*[ca.densify(ca.MX(v)) for _, _, v in rows])
-    Hess = ca.densify(Hess)
-    g = ca.densify(g)
-    data = ca.Function("mpc_horizon", [par], [Hess, g, G, lo, hi])
-    states = ca.Function(
-        "mpc_states",
-        [par, x],
-        [s0 * ones_h + Ms @ x, p_free + Mp @ x, b_free + Mb @ x, th_free + Mth @ x],
-    )
-    z = ca.MX.sym("z", par.numel() + nv)
-    plan = ca.Function("mpc_plan", [z], list(states(z[: par.numel()], z[par.numel() :])))
-    lower, upper = _bounds(shape, c)
-    return HorizonQP(data, _daqp(data, lower, upper), plan, shape, lower, upper)
+    return rows
 
 
 def _daqp(data: Any, lower: FloatArray, upper: FloatArray) -> Any:

@@ -598,10 +598,22 @@ def bench_qp(quick: bool) -> list[Entry]:
     """The QP controller's tick (whole and by part) against pink's on the same model; the
     warm OSQP path against qpsolvers' OSQP and a bare osqp loop on recorded QPs; OSQP's
     tolerance against the accuracy gate; the other backends."""
-    import qpsolvers
 
     record: list = []
     problem, _, _ = _qp_ticks(quick, "osqp", record)  # the QPs the solves below are timed on
+    return (
+        _bench_qp_ticks(quick, problem)
+        + _bench_qp_solves(quick, record)
+        + _bench_qp_build(quick)
+        + _bench_qp_robots(quick)
+    )
+
+
+def _bench_qp_ticks(quick: bool, problem: Problem) -> list[Entry]:
+    """The QP controller's tick, whole and by part, in its closed loop and back to back,
+    against pink's on the same model, in turn."""
+    import qpsolvers
+
     ours = {"OSQP warm, the tick compiled up to the solve": "osqp"}
     if "daqp" in qpsolvers.available_solvers:
         ours["DAQP, the tick compiled"] = "daqp"
@@ -680,6 +692,15 @@ def bench_qp(quick: bool) -> list[Entry]:
                 )
                 for how, us in times_ours.items()
             ]
+    return entries
+
+
+def _bench_qp_solves(quick: bool, record: list) -> list[Entry]:
+    """The QP solves on the QPs ``record`` holds: OSQP kept warm against qpsolvers' OSQP
+    and bare osqp loops, OSQP's tolerance against the accuracy gate, the other backends."""
+    import qpsolvers
+
+    entries: list[Entry] = []
     ticks = record[:: max(1, len(record) // (50 if quick else 400))]
     label = f"{len(ticks)} recorded ticks"
     exact = "daqp" if "daqp" in qpsolvers.available_solvers else "quadprog"
@@ -777,7 +798,7 @@ def bench_qp(quick: bool) -> list[Entry]:
                     f"QP solve, {solver} via qpsolvers ({label})", t, "us", "OSQP kept warm", ours
                 )
             )
-    return entries + _bench_qp_build(quick) + _bench_qp_robots(quick)
+    return entries
 
 
 #: The committed problems whose robots the per-robot QP benchmark times.

@@ -179,6 +179,57 @@ def _refuse_if_long(sweep: Sweep, cases: list[int], workers: int) -> None:
         )
 
 
+def _run_chunks(
+    sweep: Sweep,
+    out: Path,
+    tasks: list[Task],
+    workers: int | None,
+    scheduler: str | None,
+    progress: bool,
+) -> None:
+    """Run the chunks ``tasks`` and write each into ``out`` as it ends; a chunk the
+    executor failed on is tried again, up to :data:`RETRIES` times (:func:`run_sweep`).
+
+    Raises:
+        SweepIncomplete: some chunks failed every time.
+    """
+    run = executor(workers, scheduler, len(tasks))
+    left = sum(map(len, tasks))
+    bar = None
+    if progress and tasks:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(sweep), initial=len(sweep) - left, unit="case", desc=sweep.name)
+    failure: BaseException | None = None
+    try:
+        for _ in range(1 + RETRIES):
+            failed: list[Task] = []
+            # A chunk's cases never raise (run_chunk records them): a failure here is
+            # the executor's (a worker killed, a cluster gone), and the chunk is retried.
+            jobs = [Job(run_chunk, (sweep, task)) for task in tasks]
+            with closing(run(jobs)) as each:
+                for done in each:
+                    task = tasks[done.index]
+                    if done.failure is not None:
+                        failed.append(task)
+                        failure = done.failure
+                        continue
+                    write_chunk(out, sweep, task, done.value, done.seconds)
+                    if bar is not None:
+                        bar.update(len(task))
+            tasks = failed
+            if not tasks:
+                break
+    finally:
+        if bar is not None:
+            bar.close()
+    if tasks:
+        assert failure is not None
+        raise SweepIncomplete(
+            out, sum(map(len, tasks)), len(sweep), 1 + RETRIES, _error_text(failure)
+        )
+
+
 def run_sweep(
     sweep: Sweep | str | Path,
     out: str | Path | None = None,
@@ -231,43 +282,7 @@ def run_sweep(
         _refuse_if_long(sweep, left, workers or os.cpu_count() or 1)
     with locked(out):
         missing = set(range(len(sweep))) - prepare(sweep, out)
-        tasks = _chunks(missing, sweep.chunk_size)
-        run = executor(workers, scheduler, len(tasks))
-        bar = None
-        if progress and tasks:
-            from tqdm.auto import tqdm
-
-            bar = tqdm(
-                total=len(sweep), initial=len(sweep) - len(missing), unit="case", desc=sweep.name
-            )
-        failure: BaseException | None = None
-        try:
-            for _ in range(1 + RETRIES):
-                failed: list[Task] = []
-                # A chunk's cases never raise (run_chunk records them): a failure here is
-                # the executor's (a worker killed, a cluster gone), and the chunk is retried.
-                jobs = [Job(run_chunk, (sweep, task)) for task in tasks]
-                with closing(run(jobs)) as each:
-                    for done in each:
-                        task = tasks[done.index]
-                        if done.failure is not None:
-                            failed.append(task)
-                            failure = done.failure
-                            continue
-                        write_chunk(out, sweep, task, done.value, done.seconds)
-                        if bar is not None:
-                            bar.update(len(task))
-                tasks = failed
-                if not tasks:
-                    break
-        finally:
-            if bar is not None:
-                bar.close()
-        if tasks:
-            assert failure is not None
-            raise SweepIncomplete(
-                out, sum(map(len, tasks)), len(sweep), 1 + RETRIES, _error_text(failure)
-            )
+        _run_chunks(sweep, out, _chunks(missing, sweep.chunk_size), workers, scheduler, progress)
         frame = read_results(out)
         if summary and len(frame) == len(sweep):
             write_summary(sweep, frame, out)

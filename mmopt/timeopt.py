@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -76,46 +77,17 @@ def _polygon_rows(dof: int, coords: list[int], limit: float) -> tuple[FloatArray
     return np.array(rows), np.array(g)
 
 
-def retime(
-    u: FloatArray,
-    waypoints: FloatArray,
-    *,
-    speed_norms: list[tuple[list[int], float]] = (),  # type: ignore[assignment]
-    speed_box: dict[int, float] | None = None,
-    accel_norms: list[tuple[list[int], float]] = (),  # type: ignore[assignment]
-    accel_box: dict[int, float] | None = None,
-    grid: int = 400,
-    start_rest: bool = True,
-    what: str = "path",
-) -> TimeOptimal:
-    """The time-optimal parametrisation of the spline through ``waypoints`` (k, dof) at ``u``.
-
-    Args:
-        u: Strictly increasing path parameters of the waypoints (k,).
-        waypoints: The path's points (k, dof).
-        speed_norms: Groups of coordinates whose velocity norm is limited, with the limit.
-        speed_box: Per-coordinate speed limits.
-        accel_norms: Groups whose acceleration norm is limited (polygon relaxation).
-        accel_box: Per-coordinate acceleration limits.
-        grid: Grid points of the parametrisation.
-        start_rest: Start and end at rest (a lower bound on a task's time); False lets both
-            ends run at their largest feasible rate (a speed profile to follow).
-        what: A label.
-
-    Raises:
-        MmoptError: if toppra finds no parametrisation.
-    """
-    import toppra as ta
-    import toppra.algorithm as algo
+def _constraints(
+    path: Any,
+    dof: int,
+    speed_norms: Sequence[tuple[list[int], float]],
+    speed_box: dict[int, float],
+    accel_norms: Sequence[tuple[list[int], float]],
+    accel_box: dict[int, float],
+) -> tuple[list[Any], Callable[[float], FloatArray]]:
+    """toppra's constraints of :func:`retime`'s limits on ``path``, and the speed limits
+    per coordinate at s (``vlim(s)`` (dof, 2)) they start from."""
     import toppra.constraint as constraint
-
-    logging.getLogger("toppra").setLevel(logging.WARNING)
-    u = np.asarray(u, dtype=np.float64)
-    waypoints = np.asarray(waypoints, dtype=np.float64)
-    dof = waypoints.shape[1]
-    path = ta.SplineInterpolator(u, waypoints)
-    speed_box = speed_box or {}
-    accel_box = accel_box or {}
 
     def vlim(s: float) -> FloatArray:
         d = path(np.atleast_1d(s), 1)[0]
@@ -147,6 +119,47 @@ def retime(
                 lambda q, qd, qdd: qdd, lambda q: F_all, lambda q: g_all, dof
             )
         )
+    return cons, vlim
+
+
+def retime(
+    u: FloatArray,
+    waypoints: FloatArray,
+    *,
+    speed_norms: list[tuple[list[int], float]] = (),  # type: ignore[assignment]
+    speed_box: dict[int, float] | None = None,
+    accel_norms: list[tuple[list[int], float]] = (),  # type: ignore[assignment]
+    accel_box: dict[int, float] | None = None,
+    grid: int = 400,
+    start_rest: bool = True,
+    what: str = "path",
+) -> TimeOptimal:
+    """The time-optimal parametrisation of the spline through ``waypoints`` (k, dof) at ``u``.
+
+    Args:
+        u: Strictly increasing path parameters of the waypoints (k,).
+        waypoints: The path's points (k, dof).
+        speed_norms: Groups of coordinates whose velocity norm is limited, with the limit.
+        speed_box: Per-coordinate speed limits.
+        accel_norms: Groups whose acceleration norm is limited (polygon relaxation).
+        accel_box: Per-coordinate acceleration limits.
+        grid: Grid points of the parametrisation.
+        start_rest: Start and end at rest (a lower bound on a task's time); False lets both
+            ends run at their largest feasible rate (a speed profile to follow).
+        what: A label.
+
+    Raises:
+        MmoptError: if toppra finds no parametrisation.
+    """
+    import toppra as ta
+    import toppra.algorithm as algo
+
+    logging.getLogger("toppra").setLevel(logging.WARNING)
+    u = np.asarray(u, dtype=np.float64)
+    waypoints = np.asarray(waypoints, dtype=np.float64)
+    dof = waypoints.shape[1]
+    path = ta.SplineInterpolator(u, waypoints)
+    cons, vlim = _constraints(path, dof, speed_norms, speed_box or {}, accel_norms, accel_box or {})
     gridpoints = np.linspace(u[0], u[-1], grid)
     instance = algo.TOPPRA(cons, path, gridpoints=gridpoints)
     if start_rest:

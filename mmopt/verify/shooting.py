@@ -379,18 +379,26 @@ def search_traps_shooting_in(
         if fraction >= TRAP_FRACTION:
             continue
         for loop in loops:
-            if loop.key in out:
-                continue
-            try:
-                rep = replay(case, loop, s_start, b_start)
-            except ConfigError:  # a start of the mirror that this loop's arm cannot take:
-                continue  # not a state the loop can be in
-            if not rep["confirmed"]:
-                continue
-            found: dict[str, Any] = {"s": s_start, "b": b_start.tolist()}
-            if nlp.placed:
-                found["parameters"] = {r.field: list(case.obstacles[k].at) for k, r in nlp.placed}
-            found["progress"] = progress
-            found |= {"replay": rep, "evaluations": used}
-            out[loop.key] = result(loop, found)
+            if loop.key not in out:
+                found = _trapped_in(loop, case, nlp, s_start, b_start, progress)
+                if found is not None:
+                    out[loop.key] = result(loop, found | {"evaluations": used})
     return {loop.key: out.get(loop.key) or result(loop, None) for loop in loops}
+
+
+def _trapped_in(
+    loop: Loop, case: Problem, nlp: ShootingNLP, s: float, b: np.ndarray, progress: float
+) -> dict[str, Any] | None:
+    """A trap of the mirror from (s, b) replayed in ``loop`` (:func:`~.trap.replay`): its
+    record if trapped there too, None if not (or if the loop's arm cannot take the start:
+    not a state the loop can be in)."""
+    try:
+        rep = replay(case, loop, s, b)
+    except ConfigError:
+        return None
+    if not rep["confirmed"]:
+        return None
+    found: dict[str, Any] = {"s": s, "b": b.tolist()}
+    if nlp.placed:
+        found["parameters"] = {r.field: list(case.obstacles[k].at) for k, r in nlp.placed}
+    return found | {"progress": progress, "replay": rep}

@@ -220,50 +220,65 @@ def _axis(file: str, i: int, table: Any) -> Axis:
         )
     name = f"{where}.{kinds[0]}"
     if kinds[0] == "values":
-        if not isinstance(spec, list) or not spec or not all(map(_value, spec)):
-            raise ProblemFileError(
-                file, name, spec, "a non-empty list of numbers, strings or points"
-            )
-        kinds_seen = sorted({_kind(v) for v in spec})
-        if len(kinds_seen) > 1:
-            raise ProblemFileError(
-                file, name, spec, f"values of one kind (these mix {', '.join(kinds_seen)})"
-            )
-        return Axis(field, tuple(spec))
+        return Axis(field, _values(file, name, spec))
     if not isinstance(spec, dict):
         raise ProblemFileError(file, name, spec, "an inline table")
     spec = dict(spec)
     if kinds[0] == "range":
-        start, stop = spec.pop("start", None), spec.pop("stop", None)
-        num, step = spec.pop("num", None), spec.pop("step", None)
-        if not (_number(start) and _number(stop)):
+        return Axis(field, _range(file, name, spec))
+    return Axis(field, _random(file, name, spec))
+
+
+def _values(file: str, name: str, spec: Any) -> tuple:
+    """An axis's ``values``: a non-empty list of one kind."""
+    if not isinstance(spec, list) or not spec or not all(map(_value, spec)):
+        raise ProblemFileError(file, name, spec, "a non-empty list of numbers, strings or points")
+    kinds_seen = sorted({_kind(v) for v in spec})
+    if len(kinds_seen) > 1:
+        raise ProblemFileError(
+            file, name, spec, f"values of one kind (these mix {', '.join(kinds_seen)})"
+        )
+
+    return tuple(spec)
+
+
+def _range(file: str, name: str, spec: dict[str, Any]) -> tuple:
+    """An axis's ``range``: start, stop and num or step (each value to 12 digits)."""
+    start, stop = spec.pop("start", None), spec.pop("stop", None)
+    num, step = spec.pop("num", None), spec.pop("step", None)
+    if not (_number(start) and _number(stop)):
+        raise ProblemFileError(
+            file,
+            f"{name}.start",
+            [start, stop],
+            f"numbers start and stop, of magnitude <= {MAX_MAGNITUDE:g}",
+        )
+    if spec:
+        raise ProblemFileError(file, name, sorted(spec), "only start, stop and num or step")
+    if (num is None) == (step is None):
+        raise ProblemFileError(file, name, {"num": num, "step": step}, "one of num or step")
+    if num is not None:
+        if isinstance(num, bool) or not isinstance(num, int) or not 1 <= num <= MAX_AXIS_VALUES:
             raise ProblemFileError(
-                file,
-                f"{name}.start",
-                [start, stop],
-                f"numbers start and stop, of magnitude <= {MAX_MAGNITUDE:g}",
+                file, f"{name}.num", num, f"a whole number from 1 to {MAX_AXIS_VALUES}"
             )
-        if spec:
-            raise ProblemFileError(file, name, sorted(spec), "only start, stop and num or step")
-        if (num is None) == (step is None):
-            raise ProblemFileError(file, name, {"num": num, "step": step}, "one of num or step")
-        if num is not None:
-            if isinstance(num, bool) or not isinstance(num, int) or not 1 <= num <= MAX_AXIS_VALUES:
-                raise ProblemFileError(
-                    file, f"{name}.num", num, f"a whole number from 1 to {MAX_AXIS_VALUES}"
-                )
-            grid = np.linspace(start, stop, num)
-        else:
-            if not _number(step) or step <= 0 or stop < start:
-                raise ProblemFileError(
-                    file, f"{name}.step", step, "a positive step, with stop >= start"
-                )
-            if (stop - start) / step + 1 > MAX_AXIS_VALUES:
-                raise ProblemFileError(
-                    file, f"{name}.step", step, f"a step giving at most {MAX_AXIS_VALUES} values"
-                )
-            grid = np.arange(round((stop - start) / step + 1e-9) + 1) * step + start
-        return Axis(field, tuple(float(f"{v:.12g}") for v in grid))  # 0.2, not 0.19999...
+        grid = np.linspace(start, stop, num)
+    else:
+        if not _number(step) or step <= 0 or stop < start:
+            raise ProblemFileError(
+                file, f"{name}.step", step, "a positive step, with stop >= start"
+            )
+        if (stop - start) / step + 1 > MAX_AXIS_VALUES:
+            raise ProblemFileError(
+                file, f"{name}.step", step, f"a step giving at most {MAX_AXIS_VALUES} values"
+            )
+        grid = np.arange(round((stop - start) / step + 1e-9) + 1) * step + start
+
+    return tuple(float(f"{v:.12g}") for v in grid)  # 0.2, not 0.19999...
+
+
+def _random(file: str, name: str, spec: dict[str, Any]) -> tuple:
+    """An axis's ``random``: n uniform draws in [low, high] (numbers or points), seeded."""
     low, high = spec.pop("low", None), spec.pop("high", None)
     n, seed = spec.pop("n", None), spec.pop("seed", None)
     if spec:
@@ -284,7 +299,7 @@ def _axis(file: str, i: int, table: Any) -> Axis:
         raise ProblemFileError(file, f"{name}.seed", seed, "a whole number >= 0 (it is required)")
     draws = np.random.default_rng(seed).uniform(lo.astype(float), hi.astype(float), (n, len(lo)))
     scalar = not isinstance(low, list)
-    return Axis(field, tuple(float(d[0]) if scalar else d.tolist() for d in draws))
+    return tuple(float(d[0]) if scalar else d.tolist() for d in draws)
 
 
 def load_sweep(path: str | Path) -> Sweep:

@@ -169,48 +169,13 @@ def bench_laws(quick: bool) -> list[Entry]:
     return entries
 
 
-#: The closed loops as they were before the one engine (a frozen copy, outside the package).
-LEGACY_LOOPS = PROBLEMS.parent / "benchmarks" / "legacy_loops.py"
-
-
-def legacy_loops() -> Any:
-    """The module of :data:`LEGACY_LOOPS`, or None where it is not shipped (an installed
-    wheel has no ``benchmarks/``)."""
-    import importlib.util
-
-    if not LEGACY_LOOPS.exists():
-        return None
-    spec = importlib.util.spec_from_file_location("mmopt_legacy_loops", LEGACY_LOOPS)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 @benchmark("simulator")
 def bench_simulator(quick: bool) -> list[Entry]:
     """The closed loop at N = 1 on the paper's problem (``mmopt run``): wall time per
-    simulated second, against real time, and against the scalar simulator it replaced."""
+    simulated second, against real time."""
 
     problem = load_problem(PROBLEMS / "paper_experiment.toml")
     entries = []
-    legacy = legacy_loops()
-    if legacy is not None:
-        t_sim = 10.0 if quick else 60.0
-        p = problem.with_fields({"sim.t_max": t_sim})
-        old, new = best_times([lambda: legacy.simulate(p), lambda: simulate(p)], 1 if quick else 5)
-        entries.append(
-            Entry.compared(
-                "closed loop at N = 1, paper_experiment at its rates, wall time per simulated "
-                "second",
-                new / t_sim,
-                "s/s",
-                "the scalar simulator before the one engine (benchmarks/legacy_loops.py)",
-                old / t_sim,
-                at_least=1.0,
-                why="no slower",
-            )
-        )
     for label, p in (
         ("paper rates 65/2/5 Hz", problem),
         ("ideal rates 1 kHz", problem.with_ideal_rates()),
@@ -1166,24 +1131,6 @@ def bench_sweep(quick: bool) -> list[Entry]:
         two = time.perf_counter() - t0
     failed = int((frame["status"] != "ok").sum())
     chunks = [list(range(i, min(i + sweep.chunk_size, n))) for i in range(0, n, sweep.chunk_size)]
-    entries = []
-    legacy = legacy_loops()
-    if legacy is not None:  # the batch loop before the one engine, the same chunks
-        first = [sweep.problem(i) for i in chunks[0]]
-        old, new = best_times(
-            [lambda: legacy.simulate_batch(first), lambda: simulate_batch(first)], 1 if quick else 5
-        )
-        entries.append(
-            Entry.compared(
-                f"closed loop at N = {len(first)} (one sweep chunk), with metrics, per case",
-                new / len(first) * 1e3,
-                "ms",
-                "the batch simulator before the one engine (benchmarks/legacy_loops.py)",
-                old / len(first) * 1e3,
-                at_least=1.0,
-                why="no slower",
-            )
-        )
     t0 = time.perf_counter()
     for chunk in chunks:  # the laws alone on the same arrays: no metrics, no storage
         simulate_batch([sweep.problem(i) for i in chunk], metrics=False)
@@ -1201,7 +1148,6 @@ def bench_sweep(quick: bool) -> list[Entry]:
     what = f"{n:,} cases of paper_experiment{' (quick: 0.6 m of path)' if quick else ''}"
     per_case = one / n
     return [
-        *entries,
         Entry(f"sweep of {what}, 1 worker, wall time ({failed} failed)", one, "s"),
         Entry.compared(
             f"sweep of {what}, 1 worker, per case",

@@ -37,7 +37,7 @@ from mmopt.verify.escape import escape_study
 from mmopt.verify.escape import figure as escape_figure
 from mmopt.verify.escape import markdown as escape_markdown
 from mmopt.verify.report import AIM, verify
-from mmopt.verify.results import Verification
+from mmopt.verify.results import Verdict, Verification
 from mmopt.verify.rollouts import LOOPS, PAPER_RATES
 
 #: The paper-rate problem behind the canonical results.
@@ -703,7 +703,7 @@ def _loop_verdicts(checked: Verification) -> str:
     parts = []
     for key, loop in LOOPS.items():
         trap = checked.no_trap[key].verdict
-        broken = [k for k, v in checked.bounds.items() if v.loops[key].verdict == "violated"]
+        broken = [k for k, v in checked.bounds.items() if v.loops[key].verdict is Verdict.VIOLATED]
         parts.append(
             f"at {loop.title}: no 30 s trap {trap}, bounds violated {', '.join(broken) or 'none'}"
         )

@@ -8,7 +8,7 @@ in the loops of :mod:`mmopt.verify.rollouts`; :func:`verify` runs them all on a 
 ...                 qp_budget=1, mpc_budget=1, qp_sweep_cells=2, shooting_budget=5,
 ...                 region_samples=50, workers=1, progress=False)
 >>> report.no_deadlock.verdict               # the planted fault: eq. (6)'s escape is off
-'violated'
+<Verdict.VIOLATED: 'violated'>
 >>> report.no_deadlock.counterexample.command.startswith("mmopt replay")
 True
 

@@ -25,14 +25,13 @@ import numpy as np
 from mmopt.errors import ConfigError
 from mmopt.parallel import Job, run_all
 from mmopt.problem import Problem
+from mmopt.verify.results import LONG_REPLAY
 from mmopt.verify.rollouts import LOOPS, replay_command
 from mmopt.verify.shooting import search_traps_shooting
 from mmopt.verify.trap import replay
 
 #: The tolerances studied by default (relative to V_max): mmopt's default, then wider.
 TOLERANCES = (1e-9, 1e-6, 1e-3, 1e-2)
-#: Each stall found is replayed this long [s].
-LONG_REPLAY = 120.0
 
 
 @dataclass(frozen=True)

@@ -51,6 +51,7 @@ import numpy as np
 from mmopt.obstacles import PointObstacle, PolygonObstacle, SegmentObstacle
 from mmopt.problem import Problem
 from mmopt.verify.deadlock import base_command_and_c, replay, replays, search_record
+from mmopt.verify.results import Verdict
 
 #: A candidate is an equilibrium when the exact laws give |v_b| below this fraction of V_max.
 EQUILIBRIUM_TOL = 1e-12
@@ -440,7 +441,7 @@ def enumeration_report(problem: Problem, s_samples: int = 1000) -> dict:
     confirmed = [c for c in counterexamples if c["replay"]["confirmed"]]
     proven, proof = every_s_proof(problem)
     if confirmed:  # no proof sentence beside a confirmed deadlock
-        verdict = "violated"
+        verdict = Verdict.VIOLATED
         proof = (
             f"not proven: {len(res.deadlocks)} equilibria found at the sampled s, "
             f"{len(confirmed)} of those replayed confirmed"
@@ -452,9 +453,9 @@ def enumeration_report(problem: Problem, s_samples: int = 1000) -> dict:
             )
         )
     elif proven:
-        verdict = "none exists: proven for every s"
+        verdict = Verdict.NONE_PROVEN
     else:
-        verdict = "none exists at the sampled s"
+        verdict = Verdict.NONE_SAMPLED
     return {
         "method": "region enumeration (closed form per piece, exact numpy laws)",
         "verdict": verdict,

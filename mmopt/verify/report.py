@@ -70,6 +70,7 @@ from mmopt.verify.qp_loop import REPLAY_HORIZON as QP_REPLAY_HORIZON
 from mmopt.verify.qp_loop import SWEEP_CELLS, explain_stop, search_qp_traps_together, sweep_cells
 from mmopt.verify.regions import enumeration_report, search_by_regions
 from mmopt.verify.results import (
+    LONG_REPLAY,
     UNITS,
     BoundCounterexample,
     BoundProperty,
@@ -87,6 +88,7 @@ from mmopt.verify.results import (
     Ratio,
     TrapCounterexample,
     TrapVerdict,
+    Verdict,
     Verification,
 )
 from mmopt.verify.rollouts import IDEAL_RATES, LOOPS, PAPER_RATES, Loop, replay_command
@@ -162,7 +164,7 @@ def _loop_trap_verdict(
         [MethodSummary.of(swept)] if sweep is not None else []
     )
     return QPTrapVerdict(
-        verdict="violated" if hits else "not found within the budget",
+        verdict=Verdict.VIOLATED if hits else Verdict.NOT_FOUND,
         definition=definition,
         search=MethodSummary.of(ours, budget=budget) if seeds else NOT_RUN,
         baselines=tuple(baselines) if seeds else (),
@@ -202,7 +204,7 @@ def _mpc_bounds(results: list[dict[str, Any]]) -> MPCBoundVerdict:
     hits = [r["counterexample"] for r in results if r["counterexample"] is not None]
     n = sum(r["rollouts"] for r in results)
     return MPCBoundVerdict(
-        verdict="violated" if hits else f"not found in {n} rollouts",
+        verdict=Verdict.VIOLATED if hits else Verdict.NOT_FOUND,
         method=results[0]["method"].split(",")[0] + f", {n} rollouts in all" if results else "none",
         rollouts=n,
         worst_band_margin=min(r["worst_band_margin"] for r in results),
@@ -232,8 +234,6 @@ def not_covered_on(problem: Problem) -> list[str]:
 #: them together: :func:`mmopt.verify.qp_loop.rollouts`).
 QP_SEEDS = 10
 
-#: A confirmed trap is replayed this long [s] to tell a long stall from a permanent one.
-LONG_REPLAY = 120.0
 
 #: What a trap is, as the reports say it.
 TRAP_DEFINITION = (
@@ -246,7 +246,6 @@ TRAP_DEFINITION = (
 SAME_PRIOR_TRAPS = "uniform random initial states (random, same prior)"
 #: The deadlock verdict where the saturated-gain argument closes (what it proves:
 #: :data:`mmopt.verify.regions.PROVES`).
-PROVEN = "holds: proven for every s (no state with v_b = 0 and C = 0)"
 #: The ratio the searches aim at against "random, same prior", in both units.
 AIM = 10.0
 
@@ -336,11 +335,11 @@ def _trap_verdict(
     t_shots = MethodSummary.of(shots, budget=shooting_budget) if shots else None
     ratios = tuple(Ratio.of(m, t_rand) for m in (t_ours, t_shots) if m is not None)
     if permanent:
-        verdict = "violated"
+        verdict = Verdict.VIOLATED
     elif found:
-        verdict = f"long stalls only (each ends within {LONG_REPLAY:g} s)"
+        verdict = Verdict.LONG_STALLS
     else:
-        verdict = "not found within the budget"
+        verdict = Verdict.NOT_FOUND
     return TrapVerdict(
         verdict=verdict,
         loop=loop.describe(problem),
@@ -391,7 +390,7 @@ def _bound_verdict(
     margins = [x["worst_margin"] for x in every if x["worst_margin"] is not None]
     ours, prior, rand = (MethodSummary.of(runs[m], budget=budget) for m in METHODS)
     return BoundVerdict(
-        verdict="violated" if hits else "not found within the budget",
+        verdict=Verdict.VIOLATED if hits else Verdict.NOT_FOUND,
         loop=loop.describe(problem, REPLAY_HZ if loop.ideal_hz is not None else None),
         seeds=seeds,
         worst_margin=min(margins) if margins else None,
@@ -666,7 +665,7 @@ def _write(out: Path, report: Verification, figure: str) -> None:
 def _feasibility(feas: Any) -> Feasibility:
     """The path feasibility's verdict (:func:`~mmopt.verify.feasibility.path_feasibility`)."""
     return Feasibility(
-        verdict="holds" if feas.feasible else "violated",
+        verdict=Verdict.HOLDS if feas.feasible else Verdict.VIOLATED,
         definition="F(s) non-empty at every sampled s and consecutive sets overlap",
         samples=len(feas.s),
         grid_step=feas.step,
@@ -714,11 +713,11 @@ def _deadlock_verdict(
         MethodSummary.of(r, budget=budget) for r in (ours, by_regions, rand)
     )
     if counterexamples:
-        verdict = "violated"
+        verdict = Verdict.VIOLATED
     elif regions.proven_for_every_s:
-        verdict = PROVEN
+        verdict = Verdict.PROVEN
     else:
-        verdict = "not found within the budget"
+        verdict = Verdict.NOT_FOUND
     deadlock = Deadlock(
         verdict=verdict,
         budget_per_seed=budget,

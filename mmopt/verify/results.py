@@ -16,9 +16,29 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, fields
 from dataclasses import field as dc_field
+from enum import StrEnum
 from typing import Any
 
 import numpy as np
+
+#: A confirmed trap is replayed this long [s] to tell a long stall from a permanent one.
+LONG_REPLAY = 120.0
+
+
+class Verdict(StrEnum):
+    """A property's verdict, as the reports write it (a ``str``: the JSON and the text hold
+    its value)."""
+
+    HOLDS = "holds"
+    #: The deadlock enumeration's proof (:func:`mmopt.verify.regions.every_s_proof`).
+    PROVEN = "holds: proven for every s (no state with v_b = 0 and C = 0)"
+    VIOLATED = "violated"
+    NOT_FOUND = "not found within the budget"
+    #: Stalls were found, and each ended within :data:`LONG_REPLAY`.
+    LONG_STALLS = f"long stalls only (each ends within {LONG_REPLAY:g} s)"
+    #: The region enumeration's: no deadlock at any s (proven), or at the sampled s.
+    NONE_PROVEN = "none exists: proven for every s"
+    NONE_SAMPLED = "none exists at the sampled s"
 
 
 def _plain(obj: Any) -> dict[str, Any]:
@@ -226,7 +246,7 @@ class Enumeration:
     """
 
     method: str
-    verdict: str
+    verdict: Verdict
     proven_for_every_s: bool
     proof: str
     s_samples: int
@@ -404,7 +424,7 @@ class Ratio:
 class Feasibility:
     """The path's feasibility (:mod:`mmopt.verify.feasibility`)."""
 
-    verdict: str
+    verdict: Verdict
     definition: str
     samples: int
     grid_step: float
@@ -420,7 +440,7 @@ class Deadlock:
     """The deadlock searches and the region enumeration (:mod:`mmopt.verify.deadlock`,
     :mod:`mmopt.verify.regions`)."""
 
-    verdict: str
+    verdict: Verdict
     budget_per_seed: int
     seeds: tuple[int, ...]
     search: MethodSummary
@@ -455,7 +475,7 @@ class TrapVerdict:
             its traps replayed there).
     """
 
-    verdict: str
+    verdict: Verdict
     loop: str
     seeds: int
     search: MethodSummary
@@ -519,7 +539,7 @@ class QPStop:
 class QPTrapVerdict:
     """The trap search of the QP controller's loop (:mod:`mmopt.verify.qp_loop`)."""
 
-    verdict: str
+    verdict: Verdict
     definition: str
     search: MethodSummary
     baselines: tuple[MethodSummary, ...]
@@ -552,7 +572,7 @@ class MPCBoundVerdict:
             ``command``) where one is below 0, else None.
     """
 
-    verdict: str
+    verdict: Verdict
     method: str
     rollouts: int
     worst_band_margin: float
@@ -575,7 +595,7 @@ class BoundVerdict:
         own_run: The problem's own run in this loop (one run, not a search).
     """
 
-    verdict: str
+    verdict: Verdict
     loop: str
     seeds: int
     worst_margin: float | None
@@ -648,7 +668,7 @@ class Verification:
     mpc_bounds: MPCBoundVerdict | None = None
     mpc_not_run: str | None = None
 
-    def verdicts(self) -> dict[str, str]:
+    def verdicts(self) -> dict[str, Verdict]:
         """Every verdict by name (``no_trap/paper_rates``, ``bounds/bound15/ideal_rates``)."""
         out = {
             "feasible_path": self.feasible_path.verdict,
@@ -677,7 +697,7 @@ class Verification:
 
     def violated(self) -> list[str]:
         """The names of the verdicts that are "violated" (:meth:`verdicts`)."""
-        return [k for k, v in self.verdicts().items() if v == "violated"]
+        return [k for k, v in self.verdicts().items() if v is Verdict.VIOLATED]
 
     def to_dict(self) -> dict[str, Any]:
         """The form written to ``verification.json``."""
@@ -693,6 +713,9 @@ class Verification:
                 },
                 "no_qp_trap": self.no_qp_trap.to_dict(),
                 "bounds": {k: v.to_dict() for k, v in self.bounds.items()},
+                "no_mpc_trap": None if self.no_mpc_trap is None else self.no_mpc_trap.to_dict(),
+                "mpc_bounds": None if self.mpc_bounds is None else self.mpc_bounds.to_dict(),
+                "mpc_not_run": self.mpc_not_run,
             },
             "not_yet_searched": list(self.not_yet_searched),
             "seconds": self.seconds,

@@ -1074,23 +1074,11 @@ def _aim_lines(r: Verification) -> list[str]:
     return lines
 
 
-def _markdown(r: Verification) -> str:
+def _verdict_table(r: Verification) -> list[str]:
+    """The report's table of every property's verdict."""
     f, d, qp = r.feasible_path, r.no_deadlock, r.no_qp_trap
     e = d.enumeration
-    lines = [
-        f"# Verification: `{r.problem}`",
-        "",
-        f"Written by `mmopt verify {r.source}`; packages "
-        + ", ".join(f"{k} {v}" for k, v in r.versions.items())
-        + f"; {r.seconds:.1f} s on {r.workers} process{'es' if r.workers > 1 else ''}"
-        + (
-            f" ({sum(r.search_seconds.values()):.0f} s of searches: "
-            + ", ".join(f"{k} {v:.0f} s" for k, v in r.search_seconds.items())
-            + ")."
-            if r.search_seconds
-            else "."
-        ),
-        "",
+    return [
         "| property | verdict | details |",
         "|---|---|---|",
         f"| feasible path ({f.definition}) | **{f.verdict}** | "
@@ -1138,24 +1126,49 @@ def _markdown(r: Verification) -> str:
             else [f"| the MPC controller's loop | not run | {cell(r.mpc_not_run or '')} |"]
         ),
     ]
+
+
+def _deadlock_counterexample(c: DeadlockCounterexample | None) -> list[str]:
+    """The deadlock found, replayed (none: no lines)."""
+    if c is None:
+        return []
+    return [
+        "",
+        "### Counterexample (replayed in the numpy simulator)",
+        "",
+        f"- s = {c.s:.6g}, base at ({c.b[0]:.6g}, {c.b[1]:.6g}) m, "
+        + (
+            f"residual {c.residual:.3g}"
+            if c.residual is not None
+            else f"found by the region enumeration ({c.kind}, {c.region})"
+        ),
+        f"- replay: {c.progress:.3g} progress in s and {c.base_motion:.3g} m of "
+        "base motion over 20 s at ideal rates",
+        f"- replay it: `{c.command}`",
+    ]
+
+
+def _markdown(r: Verification) -> str:
+    d, qp = r.no_deadlock, r.no_qp_trap
+    lines = [
+        f"# Verification: `{r.problem}`",
+        "",
+        f"Written by `mmopt verify {r.source}`; packages "
+        + ", ".join(f"{k} {v}" for k, v in r.versions.items())
+        + f"; {r.seconds:.1f} s on {r.workers} process{'es' if r.workers > 1 else ''}"
+        + (
+            f" ({sum(r.search_seconds.values()):.0f} s of searches: "
+            + ", ".join(f"{k} {v:.0f} s" for k, v in r.search_seconds.items())
+            + ")."
+            if r.search_seconds
+            else "."
+        ),
+        "",
+    ]
+    lines += _verdict_table(r)
     lines += _aim_lines(r)
     lines += _deadlock_lines(d)
-    c = d.counterexample
-    if c is not None:
-        lines += [
-            "",
-            "### Counterexample (replayed in the numpy simulator)",
-            "",
-            f"- s = {c.s:.6g}, base at ({c.b[0]:.6g}, {c.b[1]:.6g}) m, "
-            + (
-                f"residual {c.residual:.3g}"
-                if c.residual is not None
-                else f"found by the region enumeration ({c.kind}, {c.region})"
-            ),
-            f"- replay: {c.progress:.3g} progress in s and {c.base_motion:.3g} m of "
-            "base motion over 20 s at ideal rates",
-            f"- replay it: `{c.command}`",
-        ]
+    lines += _deadlock_counterexample(d.counterexample)
     lines += _bound_lines(r)
     lines += _trap_lines(r)
     if qp.search.seeds:

@@ -36,7 +36,7 @@ import math
 import os
 import time
 from collections.abc import Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -437,21 +437,34 @@ def own_run_restarted(
 NOT_RUN = MethodSummary("not run", 0, 0, None, ())
 
 
-def _jobs(
-    problem: Problem,
-    seeds: int,
-    budget: int,
-    region_samples: int,
-    loop_seeds: dict[str, int],
-    random_seeds: int,
-    trap_budget: int,
-    shooting_budget: int,
-    qp_seeds: int,
-    qp_budget: int,
-    qp_sweep_cells: int,
-    bound_loop_seeds: dict[str, int],
-    bound_budget: int,
-) -> dict[tuple[Any, ...] | str, Job]:
+@dataclass(frozen=True)
+class Budgets:
+    """:func:`verify`'s counts (its arguments of the same names), checked, with the seeds
+    each search runs derived from them."""
+
+    seeds: int
+    budget: int
+    trap_budget: int
+    bound_budget: int
+    qp_budget: int
+    qp_sweep_cells: int
+    mpc_budget: int
+    shooting_budget: int
+    bound_seeds: int
+    trap_seeds: int
+    region_samples: int
+
+    @property
+    def qp_seeds(self) -> int:
+        """The QP loop's trap-search seeds (at most :data:`QP_SEEDS`)."""
+        return min(self.seeds, QP_SEEDS)
+
+    def loop_seeds(self, key: str, bounds: bool = False) -> int:
+        """The trap (or with ``bounds``, the bound) searches' seeds in the loop ``key``."""
+        return _loop_seeds(key, self.bound_seeds if bounds else self.trap_seeds)
+
+
+def _jobs(problem: Problem, b: Budgets) -> dict[tuple[Any, ...] | str, Job]:
     """Every search of :func:`verify` by name, the longest first (the searches in the
     problem's loop, then ...), so that the workers end together. The rollout searches of a
     loop run in step (:func:`~mmopt.verify.search.minimise_together`: one closed loop for
@@ -461,37 +474,38 @@ def _jobs(
     processes (the loop's cost per tick is mostly its own, not its cases': 3 paper-rate
     trap seeds took 5.3 s together and 12.8 s one at a time), and the other searches, a
     seed a job, fill the other workers."""
-    p = problem
+    p, qp_seeds, qp_budget, budget = problem, b.qp_seeds, b.qp_budget, b.budget
     jobs: dict[tuple[Any, ...] | str, Job] = {}
     for key in sorted(LOOPS, key=lambda k: LOOPS[k].ideal_hz is not None):
         loop = LOOPS[key]
-        bound_seeds = list(range(bound_loop_seeds[key]))
-        jobs["bounds", key] = Job(search_bounds, (p, bound_budget, bound_seeds, loop))
-        ce_seeds = list(range(loop_seeds[key]))
-        more = {"random_seeds": list(range(random_seeds))}
-        jobs["traps", key] = Job(search_traps_together, (p, trap_budget, ce_seeds, loop), more)
+        bound_seeds = list(range(b.loop_seeds(key, bounds=True)))
+        jobs["bounds", key] = Job(search_bounds, (p, b.bound_budget, bound_seeds, loop))
+        ce_seeds = list(range(b.loop_seeds(key)))
+        more = {"random_seeds": list(range(b.trap_seeds))}
+        jobs["traps", key] = Job(search_traps_together, (p, b.trap_budget, ce_seeds, loop), more)
         if loop.ideal_hz is not None:  # one shooting a seed, its traps replayed in each loop
-            for seed in range(loop_seeds[key]):
-                args = (p, (IDEAL_RATES, PAPER_RATES), shooting_budget, seed)
+            for seed in range(b.loop_seeds(key)):
+                args = (p, (IDEAL_RATES, PAPER_RATES), b.shooting_budget, seed)
                 jobs["shooting", seed] = Job(search_traps_shooting_in, args)
         # the own run's margins in this loop and its restarts: one simulation
         jobs["own run", key] = Job(own_run_restarted, (p, loop))
     if qp_seeds:
         jobs[("qp traps",)] = Job(search_qp_traps_together, (p, qp_budget, list(range(qp_seeds))))
     for seed in range(qp_seeds):
-        jobs["qp sweep", seed] = Job(sweep_cells, (p, qp_sweep_cells, seed))
+        jobs["qp sweep", seed] = Job(sweep_cells, (p, b.qp_sweep_cells, seed))
     if qp_seeds and p.qp.escape:  # the positive control: the same searches, no escape
         plain = p.with_fields({"qp.escape": False})
         seeds_ = list(range(qp_seeds))
         jobs[("qp traps plain",)] = Job(search_qp_traps_together, (plain, qp_budget, seeds_))
         for seed in range(qp_seeds):
-            jobs["qp sweep plain", seed] = Job(sweep_cells, (plain, qp_sweep_cells, seed))
-    for seed in range(seeds):
+            jobs["qp sweep plain", seed] = Job(sweep_cells, (plain, b.qp_sweep_cells, seed))
+    for seed in range(b.seeds):
         jobs["deadlock", seed] = Job(search_equilibria, (p, budget, seed))
-        jobs["deadlock regions", seed] = Job(search_by_regions, (p, budget, seed, region_samples))
+        regions = (p, budget, seed, b.region_samples)
+        jobs["deadlock regions", seed] = Job(search_by_regions, regions)
         jobs["deadlock random", seed] = Job(baseline_random, (p, budget, seed))
         jobs["deadlock annealing", seed] = Job(baseline_annealing, (p, budget, seed))
-    jobs["regions"] = Job(enumeration_report, (p, region_samples))
+    jobs["regions"] = Job(enumeration_report, (p, b.region_samples))
     return jobs
 
 
@@ -541,52 +555,35 @@ def verify(
             check_count(count, value)
     if not isinstance(problem, Problem):
         problem = load_problem(problem)
-    bound_seeds = seeds if bound_seeds is None else bound_seeds
-    trap_seeds = seeds if trap_seeds is None else trap_seeds
-    t0 = time.perf_counter()
-    feas = path_feasibility(problem)
-    qp_seeds = min(seeds, QP_SEEDS)
-    loop_seeds = {key: _loop_seeds(key, trap_seeds) for key in LOOPS}
-    bound_loop_seeds = {key: _loop_seeds(key, bound_seeds) for key in LOOPS}
-    jobs = _jobs(
-        problem,
+    b = Budgets(
         seeds,
         budget,
-        region_samples,
-        loop_seeds,
-        trap_seeds,
         trap_budget,
-        shooting_budget,
-        qp_seeds,
+        bound_budget,
         qp_budget,
         qp_sweep_cells,
-        bound_loop_seeds,
-        bound_budget,
+        mpc_budget,
+        shooting_budget,
+        seeds if bound_seeds is None else bound_seeds,
+        seeds if trap_seeds is None else trap_seeds,
+        region_samples,
     )
+    t0 = time.perf_counter()
+    feas = path_feasibility(problem)
+    jobs = _jobs(problem, b)
     mpc_seeds, mpc_not_run = _mpc_jobs(problem, jobs, min(seeds, MPC_SEEDS), mpc_budget)
     done, spent = _run_jobs(jobs, problem.name, workers, scheduler, progress)
     deadlock, counterexamples = _deadlock_verdict(done, seeds, budget)
     own_run = {}
     for key in LOOPS:
         own_run[key], done["restarts", key] = done.pop(("own run", key))
-    traps = {
-        key: _trap_verdict(
-            problem,
-            loop,
-            loop_seeds[key],
-            [done["traps", key, "cross-entropy", seed] for seed in range(loop_seeds[key])],
-            [done["traps", key, "random", seed] for seed in range(trap_seeds)],
-            [done[k][key] for seed in range(trap_seeds) if (k := ("shooting", seed)) in done],
-            trap_budget,
-            shooting_budget,
-        )
-        for key, loop in LOOPS.items()
-    }
-    qp_loop = _qp_loop_verdict(problem, done, qp_seeds, qp_budget)
+    traps = _trap_verdicts(problem, done, b)
+    qp_loop = _qp_loop_verdict(problem, done, b.qp_seeds, qp_budget)
     mpc_trap = mpc_bound = None
     if mpc_seeds:
         mpc_trap = _mpc_verdict(problem, done, mpc_seeds, mpc_budget)
         mpc_bound = _mpc_bounds([done["mpc bounds", seed] for seed in range(mpc_seeds)])
+    bound_loop_seeds = {key: b.loop_seeds(key, bounds=True) for key in LOOPS}
     bounds = _bound_properties(problem, done, bound_loop_seeds, own_run, bound_budget)
     report = Verification(
         problem=problem.name,
@@ -613,6 +610,25 @@ def verify(
     if out is not None:
         _write(out, report, _figure(problem, feas, counterexamples))
     return report
+
+
+def _trap_verdicts(problem: Problem, done: dict[Any, Any], b: Budgets) -> dict[str, TrapVerdict]:
+    """The reactive loop's trap verdict in each loop, by loop key, from its searches'
+    results in ``done`` (the cross-entropy search, random, multiple shooting)."""
+    out = {}
+    for key, loop in LOOPS.items():
+        n = b.loop_seeds(key)
+        out[key] = _trap_verdict(
+            problem,
+            loop,
+            n,
+            [done["traps", key, "cross-entropy", seed] for seed in range(n)],
+            [done["traps", key, "random", seed] for seed in range(b.trap_seeds)],
+            [done[k][key] for seed in range(b.trap_seeds) if (k := ("shooting", seed)) in done],
+            b.trap_budget,
+            b.shooting_budget,
+        )
+    return out
 
 
 def _run_jobs(

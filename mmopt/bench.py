@@ -609,6 +609,19 @@ def _bench_qp_ticks(quick: bool, problem: Problem) -> list[Entry]:
             pink_us = _pink_tick(problem, 200 if quick else 2000, solver)
             if pink_us is not None:
                 pink[solver] = min(pink.get(solver, math.inf), pink_us)
+    return _tick_entries(tick_parts, back, pink, pink_loop)
+
+
+def _tick_entries(
+    tick_parts: dict[str, dict[str, float]],
+    back: dict[str, float],
+    pink: dict[str, float],
+    pink_loop: dict[str, float],
+) -> list[Entry]:
+    """:func:`_bench_qp_ticks`' entries from its timings [us]: ours by part in the closed
+    loop (``tick_parts``, by solver) and back to back (``back``), pink's back to back
+    (``pink``) and in the loop (``pink_loop``, by backend); the two like-for-like pairs
+    carry the aim."""
     entries = [
         Entry(f"QP controller tick, {k.removesuffix(' [%]')} ({how})", v, "%")
         if k.endswith("[%]")
@@ -747,6 +760,15 @@ def _bench_qp_solves(quick: bool, record: list) -> list[Entry]:
                 "us",
             )
         )
+    return entries + _bench_qp_backends(ticks, label, ours)
+
+
+def _bench_qp_backends(ticks: list, label: str, ours: float) -> list[Entry]:
+    """DAQP called directly and every installed qpsolvers backend on the recorded QPs
+    ``ticks``, against OSQP kept warm (``ours`` [us] a solve)."""
+    import qpsolvers
+
+    entries: list[Entry] = []
     if "daqp" in qpsolvers.available_solvers:
         direct = DAQPSolver()
         t = best_time(lambda: [direct.solve(b) for b in ticks], 3) / len(ticks) * 1e6

@@ -700,8 +700,34 @@ def _bench_qp_solves(quick: bool, record: list) -> list[Entry]:
     bare_run()
     bare = best_time(bare_run, 3) / len(ticks) * 1e6
     name = f"QP solve, OSQP kept warm, the built QP (default eps, polished; {label})"
-    # the controller's own OSQP step: the tick compiled up to the solve, OSQP's data in
-    # its order, the warm solver updated, solved and its answer checked
+    at_most = {"at_least": 1 / 1.3, "why": "at most 1.3x the bare loop"}
+    entries += _bench_tick_osqp(quick, via, label, at_most)
+    entries += [
+        Entry.compared(
+            name, ours, "us", "qpsolvers.solve_qp(solver='osqp'), eps 1e-9", via, at_least=5.0
+        ),
+        Entry.compared(
+            name, ours, "us", "bare osqp update-and-solve of the same QPs", bare, **at_most
+        ),
+    ]
+    for eps in (1e-3, 1e-5, 1e-7, 1e-9):
+        t, w, d, fb = warm(eps)
+        gate = "meets" if w <= CHECK_TOL and d <= CHECK_TOL else "misses"
+        entries.append(
+            Entry(
+                f"QP solve, OSQP warm at eps {eps:g}: worst violation {w:.1e}, worst difference "
+                f"from {exact} {d:.1e}, {fb} fallbacks ({gate} the 1e-6 gate)",
+                t,
+                "us",
+            )
+        )
+    return entries + _bench_qp_backends(ticks, label, ours)
+
+
+def _bench_tick_osqp(quick: bool, via: float, label: str, at_most: dict) -> list[Entry]:
+    """The controller's own OSQP step (the tick compiled up to the solve, OSQP's data in
+    its order, the warm solver updated, solved and its answer checked) against bare loops
+    of the same calls and against qpsolvers' OSQP (``via`` [us] a solve)."""
     data = _tick_osqp_data(quick)
     data = data[:: max(1, len(data) // (50 if quick else 400))]
     tick_ours, tick_bare, tick_direct = (
@@ -716,8 +742,7 @@ def _bench_qp_solves(quick: bool, record: list) -> list[Entry]:
         )
     )
     tick_name = f"QP solve, OSQP kept warm, the tick's (default eps, polished; {len(data)} ticks)"
-    at_most = {"at_least": 1 / 1.3, "why": "at most 1.3x the bare loop"}
-    entries += [
+    return [
         Entry.compared(
             tick_name,
             tick_ours,
@@ -742,25 +767,7 @@ def _bench_qp_solves(quick: bool, record: list) -> list[Entry]:
             via,
             at_least=5.0,
         ),
-        Entry.compared(
-            name, ours, "us", "qpsolvers.solve_qp(solver='osqp'), eps 1e-9", via, at_least=5.0
-        ),
-        Entry.compared(
-            name, ours, "us", "bare osqp update-and-solve of the same QPs", bare, **at_most
-        ),
     ]
-    for eps in (1e-3, 1e-5, 1e-7, 1e-9):
-        t, w, d, fb = warm(eps)
-        gate = "meets" if w <= CHECK_TOL and d <= CHECK_TOL else "misses"
-        entries.append(
-            Entry(
-                f"QP solve, OSQP warm at eps {eps:g}: worst violation {w:.1e}, worst difference "
-                f"from {exact} {d:.1e}, {fb} fallbacks ({gate} the 1e-6 gate)",
-                t,
-                "us",
-            )
-        )
-    return entries + _bench_qp_backends(ticks, label, ours)
 
 
 def _bench_qp_backends(ticks: list, label: str, ours: float) -> list[Entry]:

@@ -215,9 +215,7 @@ class LimitExcess:
         a = np.diff(v, axis=0) / dt[1:, None]
         ratios["base speed"] = float(np.linalg.norm(v, axis=1).max() / problem.gains.v_max)
         ratios["base acceleration"] = float(np.linalg.norm(a, axis=1).max() / _base_accel(problem))
-        for j in range(len(problem.robot.qd_max or ()) if problem.robot.arm != "ideal" else 0):
-            if (col := f"q{j + 1}") not in frame or (problem.robot.arm == "puma560" and j >= 3):
-                continue
+        for j, col in enumerate(retimed_joints(problem, frame)):
             qd = np.diff(frame[col].to_numpy(dtype=np.float64)) / dt
             qdd = np.diff(qd) / dt[1:]
             ratios[f"joint {j + 1} speed"] = float(np.abs(qd).max() / problem.robot.qd_max[j])
@@ -225,6 +223,13 @@ class LimitExcess:
                 np.abs(qdd).max() / problem.robot.qdd_max[j]
             )
         return cls(ratios)
+
+
+def retimed_joints(problem: Any, frame: Any) -> list[str]:
+    """The trace's joint columns (``q1`` ...) the whole-body T* retimes: the Puma's joints
+    1-3 (its wrist holds still), a URDF arm's every joint, none for the ideal arm."""
+    n = 3 if problem.robot.arm == "puma560" else len(problem.robot.qd_max or ())
+    return [c for c in (f"q{k}" for k in range(1, n + 1)) if c in frame]
 
 
 def _base_accel(problem: Any) -> float:
@@ -252,8 +257,7 @@ def whole_body(trace: Any, problem: Any) -> TimeOptimal:
     ideal arm, the base's path alone is retimed.
     """
     frame = trace.frame
-    n = 3 if problem.robot.arm == "puma560" else len(problem.robot.qd_max or ())
-    cols = ["b_x", "b_y"] + [c for c in (f"q{k}" for k in range(1, n + 1)) if c in frame]
+    cols = ["b_x", "b_y", *retimed_joints(problem, frame)]
     u, pts, s_run = _configuration_parameter(
         frame[cols].to_numpy(dtype=np.float64), frame["s"].to_numpy(dtype=np.float64)
     )

@@ -71,3 +71,30 @@ def test_mmopt_modules_are_imported_inside_functions_only_when_they_are_heavy():
         if name.startswith("mmopt") and (r := resolve(name)) and not is_heavy(r)
     ]
     assert not offenders, "\n".join(offenders)
+
+
+#: The most lines a function of mmopt/ may take, its docstring included.
+LONGEST = 80
+
+
+def _long_functions(source: str, name: str) -> list[str]:
+    """``name:function (lines)`` of each function in ``source`` longer than LONGEST."""
+    return [
+        f"{name}:{node.name} ({node.end_lineno - node.lineno + 1} lines)"
+        for node in ast.walk(ast.parse(source))
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef)
+        and node.end_lineno - node.lineno + 1 > LONGEST
+    ]
+
+
+def test_no_function_of_mmopt_is_longer_than_80_lines():
+    long = [
+        x
+        for f in sorted((ROOT / "mmopt").rglob("*.py"))
+        for x in _long_functions(f.read_text(encoding="utf-8"), str(f.relative_to(ROOT)))
+    ]
+    assert not long, long
+    # the positive control: a function of 81 lines is caught, one of 80 is not
+    body = "\n".join(f"    x{i} = {i}" for i in range(79))
+    assert _long_functions(f"def f():\n{body}\n    return 0\n", "f") == ["f:f (81 lines)"]
+    assert _long_functions(f"def f():\n{body}\n", "f") == []

@@ -36,7 +36,7 @@ import math
 import os
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -113,22 +113,6 @@ MAX_SEEDS = 1000
 #: The most of any other count (evaluations, rollouts, cells, samples per seed): what the
 #: searches keep per evaluation stays within memory (a few hundred bytes each).
 MAX_COUNT = 1_000_000
-
-
-#: :func:`verify`'s counts, as its arguments name them, in their order.
-COUNTS = (
-    "seeds",
-    "budget",
-    "trap_budget",
-    "bound_budget",
-    "qp_budget",
-    "qp_sweep_cells",
-    "mpc_budget",
-    "shooting_budget",
-    "bound_seeds",
-    "trap_seeds",
-    "region_samples",
-)
 
 
 def check_count(name: str, value: Any, flag: str | None = None) -> int:
@@ -454,6 +438,20 @@ class Budgets:
     trap_seeds: int
     region_samples: int
 
+    def __post_init__(self) -> None:
+        for f in fields(self):  # each a whole number within MAX_COUNT (seeds MAX_SEEDS)
+            check_count(f.name, getattr(self, f.name))
+
+    @classmethod
+    def of(
+        cls, seeds: int, bound_seeds: int | None, trap_seeds: int | None, **more: int
+    ) -> Budgets:
+        """The counts (``more``: the others by name), checked; ``bound_seeds`` and
+        ``trap_seeds`` None: ``seeds``."""
+        bound = seeds if bound_seeds is None else bound_seeds
+        trap = seeds if trap_seeds is None else trap_seeds
+        return cls(seeds=seeds, bound_seeds=bound, trap_seeds=trap, **more)
+
     @property
     def qp_seeds(self) -> int:
         """The QP loop's trap-search seeds (at most :data:`QP_SEEDS`)."""
@@ -547,64 +545,33 @@ def verify(
     (:mod:`mmopt.parallel`); the report is the same either way.
     """
     check_workers(workers)
-    counts: list[int | None] = [seeds, budget, trap_budget, bound_budget, qp_budget]
-    counts += [qp_sweep_cells, mpc_budget]
-    counts += [shooting_budget, bound_seeds, trap_seeds, region_samples]
-    for count, value in zip(COUNTS, counts, strict=True):
-        if value is not None:  # (None: the default)
-            check_count(count, value)
+    b = Budgets.of(
+        seeds,
+        bound_seeds,
+        trap_seeds,
+        budget=budget,
+        trap_budget=trap_budget,
+        bound_budget=bound_budget,
+        qp_budget=qp_budget,
+        qp_sweep_cells=qp_sweep_cells,
+        mpc_budget=mpc_budget,
+        shooting_budget=shooting_budget,
+        region_samples=region_samples,
+    )
     if not isinstance(problem, Problem):
         problem = load_problem(problem)
-    b = Budgets(
-        seeds,
-        budget,
-        trap_budget,
-        bound_budget,
-        qp_budget,
-        qp_sweep_cells,
-        mpc_budget,
-        shooting_budget,
-        seeds if bound_seeds is None else bound_seeds,
-        seeds if trap_seeds is None else trap_seeds,
-        region_samples,
-    )
     t0 = time.perf_counter()
     feas = path_feasibility(problem)
     jobs = _jobs(problem, b)
     mpc_seeds, mpc_not_run = _mpc_jobs(problem, jobs, min(seeds, MPC_SEEDS), mpc_budget)
     done, spent = _run_jobs(jobs, problem.name, workers, scheduler, progress)
-    deadlock, counterexamples = _deadlock_verdict(done, seeds, budget)
-    own_run = {}
-    for key in LOOPS:
-        own_run[key], done["restarts", key] = done.pop(("own run", key))
-    traps = _trap_verdicts(problem, done, b)
-    qp_loop = _qp_loop_verdict(problem, done, b.qp_seeds, qp_budget)
-    mpc_trap = mpc_bound = None
-    if mpc_seeds:
-        mpc_trap = _mpc_verdict(problem, done, mpc_seeds, mpc_budget)
-        mpc_bound = _mpc_bounds([done["mpc bounds", seed] for seed in range(mpc_seeds)])
-    bound_loop_seeds = {key: b.loop_seeds(key, bounds=True) for key in LOOPS}
-    bounds = _bound_properties(problem, done, bound_loop_seeds, own_run, bound_budget)
-    report = Verification(
-        problem=problem.name,
-        source=problem.source,
-        feasible_path=_feasibility(feas),
-        no_deadlock=deadlock,
-        trap_definition=TRAP_DEFINITION,
-        no_trap=traps,
-        no_qp_trap=qp_loop,
-        bounds=bounds,
-        not_yet_searched=tuple(
-            NOT_YET
-            + not_covered_on(problem)
-            + [f"in the region enumeration: {x}" for x in deadlock.enumeration.not_covered]
-        ),
+    processes = 1 if workers == 1 or len(jobs) == 1 else (workers or os.cpu_count() or 1)
+    report, counterexamples = _assemble(problem, b, done, _feasibility(feas), mpc_seeds)
+    report = replace(
+        report,
         seconds=time.perf_counter() - t0,
         search_seconds=dict(sorted(spent.items(), key=lambda kv: -kv[1])),
-        workers=1 if workers == 1 or len(jobs) == 1 else (workers or os.cpu_count() or 1),
-        versions=_versions(),
-        no_mpc_trap=mpc_trap,
-        mpc_bounds=mpc_bound,
+        workers=processes,
         mpc_not_run=mpc_not_run,
     )
     if out is not None:
@@ -629,6 +596,47 @@ def _trap_verdicts(problem: Problem, done: dict[Any, Any], b: Budgets) -> dict[s
             b.shooting_budget,
         )
     return out
+
+
+def _assemble(
+    problem: Problem, b: Budgets, done: dict[Any, Any], feasible: Feasibility, mpc_seeds: int
+) -> tuple[Verification, list[DeadlockCounterexample]]:
+    """The report from the searches' results in ``done`` (its timings and workers left for
+    :func:`verify` to set), with every deadlock confirmed."""
+    deadlock, counterexamples = _deadlock_verdict(done, b.seeds, b.budget)
+    own_run = {}
+    for key in LOOPS:
+        own_run[key], done["restarts", key] = done.pop(("own run", key))
+    traps = _trap_verdicts(problem, done, b)
+    qp_loop = _qp_loop_verdict(problem, done, b.qp_seeds, b.qp_budget)
+    mpc_trap = mpc_bound = None
+    if mpc_seeds:
+        mpc_trap = _mpc_verdict(problem, done, mpc_seeds, b.mpc_budget)
+        mpc_bound = _mpc_bounds([done["mpc bounds", seed] for seed in range(mpc_seeds)])
+    bound_loop_seeds = {key: b.loop_seeds(key, bounds=True) for key in LOOPS}
+    bounds = _bound_properties(problem, done, bound_loop_seeds, own_run, b.bound_budget)
+    report = Verification(
+        problem=problem.name,
+        source=problem.source,
+        feasible_path=feasible,
+        no_deadlock=deadlock,
+        trap_definition=TRAP_DEFINITION,
+        no_trap=traps,
+        no_qp_trap=qp_loop,
+        bounds=bounds,
+        not_yet_searched=tuple(
+            NOT_YET
+            + not_covered_on(problem)
+            + [f"in the region enumeration: {x}" for x in deadlock.enumeration.not_covered]
+        ),
+        seconds=0.0,
+        search_seconds={},
+        workers=1,
+        versions=_versions(),
+        no_mpc_trap=mpc_trap,
+        mpc_bounds=mpc_bound,
+    )
+    return report, counterexamples
 
 
 def _run_jobs(

@@ -323,7 +323,6 @@ def search_traps_shooting_in(
         raise ValueError("search_traps_shooting_in: the first loop must be IDEAL_RATES")
     p = problem
     nlp = shooting_nlp(p) if nlp is None else nlp
-    n_z = 6 * (nlp.nodes + 1)
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
     used, iterations, best, starts = 0, 0, math.inf, 0
@@ -350,18 +349,7 @@ def search_traps_shooting_in(
         if guess is None:  # not admissible
             used += 1
             continue
-        sol = nlp.solver(
-            x0=np.r_[guess.ravel(order="F"), placed0],
-            lbg=nlp.lbg,
-            ubg=nlp.ubg,
-            lbx=nlp.lbx,
-            ubx=nlp.ubx,
-        )
-        # not converged within MAX_ITER: the last iterate is taken all the same
-        x = np.array(sol["x"]).ravel()
-        z = x[:n_z].reshape(6, nlp.nodes + 1, order="F")
-        case = _placed_problem(p, nlp, np.clip(x[n_z:], nlp.lbx[n_z:], nlp.ubx[n_z:]))
-        stats = nlp.solver.stats()
+        z, case, stats = _solve(p, nlp, guess, placed0)
         iterations += int(stats["iter_count"])
         used += rollout_equivalents(stats)
         starts += 1
@@ -384,6 +372,22 @@ def search_traps_shooting_in(
                 if found is not None:
                     out[loop.key] = result(loop, found | {"evaluations": used})
     return {loop.key: out.get(loop.key) or result(loop, None) for loop in loops}
+
+
+def _solve(
+    problem: Problem, nlp: ShootingNLP, guess: np.ndarray, placed0: np.ndarray
+) -> tuple[np.ndarray, Problem, dict[str, Any]]:
+    """One IPOPT solve from ``guess`` (6, nodes + 1) and the placements ``placed0``: the
+    node states (6, nodes + 1), the problem with the placements it ended at (clipped to
+    their ranges), and IPOPT's statistics. Short of convergence within MAX_ITER, the last
+    iterate is taken all the same."""
+    n_z = 6 * (nlp.nodes + 1)
+    x0 = np.r_[guess.ravel(order="F"), placed0]
+    sol = nlp.solver(x0=x0, lbg=nlp.lbg, ubg=nlp.ubg, lbx=nlp.lbx, ubx=nlp.ubx)
+    x = np.array(sol["x"]).ravel()
+    z = x[:n_z].reshape(6, nlp.nodes + 1, order="F")
+    case = _placed_problem(problem, nlp, np.clip(x[n_z:], nlp.lbx[n_z:], nlp.ubx[n_z:]))
+    return z, case, nlp.solver.stats()
 
 
 def _trapped_in(

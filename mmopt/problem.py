@@ -293,9 +293,9 @@ class Problem:
         description: What the problem shows.
         path: The desired gripper path r_dg(s).
         obstacles: The obstacles in the plane.
-        base_start: The base's starting position [x, y] [m].
+        base_start: The base's starting position (x, y) [m].
         s_start: The starting path parameter.
-        gripper_start: The gripper's start [x, y, z] [m] (z from the shoulder's height, as
+        gripper_start: The gripper's start (x, y, z) [m] (z from the shoulder's height, as
             r_dg), or None: on the desired point r_dg(s_start) (zero tracking error).
         heading_start: A differential base's starting heading [rad] (0: along +x).
         deliberate: True if the path is meant to break the height restriction.
@@ -714,6 +714,24 @@ def _read_obstacle(r: _Reader) -> Obstacle:
     if kind == "polygon":
         return r.build(PolygonObstacle, vertices=tuple(map(tuple, r.points("vertices", 2))))
     raise r.error("kind", kind, "one of 'point', 'segment', 'polygon'")
+
+
+def settings_sections() -> dict[str, type]:
+    """The problem file's settings sections, by table name, and the class each is read
+    into (its fields the table's keys; the docs' problem-file reference is made from
+    them)."""
+    return {
+        "bands": Bands,
+        "field": ObstacleField,
+        "gains": Gains,
+        "escape": Escape,
+        "rates": Rates,
+        "robot": RobotSettings,
+        "qp": QPSettings,
+        "mpc": MPCSettings,
+        "timeopt": TimeOptSettings,
+        "sim": SimSettings,
+    }
 
 
 def _read_settings(top: _Reader, file: str) -> dict[str, Any]:

@@ -69,9 +69,6 @@ from mmopt.robot.workspace import Reach, check_bands
 from mmopt.robot.workspace import reach as puma_reach
 from mmopt.timeopt import gripper_profile
 
-#: The sections :meth:`Problem.with_values` sets by :func:`dataclasses.replace`.
-_SECTIONS = ("bands", "field", "gains", "escape", "rates", "robot", "qp", "mpc", "timeopt", "sim")
-
 
 @dataclass(frozen=True)
 class SimSettings:
@@ -428,7 +425,7 @@ class Problem:
                     continue
                 return self.with_fields(settings)
             section, _, name = field.partition(".")
-            table = getattr(self, section, None) if section in _SECTIONS else None
+            table = getattr(self, section, None) if section in settings_sections() else None
             old = getattr(table, name, None) if table is not None and "." not in name else None
             if isinstance(old, bool) and isinstance(value, bool):
                 changed.setdefault(section, {})[name] = value

@@ -14,10 +14,11 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from mmopt.control.reactive import ReactiveController
 from mmopt.problem import Problem
 from mmopt.sim.cases import CaseStack, family_key
-from mmopt.sim.engine import Observer, Start, run
-from mmopt.sim.loop import check_memory, trace_bytes
+from mmopt.sim.engine import Observer, Start, make_arm, run
+from mmopt.sim.loop import check_memory, run_info, trace_bytes
 from mmopt.sim.metrics import TRACE_ONLY_METRICS, RunMetrics, metrics_table
 from mmopt.sim.observers import MetricsObserver, TraceRecorder
 from mmopt.sim.trace import Trace
@@ -82,9 +83,12 @@ def simulate_batch(
             trace_bytes(problems[0], len(problems)), "record", True, "a batch whose traces"
         )
         observers.append(recorder)
+    controller, arm = ReactiveController(cases.first), make_arm(cases.first)
     end = run(
         cases,
         Start.of(problems),
+        controller=controller,
+        arm=arm,
         observers=observers,
         progress=f"{len(problems)} cases" if progress else None,
     )
@@ -96,13 +100,7 @@ def simulate_batch(
     traces: tuple[Trace, ...] = ()
     if recorder is not None:
         info = [
-            {
-                "problem": p.name,
-                "completed": bool(c),
-                "t_final": float(t),
-                "base": p.robot.base,
-                "rates_hz": {"arm": p.rates.arm_hz},
-            }
+            run_info(p, controller, arm, bool(c), float(t))
             for p, c, t in zip(problems, end.completed, end.t_final, strict=True)
         ]
         traces = tuple(recorder.traces(info))

@@ -100,6 +100,15 @@ def _info(problem: Problem, controller: Controller, arm: Arm, end: Any) -> dict[
         raise ConfigError(
             "start", np.round(end.r_gb0[0], 4).tolist(), "a gripper start the arm can reach"
         )
+    return run_info(problem, controller, arm, bool(end.completed[0]), float(end.t_final[0]))
+
+
+def run_info(
+    problem: Problem, controller: Controller, arm: Arm, completed: bool, t_final: float
+) -> dict[str, Any]:
+    """A run's description, ``Trace.info``: the problem, the controller's and the arm's
+    classes, the base, the rates and the loop's grid [Hz], whether the reference reached
+    the path's end and when [s], the path's end."""
     rates = problem.rates
     return {
         "problem": problem.name,
@@ -108,8 +117,8 @@ def _info(problem: Problem, controller: Controller, arm: Arm, end: Any) -> dict[
         "base": problem.robot.base,
         "rates_hz": {"arm": rates.arm_hz, "base": rates.base_hz, "odometry": rates.odometry_hz},
         "grid_hz": Schedule.of(problem).hz,
-        "completed": bool(end.completed[0]),
-        "t_final": float(end.t_final[0]),
+        "completed": completed,
+        "t_final": t_final,
         "s_end": problem.path.s_end,
     }
 

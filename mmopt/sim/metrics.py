@@ -590,6 +590,13 @@ def trace_samples(trace: Trace) -> Samples:
     )
 
 
+def clearance_margin(metrics: RunMetrics, problem: Problem) -> float | None:
+    """A run's least obstacle clearance over R_L [m] (``>= 0``: it stayed outside every R_L;
+    None: no obstacles), the margins' ``clearance`` from its metrics."""
+    c = metrics.min_obstacle_clearance
+    return None if c is None else c - problem.field.r_l
+
+
 def compute_metrics(trace: Trace, problem: Problem) -> RunMetrics:
     """The metrics of a run from its trace (see the module docstring for the margins)."""
     blk = trace_samples(trace)

@@ -30,7 +30,7 @@ import numpy as np
 from mmopt.problem import Problem
 from mmopt.sim.cases import CaseStack
 from mmopt.sim.loop import simulate
-from mmopt.sim.metrics import RunMetrics, compute_metrics
+from mmopt.sim.metrics import RunMetrics, clearance_margin, compute_metrics
 from mmopt.sim.observers import MetricsObserver
 from mmopt.sim.trace import Trace
 from mmopt.verify.rollouts import (
@@ -68,9 +68,8 @@ GRIPPER_OFFSET = 0.05
 
 def own_margins(metrics: RunMetrics, problem: Problem) -> dict[str, float | None]:
     """A run's margins of the searched properties (``>= 0``: held throughout that run)."""
-    clearance = metrics.min_obstacle_clearance
     return {
-        "clearance": None if clearance is None else clearance - problem.field.r_l,
+        "clearance": clearance_margin(metrics, problem),
         "thm21": metrics.thm21_margin,
         "bound14": metrics.bound14_margin,
         "bound15": metrics.bound15_margin,

@@ -24,7 +24,7 @@ from mmopt.control.mpc import MPCController
 from mmopt.errors import ConfigError
 from mmopt.problem import Problem
 from mmopt.sim.loop import simulate
-from mmopt.sim.metrics import compute_metrics
+from mmopt.sim.metrics import clearance_margin, compute_metrics
 from mmopt.verify.qp_loop import HORIZON, cell_starts
 
 #: The MPC loop's searches: seeds, rollouts a seed (the trap search's, and as many for
@@ -63,8 +63,8 @@ def bound_rollouts(problem: Problem, rollouts: int = MPC_BUDGET, seed: int = 0) 
         m = compute_metrics(trace, p)
         rolled.append(k)
         band.append(math.inf if m.bound14_margin is None else m.bound14_margin)
-        c = m.min_obstacle_clearance
-        clearance.append(math.inf if c is None else c - problem.field.r_l)
+        c = clearance_margin(m, problem)
+        clearance.append(math.inf if c is None else c)
     least = int(np.argmin(np.minimum(band, clearance))) if band else 0
     broken = bool(band) and min(band[least], clearance[least]) < 0.0
     worst = rolled[least] if band else 0  # (its start among the states drawn)

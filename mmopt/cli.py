@@ -11,6 +11,7 @@ import os
 import sys
 import warnings
 from collections.abc import Sequence
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
@@ -120,12 +121,11 @@ def _crosscheck(args: argparse.Namespace) -> int:
 
 
 def _verify(args: argparse.Namespace) -> int:
-    from mmopt.verify.report import check_count, verify
+    from mmopt.verify.report import Budgets, check_count, verify
 
-    counts = ("seeds", "budget", "trap_budget", "bound_budget", "qp_budget", "qp_sweep_cells")
-    counts = (*counts, "mpc_budget")
-    for name in (*counts, "shooting_budget", "region_samples"):
-        check_count(name, getattr(args, name), f"--{name.replace('_', '-')}")
+    for f in fields(Budgets):  # the counts the command line gives (its flags' names)
+        if hasattr(args, f.name):
+            check_count(f.name, getattr(args, f.name), f"--{f.name.replace('_', '-')}")
     if args.workers is not None and args.workers < 1:
         raise ConfigError("--workers", args.workers, "a count >= 1")
     if args.scheduler is not None:

@@ -566,13 +566,8 @@ def verify(
     mpc_seeds, mpc_not_run = _mpc_jobs(problem, jobs, min(seeds, MPC_SEEDS), mpc_budget)
     done, spent = _run_jobs(jobs, problem.name, workers, scheduler, progress)
     processes = 1 if workers == 1 or len(jobs) == 1 else (workers or os.cpu_count() or 1)
-    report, counterexamples = _assemble(problem, b, done, _feasibility(feas), mpc_seeds)
-    report = replace(
-        report,
-        seconds=time.perf_counter() - t0,
-        search_seconds=dict(sorted(spent.items(), key=lambda kv: -kv[1])),
-        workers=processes,
-        mpc_not_run=mpc_not_run,
+    report, counterexamples = _assemble(
+        problem, b, done, _feasibility(feas), mpc_seeds, mpc_not_run, t0, spent, processes
     )
     if out is not None:
         _write(out, report, _figure(problem, feas, counterexamples))
@@ -599,10 +594,19 @@ def _trap_verdicts(problem: Problem, done: dict[Any, Any], b: Budgets) -> dict[s
 
 
 def _assemble(
-    problem: Problem, b: Budgets, done: dict[Any, Any], feasible: Feasibility, mpc_seeds: int
+    problem: Problem,
+    b: Budgets,
+    done: dict[Any, Any],
+    feasible: Feasibility,
+    mpc_seeds: int,
+    mpc_not_run: str | None,
+    t0: float,
+    spent: dict[str, float],
+    workers: int,
 ) -> tuple[Verification, list[DeadlockCounterexample]]:
-    """The report from the searches' results in ``done`` (its timings and workers left for
-    :func:`verify` to set), with every deadlock confirmed."""
+    """The report from the searches' results in ``done`` (``spent``: their seconds by
+    search; ``t0``: the verification's start, :func:`time.perf_counter`), with every
+    deadlock confirmed."""
     deadlock, counterexamples = _deadlock_verdict(done, b.seeds, b.budget)
     own_run = {}
     for key in LOOPS:
@@ -613,8 +617,7 @@ def _assemble(
     if mpc_seeds:
         mpc_trap = _mpc_verdict(problem, done, mpc_seeds, b.mpc_budget)
         mpc_bound = _mpc_bounds([done["mpc bounds", seed] for seed in range(mpc_seeds)])
-    bound_loop_seeds = {key: b.loop_seeds(key, bounds=True) for key in LOOPS}
-    bounds = _bound_properties(problem, done, bound_loop_seeds, own_run, b.bound_budget)
+    bounds = _bound_properties(problem, done, b, own_run)
     report = Verification(
         problem=problem.name,
         source=problem.source,
@@ -629,12 +632,13 @@ def _assemble(
             + not_covered_on(problem)
             + [f"in the region enumeration: {x}" for x in deadlock.enumeration.not_covered]
         ),
-        seconds=0.0,
-        search_seconds={},
-        workers=1,
+        seconds=time.perf_counter() - t0,
+        search_seconds=dict(sorted(spent.items(), key=lambda kv: -kv[1])),
+        workers=workers,
         versions=_versions(),
         no_mpc_trap=mpc_trap,
         mpc_bounds=mpc_bound,
+        mpc_not_run=mpc_not_run,
     )
     return report, counterexamples
 
@@ -763,12 +767,12 @@ def _deadlock_verdict(
 def _bound_properties(
     problem: Problem,
     done: dict[Any, Any],
-    seeds: dict[str, int],
+    b: Budgets,
     own_run: dict[str, dict[str, float | None]],
-    budget: int,
 ) -> dict[str, BoundProperty]:
-    """Each bound property's verdicts, a loop each, from the searches' results in ``done``
-    (``seeds`` by loop), the own run restarted and its margins (``own_run`` by loop)."""
+    """Each bound property's verdicts, a loop each, from the searches' results in ``done``,
+    the own run restarted and its margins (``own_run`` by loop)."""
+    seeds = {key: b.loop_seeds(key, bounds=True) for key in LOOPS}
     return {
         prop: BoundProperty(
             name=BOUND_NAMES[prop],
@@ -784,7 +788,7 @@ def _bound_properties(
                     },
                     done["restarts", key][prop],
                     own_run[key][prop],
-                    budget,
+                    b.bound_budget,
                 )
                 for key, loop in LOOPS.items()
             },

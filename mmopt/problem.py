@@ -281,6 +281,22 @@ def _urdf_arm(
     return UrdfArmModel.load(model, urdf, frame, mount, rpy, qd_max, qdd_max)
 
 
+#: The problem file's settings sections, by table name, and the class each is read into
+#: (its fields the table's keys; the docs' problem-file reference is made from them).
+SETTINGS_SECTIONS: dict[str, type] = {
+    "bands": Bands,
+    "field": ObstacleField,
+    "gains": Gains,
+    "escape": Escape,
+    "rates": Rates,
+    "robot": RobotSettings,
+    "qp": QPSettings,
+    "mpc": MPCSettings,
+    "timeopt": TimeOptSettings,
+    "sim": SimSettings,
+}
+
+
 @dataclass(frozen=True)
 class Problem:
     """Everything a run needs: parameters, path, obstacles, start and simulation settings.
@@ -425,7 +441,7 @@ class Problem:
                     continue
                 return self.with_fields(settings)
             section, _, name = field.partition(".")
-            table = getattr(self, section, None) if section in settings_sections() else None
+            table = getattr(self, section, None) if section in SETTINGS_SECTIONS else None
             old = getattr(table, name, None) if table is not None and "." not in name else None
             if isinstance(old, bool) and isinstance(value, bool):
                 changed.setdefault(section, {})[name] = value
@@ -711,24 +727,6 @@ def _read_obstacle(r: _Reader) -> Obstacle:
     if kind == "polygon":
         return r.build(PolygonObstacle, vertices=tuple(map(tuple, r.points("vertices", 2))))
     raise r.error("kind", kind, "one of 'point', 'segment', 'polygon'")
-
-
-def settings_sections() -> dict[str, type]:
-    """The problem file's settings sections, by table name, and the class each is read
-    into (its fields the table's keys; the docs' problem-file reference is made from
-    them)."""
-    return {
-        "bands": Bands,
-        "field": ObstacleField,
-        "gains": Gains,
-        "escape": Escape,
-        "rates": Rates,
-        "robot": RobotSettings,
-        "qp": QPSettings,
-        "mpc": MPCSettings,
-        "timeopt": TimeOptSettings,
-        "sim": SimSettings,
-    }
 
 
 def _read_settings(top: _Reader, file: str) -> dict[str, Any]:

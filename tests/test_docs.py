@@ -23,12 +23,12 @@ def _build(root: Path, site: Path) -> subprocess.CompletedProcess:
 
 
 def test_the_docs_site_builds_strictly_with_its_generated_reference(tmp_path):
-    from mmopt.problem import settings_sections
+    from mmopt.problem import SETTINGS_SECTIONS
 
     proc = _build(ROOT, tmp_path / "site")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     reference = (tmp_path / "site" / "problem_file_reference" / "index.html").read_text()
-    for section in settings_sections():
+    for section in SETTINGS_SECTIONS:
         assert f"[{section}]" in reference, section
     assert "r_lg" in reference and "w_progress" in reference  # a band's key, an [mpc] key
     api = (tmp_path / "site" / "api" / "index.html").read_text()

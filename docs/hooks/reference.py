@@ -1,5 +1,5 @@
 """The docs' generated pages: the problem-file reference from the code's own settings
-classes (:func:`mmopt.problem.settings_sections`, each field's default and the class
+classes (:data:`mmopt.problem.SETTINGS_SECTIONS`, each field's default and the class
 docstring's ``Attributes:`` entry), written where ``<!-- problem-file-reference -->``
 stands."""
 
@@ -46,10 +46,10 @@ def _default(f: dataclasses.Field) -> str:
 
 def reference() -> str:
     """The reference's Markdown: a table a section."""
-    from mmopt.problem import settings_sections
+    from mmopt.problem import SETTINGS_SECTIONS
 
     parts = []
-    for section, cls in settings_sections().items():
+    for section, cls in SETTINGS_SECTIONS.items():
         doc = inspect.getdoc(cls) or ""
         attributes = _attributes(cls)
         parts += [f"## `[{section}]`", "", doc.split("\n\n", 1)[0], ""]

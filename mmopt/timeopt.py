@@ -215,7 +215,8 @@ class LimitExcess:
         a = np.diff(v, axis=0) / dt[1:, None]
         ratios["base speed"] = float(np.linalg.norm(v, axis=1).max() / problem.gains.v_max)
         ratios["base acceleration"] = float(np.linalg.norm(a, axis=1).max() / _base_accel(problem))
-        for j, col in enumerate(retimed_joints(problem, frame)):
+        for col in retimed_joints(problem, frame):
+            j = int(col[1:]) - 1  # (q1 is joint 1)
             qd = np.diff(frame[col].to_numpy(dtype=np.float64)) / dt
             qdd = np.diff(qd) / dt[1:]
             ratios[f"joint {j + 1} speed"] = float(np.abs(qd).max() / problem.robot.qd_max[j])

@@ -2,8 +2,9 @@
 
 IPOPT minimises a soft minimum (temperature 1 mm) of the clearance margin over a
 single-shooting rollout of the ideal-rate CasADi mirror (the Euler steps of
-:mod:`mmopt.verify.shooting`, 20 s), over the start (s0, base), the start kept in the band
-annulus and at least ``R_L + 2 mm`` from each obstacle; each start is a draw of the
+:mod:`mmopt.verify.shooting`, 20 s) after its first ``SKIP`` seconds (the start's own
+clearance left out, so that "start at R_L" is no minimum), over the start (s0, base), the
+start kept in the band annulus and outside each obstacle's R_L; each start is a draw of the
 obstacle bounds' prior ("random, same prior": bases within 5 cm of R_L). Every solution is
 replayed at 200 Hz (:func:`mmopt.verify.bounds.replay_many`) and counts only if its start
 is outside R_L and the replay breaks R_L.
@@ -25,7 +26,7 @@ from mmopt.verify.shooting import _path_functions, interval_function
 from mmopt.verify.states import admissible, near_r_l, outside, states
 from mmopt.verify.trap import STEP
 
-TAU, OFFSET, HORIZON = 1e-3, 2e-3, 20.0
+TAU, HORIZON, SKIP = 1e-3, 20.0, 2.0
 
 
 def main(starts: int) -> None:
@@ -34,14 +35,14 @@ def main(starts: int) -> None:
     step, (r_dg, _) = interval_function(p, 1), _path_functions(p)
     x = ca.MX.sym("x", 3)
     z0 = ca.vertcat(x[0], x[1:3], r_dg(x[0]))
-    Z = ca.horzcat(z0, step.mapaccum(n)(z0, ca.DM.zeros(0, n)))
+    Z = ca.horzcat(z0, step.mapaccum(n)(z0, ca.DM.zeros(0, n)))[:, round(SKIP / STEP) :]
     obs = [np.asarray(o.at) for o in p.obstacles]
     g = ca.vertcat(*[ca.sqrt((Z[1, :] - o[0]) ** 2 + (Z[2, :] - o[1]) ** 2).T for o in obs])
     g = g - p.field.r_l
     soft = ca.mmin(g) - TAU * ca.log(ca.sum1(ca.exp(-(g - ca.mmin(g)) / TAU)))
     rel = r_dg(x[0])[:2] - x[1:3]
     cons = ca.vertcat(ca.dot(rel, rel), *[ca.sumsqr(x[1:3] - o) for o in obs])
-    lbg = np.r_[p.bands.r_min**2, np.full(len(obs), (p.field.r_l + OFFSET) ** 2)]
+    lbg = np.r_[p.bands.r_min**2, np.full(len(obs), p.field.r_l**2)]
     ubg = np.r_[p.bands.r_max**2, np.full(len(obs), np.inf)]
     options = {"print_level": 0, "max_iter": 30, "sb": "yes", "tol": 1e-8}
     options["hessian_approximation"] = "limited-memory"

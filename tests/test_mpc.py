@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from mmopt import ProblemFileError
 from mmopt.cli import main
 from mmopt.control.mpc import BaseModel, MPCController
-from mmopt.control.mpc.horizon import command_index, lag_response, stage_index
+from mmopt.control.mpc.horizon import command_index, lag_midpoints, lag_response, stage_index
 from mmopt.problem import load_problem
 from mmopt.sim import simulate
 from mmopt.sim.metrics import compute_metrics
@@ -56,6 +56,27 @@ def test_the_lag_response_is_the_plants_base_step(tau, v0, commands):
         b, v = BaseStep.of(hk, tau)(b, v, c[k])
         np.testing.assert_allclose(gb[k] * np.array(v0) + Gb[k] @ c, b, atol=1e-12)
         np.testing.assert_allclose(gv[k] * np.array(v0) + Gv[k] @ c, v, atol=1e-12)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    tau=st.sampled_from([0.0, 0.3, 0.5]),
+    v0=st.tuples(st.floats(-0.2, 0.2), st.floats(-0.2, 0.2)),
+    commands=st.lists(
+        st.tuples(st.floats(-0.2, 0.2), st.floats(-0.2, 0.2)), min_size=4, max_size=4
+    ),
+)
+def test_the_midpoints_are_the_plants_base_half_way_through_each_stage(tau, v0, commands):
+    """``lag_midpoints``: the simulator's lag step (``BaseStep``) half a stage on from
+    each stage's start, the stage's command held."""
+    h = (1 / 65, 0.2, 0.2, 0.2)
+    Gm, gm = lag_midpoints(h, tau)
+    c = np.array(commands)
+    b, v = np.zeros(2), np.array(v0)
+    for k, hk in enumerate(h):
+        mid, _ = BaseStep.of(hk / 2, tau)(b, v, c[k])
+        np.testing.assert_allclose(gm[k] * np.array(v0) + Gm[k] @ c, mid, atol=1e-12)
+        b, v = BaseStep.of(hk, tau)(b, v, c[k])
 
 
 def test_the_base_model_moves_as_the_plant_between_commands():

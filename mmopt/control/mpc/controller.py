@@ -238,7 +238,7 @@ class MPCController(Controller):
         c0: FloatArray,
         until_base: float,
     ) -> Parameters:
-        p, shape = self.problem, self.shape
+        shape = self.shape
         H = shape.stages
         # 1. the joints and the Jacobian
         evaluate, arg, outs, _ = self._arm
@@ -259,27 +259,24 @@ class MPCController(Controller):
         p0 = np.array(r_gb[:3], dtype=np.float64)
         # 3. the last plan moved on to now, the linearisations about it
         ends = t + self.tau[1:]
+        mids = t + 0.5 * (self.tau[1:] + self.tau[:-1])
         if self._plan is None:
             sbar = np.full(H, float(s))
             pbar = np.tile(p0, (H, 1))
-            bbar = np.tile(b0, (H, 1))
+            bbar = bmid = np.tile(b0, (H, 1))
             thbar = np.full(H, self._theta)
         else:
             times, s_plan, p_plan, b_plan, th_plan = self._plan
             sbar = np.interp(ends, times, s_plan)
             pbar = np.stack([np.interp(ends, times, p_plan[:, i]) for i in range(3)], -1)
             bbar = np.stack([np.interp(ends, times, b_plan[:, i]) for i in range(2)], -1)
+            bmid = np.stack([np.interp(mids, times, b_plan[:, i]) for i in range(2)], -1)
             thbar = np.interp(ends, times, th_plan)
         r, tangent = self._secants(sbar)
         n_up = pbar / np.maximum(np.linalg.norm(pbar, axis=1, keepdims=True), 1e-9)
         n_low = pbar[:, :2] / np.maximum(np.linalg.norm(pbar[:, :2], axis=1, keepdims=True), 1e-9)
-        K = shape.obstacles
-        away = np.zeros((K, H, 2))
-        rhs = np.zeros((K, H))
-        for o, ob in enumerate(p.obstacles):
-            off = ob.offset(bbar)
-            away[o] = off.away[..., :2]
-            rhs[o] = self.constants.r_l - off.distance + (away[o] * bbar).sum(-1)
+        away, rhs = self._obstacle_planes(bbar)
+        away_mid, rhs_mid = self._obstacle_planes(bmid)
         return Parameters(
             q0=self.q[self.free],
             J=J,
@@ -298,7 +295,22 @@ class MPCController(Controller):
             away=away,
             rhs=rhs,
             **self._turning(p0, pbar, thbar),
+            away_mid=away_mid,
+            rhs_mid=rhs_mid,
         )
+
+    def _obstacle_planes(self, bbar: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Each obstacle's R_L (plus the margin) linearised at the base positions ``bbar``
+        (H, 2): the unit directions away from it (K, H, 2) and the half-planes' offsets
+        (K, H), ``away . b >= rhs`` (:class:`~mmopt.control.mpc.horizon.Parameters`)."""
+        obstacles = self.problem.obstacles
+        away = np.zeros((len(obstacles), len(bbar), 2))
+        rhs = np.zeros((len(obstacles), len(bbar)))
+        for o, ob in enumerate(obstacles):
+            off = ob.offset(bbar)
+            away[o] = off.away[..., :2]
+            rhs[o] = self.constants.r_l - off.distance + (away[o] * bbar).sum(-1)
+        return away, rhs
 
     def _turning(self, p0: FloatArray, pbar: FloatArray, thbar: FloatArray) -> dict[str, Any]:
         """A differential base's parameters (:class:`Parameters`' ``zp``, ``wheels``,

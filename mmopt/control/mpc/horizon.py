@@ -29,7 +29,9 @@ and the lower ``|p_xy| >= R_min`` (eq. 14) linearised about the last plan (the l
 tangent half-plane lies inside it; the upper band's plane is the sphere's outer
 linearisation, off by ``|p_t|^2 / 2 R`` across it, which ``[mpc] margin`` covers); each
 obstacle's ``R_L`` for the base, linearised likewise (the distance to a convex obstacle is
-convex: the half-plane lies outside the R_L disc); the base commands inside the speed
+convex: the half-plane lies outside the R_L disc), at each stage's end and, so that the
+base cannot cross a corner of the disc between two stage ends (a lagging base curves
+there), at each stage's midpoint; the base commands inside the speed
 polygon (``[qp] sides``); the joints' ranges and speeds; ``0 <= sigma``, ``s <= s_end``, and
 ``s_k`` at most :data:`TRUST` of path ahead of ``sbar_k``. Softened, with a heavy weight:
 the bands and R_L within their margin (never beyond it), and the acceleration limits (the
@@ -166,6 +168,8 @@ class Parameters(NamedTuple):
         wheels: The maps from the driven point's velocity to the wheels' ``(v, omega)``
             at the last plan's heading at each stage's start (H, 2, 2).
         theta0: The heading now [rad].
+        away_mid, rhs_mid: ``away`` and ``rhs`` at the last plan's base at each stage's
+            midpoint (K, H, 2), (K, H).
     """
 
     q0: FloatArray
@@ -187,13 +191,15 @@ class Parameters(NamedTuple):
     zp: FloatArray
     wheels: FloatArray
     theta0: float
+    away_mid: FloatArray
+    rhs_mid: FloatArray
 
 
 def parameter_sizes(shape: Shape) -> tuple[int, ...]:
     """The sizes of :class:`Parameters`' fields, flattened, in order."""
     H, n, K, J = shape
     sizes = (n, 3 * n, 3, 1, 2, 2, 2, n, H * (J + 1), 3 * H, 3 * H, H, 3 * H, 2 * H)
-    return (*sizes, 2 * K * H, K * H, 3 * H, 4 * H, 1)
+    return (*sizes, 2 * K * H, K * H, 3 * H, 4 * H, 1, 2 * K * H, K * H)
 
 
 def pack(values: Parameters, out: FloatArray) -> None:
@@ -257,6 +263,22 @@ def lag_response(
     return Gb, gb, Gv, gv
 
 
+def lag_midpoints(h: tuple[float, ...], tau: float) -> tuple[FloatArray, FloatArray]:
+    """The base's positions at the stages' midpoints, as :func:`lag_response`'s:
+    ``(Gm, gm)``, ``b_k = b_0 + gm_k v_0 + sum_j Gm_kj cbar_j`` at the middle of stage k
+    (its mean command held over it)."""
+    Gb, gb, Gv, gv = lag_response(h, tau)
+    H = len(h)
+    zero = np.zeros((1, H))
+    Gb0, Gv0 = np.vstack((zero, Gb[:-1])), np.vstack((zero, Gv[:-1]))  # at each start
+    gb0, gv0 = np.r_[0.0, gb[:-1]], np.r_[1.0, gv[:-1]]
+    half = 0.5 * np.asarray(h)
+    beta = tau * (1.0 - np.exp(-half / tau)) if tau > 0.0 else np.zeros(H)
+    Gm = Gb0 + beta[:, None] * Gv0 + np.diag(half - beta)
+    gm = gb0 + beta * gv0
+    return Gm, gm
+
+
 def build(shape: Shape, c: Constants) -> HorizonQP:
     """The horizon's QP over the decisions alone, the states written out as the
     dynamics' affine maps of them (the condensed form: module docstring), in CasADi's
@@ -302,6 +324,7 @@ class _Condensed(NamedTuple):
         Sq, Ss, Sc: x's joint speeds (Hn), path rates (H) and base commands (2J).
         Mq: The joints' displacements (Hn). Mp, p_free: The gripper (3H). Ms: s - s0 (H).
         Mb, b_free: The base's positions at the stages' ends (2H).
+        Mb_mid, b_mid_free: At the stages' midpoints (2H).
         CW, c_free: Each stage's mean base command (2H).
         Mv_w, v_w, Mom, om: A differential base's forward speeds and turn rates (H).
         Mth, th_free: Its headings at the stages' ends (H).
@@ -315,6 +338,8 @@ class _Condensed(NamedTuple):
     Ms: Any
     Mb: Any
     b_free: Any
+    Mb_mid: Any
+    b_mid_free: Any
     p_free: Any
     CW: Any
     c_free: Any
@@ -353,6 +378,10 @@ def _condensed(shape: Shape, c: Constants, parts: list[Any]) -> _Condensed:
     GW = ca.DM(Gb) @ Wm  # (H, J + 1): each stage end's base position per command
     Mb = ca.kron(GW[:, 1:], ca.DM.eye(2)) @ Sc  # (2H, nv)
     b_free = ca.kron(ones_h, b0) + ca.kron(ca.DM(gb), v0) + ca.kron(GW[:, 0], c0)
+    Gm, gm = lag_midpoints(c.h, c.tau)
+    GWm = ca.DM(Gm) @ Wm
+    Mb_mid = ca.kron(GWm[:, 1:], ca.DM.eye(2)) @ Sc
+    b_mid_free = ca.kron(ones_h, b0) + ca.kron(ca.DM(gm), v0) + ca.kron(GWm[:, 0], c0)
     p_free = ca.kron(ones_h, p0)
     # a differential base: the wheels' (v, omega) of each stage's mean command, at the last
     # plan's heading; the arm turns with the base, p moving by omega z x pbar
@@ -375,8 +404,9 @@ def _condensed(shape: Shape, c: Constants, parts: list[Any]) -> _Condensed:
         Mp = Mp + turn @ Mom
         p_free = p_free + turn @ om
     return _Condensed(
-        Sq, Ss, Sc, Mq, Mp, Ms, Mb, b_free, p_free, CW, c_free, Mv_w, v_w, Mom, om, Mth, th_free
-    )
+        Sq, Ss, Sc, Mq, Mp, Ms, Mb, b_free, Mb_mid, b_mid_free, p_free, CW, c_free,
+        Mv_w, v_w, Mom, om, Mth, th_free,
+    )  # fmt: skip
 
 
 def _cost(shape: Shape, c: Constants, st: _Condensed, x: Any, parts: list[Any]) -> tuple:
@@ -492,10 +522,15 @@ def _rows(
     rows.append((D @ Sq - soft, -ca.inf * ca.DM.ones(H * n, 1), room + first))
     rows.append((D @ Sq + soft, -room + first, ca.inf * ca.DM.ones(H * n, 1)))
     rows += _base_accel_rows(shape, c, st, parts, accel)
+    away_mid, rhs_mid = parts[19], parts[20]
     for o in range(K):
-        A_o = blocks2 @ ca.diag(away[o * 2 * H : (o + 1) * 2 * H])
-        rhs_o = rhs[o * H : (o + 1) * H] - A_o @ b_free
-        rows.append((A_o @ Mb + obstacle, rhs_o, ca.inf * ones_h))
+        for a, r, M, free in (
+            (away, rhs, Mb, b_free),
+            (away_mid, rhs_mid, st.Mb_mid, st.b_mid_free),
+        ):
+            A_o = blocks2 @ ca.diag(a[o * 2 * H : (o + 1) * 2 * H])
+            rhs_o = r[o * H : (o + 1) * H] - A_o @ free
+            rows.append((A_o @ M + obstacle, rhs_o, ca.inf * ones_h))
     angles = 2.0 * math.pi * (np.arange(c.sides) + 0.5) / c.sides
     polygon = np.stack((np.cos(angles), np.sin(angles)), -1)  # (sides, 2)
     rows.append(

@@ -265,3 +265,22 @@ def test_the_mpc_bound_check_skips_starts_the_arm_cannot_take():
     out = bound_rollouts(tiago, rollouts=3, seed=0)
     assert out["unreachable"] >= 1 and out["rollouts"] + out["unreachable"] == 3
     assert out["worst_band_margin"] >= 0.0 and out["counterexample"] is None
+
+
+@pytest.mark.parametrize(
+    ("fields", "broken"),
+    [({}, False), ({"mpc.base_lag": 0.0, "mpc.margin": 0.0}, True)],
+    ids=["its-own-model", "no-lag-in-its-model"],
+)
+def test_the_mpc_bound_check_finds_r_l_broken_by_a_model_without_the_lag(fields, broken):
+    """The MPC bound check's positive control: on infeasible_path (its path pulls the base
+    at the obstacle) the MPC told its base follows commands at once, with no margin, while
+    the plant lags 0.5 s, overshoots into R_L, and the check's 4 rollouts say so; with the
+    file's own model (the plant's lag, a 5 mm margin) they keep R_L."""
+    from mmopt.verify.mpc_loop import bound_rollouts
+
+    problem = load_problem(PROBLEMS / "infeasible_path.toml").with_fields(fields)
+    out = bound_rollouts(problem, rollouts=4, seed=0)
+    assert out["rollouts"] == 4
+    assert (out["worst_clearance_margin"] < -1e-3) is broken
+    assert (out["counterexample"] is not None) is broken

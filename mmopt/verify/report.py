@@ -1227,8 +1227,10 @@ def _mpc_lines(r: Verification) -> list[str]:
         "The loop: the problem's rates with the MPC controller (`--controller mpc`) in "
         "place of the laws, rolled out from states inside the QP's obstacle margin (the QP "
         "loop's prior). These are small budgets (an MPC rollout is one loop of a horizon "
-        "QP a tick), and neither check has a positive control yet: read a clean verdict as "
-        "what these rollouts saw, no more.",
+        "QP a tick). The bound check has a positive control (the suite's: an MPC whose "
+        "base model leaves out the plant's lag, on infeasible_path, breaks R_L and the "
+        "check finds it); the trap search has none yet: read its clean verdict as what "
+        "these rollouts saw, no more.",
         "",
         f"### Traps: {t.definition}",
         *_qp_search_lines(t, "####", False)[:7],

@@ -284,3 +284,15 @@ def test_the_mpc_bound_check_finds_r_l_broken_by_a_model_without_the_lag(fields,
     assert out["rollouts"] == 4
     assert (out["worst_clearance_margin"] < -1e-3) is broken
     assert (out["counterexample"] is not None) is broken
+
+
+@pytest.mark.slow
+def test_the_mpc_trap_search_finds_the_loop_stopped_where_the_path_cannot_be_followed():
+    """The MPC trap search's positive control: infeasible_path's path leaves the arm's
+    reach, so the MPC's loop stops short of it from any start; both methods of a seed at
+    budget 4 confirm a trap (replayed)."""
+    from mmopt.verify.qp_loop import search_qp_traps_together
+
+    problem = load_problem(PROBLEMS / "infeasible_path.toml")
+    out = search_qp_traps_together(problem, 4, [0], 4, 2, "mpc")
+    assert all(r["counterexample"] is not None for r in out.values())

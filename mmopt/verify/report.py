@@ -1144,8 +1144,7 @@ def _verdict_table(r: Verification) -> list[str]:
         *(
             [
                 f"| no trap of the MPC controller's loop | **{m.verdict}** | {m.definition}; "
-                f"least progress fraction {m.best_score:.3g}; small budget, no positive "
-                "control yet |",
+                f"least progress fraction {m.best_score:.3g}; small budget |",
                 f"| the MPC loop keeps eq. (14) and R_L | **{mb.verdict}** | {mb.method}: "
                 f"least eq. (14) margin {mb.worst_band_margin:.3g} m, least clearance over "
                 f"R_L {mb.worst_clearance_margin:.3g} m |",
@@ -1227,10 +1226,10 @@ def _mpc_lines(r: Verification) -> list[str]:
         "The loop: the problem's rates with the MPC controller (`--controller mpc`) in "
         "place of the laws, rolled out from states inside the QP's obstacle margin (the QP "
         "loop's prior). These are small budgets (an MPC rollout is one loop of a horizon "
-        "QP a tick). The bound check has a positive control (the suite's: an MPC whose "
-        "base model leaves out the plant's lag, on infeasible_path, breaks R_L and the "
-        "check finds it); the trap search has none yet: read its clean verdict as what "
-        "these rollouts saw, no more.",
+        "QP a tick): read a clean verdict as what these rollouts saw, no more. Each has a "
+        "positive control in the suite, on infeasible_path: the trap search finds the "
+        "MPC's loop stopped short of a path the arm cannot follow, and the bound check "
+        "finds R_L broken by an MPC whose base model leaves out the plant's lag.",
         "",
         f"### Traps: {t.definition}",
         *_qp_search_lines(t, "####", False)[:7],

@@ -8,6 +8,7 @@ repeats (the least disturbed), measured with :func:`time.perf_counter`.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -125,6 +126,16 @@ def benchmark(name: str) -> Callable[[Benchmark], Benchmark]:
     return register
 
 
+def _each(fn: Callable[[Any], object], items: Any) -> list[object]:
+    """``fn`` of each of ``items``, one call at a time (the loop a vectorised call saves)."""
+    return [fn(x) for x in items]
+
+
+def _solve_with(solver: str, build: Any) -> object:
+    """``build`` solved by ``solver`` through qpsolvers."""
+    return solve_qp(build, solver)
+
+
 def best_time(fn: Callable[[], object], repeats: int) -> float:
     """The least wall time [s] of ``repeats`` calls of ``fn``."""
     return best_times([fn], repeats)[0]
@@ -155,8 +166,8 @@ def bench_laws(quick: bool) -> list[Entry]:
         "coordination_factor (eq. 12)": lambda x: laws.coordination_factor(x, bands),
     }
     for label, law in cases.items():
-        vector = best_time(lambda law=law: law(r), 5) / n
-        loop = best_time(lambda law=law: [law(p) for p in r], 1 if not quick else 2) / n
+        vector = best_time(functools.partial(law, r), 5) / n
+        loop = best_time(functools.partial(_each, law, r), 1 if not quick else 2) / n
         entries.append(
             Entry.compared(
                 f"{label}, vectorised over {n:,} points, per point",
@@ -182,7 +193,7 @@ def bench_simulator(quick: bool) -> list[Entry]:
     ):
         t_sim = 10.0 if quick else (60.0 if p is problem else 20.0)
         p = p.with_fields({"sim.t_max": t_sim})
-        wall = best_time(lambda p=p: simulate(p), 1 if quick else 3)
+        wall = best_time(functools.partial(simulate, p), 1 if quick else 3)
         entries.append(
             Entry.compared(
                 f"simulator, paper_experiment at {label}, wall time per simulated second",
@@ -260,8 +271,8 @@ def bench_urdf(quick: bool) -> list[Entry]:
         repeats = 20 if quick else 200
         ours, step, theirs = best_times(
             [
-                lambda arm=arm, q=q: arm.kinematics(q),
-                lambda arm=arm, q=q, t=target: arm.ik_step(q, t),
+                functools.partial(arm.kinematics, q),
+                functools.partial(arm.ik_step, q, target),
                 by_pinocchio,
             ],
             repeats,
@@ -320,12 +331,12 @@ def _qp_ticks(
 
         return wrapper
 
-    ctrl._state = timed("kinematics", ctrl._state)
-    ctrl.build = timed("build", ctrl.build)
+    ctrl._state = timed("kinematics", ctrl._state)  # type: ignore[method-assign]
+    ctrl.build = timed("build", ctrl.build)  # type: ignore[method-assign]
     if ctrl._warm is not None:
-        ctrl._warm.solve = timed("solve", ctrl._warm.solve)
-    ctrl.base_command = timed("tick", ctrl.base_command)
-    ctrl.arm_command = timed("tick", ctrl.arm_command)
+        ctrl._warm.solve = timed("solve", ctrl._warm.solve)  # type: ignore[method-assign]
+    ctrl.base_command = timed("tick", ctrl.base_command)  # type: ignore[method-assign]
+    ctrl.arm_command = timed("tick", ctrl.arm_command)  # type: ignore[method-assign]
     pink_ticks = 0
     if pink is not None:
         ours, theirs = ctrl.arm_command, timed("pink", pink)
@@ -341,7 +352,7 @@ def _qp_ticks(
             theirs(offset)
             return ours(s, *args)
 
-        ctrl.arm_command = both  # type: ignore[method-assign]
+        ctrl.arm_command = both  # type: ignore[assignment]
     simulate(problem, controller=ctrl)
     per_tick = {k: v / ctrl.solves * 1e6 for k, v in spent.items() if k != "pink"}
     if ctrl.compiled_ticks:
@@ -526,7 +537,7 @@ def _tick_osqp_data(quick: bool) -> list[tuple[Any, tuple[np.ndarray, ...]]]:
     return [(tick.warm[key], out) for key, out in seen]
 
 
-def _each(data: list[tuple[Any, tuple]]) -> None:
+def _osqp_steps(data: list[tuple[Any, tuple]]) -> None:
     """The OSQP tick's step on each tick's data in turn, each answer dropped as the
     controller drops it after its tick (a list of them all would time the allocator)."""
     for warm, out in data:
@@ -592,9 +603,10 @@ def _bench_qp_ticks(quick: bool, problem: Problem) -> list[Entry]:
     pink_loop: dict[str, float] = {}
     back: dict[str, float] = {}  # ours, a run's ticks replayed back to back
     pink_solvers = [k for k in ("quadprog", "daqp") if _PinkTick.available(k)]
+    beside_solvers: list[str | None] = [*pink_solvers] or [None]
     for _ in range(1 if quick else TICK_ROUNDS):
         for how, solver in ours.items():
-            for pink_solver in pink_solvers or [None]:
+            for pink_solver in beside_solvers:
                 beside = None if pink_solver is None else _PinkTick(problem, pink_solver)
                 parts = _qp_ticks(quick, solver, pink=beside)[2]
                 if pink_solver is not None:
@@ -648,7 +660,7 @@ def _tick_entries(
         for solver, us in pink_loop.items()
     ]
     whole = "QP controller tick, whole (kinematics, build, solve)"
-    aim = {"at_least": 2.0, "why": "a tick at most half of pink's"}
+    aim: dict[str, Any] = {"at_least": 2.0, "why": "a tick at most half of pink's"}
     # the two like-for-like pairs (in the closed loop; back to back) carry the aim; ours in
     # the loop against pink's back to back is shown beside them
     pairs = [
@@ -658,7 +670,7 @@ def _tick_entries(
     ]
     for ours_where, times_ours, times, where, goal in pairs:
         if times:
-            fastest = min(times, key=times.get)
+            fastest = min(times, key=lambda k: times[k])
             entries += [
                 Entry.compared(
                     f"{whole}, {how}, {ours_where}",
@@ -700,7 +712,7 @@ def _bench_qp_solves(quick: bool, record: list) -> list[Entry]:
     bare_run()
     bare = best_time(bare_run, 3) / len(ticks) * 1e6
     name = f"QP solve, OSQP kept warm, the built QP (default eps, polished; {label})"
-    at_most = {"at_least": 1 / 1.3, "why": "at most 1.3x the bare loop"}
+    at_most: dict[str, Any] = {"at_least": 1 / 1.3, "why": "at most 1.3x the bare loop"}
     entries += _bench_tick_osqp(quick, via, label, at_most)
     entries += [
         Entry.compared(
@@ -734,7 +746,7 @@ def _bench_tick_osqp(quick: bool, via: float, label: str, at_most: dict) -> list
         t / len(data) * 1e6
         for t in best_times(
             [
-                lambda: _each(data),
+                functools.partial(_osqp_steps, data),
                 _bare_tick_osqp(data, direct=False),
                 _bare_tick_osqp(data, direct=True),
             ],
@@ -786,7 +798,8 @@ def _bench_qp_backends(ticks: list, label: str, ours: float) -> list[Entry]:
         )
     for solver in ("daqp", "quadprog", "clarabel", "proxqp", "piqp"):
         if solver in qpsolvers.available_solvers:
-            t = best_time(lambda s=solver: [solve_qp(b, s) for b in ticks], 3) / len(ticks) * 1e6
+            solve_all = functools.partial(_each, functools.partial(_solve_with, solver), ticks)
+            t = best_time(solve_all, 3) / len(ticks) * 1e6
             entries.append(
                 Entry.compared(
                     f"QP solve, {solver} via qpsolvers ({label})", t, "us", "OSQP kept warm", ours
@@ -852,7 +865,12 @@ def _bench_qp_build(quick: bool) -> list[Entry]:
     ctrl = QPController(problem, compiled=False)
     recorded: list = []
     build = ctrl.build
-    ctrl.build = lambda state: (recorded.append(state), build(state))[1]  # type: ignore[method-assign]
+
+    def recording(state: Any) -> Any:
+        recorded.append(state)
+        return build(state)
+
+    ctrl.build = recording  # type: ignore[method-assign]
     simulate(problem, controller=ctrl)
     helds = [held_variables(st, ctrl.settings.yaw_rate_max) for st in recorded]
     compiled = CompiledBuild(ctrl.tasks, ctrl.limits)
@@ -970,9 +988,9 @@ def bench_verifier(quick: bool) -> list[Entry]:
     variants = {"CasADi virtual machine (map)": f}
     bs, rs = ca.SX.sym("b", 2), ca.SX.sym("r", 3)
     try:  # compiled with the system's C compiler
-        opts = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"]}}
+        opts: dict[str, Any] = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"]}}
         variants["CasADi compiled (jit, map)"] = ca.Function(
-            "residual_jit", [bs, rs], f(bs, rs), opts
+            "residual_jit", [bs, rs], [f(bs, rs)], opts
         )
     except RuntimeError as err:  # no C compiler: say so, measure the rest
         import sys
@@ -981,7 +999,7 @@ def bench_verifier(quick: bool) -> list[Entry]:
     for label, fn in variants.items():
         mapped = fn.map(n)
         mapped(b.T, r_dg.T)
-        t = best_time(lambda mapped=mapped: mapped(b.T, r_dg.T), 3) / n
+        t = best_time(functools.partial(mapped, b.T, r_dg.T), 3) / n
         entries.append(
             Entry.compared(
                 f"closed-loop evaluation, {label}, per state",

@@ -210,7 +210,7 @@ class Crosscheck:
 
     def to_dict(self, samples: bool = False) -> dict[str, Any]:
         """The flat form written to ``crosscheck.json`` (``samples``: every state too)."""
-        out = {
+        out: dict[str, Any] = {
             "problem": self.problem,
             "t_star": self.t_star,
             "side_by_side": {name: self.side(name) for name in self.runs},
@@ -258,7 +258,7 @@ def pointwise(trace: Trace, problem: Problem, samples: int = 200) -> Pointwise:
             sol = solve_qp(build, qp.settings.solver, qp.settings.eps)
             v_qp = qp.driven_velocity(sol.x)
             slack = build.problem.h - build.problem.G @ sol.x
-            tight = [(k, build.limit_of_row(k)) for k in np.flatnonzero(slack < 1e-7)]
+            tight = [(int(k), build.limit_of_row(int(k))) for k in np.flatnonzero(slack < 1e-7)]
             active = [
                 build.rows[k]
                 for k, lim in tight
@@ -271,7 +271,9 @@ def pointwise(trace: Trace, problem: Problem, samples: int = 200) -> Pointwise:
         r_dgb = state.r_dg - np.r_[b_hat, 0.0]
         rho = float(np.hypot(r_dgb[0], r_dgb[1]))
         gain = float(
-            laws.arm_coordination_gain(np.float64(rho), np.linalg.norm(r_dgb), problem.bands)
+            laws.arm_coordination_gain(
+                np.asarray(rho), np.asarray(np.linalg.norm(r_dgb)), problem.bands
+            )
         )
         rows.append(
             Sample(

@@ -28,6 +28,8 @@ def printable(text: object) -> str:
 class MmoptError(Exception):
     """Base class of every exception mmopt raises on purpose."""
 
+    _made_with: tuple[tuple[Any, ...], dict[str, Any]]
+
     def __new__(cls, *args: Any, **kwargs: Any) -> MmoptError:
         self = super().__new__(cls, *args)
         self._made_with = (args, kwargs)  # for pickling: the subclasses' own arguments

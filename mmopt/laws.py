@@ -245,7 +245,7 @@ def escape_condition(
 
 def _escape_condition(
     v_ba: FloatArray, v_bo: FloatArray, v_max: FloatArray, escape: Escape
-) -> FloatArray:
+) -> np.ndarray:
     tol = escape.tol * v_max
     cancel = spherical_distance(0.5 * v_ba + 0.5 * v_bo) <= 0.5 * tol
     full = np.abs(spherical_distance(v_ba) - v_max) <= tol
@@ -329,7 +329,7 @@ def coordination_factor_unchecked(r: FloatArray, bands: Bands) -> FloatArray:
     return np.minimum(low, up)
 
 
-def coordination_factor_one(r_dgb: Sequence[float], bands: Bands) -> float:
+def coordination_factor_one(r_dgb: Sequence[float] | FloatArray, bands: Bands) -> float:
     """:func:`coordination_factor` (eq. 12) of one point ``r_dgb`` (3,) [m], in scalar
     arithmetic: the same ramps, without an array's overhead (a controller's tick)."""
     x, y, z = float(r_dgb[0]), float(r_dgb[1]), float(r_dgb[2])

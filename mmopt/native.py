@@ -113,7 +113,9 @@ def library(fn: Any) -> Library | None:
     except Exception as err:  # (a function CasADi cannot write as C)
         _say(f"{name}: no C code ({str(err).splitlines()[0]}): runs uncompiled")
         return None
-    key = hashlib.sha256("\0".join((source, cc, *FLAGS, ca.__version__)).encode()).hexdigest()
+    key = hashlib.sha256(
+        "\0".join((source, cc, *FLAGS, ca.CasadiMeta.version())).encode()
+    ).hexdigest()
     return Library(cache_dir() / f"{name}-{key[:20]}.so", source, cc)
 
 
@@ -182,6 +184,6 @@ def bind(fn: Any, n: int | None = None) -> tuple[Any, np.ndarray, np.ndarray, tu
         arg, out = np.empty((n, fn.nnz_in(0))), np.empty((n, fn.nnz_out(0)))
         fn = fn.map(n)
     buffer, evaluate = fn.buffer()
-    buffer.set_arg(0, memoryview(arg))
-    buffer.set_res(0, memoryview(out))
+    buffer.set_arg(0, arg.data)
+    buffer.set_res(0, out.data)
     return evaluate, arg, out, (buffer, fn)

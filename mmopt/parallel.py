@@ -16,7 +16,7 @@ from __future__ import annotations
 import os
 import re
 import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Generator, Mapping, Sequence
 from contextlib import closing
 from dataclasses import dataclass, field
 from typing import Any
@@ -67,7 +67,7 @@ class Finished:
 
 
 #: ``executor(jobs)`` yields one :class:`Finished` per job, in the order they finish.
-Executor = Callable[[Sequence[Job]], Iterator[Finished]]
+Executor = Callable[[Sequence[Job]], Generator[Finished, None, None]]
 
 
 def _timed(job: Job) -> tuple[Any, float]:
@@ -76,7 +76,7 @@ def _timed(job: Job) -> tuple[Any, float]:
     return value, time.perf_counter() - t0
 
 
-def in_process(jobs: Sequence[Job]) -> Iterator[Finished]:
+def in_process(jobs: Sequence[Job]) -> Generator[Finished, None, None]:
     """The jobs one after another in this process."""
     for i, job in enumerate(jobs):
         try:
@@ -118,7 +118,7 @@ WAIT_SLICE = 0.2
 def local_processes(workers: int) -> Executor:
     """The jobs in ``workers`` spawned local processes."""
 
-    def run(jobs: Sequence[Job]) -> Iterator[Finished]:
+    def run(jobs: Sequence[Job]) -> Generator[Finished, None, None]:
         import multiprocessing
         from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
@@ -185,7 +185,7 @@ def dask_cluster(address: str) -> Executor:
             "the Dask backend needs dask.distributed: pip install 'mmopt[dask]'"
         ) from None
 
-    def run(jobs: Sequence[Job]) -> Iterator[Finished]:
+    def run(jobs: Sequence[Job]) -> Generator[Finished, None, None]:
         try:
             client = Client(address, timeout=DASK_CONNECT_TIMEOUT)
         except (OSError, TimeoutError) as err:

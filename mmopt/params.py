@@ -335,17 +335,14 @@ class Rates:
     """
 
     profile: RateProfile = "paper"
-    arm_hz: float | None = None
-    base_hz: float | None = None
-    odometry_hz: float | None = None
+    # (None, the default, is "the profile's": set in __post_init__, a float from then on)
+    arm_hz: float = None  # type: ignore[assignment]
+    base_hz: float = None  # type: ignore[assignment]
+    odometry_hz: float = None  # type: ignore[assignment]
 
     def hz(self) -> tuple[float, float, float]:
-        """The arm's, the base's and the odometry's rates [Hz] (the profile's where unset)."""
-        return (
-            float(self.arm_hz or 0.0),
-            float(self.base_hz or 0.0),
-            float(self.odometry_hz or 0.0),
-        )
+        """The arm's, the base's and the odometry's rates [Hz]."""
+        return (float(self.arm_hz), float(self.base_hz), float(self.odometry_hz))
 
     def __post_init__(self) -> None:
         check_choice("rates", "profile", self.profile, RATE_PROFILES)

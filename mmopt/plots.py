@@ -23,6 +23,7 @@ from mmopt.robot.model import BASE_RADIUS
 from mmopt.robot.puma560 import Puma560
 from mmopt.sim.metrics import error_spectrum
 from mmopt.sim.trace import Trace
+from mmopt.timeopt import TimeOptimal
 
 
 def _draw_obstacles(ax, problem: Problem) -> None:
@@ -442,7 +443,7 @@ def fig_sweep_lines(
 
 
 def fig_timeopt(
-    trace: Trace, problem: Problem, optima: dict[str, object], runs: dict[str, Trace]
+    trace: Trace, problem: Problem, optima: dict[str, TimeOptimal], runs: dict[str, Trace]
 ) -> Figure:
     """The virtual vehicle's s(t) beside time-optimal ones (:mod:`mmopt.timeopt`).
 
@@ -456,6 +457,7 @@ def fig_timeopt(
     for label, tr in runs.items():
         ax.plot(tr.col("t"), tr.col("s"), lw=1.4, label=f"{label}: T = {tr.info['t_final']:.1f} s")
     for label, opt in optima.items():
+        assert opt.s is not None  # (the docstring's: with s set)
         ax.plot(opt.t, opt.s, ls="--", lw=1.2, label=f"{label}: T* = {opt.duration:.1f} s")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("path parameter s")

@@ -35,7 +35,7 @@ from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, fields, replace
 from dataclasses import field as dc_field
 from pathlib import Path as FilePath
-from typing import Any
+from typing import Any, Literal, overload
 
 import numpy as np
 
@@ -358,7 +358,9 @@ class Problem:
         if self.robot.arm == "puma560":
             check_bands(self.bands)
         elif self.robot.arm == "urdf":
-            check_bands(self.bands, arm=(self.robot.arm_name, self.robot.reach()))
+            reach = self.robot.reach()
+            assert reach is not None  # (a URDF arm has one)
+            check_bands(self.bands, arm=(self.robot.arm_name, reach))
         if not 0.0 <= self.s_start < self.path.s_end:
             raise ConfigError("start.s", self.s_start, f"a value in [0, {self.path.s_end:.4g})")
         if not math.isfinite(self.heading_start) or abs(self.heading_start) > 1e3:
@@ -609,6 +611,10 @@ class _Reader:
             raise self.error(key, v, "a whole number")
         return v
 
+    @overload
+    def string(self, key: str, required: Literal[True]) -> str: ...
+    @overload
+    def string(self, key: str, required: bool = False) -> str | None: ...
     def string(self, key: str, required: bool = False) -> str | None:
         if not self._take(key):
             if required:
@@ -639,6 +645,10 @@ class _Reader:
             )
         return [[float(c) for c in p] for p in v]
 
+    @overload
+    def point(self, key: str, dim: int, required: Literal[True] = True) -> list[float]: ...
+    @overload
+    def point(self, key: str, dim: int, required: bool) -> list[float] | None: ...
     def point(self, key: str, dim: int, required: bool = True) -> list[float] | None:
         """A point: a list of ``dim`` finite numbers [m]."""
         shape = f"[{', '.join('xyz'[:dim])}]"
@@ -676,8 +686,8 @@ class _Reader:
             if (v := self.number(k)) is not None:
                 out[k] = v
         for k in strings:
-            if (v := self.string(k)) is not None:
-                out[k] = v
+            if (text := self.string(k)) is not None:
+                out[k] = text
         for k in booleans:
             if (v := self.boolean(k)) is not None:
                 out[k] = v
@@ -885,7 +895,7 @@ def _check_plausible(problem: Problem, file: str) -> None:
 
 def _check_duration(problem: Problem, file: str) -> None:
     """A run shorter than one arm period runs no tick: refused, naming the period."""
-    period = 1.0 / float(problem.rates.arm_hz)  # type: ignore[arg-type]
+    period = 1.0 / float(problem.rates.arm_hz)
     if problem.sim.t_max < period:
         raise ProblemFileError(
             file,

@@ -5,6 +5,7 @@ runs measured (``results/summary.md``)."""
 from __future__ import annotations
 
 import importlib.util
+import math
 import shutil
 import time
 from collections.abc import Callable, Sequence
@@ -151,7 +152,7 @@ def _claims_table(
             "Fig. 7: the tracking error is about a centimetre, largest near the obstacle",
             f"max {100 * obs['max_error']:.2f} cm at x = {obs['max_error_x']:.2f} m, base "
             f"{obs['max_error_clearance']:.2f} m from the obstacle; median "
-            f"{100 * metrics.median_tracking_error:.2f} cm",
+            f"{100 * (metrics.median_tracking_error or math.nan):.2f} cm",
         ),
         (
             "Section 6: the error spectrum has its major peak at 5 Hz (the odometry)",
@@ -318,9 +319,9 @@ def reproduce_problem(
         + "; broken by the problem's own run at its rates: "
         + (
             ", ".join(
-                f"{k} ({m:.3g})"
+                f"{k} ({margin:.3g})"
                 for k, v in checked.bounds.items()
-                if (m := v.loops[PAPER_RATES.key].own_run.margin) is not None and m < 0
+                if (margin := v.loops[PAPER_RATES.key].own_run.margin) is not None and margin < 0
             )
             or "none"
         )
@@ -445,7 +446,7 @@ def _escape_section(problem: Problem, out: Path) -> str:
 def _paper_section(paper: ProblemOutcome | None) -> list[str]:
     """The summary's section on the paper's experiment (none without it)."""
     text: list[str] = []
-    if paper is not None:
+    if paper is not None and paper.claims is not None:
         text += [
             f"## The paper's experiment (`problems/{PAPER_PROBLEM}`)",
             "",

@@ -106,8 +106,8 @@ def summarise(problem: Problem) -> RobotSummary:
         shoulder = tuple(float(x) for x in arm.shoulder)
     elif robot.arm == "puma560":
         puma = robot.puma()
-        limits = zip(puma.q_min, puma.q_max, puma.qd_max, puma.qdd_max, strict=True)
-        joints = tuple(Joint(f"q{k + 1}", *map(float, v)) for k, v in enumerate(limits))
+        ranges = zip(puma.q_min, puma.q_max, puma.qd_max, puma.qdd_max, strict=True)
+        joints = tuple(Joint(f"q{k + 1}", *map(float, v)) for k, v in enumerate(ranges))
         shoulder = tuple(float(x) for x in puma.shoulder)
     details: dict[str, float | None] = {}
     if robot.base == "differential":

@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -98,3 +100,30 @@ def test_no_function_of_mmopt_is_longer_than_80_lines():
     body = "\n".join(f"    x{i} = {i}" for i in range(79))
     assert _long_functions(f"def f():\n{body}\n    return 0\n", "f") == ["f:f (81 lines)"]
     assert _long_functions(f"def f():\n{body}\n", "f") == []
+
+
+def _mypy(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "mypy", "--config-file", str(ROOT / "pyproject.toml"), *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+
+
+@pytest.mark.slow
+def test_the_type_checker_finds_no_error_in_mmopt():
+    """mypy on ``mmopt/`` as pyproject.toml configures it: 0 errors."""
+    proc = _mypy()
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+@pytest.mark.slow
+def test_the_type_checker_catches_a_wrong_type(tmp_path):
+    """Its positive control: the same configuration on a module that passes a string where
+    mmopt's law takes a float fails, naming the argument."""
+    bad = tmp_path / "wrong.py"
+    bad.write_text("from mmopt.params import Gains\n\nGains(v_max='fast').gamma_continuous('65')\n")
+    proc = _mypy(str(bad))
+    assert proc.returncode == 1 and "arg-type" in proc.stdout, proc.stdout + proc.stderr

@@ -249,14 +249,41 @@ def test_bands_outside_the_workspace_are_refused_saying_by_how_much(kwargs, fiel
     ref=st.tuples(*(st.floats(-3.0, 3.0),) * 3),
 )
 def test_the_scalar_wrist_ik_is_the_vectorised_one(p, ref):
-    """ik_wrist_nearest_one (a controller's tick) chooses what ik_wrist_nearest chooses."""
+    """ik_wrist_nearest_one (a controller's tick) chooses what ik_wrist_nearest chooses: the
+    same branch, or where two branches are equally near ``ref`` (their largest joint moves
+    equal to rounding, which can order them either way) one as near; each places the wrist
+    centre at ``p``."""
     puma = Puma560()
     q, ok = puma.ik_wrist_nearest(np.array([p]), np.array([ref]))
     q1, ok1 = puma.ik_wrist_nearest_one(p, ref)
     assert ok1 == ok[0]
-    np.testing.assert_allclose(q1, q[0], rtol=0.0, atol=1e-12)
-    if ok1:  # and it places the wrist centre there
-        np.testing.assert_allclose(puma.wrist_centre(np.r_[q1, 0, 0, 0]), p, atol=1e-9)
+    _assert_as_near(puma, p, ref, q1, q[0], ok1)
+
+
+def test_the_as_near_check_refuses_a_farther_branch():
+    """The check above fails on a valid branch farther from ``ref`` than the nearest."""
+    puma, p, ref = Puma560(), (0.4, 0.3, 0.9), (0.0, 0.0, 0.0)
+    branches = puma.ik_wrist(np.array(p), within_limits=True)
+    moves = np.abs(branches - ref).max(axis=1)
+    nearest, farthest = branches[np.argmin(moves)], branches[np.argmax(moves)]
+    _assert_as_near(puma, p, ref, nearest, nearest, True)
+    with pytest.raises(AssertionError):
+        _assert_as_near(puma, p, ref, farthest, nearest, True)
+
+
+def _assert_as_near(puma, p, ref, q_a, q_b, ok) -> None:
+    """Two forms' answers for wrist centre ``p`` from ``ref``: ``ref`` itself where there
+    is no solution; else equally near ``ref`` (the largest joint move) to rounding, each
+    placing the wrist centre at ``p``."""
+    q_a, q_b = np.asarray(q_a, dtype=float), np.asarray(q_b, dtype=float)
+    if not ok:
+        np.testing.assert_array_equal(q_a, ref)
+        np.testing.assert_array_equal(q_b, ref)
+        return
+    move = np.abs(q_a - ref).max()
+    assert move == pytest.approx(np.abs(q_b - ref).max(), abs=1e-12)
+    for chosen in (q_a, q_b):
+        np.testing.assert_allclose(puma.wrist_centre(np.r_[chosen, 0, 0, 0]), p, atol=1e-9)
 
 
 @functools.cache
@@ -278,12 +305,12 @@ def _wrist_functions():
 )
 def test_the_wrist_ik_expression_is_the_scalar_ik(p, ref):
     """The compiled QP tick's IK (CasADi expressions, each choice an if_else) chooses
-    what ik_wrist_nearest_one chooses."""
+    what ik_wrist_nearest_one chooses (or, at a tie, a branch as near)."""
     puma, ik, _ = _wrist_functions()
     q1, ok1 = puma.ik_wrist_nearest_one(p, ref)
     q, ok = ik(p, ref)
     assert bool(ok) == ok1
-    np.testing.assert_allclose(q.full().ravel(), q1, rtol=0.0, atol=1e-12)
+    _assert_as_near(puma, p, ref, q.full().ravel(), q1, ok1)
 
 
 def test_the_wrist_centre_expression_and_its_jacobian_are_pinocchios():

@@ -28,7 +28,7 @@ def lift(r_b: FloatArray) -> FloatArray:
     return np.concatenate([r_b, np.zeros((*r_b.shape[:-1], 1))], axis=-1)
 
 
-def base_law(p: Any, s: FloatArray, r_b_hat: FloatArray) -> BaseCommand:
+def base_law(p: Any, s: FloatArray | np.float64, r_b_hat: FloatArray) -> BaseCommand:
     """The base tick, eq. (2)-(6): ``v_b = arbitrate(v_ba, v_bo)`` from the odometry.
 
     Args:
@@ -58,7 +58,12 @@ def base_law_at(p: Any, r_dg: FloatArray, r_b_hat: FloatArray) -> BaseCommand:
 
 
 def arm_law(
-    p: Any, s: FloatArray, r_b_hat: FloatArray, r_gb: FloatArray, v_b: FloatArray, dt: float
+    p: Any,
+    s: FloatArray | np.float64,
+    r_b_hat: FloatArray,
+    r_gb: FloatArray,
+    v_b: FloatArray,
+    dt: float,
 ) -> ArmCommand:
     """The arm tick, eq. (10)-(13): advance the virtual vehicle, command the gripper.
 

@@ -274,7 +274,7 @@ class Puma560:
         return np.where(ok[..., None], q, q_ref[..., :3]), ok
 
     def ik_wrist_nearest_one(
-        self, p: Sequence[float], q_ref: Sequence[float]
+        self, p: Sequence[float] | FloatArray, q_ref: Sequence[float] | FloatArray
     ) -> tuple[tuple[float, float, float], bool]:
         """:meth:`ik_wrist_nearest` for one wrist centre ``p`` (3,) [m], in scalar
         arithmetic: the same branches, turns and choice, without an array's overhead (a
@@ -414,7 +414,7 @@ class Puma560:
             if all(len(o) == 1 for o in options):
                 out.append([o[0] for o in options])
             elif all(len(o) for o in options):
-                out.extend(product(*options))
+                out.extend(list(c) for c in product(*options))
         return np.array(out, dtype=np.float64).reshape(-1, n)
 
     def ik_status(self, T: ArrayLike) -> IKStatus:
@@ -445,7 +445,7 @@ class Puma560:
     def within_limits(self, q: ArrayLike) -> np.ndarray:
         """Whether each configuration (..., 6) lies within the joint limits."""
         q = _joints(q)
-        return ((q >= self.q_min) & (q <= self.q_max)).all(axis=-1)
+        return np.asarray(((q >= self.q_min) & (q <= self.q_max)).all(axis=-1))
 
     def singularity_measures(
         self, q: ArrayLike, p: ArrayLike | None = None

@@ -188,8 +188,8 @@ def _joint_axis(joint: pin.JointModel) -> tuple[str, FloatArray]:
                 return kind, np.array(axis)
     unaligned = {"JointModelRevoluteUnaligned": "R", "JointModelPrismaticUnaligned": "P"}
     if name in unaligned:
-        axis = np.asarray(joint.extract().axis, dtype=np.float64)
-        return unaligned[name], axis / np.linalg.norm(axis)
+        unit = np.asarray(joint.extract().axis, dtype=np.float64)
+        return unaligned[name], unit / np.linalg.norm(unit)
     raise ConfigError("robot.gripper_frame", name, "a chain of revolute and prismatic joints")
 
 
@@ -249,11 +249,14 @@ class UrdfArmModel:
         chain = [j for j in full.supports[parent] if j > 0]
         for j in chain:
             if full.joints[j].nq != 1 or full.joints[j].nv != 1:
+                kind = full.joints[j].shortname()
+                if full.joints[j].nq == 2 and full.joints[j].nv == 1:
+                    kind += ", a continuous joint (cos, sin coordinates), not driven yet"
                 raise ConfigError(
                     "robot.gripper_frame",
                     gripper_frame,
                     f"a frame on a chain of revolute and prismatic joints ({full.names[j]} is "
-                    f"a {full.joints[j].shortname()})",
+                    f"a {kind})",
                 )
         locked = [j for j in range(1, full.njoints) if j not in chain]
         reduced = pin.buildReducedModel(full, locked, pin.neutral(full)) if locked else full
@@ -279,7 +282,7 @@ class UrdfArmModel:
         edge = 0.05 * (q_max - q_min)  # a neutral joint at or past a limit: the middle
         off = (nominal < q_min + edge) | (nominal > q_max - edge)
         nominal[off] = 0.5 * (q_min + q_max)[off]
-        frame = _frame(reduced, gripper_frame)
+        frame = _frame(reduced, full.frames[found].name)
         assert frame is not None  # (the reduced model keeps the chain's frames)
         return cls(
             reduced,
@@ -466,7 +469,7 @@ def _frame(model: pin.Model, name: str) -> int | None:
     a joint alike (several frames of one name), the link's (the body frame)."""
     ids = [i for i, f in enumerate(model.frames) if f.name == name]
     bodies = [i for i in ids if model.frames[i].type == pin.FrameType.BODY]
-    return (bodies or ids or [None])[0]
+    return (bodies or ids)[0] if ids else None
 
 
 def _limits(field: str, given: Sequence[float] | None, n: int, default: FloatArray) -> FloatArray:

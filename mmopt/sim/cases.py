@@ -96,8 +96,8 @@ class CaseStack:
 
     def nominal_speed(self, s: FloatArray) -> FloatArray:
         """v0 of eq. (10) per case at ``s`` (N,) [m/s] (Problem.nominal_speed, stacked)."""
-        if self.v0_table is None:
-            return self.gains.v0
+        if self.v0_table is None or self.v0_grid is None:
+            return np.asarray(self.gains.v0, dtype=np.float64)
         return interp_rows(self.v0_grid, self.v0_table, s)
 
     @classmethod
@@ -172,7 +172,7 @@ class CaseStack:
             v0_grid=first.v0_grid,
             v0_table=None
             if first.v0_table is None
-            else np.concatenate([c.v0_table for c in stacks]),  # type: ignore[misc]
+            else np.concatenate([c.v0_table for c in stacks]),
         )
 
     def with_values(self, settings: Mapping[str, Any]) -> CaseStack:
@@ -243,7 +243,7 @@ class CaseStack:
             arm_hz=first.rates.arm_hz,
             v0_grid=self.v0_grid,
             v0_table=self.v0_table,
-            **parts,  # type: ignore[arg-type]
+            **parts,
             **plant,
         )
 

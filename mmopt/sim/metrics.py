@@ -224,10 +224,10 @@ class Samples(NamedTuple):
     def one_row(cls, t: float, **columns: Any) -> Samples:
         """A block of one row per case from the cases' values at time ``t`` [s], each
         (N, ...) (None for an absent one)."""
-        return cls(
-            t=np.array([t]),
-            **{k: None if v is None else np.asarray(v)[:, None] for k, v in columns.items()},
-        )
+        rows: dict[str, Any] = {
+            k: None if v is None else np.asarray(v)[:, None] for k, v in columns.items()
+        }
+        return cls(t=np.array([t]), **rows)
 
 
 class MetricParams(NamedTuple):
@@ -446,6 +446,7 @@ class MetricsAccumulator:
         x["s"] = blk.s[:, -1].copy()
         if "sing" in x and blk.sing is not None:
             x["sing"] = np.minimum(x["sing"], _fold(blk.sing, np.min))
+            assert blk.unreachable is not None  # (an arm's block has both)
             x["unreach"] = np.maximum(x["unreach"], _fold(blk.unreachable, np.max))
             x["limited_n"] = x["limited_n"] + _fold(np.asarray(blk.limited), np.sum)
         if "failures" in x and blk.solver_failures is not None:
@@ -499,7 +500,7 @@ class MetricsAccumulator:
         prm: MetricParams,
         completed: bool,
         t_final: float,
-        **whole_trace: float | None,
+        **whole_trace: Any,
     ) -> RunMetrics:
         """Case ``j``'s metrics; ``whole_trace`` gives those that need the whole signal
         (``median_tracking_error``, ``error_spectrum_peak_hz``)."""
@@ -507,7 +508,8 @@ class MetricsAccumulator:
         dt, longest = prm.dt, m["long"]
         arm = None
         if "sing" in m:
-            arm = ArmMetrics(*(float(v) for v in m["sing"]), int(m["unreach"]), int(m["limited_n"]))
+            shoulder, elbow, wrist = (float(v) for v in m["sing"])
+            arm = ArmMetrics(shoulder, elbow, wrist, int(m["unreach"]), int(m["limited_n"]))
         return RunMetrics(
             completed=bool(completed),
             t_final=float(t_final),

@@ -61,6 +61,7 @@ class BaseStep:
             scale = np.where(over, room / np.where(over, norm, 1.0), 1.0)[..., None]
             v1 = np.where(over[..., None], velocity + dv * scale, v1)
             return position + 0.5 * (velocity + v1) * h, v1
+        assert decay is not None and self.lagv is not None  # (no room: a lag is set)
         return position + v_cmd * h + (velocity - v_cmd) * self.lagv * (1.0 - decay), v1
 
 

@@ -156,8 +156,9 @@ def estimate_seconds(sweep: Sweep, cases: list[int], workers: int) -> float | No
     ``t_max`` (a case that finishes early costs less: the estimate leans high)."""
     chunk = sweep.chunk_size if sweep.engine == "batch" else 1  # scalar: one case at a time
     sizes = sorted({min(n, chunk, len(cases)) for n in TRIAL_SIZES})
-    runs = [_trial(sweep, cases[:n]) for n in sizes]
-    if any(r is None for r in runs):
+    tried = [_trial(sweep, cases[:n]) for n in sizes]
+    runs = [r for r in tried if r is not None]
+    if len(runs) < len(tried):
         return None
     (n1, t1, t_max), (n2, t2, _) = runs[0], runs[-1]
     b = max((t2 - t1) / (n2 - n1), 0.0) if n2 > n1 else t2 / n2

@@ -317,7 +317,7 @@ def load_sweep(path: str | Path) -> Sweep:
             raise ProblemFileError(file, key, data[key], "one of " + ", ".join(known))
     name = data.get("name")
     try:
-        check_name("name", name)
+        name = check_name("name", name)
     except ConfigError as err:
         raise ProblemFileError(file, err.field, err.value, err.expected) from None
     base = data.get("base")

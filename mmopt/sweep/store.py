@@ -100,7 +100,7 @@ def locked(out: Path) -> Iterator[None]:
         try:
             import fcntl
         except ImportError:  # not POSIX: the lock is advisory only
-            fcntl = None
+            fcntl = None  # type: ignore[assignment]
         if fcntl is not None:
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)

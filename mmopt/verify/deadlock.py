@@ -93,6 +93,7 @@ def _symbolic_obstacles(b, problem: Problem, at: dict | None = None):
                     ca.if_else(dist < best[0], rep, best[1]),
                 )
             )
+        assert best is not None  # (an obstacle has an edge)
         out.append(best)
     return out
 

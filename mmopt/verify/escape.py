@@ -69,12 +69,12 @@ class EscapeStudy:
     within_s: float
     stalls: tuple[EscapeStall, ...]
 
-    def longest(self, tol: float, loop: str) -> float | None:
+    def longest(self, tol: float, loop: str) -> float:
         """The longest stall found at ``tol`` in ``loop`` [s] (0 if none found)."""
         found = [
-            x.stall_s[loop]
+            s
             for x in self.stalls
-            if x.tol == tol and x.found and x.stall_s and x.stall_s[loop] is not None
+            if x.tol == tol and x.found and x.stall_s and (s := x.stall_s[loop]) is not None
         ]
         return max(found, default=0.0)
 

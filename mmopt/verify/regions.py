@@ -45,6 +45,7 @@ import itertools
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -423,7 +424,7 @@ def enumeration_report(problem: Problem, s_samples: int = 1000) -> dict:
         firsts.setdefault(f"{d.kind} {d.region}", d)
     order = ("interval", "point", "circle", "boundary")
     chosen = sorted(firsts.values(), key=lambda d: order.index(d.kind))[:REPLAYS]
-    counterexamples = []
+    counterexamples: list[dict[str, Any]] = []
     reps = replays(problem, np.array([d.b for d in chosen]), np.array([d.s for d in chosen]))
     for d, rep in zip(chosen, reps, strict=True):
         counterexamples.append(

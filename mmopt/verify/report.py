@@ -264,7 +264,7 @@ class _Progress:
     def __call__(self, finished: Finished) -> None:
         if self.bar is not None:
             self.bar.update()
-            if self.bar.n >= self.bar.total:
+            if self.bar.total is not None and self.bar.n >= self.bar.total:
                 self.bar.close()
 
 

@@ -176,7 +176,7 @@ class BoundCounterexample(Counterexample):
         return cls(
             **cls._common(record, record["command"]),
             loop=record["loop"],
-            gripper=None if g is None else tuple(float(v) for v in g),
+            gripper=None if g is None else (float(g[0]), float(g[1]), float(g[2])),
             margin=float(record["margin"]),
             replayed_margin=float(record["replayed_margin"]),
         )

@@ -110,7 +110,9 @@ def start_problem(
         p,
         base_start=(float(b0[0]), float(b0[1])),
         s_start=float(s0),
-        gripper_start=None if gripper is None else tuple(float(v) for v in gripper),
+        gripper_start=None
+        if gripper is None
+        else (float(gripper[0]), float(gripper[1]), float(gripper[2])),
         sim=replace(p.sim, t_max=horizon),
     )
 

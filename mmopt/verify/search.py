@@ -75,7 +75,10 @@ def _sample(
     # refitted Gaussian clipped to the box would put samples exactly on it
     s_top = np.nextafter(problem.path.s_end, -np.inf)
     hi = np.r_[s_top, problem.bands.r_max, math.pi, np.ones(extra), np.ones(g)]
-    x = rng.uniform(lo, hi, (n, len(lo))) if mean is None else rng.multivariate_normal(mean, cov, n)
+    if mean is None or cov is None:
+        x = rng.uniform(lo, hi, (n, len(lo)))
+    else:
+        x = rng.multivariate_normal(mean, cov, n)
     return np.clip(x, lo, hi)
 
 

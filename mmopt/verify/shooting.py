@@ -122,7 +122,7 @@ def _compiled(step: ca.Function) -> ca.Function:
     the expanded NLP's on the virtual machine (15 ms against 46 ms on the paper's
     problem; the same iterates)."""
     z, P = ca.SX.sym("z", step.size1_in(0)), ca.SX.sym("P", step.size1_in(1))
-    options = {
+    options: dict[str, Any] = {
         "jit": True,
         "compiler": "shell",
         "jit_options": {"flags": ["-O1"], "verbose": False, "directory": tempfile.gettempdir()},
@@ -175,10 +175,10 @@ def _starts(
             start = _placed_problem(problem, nlp, placed0)
             ok = bool(admissible(start, *states(start, x0))[0])
             drawn.append((x0, placed0, start if ok else None))
-        kept = [(start, x0[0]) for x0, _, start in drawn if start is not None]
+        kept = [(one, x0[0]) for x0, _, one in drawn if one is not None]
         guesses = iter(_initial_guesses(kept, nlp.nodes, nlp.steps))
-        for _, placed0, start in drawn:
-            yield placed0, None if start is None else next(guesses)
+        for _, placed0, one in drawn:
+            yield placed0, None if one is None else next(guesses)
 
 
 @dataclass(frozen=True)
@@ -215,10 +215,10 @@ def build_shooting(
     at = {k: P[2 * i : 2 * i + 2] for i, (k, _) in enumerate(placed)}
     s_0, b_0, g_0 = Z[0, 0], Z[1:3, 0], Z[3:6, 0]
     rel = r_dg_f(s_0)[:2] - b_0
-    points = [k for k, ob in enumerate(p.obstacles) if isinstance(ob, PointObstacle)]
+    points = {k: ob for k, ob in enumerate(p.obstacles) if isinstance(ob, PointObstacle)}
     g = [Z[:, k + 1] - F(Z[:, k], P) for k in range(nodes)]
     g += [g_0 - r_dg_f(s_0), ca.dot(rel, rel)]
-    g += [ca.sumsqr(b_0 - at.get(k, ca.DM(p.obstacles[k].at))) for k in points]
+    g += [ca.sumsqr(b_0 - at.get(k, ca.DM(ob.at))) for k, ob in points.items()]
     equal = 6 * nodes + 3
     lbg = np.r_[np.zeros(equal), p.bands.r_min**2, np.full(len(points), p.field.r_l**2)]
     ubg = np.r_[np.zeros(equal), p.bands.r_max**2, np.full(len(points), np.inf)]
@@ -404,5 +404,8 @@ def _trapped_in(
         return None
     found: dict[str, Any] = {"s": s, "b": b.tolist()}
     if nlp.placed:
-        found["parameters"] = {r.field: list(case.obstacles[k].at) for k, r in nlp.placed}
+        placed = {r.field: case.obstacles[k] for k, r in nlp.placed}
+        found["parameters"] = {
+            f: list(ob.at) for f, ob in placed.items() if isinstance(ob, PointObstacle)
+        }
     return found | {"progress": progress, "replay": rep}

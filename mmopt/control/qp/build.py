@@ -30,6 +30,20 @@ from mmopt.geometry import FloatArray
 OPEN = 1e3
 
 
+class DenseQP(qpsolvers.Problem):
+    """A qpsolvers problem whose every array is set and dense (a build sets them all:
+    the held variables are its equalities ``A x = b``)."""
+
+    P: FloatArray
+    q: FloatArray
+    G: FloatArray
+    h: FloatArray
+    A: FloatArray
+    b: FloatArray
+    lb: FloatArray
+    ub: FloatArray
+
+
 @dataclass(frozen=True)
 class QPBuild:
     """A built QP and the rows it is made of (for inspection and reports).
@@ -46,7 +60,7 @@ class QPBuild:
             variable structurally (a coefficient that happens to be 0 keeps its row).
     """
 
-    problem: qpsolvers.Problem
+    problem: DenseQP
     rows: tuple[str, ...]
     blocks: tuple[tuple[Limit, slice], ...] = ()
     held: tuple[int, ...] = ()
@@ -94,7 +108,7 @@ def build_qp(
     G = np.concatenate(Gs) if Gs else np.zeros((0, n))
     h = np.concatenate(hs) if hs else np.zeros(0)
     b = np.fromiter(held.values(), dtype=np.float64, count=len(index))
-    qp = qpsolvers.Problem(P, q, G, h, _unit_rows(index, n), b, lb, ub)
+    qp = DenseQP(P, q, G, h, _unit_rows(index, n), b, lb, ub)
     made_rows = tuple(made)
     try:
         names, blocks = _layout_once(made_rows)
@@ -168,7 +182,7 @@ def free_variables(index: tuple[int, ...], n: int = N_VARS) -> tuple[np.ndarray,
 def kept_rows(build: QPBuild) -> tuple[bool, ...]:
     """Which rows of ``build``'s G have a free variable (its free form keeps them)."""
     free, _ = free_variables(build.held, build.problem.P.shape[0])
-    return tuple(build.problem.G.take(free, axis=1).any(axis=1).tolist())
+    return tuple(bool(v) for v in np.asarray(build.problem.G.take(free, axis=1).any(axis=1)))
 
 
 class FreeIndex:

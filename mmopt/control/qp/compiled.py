@@ -26,10 +26,10 @@ from collections.abc import Callable, Mapping, Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
-import qpsolvers
 
 from mmopt.control.qp.build import (
     OPEN,
+    DenseQP,
     FreeForm,
     QPBuild,
     _layout,
@@ -175,9 +175,9 @@ def bind_outputs(fn: Any) -> tuple[Any, FloatArray, tuple[FloatArray, ...], tupl
     arg = np.empty(fn.nnz_in(0))
     outs = tuple(np.empty(fn.nnz_out(i)) for i in range(fn.n_out()))
     buffer, evaluate = fn.buffer()
-    buffer.set_arg(0, memoryview(arg))
+    buffer.set_arg(0, arg.data)
     for i, out in enumerate(outs):
-        buffer.set_res(i, memoryview(out))
+        buffer.set_res(i, out.data)
     return evaluate, arg, outs, (buffer, fn)
 
 
@@ -241,10 +241,13 @@ class CompiledBuild:
         st.arg[st.n_state :] = b
         st.evaluate()
         P, q, G, h, lb, ub, *free = st.arrays()
-        qp = qpsolvers.Problem(P, q, G, h, _unit_rows(index, st.n_vars), b, lb, ub)
+        qp = DenseQP(P, q, G, h, _unit_rows(index, st.n_vars), b, lb, ub)
         x_held = np.zeros(st.n_vars)
         x_held[st.held] = b
-        form = FreeForm(*free[:6], st.free, st.kept, x_held, float(free[6][0]))
+        P_f, q_f, G_f, h_f, lower, upper = free[:6]
+        form = FreeForm(
+            P_f, q_f, G_f, h_f, lower, upper, st.free, st.kept, x_held, float(free[6][0])
+        )
         return QPBuild(qp, st.names, st.blocks, index, form)
 
     def _compiled(self, key: tuple, state: QPState) -> _Compiled:

@@ -136,9 +136,9 @@ class TickAnswer(NamedTuple):
 
     x: FloatArray
     q: FloatArray
-    ik_ok: bool
+    ik_ok: bool | np.ndarray  # (a batch's: (N,) each)
     J_arm: FloatArray
-    violation: float
+    violation: float | FloatArray
     iterations: int = -1
     solve_time: float = math.nan
 
@@ -271,7 +271,7 @@ class CompiledTick:
         v_b: FloatArray,
         q_ref: FloatArray,
         theta: float | None,
-        offsets: Sequence[tuple[float, FloatArray]],
+        offsets: Sequence[tuple[float | FloatArray, FloatArray]],
         v0: float,
         path_speed: float,
         escape: FloatArray | None = None,
@@ -316,8 +316,9 @@ class CompiledTick:
         """The structure ``key``'s function bound to its input and output arrays."""
         return bind(self._function(key))
 
-    def _answer(self, key: tuple, out: FloatArray) -> TickAnswer:
-        """The tick's answer from the function's output ``out`` (copied: it is rewritten)."""
+    def _answer(self, key: tuple, out: Any) -> TickAnswer:
+        """The tick's answer from the function's output ``out`` (one array; copied: it is
+        rewritten)."""
         x, q, ok, J, worst = self._slices
         out = out.copy()
         return TickAnswer(
@@ -426,7 +427,7 @@ class CompiledOSQPTick(CompiledTick):
         self.settings = dict(settings)
         self.warm: dict[tuple, WarmOSQP] = {}
 
-    def _answer(self, key: tuple, out: tuple[FloatArray, ...]) -> TickAnswer:
+    def _answer(self, key: tuple, out: Any) -> TickAnswer:
         """The tick solved by the structure's warm OSQP, from the function's outputs (one
         array each, :func:`~mmopt.control.qp.compiled.bind_outputs`)."""
         warm = self.warm.get(key)

@@ -210,7 +210,7 @@ class QPController(Controller):
 
     def _offsets(
         self, b_hat: FloatArray, hold: float | None
-    ) -> tuple[tuple[float, FloatArray], ...]:
+    ) -> tuple[tuple[FloatArray, FloatArray], ...]:
         """Per obstacle, its distance [m] and unit away direction (2,) from the base at
         ``b_hat`` (2,) (for N bases (N, 2): (N,) and (N, 2)); at base ticks only
         (``hold``), the obstacles entering where the base is free."""
@@ -329,11 +329,12 @@ class QPController(Controller):
             else:
                 x = solve_qp(build, self.settings.solver, self.settings.eps, self._x).x
         except SolverFailed as err:
-            x = self._recover(build)
-            if x is None:
+            recovered = self._recover(build)
+            if recovered is None:
                 self.failures += 1
                 self.last_failure = str(err)
                 return None
+            x = recovered
         finally:
             self.solve_time += time.perf_counter() - t0
         self._x = x
@@ -498,7 +499,7 @@ class QPController(Controller):
         )
         self.backend_time = (time.perf_counter() - t0) / len(s)
         x, q, J = ans.x, ans.q, ans.J_arm
-        good = ans.violation <= CHECK_TOL  # (NaN: no solution)
+        good = np.asarray(ans.violation) <= CHECK_TOL  # (NaN: no solution)
         failed = np.zeros(len(s), dtype=bool)
         headings = self._theta
         for k in np.flatnonzero(~good):  # the ordinary path, one case

@@ -29,7 +29,7 @@ A limit of one's own is a subclass with a ``name`` and a ``constraint``; pass it
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Generic, NamedTuple, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -41,19 +41,23 @@ from mmopt.params import QPSettings
 from mmopt.problem import Problem
 from mmopt.robot.puma560 import Q_MAX, Q_MIN
 
+#: What a limit's rows hold: numpy arrays (the tick's QP), or CasADi symbols (the
+#: ``*_expr`` forms the compiled build is made of).
+T = TypeVar("T")
 
-class Constraint(NamedTuple):
+
+class Constraint(NamedTuple, Generic[T]):
     """Rows ``G x <= h``: G (m, n), h (m,)."""
 
-    G: FloatArray
-    h: FloatArray
+    G: T
+    h: T
 
 
-class Box(NamedTuple):
+class Box(NamedTuple, Generic[T]):
     """Bounds ``lower <= x <= upper`` (n,) each, -inf/inf where a limit leaves a variable."""
 
-    lower: FloatArray
-    upper: FloatArray
+    lower: T
+    upper: T
 
     @classmethod
     def on(
@@ -62,11 +66,11 @@ class Box(NamedTuple):
         lower: FloatArray | float,
         upper: FloatArray | float,
         n: int = N_VARS,
-    ) -> Box:
+    ) -> Box[FloatArray]:
         """A box on the variables ``index`` only, of a QP of ``n`` variables."""
         lo, hi = np.full(n, -np.inf), np.full(n, np.inf)
         lo[index], hi[index] = lower, upper
-        return cls(lo, hi)
+        return Box(lo, hi)
 
 
 class Limit:

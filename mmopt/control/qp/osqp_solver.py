@@ -216,12 +216,14 @@ class FreeStructure(Warm):
 
     def data(self, build: QPBuild) -> tuple[FloatArray, ...]:
         free, m = build.free, self.m
+        assert free is not None  # (this structure is made from a build's free form)
         self._A[:m] = free.G
         self._low[m:] = free.lower
         self._up[:m], self._up[m:] = free.h, free.upper
         return free.P.ravel().take(self.p_src), free.q, self._A.ravel("F"), self._low, self._up
 
     def expand(self, build: QPBuild, y: FloatArray) -> FloatArray:
+        assert build.free is not None
         return build.free.expand(y)
 
 
@@ -270,7 +272,7 @@ class OSQPSolver:
             "max_iter": 200_000,
             "verbose": False,
         }
-        self._structures: dict[tuple, WarmStructure] = {}
+        self._structures: dict[tuple, WarmStructure | FreeStructure] = {}
 
     def solve(self, build: QPBuild) -> TickSolution:
         """Solve ``build``; raise :class:`SolverFailed` if OSQP fails or its answer breaks a
@@ -289,6 +291,7 @@ class OSQPSolver:
             if s is None:
                 s = WarmStructure(build, FreeIndex(build, key[2]), self.settings)
                 self._structures[key] = s
+            assert isinstance(s, WarmStructure)  # (a key of gathered rows is one)
             slack = s.index.slack_set_aside(build)
         if slack < -CHECK_TOL:  # rows without a free variable
             raise SolverFailed(p, None, "osqp", "infeasible: a row of held variables is broken")

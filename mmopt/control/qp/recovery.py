@@ -13,9 +13,8 @@ asking the base away at a rate it cannot reach is then met at the fastest rate i
 from __future__ import annotations
 
 import numpy as np
-import qpsolvers
 
-from mmopt.control.qp.build import QPBuild
+from mmopt.control.qp.build import DenseQP, QPBuild
 from mmopt.control.qp.limits import LowerBand, ObstacleBarrier, UpperBand
 
 #: The limits whose rows a recovery relaxes (the barriers a state can be outside of).
@@ -47,5 +46,5 @@ def recovery_qp(build: QPBuild) -> tuple[QPBuild, np.ndarray]:
     A = np.c_[p.A, np.zeros((len(p.b), k))]
     lb, ub = np.r_[p.lb, np.zeros(k)], np.r_[p.ub, np.full(k, np.inf)]
     rows = (*build.rows, *(f"slack {build.rows[i]}" for i in soft))
-    problem = qpsolvers.Problem(P, q, G, h, A, p.b, lb, ub)
+    problem = DenseQP(P, q, G, h, A, p.b, lb, ub)
     return QPBuild(problem, rows, build.blocks), soft

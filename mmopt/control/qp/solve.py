@@ -81,7 +81,7 @@ def solve_qp(
     Returns the qpsolvers Solution (``.x`` the optimum).
     """
     eps = EPS if eps is None else eps
-    problem = build.problem
+    problem: qpsolvers.Problem = build.problem
     if solver in SPARSE_SOLVERS:
         from scipy.sparse import csc_matrix
 

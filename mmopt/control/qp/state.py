@@ -76,7 +76,7 @@ class QPState(NamedTuple):
     J_arm: FloatArray
     b_hat: FloatArray
     v_b: FloatArray
-    offsets: tuple[tuple[float, FloatArray], ...]
+    offsets: tuple[tuple[float | FloatArray, FloatArray], ...]
     v0: float
     path_speed: float
     base_map: FloatArray | None = None

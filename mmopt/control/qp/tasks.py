@@ -15,20 +15,23 @@ base ``v_b`` is the driven point's, ``base_map`` times the base variables).
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import NamedTuple
+from typing import Any, Generic, NamedTuple, TypeVar
 
 import numpy as np
 
 from mmopt.control.qp.state import VB, YAW, Layout, QPState
-from mmopt.geometry import FloatArray
 from mmopt.params import QPSettings
 
+#: What a cost term holds: numpy arrays (the tick's QP), or CasADi symbols (the
+#: ``*_expr`` forms the compiled build is made of).
+T = TypeVar("T")
 
-class Objective(NamedTuple):
+
+class Objective(NamedTuple, Generic[T]):
     """A cost term ``1/2 x' H x + c' x``: H (n, n), c (n,)."""
 
-    H: FloatArray
-    c: FloatArray
+    H: T
+    c: T
 
 
 class Task(ABC):
@@ -41,9 +44,11 @@ class Task(ABC):
     def objective(self, state: QPState) -> Objective:
         """The task's term at ``state``."""
 
-    # A task may also give its term as a CasADi expression of a symbolic state
-    # (``objective_expr``, the same maths): the controller then compiles the tick's QP
-    # (:mod:`.compiled`). A task without it is built by :meth:`objective`.
+    def objective_expr(self, state: Any) -> Objective:
+        """The same term as a CasADi expression of a symbolic state (the same maths): a
+        task that defines it beside :meth:`objective` lets the controller compile the
+        tick's QP (:mod:`.compiled`); one without it is built by :meth:`objective`."""
+        raise NotImplementedError(f"{type(self).__name__} gives no CasADi expression")
 
 
 class GripperTracking(Task):

@@ -26,13 +26,25 @@ def clamp(x: ArrayLike, lo: ArrayLike, hi: ArrayLike) -> FloatArray:
     return np.minimum(np.maximum(x, lo), hi)
 
 
+def _float_array(x: ArrayLike, name: str) -> FloatArray:
+    """``x`` as a float64 array, or InputError naming ``name`` if it holds no numbers (a
+    string, None, a ragged list)."""
+    try:
+        return np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError):
+        shown = repr(x)
+        shown = shown if len(shown) <= 60 else shown[:57] + "..."
+        raise InputError(name, f"expected numbers, got {shown}") from None
+
+
 def as_vectors(x: ArrayLike, name: str, dim: int = 3) -> FloatArray:
     """``x`` as a float64 array whose last axis has length ``dim``, every entry finite.
 
     Raises:
-        InputError: naming ``name`` if the shape is wrong or an entry is NaN or infinite.
+        InputError: naming ``name`` if it holds no numbers, the shape is wrong or an entry
+            is NaN or infinite.
     """
-    a = np.asarray(x, dtype=np.float64)
+    a = _float_array(x, name)
     if a.ndim == 0 or a.shape[-1] != dim:
         raise InputError(name, f"expected an array of shape (..., {dim}), got shape {a.shape}")
     if not np.isfinite(a).all():
@@ -44,8 +56,9 @@ def as_vectors(x: ArrayLike, name: str, dim: int = 3) -> FloatArray:
 
 
 def as_scalars(x: ArrayLike, name: str) -> FloatArray:
-    """``x`` as a float64 array with every entry finite (any shape)."""
-    a = np.asarray(x, dtype=np.float64)
+    """``x`` as a float64 array with every entry finite (any shape; InputError naming
+    ``name`` otherwise)."""
+    a = _float_array(x, name)
     if not np.isfinite(a).all():
         raise InputError(name, "expected finite numbers, got NaN or infinity")
     return a

@@ -58,7 +58,7 @@ def _batch(**arrays: FloatArray) -> None:
         ) from None
 
 
-def _finite_result(out: FloatArray, what: str, names: str) -> FloatArray:
+def finite_result(out: FloatArray, what: str, names: str) -> FloatArray:
     """``out``, or InputError naming ``names`` where finite inputs overflowed float64."""
     if not np.isfinite(out).all():
         raise InputError(names, f"{what} overflows float64 for these (finite) inputs")
@@ -388,7 +388,7 @@ def reference_rate_unchecked(
             * c
             / np.maximum(spherical_distance(dr), MIN_PATH_SPEED)
         )
-    return _finite_result(rate, "v0 exp(-|e|) C / |r'|", "v0, dr_ds")
+    return finite_result(rate, "v0 exp(-|e|) C / |r'|", "v0, dr_ds")
 
 
 def gripper_velocity(r_g_err: ArrayLike, gamma: ArrayLike) -> FloatArray:
@@ -397,7 +397,7 @@ def gripper_velocity(r_g_err: ArrayLike, gamma: ArrayLike) -> FloatArray:
     g = positive(gamma, "gamma")
     with np.errstate(over="ignore"):  # said in words below, for this call's arguments
         out = g[..., None] * err
-    return _finite_result(out, "gamma r_g,err", "r_g_err, gamma")
+    return finite_result(out, "gamma r_g,err", "r_g_err, gamma")
 
 
 def gripper_position_command(r_gb: ArrayLike, r_dgb: ArrayLike, gamma: ArrayLike) -> FloatArray:
@@ -436,4 +436,4 @@ def gripper_position_command_unchecked(
     docstring); InputError as it, where finite inputs overflow."""
     with np.errstate(over="ignore", invalid="ignore"):
         out = now + g[..., None] * (goal - now)
-    return _finite_result(out, "the command", "r_gb, r_dgb")
+    return finite_result(out, "the command", "r_gb, r_dgb")

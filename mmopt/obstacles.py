@@ -12,7 +12,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -26,8 +26,14 @@ from mmopt.geometry import (
     polygon_closest_point,
     unit_planar,
 )
-from mmopt.laws import combine_repulsions_unchecked, positive, repulsion_from_unchecked
+from mmopt.laws import (
+    combine_repulsions_unchecked,
+    finite_result,
+    positive,
+    repulsion_from_unchecked,
+)
 from mmopt.params import ObstacleField
+from mmopt.values import MAX_MAGNITUDE
 
 
 class Offset(NamedTuple):
@@ -57,11 +63,21 @@ def away_from(points: FloatArray, base: FloatArray) -> Offset:
     return Offset(dist, away)
 
 
-def _point2(value: ArrayLike, field: str) -> FloatArray:
-    a = np.asarray(value, dtype=np.float64)
-    if a.shape != (2,) or not np.isfinite(a).all():
-        raise ConfigError(field, value, "a finite point [x, y] in metres")
+def _points(value: ArrayLike, field: str, expected: str, shape_ok: Any) -> FloatArray:
+    """``value`` as a float64 array whose shape ``shape_ok`` accepts, every coordinate
+    finite and of magnitude at most ``MAX_MAGNITUDE`` (so that no difference of two
+    positions overflows), or ConfigError naming ``field``."""
+    try:
+        a = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ConfigError(field, value, expected) from None
+    if not shape_ok(a.shape) or not (np.isfinite(a) & (np.abs(a) <= MAX_MAGNITUDE)).all():
+        raise ConfigError(field, value, f"{expected}, |x| <= {MAX_MAGNITUDE:g}")
     return a
+
+
+def _point2(value: ArrayLike, field: str) -> FloatArray:
+    return _points(value, field, "a finite point [x, y] in metres", lambda s: s == (2,))
 
 
 def _assembled(cls: type[Obstacle], **fields: FloatArray) -> Obstacle:
@@ -134,10 +150,9 @@ class PointObstacle(Obstacle):
         Raises:
             ConfigError: unless every position is a finite point.
         """
-        a = np.array(at, dtype=np.float64)
-        if a.ndim != 2 or a.shape[1] != 2 or not np.isfinite(a).all():
-            raise ConfigError("obstacle.at", at, "finite points [x, y] in metres, one per case")
-        return _assembled(cls, at=a)
+        expected = "finite points [x, y] in metres, one per case"
+        a = _points(at, "obstacle.at", expected, lambda s: len(s) == 2 and s[1] == 2)
+        return _assembled(cls, at=a.copy())
 
 
 @dataclass(frozen=True)
@@ -261,11 +276,13 @@ class PolygonObstacle(Obstacle):
     vertices: tuple[tuple[float, float], ...]
 
     def __post_init__(self) -> None:
-        v = np.asarray(self.vertices, dtype=np.float64)
-        if v.ndim != 2 or v.shape[0] < 3 or v.shape[1] != 2 or not np.isfinite(v).all():
-            raise ConfigError(
-                "obstacle.vertices", self.vertices, "at least 3 finite points [x, y] in metres"
-            )
+        expected = "at least 3 finite points [x, y] in metres"
+        v = _points(
+            self.vertices,
+            "obstacle.vertices",
+            expected,
+            lambda s: len(s) == 2 and s[0] >= 3 and s[1] == 2,
+        )
         x, y = v[:, 0], v[:, 1]
         area = 0.5 * abs(float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)))
         if area <= MIN_POLYGON_AREA:
@@ -315,10 +332,10 @@ def obstacle_behaviour(
     if not obstacles:
         return np.zeros((*b.shape[:-1], 3)), np.full(b.shape[:-1], np.inf)
     vmax = positive(v_max, "v_max")
-    # each obstacle's distance and direction are finite for a finite base: the laws take
-    # them as they are (their unchecked forms, mmopt.laws)
+    # an obstacle's coordinates are at most MAX_MAGNITUDE, so a finite base's offset from
+    # it is finite; its length overflows only for a base near float64's own limit
     offsets = [o.offset(b) for o in obstacles]
-    dist = np.stack([o.distance for o in offsets], axis=-1)
+    dist = finite_result(np.stack([o.distance for o in offsets], axis=-1), "a distance", "base")
     v_each = np.stack(
         [repulsion_from_unchecked(o.distance, o.away, field, vmax) for o in offsets], axis=-2
     )

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from mmopt.errors import ConfigError, MmoptError, one_line_warnings, warning_prefix
+from mmopt.values import is_whole
 
 
 @dataclass(frozen=True)
@@ -207,12 +208,13 @@ def dask_cluster(address: str) -> Executor:
 
 
 def check_workers(workers: int | None, name: str = "workers") -> int | None:
-    """``workers`` if None or a whole number >= 1, else ConfigError."""
-    if workers is not None and (
-        isinstance(workers, bool) or not isinstance(workers, int) or workers < 1
-    ):
+    """``workers`` (an int, Python's or numpy's) if None or a whole number >= 1, else
+    ConfigError."""
+    if workers is None:
+        return None
+    if not is_whole(workers) or workers < 1:
         raise ConfigError(name, workers, "a whole number >= 1")
-    return workers
+    return int(workers)
 
 
 def executor(workers: int | None = None, scheduler: str | None = None, jobs: int = 0) -> Executor:

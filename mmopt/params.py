@@ -17,6 +17,7 @@ from typing import Any, Literal, TypeVar
 import numpy as np
 
 from mmopt.errors import ConfigError
+from mmopt.values import MAX_MAGNITUDE, is_flag, is_plain_number, is_real, is_whole
 
 T = TypeVar("T")
 
@@ -36,12 +37,30 @@ SERVOS: tuple[str, ...] = ("exact", "pd")  # the Puma's joint servo
 
 
 def check_finite(owner: str, name: str, value: object) -> float:
-    """``value`` as a float, or ConfigError naming ``owner.name`` if it is not finite and real."""
-    if isinstance(value, bool) or not isinstance(value, int | float):
+    """``value`` as a float, or ConfigError naming ``owner.name`` unless it is a finite real
+    number (Python's or numpy's) of magnitude at most ``MAX_MAGNITUDE``."""
+    if not is_real(value):
         raise ConfigError(f"{owner}.{name}", value, "a real number")
-    if not math.isfinite(value):
-        raise ConfigError(f"{owner}.{name}", value, "a finite number")
-    return float(value)
+    if not is_plain_number(value):
+        raise ConfigError(
+            f"{owner}.{name}", value, f"a finite number of magnitude <= {MAX_MAGNITUDE:g}"
+        )
+    return float(value)  # type: ignore[arg-type]
+
+
+def check_flag(owner: str, name: str, value: object) -> bool:
+    """``value`` as a bool (Python's or numpy's), or ConfigError naming ``owner.name``."""
+    if not is_flag(value):
+        raise ConfigError(f"{owner}.{name}", value, "true or false")
+    return bool(value)
+
+
+def check_whole(owner: str, name: str, value: object, least: int) -> int:
+    """``value`` as an int (Python's or numpy's, not a bool) of at least ``least``, or
+    ConfigError naming ``owner.name``."""
+    if not is_whole(value) or value < least:  # type: ignore[operator]
+        raise ConfigError(f"{owner}.{name}", value, f"a whole number >= {least}")
+    return int(value)  # type: ignore[call-overload]
 
 
 def check_positive(owner: str, name: str, value: object) -> float:
@@ -308,8 +327,7 @@ class Escape:
     side: EscapeSide = "left"
 
     def __post_init__(self) -> None:
-        if not isinstance(self.enabled, bool):
-            raise ConfigError("escape.enabled", self.enabled, "true or false")
+        object.__setattr__(self, "enabled", check_flag("escape", "enabled", self.enabled))
         _coerce_floats(self, "escape", ("tol", "kappa"), positive=True)
         if not self.kappa < 1.0:
             raise ConfigError("escape.kappa", self.kappa, "a value in (0, 1)")
@@ -407,8 +425,7 @@ class QPSettings:
 
     def __post_init__(self) -> None:
         _coerce_floats(self, "qp", ("w_track", "k_p", "w_base", "w_arm", "alpha"), positive=True)
-        if not isinstance(self.escape, bool):
-            raise ConfigError("qp.escape", self.escape, "true or false")
+        object.__setattr__(self, "escape", check_flag("qp", "escape", self.escape))
         for name in ("base_lag", "odometry_noise"):
             object.__setattr__(self, name, check_non_negative("qp", name, getattr(self, name)))
         if self.eps is not None:
@@ -419,8 +436,7 @@ class QPSettings:
         object.__setattr__(
             self, "yaw_rate_max", check_non_negative("qp", "yaw_rate_max", self.yaw_rate_max)
         )
-        if isinstance(self.sides, bool) or not isinstance(self.sides, int) or self.sides < 4:
-            raise ConfigError("qp.sides", self.sides, "a whole number >= 4")
+        object.__setattr__(self, "sides", check_whole("qp", "sides", self.sides, 4))
         check_backend(  # osqp is a dependency; another must be installed
             "qp.solver",
             self.solver,
@@ -533,8 +549,7 @@ class TimeOptSettings:
         object.__setattr__(
             self, "base_accel", check_non_negative("timeopt", "base_accel", self.base_accel)
         )
-        if isinstance(self.grid, bool) or not isinstance(self.grid, int) or self.grid < 10:
-            raise ConfigError("timeopt.grid", self.grid, "a whole number >= 10")
+        object.__setattr__(self, "grid", check_whole("timeopt", "grid", self.grid, 10))
         if self.grid > MAX_TIMEOPT_GRID:
             raise ConfigError(
                 "timeopt.grid",

@@ -22,6 +22,7 @@ from scipy.interpolate import CubicSpline, PPoly
 from mmopt.errors import ConfigError
 from mmopt.geometry import FloatArray, clamp
 from mmopt.params import Bands
+from mmopt.values import MAX_MAGNITUDE, is_plain_number
 
 
 @runtime_checkable
@@ -92,8 +93,10 @@ class SinusoidPath:
     def __post_init__(self) -> None:
         for name in ("x0", "x1", "y0", "amplitude", "wavelength", "phase", "z"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                raise ConfigError(f"path.{name}", v, "a finite number")
+            if not is_plain_number(v):
+                raise ConfigError(
+                    f"path.{name}", v, f"a finite number of magnitude <= {MAX_MAGNITUDE:g}"
+                )
             object.__setattr__(self, name, float(v))
         if not self.x1 > self.x0:
             raise ConfigError("path.x1", self.x1, f"a value greater than path.x0 = {self.x0}")

@@ -68,6 +68,7 @@ from mmopt.robot.urdf import UrdfArmModel
 from mmopt.robot.workspace import Reach, check_bands
 from mmopt.robot.workspace import reach as puma_reach
 from mmopt.timeopt import gripper_profile
+from mmopt.values import MAX_MAGNITUDE, is_flag, is_plain_number, is_real, is_whole
 
 
 @dataclass(frozen=True)
@@ -92,8 +93,9 @@ class SimSettings:
         object.__setattr__(self, "t_max", check_positive("sim", "t_max", self.t_max))
         for name in ("odometry_noise", "base_lag", "base_accel_max"):
             object.__setattr__(self, name, check_non_negative("sim", name, getattr(self, name)))
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+        if not is_whole(self.seed) or self.seed < 0:
             raise ConfigError("sim.seed", self.seed, "a whole number >= 0")
+        object.__setattr__(self, "seed", int(self.seed))
 
 
 @dataclass(frozen=True)
@@ -429,8 +431,7 @@ class Problem:
         for field, value in settings.items():
             numbers = value if isinstance(value, list | tuple) else [value]
             for v in numbers:  # the files' limit on every number that enters
-                number = isinstance(v, int | float) and not isinstance(v, bool)
-                if number and not (math.isfinite(v) and abs(v) <= MAX_MAGNITUDE):
+                if is_real(v) and not is_plain_number(v):
                     raise ProblemFileError(
                         self.source or "<problem>",
                         field,
@@ -445,11 +446,9 @@ class Problem:
             section, _, name = field.partition(".")
             table = getattr(self, section, None) if section in SETTINGS_SECTIONS else None
             old = getattr(table, name, None) if table is not None and "." not in name else None
-            if isinstance(old, bool) and isinstance(value, bool):
-                changed.setdefault(section, {})[name] = value
-            elif isinstance(old, float) and isinstance(value, int | float):
-                if isinstance(value, bool):
-                    return self.with_fields(settings)
+            if isinstance(old, bool) and is_flag(value):
+                changed.setdefault(section, {})[name] = bool(value)
+            elif isinstance(old, float) and is_real(value):
                 changed.setdefault(section, {})[name] = float(value)
             elif isinstance(old, str) and isinstance(value, str):
                 changed.setdefault(section, {})[name] = value
@@ -550,23 +549,8 @@ def _obstacle_data(o: Obstacle) -> dict[str, Any]:
 
 
 # ------------------------------------------------------------------------------------ parsing
-#: The largest magnitude a number in a problem file may have (SI units). No length, speed,
-#: gain or duration of this domain comes near it, and below it no product or square the
-#: laws form overflows float64 (1e300 m/s, say, would).
-MAX_MAGNITUDE = 1e9
-
-
-def _plain_number(c: Any) -> bool:
-    return (
-        isinstance(c, int | float)
-        and not isinstance(c, bool)
-        and math.isfinite(c)
-        and abs(c) <= MAX_MAGNITUDE
-    )
-
-
 def _is_point(v: Any, dim: int) -> bool:
-    return isinstance(v, list) and len(v) == dim and all(_plain_number(c) for c in v)
+    return isinstance(v, list) and len(v) == dim and all(is_plain_number(c) for c in v)
 
 
 class _Reader:

@@ -27,7 +27,7 @@ from mmopt.experiment import (
 )
 from mmopt.htmlpage import write_page
 from mmopt.io import cell, write_json
-from mmopt.parallel import Job, executor
+from mmopt.parallel import Job, check_workers, executor
 from mmopt.params import Bands
 from mmopt.problem import Problem, load_problem
 from mmopt.robot.workspace import reach, workspace_grid
@@ -545,8 +545,7 @@ def reproduce(
     if not files:
         what = "a folder of problem files" if problems_dir.is_dir() else "a folder"
         raise ConfigError("--problems", str(problems_dir), f"{what} (*.toml); there is none")
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ConfigError("--workers", workers, "a whole number >= 1")
+    check_workers(workers, "--workers")
     if missing := missing_extras():  # refused before any work, not after a problem's run
         lacking = "; ".join(f"{m}, for {why}" for m, why in missing.items())
         raise MmoptError(f'the canonical results need {lacking}: pip install -e ".[reproduce]"')

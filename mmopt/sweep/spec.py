@@ -49,7 +49,8 @@ import numpy as np
 from mmopt.errors import ConfigError, ProblemFileError
 from mmopt.fields import set_field
 from mmopt.params import check_name
-from mmopt.problem import MAX_MAGNITUDE, Problem, parse_problem, read_toml
+from mmopt.problem import Problem, parse_problem, read_toml
+from mmopt.values import MAX_MAGNITUDE, is_plain_number
 
 ENGINES = ("batch", "scalar")
 CONTROLLERS = ("reactive", "qp")
@@ -172,21 +173,11 @@ class Sweep:
 MAX_AXIS_VALUES = 1_000_000
 
 
-def _number(v: Any) -> bool:
-    """A finite number within the problem files' magnitude limit (``MAX_MAGNITUDE``)."""
-    return (
-        isinstance(v, int | float)
-        and not isinstance(v, bool)
-        and math.isfinite(v)
-        and abs(v) <= MAX_MAGNITUDE
-    )
-
-
 def _value(v: Any) -> bool:
     return (
-        _number(v)
+        is_plain_number(v)
         or isinstance(v, str | bool)
-        or (isinstance(v, list) and 0 < len(v) <= 3 and all(map(_number, v)))
+        or (isinstance(v, list) and 0 < len(v) <= 3 and all(map(is_plain_number, v)))
     )
 
 
@@ -246,7 +237,7 @@ def _range(file: str, name: str, spec: dict[str, Any]) -> tuple:
     """An axis's ``range``: start, stop and num or step (each value to 12 digits)."""
     start, stop = spec.pop("start", None), spec.pop("stop", None)
     num, step = spec.pop("num", None), spec.pop("step", None)
-    if not (_number(start) and _number(stop)):
+    if not (is_plain_number(start) and is_plain_number(stop)):
         raise ProblemFileError(
             file,
             f"{name}.start",
@@ -264,7 +255,7 @@ def _range(file: str, name: str, spec: dict[str, Any]) -> tuple:
             )
         grid = np.linspace(start, stop, num)
     else:
-        if not _number(step) or step <= 0 or stop < start:
+        if not is_plain_number(step) or step <= 0 or stop < start:
             raise ProblemFileError(
                 file, f"{name}.step", step, "a positive step, with stop >= start"
             )
@@ -287,9 +278,8 @@ def _random(file: str, name: str, spec: dict[str, Any]) -> tuple:
         np.atleast_1d(np.asarray(low, dtype=object)),
         np.atleast_1d(np.asarray(high, dtype=object)),
     )
-    if not (lo.shape == hi.shape and lo.ndim == 1 and all(map(_number, [*lo, *hi]))) or not all(
-        a <= b for a, b in zip(lo, hi, strict=True)
-    ):
+    numbers = lo.shape == hi.shape and lo.ndim == 1 and all(map(is_plain_number, [*lo, *hi]))
+    if not numbers or not all(a <= b for a, b in zip(lo, hi, strict=True)):
         raise ProblemFileError(
             file, f"{name}.low", [low, high], "numbers (or points) low <= high, of one shape"
         )

@@ -51,6 +51,7 @@ from mmopt.parallel import Finished, Job, check_workers, run_all
 from mmopt.problem import Problem, load_problem
 from mmopt.sim.loop import simulate
 from mmopt.sim.metrics import STALL_SPEED, compute_metrics
+from mmopt.values import is_whole
 from mmopt.verify.bounds import (
     FOCUS_WIDTH,
     GRIPPER_OFFSET,
@@ -120,7 +121,7 @@ def check_count(name: str, value: Any, flag: str | None = None) -> int:
     for seeds, :data:`MAX_COUNT` for the others); a ConfigError naming ``flag`` (or the
     name) otherwise."""
     cap = MAX_SEEDS if name.endswith("seeds") else MAX_COUNT
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or not 1 <= value <= cap:
+    if not is_whole(value) or not 1 <= value <= cap:
         raise ConfigError(flag or name, value, f"a whole number from 1 to {cap}")
     return int(value)
 

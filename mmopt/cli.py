@@ -295,7 +295,11 @@ def _reproduce(args: argparse.Namespace) -> int:
     from mmopt.reproduce import reproduce
 
     summary = reproduce(
-        Path(args.problems), Path(args.out), progress=not args.quiet, workers=args.workers
+        Path(args.problems),
+        Path(args.out),
+        progress=not args.quiet,
+        workers=args.workers,
+        scheduler=args.scheduler,
     )
     print(summary.read_text(encoding="utf-8"))
     print(f"wrote {summary}")
@@ -505,6 +509,12 @@ def _add_reproduce(sub: Commands) -> None:
         type=int,
         default=max(1, min(2, os.cpu_count() or 1)),
         help="problems reproduced at once, in local processes (default: 2, or 1 on one core)",
+    )
+    rep.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="reproduce the problems and sweeps on this Dask scheduler (tcp://host:8786); "
+        "its workers write into --out, which they must share",
     )
     rep.set_defaults(func=_reproduce)
 

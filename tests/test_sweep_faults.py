@@ -266,6 +266,11 @@ def test_a_bogus_scheduler_or_out_is_refused_before_anything_runs(sweep_file, tm
         assert main(["sweep", str(sweep_file), "--scheduler", bogus, "--quiet"]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "--scheduler" in err[0] and "tcp://" in err[0]
+        rep = ["reproduce", "--out", str(tmp_path / "r"), "--scheduler", bogus, "--quiet"]
+        assert main(rep) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "--scheduler" in err[0] and "tcp://" in err[0]
+        assert not (tmp_path / "r").exists()
     assert time.monotonic() - t0 < 5.0
     a_file = tmp_path / "a_file"
     a_file.write_text("")

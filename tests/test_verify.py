@@ -1,12 +1,14 @@
 """The verifier on small budgets: planted faults found and replayed, the paper's problem clean."""
 
 import json
+import time
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from mmopt.cli import main
 from mmopt.errors import ConfigError
 from mmopt.problem import load_problem
 from mmopt.sim.cases import CaseStack
@@ -257,7 +259,6 @@ def test_the_infeasible_path_is_found_where_the_run_stalls():
 
 @pytest.mark.slow
 def test_verify_writes_its_files_and_the_same_seed_gives_the_same_report(tmp_path, capsys):
-    from mmopt.cli import main
 
     file = str(PROBLEMS / "fault_no_escape.toml")
     # The second run gates on its verdicts, as CI would: the planted deadlock fails it.
@@ -503,7 +504,6 @@ def test_placement_fault_found_in_10_of_10_seeds_and_charged_as_random_with_its_
 
 
 def test_replay_takes_parameters_on_the_command_line(capsys):
-    from mmopt.cli import main
 
     file = str(PROBLEMS / "fault_obstacle_placement.toml")
     args = ["replay", file, "--base", "1.2", "0.0", "--s", "1.8", "--bounds"]
@@ -600,7 +600,6 @@ def _same(a, b) -> bool:
 def test_the_escape_study_measures_the_saddles_stall_and_the_tolerance_that_ends_it(capsys):
     import shlex
 
-    from mmopt.cli import main
     from mmopt.verify.escape import escape_study, markdown
 
     paper = load_problem(PROBLEMS / "paper_experiment.toml")
@@ -907,8 +906,8 @@ def test_the_qp_loop_search_that_found_the_papers_trap_finds_none_with_the_escap
     # mmopt verify's QP-loop searches at their budget (cross-entropy and random states,
     # 32 rollouts each on 10 seeds; a sweep of 128 cells on each seed): without eq. (6)'s
     # escape in the QP they find the paper's trap (the positive control), with it none
+    from mmopt.verify.budgets import QP_SEEDS
     from mmopt.verify.qp_loop import SWEEP_CELLS, search_qp_traps_together, sweep_cells
-    from mmopt.verify.report import QP_SEEDS
 
     def found(problem) -> int:
         seeds = list(range(QP_SEEDS))
@@ -919,3 +918,34 @@ def test_the_qp_loop_search_that_found_the_papers_trap_finds_none_with_the_escap
     paper = load_problem(PROBLEMS / "paper_experiment.toml")
     assert found(paper.with_fields({"qp.escape": False})) >= 1
     assert found(paper) == 0
+
+
+def test_every_job_of_the_verifier_has_its_work_counted():
+    """The estimate's measure of work (mmopt.verify.estimate.job_work) knows every job the
+    verifier runs, and each grows with its count."""
+    from mmopt.verify.budgets import Budgets
+    from mmopt.verify.estimate import TRIAL, job_work
+    from mmopt.verify.report import _all_jobs
+
+    problem = load_problem(PROBLEMS / "paper_experiment.toml")
+    small = dict(TRIAL)
+    trial = Budgets.of(small.pop("seeds"), None, None, **small)
+    bigger = Budgets.of(3, None, None, **{k: 10 * v for k, v in small.items()})
+    jobs = _all_jobs(problem, bigger)
+    assert {k if isinstance(k, str) else k[0] for k in jobs} >= {"bounds", "deadlock", "mpc traps"}
+    for key in jobs:
+        assert job_work(key, bigger) >= job_work(key, trial) > 0
+
+
+@pytest.mark.slow
+def test_a_verification_estimated_above_an_hour_needs_yes(tmp_path, capsys):
+    """--budget 1000000 on the paper's problem: refused after a trial (well under a minute
+    of the estimate's own work), in one line with the estimate and --yes, no report written."""
+    out = tmp_path / "v"
+    t0 = time.monotonic()
+    args = ["verify", str(PROBLEMS / "paper_experiment.toml"), "--budget", "1000000"]
+    assert main([*args, "--quiet", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "estimated at about" in err[0] and "--yes" in err[0], err
+    assert time.monotonic() - t0 < 120.0
+    assert not list(out.glob("verification.*"))

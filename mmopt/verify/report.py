@@ -31,12 +31,13 @@ what is not searched yet is listed in every report (``NOT_YET``).
 from __future__ import annotations
 
 import base64
+import inspect
 import io
 import math
 import os
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, fields, replace
+from dataclasses import fields, replace
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -44,14 +45,13 @@ from typing import Any
 import numpy as np
 
 from mmopt.control.mpc import MPCController
-from mmopt.errors import ConfigError
+from mmopt.errors import ConfigError, MmoptError
 from mmopt.htmlpage import render_page
 from mmopt.io import cell, write_json
 from mmopt.parallel import Finished, Job, check_workers, run_all
 from mmopt.problem import Problem, load_problem
 from mmopt.sim.loop import simulate
 from mmopt.sim.metrics import STALL_SPEED, compute_metrics
-from mmopt.values import is_whole
 from mmopt.verify.bounds import (
     FOCUS_WIDTH,
     GRIPPER_OFFSET,
@@ -62,8 +62,12 @@ from mmopt.verify.bounds import (
     search_bounds,
 )
 from mmopt.verify.bounds import PROPERTIES as BOUND_PROPERTIES
+from mmopt.verify.budgets import (
+    Budgets,
+)
 from mmopt.verify.coverage import coverage
 from mmopt.verify.deadlock import baseline_annealing, baseline_random, search_equilibria
+from mmopt.verify.estimate import TRIAL, estimate, total_work
 from mmopt.verify.feasibility import path_feasibility
 from mmopt.verify.mpc_loop import MPC_BATCH, MPC_BUDGET, MPC_ELITE, MPC_SEEDS, bound_rollouts
 from mmopt.verify.qp_loop import HORIZON as QP_ROLLOUT_HORIZON
@@ -107,23 +111,6 @@ NOT_YET = [
     "the QP controller's loop by multiple shooting (its trap searches roll the loop out: "
     "cross-entropy and random states on a small budget, and a sweep of the grid's cells)",
 ]
-
-
-#: The most seeds a search takes (each a process's job).
-MAX_SEEDS = 1000
-#: The most of any other count (evaluations, rollouts, cells, samples per seed): what the
-#: searches keep per evaluation stays within memory (a few hundred bytes each).
-MAX_COUNT = 1_000_000
-
-
-def check_count(name: str, value: Any, flag: str | None = None) -> int:
-    """``value`` as a whole-number count of ``name`` from 1 to its cap (:data:`MAX_SEEDS`
-    for seeds, :data:`MAX_COUNT` for the others); a ConfigError naming ``flag`` (or the
-    name) otherwise."""
-    cap = MAX_SEEDS if name.endswith("seeds") else MAX_COUNT
-    if not is_whole(value) or not 1 <= value <= cap:
-        raise ConfigError(flag or name, value, f"a whole number from 1 to {cap}")
-    return int(value)
 
 
 def _loop_trap_verdict(
@@ -215,11 +202,6 @@ def not_covered_on(problem: Problem) -> list[str]:
     return out
 
 
-#: Seeds of the QP-loop trap searches (its rollouts run at once, the QP controller serving
-#: them together: :func:`mmopt.verify.qp_loop.rollouts`).
-QP_SEEDS = 10
-
-
 #: What a trap is, as the reports say it.
 TRAP_DEFINITION = (
     "a state from which the reference moves less than 1 % of v0 T over "
@@ -267,17 +249,6 @@ class _Progress:
             self.bar.update()
             if self.bar.total is not None and self.bar.n >= self.bar.total:
                 self.bar.close()
-
-
-#: Seeds of the searches at the problem's rates, at most (each rollout runs the arm, base
-#: and odometry loops on the multi-rate grid: several times an ideal-rate rollout's cost),
-#: but for the random trap baseline's: its rollouts stop once past the threshold, so it
-#: runs every seed (10 of them in 6-17 s on the planted faults), as multiple shooting does.
-PAPER_RATE_SEEDS = 3
-
-
-def _loop_seeds(key: str, seeds: int) -> int:
-    return min(seeds, PAPER_RATE_SEEDS) if key == PAPER_RATES.key else seeds
 
 
 def _trap_verdict(
@@ -422,47 +393,6 @@ def own_run_restarted(
 NOT_RUN = MethodSummary("not run", 0, 0, None, ())
 
 
-@dataclass(frozen=True)
-class Budgets:
-    """:func:`verify`'s counts (its arguments of the same names), checked, with the seeds
-    each search runs derived from them."""
-
-    seeds: int
-    budget: int
-    trap_budget: int
-    bound_budget: int
-    qp_budget: int
-    qp_sweep_cells: int
-    mpc_budget: int
-    shooting_budget: int
-    bound_seeds: int
-    trap_seeds: int
-    region_samples: int
-
-    def __post_init__(self) -> None:
-        for f in fields(self):  # each a whole number within MAX_COUNT (seeds MAX_SEEDS)
-            check_count(f.name, getattr(self, f.name))
-
-    @classmethod
-    def of(
-        cls, seeds: int, bound_seeds: int | None, trap_seeds: int | None, **more: int
-    ) -> Budgets:
-        """The counts (``more``: the others by name), checked; ``bound_seeds`` and
-        ``trap_seeds`` None: ``seeds``."""
-        bound = seeds if bound_seeds is None else bound_seeds
-        trap = seeds if trap_seeds is None else trap_seeds
-        return cls(seeds=seeds, bound_seeds=bound, trap_seeds=trap, **more)
-
-    @property
-    def qp_seeds(self) -> int:
-        """The QP loop's trap-search seeds (at most :data:`QP_SEEDS`)."""
-        return min(self.seeds, QP_SEEDS)
-
-    def loop_seeds(self, key: str, bounds: bool = False) -> int:
-        """The trap (or with ``bounds``, the bound) searches' seeds in the loop ``key``."""
-        return _loop_seeds(key, self.bound_seeds if bounds else self.trap_seeds)
-
-
 def _jobs(problem: Problem, b: Budgets) -> dict[tuple[Any, ...] | str, Job]:
     """Every search of :func:`verify` by name, the longest first (the searches in the
     problem's loop, then ...), so that the workers end together. The rollout searches of a
@@ -525,6 +455,7 @@ def verify(
     progress: bool = False,
     workers: int | None = None,
     scheduler: str | None = None,
+    confirm: bool = False,
 ) -> Verification:
     """Check the properties of the module docstring; write the report files into ``out``.
 
@@ -544,6 +475,11 @@ def verify(
     The searches, a seed each, run in ``workers`` local processes (default: the machine's
     cores; 1: in this process) or on the Dask cluster at ``scheduler``
     (:mod:`mmopt.parallel`); the report is the same either way.
+
+    Raises:
+        MmoptError: counts of :data:`ESTIMATE_ABOVE_DEFAULTS` times the defaults' work or
+            more whose run is estimated above an hour (:mod:`mmopt.verify.estimate`),
+            unless ``confirm``.
     """
     check_workers(workers)
     b = Budgets.of(
@@ -565,14 +501,54 @@ def verify(
     feas = path_feasibility(problem)
     jobs = _jobs(problem, b)
     mpc_seeds, mpc_not_run = _mpc_jobs(problem, jobs, min(seeds, MPC_SEEDS), mpc_budget)
-    done, spent = _run_jobs(jobs, problem.name, workers, scheduler, progress)
     processes = 1 if workers == 1 or len(jobs) == 1 else (workers or os.cpu_count() or 1)
+    if not confirm:
+        _refuse_if_long(problem, b, jobs, processes)
+    done, spent = _run_jobs(jobs, problem.name, workers, scheduler, progress)
     report, counterexamples = _assemble(
         problem, b, done, _feasibility(feas), mpc_seeds, mpc_not_run, t0, spent, processes
     )
     if out is not None:
         _write(out, report, _figure(problem, feas, counterexamples))
     return report
+
+
+#: Counts whose work is this many times the defaults' or more are estimated before the
+#: verification starts (:mod:`mmopt.verify.estimate`); the defaults' is minutes.
+ESTIMATE_ABOVE_DEFAULTS = 4.0
+#: Work estimated above this [s] starts only when asked to (``confirm``, ``--yes``).
+CONFIRM_ABOVE = 3600.0
+
+
+def _all_jobs(problem: Problem, b: Budgets) -> dict[tuple[Any, ...] | str, Job]:
+    """:func:`_jobs` and the MPC loop's (:func:`_mpc_jobs`) at the counts ``b``."""
+    jobs = _jobs(problem, b)
+    _mpc_jobs(problem, jobs, min(b.seeds, MPC_SEEDS), b.mpc_budget)
+    return jobs
+
+
+def _refuse_if_long(
+    problem: Problem, b: Budgets, jobs: dict[tuple[Any, ...] | str, Job], processes: int
+) -> None:
+    """Refuse counts :data:`ESTIMATE_ABOVE_DEFAULTS` times the defaults' work or more whose
+    verification is estimated above :data:`CONFIRM_ABOVE` (a trial of the same jobs at
+    small counts: :func:`~mmopt.verify.estimate.estimate`)."""
+    given = inspect.signature(verify).parameters  # the defaults: verify's own
+    derived = ("bound_seeds", "trap_seeds")  # (None there: seeds)
+    counts = {f.name: given[f.name].default for f in fields(Budgets) if f.name not in derived}
+    defaults = Budgets.of(counts.pop("seeds"), None, None, **counts)
+    base = total_work(_all_jobs(problem, defaults), defaults)
+    if total_work(jobs, b) < ESTIMATE_ABOVE_DEFAULTS * base:
+        return
+    small = dict(TRIAL)
+    trial = Budgets.of(small.pop("seeds"), None, None, **small)
+    est = estimate(problem, b, processes, _all_jobs, trial)
+    if est.seconds > CONFIRM_ABOVE:
+        raise MmoptError(
+            f"{problem.name}: the verification is estimated at about {est.seconds / 3600:.1f} h on "
+            f"{processes} process(es) (from a trial of its searches at small counts); run it "
+            "with --yes to start it, or with smaller budgets"
+        )
 
 
 def _trap_verdicts(problem: Problem, done: dict[Any, Any], b: Budgets) -> dict[str, TrapVerdict]:

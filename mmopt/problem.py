@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 import tomllib
 import warnings
 from collections.abc import Iterator, Mapping
@@ -440,7 +441,11 @@ class Problem:
                     )
             if (k := moved_obstacle(field)) is not None:
                 if k < len(obstacles) and isinstance(obstacles[k], PointObstacle):
-                    obstacles[k] = PointObstacle(at=tuple(value))
+                    try:
+                        obstacles[k] = PointObstacle(at=value)
+                    except ConfigError as err:
+                        where = self.source or "<problem>"
+                        raise ProblemFileError(where, field, value, err.expected) from None
                     continue
                 return self.with_fields(settings)
             section, _, name = field.partition(".")
@@ -936,6 +941,8 @@ def read_toml(path: str | FilePath, what: str = "problem file") -> dict[str, Any
     Raises:
         ProblemFileError: if the file cannot be read, is not UTF-8 or is not valid TOML.
     """
+    if not isinstance(path, str | os.PathLike):
+        raise ConfigError("path", path, f"the path of a {what} (a str or a pathlib.Path)")
     file = str(path)
     try:
         with open(path, "rb") as f:

@@ -3,6 +3,7 @@
 and a finite input gives a finite output."""
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -109,3 +110,23 @@ def test_the_obstacle_behaviour_is_finite_for_every_finite_base(base, at, policy
         return
     assert np.isfinite(v_bo).all() and np.linalg.norm(v_bo) <= 0.2 * (1 + 1e-12)
     assert np.isfinite(clearance) and clearance >= 0.0
+
+
+@pytest.mark.parametrize("value", [None, 3.0, ["problems/paper_experiment.toml"]])
+def test_load_problem_given_no_path_is_a_config_error(value):
+    from mmopt import load_problem
+
+    with pytest.raises(ConfigError, match="the path of a problem file"):
+        load_problem(value)
+
+
+@pytest.mark.parametrize("value", [None, 1.0, np.float32(1.0), (1.0, "a"), (1e300, 0.0)])
+def test_an_obstacle_moved_to_no_point_names_the_field(value):
+    from mmopt import load_problem
+    from mmopt.errors import ProblemFileError
+
+    p = load_problem(Path(__file__).resolve().parent.parent / "problems" / "paper_experiment.toml")
+    with pytest.raises(ProblemFileError) as info:
+        p.with_values({"obstacles[0].at": value})
+    assert info.value.field == "obstacles[0].at"
+    assert p.with_values({"obstacles[0].at": (2.0, -0.5)}).obstacles[0].at == (2.0, -0.5)

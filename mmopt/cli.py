@@ -26,6 +26,7 @@ from mmopt.robot_report import write_robot
 from mmopt.sweep import load_sweep, run_sweep
 from mmopt.sweep.store import done_cases
 from mmopt.verify.bounds import replay as replay_bounds
+from mmopt.verify.budgets import Budgets, check_count
 from mmopt.verify.mpc_loop import MPC_BUDGET, MPC_SEEDS
 from mmopt.verify.qp_loop import REPLAY_HORIZON as QP_HORIZON
 from mmopt.verify.qp_loop import REPLAY_WINDOW as QP_WINDOW
@@ -121,7 +122,6 @@ def _crosscheck(args: argparse.Namespace) -> int:
 
 
 def _verify(args: argparse.Namespace) -> int:
-    from mmopt.verify.budgets import Budgets, check_count
     from mmopt.verify.report import verify
 
     for f in fields(Budgets):  # the counts the command line gives (its flags' names)

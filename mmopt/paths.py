@@ -20,7 +20,7 @@ from scipy.integrate import quad
 from scipy.interpolate import CubicSpline, PPoly
 
 from mmopt.errors import ConfigError
-from mmopt.geometry import FloatArray, clamp
+from mmopt.geometry import FloatArray, as_scalars, clamp
 from mmopt.params import Bands
 from mmopt.values import MAX_MAGNITUDE, is_plain_number
 
@@ -53,7 +53,8 @@ class Path(Protocol):
 
 
 def _clamp(s: ArrayLike, s_end: float) -> FloatArray:
-    return clamp(np.asarray(s, dtype=np.float64), 0.0, s_end)
+    """``s`` limited to the path, [0, s_end]; InputError unless it is finite numbers."""
+    return clamp(as_scalars(s, "s"), 0.0, s_end)
 
 
 def _arc_length(derivative, s_end: float, breaks: FloatArray | None = None) -> float:

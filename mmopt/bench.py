@@ -39,7 +39,7 @@ from mmopt.control.timing import TickTimer
 from mmopt.errors import ConfigError
 from mmopt.geometry import FloatArray
 from mmopt.htmlpage import write_page
-from mmopt.io import cell
+from mmopt.io import cell, write_text
 from mmopt.params import Bands, Gains
 from mmopt.problem import Problem, load_problem
 from mmopt.robot import Puma560
@@ -1336,9 +1336,9 @@ def run_benchmarks(
             bar.close()
     report = BenchReport(machine(), quick, tuple(entries))
     out.mkdir(parents=True, exist_ok=True)
-    (out / "bench.json").write_text(json.dumps(report.to_dict(), indent=2) + "\n", encoding="utf-8")
+    write_text(out / "bench.json", json.dumps(report.to_dict(), indent=2) + "\n")
     md = markdown(report)
-    (out / "bench.md").write_text(md, encoding="utf-8")
+    write_text(out / "bench.md", md)
     write_page(out / "bench.html", "mmopt bench", md)
     return report
 

@@ -34,7 +34,7 @@ from mmopt.control.timing import TickTimer
 from mmopt.errors import ConfigError, SolverFailed
 from mmopt.experiment import RunResult, run_problem
 from mmopt.htmlpage import write_page
-from mmopt.io import cell, write_json
+from mmopt.io import cell, write_json, write_text
 from mmopt.problem import Problem, load_problem
 from mmopt.sim.metrics import RunMetrics
 from mmopt.sim.trace import Trace
@@ -384,7 +384,7 @@ def crosscheck(
     )
     write_json(out / "crosscheck.json", report.to_dict(samples=True))
     md = _markdown(report)
-    (out / "crosscheck.md").write_text(md, encoding="utf-8")
+    write_text(out / "crosscheck.md", md)
     write_page(
         out / "crosscheck.html",
         f"mmopt cross-check: {problem.name}",

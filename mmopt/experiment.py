@@ -15,7 +15,7 @@ from mmopt.control.base import Controller
 from mmopt.control.factory import make_controller
 from mmopt.errors import MmoptError
 from mmopt.geometry import spherical_distance
-from mmopt.io import write_json
+from mmopt.io import write_json, write_text
 from mmopt.problem import Problem, load_problem
 from mmopt.replay3d import write_replay
 from mmopt.sim.loop import StreamedRun, simulate, simulate_to_file
@@ -213,7 +213,7 @@ def time_optimal_report(run: RunResult, out: Path, progress: bool = False) -> di
         "![s(t)](timeopt.png)",
         "",
     ]
-    (out / "timeopt.md").write_text("\n".join(lines), encoding="utf-8")
+    write_text(out / "timeopt.md", "\n".join(lines))
     return report
 
 

@@ -32,6 +32,7 @@ import pinocchio as pin
 
 from mmopt.errors import InputError, MmoptError
 from mmopt.geometry import FloatArray
+from mmopt.io import write_text
 from mmopt.obstacles import PointObstacle
 from mmopt.problem import Problem
 from mmopt.robot.model import WholeBody
@@ -105,7 +106,7 @@ def write_replay(problem: Problem, trace: Trace, path: str | Path, fps: float = 
     """Write :func:`replay_html` to ``path`` and return it."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(replay_html(problem, trace, fps), encoding="utf-8")
+    write_text(path, replay_html(problem, trace, fps))
     return path
 
 

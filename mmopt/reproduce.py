@@ -26,7 +26,7 @@ from mmopt.experiment import (
     time_optimal_report,
 )
 from mmopt.htmlpage import write_page
-from mmopt.io import cell, write_json
+from mmopt.io import cell, write_json, write_text
 from mmopt.parallel import Job, check_scheduler, check_workers, executor
 from mmopt.params import Bands
 from mmopt.problem import Problem, load_problem
@@ -423,7 +423,7 @@ def _escape_section(problem: Problem, out: Path) -> str:
     study = escape_study(problem, workers=1)
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "escape.json", study.to_dict())
-    (out / "escape.md").write_text(escape_markdown(study), encoding="utf-8")
+    write_text(out / "escape.md", escape_markdown(study))
     escape_figure(study).savefig(out / "escape.png", dpi=110)
     rows = ", ".join(
         f"tol {t:g}: {study.longest(t, 'paper_rates'):.0f} s" for t in study.tolerances
@@ -585,7 +585,7 @@ def reproduce(
         "",
     ]
     summary = results / "summary.md"
-    summary.write_text("\n".join(text), encoding="utf-8")
+    write_text(summary, "\n".join(text))
     write_page(results / "index.html", "mmopt results", _linked("\n".join(text), results))
     return summary
 

@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 
 from mmopt.htmlpage import write_page
+from mmopt.io import write_text
 from mmopt.sweep.spec import Sweep
 
 #: The summary's metrics and which way is worse for each.
@@ -212,6 +213,6 @@ def write_summary(sweep: Sweep, frame: pd.DataFrame, out: Path) -> Path:
         if len(s.failed) > 20:
             lines.append(f"| ... | {len(s.failed) - 20} more |")
     path = out / "summary.md"
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    write_text(path, "\n".join(lines) + "\n")
     write_page(out / "summary.html", f"mmopt sweep: {s.name}", "\n".join(lines) + "\n")
     return path

@@ -47,7 +47,7 @@ import numpy as np
 from mmopt.control.mpc import MPCController
 from mmopt.errors import ConfigError, MmoptError
 from mmopt.htmlpage import render_page
-from mmopt.io import cell, write_json
+from mmopt.io import cell, write_json, write_text
 from mmopt.parallel import Finished, Job, check_workers, run_all
 from mmopt.problem import Problem, load_problem
 from mmopt.sim.loop import simulate
@@ -663,8 +663,8 @@ def _write(out: Path, report: Verification, figure: str) -> None:
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "verification.json", report.to_dict())
     md = _markdown(report)
-    (out / "verification.md").write_text(md, encoding="utf-8")
-    (out / "verification.html").write_text(_html(md, figure), encoding="utf-8")
+    write_text(out / "verification.md", md)
+    write_text(out / "verification.html", _html(md, figure))
 
 
 def _feasibility(feas: Any) -> Feasibility:

@@ -14,6 +14,8 @@ from pathlib import Path
 import jinja2
 from markdown_it import MarkdownIt
 
+from mmopt.io import write_text
+
 _TEMPLATE = jinja2.Template(
     """<!doctype html>
 <html lang="en"><head><meta charset="utf-8">
@@ -73,7 +75,7 @@ def write_page(
     path: Path, title: str, markdown: str, figures: Sequence[tuple[str, str | Path]] = ()
 ) -> Path:
     """Write :func:`render_page` to ``path``; returns it."""
-    path.write_text(render_page(title, markdown, figures), encoding="utf-8")
+    write_text(path, render_page(title, markdown, figures))
     return path
 
 

@@ -990,7 +990,7 @@ def bench_verifier(quick: bool) -> list[Entry]:
     try:  # compiled with the system's C compiler
         opts: dict[str, Any] = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"]}}
         variants["CasADi compiled (jit, map)"] = ca.Function(
-            "residual_jit", [bs, rs], [f(bs, rs)], opts
+            "residual_jit", [bs, rs], list(f(bs, rs)), opts
         )
     except RuntimeError as err:  # no C compiler: say so, measure the rest
         import sys

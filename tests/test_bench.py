@@ -1,6 +1,7 @@
 """`mmopt bench --quick` runs every benchmark and writes its table."""
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -36,6 +37,9 @@ def test_bench_quick_writes_json_and_markdown(tmp_path, capsys):
     assert "<table>" in (tmp_path / "bench.html").read_text()
     for e in report["benchmarks"]:  # an aim says whether it was met
         assert (e["at_least"] is None) == (e["aim"] is None)
+    if shutil.which("cc") or shutil.which("gcc"):  # the compiled variants ran, not skipped
+        assert any("CasADi compiled (jit, map)" in n for n in names)
+        assert "jit unavailable" not in capsys.readouterr().err
 
 
 def test_bench_unknown_name_exits_2_with_one_line(tmp_path, capsys):

@@ -2,7 +2,7 @@
 
 import json
 import time
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -928,13 +928,12 @@ def test_every_job_of_the_verifier_has_its_work_counted():
     from mmopt.verify.report import _all_jobs
 
     problem = load_problem(PROBLEMS / "paper_experiment.toml")
-    small = dict(TRIAL)
-    trial = Budgets.of(small.pop("seeds"), None, None, **small)
-    bigger = Budgets.of(3, None, None, **{k: 10 * v for k, v in small.items()})
+    counts = {f.name: 10 * getattr(TRIAL, f.name) for f in fields(Budgets)}
+    bigger = Budgets.of(3, None, None, **{k: v for k, v in counts.items() if "seeds" not in k})
     jobs = _all_jobs(problem, bigger)
     assert {k if isinstance(k, str) else k[0] for k in jobs} >= {"bounds", "deadlock", "mpc traps"}
     for key in jobs:
-        assert job_work(key, bigger) >= job_work(key, trial) > 0
+        assert job_work(key, bigger) >= job_work(key, TRIAL) > 0
 
 
 @pytest.mark.slow

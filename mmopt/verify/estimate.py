@@ -18,16 +18,18 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 from mmopt.parallel import Job
-from mmopt.problem import Problem
 from mmopt.verify.bounds import PROPERTIES
 from mmopt.verify.budgets import Budgets
 from mmopt.verify.mpc_loop import MPC_SEEDS
+from mmopt.verify.qp_loop import METHOD_NAMES as QP_METHODS
 from mmopt.verify.search import METHODS
 
 #: The trial's counts (seeds, evaluations, rollouts, cells, samples): each job's smallest
 #: run that still does what it does at scale.
-TRIAL = dict(
-    seeds=1,
+TRIAL = Budgets.of(
+    1,
+    None,
+    None,
     budget=200,
     trap_budget=20,
     bound_budget=20,
@@ -37,8 +39,6 @@ TRIAL = dict(
     shooting_budget=20,
     region_samples=20,
 )
-#: The trap searches run the cross-entropy search and uniform random: two methods a seed.
-TRAP_METHODS = 2
 
 
 class Estimate(NamedTuple):
@@ -54,7 +54,7 @@ def job_work(key: tuple[Any, ...] | str, b: Budgets) -> float:
     :func:`~mmopt.verify.report._jobs` does at the counts ``b``."""
     name = key if isinstance(key, str) else key[0]
     loop = key[1] if isinstance(key, tuple) and len(key) > 1 else ""
-    qp = b.qp_seeds * TRAP_METHODS * b.qp_budget
+    qp = b.qp_seeds * len(QP_METHODS) * b.qp_budget
     work: dict[str, Callable[[], float]] = {
         "bounds": lambda: (
             b.loop_seeds(loop, True) * len(PROPERTIES) * len(METHODS) * b.bound_budget
@@ -71,7 +71,7 @@ def job_work(key: tuple[Any, ...] | str, b: Budgets) -> float:
         "deadlock random": lambda: b.budget,
         "deadlock annealing": lambda: b.budget,
         "regions": lambda: b.region_samples,
-        "mpc traps": lambda: min(b.seeds, MPC_SEEDS) * TRAP_METHODS * b.mpc_budget,
+        "mpc traps": lambda: min(b.seeds, MPC_SEEDS) * len(QP_METHODS) * b.mpc_budget,
         "mpc bounds": lambda: b.mpc_budget,
     }
     return float(work[name]())
@@ -87,16 +87,15 @@ def _name(key: tuple[Any, ...] | str) -> str:
 
 
 def estimate(
-    problem: Problem,
+    wanted: dict[tuple[Any, ...] | str, Job],
     b: Budgets,
+    trial_jobs: dict[tuple[Any, ...] | str, Job],
     processes: int,
-    jobs_of: Callable[[Problem, Budgets], dict[tuple[Any, ...] | str, Job]],
-    trial: Budgets,
+    trial: Budgets = TRIAL,
 ) -> Estimate:
-    """The wall time of ``jobs_of(problem, b)`` on ``processes`` [s], from a trial of
-    ``jobs_of(problem, trial)`` in this process (module docstring)."""
-    trial_jobs = jobs_of(problem, trial)
-    wanted = jobs_of(problem, b)
+    """The wall time [s] on ``processes`` of the jobs ``wanted`` at the counts ``b``, from
+    a trial of the same jobs at the counts ``trial`` (``trial_jobs``) in this process
+    (module docstring)."""
     per_job: dict[str, float] = {}
     for key, job in trial_jobs.items():
         if key not in wanted:

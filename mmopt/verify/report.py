@@ -62,9 +62,7 @@ from mmopt.verify.bounds import (
     search_bounds,
 )
 from mmopt.verify.bounds import PROPERTIES as BOUND_PROPERTIES
-from mmopt.verify.budgets import (
-    Budgets,
-)
+from mmopt.verify.budgets import Budgets
 from mmopt.verify.coverage import coverage
 from mmopt.verify.deadlock import baseline_annealing, baseline_random, search_equilibria
 from mmopt.verify.estimate import TRIAL, estimate, total_work
@@ -540,9 +538,7 @@ def _refuse_if_long(
     base = total_work(_all_jobs(problem, defaults), defaults)
     if total_work(jobs, b) < ESTIMATE_ABOVE_DEFAULTS * base:
         return
-    small = dict(TRIAL)
-    trial = Budgets.of(small.pop("seeds"), None, None, **small)
-    est = estimate(problem, b, processes, _all_jobs, trial)
+    est = estimate(jobs, b, _all_jobs(problem, TRIAL), processes)
     if est.seconds > CONFIRM_ABOVE:
         raise MmoptError(
             f"{problem.name}: the verification is estimated at about {est.seconds / 3600:.1f} h on "

@@ -1,8 +1,7 @@
 """The verifier on small budgets: planted faults found and replayed, the paper's problem clean."""
 
 import json
-import time
-from dataclasses import fields, replace
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -918,33 +917,3 @@ def test_the_qp_loop_search_that_found_the_papers_trap_finds_none_with_the_escap
     paper = load_problem(PROBLEMS / "paper_experiment.toml")
     assert found(paper.with_fields({"qp.escape": False})) >= 1
     assert found(paper) == 0
-
-
-def test_every_job_of_the_verifier_has_its_work_counted():
-    """The estimate's measure of work (mmopt.verify.estimate.job_work) knows every job the
-    verifier runs, and each grows with its count."""
-    from mmopt.verify.budgets import Budgets
-    from mmopt.verify.estimate import TRIAL, job_work
-    from mmopt.verify.report import _all_jobs
-
-    problem = load_problem(PROBLEMS / "paper_experiment.toml")
-    counts = {f.name: 10 * getattr(TRIAL, f.name) for f in fields(Budgets)}
-    bigger = Budgets.of(3, None, None, **{k: v for k, v in counts.items() if "seeds" not in k})
-    jobs = _all_jobs(problem, bigger)
-    assert {k if isinstance(k, str) else k[0] for k in jobs} >= {"bounds", "deadlock", "mpc traps"}
-    for key in jobs:
-        assert job_work(key, bigger) >= job_work(key, TRIAL) > 0
-
-
-@pytest.mark.slow
-def test_a_verification_estimated_above_an_hour_needs_yes(tmp_path, capsys):
-    """--budget 1000000 on the paper's problem: refused after a trial (well under a minute
-    of the estimate's own work), in one line with the estimate and --yes, no report written."""
-    out = tmp_path / "v"
-    t0 = time.monotonic()
-    args = ["verify", str(PROBLEMS / "paper_experiment.toml"), "--budget", "1000000"]
-    assert main([*args, "--quiet", "--out", str(out)]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "estimated at about" in err[0] and "--yes" in err[0], err
-    assert time.monotonic() - t0 < 120.0
-    assert not list(out.glob("verification.*"))

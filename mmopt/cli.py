@@ -148,6 +148,7 @@ def _verify(args: argparse.Namespace) -> int:
         progress=not args.quiet,
         workers=args.workers,
         scheduler=args.scheduler,
+        confirm=args.yes,
     )
     if not args.quiet:
         print((out / "verification.md").read_text(encoding="utf-8"))
@@ -408,6 +409,9 @@ def _add_verify(sub: Commands) -> None:
     )
     ver.add_argument(
         "--scheduler", metavar="ADDRESS", help="run the searches on this Dask scheduler"
+    )
+    ver.add_argument(
+        "--yes", action="store_true", help="start even if the work is estimated above an hour"
     )
     ver.add_argument("--quiet", action="store_true", help="no progress bar, no report printed")
     ver.add_argument(

@@ -1,7 +1,8 @@
 """The verifier on small budgets: planted faults found and replayed, the paper's problem clean."""
 
 import json
-from dataclasses import replace
+import time
+from dataclasses import fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -917,3 +918,65 @@ def test_the_qp_loop_search_that_found_the_papers_trap_finds_none_with_the_escap
     paper = load_problem(PROBLEMS / "paper_experiment.toml")
     assert found(paper.with_fields({"qp.escape": False})) >= 1
     assert found(paper) == 0
+
+
+def test_every_job_of_the_verifier_has_its_work_counted():
+    """The estimate's measure of work (mmopt.verify.estimate.job_work) knows every job the
+    verifier runs, and each grows with its count."""
+    from mmopt.verify.budgets import Budgets
+    from mmopt.verify.estimate import job_work, trials
+    from mmopt.verify.report import _all_jobs
+
+    problem = load_problem(PROBLEMS / "paper_experiment.toml")
+    small, large = trials(
+        Budgets.of(
+            3, None, None, **{f.name: 5000 for f in fields(Budgets) if "seeds" not in f.name}
+        )
+    )
+    jobs = _all_jobs(problem, large)
+    assert {k if isinstance(k, str) else k[0] for k in jobs} >= {"bounds", "deadlock", "mpc traps"}
+    for key in jobs:
+        assert job_work(key, large) >= job_work(key, small) > 0
+        assert key[0] == "own run" or job_work(key, large) > job_work(key, small)
+
+
+def test_the_estimates_fit_recovers_a_line_and_leans_high_where_it_cannot():
+    from mmopt.verify.estimate import fit
+
+    assert fit((3.0 + 2.0 * 10, 3.0 + 2.0 * 40), (10, 40)) == pytest.approx((3.0, 2.0))
+    assert fit((5.0, 4.0), (10, 40)) == (0.0, 0.1)  # no slope: the larger trial scaled
+    assert fit((5.0, 6.0), (10, 10)) == (5.0, 0.0)  # the same work: a fixed cost
+
+
+@pytest.mark.parametrize("search", ["equilibria", "regions", "annealing"])
+def test_the_deadlock_searches_spend_the_budget_past_their_grid(search):
+    """A budget past what the grid of path parameters (or dual annealing's default iteration
+    count: 6037 evaluations on the paper's problem) would use is spent all the same, so that
+    a search's work is its budget."""
+    from mmopt.verify.deadlock import baseline_annealing, search_equilibria
+    from mmopt.verify.regions import search_by_regions
+
+    problem = load_problem(PROBLEMS / "paper_experiment.toml")
+    run = {
+        "equilibria": lambda b: search_equilibria(problem, b, 0, s_samples=2, starts=2),
+        "regions": lambda b: search_by_regions(problem, b, 0, s_samples=2),
+        "annealing": lambda b: baseline_annealing(problem, b, 0),
+    }[search]
+    budget = {"equilibria": 3000, "regions": 600, "annealing": 20000}[search]
+    res = run(budget)  # (the grid's 4 solves or 2 values of s: at most a few hundred)
+    assert res["evaluations"] >= budget or len(res.get("candidates", ())) >= 5
+
+
+@pytest.mark.slow
+def test_a_verification_estimated_above_an_hour_needs_yes(tmp_path, capsys):
+    """--bound-budget 1000000 on the paper's problem (the bound searches 500 times the
+    default's rollouts: hours): refused after the trials (about a minute), in one line with
+    the estimate and --yes, no report written."""
+    out = tmp_path / "v"
+    t0 = time.monotonic()
+    args = ["verify", str(PROBLEMS / "paper_experiment.toml"), "--bound-budget", "1000000"]
+    assert main([*args, "--quiet", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "estimated at about" in err[0] and "--yes" in err[0], err
+    assert time.monotonic() - t0 < 240.0
+    assert not list(out.glob("verification.*"))

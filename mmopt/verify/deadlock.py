@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Iterator
 from typing import Any
 
 import casadi as ca
@@ -146,6 +147,17 @@ def residual_numpy(problem: Problem, b: np.ndarray, s: np.ndarray) -> np.ndarray
     return np.einsum("ni,ni->n", v_b, v_b) / problem.gains.v_max**2 + c**2
 
 
+def path_parameters(problem: Problem, s_samples: int, rng: np.random.Generator) -> Iterator[float]:
+    """The path parameters a deadlock search visits: ``s_samples`` evenly from the start to
+    just short of the end, in a random order, then uniform draws over the same interval for
+    as long as its budget lasts (so that the budget is the work it does, whatever the
+    grid)."""
+    lo, hi = problem.s_start, problem.path.s_end
+    yield from rng.permutation(np.linspace(lo, hi, s_samples, endpoint=False)).tolist()
+    while True:
+        yield float(rng.uniform(lo, hi))
+
+
 def _starts(problem: Problem, s: float, n: int, rng: np.random.Generator) -> np.ndarray:
     r_dg = problem.path.position(s)
     starts = []
@@ -240,8 +252,9 @@ class _Last:
 def search_equilibria(
     problem: Problem, budget: int = 4000, seed: int = 0, s_samples: int = 24, starts: int = 8
 ) -> dict[str, Any]:
-    """Multistart IPOPT for deadlock equilibria; stops at the budget of objective
-    evaluations. Returns candidates, confirmed counterexamples and the cost."""
+    """Multistart IPOPT for deadlock equilibria, ``starts`` starts at each path parameter
+    of :func:`path_parameters`, until the ``budget`` of objective evaluations is spent or
+    five zeros are found. Returns candidates, confirmed counterexamples and the cost."""
     f = residual_function(problem)
     b = ca.SX.sym("b", 2)
     p = ca.SX.sym("p", 3)
@@ -262,12 +275,9 @@ def search_equilibria(
         },
     )
     rng = np.random.default_rng(seed)
-    s_grid = rng.permutation(
-        np.linspace(problem.s_start, problem.path.s_end, s_samples, endpoint=False)
-    )
     evaluations, found, first = 0, [], None
     t0 = time.perf_counter()
-    for s in s_grid:
+    for s in path_parameters(problem, s_samples, rng):
         r_dg = problem.path.position(s)
         for x0 in _starts(problem, s, starts, rng):
             sol = solver(x0=x0, p=r_dg, ubg=REACH_SLACK_MAX(problem) ** 2)
@@ -352,7 +362,8 @@ def baseline_random(problem: Problem, budget: int = 4000, seed: int = 0) -> dict
 
 
 def baseline_annealing(problem: Problem, budget: int = 4000, seed: int = 0) -> dict[str, Any]:
-    """scipy's dual annealing on (b, s), on the numpy laws, with the same budget."""
+    """scipy's dual annealing on (b, s), on the numpy laws, with the same budget of
+    evaluations (its iteration limit raised so that the budget, not the iterations, ends it)."""
     from scipy.optimize import dual_annealing
 
     t0 = time.perf_counter()
@@ -367,7 +378,8 @@ def baseline_annealing(problem: Problem, budget: int = 4000, seed: int = 0) -> d
             hits.append((count["n"], x.copy(), time.perf_counter() - t0))
         return value
 
-    res = dual_annealing(objective, list(zip(lo, hi, strict=True)), maxfun=budget, seed=seed)
+    bounds = list(zip(lo, hi, strict=True))  # its iterations as many as the budget: it is spent
+    res = dual_annealing(objective, bounds, maxiter=budget, maxfun=budget, seed=seed)
     first = next((h for h in hits if replay(problem, h[1][:2], h[1][2])["confirmed"]), None)
     return {
         "method": "dual annealing (scipy)",

@@ -51,7 +51,13 @@ import numpy as np
 
 from mmopt.obstacles import PointObstacle, PolygonObstacle, SegmentObstacle
 from mmopt.problem import Problem
-from mmopt.verify.deadlock import base_command_and_c, replay, replays, search_record
+from mmopt.verify.deadlock import (
+    base_command_and_c,
+    path_parameters,
+    replay,
+    replays,
+    search_record,
+)
 from mmopt.verify.results import Verdict
 
 #: A candidate is an equilibrium when the exact laws give |v_b| below this fraction of V_max.
@@ -372,18 +378,18 @@ def enumerate_regions(problem: Problem, s_samples: int = 1000) -> RegionEnumerat
 def search_by_regions(
     problem: Problem, budget: int = 4000, seed: int = 0, s_samples: int = 1000
 ) -> dict:
-    """The enumeration as a search with a budget: the ``s_samples`` path parameters in a
-    random order (``seed``), each one's candidates checked with the exact laws until one is
-    a deadlock whose replay confirms it. Its cost is counted as the other deadlock searches
-    count theirs: evaluations of the laws at a state (a candidate interval's points each
-    count), not the closed-form arithmetic on the lines; it stops at the budget."""
+    """The enumeration as a search with a budget: the path parameters of
+    :func:`~mmopt.verify.deadlock.path_parameters` (``s_samples`` of them evenly in a
+    random order, ``seed``, then uniform draws), each one's candidates checked with the
+    exact laws until one is a deadlock whose replay confirms it. Its cost is counted as the
+    other deadlock searches count theirs: evaluations of the laws at a state (a candidate
+    interval's points each count), not the closed-form arithmetic on the lines; it stops at
+    the budget."""
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
-    s_grid = rng.permutation(
-        np.linspace(problem.s_start, problem.path.s_end, s_samples, endpoint=False)
-    )
     evaluations, found, confirmed = 0, [], []
-    for s in s_grid:
+    visits = itertools.islice(path_parameters(problem, s_samples, rng), s_samples + budget)
+    for s in visits:  # (at most as many values of s as evaluations: some have no candidate)
         r_dg = problem.path.position(s)
         for cand in candidates_at(problem, r_dg):
             if evaluations >= budget:

@@ -31,12 +31,14 @@ what is not searched yet is listed in every report (``NOT_YET``).
 from __future__ import annotations
 
 import base64
+import inspect
 import io
 import math
 import os
+import sys
 import time
 from collections.abc import Sequence
-from dataclasses import replace
+from dataclasses import fields, replace
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -44,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from mmopt.control.mpc import MPCController
-from mmopt.errors import ConfigError
+from mmopt.errors import ConfigError, MmoptError
 from mmopt.htmlpage import render_page
 from mmopt.io import cell, write_json, write_text
 from mmopt.parallel import Finished, Job, check_workers, run_all
@@ -64,6 +66,7 @@ from mmopt.verify.bounds import PROPERTIES as BOUND_PROPERTIES
 from mmopt.verify.budgets import Budgets
 from mmopt.verify.coverage import coverage
 from mmopt.verify.deadlock import baseline_annealing, baseline_random, search_equilibria
+from mmopt.verify.estimate import estimate, trials
 from mmopt.verify.feasibility import path_feasibility
 from mmopt.verify.mpc_loop import MPC_BATCH, MPC_BUDGET, MPC_ELITE, MPC_SEEDS, bound_rollouts
 from mmopt.verify.qp_loop import HORIZON as QP_ROLLOUT_HORIZON
@@ -451,6 +454,7 @@ def verify(
     progress: bool = False,
     workers: int | None = None,
     scheduler: str | None = None,
+    confirm: bool = False,
 ) -> Verification:
     """Check the properties of the module docstring; write the report files into ``out``.
 
@@ -470,6 +474,11 @@ def verify(
     The searches, a seed each, run in ``workers`` local processes (default: the machine's
     cores; 1: in this process) or on the Dask cluster at ``scheduler``
     (:mod:`mmopt.parallel`); the report is the same either way.
+
+    Raises:
+        MmoptError: counts of :data:`ESTIMATE_ABOVE_DEFAULTS` times the defaults' work or
+            more whose run is estimated above an hour (:mod:`mmopt.verify.estimate`),
+            unless ``confirm``.
     """
     check_workers(workers)
     b = Budgets.of(
@@ -492,6 +501,8 @@ def verify(
     jobs = _jobs(problem, b)
     mpc_seeds, mpc_not_run = _mpc_jobs(problem, jobs, min(seeds, MPC_SEEDS), mpc_budget)
     processes = 1 if workers == 1 or len(jobs) == 1 else (workers or os.cpu_count() or 1)
+    if not confirm:
+        _refuse_if_long(problem, b, jobs, processes, progress)
     done, spent = _run_jobs(jobs, problem.name, workers, scheduler, progress)
     report, counterexamples = _assemble(
         problem, b, done, _feasibility(feas), mpc_seeds, mpc_not_run, t0, spent, processes
@@ -499,6 +510,61 @@ def verify(
     if out is not None:
         _write(out, report, _figure(problem, feas, counterexamples))
     return report
+
+
+#: Counts of this many times their defaults or more are estimated before the verification
+#: starts (:mod:`mmopt.verify.estimate`); the defaults' run is minutes.
+ESTIMATE_ABOVE_DEFAULTS = 4.0
+#: Work estimated above this [s] starts only when asked to (``confirm``, ``--yes``).
+CONFIRM_ABOVE = 3600.0
+
+
+def _all_jobs(problem: Problem, b: Budgets) -> dict[tuple[Any, ...] | str, Job]:
+    """:func:`_jobs` and the MPC loop's (:func:`_mpc_jobs`) at the counts ``b``."""
+    jobs = _jobs(problem, b)
+    _mpc_jobs(problem, jobs, min(b.seeds, MPC_SEEDS), b.mpc_budget)
+    return jobs
+
+
+def _refuse_if_long(
+    problem: Problem,
+    b: Budgets,
+    jobs: dict[tuple[Any, ...] | str, Job],
+    processes: int,
+    progress: bool = False,
+) -> None:
+    """Refuse counts of which one is :data:`ESTIMATE_ABOVE_DEFAULTS` times its default or
+    more, if the verification is estimated above :data:`CONFIRM_ABOVE` (two trials of the
+    same jobs at small counts: :func:`~mmopt.verify.estimate.estimate`)."""
+    given = inspect.signature(verify).parameters  # the defaults: verify's own
+    derived = ("bound_seeds", "trap_seeds")  # (None there: seeds)
+    counts = {f.name: given[f.name].default for f in fields(Budgets) if f.name not in derived}
+    defaults = Budgets.of(counts.pop("seeds"), None, None, **counts)
+    if all(
+        getattr(b, f.name) < ESTIMATE_ABOVE_DEFAULTS * getattr(defaults, f.name)
+        for f in fields(Budgets)
+    ):
+        return
+    if progress:
+        print(
+            f"{problem.name}: timing two trials of the searches first (about a minute)",
+            file=sys.stderr,
+        )
+    small, large = trials(b)
+    pair = (_all_jobs(problem, small), _all_jobs(problem, large))
+    est = estimate(jobs, b, pair, processes, (small, large))
+    if progress:
+        print(
+            f"{problem.name}: estimated at about {est.seconds / 60:.0f} min on "
+            f"{processes} process(es)",
+            file=sys.stderr,
+        )
+    if est.seconds > CONFIRM_ABOVE:
+        raise MmoptError(
+            f"{problem.name}: the verification is estimated at about {est.seconds / 3600:.1f} h on "
+            f"{processes} process(es) (from a trial of its searches at small counts); run it "
+            "with --yes to start it, or with smaller budgets"
+        )
 
 
 def _trap_verdicts(problem: Problem, done: dict[Any, Any], b: Budgets) -> dict[str, TrapVerdict]:

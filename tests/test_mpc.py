@@ -37,14 +37,18 @@ def paper_run(paper):
     return ctrl, trace, compute_metrics(trace, paper)
 
 
-@settings(max_examples=25, deadline=None)
-@given(
+#: The lag tests' cases: a base lag [s], a start velocity and four held commands [m/s].
+lag_cases = given(
     tau=st.sampled_from([0.0, 0.3, 0.5]),
     v0=st.tuples(st.floats(-0.2, 0.2), st.floats(-0.2, 0.2)),
     commands=st.lists(
         st.tuples(st.floats(-0.2, 0.2), st.floats(-0.2, 0.2)), min_size=4, max_size=4
     ),
 )
+
+
+@settings(max_examples=25, deadline=None)
+@lag_cases
 def test_the_lag_response_is_the_plants_base_step(tau, v0, commands):
     """The horizon's base positions (``lag_response``) are the simulator's exact lag step
     (``BaseStep``) under the same held commands, stage by stage."""
@@ -59,13 +63,7 @@ def test_the_lag_response_is_the_plants_base_step(tau, v0, commands):
 
 
 @settings(max_examples=25, deadline=None)
-@given(
-    tau=st.sampled_from([0.0, 0.3, 0.5]),
-    v0=st.tuples(st.floats(-0.2, 0.2), st.floats(-0.2, 0.2)),
-    commands=st.lists(
-        st.tuples(st.floats(-0.2, 0.2), st.floats(-0.2, 0.2)), min_size=4, max_size=4
-    ),
-)
+@lag_cases
 def test_the_midpoints_are_the_plants_base_half_way_through_each_stage(tau, v0, commands):
     """``lag_midpoints``: the simulator's lag step (``BaseStep``) half a stage on from
     each stage's start, the stage's command held."""

@@ -476,9 +476,9 @@ def verify(
     (:mod:`mmopt.parallel`); the report is the same either way.
 
     Raises:
-        MmoptError: counts of :data:`ESTIMATE_ABOVE_DEFAULTS` times the defaults' work or
-            more whose run is estimated above an hour (:mod:`mmopt.verify.estimate`),
-            unless ``confirm``.
+        MmoptError: a count of :data:`ESTIMATE_ABOVE_DEFAULTS` times its default or more
+            and the run estimated above an hour (:mod:`mmopt.verify.estimate`), unless
+            ``confirm``.
     """
     check_workers(workers)
     b = Budgets.of(
@@ -562,7 +562,7 @@ def _refuse_if_long(
     if est.seconds > CONFIRM_ABOVE:
         raise MmoptError(
             f"{problem.name}: the verification is estimated at about {est.seconds / 3600:.1f} h on "
-            f"{processes} process(es) (from a trial of its searches at small counts); run it "
+            f"{processes} process(es) (from two trials of its searches at small counts); run it "
             "with --yes to start it, or with smaller budgets"
         )
 

@@ -691,9 +691,9 @@ def test_a_trap_rollout_stopped_once_past_the_threshold_decides_as_the_whole_one
     keep = admissible(problem, s0, b0)
     s0, b0 = s0[keep], b0[keep]
     cases = CaseStack.repeat(problem, len(s0))
-    whole = rollout(cases, IDEAL_RATES, s0, b0)
+    whole = rollout(cases, IDEAL_RATES, s0, b0).arc
     stop_at = 50 * TRAP_FRACTION / score(cases, s0, np.ones(len(s0)))  # a higher bar: both sides
-    stopped = rollout(cases, IDEAL_RATES, s0, b0, stop_at=stop_at)
+    stopped = rollout(cases, IDEAL_RATES, s0, b0, stop_at=stop_at).arc
     below = whole < stop_at
     assert below.any() and (~below).any()
     np.testing.assert_array_equal(stopped[below], whole[below])
@@ -728,6 +728,89 @@ def test_a_search_is_charged_up_to_the_sample_it_stops_at_in_the_order_drawn():
     settings = CrossEntropy(batch=100, uniform=True, count_rejected=False, max_draws=5)
     out = minimise(problem, 1000, 0, settings, admit, evaluate, 0.0, confirm)
     assert out.found["evaluations"] == 32
+
+
+def test_the_trap_search_follows_its_rollouts_into_the_trap_random_does_not():
+    """From where its first round's slowest rollouts ended, the next round starts in the
+    trap the loop ran into: on both trap faults a median of at most 30 rollouts over
+    seeds 0-4, where the same search without following spends more than its 100-rollout
+    first round (the positive control: following is what finds it), and random, same
+    prior more than 500."""
+    from mmopt.verify.trap import search_traps_together
+
+    seeds = range(5)
+
+    def median(out, method):
+        return np.median([out[method, k]["evaluations"] for k in seeds])
+
+    for name in ("infeasible_path", "fault_capped_sum_trap"):
+        problem = load_problem(PROBLEMS / f"{name}.toml")
+        found = search_traps_together(problem, 3000, seeds, IDEAL_RATES)
+        alone = search_traps_together(
+            problem, 3000, seeds, IDEAL_RATES, ["cross-entropy"], follow=0, opening=None
+        )
+        assert all(found["cross-entropy", k]["counterexample"] for k in seeds), name
+        assert median(found, "cross-entropy") <= 30, name
+        assert median(alone, "cross-entropy") > 100, name
+        assert median(found, "random") > 500, name
+
+
+def test_a_search_follows_its_slowest_rollouts_end_states():
+    """The round after a followed one starts with the end states of its lowest-ranked
+    rollouts, in rank order, their other coordinates kept; then the rest of the round."""
+    from mmopt.verify.search import CrossEntropy, Evaluation, minimise, successor_samples
+    from mmopt.verify.states import samples, states
+
+    problem = load_problem(PROBLEMS / "paper_experiment.toml")
+    rounds = []
+
+    def evaluate(batch):
+        rounds.append(batch)
+        rank = np.arange(len(batch.s0), 0, -1, dtype=float)  # the last drawn lowest
+        s_end = np.minimum(batch.s0 + 0.1, problem.path.s_end)
+        ends = successor_samples(batch, s_end, batch.b0 + 0.05)
+        return Evaluation(rank, rank, None, ends)
+
+    settings = CrossEntropy(batch=12, elite=4, follow=3, opening=6)
+    minimise(problem, 30, 0, settings, lambda c, s, b: np.ones(len(s), bool), evaluate, -1.0,
+             lambda b, ks, d: [None] * len(ks))  # fmt: skip
+    first, second = rounds[0], rounds[1]
+    assert len(first.s0) == 6 and len(second.s0) == 12
+    last = [5, 4, 3]
+    s_end = np.minimum(first.s0[last] + 0.1, problem.path.s_end)
+    np.testing.assert_allclose(second.s0[:3], s_end)
+    np.testing.assert_allclose(second.b0[:3], first.b0[last] + 0.05, atol=1e-12)
+    # the samples of states are states' inverse
+    x = samples(problem, *states(problem, first.x))
+    np.testing.assert_allclose(states(problem, x)[1], first.b0, atol=1e-12)
+
+
+def test_a_search_is_charged_the_simulated_time_its_rollouts_ran():
+    """Two searches in one closed loop: the one whose rollouts the measure says ran a
+    ninth as long is charged a ninth of the other's seconds for it."""
+    from mmopt.verify.search import CrossEntropy, Evaluation, Minimisation, minimise_together
+
+    problem = load_problem(PROBLEMS / "paper_experiment.toml")
+
+    def measure(cases, s0, b0, gripper, stop_above=None):
+        time.sleep(0.2)
+        return {"simulated": np.where(np.isfinite(stop_above), 1.0, 9.0)}
+
+    def judge(batch, measured):
+        return Evaluation(np.ones(len(batch.s0)), np.ones(len(batch.s0)))
+
+    searches = [
+        (
+            Minimisation(
+                problem, 50, seed, CrossEntropy(batch=50, uniform=True, stop_above=stop),
+                lambda c, s, b: np.ones(len(s), bool), -1.0, lambda b, ks, d: [None] * len(ks),
+            ),
+            judge,
+        )
+        for seed, stop in ((0, 0.5), (1, None))
+    ]  # fmt: skip
+    short, long = minimise_together(searches, measure)
+    assert long.seconds / short.seconds == pytest.approx(9.0, rel=0.05)
 
 
 def test_the_obstacle_bounds_search_and_random_with_its_prior_start_near_r_l_uniform_does_not():

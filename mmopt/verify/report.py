@@ -309,8 +309,10 @@ def _trap_verdict(
         shooting=t_shots,
         ratios=ratios,
         prior="uniform over the admissible initial states (and the ranges): the "
-        "cross-entropy search's first round and restarts and multiple shooting's starts "
-        "are drawn so, so uniform random initial states are also random, same prior",
+        "cross-entropy search's first round and restarts are drawn so (its later rounds "
+        "start where its slowest rollouts ended, and from its refitted Gaussian), as are "
+        "multiple shooting's starts, so uniform random initial states are also random, "
+        "same prior",
     )
 
 

@@ -193,14 +193,19 @@ class Replays:
 
 class Progress:
     """How far each rollout's reference moved along the path [m of arc]: ``s_dot |r'(s)|``
-    summed over the arm ticks, the Euler step the loop takes."""
+    summed over the arm ticks, the Euler step the loop takes; and where each was at its
+    last arm tick: ``s`` (N,) and the base ``b`` (N, 2) [m]."""
 
     def __init__(self, n: int) -> None:
         self.arc = np.zeros(n)
+        self.s = np.full(n, np.nan)
+        self.b = np.full((n, 2), np.nan)
+        self.simulated = np.zeros(n)  # [s] each ran (set by whoever runs the loop)
 
     def tick(self, tick: Tick) -> None:
         speed = np.linalg.norm(tick.cases.path.derivative(tick.s), axis=-1)
         self.arc[tick.idx] += tick.arm.s_dot * speed / tick.cases.arm_hz
+        self.s[tick.idx], self.b[tick.idx] = tick.arm.s_next, tick.b
 
     def finish(self, finish: Finish) -> None:
         pass

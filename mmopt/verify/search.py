@@ -19,9 +19,11 @@ search that stops on a counterexample is charged the samples drawn up to it, as 
 drew and rolled out one sample at a time would be (the refits come between rounds either
 way). The baselines are counted the same way, and draws outside a focus count for neither.
 Wall-clock seconds are charged the same way: each search its own drawing, refits and
-confirmations, and its share of every closed loop it took part in (the round's rollouts
-and replays, by its share of their cases; a round it stopped in, up to the sample it
-stopped at), so that a search is charged what it would have spent in batches of its own.
+confirmations, and its share of every closed loop it took part in (the round's rollouts,
+by its share of the time their cases were simulated where the measure reports it, a
+rollout stopped early costing less, else of their cases; the replays by its share of
+their starts; a round it stopped in, up to the sample it stopped at), so that a search
+is charged what it would have spent in batches of its own.
 
 The searches differ only in what they evaluate and confirm (:mod:`.trap`, :mod:`.bounds`,
 :mod:`.qp_loop`) and in their :class:`CrossEntropy` settings.
@@ -42,6 +44,7 @@ from mmopt.errors import ConfigError
 from mmopt.problem import Problem
 from mmopt.sim.cases import CaseStack
 from mmopt.verify import coverage
+from mmopt.verify.states import samples as states_samples
 from mmopt.verify.states import states
 
 
@@ -69,17 +72,38 @@ def _sample(
     """Initial states (n, 3 + extra [+ 3]): (s0, radius, angle) of the base about the
     desired gripper, ``extra`` coordinates in [0, 1] (parameter ranges, :mod:`.ranges`),
     and with ``gripper`` the gripper's offset per axis in [-1, 1]."""
+    lo, hi = _box(problem, extra, gripper)
+    if mean is None or cov is None:
+        x = rng.uniform(lo, hi, (n, len(lo)))
+    else:
+        x = rng.multivariate_normal(mean, cov, n)
+    return np.clip(x, lo, hi)
+
+
+def _box(problem: Problem, extra: int, gripper: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The samples' bounds, low and high (:func:`_sample`)."""
     g = 3 if gripper else 0
     lo = np.r_[problem.s_start, problem.bands.r_min, -math.pi, np.zeros(extra), -np.ones(g)]
     # s0 short of the path's end: a start there is no problem (start.s < s_end), and a
     # refitted Gaussian clipped to the box would put samples exactly on it
     s_top = np.nextafter(problem.path.s_end, -np.inf)
     hi = np.r_[s_top, problem.bands.r_max, math.pi, np.ones(extra), np.ones(g)]
-    if mean is None or cov is None:
-        x = rng.uniform(lo, hi, (n, len(lo)))
-    else:
-        x = rng.multivariate_normal(mean, cov, n)
-    return np.clip(x, lo, hi)
+    return lo, hi
+
+
+def successor_samples(batch: Batch, s: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The samples (n, dims) of the states (s, b) the batch's rollouts ended in, each
+    with its own sample's other coordinates (its ranges' values, its gripper offset),
+    clipped to the samples' box; a row of NaN where a rollout reached the path's end or
+    has no end state (:attr:`Evaluation.successors`)."""
+    p, x = batch.problem, batch.x
+    ok = np.isfinite(s) & np.isfinite(b).all(axis=1) & (s < p.path.s_end)
+    out = np.full(x.shape, np.nan)
+    if ok.any():
+        lo, hi = _box(p, batch.extra, x.shape[1] > 3 + batch.extra)
+        ends = np.c_[states_samples(p, s[ok], b[ok]), x[ok, 3:]]
+        out[ok] = np.clip(ends, lo, hi)
+    return out
 
 
 #: Floor on the refitted covariance of (s0, radius, angle), so the search never collapses.
@@ -120,6 +144,12 @@ class CrossEntropy:
             may stop (the measure's ``stop_above``); None: every rollout runs its horizon.
             The random baseline, which asks only whether a sample ends below the
             threshold, of an objective that never goes back (the trap search's progress).
+        follow: Samples of each round after the first drawn from where the last round's
+            lowest-ranked rollouts ended (their :attr:`Evaluation.successors`), the rest
+            as without: a search that follows the loop's own flow towards what it seeks
+            (a trap the loop runs into). 0: none.
+        opening: Samples of the first round, and of the first after each restart (None:
+            ``batch``): a small opening round lets the followed samples come early.
     """
 
     batch: int = 100
@@ -135,6 +165,8 @@ class CrossEntropy:
     ranges: bool = True
     gripper_offset: float = 0.0
     stop_above: float | None = None
+    follow: int = 0
+    opening: int | None = None
 
 
 @dataclass(frozen=True)
@@ -205,12 +237,15 @@ class Outcome:
 
 class Evaluation(NamedTuple):
     """One round's evaluation: the ``objective`` is compared with the threshold, the
-    ``rank`` (often the same array) orders the samples for the refit, and ``detail`` is
-    whatever the search's ``confirm`` needs besides (the rollouts' progress, say)."""
+    ``rank`` (often the same array) orders the samples for the refit, ``detail`` is
+    whatever the search's ``confirm`` needs besides (the rollouts' progress, say), and
+    ``successors`` (n, dims), where given, the sample of the state each rollout ended in
+    (a row of NaN where none: :attr:`CrossEntropy.follow`)."""
 
     objective: np.ndarray
     rank: np.ndarray
     detail: Any = None
+    successors: np.ndarray | None = None
 
 
 Evaluate = Callable[[Batch], Evaluation]
@@ -339,6 +374,7 @@ class Minimisation:
         self.cov: np.ndarray | None = None
         self.used = self.drawn = self.fits = self.stale = 0
         self.best = self.run_best = math.inf
+        self.successors: np.ndarray | None = None  # the next round's followed samples
         self.found: dict[str, Any] | None = None
         self.tried = np.zeros(coverage.CELLS, dtype=bool)
         self.done = False
@@ -364,7 +400,10 @@ class Minimisation:
             if cfg.restart_every is not None and self.fits == cfg.restart_every:
                 self.mean = self.cov = None
                 self.fits = 0
-            n = min(cfg.batch, self.budget - self.used) if cfg.count_rejected else cfg.batch
+            size = cfg.batch
+            if cfg.opening is not None and self.mean is None and self.successors is None:
+                size = cfg.opening
+            n = min(size, self.budget - self.used) if cfg.count_rejected else size
             x, s0, b0, cases = self._draw(n)
             gripper = None
             if cfg.gripper_offset > 0.0:
@@ -396,6 +435,21 @@ class Minimisation:
         from the refitted Gaussian, a share :attr:`CrossEntropy.explore` from the
         proposal; or, at the start and after a restart, from the proposal alone
         (:meth:`_proposal`)."""
+        followed = self.successors[:n] if self.successors is not None else None
+        self.successors = None
+        if followed is not None and len(followed):
+            n -= len(followed)
+            parts = [self._starts(followed)] + ([self._fresh(n)] if n else [])
+            return (
+                np.vstack([p[0] for p in parts]),
+                np.concatenate([p[1] for p in parts]),
+                np.vstack([p[2] for p in parts]),
+                CaseStack.concat([p[3] for p in parts]),
+            )
+        return self._fresh(n)
+
+    def _fresh(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, CaseStack]:
+        """:meth:`_draw`'s ``n`` samples other than the followed ones."""
         if self.mean is None:
             return self._proposal(n)
         wide = round(self.cfg.explore * n)
@@ -455,7 +509,7 @@ class Minimisation:
     def _take(self, batch: Batch, evaluation: Evaluation) -> float:
         """:meth:`take`'s work; the share of the round's samples the search is charged."""
         cfg = self.cfg
-        objective, rank, detail = evaluation
+        objective, rank, detail, _ = evaluation
         self.tried |= coverage.visited(self.problem, batch.x[:, :3])
         self.best = min(self.best, float(np.min(objective)))
         ks = self.candidates(objective)
@@ -468,6 +522,11 @@ class Minimisation:
                 return (k + 1) / len(batch.s0)
         if cfg.uniform:
             return 1.0
+        if cfg.follow and evaluation.successors is not None:
+            nxt = evaluation.successors
+            order = [k for k in np.argsort(rank, kind="stable") if np.isfinite(rank[k])]
+            order = [k for k in order if np.isfinite(nxt[k]).all()][: cfg.follow]
+            self.successors = nxt[order] if order else None
         if cfg.stall_batches is not None:
             low = float(np.min(rank))
             self.stale = 0 if low < self.run_best - cfg.stall_gain else self.stale + 1
@@ -555,10 +614,15 @@ def minimise_together(
             gripper,
             **extra,
         )
+        spent = time.perf_counter() - t0
         ends = np.cumsum([0] + [len(b.s0) for b in unique])
-        # each search charged its batch's share of the loop: what it would pay alone
-        seconds = {i: (time.perf_counter() - t0) * len(b.s0) / ends[-1] for i, b in batches.items()}
         where = {key: slice(ends[j], ends[j + 1]) for j, key in enumerate(first)}
+        # each search charged its batch's share of the loop, what it would pay alone: by
+        # the simulated time its cases ran where the measure says (a rollout stopped early
+        # costs less), else by its cases
+        weight = measured.get("simulated", np.ones(ends[-1]))
+        total = max(float(np.sum(weight)), 1e-300)
+        seconds = {i: spent * float(np.sum(weight[where[keys[i]]])) / total for i in batches}
         judged = {
             i: searches[i][1](b, {k: v[where[keys[i]]] for k, v in measured.items()})
             for i, b in batches.items()
@@ -604,7 +668,7 @@ def evaluate_starts(
     t0 = time.perf_counter()
     x = state_samples(problem, s0, b0)
     batch = Batch(x, s0, b0, problem, CaseStack.repeat(problem, len(s0)), gripper)
-    objective, _, detail = evaluate(batch)
+    objective, _, detail, _ = evaluate(batch)
     k = int(np.argmin(objective))
     found = None
     if objective[k] < threshold:

@@ -10,9 +10,12 @@ the desired point.
 The closed loop is rolled out for many initial states at once, in each of the loops the
 verifier covers (:mod:`mmopt.verify.rollouts`: the problem's rates, ideal rates). The
 search is the cross-entropy method (sample, keep the elite with the least progress, refit
-a Gaussian, repeat), a standard falsification optimiser; the baseline is uniform random
-sampling with the same budget of rollouts, which is also the baseline with the search's
-prior ("random, same prior": the search's first round and every restart are uniform). A
+a Gaussian, repeat), a standard falsification optimiser, that also follows the loop: each
+round after a small first one starts :data:`FOLLOW` rollouts where the last round's
+slowest ended (a trap the closed loop runs into lies on its own flow, as trajectory
+splitting exploits in rare-event simulation). The baseline is uniform random sampling
+with the same budget of rollouts, which is also the baseline with the search's prior
+("random, same prior": the search's first round and every restart are uniform). A
 candidate counts only when its replay (one run of the same loop, started there) shows it:
 progress below ``TRAP_FRACTION`` of what the horizon allows, s short of its end.
 
@@ -56,6 +59,7 @@ from mmopt.verify.search import (
     candidate_starts,
     check_methods,
     minimise_together,
+    successor_samples,
 )
 from mmopt.verify.states import admissible
 
@@ -65,6 +69,12 @@ STEP = 1.0 / IDEAL_SEARCH_HZ
 #: A rollout is trapped when its progress along the path over the horizon is below this
 #: fraction of what the horizon allows (v0 T, or the path left if less: see ``score``).
 TRAP_FRACTION = 0.01
+#: The cross-entropy search's rounds after the first start this many rollouts where the
+#: last round's slowest ended (:attr:`~mmopt.verify.search.CrossEntropy.follow`): a trap
+#: the closed loop runs into is found from the states it runs through.
+FOLLOW = 15
+#: The cross-entropy search's first round, and its first after each restart [rollouts].
+OPENING = 20
 
 
 def rollout(
@@ -74,12 +84,14 @@ def rollout(
     b0: np.ndarray,
     horizon: float = HORIZON,
     stop_at: np.ndarray | None = None,
-) -> np.ndarray:
-    """Progress along the path [m of arc] of N rollouts of ``loop`` from (s0, b0), the
-    gripper on the desired point, case k in ``cases``' (stacked problems); inf where the
-    arm cannot take the start (not a state the loop can be in). With ``stop_at`` (N,) [m],
-    a rollout stops once its progress reaches its own: progress never goes back (s_dot >=
-    0), so whether it ends below stays known, and its value is then that far."""
+) -> Progress:
+    """N rollouts of ``loop`` from (s0, b0), the gripper on the desired point, case k in
+    ``cases``' (stacked problems): their progress along the path (``arc`` [m of arc], inf
+    where the arm cannot take the start: not a state the loop can be in), the state each
+    ended in (``s``, ``b``: NaN where it never ran) and how long each ran (``simulated``
+    [s], 0 where it never ran). With ``stop_at`` (N,) [m], a rollout stops once its
+    progress reaches its own: progress never goes back (s_dot >= 0), so whether it ends
+    below stays known, and its value is then that far."""
     progress = Progress(len(s0))
     until = None
     if stop_at is not None:
@@ -88,7 +100,9 @@ def rollout(
             return progress.arc[tick.idx] >= stop_at[tick.idx]
 
     end = run_rollouts(cases, loop, s0, b0, horizon, [progress], until=until)
-    return np.where(end.reachable, progress.arc, np.inf)
+    progress.arc = np.where(end.reachable, progress.arc, np.inf)
+    progress.simulated = np.where(end.reachable, end.t_final, 0.0)
+    return progress
 
 
 def _remaining(path: Path, s0: np.ndarray) -> np.ndarray:
@@ -190,7 +204,8 @@ def _trap_search(
     def judge(batch: Batch, measured: dict[str, np.ndarray]) -> Evaluation:
         progress = measured["progress"]
         scores = score(batch.cases, batch.s0, progress)
-        return Evaluation(scores, scores, progress)
+        ends = successor_samples(batch, measured["end_s"], measured["end_b"])
+        return Evaluation(scores, scores, progress, ends)
 
     def one(batch: Batch, k: int, progress: np.ndarray) -> dict[str, Any] | None:
         rep = replay(batch.sample_problem(k), loop, float(batch.s0[k]), batch.b0[k])
@@ -236,7 +251,13 @@ def measure(loop: Loop) -> Measure:
         stop_at = None
         if stop_above is not None:  # the progress whose score is stop_above
             stop_at = stop_above / score(cases, s0, np.ones(len(s0)))
-        return {"progress": rollout(cases, loop, s0, b0, stop_at=stop_at)}
+        ends = rollout(cases, loop, s0, b0, stop_at=stop_at)
+        return {
+            "progress": ends.arc,
+            "end_s": ends.s,
+            "end_b": ends.b,
+            "simulated": ends.simulated,
+        }
 
     return run
 
@@ -251,6 +272,8 @@ def search_traps_together(
     elite: int = 10,
     rounds: int = 5,
     random_seeds: Sequence[int] | None = None,
+    follow: int = FOLLOW,
+    opening: int | None = OPENING,
 ) -> dict[tuple[str, int], dict[str, Any]]:
     """The trap searches by each method and seed, in step
     (:func:`~mmopt.verify.search.minimise_together`: one closed loop a round), by
@@ -258,7 +281,9 @@ def search_traps_together(
     (:func:`baseline_traps`), the random baseline over ``random_seeds`` if given (else
     ``seeds``). Each result is what the search gives alone."""
     settings = {
-        "cross-entropy": CrossEntropy(batch=batch, elite=elite, restart_every=rounds),
+        "cross-entropy": CrossEntropy(
+            batch=batch, elite=elite, restart_every=rounds, follow=follow, opening=opening
+        ),
         # the baseline asks only whether a rollout ends below the threshold: its rollouts
         # stop once they pass it (their best_score is then capped there)
         "random": CrossEntropy(uniform=True, stop_above=TRAP_FRACTION),

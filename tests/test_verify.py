@@ -813,6 +813,38 @@ def test_a_search_is_charged_the_simulated_time_its_rollouts_ran():
     assert long.seconds / short.seconds == pytest.approx(9.0, rel=0.05)
 
 
+def test_a_search_is_charged_the_replays_it_read_up_to_its_first_confirmed():
+    """A round's candidates are replayed together ahead; a search that stops at its first
+    candidate is charged that one replay, one that confirms none all three."""
+    from mmopt.verify.search import CrossEntropy, Evaluation, Minimisation, minimise_together
+
+    problem = load_problem(PROBLEMS / "paper_experiment.toml")
+
+    def measure(cases, s0, b0, gripper, stop_above=None):
+        return {}
+
+    def judge(batch, measured):
+        objective = np.ones(len(batch.s0))
+        objective[:3] = -1.0  # three candidates each round
+        return Evaluation(objective, objective)
+
+    def prefetch(pending):
+        time.sleep(0.06 * sum(len(ks) for _, ks in pending))  # 0.06 s a replay
+
+    def search(seed, confirmed):
+        return Minimisation(
+            problem, 10, seed, CrossEntropy(batch=10, uniform=True),
+            lambda c, s, b: np.ones(len(s), bool), 0.0,
+            lambda b, ks, d: [{"k": k} if confirmed else None for k in ks],
+        )  # fmt: skip
+
+    stops, reads_all = minimise_together([(search(0, True), judge), (search(1, False), judge)],
+                                         measure, prefetch)  # fmt: skip
+    assert stops.found is not None and reads_all.found is None
+    assert stops.seconds == pytest.approx(0.06, abs=0.03)
+    assert reads_all.seconds == pytest.approx(0.18, abs=0.03)
+
+
 def test_the_obstacle_bounds_search_and_random_with_its_prior_start_near_r_l_uniform_does_not():
     from mmopt.obstacles import obstacle_behaviour
     from mmopt.verify.bounds import FOCUS_WIDTH, _minimisation

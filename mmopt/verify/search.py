@@ -21,9 +21,10 @@ way). The baselines are counted the same way, and draws outside a focus count fo
 Wall-clock seconds are charged the same way: each search its own drawing, refits and
 confirmations, and its share of every closed loop it took part in (the round's rollouts,
 by its share of the time their cases were simulated where the measure reports it, a
-rollout stopped early costing less, else of their cases; the replays by its share of
-their starts; a round it stopped in, up to the sample it stopped at), so that a search
-is charged what it would have spent in batches of its own.
+rollout stopped early costing less, else of their cases; the replays it read, up to its
+first confirmed, by their share of the starts replayed; a round it stopped in, up to the
+sample it stopped at), so that a search is charged what it would have spent in batches
+of its own.
 
 The searches differ only in what they evaluate and confirm (:mod:`.trap`, :mod:`.bounds`,
 :mod:`.qp_loop`) and in their :class:`CrossEntropy` settings.
@@ -496,32 +497,45 @@ class Minimisation:
         most :data:`CONFIRM_PER_ROUND`."""
         return np.flatnonzero(objective < self.threshold)[:CONFIRM_PER_ROUND].tolist()
 
-    def take(self, batch: Batch, evaluation: Evaluation, seconds: float = 0.0) -> None:
+    def take(
+        self, batch: Batch, evaluation: Evaluation, seconds: float = 0.0, per_replay: float = 0.0
+    ) -> None:
         """The round's evaluation: replay the samples below the threshold, in the order they
         were drawn (at most :data:`CONFIRM_PER_ROUND`), the search ending on the first
         confirmed, charged up to that sample (:attr:`Batch.position`: what a search drawing
         one sample at a time would have spent); then refit, restart or go on. ``seconds``:
-        its share of the round's closed loops (module docstring), charged likewise."""
+        its share of the round's closed loops (module docstring), charged likewise;
+        ``per_replay``: a replay's share of the loop that ran them ahead, charged for each
+        replay up to the first confirmed."""
         t0 = time.perf_counter()
-        share = self._take(batch, evaluation)
-        self.seconds += time.perf_counter() - t0 + seconds * share
+        share, replays = self._take(batch, evaluation)
+        self.seconds += time.perf_counter() - t0 + seconds * share + per_replay * replays
 
-    def _take(self, batch: Batch, evaluation: Evaluation) -> float:
-        """:meth:`take`'s work; the share of the round's samples the search is charged."""
-        cfg = self.cfg
-        objective, rank, detail, _ = evaluation
+    def _take(self, batch: Batch, evaluation: Evaluation) -> tuple[float, int]:
+        """:meth:`take`'s work: the share of the round's samples the search is charged,
+        and the replays it read."""
+        objective, _, detail, _ = evaluation
         self.tried |= coverage.visited(self.problem, batch.x[:, :3])
         self.best = min(self.best, float(np.min(objective)))
         ks = self.candidates(objective)
-        for k, found in zip(ks, self.confirm(batch, ks, detail) if ks else (), strict=True):
+        confirmed = self.confirm(batch, ks, detail) if ks else ()
+        for j, (k, found) in enumerate(zip(ks, confirmed, strict=True)):
             if found is not None:
                 if batch.position is not None:
                     self.used = int(batch.position[k])
                 found["evaluations"] = self.used
                 self.found, self.done = found, True
-                return (k + 1) / len(batch.s0)
+                return (k + 1) / len(batch.s0), j + 1
+        self._refit(batch, evaluation)
+        return 1.0, len(ks)
+
+    def _refit(self, batch: Batch, evaluation: Evaluation) -> None:
+        """After a round without a confirmed sample: the followed samples, the restart or
+        the refit."""
+        cfg = self.cfg
+        rank = evaluation.rank
         if cfg.uniform:
-            return 1.0
+            return
         if cfg.follow and evaluation.successors is not None:
             nxt = evaluation.successors
             order = [k for k in np.argsort(rank, kind="stable") if np.isfinite(rank[k])]
@@ -534,11 +548,10 @@ class Minimisation:
             if self.stale >= cfg.stall_batches:  # settled on a near miss: start afresh
                 self.mean = self.cov = None
                 self.run_best, self.stale = math.inf, 0
-                return 1.0
+                return
         if np.isfinite(rank).sum() >= cfg.elite:
             self.mean, self.cov = refit(batch.x, rank, cfg.elite)
             self.fits += 1
-        return 1.0
 
     def outcome(self) -> Outcome:
         """What the search spent and found."""
@@ -627,6 +640,7 @@ def minimise_together(
             i: searches[i][1](b, {k: v[where[keys[i]]] for k, v in measured.items()})
             for i, b in batches.items()
         }
+        per_start = 0.0
         if prefetch is not None:
             asked = {i: searches[i][0].candidates(judged[i].objective) for i in batches}
             asks = {i: ks for i, ks in asked.items() if ks}
@@ -634,10 +648,8 @@ def minimise_together(
                 t0 = time.perf_counter()
                 prefetch([(batches[i], ks) for i, ks in asks.items()])
                 per_start = (time.perf_counter() - t0) / sum(map(len, asks.values()))
-                for i, ks in asks.items():  # the replays by their share of the starts
-                    seconds[i] += per_start * len(ks)
-        for i, b in batches.items():
-            searches[i][0].take(b, judged[i], seconds[i])
+        for i, b in batches.items():  # the replays by their share of the starts
+            searches[i][0].take(b, judged[i], seconds[i], per_start)
     return [search.outcome() for search, _ in searches]
 
 

@@ -702,11 +702,13 @@ def _against_same_prior(checked: Verification) -> str:
     where, best = max(ratios, key=lambda wr: min(wr[1].value or 0.0, wr[1].seconds or 0.0))
     at = "at least " if best.lower_bound else ""
     met = [w for w, r in ratios if r.reaches(AIM)]
+    half = [w for w, r in ratios if r.reaches_in_rollouts_only(AIM)]
     return (
         f"against random, same prior: best {at}{best.value:.3g}x in rollouts, {at}"
         + ("-" if best.seconds is None else f"{best.seconds:.3g}x")
         + f" in seconds ({best.method}, {where}); the {AIM:g}x aim in both units "
         + (f"reached by {', '.join(met)}" if met else "not reached")
+        + (f" (in rollouts only: {', '.join(half)})" if half else "")
     )
 
 

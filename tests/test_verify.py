@@ -672,7 +672,9 @@ def test_the_ratio_to_random_is_over_every_seed_and_a_lower_bound_where_random_f
     rand = summary([2000, 2000, 2000])
     r = Ratio.of(dear, rand)
     assert r.value == 20.0 and r.seconds == 40.0 and r.reaches(10.0)
-    assert not Ratio.of(replace(dear, seconds_to_first=(500.0,) * 3), rand).reaches(10.0)
+    assert not r.reaches_in_rollouts_only(10.0)
+    slow = Ratio.of(replace(dear, seconds_to_first=(500.0,) * 3), rand)
+    assert not slow.reaches(10.0) and slow.reaches_in_rollouts_only(10.0)
     # ARCH-COMP's mean and median over the successes only
     mixed = summary([100, 300, None])
     assert mixed.mean_to_first() == 200.0 and mixed.median_to_first("seconds") == 200.0

@@ -1094,6 +1094,15 @@ def _aim_lines(r: Verification) -> list[str]:
         else f"Not reached: no search is {AIM:g}x cheaper than random, same prior, in both units "
         "on this problem.",
     ]
+    half = [f"{w} ({x.method})" for w, x in ratios if x.reaches_in_rollouts_only(AIM)]
+    if half:
+        lines += [
+            "",
+            f"{AIM:g}x or more in rollout-equivalents but not in seconds: {'; '.join(half)}. "
+            "The seconds are each search's share of the closed loops it ran in, by the "
+            "simulated time of its rollouts; random's trap rollouts stop once past the "
+            "threshold, so each costs a fraction of one run over the whole horizon.",
+        ]
     return lines
 
 

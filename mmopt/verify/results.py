@@ -416,6 +416,10 @@ class Ratio:
         """Whether the ratio is at least ``aim`` in both units."""
         return all(v is not None and v >= aim for v in (self.value, self.seconds))
 
+    def reaches_in_rollouts_only(self, aim: float) -> bool:
+        """Whether the ratio is at least ``aim`` in rollout-equivalents but not in seconds."""
+        return self.value is not None and self.value >= aim and not self.reaches(aim)
+
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 

@@ -71,6 +71,21 @@ class Finished:
 Executor = Callable[[Sequence[Job]], Generator[Finished, None, None]]
 
 
+def fit_cost(times: tuple[float, float], works: tuple[float, float]) -> tuple[float, float]:
+    """The fixed cost ``a`` [s] and the cost per unit of work ``b`` [s] of two trials'
+    ``times`` at ``works`` (both at least 0), the line ``a + b W`` through them (a fixed
+    cost, a cost per unit: the sweeps' and the verifier's estimates). At the same work, ``a``
+    is the first's time and ``b`` 0; where the larger trial is no slower, ``b`` is its time
+    over its work and ``a`` 0: the time scaled, leaning high."""
+    (t1, t2), (w1, w2) = times, works
+    if w2 <= w1:
+        return t1, 0.0
+    b = (t2 - t1) / (w2 - w1)
+    if b <= 0.0:
+        return 0.0, t2 / w2
+    return max(t1 - b * w1, 0.0), b
+
+
 def _timed(job: Job) -> tuple[Any, float]:
     t0 = time.perf_counter()
     value = job()

@@ -1058,11 +1058,11 @@ def test_every_job_of_the_verifier_has_its_work_counted():
 
 
 def test_the_estimates_fit_recovers_a_line_and_leans_high_where_it_cannot():
-    from mmopt.verify.estimate import fit
+    from mmopt.parallel import fit_cost
 
-    assert fit((3.0 + 2.0 * 10, 3.0 + 2.0 * 40), (10, 40)) == pytest.approx((3.0, 2.0))
-    assert fit((5.0, 4.0), (10, 40)) == (0.0, 0.1)  # no slope: the larger trial scaled
-    assert fit((5.0, 6.0), (10, 10)) == (5.0, 0.0)  # the same work: a fixed cost
+    assert fit_cost((3.0 + 2.0 * 10, 3.0 + 2.0 * 40), (10, 40)) == pytest.approx((3.0, 2.0))
+    assert fit_cost((5.0, 4.0), (10, 40)) == (0.0, 0.1)  # no slope: the larger trial scaled
+    assert fit_cost((5.0, 6.0), (10, 10)) == (5.0, 0.0)  # the same work: a fixed cost
 
 
 @pytest.mark.parametrize("search", ["equilibria", "regions", "annealing"])

@@ -33,7 +33,7 @@ import pandas as pd
 
 from mmopt.control.factory import make_controller
 from mmopt.errors import ConfigError, MmoptError, SweepIncomplete
-from mmopt.parallel import Job, check_scheduler, check_workers, executor
+from mmopt.parallel import Job, check_scheduler, check_workers, executor, fit_cost
 from mmopt.sim import simulate
 from mmopt.sim.batch import family_key, simulate_batch
 from mmopt.sim.metrics import compute_metrics
@@ -161,8 +161,7 @@ def estimate_seconds(sweep: Sweep, cases: list[int], workers: int) -> float | No
     if len(runs) < len(tried):
         return None
     (n1, t1, t_max), (n2, t2, _) = runs[0], runs[-1]
-    b = max((t2 - t1) / (n2 - n1), 0.0) if n2 > n1 else t2 / n2
-    a = max(t1 - b * n1, 0.0)
+    a, b = fit_cost((t1, t2), (n1, n2))
     per_chunk = (a + b * min(chunk, len(cases))) * t_max
     return per_chunk * math.ceil(len(cases) / chunk) / max(1, workers)
 

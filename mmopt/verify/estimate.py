@@ -8,9 +8,10 @@ how many, for given :class:`~mmopt.verify.budgets.Budgets`. The trials run every
 the two counts of :func:`trials`, in this process (the smaller twice, its faster run
 taken: a process's first run of a loop carries one-off costs that would otherwise pass
 for the fixed cost); the two times fit a fixed cost ``a`` and a cost ``b`` per unit of
-work, and a job's time at the asked-for counts is ``a + b W``. A search that stops early
-(a counterexample found) costs less: the estimate leans high. The wall time is the larger
-of the longest job and the sum over the processes.
+work (:func:`mmopt.parallel.fit_cost`, the sweeps' fit too), and a job's time at the
+asked-for counts is ``a + b W``. A search that stops early (a counterexample found) costs
+less: the estimate leans high. The wall time is the larger of the longest job and the sum
+over the processes.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
-from mmopt.parallel import Job
+from mmopt.parallel import Job, fit_cost
 from mmopt.verify.bounds import PROPERTIES
 from mmopt.verify.budgets import Budgets
 from mmopt.verify.mpc_loop import MPC_SEEDS
@@ -111,20 +112,6 @@ def _timed(job: Job) -> float:
     return time.perf_counter() - t0
 
 
-def fit(times: tuple[float, float], works: tuple[float, float]) -> tuple[float, float]:
-    """The fixed cost ``a`` [s] and the cost per unit of work ``b`` [s] of two trials'
-    ``times`` at ``works`` (both at least 0). Where the two cannot tell a slope (the same
-    work, or the larger trial no slower), ``b`` is the larger trial's time over its work and
-    ``a`` 0: the time scaled, leaning high."""
-    (t1, t2), (w1, w2) = times, works
-    if w2 <= w1:
-        return t1, 0.0
-    b = (t2 - t1) / (w2 - w1)
-    if b <= 0.0:
-        return 0.0, t2 / w2
-    return max(t1 - b * w1, 0.0), b
-
-
 def estimate(
     wanted: dict[tuple[Any, ...] | str, Job],
     b: Budgets,
@@ -143,7 +130,7 @@ def estimate(
         works = (job_work(key, counts[0]), job_work(key, counts[1]))
         first = min(_timed(job), _timed(job))  # (the first run carries one-off costs)
         second = _timed(large[key]) if works[1] > works[0] else first
-        a, per_unit = fit((first, second), works)
+        a, per_unit = fit_cost((first, second), works)
         per_job[_name(key)] = a + per_unit * job_work(key, b)
     for key in wanted:  # seeds the trials do not run: as their first seed's
         if _name(key) not in per_job and isinstance(key, tuple) and len(key) > 1:

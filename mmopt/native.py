@@ -45,6 +45,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -187,3 +188,27 @@ def bind(fn: Any, n: int | None = None) -> tuple[Any, np.ndarray, np.ndarray, tu
     buffer.set_arg(0, arg.data)
     buffer.set_res(0, out.data)
     return evaluate, arg, out, (buffer, fn)
+
+
+class Bindings:
+    """Bindings (:func:`bind`) of compiled functions mapped over N cases, by a key and N,
+    the oldest dropped past ``size``: a loop whose cases end one by one binds each new N
+    once (about half a millisecond), and keeps at most ``size`` buffers, not one for every
+    N it has passed through."""
+
+    def __init__(self, size: int = 8) -> None:
+        self.size = size
+        self._bound: dict[tuple[Any, int], tuple] = {}
+
+    def get(self, key: Any, fn: Callable[[], Any], n: int) -> tuple:
+        """The binding of ``fn()`` (made only if not kept) mapped over ``n`` cases, under
+        ``key``: :func:`bind`'s ``(evaluate, arg, out, keep)``."""
+        bound = self._bound.get((key, n))
+        if bound is None:
+            if len(self._bound) >= self.size:
+                self._bound.pop(next(iter(self._bound)))
+            bound = self._bound[key, n] = bind(fn(), n)
+        return bound
+
+    def __len__(self) -> int:
+        return len(self._bound)

@@ -125,3 +125,53 @@ def test_a_library_that_does_not_load_leaves_the_function_as_it_is(cache, caplog
     with caplog.at_level(logging.WARNING, logger="mmopt.native"):
         assert nat.native(fn) is fn
     assert "does not load" in caplog.text
+
+
+def test_bindings_keep_the_last_few_and_each_gives_the_functions_numbers():
+    """A loop whose cases end one by one asks for a binding at every N it passes through:
+    at most ``size`` are kept (each N's arrays would otherwise stay), each evaluating as
+    the function does."""
+    x = ca.SX.sym("x", 2)
+    fn = ca.Function("f", [x], [ca.vertcat(x[0] * x[1], ca.sin(x[0]))])
+    made = []
+
+    def make():
+        made.append(1)
+        return fn
+
+    kept = nat.Bindings(size=3)
+    for n in range(10, 0, -1):
+        evaluate, arg, out, _ = kept.get("f", make, n)
+        arg[:] = np.arange(2 * n, dtype=float).reshape(n, 2)
+        evaluate()
+        np.testing.assert_array_equal(out, np.array(fn.map(n)(arg.T)).T)
+        assert len(kept) <= 3
+    kept.get("f", make, 1)  # kept: not bound again
+    assert len(made) == 10
+
+
+def test_a_urdf_arms_rollouts_keep_a_few_bindings_whatever_cases_end_when():
+    """The arm's compiled steps bound for the last few numbers of cases only: a loop
+    ends its cases at many different ticks, and each new N was a buffer kept."""
+    from mmopt.sim.cases import CaseStack
+    from mmopt.sim.engine import Start, make_arm, run
+    from mmopt.verify.search import _sample
+    from mmopt.verify.states import admissible, outside, states
+
+    problem = load_problem(Path(__file__).parent.parent / "problems" / "panda_holonomic.toml")
+    s0, b0 = states(problem, _sample(problem, 400, np.random.default_rng(0)))
+    keep = admissible(problem, s0, b0) & outside(problem, b0)
+    s0, b0 = s0[keep], b0[keep]
+    arm = make_arm(problem)
+    ends = []
+
+    class Ends:
+        def tick(self, tick):
+            pass
+
+        def finish(self, finish):
+            ends.append(len(finish.idx))
+
+    run(CaseStack.repeat(problem, len(s0)), Start(s0, b0), arm=arm, observers=[Ends()], t_max=60.0)
+    assert len(ends) > 12  # the cases ended at many ticks: the loop ran at many N
+    assert len(arm.arm._bound) <= nat.Bindings().size

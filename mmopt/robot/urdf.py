@@ -36,7 +36,7 @@ import pinocchio as pin
 
 from mmopt.errors import ConfigError
 from mmopt.geometry import FloatArray
-from mmopt.native import bind, native
+from mmopt.native import Bindings, native
 
 #: The damping of the least-squares IK [m] (Nakamura's lambda: where the Jacobian's
 #: smallest singular value falls below it, the step is damped rather than amplified).
@@ -322,18 +322,16 @@ class UrdfArmModel:
         """The compiled function ``name`` (:meth:`_functions`) of each row of ``arg``
         (N, inputs), through a buffer bound once per N: its rows (N, outputs), rewritten
         by the next call."""
-        key = (name, len(arg))
-        if (bound := self._bound.get(key)) is None:
-            bound = self._bound[key] = bind(self._functions[name], len(arg))
+        bound = self._bound.get(name, lambda: self._functions[name], len(arg))
         evaluate, arg_buffer, out, _ = bound
         arg_buffer[:] = arg
         evaluate()
         return out
 
     @functools.cached_property
-    def _bound(self) -> dict[tuple[str, int], tuple]:
-        """:func:`~mmopt.native.bind` of each compiled function, by name and cases' number."""
-        return {}
+    def _bound(self) -> Bindings:
+        """The compiled functions bound, by name and cases' number (the last few)."""
+        return Bindings()
 
     def kinematics_expr(self, q: Any) -> tuple[Any, Any]:
         """:meth:`kinematics` of one case as CasADi expressions of the joints ``q`` (n,):

@@ -57,7 +57,7 @@ from mmopt.control.qp.solve import CHECK_TOL
 from mmopt.control.qp.state import Layout
 from mmopt.control.qp.tasks import Task
 from mmopt.geometry import FloatArray
-from mmopt.native import bind, native
+from mmopt.native import Bindings, bind, native
 from mmopt.robot.arm import Q_NOMINAL
 from mmopt.robot.puma560 import Puma560
 from mmopt.robot.urdf import STEPS_PER_TICK, UrdfArmModel
@@ -253,7 +253,7 @@ class CompiledTick:
         self.tasks, self.limits, self.arm = list(tasks), list(limits), arm
         self.yaw_rate_max, self.lead = float(yaw_rate_max), lead
         self._bound: dict[tuple, tuple] = {}  # per structure: (evaluate, arg, out, buffer)
-        self._maps: dict[tuple, tuple] = {}  # the same, mapped, per (structure, cases)
+        self._maps = Bindings()  # the same, mapped, per (structure, cases)
         self._fingerprint = fingerprint(
             self.tasks, self.limits, arm.key, self.yaw_rate_max, self.lead
         )
@@ -349,12 +349,7 @@ class CompiledTick:
         key = (hold is None, len(offsets))
         if hold is not None and escape is None:
             escape = np.zeros((n, 2))
-        bound = self._maps.get((key, n))
-        if bound is None:
-            if len(self._maps) >= _COMPILED.size:
-                self._maps.pop(next(iter(self._maps)))
-            bound = self._maps[key, n] = bind(self._function(key), n)
-        evaluate, arg, out, _ = bound
+        evaluate, arg, out, _ = self._maps.get(key, lambda: self._function(key), n)
         parts = _inputs(
             dt, hold, r_dg, dr_ds, r_gb, b_hat, v_b, q_ref, theta, offsets, v0, path_speed, escape
         )

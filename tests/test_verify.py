@@ -847,6 +847,46 @@ def test_a_search_is_charged_the_replays_it_read_up_to_its_first_confirmed():
     assert reads_all.seconds == pytest.approx(0.18, abs=0.03)
 
 
+def test_the_bound_searches_closed_loop_takes_at_most_case_bytes_a_case():
+    """The verifier's largest loop, the bound searches of every seed in step at ideal
+    rates, measured (the peak numpy holds, tracemalloc) against what the memory check
+    charges a case; on a URDF arm's problem too."""
+    import tracemalloc
+
+    from mmopt.verify.bounds import search_bounds
+    from mmopt.verify.budgets import CASE_BYTES, Budgets, largest_loop
+
+    seeds = 8
+    cases = largest_loop(Budgets.of(seeds, None, None, **_SMALL_COUNTS))
+    for name in ("paper_experiment", "panda_holonomic"):
+        problem = load_problem(PROBLEMS / f"{name}.toml")
+        tracemalloc.start()
+        try:
+            base = tracemalloc.get_traced_memory()[0]
+            search_bounds(problem, 100, list(range(seeds)), IDEAL_RATES)
+            peak = tracemalloc.get_traced_memory()[1] - base
+        finally:
+            tracemalloc.stop()
+        assert 0.2 * CASE_BYTES < peak / cases <= CASE_BYTES, (name, peak / cases)
+
+
+_SMALL_COUNTS = dict(
+    budget=10, trap_budget=10, bound_budget=10, qp_budget=1, qp_sweep_cells=1, mpc_budget=1,
+    shooting_budget=10, region_samples=10,
+)  # fmt: skip
+
+
+def test_seeds_whose_closed_loop_does_not_fit_in_memory_are_refused_before_any_work(
+    monkeypatch, tmp_path
+):
+    import mmopt.sim.loop
+
+    monkeypatch.setattr(mmopt.sim.loop, "available_memory", lambda: 100 * 2**20)
+    with pytest.raises(ConfigError, match=r"seeds = 1000.*1200000 cases.*GiB are free"):
+        verify(PROBLEMS / "paper_experiment.toml", out=tmp_path, seeds=1000, progress=False)
+    assert not any(tmp_path.iterdir())
+
+
 def test_the_obstacle_bounds_search_and_random_with_its_prior_start_near_r_l_uniform_does_not():
     from mmopt.obstacles import obstacle_behaviour
     from mmopt.verify.bounds import FOCUS_WIDTH, _minimisation

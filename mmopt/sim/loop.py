@@ -35,17 +35,20 @@ def available_memory() -> int | None:
         return None
 
 
-def check_memory(need: int, field: str, value: object, what: str) -> None:
+#: What :func:`check_memory` says can be done instead, unless told otherwise.
+STREAM_HINT = "mmopt run --stream writes a trace to disk as the run goes"
+
+
+def check_memory(need: int, field: str, value: object, what: str, hint: str = STREAM_HINT) -> None:
     """ConfigError naming ``field`` if ``need`` bytes exceed the free memory; ``what`` is what
-    was expected instead ("a duration whose trace")."""
+    was expected instead ("a duration whose trace"), ``hint`` what can be done instead."""
     free = available_memory()
     if free is not None and need > free:
         raise ConfigError(
             field,
             value,
             f"{what} fits in memory (it needs {need / 2**30:.1f} GiB, "
-            f"{free / 2**30:.1f} GiB are free; mmopt run --stream writes a trace to disk "
-            "as the run goes)",
+            f"{free / 2**30:.1f} GiB are free; {hint})",
         )
 
 

@@ -9,13 +9,18 @@ from typing import Any
 
 from mmopt.errors import ConfigError
 from mmopt.values import is_whole
+from mmopt.verify.bounds import PROPERTIES
 from mmopt.verify.rollouts import PAPER_RATES
+from mmopt.verify.search import METHODS, CrossEntropy
 
 #: The most seeds a search takes (each a process's job).
 MAX_SEEDS = 1000
 #: The most of any other count (evaluations, rollouts, cells, samples per seed): what the
 #: searches keep per evaluation stays within memory (a few hundred bytes each).
 MAX_COUNT = 1_000_000
+#: What one case of a search's closed loop takes at most [bytes]: its state, the laws' and
+#: the metrics' arrays, its sample (tests/test_verify.py holds the bound searches to it).
+CASE_BYTES = 1024
 
 
 def check_count(name: str, value: Any, flag: str | None = None) -> int:
@@ -85,3 +90,11 @@ class Budgets:
     def loop_seeds(self, key: str, bounds: bool = False) -> int:
         """The trap (or with ``bounds``, the bound) searches' seeds in the loop ``key``."""
         return loop_seeds(key, self.bound_seeds if bounds else self.trap_seeds)
+
+
+def largest_loop(b: Budgets) -> int:
+    """The most cases one closed loop of the verifier runs at once [cases]: the bound
+    searches of every seed, property and method at ideal rates, in step, a round each; the
+    trap searches' loops (the search and random, a round each) where they are larger."""
+    round_ = CrossEntropy().batch
+    return max(b.bound_seeds * len(PROPERTIES) * len(METHODS), 2 * b.trap_seeds) * round_

@@ -51,7 +51,7 @@ from mmopt.htmlpage import render_page
 from mmopt.io import cell, write_json, write_text
 from mmopt.parallel import Finished, Job, check_workers, run_all
 from mmopt.problem import Problem, load_problem
-from mmopt.sim.loop import simulate
+from mmopt.sim.loop import check_memory, simulate
 from mmopt.sim.metrics import STALL_SPEED, compute_metrics
 from mmopt.verify.bounds import (
     FOCUS_WIDTH,
@@ -63,7 +63,7 @@ from mmopt.verify.bounds import (
     search_bounds,
 )
 from mmopt.verify.bounds import PROPERTIES as BOUND_PROPERTIES
-from mmopt.verify.budgets import Budgets
+from mmopt.verify.budgets import CASE_BYTES, Budgets, largest_loop
 from mmopt.verify.coverage import coverage
 from mmopt.verify.deadlock import baseline_annealing, baseline_random, search_equilibria
 from mmopt.verify.estimate import estimate, trials
@@ -496,6 +496,9 @@ def verify(
         shooting_budget=shooting_budget,
         region_samples=region_samples,
     )
+    cases = largest_loop(b)
+    what = f"a number of seeds whose searches' closed loop ({cases} cases at once)"
+    check_memory(CASE_BYTES * cases, "seeds", seeds, what, "fewer seeds")
     if not isinstance(problem, Problem):
         problem = load_problem(problem)
     t0 = time.perf_counter()

@@ -34,7 +34,7 @@ from mmopt.control.timing import TickTimer
 from mmopt.errors import ConfigError, SolverFailed
 from mmopt.experiment import RunResult, run_problem
 from mmopt.htmlpage import write_page
-from mmopt.io import cell, write_json, write_text
+from mmopt.io import cell, write_json, write_text, written
 from mmopt.problem import Problem, load_problem
 from mmopt.sim.metrics import RunMetrics
 from mmopt.sim.trace import Trace
@@ -320,7 +320,8 @@ def _figure(
     ax.set_ylabel("y [m]")
     fig.tight_layout()
     paths = out / "base_paths.png"
-    fig.savefig(paths, dpi=110)
+    with written(paths) as part:
+        fig.savefig(part, dpi=110)
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(9, 3.4))
@@ -340,7 +341,8 @@ def _figure(
     ax.legend(fontsize=8)
     fig.tight_layout()
     commands = out / "command_difference.png"
-    fig.savefig(commands, dpi=110)
+    with written(commands) as part:
+        fig.savefig(part, dpi=110)
     plt.close(fig)
     return [paths, commands]
 

@@ -15,7 +15,7 @@ from mmopt.control.base import Controller
 from mmopt.control.factory import make_controller
 from mmopt.errors import MmoptError
 from mmopt.geometry import spherical_distance
-from mmopt.io import write_json, write_text
+from mmopt.io import write_json, write_text, written
 from mmopt.problem import Problem, load_problem
 from mmopt.replay3d import write_replay
 from mmopt.sim.loop import StreamedRun, simulate, simulate_to_file
@@ -168,7 +168,8 @@ def time_optimal_report(run: RunResult, out: Path, progress: bool = False) -> di
         {"whole-body optimum (constant-v0 run's path)": whole, "gripper path alone": grip},
         {"constant v0": run.trace, "v0(s) from toppra": alt.trace},
     )
-    fig.savefig(out / "timeopt.png", dpi=110)
+    with written(out / "timeopt.png") as part:
+        fig.savefig(part, dpi=110)
     plt.close(fig)
     lim = problem.timeopt
     report = {

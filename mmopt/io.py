@@ -1,14 +1,31 @@
-"""Writing results: text files whole or not at all, JSON with non-finite numbers as null
-(the one place mmopt writes JSON reports; Parquet tables are written by the trace and the
-sweep store), and text made fit for the Markdown reports' table cells."""
+"""Writing results: every file whole or not at all (:func:`written`: text, JSON, the
+figures, the traces' and the sweeps' Parquet), JSON with non-finite numbers as null (the one
+place mmopt writes JSON reports), and text made fit for the Markdown reports' table cells."""
 
 from __future__ import annotations
 
 import json
 import math
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
+
+
+@contextmanager
+def written(path: Path) -> Iterator[Path]:
+    """A hidden file beside ``path`` to write into (its suffix kept, so that a writer that
+    goes by it, matplotlib's, still does), renamed over ``path`` once the block ends
+    without an error; on an error it is removed and ``path`` stays as it was, never cut
+    short (the error raised as it is). A reader of the folder skips hidden files."""
+    path = Path(path)
+    part = path.with_name(f".{path.stem}.part{path.suffix}")
+    try:
+        yield part
+        os.replace(part, path)
+    finally:
+        part.unlink(missing_ok=True)
 
 
 def write_json(path: Path, data: Any) -> None:
@@ -27,15 +44,10 @@ def write_json(path: Path, data: Any) -> None:
 
 
 def write_text(path: Path, text: str) -> None:
-    """Write ``text`` (UTF-8) to ``path`` whole or not at all: into a hidden file beside it,
-    renamed over ``path`` once written (a write that fails, the disk full, leaves ``path``
-    as it was, never cut short). The OSError of a failed write is raised as it is."""
-    part = path.with_name(f".{path.name}.part")
-    try:
+    """Write ``text`` (UTF-8) to ``path`` whole or not at all (:func:`written`: a write that
+    fails, the disk full, leaves ``path`` as it was). The OSError is raised as it is."""
+    with written(path) as part:
         part.write_text(text, encoding="utf-8")
-        os.replace(part, path)
-    finally:
-        part.unlink(missing_ok=True)
 
 
 def cell(text: object) -> str:

@@ -17,6 +17,7 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from mmopt.geometry import rho, spherical_distance
+from mmopt.io import written
 from mmopt.obstacles import PointObstacle
 from mmopt.problem import Problem
 from mmopt.robot.model import BASE_RADIUS
@@ -246,14 +247,14 @@ FIGURES = {
 def save_run_figures(trace: Trace, problem: Problem, out: Path, dpi: int = 110) -> list[Path]:
     """Write every figure of :data:`FIGURES` as ``out/<name>.png``; returns the paths."""
     out.mkdir(parents=True, exist_ok=True)
-    written = []
+    files = []
     for name, make in FIGURES.items():
         fig = make(trace, problem)
-        target = out / f"{name}.png"
-        fig.savefig(target, dpi=dpi)
+        files.append(out / f"{name}.png")
+        with written(files[-1]) as part:
+            fig.savefig(part, dpi=dpi)
         plt.close(fig)
-        written.append(target)
-    return written
+    return files
 
 
 def animate_run(

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from mmopt.geometry import FloatArray
-from mmopt.io import write_json
+from mmopt.io import write_json, written
 from mmopt.params import Bands
 from mmopt.problem import Problem
 from mmopt.robot.puma560 import Puma560
@@ -153,10 +153,10 @@ def write_robot(problem: Problem, out: Path) -> tuple[RobotSummary, list[Path]]:
 
     summary = summarise(problem)
     out.mkdir(parents=True, exist_ok=True)
-    written = [out / "robot.json"]
-    write_json(written[0], summary.to_dict())
+    files = [out / "robot.json"]
+    write_json(files[0], summary.to_dict())
     if summary.reach is None:
-        return summary, written
+        return summary, files
     extent = 1.1 * summary.reach.d_max
     robot = problem.robot
     if robot.arm == "urdf":
@@ -166,7 +166,8 @@ def write_robot(problem: Problem, out: Path) -> tuple[RobotSummary, list[Path]]:
         grid = _puma_workspace(extent)
         title = "Puma 560 wrist centre: workspace, bands"
     fig = fig_workspace(grid, problem.bands, summary.reach, title=title, dextrous=False)
-    written.append(out / "workspace.png")
-    fig.savefig(written[-1], dpi=100)
+    files.append(out / "workspace.png")
+    with written(files[-1]) as part:
+        fig.savefig(part, dpi=100)
     plt.close(fig)
-    return summary, written
+    return summary, files

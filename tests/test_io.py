@@ -1,5 +1,7 @@
 """Results are written whole or not at all."""
 
+from pathlib import Path
+
 import pytest
 
 from mmopt.io import write_json, write_text
@@ -31,3 +33,56 @@ def test_a_write_replaces_the_file_whole(tmp_path):
     assert target.read_text() == '{\n  "x": null,\n  "y": [\n    1.0,\n    null\n  ]\n}\n'
     write_text(target, "short\n")
     assert target.read_text() == "short\n" and len(list(tmp_path.iterdir())) == 1
+
+
+def test_a_figure_or_a_trace_whose_write_fails_leaves_the_old_file_whole(tmp_path, monkeypatch):
+    """The figures (matplotlib writes them by the file's suffix) and the traces' Parquet
+    are written as the reports are: a failure half-way leaves the old file, nothing beside."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    import pandas as pd
+    import pyarrow.parquet as pq
+
+    from mmopt.io import written
+    from mmopt.sim.trace import Trace
+
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [0, 1])
+    png = tmp_path / "figure.png"
+    with written(png) as part:
+        fig.savefig(part)
+    old = png.read_bytes()
+    assert old.startswith(b"\x89PNG")
+    real = type(fig).savefig
+
+    def full_disk(self, fname, *args, **kwargs):
+        real(self, fname, *args, **kwargs)
+        with open(fname, "r+b") as f:
+            f.truncate(100)
+        raise OSError(28, "No space left on device", str(fname))
+
+    monkeypatch.setattr(type(fig), "savefig", full_disk)
+    with pytest.raises(OSError, match="No space left"), written(png) as part:
+        fig.savefig(part)
+    monkeypatch.undo()
+    plt.close(fig)
+    assert png.read_bytes() == old
+
+    trace = Trace(pd.DataFrame({"t": np.arange(3.0), "s": np.zeros(3)}), {"name": "x"})
+    target = tmp_path / "trace.parquet"
+    trace.to_parquet(target)
+    before = target.read_bytes()
+
+    def half(table, where, *args, **kwargs):
+        Path(where).write_bytes(b"PAR1 cut short")
+        raise OSError(28, "No space left on device", str(where))
+
+    monkeypatch.setattr(pq, "write_table", half)
+    with pytest.raises(OSError, match="No space left"):
+        trace.to_parquet(target)
+    monkeypatch.undo()
+    assert target.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["figure.png", "trace.parquet"]

@@ -10,6 +10,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from mmopt.io import written
+
 #: The trace's columns, in order, with what each holds.
 COLUMNS: dict[str, str] = {
     "t": "time [s]",
@@ -83,7 +85,8 @@ class Trace:
         table = pa.Table.from_pandas(self.frame, preserve_index=False)
         meta = dict(table.schema.metadata or {})
         meta[b"mmopt"] = json.dumps(self.info).encode()
-        pq.write_table(table.replace_schema_metadata(meta), path)
+        with written(Path(path)) as part:
+            pq.write_table(table.replace_schema_metadata(meta), part)
 
     @classmethod
     def from_parquet(cls, path: str | Path) -> Trace:

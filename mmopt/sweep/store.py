@@ -43,6 +43,7 @@ from typing import Any
 import pandas as pd
 
 from mmopt.errors import ConfigError, SweepLocked
+from mmopt.io import write_text, written
 from mmopt.sweep.spec import Sweep
 
 MANIFEST = "manifest.json"
@@ -186,9 +187,7 @@ def prepare(sweep: Sweep, out: Path) -> set[int]:
                 f"{old.get('name')!r}, digest {old.get('digest')}: the sweep file or its base "
                 "problem changed; remove the directory or choose another --out)",
             )
-    tmp = out / f".{MANIFEST}.tmp"
-    tmp.write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
-    os.replace(tmp, manifest)
+    write_text(manifest, json.dumps(record, indent=2) + "\n")
     kept = _vet(out, record["digest"], len(sweep), move=True)  # (no executor failure rows)
     return {int(c) for frame in kept for c in frame["case"]}
 
@@ -283,9 +282,8 @@ def write_chunk(
     meta[b"mmopt"] = json.dumps(info).encode()
     (out / CASES).mkdir(parents=True, exist_ok=True)
     final = out / CASES / chunk_name(cases)
-    tmp = final.with_name(f".{final.name}.tmp")  # hidden: a reader of cases/ skips it
-    pq.write_table(table.replace_schema_metadata(meta), tmp)
-    os.replace(tmp, final)
+    with written(final) as part:  # (hidden: a reader of cases/ skips it)
+        pq.write_table(table.replace_schema_metadata(meta), part)
 
 
 def _read(f: Path, move: bool = True) -> pd.DataFrame | None:

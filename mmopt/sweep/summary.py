@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 
 from mmopt.htmlpage import write_page
-from mmopt.io import write_text
+from mmopt.io import write_text, written
 from mmopt.sweep.spec import Sweep
 
 #: The summary's metrics and which way is worse for each.
@@ -184,7 +184,8 @@ def write_summary(sweep: Sweep, frame: pd.DataFrame, out: Path) -> Path:
         if s.planes:
             fig = fig_sweep_plane(s.planes, x, y, f"{s.name}: worst case over the other axes")
             figure = out / "plane.png"
-            fig.savefig(figure, dpi=110)
+            with written(figure) as part:
+                fig.savefig(part, dpi=110)
             plt.close(fig)
             for a, b in ((x, y), (y, x)):
                 values = frame[a].dropna().astype(float)
@@ -193,7 +194,8 @@ def write_summary(sweep: Sweep, frame: pd.DataFrame, out: Path) -> Path:
                     ok = frame[frame["status"] == "ok"]
                     metrics = {c: w for c, w in WORST.items() if c in ok and ok[c].notna().any()}
                     fig = fig_sweep_lines(ok, a, b, metrics, f"{s.name}: against {a}")
-                    fig.savefig(out / "lines.png", dpi=110)
+                    with written(out / "lines.png") as part:
+                        fig.savefig(part, dpi=110)
                     plt.close(fig)
                     lines += ["", "![lines](lines.png)"]
                     break
@@ -202,7 +204,8 @@ def write_summary(sweep: Sweep, frame: pd.DataFrame, out: Path) -> Path:
         metrics = {c: w for c, w in WORST.items() if c in ok and ok[c].notna().any()}
         fig = fig_sweep_line(ok, s.line_axis, metrics, s.name)
         figure = out / "line.png"
-        fig.savefig(figure, dpi=110)
+        with written(figure) as part:
+            fig.savefig(part, dpi=110)
         plt.close(fig)
     if figure is not None:
         lines += ["", f"![{figure.stem}]({figure.name})"]

@@ -34,8 +34,9 @@ from mmopt.control.timing import TickTimer
 from mmopt.errors import ConfigError, SolverFailed
 from mmopt.experiment import RunResult, run_problem
 from mmopt.htmlpage import write_page
-from mmopt.io import cell, write_json, write_text, written
+from mmopt.io import write_json, write_text, written
 from mmopt.problem import Problem, load_problem
+from mmopt.render import render
 from mmopt.sim.metrics import RunMetrics
 from mmopt.sim.trace import Trace
 
@@ -396,63 +397,8 @@ def crosscheck(
     return report
 
 
-def _fmt(v: Any) -> str:
-    if isinstance(v, bool) or v is None:
-        return str(v)
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    return str(v)
-
-
 def _markdown(report: Crosscheck) -> str:
-    """The report as Markdown."""
-    point = report.pointwise
+    """The report as Markdown (``templates/crosscheck.md.j2``)."""
     side = {name: report.side(name) for name in report.runs}
-    lines = [
-        f"# Cross-check: `{report.problem}`",
-        "",
-        "The paper's reactive controller, the QP whole-body controller and the "
-        "model-predictive controller, same problem, same simulator (`mmopt crosscheck`). "
-        "T_final / T* is over the reactive run's whole-body time-optimal T* "
-        + ("(not found)" if report.t_star is None else f"({report.t_star:.1f} s)")
-        + ", one bound for the three; the tick times are each controller's base and arm "
-        "ticks, timed where the loop calls them.",
-        "",
-        "| metric | unit | " + " | ".join(side) + " |",
-        "|---|---|" + "---:|" * len(side),
-    ]
-    for k, unit in COMPARED.items():
-        lines.append(f"| {k} | {unit} | " + " | ".join(_fmt(v[k]) for v in side.values()) + " |")
-    for name, why in report.refused.items():
-        lines += ["", f"- `{name}` did not run on this problem: {cell(why)}"]
-    lines += [
-        "",
-        "## Pointwise, on states of the reactive run",
-        "",
-        f"- The reactive base command lies inside the QP's feasible set at "
-        f"{100 * point.fraction_inside_qp_set:.1f} % of the sampled states (worst violation "
-        f"{point.worst_violation:.3g} m/s: the QP's obstacle margin is wider than R_L).",
-        "- Median difference of the two base commands where the QP could be solved: "
-        + ("n/a" if point.median_difference is None else f"{point.median_difference:.4f} m/s."),
-        "- The QP had no solution at {} of the states ({}): the reactive run visits states "
-        "inside the QP's obstacle margin, from which no admissible base velocity restores it "
-        "within one base period.".format(
-            len(point.failed),
-            "none"
-            if point.qp_infeasible_x is None
-            else "desired gripper x {:.2f} to {:.2f} m".format(*point.qp_infeasible_x),
-        )
-        if point.failed
-        else "- The QP could be solved at every sampled state.",
-        "",
-        "Where they differ most:",
-        "",
-        "| t [s] | x_dg [m] | reactive v_b [m/s] | QP v_b [m/s] | why |",
-        "|---:|---:|---|---|---|",
-    ]
-    for r in point.largest:
-        vr = ", ".join(f"{v:+.3f}" for v in r.v_reactive)
-        vq = ", ".join(f"{v:+.3f}" for v in r.v_qp)
-        lines.append(f"| {r.t:.1f} | {r.x_dg:.2f} | ({vr}) | ({vq}) | {cell(r.why())} |")
-    lines += ["", "Figures: " + ", ".join(f"`{f}`" for f in report.figures), ""]
-    return "\n".join(lines)
+    point = report.pointwise
+    return render("crosscheck.md.j2", report=report, point=point, side=side, compared=COMPARED)

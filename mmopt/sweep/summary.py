@@ -17,6 +17,7 @@ import pandas as pd
 
 from mmopt.htmlpage import write_page
 from mmopt.io import write_text, written
+from mmopt.render import render
 from mmopt.sweep.spec import Sweep
 
 #: The summary's metrics and which way is worse for each.
@@ -154,68 +155,49 @@ def summarise(sweep: Sweep, frame: pd.DataFrame) -> SweepSummary:
 
 
 def write_summary(sweep: Sweep, frame: pd.DataFrame, out: Path) -> Path:
-    """Write ``summary.md`` (and ``plane.png`` or ``line.png``) for a finished sweep."""
+    """Write ``summary.md`` and its page (``templates/sweep_summary.md.j2``), and its figures
+    (``plane.png`` or ``line.png``, and ``lines.png`` over an axis of decades), for a
+    finished sweep."""
+    s = summarise(sweep, frame)
+    figure, lines = _figures(s, frame, out)
+    md = render("sweep_summary.md.j2", s=s, table=_markdown, figure=figure, lines=lines)
+    path = out / "summary.md"
+    write_text(path, md)
+    write_page(out / "summary.html", f"mmopt sweep: {s.name}", md)
+    return path
+
+
+def _figures(s: SweepSummary, frame: pd.DataFrame, out: Path) -> tuple[Path | None, bool]:
+    """The summary's figures written: the plane's (or the one axis's line), if any, and
+    whether the metrics against an axis of decades were drawn (``lines.png``)."""
     import matplotlib.pyplot as plt  # no backend chosen here: a notebook keeps its own
 
     from mmopt.plots import fig_sweep_line, fig_sweep_lines, fig_sweep_plane
 
-    s = summarise(sweep, frame)
-    lines = [
-        f"# Sweep {s.name}",
-        "",
-        s.description,
-        "",
-        f"Base problem `{s.base}`, engine `{s.engine}`, controller `{s.controller}`. "
-        f"{s.cases} cases: {s.ran} ran, {s.cases - s.ran} failed, {s.completed} completed "
-        "the path.",
-        "",
-        "| axis | values | from | to |",
-        "|---|---|---|---|",
-    ]
-    for field, count, first, last in s.axes:
-        lines.append(f"| `{field}` | {count} | {first} | {last} |")
-    if s.spread is not None:
-        lines += ["", "## Spread over the cases that ran", "", _markdown(s.spread)]
-    figure = None
-    if s.plane_axes is not None:
+    ok = frame[frame["status"] == "ok"]
+    metrics = {c: w for c, w in WORST.items() if c in ok and ok[c].notna().any()}
+    if s.plane_axes is not None and s.planes:
         x, y = s.plane_axes
-        for name, table in s.planes.items():
-            lines += ["", f"## {name} over {y} x {x}", "", _markdown(table)]
-        if s.planes:
-            fig = fig_sweep_plane(s.planes, x, y, f"{s.name}: worst case over the other axes")
-            figure = out / "plane.png"
-            with written(figure) as part:
-                fig.savefig(part, dpi=110)
-            plt.close(fig)
-            for a, b in ((x, y), (y, x)):
-                values = frame[a].dropna().astype(float)
-                if len(values) and values.min() > 0 and values.max() / values.min() >= 100:
-                    # an axis over decades: each metric against it, a line per value of b
-                    ok = frame[frame["status"] == "ok"]
-                    metrics = {c: w for c, w in WORST.items() if c in ok and ok[c].notna().any()}
-                    fig = fig_sweep_lines(ok, a, b, metrics, f"{s.name}: against {a}")
-                    with written(out / "lines.png") as part:
-                        fig.savefig(part, dpi=110)
-                    plt.close(fig)
-                    lines += ["", "![lines](lines.png)"]
-                    break
-    elif s.line_axis is not None:
-        ok = frame[frame["status"] == "ok"]
-        metrics = {c: w for c, w in WORST.items() if c in ok and ok[c].notna().any()}
+        fig = fig_sweep_plane(s.planes, x, y, f"{s.name}: worst case over the other axes")
+        figure = out / "plane.png"
+        with written(figure) as part:
+            fig.savefig(part, dpi=110)
+        plt.close(fig)
+        for a, b in ((x, y), (y, x)):
+            values = frame[a].dropna().astype(float)
+            if len(values) and values.min() > 0 and values.max() / values.min() >= 100:
+                # an axis over decades: each metric against it, a line per value of b
+                fig = fig_sweep_lines(ok, a, b, metrics, f"{s.name}: against {a}")
+                with written(out / "lines.png") as part:
+                    fig.savefig(part, dpi=110)
+                plt.close(fig)
+                return figure, True
+        return figure, False
+    if s.plane_axes is None and s.line_axis is not None:
         fig = fig_sweep_line(ok, s.line_axis, metrics, s.name)
         figure = out / "line.png"
         with written(figure) as part:
             fig.savefig(part, dpi=110)
         plt.close(fig)
-    if figure is not None:
-        lines += ["", f"![{figure.stem}]({figure.name})"]
-    if s.failed:
-        lines += ["", "## Failed cases", "", "| case | error |", "|---|---|"]
-        for case, error in s.failed[:20]:
-            lines.append(f"| {case} | {error.replace('|', '/')} |")
-        if len(s.failed) > 20:
-            lines.append(f"| ... | {len(s.failed) - 20} more |")
-    path = out / "summary.md"
-    write_text(path, "\n".join(lines) + "\n")
-    write_page(out / "summary.html", f"mmopt sweep: {s.name}", "\n".join(lines) + "\n")
-    return path
+        return figure, False
+    return None, False

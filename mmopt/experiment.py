@@ -17,6 +17,7 @@ from mmopt.errors import MmoptError
 from mmopt.geometry import spherical_distance
 from mmopt.io import write_json, write_text, written
 from mmopt.problem import Problem, load_problem
+from mmopt.render import render
 from mmopt.replay3d import write_replay
 from mmopt.sim.loop import StreamedRun, simulate, simulate_to_file
 from mmopt.sim.metrics import (
@@ -187,54 +188,18 @@ def time_optimal_report(run: RunResult, out: Path, progress: bool = False) -> di
     }
     write_json(out / "timeopt.json", report)
 
-    def fmt(v: Any) -> str:
-        if v is None:
-            return "n/a"
-        return f"{v:.4g}" if isinstance(v, float) else str(v)
-
-    lines = [
-        f"# Time-optimal baselines: {problem.name}",
-        "",
-        f"T* of the run's whole-body path (base at V_max {problem.gains.v_max} m/s, joint "
-        f"speed and acceleration limits): {whole.duration:.1f} s; of the gripper path alone "
-        f"(|v| <= {lim.gripper_speed} m/s, |a| <= {lim.gripper_accel} m/s^2): "
-        f'{grip.duration:.1f} s. With `v0_profile = "toppra"` the virtual vehicle\'s '
-        f"nominal speed follows the gripper path's time-optimal profile "
-        f"({report['v0_profile_range'][0]:.3f} to {report['v0_profile_range'][1]:.3f} m/s) "
-        f"instead of v0 = {problem.gains.v0} m/s.",
-        "",
-        *_excess_lines(run.metrics),
-        "| metric | constant v0 | v0(s) from toppra |",
-        "|---|---:|---:|",
-        *(
-            f"| {k} | {fmt(getattr(run.metrics, k))} | {fmt(getattr(alt.metrics, k))} |"
-            for k in TIMEOPT_KEYS
-        ),
-        "",
-        "![s(t)](timeopt.png)",
-        "",
-    ]
-    write_text(out / "timeopt.md", "\n".join(lines))
+    text = render(
+        "timeopt.md.j2",
+        problem=problem,
+        whole=whole,
+        grip=grip,
+        v0_range=report["v0_profile_range"],
+        m=run.metrics,
+        alt=alt.metrics,
+        keys=TIMEOPT_KEYS,
+    )
+    write_text(out / "timeopt.md", text)
     return report
-
-
-def _excess_lines(m: RunMetrics) -> list[str]:
-    """What the constant-v0 run's peak over T*'s limits says of T* (:class:`mmopt.timeopt.
-    LimitExcess`)."""
-    if m.t_star_limit_ratio is None or m.t_star_limit_ratio <= 1.0:
-        return []
-    return [
-        f"The run itself goes past a limit T* keeps: its {m.t_star_limit_exceeded} peaks at "
-        f"{m.t_star_limit_ratio:.3g} times the limit (the simulated arm limits joint speeds "
-        "only, and the base changes its velocity within a tick). T* is the least time of a "
-        "robot that keeps every limit, not a lower bound on this run"
-        + (
-            f": here T_final / T* = {m.t_final_over_t_star:.2f}."
-            if m.t_final_over_t_star is not None and m.t_final_over_t_star < 1.0
-            else "."
-        ),
-        "",
-    ]
 
 
 def paper_observations(

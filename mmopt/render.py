@@ -17,10 +17,12 @@ import jinja2
 from mmopt.io import cell
 
 
-def fmt(v: Any) -> str:
-    """A value as the reports' tables show it: a float to 4 significant digits, the rest
-    as it prints."""
-    if isinstance(v, bool) or v is None:
+def fmt(v: Any, none: str = "None") -> str:
+    """A value as the reports' tables show it: a float to 4 significant digits, None as
+    ``none``, the rest as it prints."""
+    if v is None:
+        return none
+    if isinstance(v, bool):
         return str(v)
     if isinstance(v, float):
         return f"{v:.4g}"

@@ -25,6 +25,7 @@ import numpy as np
 from mmopt.errors import ConfigError
 from mmopt.parallel import Job, run_all
 from mmopt.problem import Problem
+from mmopt.render import render
 from mmopt.verify.results import LONG_REPLAY
 from mmopt.verify.rollouts import LOOPS, replay_command
 from mmopt.verify.shooting import search_traps_shooting
@@ -143,39 +144,8 @@ def escape_study(
 
 
 def markdown(study: EscapeStudy) -> str:
-    """The study as a Markdown page."""
-    lines = [
-        f"# The escape's stalls against its tolerance: `{study.problem}`",
-        "",
-        f"Multiple shooting ({study.seeds} seeds, {study.budget} rollout-equivalents each) at each "
-        f"`[escape] tol`; each 30 s stall found replayed {study.long_replay_s:g} s in both "
-        "loops; its longest stall (the reference slower than 1e-4 m/s). 0: none found.",
-        "",
-        "| tol (of V_max) | "
-        + " | ".join(f"longest stall at {LOOPS[k].title} [s]" for k in LOOPS)
-        + " |",
-        "|---:|" + "---:|" * len(LOOPS),
-    ]
-    for t in study.tolerances:
-        cells = [study.longest(t, k) for k in LOOPS]
-        lines.append(f"| {t:g} | " + " | ".join(f"{c:.1f}" for c in cells) + " |")
-    lines.append("")
-    for key, loop in LOOPS.items():
-        need = study.needed(key)
-        lines.append(
-            f"- At {loop.title}: "
-            + (
-                f"from tol = {need:g} on, no stall found lasts more than {study.within_s:g} s."
-                if need is not None
-                else f"a stall of more than {study.within_s:g} s is found at every tolerance "
-                "studied."
-            )
-        )
-    found = [x for x in study.stalls if x.found]
-    if found:
-        lines += ["", "Replay a stall found (the problem's rates):", ""]
-        lines += [f"- tol {x.tol:g}, seed {x.seed}: `{x.command}`" for x in found]
-    return "\n".join(lines) + "\n"
+    """The study as a Markdown page (``templates/escape.md.j2``)."""
+    return render("escape.md.j2", study=study, loops=LOOPS)
 
 
 def figure(study: EscapeStudy):

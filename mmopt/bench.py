@@ -39,9 +39,10 @@ from mmopt.control.timing import TickTimer
 from mmopt.errors import ConfigError
 from mmopt.geometry import FloatArray
 from mmopt.htmlpage import write_page
-from mmopt.io import cell, write_text
+from mmopt.io import write_text
 from mmopt.params import Bands, Gains
 from mmopt.problem import Problem, load_problem
+from mmopt.render import render
 from mmopt.robot import Puma560
 from mmopt.robot.arm import Q_NOMINAL
 from mmopt.robot.model import BASE_SPEED, BASE_YAW_RATE, FLANGE, WholeBody
@@ -1344,26 +1345,6 @@ def run_benchmarks(
 
 
 def markdown(report: BenchReport) -> str:
-    """The report as a Markdown page: the machine, then one table row per entry."""
-    m = report.machine
-    lines = [
-        "# mmopt bench",
-        "",
-        f"- CPU: {m['cpu']} ({m['cores']} cores), {m['platform']}, Python {m['python']}",
-        "- Packages: " + ", ".join(f"{k} {v}" for k, v in m["packages"].items()),
-        f"- Variant: {'quick' if report.quick else 'full'}",
-        "",
-        "Ratio: the baseline's value over mmopt's (above 1: mmopt is faster, or smaller).",
-        "",
-        "| benchmark | value | unit | baseline | baseline value | ratio | aim | met |",
-        "|---|---:|---|---|---:|---:|---|---|",
-    ]
-    for e in report.entries:
-        bv = "" if e.baseline_value is None else f"{e.baseline_value:.4g}"
-        ratio = "" if e.ratio is None else f"{e.ratio:.3g}x"
-        met = {None: "", True: "yes", False: "**no**"}[e.met]
-        lines.append(
-            f"| {cell(e.name)} | {e.value:.4g} | {e.unit} | {cell(e.baseline or '')} | {bv} "
-            f"| {ratio} | {cell(e.aim or '')} | {met} |"
-        )
-    return "\n".join(lines) + "\n"
+    """The report as a Markdown page (``templates/bench.md.j2``): the machine, then one table
+    row per entry."""
+    return render("bench.md.j2", report=report, m=report.machine)

@@ -37,8 +37,8 @@ from mmopt.sweep import load_sweep, run_sweep
 from mmopt.verify.escape import escape_study
 from mmopt.verify.escape import figure as escape_figure
 from mmopt.verify.escape import markdown as escape_markdown
-from mmopt.verify.report import AIM, verify
-from mmopt.verify.results import Verdict, Verification
+from mmopt.verify.report import verify
+from mmopt.verify.results import AIM, Verdict, Verification
 from mmopt.verify.rollouts import LOOPS, PAPER_RATES
 
 #: The paper-rate problem behind the canonical results.
@@ -698,7 +698,7 @@ def _sweep_or_failure(file: Path, line: Callable[[], str]) -> str:
 
 def _against_same_prior(checked: Verification) -> str:
     """The searches' best ratio to "random, same prior" in words, and whether the aim of
-    :data:`~mmopt.verify.report.AIM` in both units is reached."""
+    :data:`~mmopt.verify.results.AIM` in both units is reached."""
     ratios = [(w, r) for w, r in checked.against_same_prior() if r.value is not None]
     if not ratios:
         return "against random, same prior: no ratio (nothing found, or ours not on half its seeds)"

@@ -285,6 +285,8 @@ class Enumeration:
 #: ``evaluations``: one evaluation of the loop over the whole horizon, or for the deadlock
 #: searches one of the laws at one state) and wall-clock seconds.
 UNITS = ("evaluations", "seconds")
+#: The ratio the searches aim at against "random, same prior", in both units.
+AIM = 10.0
 
 
 @dataclass(frozen=True)

@@ -149,8 +149,9 @@ class CrossEntropy:
             lowest-ranked rollouts ended (their :attr:`Evaluation.successors`), the rest
             as without: a search that follows the loop's own flow towards what it seeks
             (a trap the loop runs into). 0: none.
-        opening: Samples of the first round, and of the first after each restart (None:
-            ``batch``): a small opening round lets the followed samples come early.
+        opening: Samples of the first round, and of a round after a restart with nothing
+            to follow (None: ``batch``): a small opening round lets the followed samples
+            come early.
     """
 
     batch: int = 100

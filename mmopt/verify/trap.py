@@ -73,7 +73,8 @@ TRAP_FRACTION = 0.01
 #: last round's slowest ended (:attr:`~mmopt.verify.search.CrossEntropy.follow`): a trap
 #: the closed loop runs into is found from the states it runs through.
 FOLLOW = 15
-#: The cross-entropy search's first round, and its first after each restart [rollouts].
+#: The cross-entropy search's first round [rollouts]
+#: (:attr:`~mmopt.verify.search.CrossEntropy.opening`).
 OPENING = 20
 
 

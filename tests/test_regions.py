@@ -148,3 +148,22 @@ def test_every_sign_change_of_the_laws_along_a_line_is_a_root_or_a_breakpoint(z,
     for m in mu[(speed <= 1e-12) & (c == 0)]:
         near = [r for r in roots + cuts if abs(r - m) <= step]
         assert near or any(a - step <= m <= b + step for a, b in spans), (m, roots, spans)
+
+
+def test_the_enumeration_counts_every_deadlock_and_keeps_the_first_few(monkeypatch):
+    """Past :data:`KEPT` records the deadlocks are counted, not kept (a million values of s
+    on a faulty problem find millions): the report's counts, by region too, and its
+    replays are those of an enumeration that keeps them all."""
+    import mmopt.verify.regions as regions
+
+    problem = load_problem(PROBLEMS / "fault_no_escape.toml")
+    whole = enumeration_report(problem, 40)
+    monkeypatch.setattr(regions, "KEPT", 3)
+    res = enumerate_regions(problem, 40)
+    assert res.found == whole["deadlocks"] > 3 + len(res.by_region)
+    assert len(res.deadlocks) <= 3 + len(res.by_region) and sum(res.by_region.values()) == res.found
+    few = enumeration_report(problem, 40)
+    drop = ("seconds",)
+    assert {k: v for k, v in few.items() if k not in drop} == {
+        k: v for k, v in whole.items() if k not in drop
+    }

@@ -93,19 +93,37 @@ class Equilibrium:
     feature: str
 
 
+#: The deadlocks an enumeration keeps as records, besides the first of each kind and region
+#: (the rest are counted): at a million values of s a faulty problem's are millions.
+KEPT = 10_000
+
+
 @dataclass
 class RegionEnumeration:
-    """What the enumeration examined and found."""
+    """What the enumeration examined and found: ``found`` deadlocks, ``by_region`` of them
+    by kind and region, the first :data:`KEPT` of them and the first of each kind and
+    region as records (``deadlocks``)."""
 
     s_samples: int
     lines: int = 0
     pieces: int = 0
     pieces_c_zero: int = 0
     candidates: int = 0
+    found: int = 0
+    by_region: dict[str, int] = field(default_factory=dict)
     deadlocks: list[Equilibrium] = field(default_factory=list)
     not_covered: list[str] = field(default_factory=list)
     saturated_argument: bool = False
     seconds: float = 0.0
+
+    def add(self, d: Equilibrium) -> None:
+        """Count the deadlock ``d``, and keep it if it is among the first."""
+        key = f"{d.kind} {d.region}"
+        first = key not in self.by_region
+        self.by_region[key] = self.by_region.get(key, 0) + 1
+        self.found += 1
+        if first or len(self.deadlocks) < KEPT:
+            self.deadlocks.append(d)
 
 
 def _features(problem: Problem, g: np.ndarray) -> list[tuple[str, np.ndarray]]:
@@ -370,7 +388,7 @@ def enumerate_regions(problem: Problem, s_samples: int = 1000) -> RegionEnumerat
             out.candidates += 1
             ok, speed = _confirm(problem, cand.points, r_dg)
             if ok:
-                out.deadlocks.append(cand.equilibrium(float(s), speed))
+                out.add(cand.equilibrium(float(s), speed))
     out.seconds = time.perf_counter() - t0
     return out
 
@@ -421,10 +439,6 @@ REPLAYS = 3
 def enumeration_report(problem: Problem, s_samples: int = 1000) -> dict:
     """:func:`enumerate_regions` with its deadlocks replayed, as a report's dict."""
     res = enumerate_regions(problem, s_samples)
-    groups: dict[str, int] = {}
-    for d in res.deadlocks:
-        key = f"{d.kind} {d.region}"
-        groups[key] = groups.get(key, 0) + 1
     firsts: dict[str, Equilibrium] = {}
     for d in res.deadlocks:
         firsts.setdefault(f"{d.kind} {d.region}", d)
@@ -450,7 +464,7 @@ def enumeration_report(problem: Problem, s_samples: int = 1000) -> dict:
     if confirmed:  # no proof sentence beside a confirmed deadlock
         verdict = Verdict.VIOLATED
         proof = (
-            f"not proven: {len(res.deadlocks)} equilibria found at the sampled s, "
+            f"not proven: {res.found} equilibria found at the sampled s, "
             f"{len(confirmed)} of those replayed confirmed"
             + (
                 " (the argument's premises hold, so one of its steps fails here: a defect "
@@ -473,8 +487,8 @@ def enumeration_report(problem: Problem, s_samples: int = 1000) -> dict:
         "pieces": res.pieces,
         "pieces_c_zero": res.pieces_c_zero,
         "candidates": res.candidates,
-        "deadlocks": len(res.deadlocks),
-        "deadlocks_by_region": groups,
+        "deadlocks": res.found,
+        "deadlocks_by_region": dict(res.by_region),
         "replayed": counterexamples,
         "counterexample": confirmed[0] if confirmed else None,
         "failing_replay": len(counterexamples) - len(confirmed),

@@ -16,6 +16,7 @@
 """
 
 import sys
+from dataclasses import replace
 
 import numpy as np
 
@@ -109,7 +110,7 @@ def searches(seeds: int) -> None:
     variants = {
         "cross-entropy, ranked by margin / start's clearance": (ours, "ratio"),
         "cross-entropy, following its rollouts' nearest approach": (
-            CrossEntropy(**{**ours.__dict__, "follow": 15, "opening": 20}),
+            replace(ours, follow=15, opening=20),
             "follow",
         ),
         "random, same prior": (settings_of("random-prior", ours), "plain"),

@@ -760,8 +760,14 @@ def test_the_trap_search_follows_its_rollouts_into_the_trap_random_does_not():
 def test_a_search_follows_its_slowest_rollouts_end_states():
     """The round after a followed one starts with the end states of its lowest-ranked
     rollouts, in rank order, their other coordinates kept; then the rest of the round."""
-    from mmopt.verify.search import CrossEntropy, Evaluation, minimise, successor_samples
-    from mmopt.verify.states import samples, states
+    from mmopt.verify.search import (
+        CrossEntropy,
+        Evaluation,
+        minimise,
+        state_samples,
+        successor_samples,
+    )
+    from mmopt.verify.states import states
 
     problem = load_problem(PROBLEMS / "paper_experiment.toml")
     rounds = []
@@ -783,7 +789,7 @@ def test_a_search_follows_its_slowest_rollouts_end_states():
     np.testing.assert_allclose(second.s0[:3], s_end)
     np.testing.assert_allclose(second.b0[:3], first.b0[last] + 0.05, atol=1e-12)
     # the samples of states are states' inverse
-    x = samples(problem, *states(problem, first.x))
+    x = state_samples(problem, *states(problem, first.x))
     np.testing.assert_allclose(states(problem, x)[1], first.b0, atol=1e-12)
 
 

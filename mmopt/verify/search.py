@@ -45,7 +45,6 @@ from mmopt.errors import ConfigError
 from mmopt.problem import Problem
 from mmopt.sim.cases import CaseStack
 from mmopt.verify import coverage
-from mmopt.verify.states import samples as states_samples
 from mmopt.verify.states import states
 
 
@@ -102,7 +101,7 @@ def successor_samples(batch: Batch, s: np.ndarray, b: np.ndarray) -> np.ndarray:
     out = np.full(x.shape, np.nan)
     if ok.any():
         lo, hi = _box(p, batch.extra, x.shape[1] > 3 + batch.extra)
-        ends = np.c_[states_samples(p, s[ok], b[ok]), x[ok, 3:]]
+        ends = np.c_[state_samples(p, s[ok], b[ok]), x[ok, 3:]]
         out[ok] = np.clip(ends, lo, hi)
     return out
 
@@ -342,6 +341,10 @@ FOCUS_DRAWS = 20
 CONFIRM_PER_ROUND = 3
 
 
+#: A round's samples and their starts: ``(x, s0, b0, cases)``.
+Drawn = tuple[np.ndarray, np.ndarray, np.ndarray, CaseStack]
+
+
 class Minimisation:
     """One search of :func:`minimise`, a round at a time: :meth:`next_batch` draws the
     round's admissible samples, :meth:`take` takes their evaluation (replays those that
@@ -432,7 +435,7 @@ class Minimisation:
         self.done = True
         return None
 
-    def _draw(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, CaseStack]:
+    def _draw(self, n: int) -> Drawn:
         """The round's ``n`` samples and their starts ``(x, s0, b0, cases)``:
         from the refitted Gaussian, a share :attr:`CrossEntropy.explore` from the
         proposal; or, at the start and after a restart, from the proposal alone
@@ -441,16 +444,10 @@ class Minimisation:
         self.successors = None
         if followed is not None and len(followed):
             n -= len(followed)
-            parts = [self._starts(followed)] + ([self._fresh(n)] if n else [])
-            return (
-                np.vstack([p[0] for p in parts]),
-                np.concatenate([p[1] for p in parts]),
-                np.vstack([p[2] for p in parts]),
-                CaseStack.concat([p[3] for p in parts]),
-            )
+            return _joined([self._starts(followed)] + ([self._fresh(n)] if n else []))
         return self._fresh(n)
 
-    def _fresh(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, CaseStack]:
+    def _fresh(self, n: int) -> Drawn:
         """:meth:`_draw`'s ``n`` samples other than the followed ones."""
         if self.mean is None:
             return self._proposal(n)
@@ -460,15 +457,9 @@ class Minimisation:
         drawn = self._starts(x)
         if not wide:
             return drawn
-        more = self._proposal(wide)
-        return (
-            np.vstack([drawn[0], more[0]]),
-            np.concatenate([drawn[1], more[1]]),
-            np.vstack([drawn[2], more[2]]),
-            CaseStack.concat([drawn[3], more[3]]),
-        )
+        return _joined([drawn, self._proposal(wide)])
 
-    def _proposal(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, CaseStack]:
+    def _proposal(self, n: int) -> Drawn:
         """``n`` samples of the search's proposal and their starts: uniform, or where the
         search has a ``focus``, uniform samples drawn until ``n`` of them lie in it (those
         outside are no evaluations: nothing is rolled out from them)."""
@@ -484,7 +475,7 @@ class Minimisation:
             x = x[near] if len(near) else x[:n]  # (none in the focus: uniform draws)
         return self._starts(x)
 
-    def _starts(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, CaseStack]:
+    def _starts(self, x: np.ndarray) -> Drawn:
         """Samples ``x`` and their starts: ``(x, s0, b0, cases)``, each sample its own
         parameters (:func:`range_cases`)."""
         s0, b0 = states(self.problem, x[:, :3])
@@ -557,6 +548,16 @@ class Minimisation:
     def outcome(self) -> Outcome:
         """What the search spent and found."""
         return Outcome(self.used, self.drawn, self.best, self.found, self.tried, self.seconds)
+
+
+def _joined(parts: Sequence[Drawn]) -> Drawn:
+    """Drawn samples and their starts ``(x, s0, b0, cases)``, one part after another."""
+    return (
+        np.vstack([p[0] for p in parts]),
+        np.concatenate([p[1] for p in parts]),
+        np.vstack([p[2] for p in parts]),
+        CaseStack.concat([p[3] for p in parts]),
+    )
 
 
 def minimise(

@@ -28,14 +28,6 @@ def states(problem: Problem, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return s0, b0
 
 
-def samples(problem: Problem, s0: np.ndarray, b0: np.ndarray) -> np.ndarray:
-    """The samples (n, 3) ``(s0, radius, angle)`` of states (s0, b0): :func:`states`'
-    inverse where the radius is below its cap."""
-    dg = problem.path.position(s0)[:, :2]
-    away = dg - b0
-    return np.c_[s0, np.hypot(*away.T), np.arctan2(away[:, 1], away[:, 0])]
-
-
 def _cap(problem: Problem, dg: np.ndarray) -> np.ndarray:
     """The largest planar distance (n,) of a base from desired grippers ``dg`` (n, 3) that
     keeps it inside the upper band, ``sqrt(R_max^2 - z^2)`` [m]."""

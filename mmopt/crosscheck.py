@@ -34,7 +34,7 @@ from mmopt.control.timing import TickTimer
 from mmopt.errors import ConfigError, SolverFailed
 from mmopt.experiment import RunResult, run_problem
 from mmopt.htmlpage import write_page
-from mmopt.io import write_json, write_text, written
+from mmopt.io import save_figure, write_json, write_text
 from mmopt.problem import Problem, load_problem
 from mmopt.render import render
 from mmopt.sim.metrics import RunMetrics
@@ -321,8 +321,7 @@ def _figure(
     ax.set_ylabel("y [m]")
     fig.tight_layout()
     paths = out / "base_paths.png"
-    with written(paths) as part:
-        fig.savefig(part, dpi=110)
+    save_figure(fig, paths, 110)
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(9, 3.4))
@@ -342,8 +341,7 @@ def _figure(
     ax.legend(fontsize=8)
     fig.tight_layout()
     commands = out / "command_difference.png"
-    with written(commands) as part:
-        fig.savefig(part, dpi=110)
+    save_figure(fig, commands, 110)
     plt.close(fig)
     return [paths, commands]
 

@@ -15,7 +15,7 @@ from mmopt.control.base import Controller
 from mmopt.control.factory import make_controller
 from mmopt.errors import MmoptError
 from mmopt.geometry import spherical_distance
-from mmopt.io import write_json, write_text, written
+from mmopt.io import save_figure, write_json, write_text
 from mmopt.problem import Problem, load_problem
 from mmopt.render import render
 from mmopt.replay3d import write_replay
@@ -169,8 +169,7 @@ def time_optimal_report(run: RunResult, out: Path, progress: bool = False) -> di
         {"whole-body optimum (constant-v0 run's path)": whole, "gripper path alone": grip},
         {"constant v0": run.trace, "v0(s) from toppra": alt.trace},
     )
-    with written(out / "timeopt.png") as part:
-        fig.savefig(part, dpi=110)
+    save_figure(fig, out / "timeopt.png", 110)
     plt.close(fig)
     lim = problem.timeopt
     report = {

@@ -28,6 +28,13 @@ def written(path: Path) -> Iterator[Path]:
         part.unlink(missing_ok=True)
 
 
+def save_figure(fig: Any, path: Path, dpi: int) -> None:
+    """Save the matplotlib figure ``fig`` as ``path`` (a PNG) at ``dpi``, whole or not at
+    all (:func:`written`)."""
+    with written(path) as part:
+        fig.savefig(part, dpi=dpi)
+
+
 def write_json(path: Path, data: Any) -> None:
     """Write ``data`` as indented JSON; non-finite floats become null."""
 

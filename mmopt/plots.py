@@ -17,7 +17,7 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from mmopt.geometry import rho, spherical_distance
-from mmopt.io import written
+from mmopt.io import save_figure
 from mmopt.obstacles import PointObstacle
 from mmopt.problem import Problem
 from mmopt.robot.model import BASE_RADIUS
@@ -251,8 +251,7 @@ def save_run_figures(trace: Trace, problem: Problem, out: Path, dpi: int = 110) 
     for name, make in FIGURES.items():
         fig = make(trace, problem)
         files.append(out / f"{name}.png")
-        with written(files[-1]) as part:
-            fig.savefig(part, dpi=dpi)
+        save_figure(fig, files[-1], dpi)
         plt.close(fig)
     return files
 

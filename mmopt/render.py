@@ -2,9 +2,8 @@
 typed result its pipeline returns; the Markdown is rendered first, the HTML page is that
 Markdown on a page (:mod:`mmopt.htmlpage`), so the two never disagree.
 
-The templates' filters are the reports' number forms (:func:`fmt`, :func:`num`, and
-:func:`spec`, Python's format specifications) and :func:`~mmopt.io.cell` for text in a
-table cell.
+The templates' filters are the reports' number forms (:func:`fmt`, and :func:`spec`,
+Python's format specifications) and :func:`~mmopt.io.cell` for text in a table cell.
 """
 
 from __future__ import annotations
@@ -34,11 +33,6 @@ def spec(v: Any, format_spec: str) -> str:
     return format(v, format_spec)
 
 
-def num(x: float | None, unit: str = "") -> str:
-    """A number to 3 significant digits with its unit, or "n/a"."""
-    return "n/a" if x is None else f"{x:.3g}{unit}"
-
-
 @functools.cache
 def environment() -> jinja2.Environment:
     """The templates' environment: Markdown as it is written (no escaping, every newline
@@ -52,7 +46,7 @@ def environment() -> jinja2.Environment:
         trim_blocks=True,
         lstrip_blocks=True,
     )
-    env.filters |= {"fmt": fmt, "num": num, "spec": spec, "cell": cell}
+    env.filters |= {"fmt": fmt, "spec": spec, "cell": cell}
     return env
 
 

@@ -26,7 +26,7 @@ from mmopt.experiment import (
     time_optimal_report,
 )
 from mmopt.htmlpage import write_page
-from mmopt.io import cell, write_json, write_text, written
+from mmopt.io import cell, save_figure, write_json, write_text
 from mmopt.parallel import Job, check_scheduler, check_workers, executor
 from mmopt.params import Bands
 from mmopt.problem import Problem, load_problem
@@ -188,8 +188,7 @@ def write_workspace(out: Path, bands) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     fig = fig_workspace(grid, bands, reach())
     target = out / "workspace.png"
-    with written(target) as part:
-        fig.savefig(part, dpi=100)
+    save_figure(fig, target, 100)
     plt.close(fig)
     r = reach()
     write_json(
@@ -414,8 +413,7 @@ def _spectrum_lag(problem: Problem, out: Path, progress: bool) -> list[SpectrumA
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "spectrum_lag.json", [r.to_dict() for r in runs])
     fig = fig_spectrum_against_lag(runs, problem.rates.odometry_hz)
-    with written(out / "spectrum_lag.png") as part:
-        fig.savefig(part, dpi=110)
+    save_figure(fig, out / "spectrum_lag.png", 110)
     return runs
 
 
@@ -426,8 +424,7 @@ def _escape_section(problem: Problem, out: Path) -> str:
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "escape.json", study.to_dict())
     write_text(out / "escape.md", escape_markdown(study))
-    with written(out / "escape.png") as part:
-        escape_figure(study).savefig(part, dpi=110)
+    save_figure(escape_figure(study), out / "escape.png", 110)
     rows = ", ".join(
         f"tol {t:g}: {study.longest(t, 'paper_rates'):.0f} s" for t in study.tolerances
     )

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from mmopt.geometry import FloatArray
-from mmopt.io import write_json, written
+from mmopt.io import save_figure, write_json
 from mmopt.params import Bands
 from mmopt.problem import Problem
 from mmopt.robot.puma560 import Puma560
@@ -167,7 +167,6 @@ def write_robot(problem: Problem, out: Path) -> tuple[RobotSummary, list[Path]]:
         title = "Puma 560 wrist centre: workspace, bands"
     fig = fig_workspace(grid, problem.bands, summary.reach, title=title, dextrous=False)
     files.append(out / "workspace.png")
-    with written(files[-1]) as part:
-        fig.savefig(part, dpi=100)
+    save_figure(fig, files[-1], 100)
     plt.close(fig)
     return summary, files

@@ -46,14 +46,13 @@ def test_a_figure_or_a_trace_whose_write_fails_leaves_the_old_file_whole(tmp_pat
     import pandas as pd
     import pyarrow.parquet as pq
 
-    from mmopt.io import written
+    from mmopt.io import save_figure
     from mmopt.sim.trace import Trace
 
     fig, ax = plt.subplots()
     ax.plot([0, 1], [0, 1])
     png = tmp_path / "figure.png"
-    with written(png) as part:
-        fig.savefig(part)
+    save_figure(fig, png, 50)
     old = png.read_bytes()
     assert old.startswith(b"\x89PNG")
     real = type(fig).savefig
@@ -65,8 +64,8 @@ def test_a_figure_or_a_trace_whose_write_fails_leaves_the_old_file_whole(tmp_pat
         raise OSError(28, "No space left on device", str(fname))
 
     monkeypatch.setattr(type(fig), "savefig", full_disk)
-    with pytest.raises(OSError, match="No space left"), written(png) as part:
-        fig.savefig(part)
+    with pytest.raises(OSError, match="No space left"):
+        save_figure(fig, png, 50)
     monkeypatch.undo()
     plt.close(fig)
     assert png.read_bytes() == old

@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 
 from mmopt.htmlpage import write_page
-from mmopt.io import write_text, written
+from mmopt.io import save_figure, write_text
 from mmopt.render import render
 from mmopt.sweep.spec import Sweep
 
@@ -180,24 +180,21 @@ def _figures(s: SweepSummary, frame: pd.DataFrame, out: Path) -> tuple[Path | No
         x, y = s.plane_axes
         fig = fig_sweep_plane(s.planes, x, y, f"{s.name}: worst case over the other axes")
         figure = out / "plane.png"
-        with written(figure) as part:
-            fig.savefig(part, dpi=110)
+        save_figure(fig, figure, 110)
         plt.close(fig)
         for a, b in ((x, y), (y, x)):
             values = frame[a].dropna().astype(float)
             if len(values) and values.min() > 0 and values.max() / values.min() >= 100:
                 # an axis over decades: each metric against it, a line per value of b
                 fig = fig_sweep_lines(ok, a, b, metrics, f"{s.name}: against {a}")
-                with written(out / "lines.png") as part:
-                    fig.savefig(part, dpi=110)
+                save_figure(fig, out / "lines.png", 110)
                 plt.close(fig)
                 return figure, True
         return figure, False
     if s.plane_axes is None and s.line_axis is not None:
         fig = fig_sweep_line(ok, s.line_axis, metrics, s.name)
         figure = out / "line.png"
-        with written(figure) as part:
-            fig.savefig(part, dpi=110)
+        save_figure(fig, figure, 110)
         plt.close(fig)
         return figure, False
     return None, False

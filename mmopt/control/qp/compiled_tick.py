@@ -253,7 +253,7 @@ class CompiledTick:
         self.tasks, self.limits, self.arm = list(tasks), list(limits), arm
         self.yaw_rate_max, self.lead = float(yaw_rate_max), lead
         self._bound: dict[tuple, tuple] = {}  # per structure: (evaluate, arg, out, buffer)
-        self._maps = Bindings()  # the same, mapped, per (structure, cases)
+        self._maps = Bindings(_COMPILED.size)  # the same, mapped, per (structure, cases)
         self._fingerprint = fingerprint(
             self.tasks, self.limits, arm.key, self.yaw_rate_max, self.lead
         )

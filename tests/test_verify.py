@@ -52,14 +52,13 @@ def test_escape_switched_off_deadlock_found_in_10_of_10_seeds(fault_report):
     # ratio to it is reported: it would be the budget chosen.
     assert d.region_search.successes == 10 and rand.successes == 0
     assert d.region_search.median_evaluations_to_first * 10 <= d.budget_per_seed
-    from mmopt.verify.render import _deadlock_lines
+    from mmopt.verify.render import markdown
 
-    text = "\n".join(_deadlock_lines(d))
+    text = markdown(fault_report).partition("## Deadlock search")[2]
+    text = text.partition("## Bound-violation searches")[0]
     assert "No ratio to random sampling" in text and "measure zero" in text
     assert "x |" not in text  # no ratio cell anywhere in the deadlock section
     # a deadlock confirmed: no proof sentence anywhere in the report
-    from mmopt.verify.render import markdown
-
     assert not d.enumeration.proven_for_every_s and "**Proven**" not in markdown(fault_report)
     assert "whatever the obstacles" not in markdown(fault_report)
 

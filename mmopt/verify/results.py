@@ -502,6 +502,11 @@ class TrapVerdict:
         """The search, multiple shooting (if run), then the baselines."""
         return (self.search, *((self.shooting,) if self.shooting else ()), *self.baselines)
 
+    def ratio_of(self, method: MethodSummary) -> Ratio | None:
+        """The baseline's ratio over ``method`` (one of ours; None: a baseline)."""
+        ours = [m.method for m in (self.search, self.shooting) if m is not None]
+        return dict(zip(ours, self.ratios, strict=True)).get(method.method)
+
     def to_dict(self) -> dict[str, Any]:
         out = _plain(self)
         if self.shooting is None:

@@ -1128,7 +1128,7 @@ def _bench_shooting(problem: Problem, quick: bool) -> list[Entry]:
         nlp = build_shooting(problem, compiled=compiled)
         t0 = time.perf_counter()
         run = search_traps_shooting(problem, budget, 0, nlp=nlp)
-        per_iteration.append((time.perf_counter() - t0) / max(run["iterations"], 1) * 1e3)
+        per_iteration.append((time.perf_counter() - t0) / max(run.iterations or 0, 1) * 1e3)
     return [
         Entry.compared(
             "multiple shooting, one IPOPT iteration (the loop over 30 s), the Euler step compiled",

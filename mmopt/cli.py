@@ -211,27 +211,27 @@ def _replay(args: argparse.Namespace) -> int:
     if args.controller in ("qp", "mpc"):
         rep = replay_qp(problem, args.s, np.array(args.base), args.controller)
         name = args.controller.upper()
-        verdict = f"a deadlock of the {name} loop" if rep["confirmed"] else "no deadlock"
+        verdict = f"a deadlock of the {name} loop" if rep.confirmed else "no deadlock"
         print(
             f"over {QP_HORIZON:g} s with the {name} controller: the reference advanced "
-            f"{rep['progress_in_window']:.3g} m in the last {QP_WINDOW:g} s, the base moved "
-            f"{rep['base_motion']:.3g} m, "
-            f"{rep['solver_failures']} solver failures: {verdict}"
+            f"{rep.progress_in_window:.3g} m in the last {QP_WINDOW:g} s, the base moved "
+            f"{rep.base_motion:.3g} m, "
+            f"{rep.solver_failures} solver failures: {verdict}"
         )
         return 0
     if args.horizon is None:
         rep = replay(problem, np.array(args.base), args.s, whole=True)
-        verdict = "a deadlock" if rep["confirmed"] else "no deadlock"
+        verdict = "a deadlock" if rep.confirmed else "no deadlock"
         horizon = REPLAY_HORIZON
     else:
         rep = replay_trap(problem, loop, args.s, np.array(args.base), args.horizon)
-        verdict = "a trap" if rep["confirmed"] else "no trap"
-        verdict += f" (longest stall {rep['longest_stall']:.1f} s)"
+        verdict = "a trap" if rep.confirmed else "no trap"
+        verdict += f" (longest stall {rep.longest_stall:.1f} s)"
         horizon = args.horizon
     where = "ideal rates" if args.horizon is None else loop.title
     print(
-        f"over {horizon:g} s at {where}: the reference advanced {rep['progress']:.3g}, the "
-        f"base moved {rep['base_motion']:.3g} m: {verdict}"
+        f"over {horizon:g} s at {where}: the reference advanced {rep.progress:.3g}, the "
+        f"base moved {rep.base_motion:.3g} m: {verdict}"
     )
     return 0
 

@@ -261,8 +261,8 @@ def test_the_mpc_bound_check_skips_starts_the_arm_cannot_take():
 
     tiago = load_problem(PROBLEMS / "tiago_differential.toml")
     out = bound_rollouts(tiago, rollouts=3, seed=0)
-    assert out["unreachable"] >= 1 and out["rollouts"] + out["unreachable"] == 3
-    assert out["worst_band_margin"] >= 0.0 and out["counterexample"] is None
+    assert out.unreachable >= 1 and out.rollouts + out.unreachable == 3
+    assert out.worst_band_margin >= 0.0 and out.counterexample is None
 
 
 @pytest.mark.parametrize(
@@ -279,9 +279,9 @@ def test_the_mpc_bound_check_finds_r_l_broken_by_a_model_without_the_lag(fields,
 
     problem = load_problem(PROBLEMS / "infeasible_path.toml").with_fields(fields)
     out = bound_rollouts(problem, rollouts=4, seed=0)
-    assert out["rollouts"] == 4
-    assert (out["worst_clearance_margin"] < -1e-3) is broken
-    assert (out["counterexample"] is not None) is broken
+    assert out.rollouts == 4
+    assert (out.worst_clearance_margin < -1e-3) is broken
+    assert (out.counterexample is not None) is broken
 
 
 @pytest.mark.slow
@@ -293,4 +293,4 @@ def test_the_mpc_trap_search_finds_the_loop_stopped_where_the_path_cannot_be_fol
 
     problem = load_problem(PROBLEMS / "infeasible_path.toml")
     out = search_qp_traps_together(problem, 4, [0], 4, 2, "mpc")
-    assert all(r["counterexample"] is not None for r in out.values())
+    assert all(r.counterexample is not None for r in out.values())

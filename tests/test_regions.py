@@ -1,6 +1,7 @@
 """The region enumeration of deadlocks: against the simulator's replay, against dense
 sampling of the exact laws along the lines it solves, and against the multistart search."""
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -31,18 +32,18 @@ def _raised(z: float, obstacle: tuple[float, float]):
 def test_the_saddle_without_the_escape_is_enumerated_as_intervals_the_replay_confirms():
     problem = load_problem(PROBLEMS / "fault_no_escape.toml")
     report = enumeration_report(problem, 200)
-    assert report["verdict"] == "violated" and report["failing_replay"] == 0
-    kinds = set(report["deadlocks_by_region"])
+    assert report.verdict == "violated" and report.failing_replay == 0
+    kinds = set(report.deadlocks_by_region)
     # The two saddles: gripper beyond R_max past the obstacle, and too close with the
     # obstacle behind the base.
     assert {"interval U_sat/O_in", "interval L_sat/O_in"} <= kinds
-    for c in report["replayed"]:
-        assert c["replay"]["confirmed"] and c["replay"]["progress"] == 0.0
+    for c in report.replayed:
+        assert c.replay.confirmed and c.replay.progress == 0.0
     # The same problem with the escape on: no deadlock anywhere, by the same enumeration.
     paper = load_problem(PROBLEMS / "paper_experiment.toml")
     clean = enumeration_report(paper, 200)
-    assert clean["deadlocks"] == 0 and clean["saturated_argument"]
-    assert clean["pieces_c_zero"] == report["pieces_c_zero"] > 0
+    assert clean.deadlocks == 0 and clean.saturated_argument
+    assert clean.pieces_c_zero == report.pieces_c_zero > 0
 
 
 def test_no_deadlock_is_proven_for_every_s_only_where_the_saturated_argument_holds():
@@ -56,10 +57,8 @@ def test_no_deadlock_is_proven_for_every_s_only_where_the_saturated_argument_hol
     proven, proof = every_s_proof(no_escape)
     assert not proven and proof.startswith("not proven") and "escape of eq. (6) is on" in proof
     report = enumeration_report(no_escape, 50)
-    assert report["verdict"] == "violated" and not report["proven_for_every_s"]
-    assert (
-        report["proof"].startswith("not proven") and "whatever the obstacles" not in report["proof"]
-    )
+    assert report.verdict == "violated" and not report.proven_for_every_s
+    assert report.proof.startswith("not proven") and "whatever the obstacles" not in report.proof
     proven, proof = every_s_proof(_raised(0.65, (1.5, -0.97)))
     assert not proven and "its largest |z| is 0.65 m" in proof
 
@@ -79,10 +78,10 @@ def test_the_proof_checks_its_floating_point_premise_and_never_stands_beside_a_d
     at_floor = paper.with_fields({"escape.tol": 2e-12})
     assert every_s_proof(at_floor)[0]  # the premise's edge holds
     report = enumeration_report(tight, 100)
-    assert report["deadlocks"] > 0 and not report["proven_for_every_s"]
-    if report["verdict"] == "violated":
-        assert report["proof"].startswith("not proven")
-        assert "whatever the obstacles" not in report["proof"]
+    assert report.deadlocks > 0 and not report.proven_for_every_s
+    if report.verdict == "violated":
+        assert report.proof.startswith("not proven")
+        assert "whatever the obstacles" not in report.proof
 
 
 def test_above_the_height_restriction_the_lower_ramp_meets_the_repulsion_ramp():
@@ -96,7 +95,7 @@ def test_above_the_height_restriction_the_lower_ramp_meets_the_repulsion_ramp():
     at = min(ramp, key=lambda d: abs(d.s - 1.5))
     assert abs(at.s - 1.5) < 1e-12
     np.testing.assert_allclose(at.b, (1.5, -0.52), atol=1e-12)
-    assert replay(problem, np.array(at.b), at.s)["confirmed"]
+    assert replay(problem, np.array(at.b), at.s).confirmed
     # and the boundary circle rho = R_LG (g_a = 0, no obstacle near): a deadlock too.
     assert any(d.kind == "circle" for d in res.deadlocks)
 
@@ -160,10 +159,7 @@ def test_the_enumeration_counts_every_deadlock_and_keeps_the_first_few(monkeypat
     whole = enumeration_report(problem, 40)
     monkeypatch.setattr(regions, "KEPT", 3)
     res = enumerate_regions(problem, 40)
-    assert res.found == whole["deadlocks"] > 3 + len(res.by_region)
+    assert res.found == whole.deadlocks > 3 + len(res.by_region)
     assert len(res.deadlocks) <= 3 + len(res.by_region) and sum(res.by_region.values()) == res.found
     few = enumeration_report(problem, 40)
-    drop = ("seconds",)
-    assert {k: v for k, v in few.items() if k not in drop} == {
-        k: v for k, v in whole.items() if k not in drop
-    }
+    assert replace(few, seconds=0.0) == replace(whole, seconds=0.0)

@@ -2,7 +2,7 @@
 
 import json
 import time
-from dataclasses import fields, replace
+from dataclasses import fields, is_dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -69,12 +69,12 @@ def test_every_reported_counterexample_survives_an_independent_replay(fault_repo
     c = fault_report.no_deadlock.counterexample
     problem = load_problem(PROBLEMS / "fault_no_escape.toml")
     again = replay(problem, np.array(c.b), c.s)
-    assert again["confirmed"] and again["progress"] < 1e-6 and again["base_motion"] < 1e-9
-    assert c.confirmed and again["progress"] == c.progress and c.s < problem.path.s_end
+    assert again.confirmed and again.progress < 1e-6 and again.base_motion < 1e-9
+    assert c.confirmed and again.progress == c.progress and c.s < problem.path.s_end
     assert c.to_dict()["replay"]["command"] == c.command  # the JSON form keeps the record
     # With the escape on, the same state is no deadlock.
     paper = load_problem(PROBLEMS / "paper_experiment.toml")
-    assert not replay(paper, np.array(c.b), c.s)["confirmed"]
+    assert not replay(paper, np.array(c.b), c.s).confirmed
 
 
 @pytest.fixture(scope="module")
@@ -162,13 +162,13 @@ def test_the_infeasible_paths_eq_14_break_is_found_at_its_rates():
 
     problem = load_problem(PROBLEMS / "infeasible_path.toml")
     found = restart_own_run(problem, PAPER_RATES, props=["bound14"])["bound14"]
-    c = found["counterexample"]
-    assert c is not None and c["replayed_margin"] < -MARGIN_TOL
-    assert c["replayed_margin"] == pytest.approx(-1.27e-3, abs=0.05e-3)  # the run's -1.24 mm
-    again = replay(problem, PAPER_RATES, c["s"], np.array(c["b"]), np.array(c["gripper"]))
-    assert again["bound14"] == pytest.approx(c["replayed_margin"], abs=1e-12)
+    c = found.counterexample
+    assert c is not None and c.replayed_margin < -MARGIN_TOL
+    assert c.replayed_margin == pytest.approx(-1.27e-3, abs=0.05e-3)  # the run's -1.24 mm
+    again = replay(problem, PAPER_RATES, c.s, np.array(c.b), np.array(c.gripper))
+    assert again["bound14"] == pytest.approx(c.replayed_margin, abs=1e-12)
     ideal = restart_own_run(problem, IDEAL_RATES, props=["bound14"])["bound14"]
-    assert ideal["counterexample"] is None
+    assert ideal.counterexample is None
 
 
 def test_a_rollout_from_the_problems_own_start_is_its_own_run():
@@ -198,12 +198,12 @@ def test_multiple_shooting_finds_the_capped_sum_trap_in_both_loops():
     runs = search_traps_shooting_in(problem, (IDEAL_RATES, PAPER_RATES), budget=1000, seed=2)
     for loop in (IDEAL_RATES, PAPER_RATES):
         run = runs[loop.key]
-        c = run["counterexample"]
-        assert c is not None and c["replay"]["confirmed"] and c["replay"]["loop"] == loop.key
-        assert run["first_counterexample_evaluations"] <= 1000
-        later = replay(problem, loop, c["s"], np.array(c["b"]), 120.0)
-        assert later["confirmed"] and later["longest_stall"] > 60.0  # stuck most of 120 s
-    assert "problem's rates" in runs[PAPER_RATES.key]["method"]
+        c = run.counterexample
+        assert c is not None and c.replay.confirmed and c.replay.loop == loop.key
+        assert run.first_evaluations <= 1000
+        later = replay(problem, loop, c.s, np.array(c.b), 120.0)
+        assert later.confirmed and later.longest_stall > 60.0  # stuck most of 120 s
+    assert "problem's rates" in runs[PAPER_RATES.key].method
 
 
 @pytest.mark.slow
@@ -212,20 +212,20 @@ def test_multiple_shooting_finds_the_stall_next_to_the_saddle_of_eq_6_on_the_pap
     from mmopt.verify.trap import replay
 
     problem = load_problem(PROBLEMS / "paper_experiment.toml")
-    c = search_traps_shooting(problem, budget=1000, seed=2)["counterexample"]
-    assert c is not None and c["replay"]["confirmed"]  # the reference stalls for 30 s
+    c = search_traps_shooting(problem, budget=1000, seed=2).counterexample
+    assert c is not None and c.replay.confirmed  # the reference stalls for 30 s
     # (the problem lets the verifier move the obstacle by up to 0.1 m: where it put it)
-    b, obstacle = np.array(c["b"]), np.array(c["parameters"]["obstacles[0].at"])
+    b, obstacle = np.array(c.b), np.array(c.parameters["obstacles[0].at"])
     problem = problem.with_fields({"obstacles[0].at": obstacle.tolist()})
     # the base on the obstacle's R_L circle, the desired gripper at R_max straight across:
     # v_ba and v_bo (nearly) cancel, just outside the escape's tolerance (IPOPT ends within
     # a millimetre of it, where on the plateau depends on the last bits of its start)
     assert np.linalg.norm(b - obstacle) == pytest.approx(problem.field.r_l, abs=1e-3)
-    gripper = problem.path.position(c["s"])[:2]
+    gripper = problem.path.position(c.s)[:2]
     assert np.linalg.norm(gripper - b) == pytest.approx(problem.bands.r_max, abs=1e-3)
-    later = replay(problem, IDEAL_RATES, c["s"], b, 120.0)
-    assert not later["confirmed"]  # the stall ends, and its length is measured
-    assert 30.0 <= later["longest_stall"] < 120.0
+    later = replay(problem, IDEAL_RATES, c.s, b, 120.0)
+    assert not later.confirmed  # the stall ends, and its length is measured
+    assert 30.0 <= later.longest_stall < 120.0
 
 
 @pytest.mark.slow
@@ -236,15 +236,15 @@ def test_multiple_shooting_moves_the_obstacle_within_its_range_and_finds_a_stall
     problem = load_problem(PROBLEMS / "paper_experiment.toml")
     nlp = build_shooting(problem)
     assert [r.field for _, r in nlp.placed] == ["obstacles[0].at"]
-    c = search_traps_shooting(problem, budget=1000, seed=3, nlp=nlp)["counterexample"]
+    c = search_traps_shooting(problem, budget=1000, seed=3, nlp=nlp).counterexample
     assert c is not None
-    at = np.array(c["parameters"]["obstacles[0].at"])
+    at = np.array(c.parameters["obstacles[0].at"])
     _, allowed = nlp.placed[0]
     low, high = np.array(allowed.low), np.array(allowed.high)
     assert np.all(low - 1e-9 <= at) and np.all(at <= high + 1e-9)
     case = problem.with_fields({"obstacles[0].at": at.tolist()})
-    assert replay(case, IDEAL_RATES, c["s"], np.array(c["b"]))["confirmed"]  # stalls 30 s
-    assert not replay(case, IDEAL_RATES, c["s"], np.array(c["b"]), 120.0)["confirmed"]
+    assert replay(case, IDEAL_RATES, c.s, np.array(c.b)).confirmed  # stalls 30 s
+    assert not replay(case, IDEAL_RATES, c.s, np.array(c.b), 120.0).confirmed
 
 
 def test_the_infeasible_path_is_found_where_the_run_stalls():
@@ -307,13 +307,13 @@ def test_capped_sum_trap_found_in_10_of_10_seeds_with_fewer_rollouts_than_random
     found = search_traps_together(problem, seeds=range(10))
     ours = [found["cross-entropy", k] for k in range(10)]
     rand = [found["random", k] for k in range(10)]
-    assert all(r["counterexample"] is not None for r in ours)
-    firsts = [r["first_counterexample_evaluations"] for r in ours]
-    rand_firsts = [r["first_counterexample_evaluations"] or r["evaluations"] for r in rand]
+    assert all(r.counterexample is not None for r in ours)
+    firsts = [r.first_evaluations for r in ours]
+    rand_firsts = [r.first_evaluations or r.evaluations for r in rand]
     assert np.median(firsts) < np.median(rand_firsts)
-    c = ours[0]["counterexample"]
-    again = replay(problem, IDEAL_RATES, c["s"], np.array(c["b"]))
-    assert again["confirmed"] and not again["s_end_reached"]
+    c = ours[0].counterexample
+    again = replay(problem, IDEAL_RATES, c.s, np.array(c.b))
+    assert again.confirmed and not again.s_end_reached
 
 
 @pytest.mark.slow
@@ -321,7 +321,7 @@ def test_the_paper_problem_has_no_trap_on_a_small_budget():
     from mmopt.verify.trap import search_traps
 
     paper = load_problem(PROBLEMS / "paper_experiment.toml")
-    assert all(search_traps(paper, budget=1000, seed=k)["counterexample"] is None for k in range(3))
+    assert all(search_traps(paper, budget=1000, seed=k).counterexample is None for k in range(3))
 
 
 def test_bound_search_finds_the_clearance_broken_by_two_close_obstacles():
@@ -335,10 +335,10 @@ def test_bound_search_finds_the_clearance_broken_by_two_close_obstacles():
     problem = load_problem(PROBLEMS / "fault_capped_sum_trap.toml")
     problem = replace(problem, field=ObstacleField(policy="nearest"))
     found = search_bound(problem, "clearance", budget=300, seed=0)
-    c = found["counterexample"]
-    assert c is not None and c["replayed_margin"] < -1e-6
-    assert replay(problem, IDEAL_RATES, c["s"], np.array(c["b"]))["clearance"] == pytest.approx(
-        c["replayed_margin"]
+    c = found.counterexample
+    assert c is not None and c.replayed_margin < -1e-6
+    assert replay(problem, IDEAL_RATES, c.s, np.array(c.b))["clearance"] == pytest.approx(
+        c.replayed_margin
     )
 
 
@@ -384,10 +384,10 @@ def test_qp_loop_replay_confirms_the_stall_of_the_infeasible_path():
     # from t = 30 s on, s = 1.068 with the base against the table's margin).
     problem = load_problem(PROBLEMS / "infeasible_path.toml")
     rep = replay(problem, 1.068, np.array([0.26, 0.0]))
-    assert rep["confirmed"] and rep["fraction_of_allowed"] < 0.01
-    assert "--controller qp" in rep["command"]
+    assert rep.confirmed and rep.fraction_of_allowed < 0.01
+    assert "--controller qp" in rep.command
     paper = load_problem(PROBLEMS / "paper_experiment.toml")
-    assert not replay(paper, 0.5, np.array([0.5, 0.0]))["confirmed"]
+    assert not replay(paper, 0.5, np.array([0.5, 0.0])).confirmed
 
 
 def test_qp_loop_search_finds_the_stop_before_the_infeasible_part():
@@ -395,9 +395,9 @@ def test_qp_loop_search_finds_the_stop_before_the_infeasible_part():
 
     problem = load_problem(PROBLEMS / "infeasible_path.toml")
     run = search_qp_traps(problem, budget=16, seed=0)
-    c = run["counterexample"]
-    assert c is not None and c["replay"]["confirmed"]
-    assert c["s"] < 1.271  # it starts before the infeasible part and runs into it
+    c = run.counterexample
+    assert c is not None and c.replay.confirmed
+    assert c.s < 1.271  # it starts before the infeasible part and runs into it
 
 
 def test_qp_loop_search_reports_its_coverage_and_the_paper_problems_stop_is_explained():
@@ -406,15 +406,15 @@ def test_qp_loop_search_reports_its_coverage_and_the_paper_problems_stop_is_expl
 
     paper = load_problem(PROBLEMS / "paper_experiment.toml")
     run = search_qp_traps(paper, budget=8, seed=0)
-    assert run["evaluations"] == 8  # (a budget this small says nothing of the loop)
-    c = coverage(paper, [run["visited"]])
+    assert run.evaluations == 8  # (a budget this small says nothing of the loop)
+    c = coverage(paper, [run.visited])
     assert 0 < c.covered_cells <= 8 and 0 < c.fraction < 1
     # the positive control: without eq. (6)'s escape the QP loop does stop on the paper's
     # problem (the stop the full search found), and the account says why: the lower band
     # and joint 1's upper limit active at every QP of the last second, s_dot at its bound 0
     s0, b0 = 0.368917, np.array([0.616603, 0.259756])
     plain = paper.with_fields({"qp.escape": False})
-    assert replay(plain, s0, b0)["confirmed"]
+    assert replay(plain, s0, b0).confirmed
     why = explain_stop(plain, s0, b0)
     assert why.ticks > 0 and why.sdot < 1e-9
     assert why.active["band_lower"] == 1.0 and why.active["joint1_max"] == 1.0
@@ -422,7 +422,7 @@ def test_qp_loop_search_reports_its_coverage_and_the_paper_problems_stop_is_expl
     assert any(k.startswith("s_dot at its lower bound") for k in why.at_bounds)
     # with it (the default) the base goes round the obstacle and the reference moves on
     released = replay(paper, s0, b0)
-    assert not released["confirmed"] and released["fraction_of_allowed"] > 0.5
+    assert not released.confirmed and released.fraction_of_allowed > 0.5
 
 
 def test_the_qp_loop_sweep_rolls_out_one_state_a_cell_and_finds_the_stall():
@@ -434,12 +434,12 @@ def test_the_qp_loop_sweep_rolls_out_one_state_a_cell_and_finds_the_stall():
 
     paper = load_problem(PROBLEMS / "paper_experiment.toml")
     run = sweep_cells(paper, 16, seed=0)
-    assert 0 < run["evaluations"] <= run["states_drawn"] == 16
-    assert coverage(paper, [run["visited"]]).covered_cells == run["evaluations"]
+    assert 0 < run.evaluations <= run.drawn == 16
+    assert coverage(paper, [run.visited]).covered_cells == run.evaluations
     stall = sweep_cells(load_problem(PROBLEMS / "infeasible_path.toml"), 24, seed=0)
-    c = stall["counterexample"]
-    assert c is not None and c["replay"]["confirmed"] and c["s"] < 1.271
-    assert stall["first_counterexample_evaluations"] == stall["evaluations"]
+    c = stall.counterexample
+    assert c is not None and c.replay.confirmed and c.s < 1.271
+    assert stall.first_evaluations == stall.evaluations
 
 
 def test_qp_loop_rollouts_run_case_by_case_on_a_solver_without_a_batched_tick():
@@ -467,18 +467,18 @@ def test_obstacle_placements_are_search_variables_and_find_the_planted_fault():
     problem = load_problem(PROBLEMS / "fault_obstacle_placement.toml")
     assert [r.field for r in problem.verify_ranges] == ["obstacles[0].at", "obstacles[1].at"]
     nominal = search_bound(replace(problem, verify_ranges=()), "clearance", 1000, seed=0)
-    assert nominal["counterexample"] is None  # nothing at the file's own placement
+    assert nominal.counterexample is None  # nothing at the file's own placement
     found = search_bound(problem, "clearance", 1000, seed=0)
-    c = found["counterexample"]
-    assert c is not None and c["replayed_margin"] < 0
-    gap = c["parameters"]["obstacles[0].at"][1] - c["parameters"]["obstacles[1].at"][1]
+    c = found.counterexample
+    assert c is not None and c.replayed_margin < 0
+    gap = c.parameters["obstacles[0].at"][1] - c.parameters["obstacles[1].at"][1]
     assert gap < 1.8  # the obstacles were moved together
     # the counterexample replays with its parameters, and not without them
     case = problem
-    for field, value in c["parameters"].items():
+    for field, value in c.parameters.items():
         case = case.with_fields({field: value})
-    assert replay(case, IDEAL_RATES, c["s"], np.array(c["b"]))["clearance"] < 0
-    assert replay(problem, IDEAL_RATES, c["s"], np.array(c["b"]))["clearance"] >= 0
+    assert replay(case, IDEAL_RATES, c.s, np.array(c.b))["clearance"] < 0
+    assert replay(problem, IDEAL_RATES, c.s, np.array(c.b))["clearance"] >= 0
 
 
 @pytest.mark.slow
@@ -490,16 +490,14 @@ def test_placement_fault_found_in_10_of_10_seeds_and_charged_as_random_with_its_
     found = search_bounds(problem, budget, range(10), props=["clearance"])
     ours = [found["clearance", "cross-entropy", seed] for seed in range(10)]
     prior = [found["clearance", "random-prior", seed] for seed in range(10)]
-    firsts = [r["first_counterexample_evaluations"] for r in ours]
+    firsts = [r.first_evaluations for r in ours]
     assert all(f is not None for f in firsts)
-    assert all(
-        r["counterexample"]["replayed_margin"] < 0 for r in ours + prior if r["counterexample"]
-    )
+    assert all(r.counterexample.replayed_margin < 0 for r in ours + prior if r.counterexample)
     # both charged in both units, up to their first counterexample
     for r in ours + prior:
-        assert 0 < r["evaluations"] <= budget and r["seconds"] > 0
-        if r["counterexample"] is not None:
-            assert r["first_counterexample_seconds"] == r["seconds"]
+        assert 0 < r.evaluations <= budget and r.seconds > 0
+        if r.counterexample is not None:
+            assert r.first_seconds == r.seconds
 
 
 def test_replay_takes_parameters_on_the_command_line(capsys):
@@ -585,6 +583,11 @@ def test_searches_run_in_step_give_what_each_gives_alone():
 
 def _same(a, b) -> bool:
     """Two search results equal but for their wall times (arrays compared exactly)."""
+    if is_dataclass(a) and not isinstance(a, type):
+        return type(a) is type(b) and _same(
+            {f.name: getattr(a, f.name) for f in fields(a)},
+            {f.name: getattr(b, f.name) for f in fields(b)},
+        )
     if isinstance(a, dict):
         keep = [k for k in a if "seconds" not in k]
         return keep == [k for k in b if "seconds" not in k] and all(_same(a[k], b[k]) for k in keep)
@@ -626,7 +629,7 @@ def test_a_search_never_starts_at_the_paths_end():
 
 
 def test_the_ratio_to_random_is_over_every_seed_and_a_lower_bound_where_random_failed():
-    from mmopt.verify.results import MethodSummary, Ratio
+    from mmopt.verify.results import MethodSummary, Ratio, SearchRun
 
     def random_over_ours(ours, rand):
         r = Ratio.of(ours, rand)
@@ -635,13 +638,14 @@ def test_the_ratio_to_random_is_over_every_seed_and_a_lower_bound_where_random_f
     def summary(firsts, budget=4000):
         # a second an evaluation: the ratio in seconds is then the ratio in rollouts
         runs = [
-            {
-                "method": "m",
-                "first_counterexample_evaluations": f,
-                "evaluations": budget if f is None else f,
-                "seconds": float(budget if f is None else f),
-            }
-            for f in firsts
+            SearchRun(
+                method="m",
+                seed=k,
+                first_evaluations=f,
+                evaluations=budget if f is None else f,
+                seconds=float(budget if f is None else f),
+            )
+            for k, f in enumerate(firsts)
         ]
         return MethodSummary.of(runs, budget=budget)
 
@@ -658,15 +662,7 @@ def test_the_ratio_to_random_is_over_every_seed_and_a_lower_bound_where_random_f
     assert not nothing.found and Ratio.of(summary([100, None, None]), summary([None] * 3)).found
     # The two units are separate: a search cheaper in rollouts may be dearer in seconds.
     dear = MethodSummary.of(
-        [
-            {
-                "method": "m",
-                "first_counterexample_evaluations": 100,
-                "evaluations": 100,
-                "seconds": 50.0,
-            }
-        ]
-        * 3
+        [SearchRun(method="m", seed=0, first_evaluations=100, evaluations=100, seconds=50.0)] * 3
     )
     rand = summary([2000, 2000, 2000])
     r = Ratio.of(dear, rand)
@@ -704,6 +700,7 @@ def test_a_trap_rollout_stopped_once_past_the_threshold_decides_as_the_whole_one
 def test_a_search_is_charged_up_to_the_sample_it_stops_at_in_the_order_drawn():
     """Rounds are rolled out together, but the count is a one-at-a-time search's: the
     samples drawn (rejected ones too, where they count) up to the first confirmed."""
+    from mmopt.verify.results import Counterexample
     from mmopt.verify.search import CrossEntropy, Evaluation, minimise
 
     problem = load_problem(PROBLEMS / "paper_experiment.toml")
@@ -719,16 +716,17 @@ def test_a_search_is_charged_up_to_the_sample_it_stops_at_in_the_order_drawn():
 
     def confirm(batch, ks, detail):
         replayed.append(ks)
-        return [None if k == 30 else {"k": k} for k in ks]
+        return [None if k == 30 else Counterexample(s=k, b=(0.0, 0.0)) for k in ks]
 
     settings = CrossEntropy(batch=100, uniform=True)
     out = minimise(problem, 1000, 0, settings, admit, evaluate, 0.0, confirm)
     assert replayed == [[30, 31, 70]]
-    assert out.found == {"k": 31, "evaluations": 42} and out.evaluations == 42
+    assert out.found == Counterexample(s=31, b=(0.0, 0.0), evaluations=42)
+    assert out.evaluations == 42
     # the QP loop's count is of rollouts only: the rejected draws are not charged
     settings = CrossEntropy(batch=100, uniform=True, count_rejected=False, max_draws=5)
     out = minimise(problem, 1000, 0, settings, admit, evaluate, 0.0, confirm)
-    assert out.found["evaluations"] == 32
+    assert out.found.evaluations == 32
 
 
 def test_the_trap_search_follows_its_rollouts_into_the_trap_random_does_not():
@@ -742,7 +740,7 @@ def test_the_trap_search_follows_its_rollouts_into_the_trap_random_does_not():
     seeds = range(5)
 
     def median(out, method):
-        return np.median([out[method, k]["evaluations"] for k in seeds])
+        return np.median([out[method, k].evaluations for k in seeds])
 
     for name in ("infeasible_path", "fault_capped_sum_trap"):
         problem = load_problem(PROBLEMS / f"{name}.toml")
@@ -750,7 +748,7 @@ def test_the_trap_search_follows_its_rollouts_into_the_trap_random_does_not():
         alone = search_traps_together(
             problem, 3000, seeds, IDEAL_RATES, ["cross-entropy"], follow=0, opening=None
         )
-        assert all(found["cross-entropy", k]["counterexample"] for k in seeds), name
+        assert all(found["cross-entropy", k].counterexample for k in seeds), name
         assert median(found, "cross-entropy") <= 30, name
         assert median(alone, "cross-entropy") > 100, name
         assert median(found, "random") > 500, name
@@ -823,6 +821,7 @@ def test_a_search_is_charged_the_simulated_time_its_rollouts_ran():
 def test_a_search_is_charged_the_replays_it_read_up_to_its_first_confirmed():
     """A round's candidates are replayed together ahead; a search that stops at its first
     candidate is charged that one replay, one that confirms none all three."""
+    from mmopt.verify.results import Counterexample
     from mmopt.verify.search import CrossEntropy, Evaluation, Minimisation, minimise_together
 
     problem = load_problem(PROBLEMS / "paper_experiment.toml")
@@ -842,7 +841,7 @@ def test_a_search_is_charged_the_replays_it_read_up_to_its_first_confirmed():
         return Minimisation(
             problem, 10, seed, CrossEntropy(batch=10, uniform=True),
             lambda c, s, b: np.ones(len(s), bool), 0.0,
-            lambda b, ks, d: [{"k": k} if confirmed else None for k in ks],
+            lambda b, ks, d: [Counterexample(s=k, b=(0, 0)) if confirmed else None for k in ks],
         )  # fmt: skip
 
     stops, reads_all = minimise_together([(search(0, True), judge), (search(1, False), judge)],
@@ -941,9 +940,10 @@ def test_replays_run_together_are_each_start_replayed_alone():
         for k, p in enumerate([case, problem, case]):
             alone = trap.replay(p, loop, float(s0[k]), b0[k], horizon=12.0)
             trap.REPLAYED.clear()
-            assert runs[k].keys() == alone.keys()
-            for key, value in alone.items():
-                assert runs[k][key] == pytest.approx(value, abs=1e-9), (loop.key, k, key)
+            together_k, alone_k = runs[k].to_dict(), alone.to_dict()
+            assert together_k.keys() == alone_k.keys()
+            for key, value in alone_k.items():
+                assert together_k[key] == pytest.approx(value, abs=1e-9), (loop.key, k, key)
 
 
 def test_the_replay_store_runs_each_new_start_once_and_keeps_the_newest():
@@ -1013,7 +1013,7 @@ def test_a_trap_replays_longest_stall_from_its_trace_is_the_one_folded_tick_by_t
         trap.REPLAYED.clear()
         rep = trap.replay(problem, loop, s0, b0, horizon=40.0)
         folded = simulate_batch([start_problem(problem, loop, s0, b0, 40.0)]).runs[0]
-        assert rep["longest_stall"] == folded.longest_stall > 20.0, loop.key
+        assert rep.longest_stall == folded.longest_stall > 20.0, loop.key
 
 
 def test_a_deadlock_replay_stops_once_the_reference_has_moved_and_decides_as_the_whole_run():
@@ -1025,12 +1025,12 @@ def test_a_deadlock_replay_stops_once_the_reference_has_moved_and_decides_as_the
     b, s = np.array([0.45, -0.35]), 0.6  # an ordinary state: the reference moves at once
     whole = replay(problem, b, s, whole=True)
     trace = simulate(start_problem(problem, IDEAL_RATES, s, b, REPLAY_HORIZON, hz=REPLAY_HZ))
-    assert whole["progress"] == pytest.approx(trace.col("s")[-1] - s, abs=1e-12)
-    assert whole["base_motion"] == pytest.approx(np.hypot(*(trace.xyz("b")[-1] - b)), abs=1e-12)
-    assert whole["seconds"] == pytest.approx(trace.col("t")[-1])
+    assert whole.progress == pytest.approx(trace.col("s")[-1] - s, abs=1e-12)
+    assert whole.base_motion == pytest.approx(np.hypot(*(trace.xyz("b")[-1] - b)), abs=1e-12)
+    assert whole.seconds == pytest.approx(trace.col("t")[-1])
     early = replay(problem, b, s)
-    assert not early["confirmed"] and not whole["confirmed"]
-    assert early["seconds"] < 1.0 and early["progress"] >= REPLAY_PROGRESS
+    assert not early.confirmed and not whole.confirmed
+    assert early.seconds < 1.0 and early.progress >= REPLAY_PROGRESS
 
 
 def test_replays_in_one_closed_loop_give_each_starts_own_replay():
@@ -1039,13 +1039,13 @@ def test_replays_in_one_closed_loop_give_each_starts_own_replay():
     from mmopt.verify.deadlock import REPLAY_HORIZON, replays, search_equilibria
 
     problem = load_problem(PROBLEMS / "fault_no_escape.toml")
-    dead = search_equilibria(problem, 2500, 0)["counterexamples"][0]
-    b = np.array([dead["b"], [0.45, -0.35], [0.2, -0.6]])
-    s = np.array([dead["s"], 0.6, 1.1])
+    dead = search_equilibria(problem, 2500, 0).counterexamples[0]
+    b = np.array([dead.b, [0.45, -0.35], [0.2, -0.6]])
+    s = np.array([dead.s, 0.6, 1.1])
     together = replays(problem, b, s)
-    assert [r["confirmed"] for r in together] == [True, False, False]
-    assert together[0]["seconds"] == pytest.approx(REPLAY_HORIZON)
-    assert max(r["seconds"] for r in together[1:]) < REPLAY_HORIZON / 2
+    assert [r.confirmed for r in together] == [True, False, False]
+    assert together[0].seconds == pytest.approx(REPLAY_HORIZON)
+    assert max(r.seconds for r in together[1:]) < REPLAY_HORIZON / 2
     for k, record in enumerate(together):
         assert record == replay(problem, b[k], s[k]), k
     assert replays(problem, np.zeros((0, 2)), np.zeros(0)) == []
@@ -1075,7 +1075,7 @@ def test_the_qp_loop_search_that_found_the_papers_trap_finds_none_with_the_escap
         seeds = list(range(QP_SEEDS))
         runs = [*search_qp_traps_together(problem, 32, seeds).values()]
         runs += [sweep_cells(problem, SWEEP_CELLS, seed) for seed in seeds]
-        return sum(r["counterexample"] is not None for r in runs)
+        return sum(r.counterexample is not None for r in runs)
 
     paper = load_problem(PROBLEMS / "paper_experiment.toml")
     assert found(paper.with_fields({"qp.escape": False})) >= 1
@@ -1126,7 +1126,7 @@ def test_the_deadlock_searches_spend_the_budget_past_their_grid(search):
     }[search]
     budget = {"equilibria": 3000, "regions": 600, "annealing": 20000}[search]
     res = run(budget)  # (the grid's 4 solves or 2 values of s: at most a few hundred)
-    assert res["evaluations"] >= budget or len(res.get("candidates", ())) >= 5
+    assert res.evaluations >= budget or len(res.candidates) >= 5
 
 
 @pytest.mark.slow

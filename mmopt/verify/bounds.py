@@ -21,9 +21,8 @@ ideal rates) reports the same margin below ``-MARGIN_TOL``.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
@@ -33,12 +32,15 @@ from mmopt.sim.loop import simulate
 from mmopt.sim.metrics import RunMetrics, clearance_margin, compute_metrics
 from mmopt.sim.observers import MetricsObserver
 from mmopt.sim.trace import Trace
+from mmopt.verify.results import BoundCounterexample, SearchRun
 from mmopt.verify.rollouts import (
     IDEAL_RATES,
     Loop,
     Replays,
     own_run_starts,
+    replay_command,
     rollout,
+    set_options,
     start_problem,
 )
 from mmopt.verify.search import (
@@ -214,21 +216,29 @@ def _search(problem: Problem, prop: str, loop: Loop) -> _Search:
     def judge(batch: Batch, margins: dict[str, np.ndarray]) -> Evaluation:
         return Evaluation(margins[prop], search_score(problem, prop, margins), margins[prop])
 
-    def one(batch: Batch, k: int, margin: np.ndarray, replayed: float) -> dict[str, Any] | None:
+    def one(
+        batch: Batch, k: int, margin: np.ndarray, replayed: float
+    ) -> BoundCounterexample | None:
         if not replayed < -MARGIN_TOL:
             return None
-        gripper = None if batch.gripper is None else batch.gripper[k]
-        return {
-            "s": float(batch.s0[k]),
-            "b": batch.b0[k].tolist(),
-            "gripper": None if gripper is None else gripper.tolist(),
-            "parameters": batch.parameters(k),
-            "loop": loop.key,
-            "margin": float(margin[k]),
-            "replayed_margin": replayed,
-        }
+        s, b, parameters = float(batch.s0[k]), batch.b0[k], batch.parameters(k)
+        g = None if batch.gripper is None else batch.gripper[k]
+        gripper = None if g is None else (float(g[0]), float(g[1]), float(g[2]))
+        sets = set_options(parameters)
+        return BoundCounterexample(
+            s=s,
+            b=(b[0], b[1]),
+            gripper=gripper,
+            parameters=parameters,
+            loop=loop.key,
+            margin=float(margin[k]),
+            replayed_margin=replayed,
+            replay_command=replay_command(problem, loop, s, b, gripper, sets, " --bounds"),
+        )
 
-    def confirm(batch: Batch, ks: list[int], margin: np.ndarray) -> list[dict[str, Any] | None]:
+    def confirm(
+        batch: Batch, ks: list[int], margin: np.ndarray
+    ) -> list[BoundCounterexample | None]:
         grippers = None if batch.gripper is None else batch.gripper[ks]
         problems = [batch.sample_problem(k) for k in ks]
         replayed = replay_many(problems, loop, batch.s0[ks], batch.b0[ks], grippers)[prop]
@@ -285,7 +295,7 @@ def search_bounds(
     methods: Sequence[str] = tuple(METHODS),
     batch: int = 100,
     elite: int = 10,
-) -> dict[tuple[str, str, int], dict[str, Any]]:
+) -> dict[tuple[str, str, int], SearchRun[BoundCounterexample]]:
     """Minimise the worst margin of each property in ``props`` in ``loop`` over initial
     states and the problem's ``[verify] ranges`` (module docstring;
     :mod:`mmopt.verify.search`), by each method and seed: the results by
@@ -309,13 +319,7 @@ def search_bounds(
         for prop, method, seed in keys
     ]
     outcomes = minimise_together(searches, measure(loop), replay_candidates(loop))
-    out = {}
-    for (prop, method, seed), o in zip(keys, outcomes, strict=True):
-        worst = o.best if math.isfinite(o.best) else None
-        out[prop, method, seed] = o.result(
-            METHODS[method], seed, property=prop, loop=loop.key, worst_margin=worst
-        )
-    return out
+    return {key: o.result(METHODS[key[1]], key[2]) for key, o in zip(keys, outcomes, strict=True)}
 
 
 def search_bound(
@@ -327,7 +331,7 @@ def search_bound(
     elite: int = 10,
     method: str = "cross-entropy",
     loop: Loop = IDEAL_RATES,
-) -> dict[str, Any]:
+) -> SearchRun[BoundCounterexample]:
     """One search of :func:`search_bounds`: ``prop`` by ``method`` from ``seed``."""
     found = search_bounds(problem, budget, [seed], loop, [prop], [method], batch, elite)
     return found[prop, method, seed]
@@ -338,7 +342,7 @@ def restart_own_run(
     loop: Loop,
     trace: Trace | None = None,
     props: Sequence[str] = PROPERTIES,
-) -> dict[str, dict[str, Any]]:
+) -> dict[str, SearchRun[BoundCounterexample]]:
     """The problem's own run in ``loop`` restarted from its states every second or so
     (:func:`mmopt.verify.rollouts.own_run_starts`), each rollout a candidate violation of
     every property in ``props`` over the searches' horizon (``trace``: that run, if already
@@ -354,7 +358,5 @@ def restart_own_run(
             return judge(batch, margins)
 
         found = evaluate_starts(problem, s0, b0, gripper, evaluate, -MARGIN_TOL, confirm)
-        worst = found.best if math.isfinite(found.best) else None
-        method = f"restarts of the problem's own run ({len(s0)} states)"
-        out[prop] = found.result(method, 0, property=prop, loop=loop.key, worst_margin=worst)
+        out[prop] = found.result(f"restarts of the problem's own run ({len(s0)} states)", 0)
     return out

@@ -24,7 +24,6 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Iterator
-from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -37,6 +36,7 @@ from mmopt.problem import Problem
 from mmopt.sim.cases import CaseStack
 from mmopt.sim.engine import Finish, Tick
 from mmopt.verify import mirror
+from mmopt.verify.results import DeadlockCounterexample, Replay, SearchRun
 from mmopt.verify.rollouts import IDEAL_RATES, rollout
 
 ZERO = 1e-14
@@ -174,7 +174,7 @@ def _starts(problem: Problem, s: float, n: int, rng: np.random.Generator) -> np.
     return np.array(starts)
 
 
-def replay(problem: Problem, b: np.ndarray, s: float, whole: bool = False) -> dict[str, Any]:
+def replay(problem: Problem, b: np.ndarray, s: float, whole: bool = False) -> Replay:
     """Run the exact numpy simulator from base ``b`` at path parameter ``s`` (gripper on the
     desired point, ideal rates, ideal arm: the laws' closed loop as the theorems state it);
     how far the reference and the base moved.
@@ -182,15 +182,13 @@ def replay(problem: Problem, b: np.ndarray, s: float, whole: bool = False) -> di
     A deadlock keeps the reference within ``REPLAY_PROGRESS`` and the base within
     ``REPLAY_MOTION`` of their starts over the whole ``REPLAY_HORIZON``; once either has
     left, the state is no deadlock whatever follows, and the run stops there
-    (``"seconds"`` says when; the progress and motion are then those so far), unless
+    (``seconds`` says when; the progress and motion are then those so far), unless
     ``whole`` asks for the whole horizon (``mmopt replay`` does). A deadlock runs it whole.
     """
     return replays(problem, np.asarray(b, dtype=float)[None, :], np.array([s]), whole)[0]
 
 
-def replays(
-    problem: Problem, b: np.ndarray, s: np.ndarray, whole: bool = False
-) -> list[dict[str, Any]]:
+def replays(problem: Problem, b: np.ndarray, s: np.ndarray, whole: bool = False) -> list[Replay]:
     """:func:`replay` of N starts at once, bases ``b`` (N, 2) at path parameters ``s``
     (N,): one closed loop of N cases, each leaving it when it has left its start (unless
     ``whole``); each case's record is the one its own replay gives (the laws are the same
@@ -217,15 +215,15 @@ def replays(
         progress = float(last.s[k] - s[k])
         bk, farthest = b[k], float(last.farthest[k])
         records.append(
-            {
-                "progress": progress,
-                "base_motion": float(np.hypot(*(last.b[k] - bk))),
-                "base_farthest": farthest,
-                "seconds": float(last.t[k]),
-                "confirmed": progress < REPLAY_PROGRESS and farthest < REPLAY_MOTION,
-                "command": f"mmopt replay {problem.source or problem.name} "
+            Replay(
+                progress=progress,
+                base_motion=float(np.hypot(*(last.b[k] - bk))),
+                base_farthest=farthest,
+                seconds=float(last.t[k]),
+                confirmed=progress < REPLAY_PROGRESS and farthest < REPLAY_MOTION,
+                command=f"mmopt replay {problem.source or problem.name} "
                 f"--base {bk[0]:.17g} {bk[1]:.17g} --s {s[k]:.17g}",
-            }
+            )
         )
     return records
 
@@ -251,7 +249,7 @@ class _Last:
 
 def search_equilibria(
     problem: Problem, budget: int = 4000, seed: int = 0, s_samples: int = 24, starts: int = 8
-) -> dict[str, Any]:
+) -> SearchRun[DeadlockCounterexample]:
     """Multistart IPOPT for deadlock equilibria, ``starts`` starts at each path parameter
     of :func:`path_parameters`, until the ``budget`` of objective evaluations is spent or
     five zeros are found. Returns candidates, confirmed counterexamples and the cost."""
@@ -275,7 +273,7 @@ def search_equilibria(
         },
     )
     rng = np.random.default_rng(seed)
-    evaluations, found, first = 0, [], None
+    evaluations, found = 0, []
     t0 = time.perf_counter()
     for s in path_parameters(problem, s_samples, rng):
         r_dg = problem.path.position(s)
@@ -285,51 +283,46 @@ def search_equilibria(
             value = float(sol["f"])
             if value < ZERO:
                 bx = np.array(sol["x"]).ravel()
-                found.append(
-                    {
-                        "s": float(s),
-                        "b": bx.tolist(),
-                        "residual": value,
-                        "evaluations": evaluations,
-                        "at_seconds": time.perf_counter() - t0,
-                    }
-                )
-                if first is None:
-                    first = evaluations
+                found.append((float(s), bx, value, evaluations, time.perf_counter() - t0))
             if evaluations >= budget:
                 break
         if evaluations >= budget or len(found) >= 5:
             break
-    confirmed = []
     chosen = found[:5]  # their replays in one closed loop
-    reps = replays(problem, np.array([c["b"] for c in chosen]), np.array([c["s"] for c in chosen]))
-    for cand, rep in zip(chosen, reps, strict=True):
-        cand["replay"] = rep
-        if rep["confirmed"]:
-            confirmed.append(cand)
-    return search_record(
-        "multistart IPOPT on the CasADi mirror", evaluations, t0, seed, found, confirmed
-    )
+    reps = replays(problem, np.array([c[1] for c in chosen]), np.array([c[0] for c in chosen]))
+    candidates = [
+        DeadlockCounterexample(
+            s=s, b=(b[0], b[1]), residual=value, evaluations=n, at_seconds=at, replay=rep
+        )
+        for (s, b, value, n, at), rep in zip(chosen, reps, strict=True)
+    ]
+    method = "multistart IPOPT on the CasADi mirror"
+    return search_run(method, evaluations, t0, seed, candidates)
 
 
-def search_record(
-    method: str, evaluations: int, t0: float, seed: int, found: list, confirmed: list
-) -> dict[str, Any]:
-    """A deadlock search's result, as the report reads it: its cost (``evaluations``, and
-    the seconds since ``t0``), the zeros it ``found`` and those their replay ``confirmed``
-    (each record carries the evaluations and the seconds, ``at_seconds``, spent when it was
+def search_run(
+    method: str,
+    evaluations: int,
+    t0: float,
+    seed: int,
+    candidates: list[DeadlockCounterexample],
+) -> SearchRun[DeadlockCounterexample]:
+    """A deadlock search's run: its cost (``evaluations``, and the seconds since ``t0``),
+    the zeros it found, each replayed (``candidates``), and those their replay confirms
+    (each carries the evaluations and the seconds, ``at_seconds``, spent when it was
     found)."""
-    first = next(iter(confirmed), None)
-    return {
-        "method": method,
-        "evaluations": evaluations,
-        "seconds": time.perf_counter() - t0,
-        "seed": seed,
-        "candidates": found,
-        "counterexamples": confirmed,
-        "first_counterexample_evaluations": None if first is None else first["evaluations"],
-        "first_counterexample_seconds": None if first is None else first["at_seconds"],
-    }
+    confirmed = tuple(c for c in candidates if c.confirmed)
+    first = confirmed[0] if confirmed else None
+    return SearchRun(
+        method=method,
+        seed=seed,
+        evaluations=evaluations,
+        seconds=time.perf_counter() - t0,
+        counterexamples=confirmed,
+        candidates=tuple(candidates),
+        first_evaluations=None if first is None else first.evaluations,
+        first_seconds=None if first is None else first.at_seconds,
+    )
 
 
 def _box(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
@@ -340,7 +333,9 @@ def _box(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
-def baseline_random(problem: Problem, budget: int = 4000, seed: int = 0) -> dict[str, Any]:
+def baseline_random(
+    problem: Problem, budget: int = 4000, seed: int = 0
+) -> SearchRun[DeadlockCounterexample]:
     """Uniform random sampling of (b, s) over the search box, on the numpy laws."""
     t0 = time.perf_counter()
     lo, hi = _box(problem)
@@ -349,19 +344,21 @@ def baseline_random(problem: Problem, budget: int = 4000, seed: int = 0) -> dict
     hits = np.flatnonzero(values < ZERO)
     seconds = time.perf_counter() - t0
     first = int(hits[0]) + 1 if len(hits) else None
-    return {
-        "method": "uniform random sampling",
-        "evaluations": budget,
-        "seconds": seconds,
-        "seed": seed,
-        "best_residual": float(values.min()),
-        "first_counterexample_evaluations": first,
+    return SearchRun(
+        method="uniform random sampling",
+        seed=seed,
+        evaluations=budget,
+        seconds=seconds,
+        best=float(values.min()),
+        first_evaluations=first,
         # the samples' evaluation is one array: charged up to the first, in proportion
-        "first_counterexample_seconds": None if first is None else seconds * first / budget,
-    }
+        first_seconds=None if first is None else seconds * first / budget,
+    )
 
 
-def baseline_annealing(problem: Problem, budget: int = 4000, seed: int = 0) -> dict[str, Any]:
+def baseline_annealing(
+    problem: Problem, budget: int = 4000, seed: int = 0
+) -> SearchRun[DeadlockCounterexample]:
     """scipy's dual annealing on (b, s), on the numpy laws, with the same budget of
     evaluations (its iteration limit raised so that the budget, not the iterations, ends it)."""
     from scipy.optimize import dual_annealing
@@ -380,13 +377,13 @@ def baseline_annealing(problem: Problem, budget: int = 4000, seed: int = 0) -> d
 
     bounds = list(zip(lo, hi, strict=True))  # its iterations as many as the budget: it is spent
     res = dual_annealing(objective, bounds, maxiter=budget, maxfun=budget, seed=seed)
-    first = next((h for h in hits if replay(problem, h[1][:2], h[1][2])["confirmed"]), None)
-    return {
-        "method": "dual annealing (scipy)",
-        "evaluations": count["n"],
-        "seconds": time.perf_counter() - t0,
-        "seed": seed,
-        "best_residual": float(res.fun),
-        "first_counterexample_evaluations": None if first is None else first[0],
-        "first_counterexample_seconds": None if first is None else first[2],
-    }
+    first = next((h for h in hits if replay(problem, h[1][:2], h[1][2]).confirmed), None)
+    return SearchRun(
+        method="dual annealing (scipy)",
+        seed=seed,
+        evaluations=count["n"],
+        seconds=time.perf_counter() - t0,
+        best=float(res.fun),
+        first_evaluations=None if first is None else first[0],
+        first_seconds=None if first is None else first[2],
+    )

@@ -99,24 +99,24 @@ class EscapeStudy:
 
 def _one(problem: Problem, tol: float, seed: int, budget: int, horizon: float) -> EscapeStall:
     case = problem.with_fields({"escape.tol": tol})
-    c = search_traps_shooting(case, budget, seed)["counterexample"]
+    c = search_traps_shooting(case, budget, seed).counterexample
     if c is None:
         return EscapeStall(tol, seed, False)
-    params = c.get("parameters") or {}
+    params = dict(c.parameters)
     at = case.with_fields(params) if params else case
     stall: dict[str, float | None] = {}
     for key, loop in LOOPS.items():
         try:
-            stall[key] = replay(at, loop, c["s"], np.array(c["b"]), horizon)["longest_stall"]
+            stall[key] = replay(at, loop, c.s, np.array(c.b), horizon).longest_stall
         except ConfigError:  # the arm cannot take that start in this loop
             stall[key] = None
     sets = f" --set escape.tol={tol:g}" + "".join(
         f" --set '{k}={list(v)}'" for k, v in params.items()
     )
     command = replay_command(
-        problem, LOOPS["paper_rates"], c["s"], c["b"], None, sets, f" --horizon {horizon:g}"
+        problem, LOOPS["paper_rates"], c.s, c.b, None, sets, f" --horizon {horizon:g}"
     )
-    return EscapeStall(tol, seed, True, c["s"], tuple(c["b"]), params, stall, command)
+    return EscapeStall(tol, seed, True, c.s, c.b, params, stall, command)
 
 
 def escape_study(

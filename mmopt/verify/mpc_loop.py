@@ -16,7 +16,6 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import replace
-from typing import Any
 
 import numpy as np
 
@@ -26,6 +25,7 @@ from mmopt.problem import Problem
 from mmopt.sim.loop import simulate
 from mmopt.sim.metrics import clearance_margin, compute_metrics
 from mmopt.verify.qp_loop import HORIZON, cell_starts
+from mmopt.verify.results import MPCBoundCounterexample, MPCBoundRun
 
 #: The MPC loop's searches: seeds, rollouts a seed (the trap search's, and as many for
 #: the bounds), a trap-search round's batch and its elite (an MPC rollout is one loop of a
@@ -36,7 +36,7 @@ MPC_BATCH = 4
 MPC_ELITE = 2
 
 
-def bound_rollouts(problem: Problem, rollouts: int = MPC_BUDGET, seed: int = 0) -> dict[str, Any]:
+def bound_rollouts(problem: Problem, rollouts: int = MPC_BUDGET, seed: int = 0) -> MPCBoundRun:
     """The MPC loop from ``rollouts`` uniform admissible states (the first the searches
     admit, inside the QP's obstacle margin, of one in each of four times as many random
     admissible cells of the coverage grid: :func:`~mmopt.verify.qp_loop.cell_starts`), each
@@ -68,22 +68,24 @@ def bound_rollouts(problem: Problem, rollouts: int = MPC_BUDGET, seed: int = 0) 
     least = int(np.argmin(np.minimum(band, clearance))) if band else 0
     broken = bool(band) and min(band[least], clearance[least]) < 0.0
     worst = rolled[least] if band else 0  # (its start among the states drawn)
-    return {
-        "method": f"uniform random admissible states, {len(band)} rollouts of {HORIZON:g} s",
-        "rollouts": len(band),
-        "unreachable": unreachable,
-        "worst_band_margin": min(band, default=math.inf),
-        "worst_clearance_margin": min(clearance, default=math.inf),
-        "counterexample": None
-        if not broken
-        else {
-            "s": float(s0[worst]),
-            "b": b0[worst].tolist(),
-            "band_margin": band[least],
-            "clearance_margin": clearance[least],
-            "command": f"mmopt replay {problem.source} --base {b0[worst][0]:.6g} "
-            f"{b0[worst][1]:.6g} --s {float(s0[worst]):.6g} --controller mpc",
-        },
-        "seconds": time.perf_counter() - t0,
-        "seed": seed,
-    }
+    found = None
+    if broken:
+        s, b = float(s0[worst]), b0[worst]
+        found = MPCBoundCounterexample(
+            s=s,
+            b=(b[0], b[1]),
+            band_margin=band[least],
+            clearance_margin=clearance[least],
+            replay_command=f"mmopt replay {problem.source} --base {b[0]:.6g} {b[1]:.6g} "
+            f"--s {s:.6g} --controller mpc",
+        )
+    return MPCBoundRun(
+        method=f"uniform random admissible states, {len(band)} rollouts of {HORIZON:g} s",
+        seed=seed,
+        rollouts=len(band),
+        unreachable=unreachable,
+        worst_band_margin=min(band, default=math.inf),
+        worst_clearance_margin=min(clearance, default=math.inf),
+        counterexample=found,
+        seconds=time.perf_counter() - t0,
+    )

@@ -45,7 +45,7 @@ from mmopt.sim.cases import CaseStack
 from mmopt.sim.engine import Start, Tick, run
 from mmopt.sim.loop import simulate
 from mmopt.verify.coverage import admissible_cells, draw_in_cells, visited
-from mmopt.verify.results import QPStop
+from mmopt.verify.results import QPStop, QPTrapCounterexample, Replay, SearchRun
 from mmopt.verify.rollouts import Progress
 from mmopt.verify.search import (
     Batch,
@@ -189,16 +189,16 @@ def _admit(problem: Problem, s0: np.ndarray, b0: np.ndarray) -> np.ndarray:
 
 def _confirmed(
     problem: Problem, s0: float, b0: np.ndarray, score: float, controller: str = "qp"
-) -> dict[str, Any] | None:
+) -> QPTrapCounterexample | None:
     """A loop's counterexample from (s0, b0), scored ``score``, if its :func:`replay`
     confirms it; else None."""
     rep = replay(problem, s0, b0, controller)
-    if not rep["confirmed"]:
+    if not rep.confirmed:
         return None
-    return {"s": s0, "b": b0.tolist(), "score": score, "replay": rep}
+    return QPTrapCounterexample(s=s0, b=(b0[0], b0[1]), score=score, replay=rep)
 
 
-def replay(problem: Problem, s0: float, b0: np.ndarray, controller: str = "qp") -> dict[str, Any]:
+def replay(problem: Problem, s0: float, b0: np.ndarray, controller: str = "qp") -> Replay:
     """The simulator with the QP controller (the problem's solver), or the MPC, from
     (s0, b0): trapped if over the last :data:`REPLAY_WINDOW` of :data:`REPLAY_HORIZON` the
     reference advances less than ``TRAP_FRACTION`` of what the window allows, short of the
@@ -206,16 +206,16 @@ def replay(problem: Problem, s0: float, b0: np.ndarray, controller: str = "qp") 
     trace, ctrl, travelled, fraction = _rollout(
         problem, s0, b0, REPLAY_HORIZON, REPLAY_WINDOW, None, controller
     )
-    return {
-        "progress_in_window": travelled,
-        "fraction_of_allowed": fraction,
-        "base_motion": float(np.hypot(*(trace.xyz("b")[-1] - b0))),
-        "solver_failures": ctrl.failures,
-        "confirmed": fraction < TRAP_FRACTION and not trace.info["completed"],
-        "command": f"mmopt replay {problem.source} --base {b0[0]:.6g} {b0[1]:.6g} "
+    return Replay(
+        progress_in_window=travelled,
+        fraction_of_allowed=fraction,
+        base_motion=float(np.hypot(*(trace.xyz("b")[-1] - b0))),
+        solver_failures=ctrl.failures,
+        confirmed=fraction < TRAP_FRACTION and not trace.info["completed"],
+        command=f"mmopt replay {problem.source} --base {b0[0]:.6g} {b0[1]:.6g} "
         f"--s {s0:.6g} --controller {controller}"
         + ("" if problem.qp.escape or controller != "qp" else " --set qp.escape=false"),
-    }
+    )
 
 
 #: A row is active where its slack is below this [its units].
@@ -307,7 +307,9 @@ def _qp_search(
         scores = measured["score"]
         return Evaluation(scores, scores, scores)
 
-    def confirm(batch: Batch, ks: list[int], scores: np.ndarray) -> Iterator[dict | None]:
+    def confirm(
+        batch: Batch, ks: list[int], scores: np.ndarray
+    ) -> Iterator[QPTrapCounterexample | None]:
         return (
             _confirmed(problem, float(batch.s0[k]), batch.b0[k], float(scores[k]), controller)
             for k in ks
@@ -341,7 +343,7 @@ def search_qp_traps(
     batch: int = 8,
     elite: int = 3,
     method: str = "cross-entropy",
-) -> dict[str, Any]:
+) -> SearchRun[QPTrapCounterexample]:
     """Minimise the QP loop's progress over admissible states (module docstring);
     ``budget`` rollouts (states drawn outside the admissible set are not rolled out and do
     not count; at most ``MAX_DRAWS * budget`` are drawn). ``method="random"``: uniform
@@ -349,7 +351,7 @@ def search_qp_traps(
     here.)"""
     search, judge = _qp_search(problem, budget, seed, _qp_settings(method, batch, elite))
     out = minimise_together([(search, judge)], _measure(problem))[0]
-    return out.result(METHOD_NAMES[method], seed, best_score=out.best, states_drawn=out.drawn)
+    return out.result(METHOD_NAMES[method], seed, drawn=out.drawn)
 
 
 def search_qp_traps_together(
@@ -359,7 +361,7 @@ def search_qp_traps_together(
     batch: int = 8,
     elite: int = 3,
     controller: str = "qp",
-) -> dict[tuple[str, int], dict[str, Any]]:
+) -> dict[tuple[str, int], SearchRun[QPTrapCounterexample]]:
     """:func:`search_qp_traps` by each method and seed, in step
     (:func:`~mmopt.verify.search.minimise_together`: one closed loop a round for every
     search's batch, a batch the two methods of a seed both draw rolled out once), by
@@ -373,9 +375,7 @@ def search_qp_traps_together(
     outcomes = minimise_together(searches, _measure(problem, controller))
     loop = "MPC-loop" if controller == "mpc" else "QP-loop"
     return {
-        (m, seed): o.result(
-            METHOD_NAMES[m].replace("QP-loop", loop), seed, best_score=o.best, states_drawn=o.drawn
-        )
+        (m, seed): o.result(METHOD_NAMES[m].replace("QP-loop", loop), seed, drawn=o.drawn)
         for (m, seed), o in zip(keys, outcomes, strict=True)
     }
 
@@ -395,7 +395,9 @@ def cell_starts(
     return len(pick), x[ok], s0[ok], b0[ok]
 
 
-def sweep_cells(problem: Problem, cells: int = SWEEP_CELLS, seed: int = 0) -> dict[str, Any]:
+def sweep_cells(
+    problem: Problem, cells: int = SWEEP_CELLS, seed: int = 0
+) -> SearchRun[QPTrapCounterexample]:
     """The QP loop rolled out from one uniform state in each of ``cells`` admissible
     cells of the coverage grid (:mod:`mmopt.verify.coverage`), drawn at random without
     replacement, all at once (one closed loop of that many cases); the states below
@@ -411,14 +413,13 @@ def sweep_cells(problem: Problem, cells: int = SWEEP_CELLS, seed: int = 0) -> di
             break
         if (found := _confirmed(problem, float(s0[k]), b0[k], float(scores[k]))) is not None:
             break
-    return {
-        "method": f"a sweep: one uniform state in each of {cells} random admissible cells",
-        "best_score": float(scores.min()) if len(scores) else math.inf,
-        "states_drawn": drawn,
-        "evaluations": len(s0),
-        "seconds": time.perf_counter() - t0,
-        "seed": seed,
-        "counterexample": found,
-        "first_counterexample_evaluations": None if found is None else len(s0),
-        "visited": visited(problem, x),
-    }
+    return SearchRun.stopping_at(
+        f"a sweep: one uniform state in each of {cells} random admissible cells",
+        seed,
+        len(s0),
+        time.perf_counter() - t0,
+        found,
+        best=float(scores.min()) if len(scores) else None,
+        drawn=drawn,
+        visited=visited(problem, x),
+    )

@@ -45,7 +45,6 @@ import itertools
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
@@ -56,9 +55,9 @@ from mmopt.verify.deadlock import (
     path_parameters,
     replay,
     replays,
-    search_record,
+    search_run,
 )
-from mmopt.verify.results import Verdict
+from mmopt.verify.results import DeadlockCounterexample, Enumeration, SearchRun, Verdict
 
 #: A candidate is an equilibrium when the exact laws give |v_b| below this fraction of V_max.
 EQUILIBRIUM_TOL = 1e-12
@@ -395,7 +394,7 @@ def enumerate_regions(problem: Problem, s_samples: int = 1000) -> RegionEnumerat
 
 def search_by_regions(
     problem: Problem, budget: int = 4000, seed: int = 0, s_samples: int = 1000
-) -> dict:
+) -> SearchRun[DeadlockCounterexample]:
     """The enumeration as a search with a budget: the path parameters of
     :func:`~mmopt.verify.deadlock.path_parameters` (``s_samples`` of them evenly in a
     random order, ``seed``, then uniform draws), each one's candidates checked with the
@@ -405,7 +404,7 @@ def search_by_regions(
     the budget."""
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
-    evaluations, found, confirmed = 0, [], []
+    evaluations, found = 0, []
     visits = itertools.islice(path_parameters(problem, s_samples, rng), s_samples + budget)
     for s in visits:  # (at most as many values of s as evaluations: some have no candidate)
         r_dg = problem.path.position(s)
@@ -419,16 +418,23 @@ def search_by_regions(
             eq = cand.equilibrium(float(s), speed)
             at_seconds = time.perf_counter() - t0  # the find's, before its replay
             rep = replay(problem, np.array(eq.b), eq.s)
-            record = {"s": eq.s, "b": list(eq.b), "kind": eq.kind, "region": eq.region}
-            record |= {"evaluations": evaluations, "replay": rep, "at_seconds": at_seconds}
-            found.append(record)
-            if rep["confirmed"]:
-                confirmed.append(record)
+            found.append(
+                DeadlockCounterexample(
+                    s=eq.s,
+                    b=eq.b,
+                    kind=eq.kind,
+                    region=eq.region,
+                    evaluations=evaluations,
+                    replay=rep,
+                    at_seconds=at_seconds,
+                )
+            )
+            if rep.confirmed:
                 break
-        if confirmed or evaluations >= budget:
+        if (found and found[-1].confirmed) or evaluations >= budget:
             break
     method = "region enumeration, s in a random order"
-    return search_record(method, evaluations, t0, seed, found, confirmed)
+    return search_run(method, evaluations, t0, seed, found)
 
 
 #: How many of the deadlocks found are replayed in the simulator: the first of each kind and
@@ -436,30 +442,29 @@ def search_by_regions(
 REPLAYS = 3
 
 
-def enumeration_report(problem: Problem, s_samples: int = 1000) -> dict:
-    """:func:`enumerate_regions` with its deadlocks replayed, as a report's dict."""
+def enumeration_report(problem: Problem, s_samples: int = 1000) -> Enumeration:
+    """:func:`enumerate_regions` with its deadlocks replayed, as the report's account."""
     res = enumerate_regions(problem, s_samples)
     firsts: dict[str, Equilibrium] = {}
     for d in res.deadlocks:
         firsts.setdefault(f"{d.kind} {d.region}", d)
     order = ("interval", "point", "circle", "boundary")
     chosen = sorted(firsts.values(), key=lambda d: order.index(d.kind))[:REPLAYS]
-    counterexamples: list[dict[str, Any]] = []
     reps = replays(problem, np.array([d.b for d in chosen]), np.array([d.s for d in chosen]))
-    for d, rep in zip(chosen, reps, strict=True):
-        counterexamples.append(
-            {
-                "s": d.s,
-                "b": list(d.b),
-                "kind": d.kind,
-                "region": d.region,
-                "feature": d.feature,
-                "extent": None if d.extent is None else [list(p) for p in d.extent],
-                "speed": d.speed,
-                "replay": rep,
-            }
+    replayed = tuple(
+        DeadlockCounterexample(
+            s=d.s,
+            b=d.b,
+            kind=d.kind,
+            region=d.region,
+            feature=d.feature,
+            extent=d.extent,
+            speed=d.speed,
+            replay=rep,
         )
-    confirmed = [c for c in counterexamples if c["replay"]["confirmed"]]
+        for d, rep in zip(chosen, reps, strict=True)
+    )
+    confirmed = [c for c in replayed if c.confirmed]
     proven, proof = every_s_proof(problem)
     if confirmed:  # no proof sentence beside a confirmed deadlock
         verdict = Verdict.VIOLATED
@@ -477,22 +482,21 @@ def enumeration_report(problem: Problem, s_samples: int = 1000) -> dict:
         verdict = Verdict.NONE_PROVEN
     else:
         verdict = Verdict.NONE_SAMPLED
-    return {
-        "method": "region enumeration (closed form per piece, exact numpy laws)",
-        "verdict": verdict,
-        "proven_for_every_s": proven and not confirmed,
-        "proof": proof,
-        "s_samples": res.s_samples,
-        "lines": res.lines,
-        "pieces": res.pieces,
-        "pieces_c_zero": res.pieces_c_zero,
-        "candidates": res.candidates,
-        "deadlocks": res.found,
-        "deadlocks_by_region": dict(res.by_region),
-        "replayed": counterexamples,
-        "counterexample": confirmed[0] if confirmed else None,
-        "failing_replay": len(counterexamples) - len(confirmed),
-        "saturated_argument": res.saturated_argument,
-        "not_covered": res.not_covered,
-        "seconds": res.seconds,
-    }
+    return Enumeration(
+        method="region enumeration (closed form per piece, exact numpy laws)",
+        verdict=verdict,
+        proven_for_every_s=proven and not confirmed,
+        proof=proof,
+        s_samples=res.s_samples,
+        lines=res.lines,
+        pieces=res.pieces,
+        pieces_c_zero=res.pieces_c_zero,
+        candidates=res.candidates,
+        deadlocks=res.found,
+        deadlocks_by_region=dict(res.by_region),
+        replayed=replayed,
+        failing_replay=len(replayed) - len(confirmed),
+        saturated_argument=res.saturated_argument,
+        not_covered=tuple(res.not_covered),
+        seconds=res.seconds,
+    )

@@ -9,7 +9,6 @@ from __future__ import annotations
 import base64
 import io
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -28,7 +27,7 @@ from mmopt.verify.results import (
     DeadlockCounterexample,
     Verification,
 )
-from mmopt.verify.rollouts import LOOPS
+from mmopt.verify.rollouts import LOOPS, toml_value
 
 
 def write(out: Path, report: Verification, figure: str) -> None:
@@ -65,13 +64,6 @@ ARCH_NOTE = (
     'baseline found nothing on half its seeds or more; "-" where ours did not find one '
     "on half its seeds or more."
 )
-
-
-def toml_value(v: Any) -> str:
-    """A parameter value as the command line's ``--set`` takes it (TOML)."""
-    if isinstance(v, list):
-        return "[" + ", ".join(f"{x:.17g}" for x in v) + "]"
-    return f"{v:.17g}"
 
 
 def markdown(r: Verification) -> str:

@@ -77,17 +77,27 @@ from mmopt.verify.results import (
     Enumeration,
     Feasibility,
     MethodSummary,
+    MPCBoundRun,
     MPCBoundVerdict,
     OwnRun,
     QPTrapCounterexample,
     QPTrapVerdict,
     Ratio,
+    SearchRun,
+    Stall,
     TrapCounterexample,
     TrapVerdict,
     Verdict,
     Verification,
 )
-from mmopt.verify.rollouts import IDEAL_RATES, LOOPS, PAPER_RATES, Loop, replay_command
+from mmopt.verify.rollouts import (
+    IDEAL_RATES,
+    LOOPS,
+    PAPER_RATES,
+    Loop,
+    replay_command,
+    set_options,
+)
 from mmopt.verify.search import METHODS
 from mmopt.verify.shooting import search_traps_shooting_in
 from mmopt.verify.trap import replay_many as trap_replay_many
@@ -118,11 +128,13 @@ def _loop_trap_verdict(
     ``search`` (cross-entropy and random, by seed) and, where given, ``sweep`` (the cells'
     sweep, by seed); with ``explain``, the first stop explained (:func:`explain_stop`: the
     QP controller's rows)."""
-    ours = [done[search, "cross-entropy", seed] for seed in range(seeds)]
+    ours: list[SearchRun[QPTrapCounterexample]] = [
+        done[search, "cross-entropy", seed] for seed in range(seeds)
+    ]
     rand = [done[search, "random", seed] for seed in range(seeds)]
     swept = [] if sweep is None else [done[sweep, seed] for seed in range(seeds)]
     every = ours + rand + swept
-    hits = [QPTrapCounterexample.of(r["counterexample"]) for r in every if r["counterexample"]]
+    hits = [c for r in every if (c := r.counterexample) is not None]
     baselines = [MethodSummary.of(rand, budget=budget)] + (
         [MethodSummary.of(swept)] if sweep is not None else []
     )
@@ -131,9 +143,9 @@ def _loop_trap_verdict(
         definition=definition,
         search=MethodSummary.of(ours, budget=budget) if seeds else NOT_RUN,
         baselines=tuple(baselines) if seeds else (),
-        best_score=min((r["best_score"] for r in every), default=math.nan),
+        best_score=min((math.inf if r.best is None else r.best for r in every), default=math.nan),
         counterexample=hits[0] if hits else None,
-        coverage=coverage(problem, [r["visited"] for r in every]),
+        coverage=coverage(problem, [r.visited for r in every if r.visited is not None]),
         stop=explain_stop(problem, hits[0].s, np.array(hits[0].b)) if hits and explain else None,
     )
 
@@ -162,17 +174,17 @@ def _mpc_verdict(problem: Problem, done: dict, seeds: int, budget: int) -> QPTra
     return _loop_trap_verdict(problem, done, "mpc traps", seeds, budget, definition)
 
 
-def _mpc_bounds(results: list[dict[str, Any]]) -> MPCBoundVerdict:
+def _mpc_bounds(results: list[MPCBoundRun]) -> MPCBoundVerdict:
     """The MPC loop's bound verdict from its seeds' rollouts (:func:`bound_rollouts`)."""
-    hits = [r["counterexample"] for r in results if r["counterexample"] is not None]
-    n = sum(r["rollouts"] for r in results)
+    hits = [c for r in results if (c := r.counterexample) is not None]
+    n = sum(r.rollouts for r in results)
     return MPCBoundVerdict(
         verdict=Verdict.VIOLATED if hits else Verdict.NOT_FOUND,
-        method=results[0]["method"].split(",")[0] + f", {n} rollouts in all" if results else "none",
+        method=results[0].method.split(",")[0] + f", {n} rollouts in all" if results else "none",
         rollouts=n,
-        worst_band_margin=min(r["worst_band_margin"] for r in results),
-        worst_clearance_margin=min(r["worst_clearance_margin"] for r in results),
-        counterexample=min(hits, key=lambda c: min(c["band_margin"], c["clearance_margin"]))
+        worst_band_margin=min(r.worst_band_margin for r in results),
+        worst_clearance_margin=min(r.worst_clearance_margin for r in results),
+        counterexample=min(hits, key=lambda c: min(c.band_margin, c.clearance_margin))
         if hits
         else None,
     )
@@ -241,35 +253,28 @@ def _trap_verdict(
     problem: Problem,
     loop: Loop,
     seeds: int,
-    traps: list[dict[str, Any]],
-    rand: list[dict[str, Any]],
-    shots: list[dict[str, Any]],
+    traps: list[SearchRun[Stall]],
+    rand: list[SearchRun[Stall]],
+    shots: list[SearchRun[Stall]],
     trap_budget: int,
     shooting_budget: int,
 ) -> TrapVerdict:
     """The verdict of the trap searches in ``loop`` (``traps``, the random baseline
     ``rand`` and multiple shooting ``shots``, a result per seed), each stall found
     replayed for ``LONG_REPLAY`` to tell a long stall from a trap."""
-    cover = coverage(problem, [r["visited"] for r in traps + rand])
+    cover = coverage(problem, [r.visited for r in traps + rand if r.visited is not None])
     found = []
-    stalls = [c for t in traps + shots if (c := t["counterexample"]) is not None]
+    stalls = [c for t in traps + shots if (c := t.counterexample) is not None]
     # a stall that long may still end: say whether it does (their replays run together)
-    cases = [_case(problem, c) for c in stalls]
-    s0, b0 = np.array([c["s"] for c in stalls]), np.array([c["b"] for c in stalls])
+    cases = [problem.with_fields(c.parameters) for c in stalls]
+    s0, b0 = np.array([c.s for c in stalls]), np.array([c.b for c in stalls])
     longer = trap_replay_many(cases, loop, s0, b0.reshape(-1, 2), LONG_REPLAY) if stalls else []
     for c, later in zip(stalls, longer, strict=True):
         # The replay command runs the long replay: it prints the verdict ("a trap", or "no
         # trap" for a stall that ends) and the stall's length.
         more = f" --horizon {LONG_REPLAY:g}"
-        command = replay_command(problem, loop, c["s"], c["b"], None, _sets(c), more)
-        found.append(
-            TrapCounterexample.of(
-                c
-                | {"ends_within_long_replay": not later["confirmed"], "long_replay_s": LONG_REPLAY}
-                | {"stall_s": later["longest_stall"]}
-                | {"replay": c["replay"] | {"command": command}}
-            )
-        )
+        command = replay_command(problem, loop, c.s, c.b, None, set_options(c.parameters), more)
+        found.append(TrapCounterexample.after(c, later, command))
     permanent = [c for c in found if not c.ends_within_long_replay]
     longest = max(found, key=lambda c: c.stall_s, default=None)
     t_ours = MethodSummary.of(traps, budget=trap_budget)
@@ -308,8 +313,8 @@ def _bound_verdict(
     prop: str,
     loop: Loop,
     seeds: int,
-    runs: dict[str, list[dict[str, Any]]],
-    restarts: dict[str, Any],
+    runs: dict[str, list[SearchRun[BoundCounterexample]]],
+    restarts: SearchRun[BoundCounterexample],
     own_margin: float | None,
     budget: int,
 ) -> BoundVerdict:
@@ -318,20 +323,9 @@ def _bound_verdict(
     ``restarts``, the problem's own run restarted (:func:`restart_own_run`), whose own
     margin in this loop is ``own_margin``."""
     every = [*(r for m in METHODS for r in runs[m]), restarts]
-    cover = coverage(problem, [x["visited"] for x in every])
-    hits = [
-        BoundCounterexample.of(
-            c
-            | {
-                "command": replay_command(
-                    problem, loop, c["s"], c["b"], c.get("gripper"), _sets(c), " --bounds"
-                )
-            }
-        )
-        for c in (x["counterexample"] for x in every)
-        if c is not None
-    ]
-    margins = [x["worst_margin"] for x in every if x["worst_margin"] is not None]
+    cover = coverage(problem, [x.visited for x in every if x.visited is not None])
+    hits = [c for x in every if (c := x.counterexample) is not None]
+    margins = [x.best for x in every if x.best is not None]
     ours, prior, rand = (MethodSummary.of(runs[m], budget=budget) for m in METHODS)
     return BoundVerdict(
         verdict=Verdict.VIOLATED if hits else Verdict.NOT_FOUND,
@@ -363,7 +357,7 @@ def _group(name: tuple[Any, ...] | str) -> str:
 
 def own_run_restarted(
     problem: Problem, loop: Loop
-) -> tuple[dict[str, float | None], dict[str, dict[str, Any]]]:
+) -> tuple[dict[str, float | None], dict[str, SearchRun[BoundCounterexample]]]:
     """The margins of the problem's own run in ``loop`` and that run restarted
     (:func:`~mmopt.verify.bounds.restart_own_run`), from one simulation of it: a job of
     the searches', not a run before they start."""
@@ -701,10 +695,8 @@ def _deadlock_verdict(
     by_regions = [done["deadlock regions", seed] for seed in range(seeds)]
     rand = [done["deadlock random", seed] for seed in range(seeds)]
     anneal = [done["deadlock annealing", seed] for seed in range(seeds)]
-    regions = Enumeration.of(done["regions"])
-    counterexamples = [
-        DeadlockCounterexample.of(c) for r in ours + by_regions for c in r["counterexamples"]
-    ]
+    regions: Enumeration = done["regions"]
+    counterexamples = [c for r in ours + by_regions for c in r.counterexamples]
     if regions.counterexample is not None:
         counterexamples.append(regions.counterexample)
     s_ours, s_regions, s_rand = (
@@ -723,10 +715,10 @@ def _deadlock_verdict(
         search=s_ours,
         region_search=s_regions,
         baselines=(s_rand, MethodSummary.of(anneal, budget=budget)),
-        best_baseline_residual=min(r["best_residual"] for r in rand + anneal),
+        best_baseline_residual=min(r.best for r in rand + anneal if r.best is not None),
         counterexample=counterexamples[0] if counterexamples else None,
         candidates_failing_replay=sum(
-            len(r["candidates"]) - len(r["counterexamples"]) for r in ours + by_regions
+            len(r.candidates) - len(r.counterexamples) for r in ours + by_regions
         )
         + regions.failing_replay,
         enumeration=regions,
@@ -765,15 +757,3 @@ def _bound_properties(
         )
         for prop in BOUND_PROPERTIES
     }
-
-
-def _case(problem: Problem, c: dict[str, Any]) -> Problem:
-    """The problem a counterexample lives in: ``problem`` with its ``parameters`` set."""
-    return problem.with_fields(c.get("parameters") or {})
-
-
-def _sets(c: dict[str, Any]) -> str:
-    """A counterexample's parameters as ``mmopt replay``'s ``--set`` options."""
-    return "".join(
-        f" --set '{k}={render.toml_value(v)}'" for k, v in (c.get("parameters") or {}).items()
-    )

@@ -2,22 +2,23 @@
 
 :func:`mmopt.verify.report.verify` builds a :class:`Verification`; the renderers (Markdown,
 HTML) and ``mmopt reproduce`` read its attributes; :meth:`Verification.to_dict` is the form
-written to ``verification.json``. Counterexamples are typed too, one class per kind
-(:class:`DeadlockCounterexample`, :class:`TrapCounterexample`, :class:`BoundCounterexample`,
-:class:`QPTrapCounterexample`), made from the record their search wrote (:meth:`of`), whose
-JSON form they keep (``to_dict``); so are the region enumeration's account
-(:class:`Enumeration`) and a search's coverage (:class:`Coverage`).
+written to ``verification.json``. What the searches find is typed where they find it:
+a candidate's :class:`Replay`, a counterexample per kind (:class:`DeadlockCounterexample`,
+:class:`Stall` and :class:`TrapCounterexample`, :class:`BoundCounterexample`,
+:class:`QPTrapCounterexample`, :class:`MPCBoundCounterexample`), a search's run from one
+seed with its cost (:class:`SearchRun`), the region enumeration's account
+(:class:`Enumeration`) and a search's coverage (:class:`Coverage`); each has the JSON form
+``to_dict``.
 """
 
 from __future__ import annotations
 
-import copy
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from dataclasses import field as dc_field
 from enum import StrEnum
-from typing import Any
+from typing import Any, Generic, TypeVar
 
 import numpy as np
 
@@ -59,106 +60,213 @@ def _plain(obj: Any) -> dict[str, Any]:
 
 
 @dataclass(frozen=True, kw_only=True)
+class Replay:
+    """A candidate run again in the loop that runs (the simulator, not a search's model):
+    whether that run confirms it, and what it showed. One record for the verifier's
+    replays: the reactive loop's traps (:func:`mmopt.verify.trap.replay`), its deadlocks
+    (:func:`mmopt.verify.deadlock.replay`), the QP and MPC loops' stops
+    (:func:`mmopt.verify.qp_loop.replay`); a figure a replay does not measure is None, and
+    not in its JSON form (:meth:`to_dict`).
+
+    Attributes:
+        confirmed: Whether the run shows the candidate: a trap, a deadlock, a stop.
+        base_motion: The base's distance from its start at the run's end [m].
+        progress: The reference's progress: arc length [m] (a trap's), in s (a deadlock's).
+        progress_in_window: The arc length over the last window [m] (a QP stop's).
+        fraction_of_allowed: The progress over what the horizon (a QP stop's: the last
+            window) allows.
+        s_end_reached: Whether the reference reached the path's end (a trap's).
+        longest_stall: The run's longest stall [s] (a trap's; the run metrics').
+        base_farthest: The base's farthest from its start [m] (a deadlock's).
+        seconds: How long the run went on [s] (a deadlock's: it stops once the state has
+            left).
+        solver_failures: The controller's failed solves (a QP stop's).
+        loop: The loop's key (a trap's).
+        command: The ``mmopt replay`` line that runs it again.
+    """
+
+    confirmed: bool
+    base_motion: float
+    progress: float | None = None
+    progress_in_window: float | None = None
+    fraction_of_allowed: float | None = None
+    s_end_reached: bool | None = None
+    longest_stall: float | None = None
+    base_farthest: float | None = None
+    seconds: float | None = None
+    solver_failures: int | None = None
+    loop: str | None = None
+    command: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: v for k, v in asdict(self).items() if v is not None}
+
+    def __repr__(self) -> str:  # the figures it has
+        shown = ", ".join(f"{k}={v!r}" for k, v in self.to_dict().items())
+        return f"Replay({shown})"
+
+
+@dataclass(frozen=True, kw_only=True)
 class Counterexample:
-    """A confirmed violation: the state it starts from and the command that replays it.
+    """A confirmed violation (or a candidate, replayed): the state it starts from.
 
     Attributes:
         s: The path parameter it starts at.
         b: The base's start (x, y) [m].
-        command: The one-line ``mmopt replay ...`` that shows it.
         parameters: The ``[verify] ranges`` values it needs, by field path (none: the
             problem's own).
-        record: Its search's record, as written to ``verification.json`` (:meth:`to_dict`).
+        evaluations: What its search had spent when it found it (None: not a search's).
     """
 
     s: float
     b: tuple[float, float]
-    command: str
     parameters: Mapping[str, Any] = dc_field(default_factory=dict)
-    record: Mapping[str, Any] = dc_field(default_factory=dict, repr=False, compare=False)
+    evaluations: int | None = None
 
-    @staticmethod
-    def _common(record: Mapping[str, Any], command: str) -> dict[str, Any]:
-        return {
-            "s": float(record["s"]),
-            "b": (float(record["b"][0]), float(record["b"][1])),
-            "command": command,
-            "parameters": dict(record.get("parameters") or {}),
-            "record": copy.deepcopy(dict(record)),
-        }
+    def __post_init__(self) -> None:  # (numbers as floats, whatever array they came from)
+        object.__setattr__(self, "s", float(self.s))
+        object.__setattr__(self, "b", (float(self.b[0]), float(self.b[1])))
+
+    @property
+    def command(self) -> str:
+        """The one-line ``mmopt replay ...`` that shows it."""
+        raise NotImplementedError
 
     def to_dict(self) -> dict[str, Any]:
-        return copy.deepcopy(dict(self.record))
+        """Its JSON form: its fields, a field that is None or empty left out."""
+        out: dict[str, Any] = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if v is None or (isinstance(v, Mapping) and not v):
+                continue
+            if isinstance(v, Replay):
+                v = v.to_dict()
+            elif isinstance(v, tuple):
+                v = [list(x) if isinstance(x, tuple) else x for x in v]
+            elif isinstance(v, Mapping):
+                v = dict(v)
+            out[f.name] = v
+        return out
 
 
 @dataclass(frozen=True, kw_only=True)
-class DeadlockCounterexample(Counterexample):
-    """A deadlock (eq. 5 and eq. 6 both zero), found by the search or the enumeration.
+class Replayed(Counterexample):
+    """A counterexample whose replay is its record (:class:`Replay`): the command that
+    runs it again and what that run showed."""
+
+    replay: Replay
+
+    @property
+    def command(self) -> str:
+        return self.replay.command or ""
+
+    @property
+    def confirmed(self) -> bool:
+        return self.replay.confirmed
+
+    @property
+    def progress(self) -> float:
+        """The replay's progress (a trap's arc length [m], a deadlock's in s)."""
+        return float(self.replay.progress or 0.0)
+
+    @property
+    def base_motion(self) -> float:
+        """The replay's base motion [m]."""
+        return self.replay.base_motion
+
+
+@dataclass(frozen=True, kw_only=True)
+class Commanded(Counterexample):
+    """A counterexample replayed by a command of its own (the margins of its replay are
+    its fields)."""
+
+    replay_command: str
+
+    @property
+    def command(self) -> str:
+        return self.replay_command
+
+    def to_dict(self) -> dict[str, Any]:
+        out = super().to_dict()
+        out["command"] = out.pop("replay_command")
+        return out
+
+
+@dataclass(frozen=True, kw_only=True)
+class DeadlockCounterexample(Replayed):
+    """A deadlock (eq. 5 and eq. 6 both zero), found by a deadlock search or the region
+    enumeration, and its replay (20 s at ideal rates, :func:`mmopt.verify.deadlock.replay`).
 
     Attributes:
         residual: The search's objective there (None: found by the region enumeration).
-        kind, region: The enumeration's piece (None: found by the search).
-        confirmed: Whether the replay (20 s at ideal rates) shows it.
-        progress: The replay's progress in s. base_motion: its base motion [m].
+        kind, region: The enumeration's piece (None: found by multistart IPOPT).
+        at_seconds: The search's seconds when it found it (None: the enumeration's).
+        feature, extent, speed: The enumeration's account of it (what cancels, the
+            interval's ends [m], the base speed there [m/s]; None: a search's).
     """
 
-    residual: float | None
-    kind: str | None
-    region: str | None
-    confirmed: bool
-    progress: float
-    base_motion: float
-
-    @classmethod
-    def of(cls, record: Mapping[str, Any]) -> DeadlockCounterexample:
-        rep = record["replay"]
-        return cls(
-            **cls._common(record, rep["command"]),
-            residual=record.get("residual"),
-            kind=record.get("kind"),
-            region=record.get("region"),
-            confirmed=bool(rep["confirmed"]),
-            progress=float(rep["progress"]),
-            base_motion=float(rep["base_motion"]),
-        )
+    residual: float | None = None
+    kind: str | None = None
+    region: str | None = None
+    at_seconds: float | None = None
+    feature: str | None = None
+    extent: tuple[tuple[float, ...], ...] | None = None
+    speed: float | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
-class TrapCounterexample(Counterexample):
-    """A state from which the loop stalls for the trap horizon (30 s).
+class Stall(Replayed):
+    """A state from which the loop stalls for the trap horizon (30 s), as a trap search
+    found it: its replay over that horizon (:func:`mmopt.verify.trap.replay`) confirms
+    the stall.
 
     Attributes:
-        loop: The loop's key. progress: the replay's arc length travelled in 30 s [m].
-        base_motion: The replay's base motion [m].
+        search_progress: The progress the search measured there [m of arc] (its
+            rollout's, or multiple shooting's on the mirror).
+    """
+
+    search_progress: float
+
+    def to_dict(self) -> dict[str, Any]:
+        out = super().to_dict()
+        out["progress"] = out.pop("search_progress")
+        return out
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrapCounterexample(Stall):
+    """A stall replayed for ``long_replay_s`` too, to tell a long stall from a trap.
+
+    Attributes:
         ends_within_long_replay: Whether the stall ends within ``long_replay_s``.
         stall_s: The longest stall of the ``long_replay_s`` replay [s] (the run metrics'
             ``longest_stall``); equal to ``long_replay_s`` when it never ends there.
     """
 
-    loop: str
-    progress: float
-    base_motion: float
     ends_within_long_replay: bool
     long_replay_s: float
     stall_s: float
 
     @classmethod
-    def of(cls, record: Mapping[str, Any]) -> TrapCounterexample:
-        rep = record["replay"]
+    def after(cls, stall: Stall, later: Replay, command: str) -> TrapCounterexample:
+        """``stall`` with its long replay ``later`` (run by ``command``)."""
+        kept = {f.name: getattr(stall, f.name) for f in fields(Stall)}
+        kept["replay"] = replace(stall.replay, command=command)
         return cls(
-            **cls._common(record, rep["command"]),
-            loop=rep["loop"],
-            progress=float(rep["progress"]),
-            base_motion=float(rep["base_motion"]),
-            ends_within_long_replay=bool(record["ends_within_long_replay"]),
-            long_replay_s=float(record["long_replay_s"]),
-            stall_s=float(record["stall_s"]),
+            **kept,
+            ends_within_long_replay=not later.confirmed,
+            long_replay_s=LONG_REPLAY,
+            stall_s=float(later.longest_stall or 0.0),
         )
+
+    @property
+    def loop(self) -> str:
+        return self.replay.loop or ""
 
 
 @dataclass(frozen=True, kw_only=True)
-class BoundCounterexample(Counterexample):
-    """A start from which a bound breaks.
+class BoundCounterexample(Commanded):
+    """A start from which a bound breaks, its replay's margin below 0.
 
     Attributes:
         loop: The loop's key. gripper: the gripper's start [m] (None: on the desired point).
@@ -170,42 +278,121 @@ class BoundCounterexample(Counterexample):
     margin: float
     replayed_margin: float
 
+
+@dataclass(frozen=True, kw_only=True)
+class QPTrapCounterexample(Replayed):
+    """A state from which the QP (or MPC) controller's loop comes to a stop (its replay:
+    :func:`mmopt.verify.qp_loop.replay`).
+
+    Attributes:
+        score: The search's progress fraction there.
+    """
+
+    score: float
+
+    @property
+    def fraction_of_allowed(self) -> float:
+        return float(self.replay.fraction_of_allowed or 0.0)
+
+    @property
+    def solver_failures(self) -> int:
+        return int(self.replay.solver_failures or 0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class MPCBoundCounterexample(Commanded):
+    """The MPC loop's worst start where a bound broke
+    (:func:`mmopt.verify.mpc_loop.bound_rollouts`).
+
+    Attributes:
+        band_margin, clearance_margin: Its least eq. (14) margin and clearance over R_L [m].
+    """
+
+    band_margin: float
+    clearance_margin: float
+
+
+C = TypeVar("C", bound=Counterexample)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SearchRun(Generic[C]):
+    """One search's run from one seed: what it spent and what it found.
+
+    Attributes:
+        method: What it is ("cross-entropy search over rollouts", ...).
+        seed: Its seed.
+        evaluations: What it spent (rollout-equivalents, or evaluations of the laws):
+            up to its first counterexample where it stops there, else its whole budget.
+        seconds: Its wall-clock seconds, likewise (its share of the closed loops it ran in).
+        counterexamples: The counterexamples it confirmed, first found first.
+        first_evaluations, first_seconds: Its cost to the first one (None: none found).
+        best: The least objective it reached: a trap search's progress fraction, a bound
+            search's margin, a deadlock search's residual (None: no rollout gave one).
+        visited: The coverage grid's cells its states fell in (None: not counted).
+        candidates: Every candidate it replayed, confirmed or not (a deadlock search's).
+        drawn: The states it drew, admissible or not (None: not counted).
+        iterations: Its solver's iterations (multiple shooting's IPOPT; None: none).
+    """
+
+    method: str
+    seed: int
+    evaluations: int
+    seconds: float
+    counterexamples: tuple[C, ...] = ()
+    first_evaluations: int | None = None
+    first_seconds: float | None = None
+    best: float | None = None
+    visited: np.ndarray | None = dc_field(default=None, repr=False, compare=False)
+    candidates: tuple[C, ...] = ()
+    drawn: int | None = None
+    iterations: int | None = None
+
+    @property
+    def counterexample(self) -> C | None:
+        """The first counterexample it confirmed (None: none)."""
+        return self.counterexamples[0] if self.counterexamples else None
+
     @classmethod
-    def of(cls, record: Mapping[str, Any]) -> BoundCounterexample:
-        g = record.get("gripper")
+    def stopping_at(
+        cls, method: str, seed: int, evaluations: int, seconds: float, found: C | None, **more: Any
+    ) -> SearchRun[C]:
+        """The run of a search that stops at its first counterexample ``found`` (or
+        spends its budget): its cost to it is its cost."""
+        hit = found is not None
         return cls(
-            **cls._common(record, record["command"]),
-            loop=record["loop"],
-            gripper=None if g is None else (float(g[0]), float(g[1]), float(g[2])),
-            margin=float(record["margin"]),
-            replayed_margin=float(record["replayed_margin"]),
+            method=method,
+            seed=seed,
+            evaluations=evaluations,
+            seconds=seconds,
+            counterexamples=(found,) if found is not None else (),
+            first_evaluations=evaluations if hit else None,
+            first_seconds=seconds if hit else None,
+            **more,
         )
 
 
 @dataclass(frozen=True, kw_only=True)
-class QPTrapCounterexample(Counterexample):
-    """A state from which the QP controller's loop comes to a stop.
+class MPCBoundRun:
+    """The MPC loop's bounds from one seed's random states
+    (:func:`mmopt.verify.mpc_loop.bound_rollouts`).
 
     Attributes:
-        score: The search's progress fraction; fraction_of_allowed: the replay's.
-        base_motion: The replay's base motion [m]; solver_failures: its solver failures.
+        method: How the states were drawn. rollouts: How many ran; unreachable: how many
+            starts the arm could not take (skipped).
+        worst_band_margin, worst_clearance_margin: The least eq. (14) margin and the least
+            clearance over R_L over them [m].
+        counterexample: The worst start where either is below 0 (None: none).
     """
 
-    score: float
-    fraction_of_allowed: float
-    base_motion: float
-    solver_failures: int
-
-    @classmethod
-    def of(cls, record: Mapping[str, Any]) -> QPTrapCounterexample:
-        rep = record["replay"]
-        return cls(
-            **cls._common(record, rep["command"]),
-            score=float(record["score"]),
-            fraction_of_allowed=float(rep["fraction_of_allowed"]),
-            base_motion=float(rep["base_motion"]),
-            solver_failures=int(rep["solver_failures"]),
-        )
+    method: str
+    seed: int
+    rollouts: int
+    unreachable: int
+    worst_band_margin: float
+    worst_clearance_margin: float
+    counterexample: MPCBoundCounterexample | None
+    seconds: float
 
 
 @dataclass(frozen=True)
@@ -266,13 +453,6 @@ class Enumeration:
     def counterexample(self) -> DeadlockCounterexample | None:
         """The first replayed deadlock its replay confirms."""
         return next((c for c in self.replayed if c.confirmed), None)
-
-    @classmethod
-    def of(cls, record: Mapping[str, Any]) -> Enumeration:
-        kw = {f.name: record[f.name] for f in fields(cls) if f.name != "replayed"}
-        kw["not_covered"] = tuple(kw["not_covered"])
-        kw["deadlocks_by_region"] = dict(kw["deadlocks_by_region"])
-        return cls(**kw, replayed=tuple(DeadlockCounterexample.of(c) for c in record["replayed"]))
 
     def to_dict(self) -> dict[str, Any]:
         out = _plain(self)
@@ -348,24 +528,26 @@ class MethodSummary:
 
     @classmethod
     def of(
-        cls, runs: Sequence[dict[str, Any]], budget: int | None = None, method: str | None = None
+        cls, runs: Sequence[SearchRun[Any]], budget: int | None = None, method: str | None = None
     ) -> MethodSummary:
-        """From a search's per-seed results (``method``: its name, if not theirs)."""
-        firsts = [r["first_counterexample_evaluations"] for r in runs]
+        """From a search's runs, a seed each (``method``: its name, if not theirs)."""
+        firsts = [r.first_evaluations for r in runs]
         hits = [f for f in firsts if f is not None]
-        seconds = [float(r.get("seconds", math.nan)) for r in runs]
+        seconds = [float(r.seconds) for r in runs]
         return cls(
-            method=runs[0]["method"] if method is None else method,
+            method=runs[0].method if method is None else method,
             successes=len(hits),
             seeds=len(runs),
             median_evaluations_to_first=float(np.median(hits)) if hits else None,
-            evaluations_per_seed=tuple(int(r["evaluations"]) for r in runs),
+            evaluations_per_seed=tuple(int(r.evaluations) for r in runs),
             seconds=float(sum(seconds)),
             evaluations_to_first=tuple(None if f is None else int(f) for f in firsts),
             seconds_per_seed=tuple(seconds),
             seconds_to_first=tuple(
-                None if f is None else float(r.get("first_counterexample_seconds", s))
-                for f, r, s in zip(firsts, runs, seconds, strict=True)
+                None
+                if r.first_evaluations is None
+                else float(r.seconds if r.first_seconds is None else r.first_seconds)
+                for r in runs
             ),
             budget=budget,
         )
@@ -579,8 +761,7 @@ class MPCBoundVerdict:
         rollouts: How many were rolled out.
         worst_band_margin, worst_clearance_margin: The least eq. (14) margin and the least
             clearance over R_L over them [m].
-        counterexample: The worst state (``s``, ``b``, the margins, the replay
-            ``command``) where one is below 0, else None.
+        counterexample: The worst state where one is below 0, else None.
     """
 
     verdict: Verdict
@@ -588,7 +769,7 @@ class MPCBoundVerdict:
     rollouts: int
     worst_band_margin: float
     worst_clearance_margin: float
-    counterexample: dict[str, Any] | None
+    counterexample: MPCBoundCounterexample | None
 
     def to_dict(self) -> dict[str, Any]:
         return _plain(self)

@@ -22,7 +22,7 @@ its reference (:class:`Progress`).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Hashable, Sequence
+from collections.abc import Callable, Hashable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -134,6 +134,19 @@ def replay_command(
     if gripper is not None:
         cmd += f" --gripper {gripper[0]:.17g} {gripper[1]:.17g} {gripper[2]:.17g}"
     return cmd + sets + more
+
+
+def toml_value(v: Any) -> str:
+    """A parameter value as the command line's ``--set`` takes it (TOML)."""
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(f"{x:.17g}" for x in v) + "]"
+    return f"{v:.17g}"
+
+
+def set_options(parameters: Mapping[str, Any]) -> str:
+    """A counterexample's ``[verify] ranges`` values as ``mmopt replay``'s ``--set``
+    options."""
+    return "".join(f" --set '{k}={toml_value(v)}'" for k, v in parameters.items())
 
 
 #: The problem's own run is restarted at least this often [s] (:func:`own_run_starts`).

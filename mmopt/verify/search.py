@@ -45,6 +45,7 @@ from mmopt.errors import ConfigError
 from mmopt.problem import Problem
 from mmopt.sim.cases import CaseStack
 from mmopt.verify import coverage
+from mmopt.verify.results import Counterexample, SearchRun
 from mmopt.verify.states import states
 
 
@@ -217,23 +218,18 @@ class Outcome:
     evaluations: int
     drawn: int
     best: float
-    found: dict[str, Any] | None
+    found: Counterexample | None
     visited: np.ndarray
     seconds: float
 
-    def result(self, method: str, seed: int, **more: Any) -> dict[str, Any]:
-        """The search's result as the reports take it, with ``more`` fields."""
-        return {
-            "method": method,
-            **more,
-            "evaluations": self.evaluations,
-            "seconds": self.seconds,
-            "seed": seed,
-            "counterexample": self.found,
-            "first_counterexample_evaluations": None if self.found is None else self.evaluations,
-            "first_counterexample_seconds": None if self.found is None else self.seconds,
-            "visited": self.visited,
-        }
+    def result(self, method: str, seed: int, **more: Any) -> SearchRun[Any]:
+        """The search's run as the reports take it (``more``: :class:`SearchRun`'s other
+        fields), its best objective and the cells it visited."""
+        best = self.best if math.isfinite(self.best) else None
+        return SearchRun.stopping_at(
+            method, seed, self.evaluations, self.seconds, self.found, best=best,
+            visited=self.visited, **more,
+        )  # fmt: skip
 
 
 class Evaluation(NamedTuple):
@@ -256,9 +252,9 @@ Admit = Callable[[CaseStack, np.ndarray, np.ndarray], np.ndarray]
 #: ranges' values by field (:func:`mmopt.ranges.columns`) and initial bases (n, 2).
 Focus = Callable[[dict[str, np.ndarray], np.ndarray], np.ndarray]
 #: ``confirm(batch, ks, detail) -> for each sample in ks, in order, its counterexample
-#: dict or None (the replay refuted it)``: an iterable, lazy where a replay is dear (the
+#: or None (the replay refuted it)``: an iterable, lazy where a replay is dear (the
 #: search stops at the first confirmed), or the replays of ``ks`` run together.
-Confirm = Callable[[Batch, list[int], Any], Iterable[dict[str, Any] | None]]
+Confirm = Callable[[Batch, list[int], Any], Iterable[Counterexample | None]]
 
 
 #: The rollout searches' methods, by name: the search and the two random baselines.
@@ -380,7 +376,7 @@ class Minimisation:
         self.used = self.drawn = self.fits = self.stale = 0
         self.best = self.run_best = math.inf
         self.successors: np.ndarray | None = None  # the next round's followed samples
-        self.found: dict[str, Any] | None = None
+        self.found: Counterexample | None = None
         self.tried = np.zeros(coverage.CELLS, dtype=bool)
         self.done = False
 
@@ -515,8 +511,7 @@ class Minimisation:
             if found is not None:
                 if batch.position is not None:
                     self.used = int(batch.position[k])
-                found["evaluations"] = self.used
-                self.found, self.done = found, True
+                self.found, self.done = replace(found, evaluations=self.used), True
                 return (k + 1) / len(batch.s0), j + 1
         self._refit(batch, evaluation)
         return 1.0, len(ks)
@@ -688,6 +683,6 @@ def evaluate_starts(
     if objective[k] < threshold:
         found = next(iter(confirm(batch, [k], detail)))
         if found is not None:
-            found["evaluations"] = len(s0)
+            found = replace(found, evaluations=len(s0))
     tried = coverage.visited(problem, x)
     return Outcome(len(s0), len(s0), float(objective[k]), found, tried, time.perf_counter() - t0)

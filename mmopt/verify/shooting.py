@@ -33,7 +33,7 @@ import math
 import tempfile
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import casadi as ca
@@ -46,6 +46,7 @@ from mmopt.ranges import moved_obstacle
 from mmopt.sim.batch import simulate_batch
 from mmopt.verify import mirror
 from mmopt.verify.deadlock import symbolic_obstacle_behaviour
+from mmopt.verify.results import SearchRun, Stall
 from mmopt.verify.rollouts import IDEAL_RATES, PAPER_RATES, Loop, start_problem
 from mmopt.verify.search import _sample
 from mmopt.verify.states import admissible, in_band, states
@@ -293,7 +294,7 @@ def search_traps_shooting(
     budget: int = 3000,
     seed: int = 0,
     nlp: ShootingNLP | None = None,
-) -> dict[str, Any]:
+) -> SearchRun[Stall]:
     """Multiple-shooting trap search (module docstring), restarted until ``budget``
     rollout-equivalents are spent or a trap is confirmed at ideal rates, over
     initial states
@@ -309,7 +310,7 @@ def search_traps_shooting_in(
     budget: int = 3000,
     seed: int = 0,
     nlp: ShootingNLP | None = None,
-) -> dict[str, dict[str, Any]]:
+) -> dict[str, SearchRun[Stall]]:
     """:func:`search_traps_shooting` for a trap of each of ``loops`` (the first the
     mirror's own, ideal rates), by loop key: the shooting runs on the ideal-rate mirror
     whatever the loop, and each candidate (a solution trapped in the mirror) is replayed in
@@ -325,23 +326,13 @@ def search_traps_shooting_in(
     nlp = shooting_nlp(p) if nlp is None else nlp
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
-    used, iterations, best, starts = 0, 0, math.inf, 0
-    out: dict[str, dict[str, Any]] = {}
+    used, iterations, best = 0, 0, math.inf
+    out: dict[str, SearchRun[Stall]] = {}
 
-    def result(loop: Loop, found: dict[str, Any] | None) -> dict[str, Any]:
+    def result(loop: Loop, found: Stall | None) -> SearchRun[Stall]:
         seconds = time.perf_counter() - t0
-        return {
-            "method": METHOD[loop.key],
-            "evaluations": used,
-            "iterations": iterations,
-            "starts": starts,
-            "seconds": seconds,
-            "seed": seed,
-            "best_score": best,
-            "counterexample": found,
-            "first_counterexample_evaluations": None if found is None else used,
-            "first_counterexample_seconds": None if found is None else seconds,
-        }
+        more = {"best": best if math.isfinite(best) else None, "iterations": iterations}
+        return SearchRun.stopping_at(METHOD[loop.key], seed, used, seconds, found, **more)
 
     drawn = _starts(p, nlp, rng)
     while used < budget and loops[0].key not in out:
@@ -352,7 +343,6 @@ def search_traps_shooting_in(
         z, case, stats = _solve(p, nlp, guess, placed0)
         iterations += int(stats["iter_count"])
         used += rollout_equivalents(stats)
-        starts += 1
         s_start, b_start = float(np.clip(z[0, 0], p.s_start, p.path.s_end)), z[1:3, 0]
         s_b = (np.array([s_start]), b_start[None])
         if (
@@ -370,7 +360,7 @@ def search_traps_shooting_in(
             if loop.key not in out:
                 found = _trapped_in(loop, case, nlp, s_start, b_start, progress)
                 if found is not None:
-                    out[loop.key] = result(loop, found | {"evaluations": used})
+                    out[loop.key] = result(loop, replace(found, evaluations=used))
     return {loop.key: out.get(loop.key) or result(loop, None) for loop in loops}
 
 
@@ -392,7 +382,7 @@ def _solve(
 
 def _trapped_in(
     loop: Loop, case: Problem, nlp: ShootingNLP, s: float, b: np.ndarray, progress: float
-) -> dict[str, Any] | None:
+) -> Stall | None:
     """A trap of the mirror from (s, b) replayed in ``loop`` (:func:`~.trap.replay`): its
     record if trapped there too, None if not (or if the loop's arm cannot take the start:
     not a state the loop can be in)."""
@@ -400,12 +390,8 @@ def _trapped_in(
         rep = replay(case, loop, s, b)
     except ConfigError:
         return None
-    if not rep["confirmed"]:
+    if not rep.confirmed:
         return None
-    found: dict[str, Any] = {"s": s, "b": b.tolist()}
-    if nlp.placed:
-        placed = {r.field: case.obstacles[k] for k, r in nlp.placed}
-        found["parameters"] = {
-            f: list(ob.at) for f, ob in placed.items() if isinstance(ob, PointObstacle)
-        }
-    return found | {"progress": progress, "replay": rep}
+    placed = {r.field: case.obstacles[k] for k, r in nlp.placed}
+    parameters = {f: list(ob.at) for f, ob in placed.items() if isinstance(ob, PointObstacle)}
+    return Stall(s=s, b=(b[0], b[1]), parameters=parameters, search_progress=progress, replay=rep)

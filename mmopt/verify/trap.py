@@ -27,7 +27,6 @@ shooting through the ideal-rate loop's discretisation (:mod:`mmopt.verify.shooti
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
-from typing import Any
 
 import numpy as np
 
@@ -38,6 +37,7 @@ from mmopt.sim.batch import simulate_batch
 from mmopt.sim.cases import CaseStack
 from mmopt.sim.engine import Tick
 from mmopt.sim.metrics import compute_metrics
+from mmopt.verify.results import Replay, SearchRun, Stall
 from mmopt.verify.rollouts import (
     IDEAL_RATES,
     IDEAL_SEARCH_HZ,
@@ -127,7 +127,7 @@ def score(
 
 def replay(
     problem: Problem, loop: Loop, s0: float, b0: np.ndarray, horizon: float = HORIZON
-) -> dict[str, Any]:
+) -> Replay:
     """One run of ``loop`` from (s0, b0) over ``horizon``: trapped or not, and its longest
     stall [s] (the run metrics' ``longest_stall``: the reference slower than ``STALL_SPEED``)."""
     return replay_many([problem], loop, np.array([s0]), np.asarray(b0)[None], horizon)[0]
@@ -139,7 +139,7 @@ def replay_many(
     s0: np.ndarray,
     b0: np.ndarray,
     horizon: float = HORIZON,
-) -> list[dict[str, Any]]:
+) -> list[Replay]:
     """:func:`replay` of N starts (case k in ``problems[k]``), their runs batched in one
     closed loop (:func:`~mmopt.sim.batch.simulate_batch`: each the run it would be alone).
     A start replayed before in this process is not run again (:data:`REPLAYED`).
@@ -153,10 +153,10 @@ def replay_many(
         for p, s, b in zip(problems, s0.tolist(), b0.tolist(), strict=True)
     ]
 
-    def run(new: list[int]) -> list[dict[str, Any]]:
+    def run(new: list[int]) -> list[Replay]:
         return _replays([problems[k] for k in new], loop, s0[new], b0[new], horizon)
 
-    return [dict(r) for r in REPLAYED.many(keys, run)]
+    return REPLAYED.many(keys, run)
 
 
 #: The trap replays (:func:`replay_many`) kept per process.
@@ -169,7 +169,7 @@ def _replays(
     s0: np.ndarray,
     b0: np.ndarray,
     horizon: float,
-) -> list[dict[str, Any]]:
+) -> list[Replay]:
     """:func:`replay_many`'s runs, every one."""
     starts = [
         start_problem(p, loop, float(s), b, horizon)
@@ -186,15 +186,15 @@ def _replays(
         travelled = float(np.sum(np.diff(s_run) * speed))
         fraction = float(score(p, np.array([s]), np.array([travelled]), horizon)[0])
         out.append(
-            {
-                "progress": travelled,
-                "fraction_of_allowed": fraction,
-                "s_end_reached": bool(trace.info["completed"]),
-                "confirmed": fraction < TRAP_FRACTION and not trace.info["completed"],
-                "base_motion": float(np.hypot(*(trace.xyz("b")[-1] - b))),
-                "longest_stall": compute_metrics(trace, start).longest_stall,
-                "loop": loop.key,
-            }
+            Replay(
+                progress=travelled,
+                fraction_of_allowed=fraction,
+                s_end_reached=bool(trace.info["completed"]),
+                confirmed=fraction < TRAP_FRACTION and not trace.info["completed"],
+                base_motion=float(np.hypot(*(trace.xyz("b")[-1] - b))),
+                longest_stall=compute_metrics(trace, start).longest_stall,
+                loop=loop.key,
+            )
         )
     return out
 
@@ -208,15 +208,20 @@ def _trap_search(
         ends = successor_samples(batch, measured["end_s"], measured["end_b"])
         return Evaluation(scores, scores, progress, ends)
 
-    def one(batch: Batch, k: int, progress: np.ndarray) -> dict[str, Any] | None:
+    def one(batch: Batch, k: int, progress: np.ndarray) -> Stall | None:
         rep = replay(batch.sample_problem(k), loop, float(batch.s0[k]), batch.b0[k])
-        if not rep["confirmed"]:
+        if not rep.confirmed:
             return None
-        found = {"s": float(batch.s0[k]), "b": batch.b0[k].tolist()}
-        found["parameters"] = batch.parameters(k)
-        return found | {"progress": float(progress[k]), "replay": rep}
+        s, b, parameters = batch.s0[k], batch.b0[k], batch.parameters(k)
+        return Stall(
+            s=s,
+            b=(b[0], b[1]),
+            parameters=parameters,
+            search_progress=float(progress[k]),
+            replay=rep,
+        )
 
-    def confirm(batch: Batch, ks: list[int], progress: np.ndarray) -> Iterator[dict | None]:
+    def confirm(batch: Batch, ks: list[int], progress: np.ndarray) -> Iterator[Stall | None]:
         return (one(batch, k, progress) for k in ks)  # one 120 s replay at a time
 
     def admit(cases: CaseStack, s0: np.ndarray, b0: np.ndarray) -> np.ndarray:
@@ -275,7 +280,7 @@ def search_traps_together(
     random_seeds: Sequence[int] | None = None,
     follow: int = FOLLOW,
     opening: int | None = OPENING,
-) -> dict[tuple[str, int], dict[str, Any]]:
+) -> dict[tuple[str, int], SearchRun[Stall]]:
     """The trap searches by each method and seed, in step
     (:func:`~mmopt.verify.search.minimise_together`: one closed loop a round), by
     ``(method, seed)``: ``"cross-entropy"`` (:func:`search_traps`) and ``"random"``
@@ -296,8 +301,7 @@ def search_traps_together(
     searches = [_trap_search(problem, loop, budget, seed, settings[m]) for m, seed in keys]
     outcomes = minimise_together(searches, measure(loop), replay_candidates(loop))
     return {
-        (m, seed): o.result(METHODS[m], seed, loop=loop.key, best_score=o.best)
-        for (m, seed), o in zip(keys, outcomes, strict=True)
+        (m, seed): o.result(METHODS[m], seed) for (m, seed), o in zip(keys, outcomes, strict=True)
     }
 
 
@@ -309,7 +313,7 @@ def search_traps(
     elite: int = 10,
     rounds: int = 5,
     loop: Loop = IDEAL_RATES,
-) -> dict[str, Any]:
+) -> SearchRun[Stall]:
     """The cross-entropy search (module docstring); ``budget`` rollouts in all, restarted
     from the uniform distribution every ``rounds`` refits; over the problem's
     ``[verify] ranges`` too (:mod:`mmopt.verify.search`)."""
@@ -321,6 +325,6 @@ def search_traps(
 
 def baseline_traps(
     problem: Problem, budget: int = 3000, seed: int = 0, loop: Loop = IDEAL_RATES
-) -> dict[str, Any]:
+) -> SearchRun[Stall]:
     """Uniform random initial states (and range values), the same budget of rollouts."""
     return search_traps_together(problem, budget, [seed], loop, ["random"])["random", seed]

@@ -111,7 +111,7 @@ def check_backend(
     if not isinstance(solver, str):
         raise ConfigError(field, solver, kind or expected)
     if solver not in own:
-        import qpsolvers  # only here: 0.3 s to import
+        import qpsolvers  # only here: a heavy import
 
         if solver not in qpsolvers.available_solvers:
             installed = ", ".join(sorted(qpsolvers.available_solvers))

@@ -418,7 +418,7 @@ class Problem:
         """:meth:`with_fields` for the verifier's own cases of an already checked problem:
         the same problem, validated by the same constructors, made by
         :func:`dataclasses.replace` instead of writing out and parsing the file's data (a
-        tenth of the time; a search makes one per sample). It keeps the problem's checked
+        search makes one per sample). It keeps the problem's checked
         ``[verify] ranges`` and warns of nothing. Fields it takes: a section's number,
         string or flag (``"gains.v_max"``, ``"rates.profile"``, ``"robot.arm"``) and a point
         obstacle's position (``"obstacles[0].at"``); any other goes through

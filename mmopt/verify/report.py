@@ -377,9 +377,8 @@ def _jobs(problem: Problem, b: Budgets) -> dict[tuple[Any, ...] | str, Job]:
     many searches' rounds), a loop's bound searches (every seed, property and method) in
     one job and its trap searches (the cross-entropy search's seeds and the random
     baseline's) in another: seeds batched into one closed loop cost less than spread over
-    processes (the loop's cost per tick is mostly its own, not its cases': 3 paper-rate
-    trap seeds took 5.3 s together and 12.8 s one at a time), and the other searches, a
-    seed a job, fill the other workers."""
+    processes (the loop's cost per tick is mostly its own, not its cases'), and the other
+    searches, a seed a job, fill the other workers."""
     p, qp_seeds, qp_budget, budget = problem, b.qp_seeds, b.qp_budget, b.budget
     jobs: dict[tuple[Any, ...] | str, Job] = {}
     for key in sorted(LOOPS, key=lambda k: LOOPS[k].ideal_hz is not None):

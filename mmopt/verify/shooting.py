@@ -58,9 +58,7 @@ NODES = 15
 MAX_ITER = 60
 #: IPOPT's Hessian: quasi-Newton (L-BFGS). The exact Hessian of the loop over the horizon
 #: is most of an exact iteration's cost, and on the plateaus of a piecewise smooth loop it
-#: buys no better steps: on fault_capped_sum_trap (seeds 0-3, budget 300) the first trap
-#: came at 320, 106, 60 and 87 iterations with L-BFGS, at 138, 247, 231 and 223 with the
-#: exact Hessian, each iteration taking about half the time (46 ms against 90 ms).
+#: buys no better steps.
 HESSIAN = "limited-memory"
 
 
@@ -119,9 +117,8 @@ def interval_function(problem: Problem, steps: int, compiled: bool = True) -> ca
 def _compiled(step: ca.Function) -> ca.Function:
     """``step`` compiled to machine code (CasADi's JIT through the shell's C compiler: a
     fraction of a second for one step, where the whole NLP would take minutes), or as it
-    is where no compiler works. An IPOPT iteration takes about a third of the time of
-    the expanded NLP's on the virtual machine (15 ms against 46 ms on the paper's
-    problem; the same iterates)."""
+    is where no compiler works; the iterates are the expanded NLP's (``mmopt bench``
+    times one iteration of each)."""
     z, P = ca.SX.sym("z", step.size1_in(0)), ca.SX.sym("P", step.size1_in(1))
     options: dict[str, Any] = {
         "jit": True,

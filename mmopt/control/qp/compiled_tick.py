@@ -361,7 +361,7 @@ class CompiledTick:
     def prepare(self, n_obstacles: int) -> None:
         """Compile (or take from the process's cache) and bind both structures of a
         problem with ``n_obstacles`` obstacles, as a solver is set up before its first
-        solve: about 20 ms each, paid here rather than in a tick."""
+        solve: paid here rather than in a tick."""
         for key in ((True, 0), (False, n_obstacles)):
             if key not in self._bound:
                 self._bound[key] = self._bind(key)

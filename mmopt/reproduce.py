@@ -5,7 +5,6 @@ runs measured (``results/summary.md``)."""
 from __future__ import annotations
 
 import importlib.util
-import math
 import shutil
 import time
 from collections.abc import Callable, Sequence
@@ -16,9 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from mmopt.crosscheck import crosscheck
+from mmopt.crosscheck import Crosscheck, crosscheck
 from mmopt.errors import ConfigError, MmoptError
 from mmopt.experiment import (
+    RunResult,
     SpectrumAtLag,
     paper_observations,
     run_problem,
@@ -26,19 +26,20 @@ from mmopt.experiment import (
     time_optimal_report,
 )
 from mmopt.htmlpage import write_page
-from mmopt.io import cell, save_figure, write_json, write_text
+from mmopt.io import save_figure, write_json, write_text
 from mmopt.parallel import Job, check_scheduler, check_workers, executor
 from mmopt.params import Bands
 from mmopt.problem import Problem, load_problem
+from mmopt.render import render
 from mmopt.robot.workspace import reach, workspace_grid
-from mmopt.robot_report import write_robot
+from mmopt.robot_report import RobotSummary, write_robot
 from mmopt.sim.metrics import RunMetrics
 from mmopt.sweep import load_sweep, run_sweep
-from mmopt.verify.escape import escape_study
+from mmopt.verify.escape import EscapeStudy, escape_study
 from mmopt.verify.escape import figure as escape_figure
 from mmopt.verify.escape import markdown as escape_markdown
 from mmopt.verify.report import verify
-from mmopt.verify.results import AIM, Verdict, Verification
+from mmopt.verify.results import AIM, Verification
 from mmopt.verify.rollouts import LOOPS, PAPER_RATES
 
 #: The paper-rate problem behind the canonical results.
@@ -55,127 +56,6 @@ EXTRAS = {
 def missing_extras() -> dict[str, str]:
     """The modules of :data:`EXTRAS` this environment lacks, with what each makes."""
     return {m: why for m, why in EXTRAS.items() if importlib.util.find_spec(m) is None}
-
-
-def _timeopt_row(name: str, report: dict[str, Any]) -> str:
-    c, t = report["constant_v0"], report["toppra_v0"]
-
-    def f(v: Any, scale: float = 1.0, fmt: str = ".1f") -> str:
-        return "n/a" if v is None else format(v * scale, fmt)
-
-    def end(m: dict[str, Any]) -> str:
-        return f(m["t_final"]) + ("" if m["completed"] else " (unfinished)")
-
-    ratio = c.get("t_star_limit_ratio")
-    excess = "n/a" if ratio is None else f"{ratio:.3g} ({c['t_star_limit_exceeded']})"
-
-    return (
-        f"| {name} | {end(c)} | {f(report['t_star_whole_body'])} | "
-        f"{f(c['t_final_over_t_star'], fmt='.2f')} | {f(report['t_star_gripper'])} | "
-        f"{f(c['t_final_over_t_star_gripper'], fmt='.2f')} | {end(t)} | "
-        f"{f(c['max_tracking_error'], 100, '.2f')} / {f(t['max_tracking_error'], 100, '.2f')} | "
-        f"{f(c['bound14_margin'], fmt='.4f')} / {f(t['bound14_margin'], fmt='.4f')} | "
-        f"{f(c['bound15_margin'], fmt='.4f')} / {f(t['bound15_margin'], fmt='.4f')} | "
-        f"{excess} |"
-    )
-
-
-def _margins(m: RunMetrics) -> str:
-    thm21 = m.thm21_margin
-    return "margins: Thm 2.1 {}, eq. (14) {:.4f} m, eq. (15) {:.2e} m".format(
-        "n/a (never within R_L)" if thm21 is None else f"{thm21:.2e} m/s",
-        m.bound14_margin,
-        m.bound15_margin,
-    )
-
-
-def _lag_sentence(lags: Sequence[SpectrumAtLag], problem: Problem) -> str:
-    """What the spectrum's peak rests on, from the runs at several base lags."""
-    odo = problem.rates.odometry_hz
-    peaks = ", ".join(f"{r.lag:g} s: {r.peak_hz:.2f} Hz" for r in lags)
-    line = [r.odometry_power for r in lags]
-    elsewhere = [r for r in lags if abs(r.peak_hz - odo) > 0.1]
-    because = (
-        " Where the peak is elsewhere, the line at the band's floor, 1 Hz, is stronger: the "
-        "2 Hz base commands and the 5 Hz odometry repeat together every 1 s, and the base's "
-        "velocity steps, which the lag smooths, feed that line: "
-        + ", ".join(f"{r.floor_power:.1e} at lag {r.lag:g} s" for r in elsewhere)
-        + "."
-        if elsewhere
-        else ""
-    )
-    return (
-        f"It rests on the base's velocity lag (`[sim] base_lag` = {problem.sim.base_lag:g} s): "
-        f"the peak at each lag is {peaks}. The odometry's {odo:g} Hz line has about the same "
-        f"power at every lag ({min(line):.2e} to {max(line):.2e} m^2/Hz).{because} "
-        f"(`{problem.name}/spectrum_lag/spectrum_lag.png`)"
-    )
-
-
-def _claims_table(
-    obs: dict[str, Any],
-    metrics: RunMetrics,
-    ideal: RunMetrics,
-    ideal_hz: float,
-    problem: Problem,
-    lags: Sequence[SpectrumAtLag],
-) -> str:
-    f = problem.field
-    rows = [
-        (
-            "Fig. 5: the base avoids the inner obstacle circle (R_L)",
-            f"min clearance {obs['min_clearance']:.3f} m vs R_L {f.r_l} m "
-            f"({'entered' if obs['inner_circle_entered'] else 'never entered'}); "
-            f"within R_U {f.r_u} m: {'yes' if obs['obstacle_influenced'] else 'no'}",
-        ),
-        (
-            "Fig. 6: in the right part the desired gripper stays in the dead zone and the base "
-            "stands still while the gripper tracks",
-            "longest such interval past x = {:.2f} m: {:.1f} s, desired gripper x {}".format(
-                obs["right_part_from_x"],
-                obs["dead_zone_still_s"],
-                "n/a"
-                if obs["dead_zone_still_x"] is None
-                else "{:.2f} to {:.2f} m".format(*obs["dead_zone_still_x"]),
-            ),
-        ),
-        (
-            "Fig. 6: a little below the dead zone there, and the base reverses a little",
-            "min distance in the right part {}; base backed away {:.1f} mm".format(
-                "n/a"
-                if obs["right_part_min_d"] is None
-                else f"{obs['right_part_min_d']:.3f} m (R_LG {problem.bands.r_lg} m)",
-                1000 * obs["reversed_m"],
-            ),
-        ),
-        (
-            "Fig. 7: the tracking error is about a centimetre, largest near the obstacle",
-            f"max {100 * obs['max_error']:.2f} cm at x = {obs['max_error_x']:.2f} m, base "
-            f"{obs['max_error_clearance']:.2f} m from the obstacle; median "
-            f"{100 * (metrics.median_tracking_error or math.nan):.2f} cm",
-        ),
-        (
-            "Section 6: the error spectrum has its major peak at 5 Hz (the odometry)",
-            f"peak at {metrics.error_spectrum_peak_hz:.2f} Hz (sought above 1 Hz). "
-            + _lag_sentence(lags, problem),
-        ),
-        (
-            "Theorem 2.1, eq. (14), eq. (15) (ideal rates: every loop at "
-            f"{ideal_hz:g} Hz, continuous gripper law)",
-            _margins(ideal),
-        ),
-        (
-            "The same bounds at the paper's rates (odometry lag bends them)",
-            _margins(metrics),
-        ),
-        (
-            "The path is completed",
-            f"completed: {metrics.completed}, t_final {metrics.t_final:.1f} s",
-        ),
-    ]
-    lines = ["| paper | measured |", "|---|---|"]
-    lines += [f"| {a} | {b} |" for a, b in rows]
-    return "\n".join(lines)
 
 
 def write_workspace(out: Path, bands) -> Path:
@@ -198,32 +78,8 @@ def write_workspace(out: Path, bands) -> Path:
     return target
 
 
-def _robot_section(results: Path, bands) -> list[str]:
-
-    target = write_workspace(results / "robot", bands or Bands())
-    r = reach()
-    return [
-        "## The robot",
-        "",
-        f"Puma 560 wrist centre about the shoulder: reach {r.d_max:.4f} m, inner radius "
-        f"{r.d_min:.4f} m (joint 3's limits), never closer than {r.rho_min:.5f} m to joint 1's "
-        f"axis. Figure: `{target.relative_to(results)}`.",
-        "",
-    ]
-
-
-def _sweep_section(sweeps_dir: Path, results: Path, progress: bool) -> list[str]:
-    """Run every sweep file of ``sweeps_dir`` afresh into ``results/sweeps/<name>/``
-    (:func:`reproduce_sweep`), one after another; their section of the summary."""
-    return _sweep_lines([reproduce_sweep(f, results, progress) for f in _sweep_files(sweeps_dir)])
-
-
 def _sweep_files(sweeps_dir: Path) -> list[Path]:
     return sorted(sweeps_dir.glob("*.toml")) if sweeps_dir.is_dir() else []
-
-
-def _sweep_lines(lines: list[str]) -> list[str]:
-    return ["## Sweeps", "", *lines, ""] if lines else []
 
 
 def reproduce_sweep(
@@ -258,35 +114,84 @@ def reproduce_sweep(
 
 
 @dataclass(frozen=True)
-class ProblemOutcome:
-    """What one problem file adds to ``results/summary.md``.
+class PaperRun:
+    """What the paper's problem adds to ``results/summary.md``: its claims measured.
 
     Attributes:
-        file: The problem file's name.
-        section: Its line of "Every problem".
-        timeopt_row: Its row of the time-optimal table (None if refused).
-        claims: The paper's claims table, for the paper's problem (else None).
-        name: The problem's name (its results folder).
-        bands: Its bands (the robot section draws the paper's).
+        observations: What the paper reports, measured on its run
+            (:func:`~mmopt.experiment.paper_observations`).
+        ideal: The run at ideal rates (every loop at ``ideal_hz`` [Hz]).
+        lags: The error spectrum's peak against the base lag.
+        escape: The escape's stalls against its tolerance (:func:`escape_study`).
+    """
+
+    observations: dict[str, Any]
+    ideal: RunMetrics
+    ideal_hz: float
+    lags: tuple[SpectrumAtLag, ...]
+    escape: EscapeStudy
+
+
+@dataclass(frozen=True)
+class ProblemOutcome:
+    """One problem file's results, as ``results/summary.md`` shows them.
+
+    Attributes:
+        file: The problem file's name. problem: The problem.
+        arm: The arm's class in the run. metrics: The run's metrics.
+        lateral_speed: Its base's largest speed across its heading [m/s] (None:
+            holonomic).
+        cross: The cross-check of the three controllers.
+        timeopt: The time-optimal baselines (``timeopt.json``'s record).
+        checked: The verification.
+        robot: The robot's summary; workspace: its figure, relative to the results (None:
+            an arm without one).
+        paper: The paper's claims measured (its problem only).
     """
 
     file: str
-    section: str
-    timeopt_row: str | None = None
-    claims: str | None = None
-    name: str | None = None
-    bands: Bands | None = None
-    escape: str | None = None
-    robot_row: str | None = None
-    controller_rows: tuple[str, ...] = ()
+    problem: Problem
+    arm: str
+    metrics: RunMetrics
+    lateral_speed: float | None
+    cross: Crosscheck
+    timeopt: dict[str, Any]
+    checked: Verification
+    robot: RobotSummary
+    workspace: str | None
+    paper: PaperRun | None = None
+
+    #: A problem that ran (a :class:`ProblemFailure` did not).
+    ran = True
+
+    @property
+    def stem(self) -> str:
+        return Path(self.file).stem
+
+    @property
+    def qp_band_margin(self) -> float:
+        """The QP controller's run's least band margin: the least of rho - R_min and
+        R_max - d over the run [m]."""
+        qp, bands = self.cross.side("qp"), self.problem.bands
+        return min(qp["min_rho_gb"] - bands.r_min, bands.r_max - qp["max_d_gb"])
+
+
+@dataclass(frozen=True)
+class ProblemFailure:
+    """A problem file that did not run: ``line``, its line of the summary (refused on
+    purpose, or failed, with the error)."""
+
+    file: str
+    line: str
+    ran = False
 
 
 def reproduce_problem(
     file: Path, results: Path, ideal_hz: float = 1000.0, progress: bool = False
-) -> ProblemOutcome:
+) -> ProblemOutcome | ProblemFailure:
     """One problem file's canonical results: its run in ``results/<name>/reactive/``, its
-    cross-check, time-optimal baselines and verification beside it, and, for the paper's
-    problem, its run at ideal rates and the paper's claims."""
+    cross-check, time-optimal baselines, verification and robot beside it, and, for the
+    paper's problem, its run at ideal rates and the paper's claims."""
     try:
         res = run_problem(
             file,
@@ -295,113 +200,43 @@ def reproduce_problem(
             replay3d=file.name == PAPER_PROBLEM,
         )
     except ConfigError as err:  # a problem refused on purpose (documented in its file)
-        return ProblemOutcome(file.name, f"- `{file.name}`: refused: {err}")
+        return ProblemFailure(file.name, f"- `{file.name}`: refused: {err}")
     cross = crosscheck(res.problem, results / file.stem / "crosscheck", progress=progress)
     topt = time_optimal_report(res, results / file.stem / "timeopt", progress=progress)
     # One process per problem: ``mmopt reproduce --workers`` runs the problems side by side.
     checked = verify(res.problem, results / file.stem / "verify", progress=progress, workers=1)
-    m = res.metrics
-    qp = cross.side("qp")
-    qp_text = (
-        f"QP controller: completed {qp['completed']}, t_final {qp['t_final']:.1f} s, max "
-        f"error {100 * qp['max_tracking_error']:.2f} cm, solver failures "
-        f"{qp['solver_failures']} (`{file.stem}/crosscheck/crosscheck.md`)"
-    )
-    section = (
-        f"- `{file.name}` ({res.trace.info['arm']}): completed {m.completed}, "
-        f"t_final {m.t_final:.1f} s, "
-        f"max error {100 * m.max_tracking_error:.2f} cm, min clearance "
-        + ("n/a" if m.min_obstacle_clearance is None else f"{m.min_obstacle_clearance:.3f} m")
-        + f", longest stall {m.longest_stall:.1f} s; {qp_text}; verification: feasible path "
-        f"{checked.feasible_path.verdict}, no deadlock {checked.no_deadlock.verdict}, "
-        + _loop_verdicts(checked)
-        + f"; the QP controller's loop: no trap {checked.no_qp_trap.verdict}"
-        + "; broken by the problem's own run at its rates: "
-        + (
-            ", ".join(
-                f"{k} ({margin:.3g})"
-                for k, v in checked.bounds.items()
-                if (margin := v.loops[PAPER_RATES.key].own_run.margin) is not None and margin < 0
-            )
-            or "none"
-        )
-        + "; "
-        + _against_same_prior(checked)
-        + f" (`{file.stem}/verify/verification.md`)"
-    )
-    claims = escape = None
-    if file.name == PAPER_PROBLEM:
-        ideal = run_problem(
-            res.problem.with_ideal_rates(ideal_hz),
-            results / res.problem.name / "reactive_ideal",
-            progress=progress,
-        )
-        obs = paper_observations(res.trace, res.problem)
-        write_json(results / res.problem.name / "observations.json", obs)
-        lags = _spectrum_lag(res.problem, results / res.problem.name / "spectrum_lag", progress)
-        claims = _claims_table(obs, res.metrics, ideal.metrics, ideal_hz, res.problem, lags)
-        escape = _escape_section(res.problem, results / res.problem.name / "escape")
-    return ProblemOutcome(
-        file.name,
-        section,
-        _timeopt_row(file.stem, topt),
-        claims,
-        res.problem.name,
-        res.problem.bands,
-        escape,
-        _robot_row(file, res, results, cross),
-        _controller_rows(file, cross),
-    )
-
-
-def _controller_rows(file: Path, cross: Any) -> tuple[str, ...]:
-    """The problem's rows of the three controllers' table (the cross-check's runs)."""
-
-    def num(v: Any, fmt: str, scale: float = 1.0) -> str:
-        return "n/a" if v is None else format(scale * v, fmt)
-
-    rows = []
-    for name in cross.runs:
-        m = cross.side(name)
-        rows.append(
-            f"| `{file.stem}` | {name} | {m['completed']} | {num(m['t_final'], '.1f')} | "
-            f"{num(m['t_final_over_t_star'], '.2f')} | "
-            f"{num(m['max_tracking_error'], '.2f', 100.0)} | {num(m['bound14_margin'], '.4f')} | "
-            f"{num(m['min_obstacle_clearance'], '.3f')} | {num(m['tick_median'], '.3f')} | "
-            f"{num(m['tick_p99'], '.3f')} | {m['solver_failures']} |"
-        )
-    for name, why in cross.refused.items():
-        rows.append(f"| `{file.stem}` | {name} | did not run: {cell(why)} |" + " |" * 8)
-    return tuple(rows)
-
-
-def _robot_row(file: Path, res: Any, results: Path, cross: Any) -> str:
-    """The problem's row of the robots' table: its robot (:mod:`mmopt.robot_report`, its
-    workspace figure written beside its run), how its own run kept the bands, and how the
-    QP controller's run (the cross-check's) kept them."""
     summary, written = write_robot(res.problem, results / file.stem / "robot")
-    m, r = res.metrics, summary.reach
-    lateral = res.trace.max_lateral_speed()
-    qp, bands = cross.side("qp"), res.problem.bands
-    qp_band = min(qp["min_rho_gb"] - bands.r_min, bands.r_max - qp["max_d_gb"])
-    qp_lateral = qp["max_lateral_speed"]
-    return (
-        f"| `{file.stem}` | {summary.arm} | {summary.base} | {len(summary.joints)} | "
-        + ("-" if r is None else f"{r.d_max:.3f}")
-        + f" | {summary.bands.r_min:.3f} ... {summary.bands.r_max:.3f} | {m.completed} | "
-        f"{m.bound14_margin:.4f} | "
-        + _clearance(m.min_obstacle_clearance)
-        + f" | {'-' if lateral is None else f'{lateral:.1e}'} | {qp['completed']} | "
-        f"{qp_band:.4f} | "
-        + _clearance(qp["min_obstacle_clearance"])
-        + f" | {'-' if qp_lateral is None else f'{qp_lateral:.1e}'} | "
-        + (f"`{written[-1].relative_to(results)}`" if len(written) > 1 else "-")
-        + " |"
+    paper = None
+    if file.name == PAPER_PROBLEM:
+        paper = _paper_run(res, results / res.problem.name, ideal_hz, progress)
+    return ProblemOutcome(
+        file=file.name,
+        problem=res.problem,
+        arm=str(res.trace.info["arm"]),
+        metrics=res.metrics,
+        lateral_speed=res.trace.max_lateral_speed(),
+        cross=cross,
+        timeopt=topt,
+        checked=checked,
+        robot=summary,
+        workspace=written[-1].relative_to(results).as_posix() if len(written) > 1 else None,
+        paper=paper,
     )
 
 
-def _clearance(value: float | None) -> str:
-    return "n/a" if value is None else f"{value:.3f}"
+def _paper_run(res: RunResult, out: Path, ideal_hz: float, progress: bool) -> PaperRun:
+    """The paper's claims measured on its run ``res``, the runs they need written into
+    ``out``: at ideal rates, at several base lags, and the escape's stalls."""
+    problem = res.problem
+    ideal = run_problem(
+        problem.with_ideal_rates(ideal_hz), out / "reactive_ideal", progress=progress
+    )
+    obs = paper_observations(res.trace, problem)
+    write_json(out / "observations.json", obs)
+    lags = _spectrum_lag(problem, out / "spectrum_lag", progress)
+    return PaperRun(
+        obs, ideal.metrics, ideal_hz, tuple(lags), _escape_study(problem, out / "escape")
+    )
 
 
 def _spectrum_lag(problem: Problem, out: Path, progress: bool) -> list[SpectrumAtLag]:
@@ -417,114 +252,15 @@ def _spectrum_lag(problem: Problem, out: Path, progress: bool) -> list[SpectrumA
     return runs
 
 
-def _escape_section(problem: Problem, out: Path) -> str:
-    """The escape's stalls against its tolerance (:mod:`mmopt.verify.escape`), written into
-    ``out``, and its conclusion for ``results/summary.md``."""
+def _escape_study(problem: Problem, out: Path) -> EscapeStudy:
+    """The escape's stalls against its tolerance (:mod:`mmopt.verify.escape`), written
+    into ``out``."""
     study = escape_study(problem, workers=1)
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "escape.json", study.to_dict())
     write_text(out / "escape.md", escape_markdown(study))
     save_figure(escape_figure(study), out / "escape.png", 110)
-    rows = ", ".join(
-        f"tol {t:g}: {study.longest(t, 'paper_rates'):.0f} s" for t in study.tolerances
-    )
-    need = study.needed("paper_rates")
-    return (
-        f"The longest stall found by eq. (6)'s saddle at the problem's rates ({study.seeds} "
-        f"shooting seeds per tolerance, each replayed {study.long_replay_s:g} s): {rows}. "
-        + (
-            f"To leave within {study.within_s:g} s the paper's robot needs `[escape] tol` "
-            f">= {need:g} of V_max (no longer stall found from there on); the default, 1e-9, "
-            "is the paper's exact cancellation."
-            if need is not None
-            else f"No tolerance studied keeps every stall found under {study.within_s:g} s."
-        )
-        + f" (`{out.parent.name}/escape/escape.md`, figure `escape.png`)"
-    )
-
-
-def _paper_section(paper: ProblemOutcome | None) -> list[str]:
-    """The summary's section on the paper's experiment (none without it)."""
-    text: list[str] = []
-    if paper is not None and paper.claims is not None:
-        text += [
-            f"## The paper's experiment (`problems/{PAPER_PROBLEM}`)",
-            "",
-            paper.claims,
-            "",
-            f"Figures: `{paper.name}/reactive/` (paper rates) and "
-            f"`{paper.name}/reactive_ideal/` (ideal rates). The run in 3D, in the browser: "
-            f"`{paper.name}/reactive/replay3d.html`.",
-            "",
-        ]
-        if paper.escape is not None:
-            text += ["### The escape's stalls", "", paper.escape, ""]
-    return text
-
-
-def _tables(outcomes: Sequence[ProblemOutcome]) -> list[str]:
-    """The summary's tables of the time-optimal baselines and of the three controllers."""
-    text: list[str] = []
-    text += [
-        "## Time-optimal baselines (toppra)",
-        "",
-        "T*: the run's whole-body path retimed under the robot's limits; T*_g: the gripper "
-        "path alone under the Cartesian limits of `[timeopt]`. Then the same problem with "
-        '`v0_profile = "toppra"` (the virtual vehicle\'s nominal speed from the gripper '
-        "path's time-optimal profile). Details and s(t) figures: `<problem>/timeopt/`. "
-        "The last column: the constant-v0 run's peak over the limit of T*'s it goes "
-        "furthest past (the simulated arms limit joint speeds only): above 1, T* is the "
-        "least time of a robot that keeps every limit, not a lower bound on that run.",
-        "",
-        "| problem | T_final [s] | T* [s] | T_final/T* | T*_g [s] | T_final/T*_g "
-        "| v0(s): T_final [s] | max error [cm] (const / v0(s)) "
-        "| eq. (14) margin [m] (const / v0(s)) | eq. (15) margin [m] (const / v0(s)) "
-        "| run's peak over a T* limit |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
-        *(o.timeopt_row for o in outcomes if o.timeopt_row is not None),
-        "",
-    ]
-    text += [
-        "## Three controllers",
-        "",
-        "The reactive, the QP and the MPC controller on each problem at its rates (the "
-        "cross-checks: `<problem>/crosscheck/crosscheck.md`): T_final over the reactive "
-        "run's whole-body time-optimal T*, one bound for the three; eq. (14)'s margin "
-        "(>= 0: the bands held); the least obstacle clearance (R_L held above the "
-        "problem's R_L); each controller's tick, median and 99th percentile, timed where "
-        "the loop calls it; its solver failures.",
-        "",
-        "| problem | controller | completed | T_final [s] | T_final/T* | max error [cm] | "
-        "eq. (14) margin [m] | clearance [m] | tick median [ms] | tick p99 [ms] | failures |",
-        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
-        *(row for o in outcomes for row in o.controller_rows),
-        "",
-    ]
-    return text
-
-
-def _robots_table(outcomes: Sequence[ProblemOutcome]) -> list[str]:
-    """The summary's table of every problem's robot and what its runs kept."""
-    text: list[str] = []
-    text += [
-        "## Every robot",
-        "",
-        "Each problem's robot (`mmopt robot`; joints, limits and the derived bands in "
-        "`<problem>/robot/robot.json`) and what its own run at the problem's rates kept: "
-        "eq. (14)'s margin (>= 0: the bands held), the least obstacle clearance (R_L "
-        "held above the problem's R_L) and, on a differential base, the largest speed of "
-        "its axle across its heading. Then the same for the QP controller's run (the "
-        "cross-check's), whose bands are hard constraints: its band margin is the least of "
-        "rho - R_min and R_max - d over the run.",
-        "",
-        "| problem | arm | base | joints | reach [m] | bands [m] | completed | eq. (14) "
-        "margin [m] | clearance [m] | lateral speed [m/s] | QP: completed | QP: band "
-        "margin [m] | QP: clearance [m] | QP: lateral speed [m/s] | workspace |",
-        "|---|---|---|---:|---:|---|---|---:|---:|---:|---|---:|---:|---:|---|",
-        *(o.robot_row for o in outcomes if o.robot_row is not None),
-        "",
-    ]
-    return text
+    return study
 
 
 def reproduce(
@@ -561,32 +297,36 @@ def reproduce(
     outcomes, sweep_lines, job_seconds = _each_job(
         files, sweeps, results, ideal_hz, progress, workers, scheduler
     )
-    paper = next((o for o in outcomes if o.claims is not None), None)
-    text = ["# mmopt results", "", "Regenerated by `mmopt reproduce`.", ""]
-    at = len(text) - 1  # where the timing goes, once the sweeps have run
-    text += _paper_section(paper)
-    text += ["## Every problem", "", *(o.section for o in outcomes), ""]
-    text += _tables(outcomes)
-    text += _robot_section(results, paper.bands if paper is not None else None)
-    text += _robots_table(outcomes)
-    text += _sweep_lines(sweep_lines)
-    t_all = time.perf_counter() - t0
+    ran = [o for o in outcomes if isinstance(o, ProblemOutcome)]
+    paper = next((o for o in ran if o.paper is not None), None)
+    bands = paper.problem.bands if paper is not None else Bands()
+    workspace = write_workspace(results / "robot", bands).relative_to(results).as_posix()
     names = [f"`{f.stem}`" for f in files] + [f"sweep `{f.stem}`" for f in sweeps]
     processes = min(workers, len(names))
     where = f"{processes} process{'es' * (processes > 1)}"
     if scheduler is not None:
         where = f"the Dask cluster at {scheduler}"
-    text[at:at] = [
-        f"It took {t_all / 60:.1f} min on {where}: the "
-        f"problems and the sweeps, each one process's job, {sum(job_seconds) / 60:.1f} min "
-        "added up (one process's time for them, one after another: "
-        + ", ".join(f"{n} {t / 60:.1f}" for n, t in zip(names, job_seconds, strict=True))
-        + ").",
-        "",
-    ]
+    text = render(
+        "summary.md.j2",
+        took=(
+            time.perf_counter() - t0,
+            where,
+            tuple(zip(names, job_seconds, strict=True)),
+            sum(job_seconds),
+        ),
+        paper=paper,
+        paper_file=PAPER_PROBLEM,
+        outcomes=outcomes,
+        reach=reach(),
+        workspace=workspace,
+        sweeps=sweep_lines,
+        loops=LOOPS,
+        paper_rates=PAPER_RATES.key,
+        aim=AIM,
+    )
     summary = results / "summary.md"
-    write_text(summary, "\n".join(text))
-    write_page(results / "index.html", "mmopt results", _linked("\n".join(text), results))
+    write_text(summary, text)
+    write_page(results / "index.html", "mmopt results", _linked(text, results))
     return summary
 
 
@@ -621,13 +361,15 @@ def check_files(files: Sequence[Path], sweeps: Sequence[Path]) -> None:
             load_sweep(file)
 
 
-def _or_failure(file: Path, outcome: Callable[[], ProblemOutcome]) -> ProblemOutcome:
-    """``outcome()``, or, if it raises, a section that says what failed: one problem's
+def _or_failure(
+    file: Path, outcome: Callable[[], ProblemOutcome | ProblemFailure]
+) -> ProblemOutcome | ProblemFailure:
+    """``outcome()``, or, if it raises, a line that says what failed: one problem's
     failure is recorded in the summary and the others go on."""
     try:
         return outcome()
     except Exception as err:
-        return ProblemOutcome(file.name, f"- `{file.name}`: failed: {type(err).__name__}: {err}")
+        return ProblemFailure(file.name, f"- `{file.name}`: failed: {type(err).__name__}: {err}")
 
 
 def _each_job(
@@ -638,7 +380,7 @@ def _each_job(
     progress: bool,
     workers: int,
     scheduler: str | None = None,
-) -> tuple[list[ProblemOutcome], list[str], list[float]]:
+) -> tuple[list[ProblemOutcome | ProblemFailure], list[str], list[float]]:
     """:func:`reproduce_problem` of each problem file and :func:`reproduce_sweep` of each
     sweep file, in ``workers`` local processes (:mod:`mmopt.parallel`; 1: in this process,
     with each one's own bars; else one bar of jobs) or on the Dask cluster at
@@ -663,7 +405,7 @@ def _each_job(
         from tqdm.auto import tqdm
 
         bar = tqdm(total=len(jobs), unit="job", desc="reproduce")
-    out: list[ProblemOutcome | None] = [None] * len(files)
+    out: list[ProblemOutcome | ProblemFailure | None] = [None] * len(files)
     lines = [""] * len(sweeps)
     seconds = [0.0] * len(jobs)
     try:
@@ -691,35 +433,3 @@ def _sweep_or_failure(file: Path, line: Callable[[], str]) -> str:
         return line()
     except Exception as err:
         return f"- `{file.name}`: failed: {type(err).__name__}: {err}"
-
-
-def _against_same_prior(checked: Verification) -> str:
-    """The searches' best ratio to "random, same prior" in words, and whether the aim of
-    :data:`~mmopt.verify.results.AIM` in both units is reached."""
-    ratios = [(w, r) for w, r in checked.against_same_prior() if r.value is not None]
-    if not ratios:
-        return "against random, same prior: no ratio (nothing found, or ours not on half its seeds)"
-    where, best = max(ratios, key=lambda wr: min(wr[1].value or 0.0, wr[1].seconds or 0.0))
-    at = "at least " if best.lower_bound else ""
-    met = [w for w, r in ratios if r.reaches(AIM)]
-    half = [w for w, r in ratios if r.reaches_in_rollouts_only(AIM)]
-    return (
-        f"against random, same prior: best {at}{best.value:.3g}x in rollouts, {at}"
-        + ("-" if best.seconds is None else f"{best.seconds:.3g}x")
-        + f" in seconds ({best.method}, {where}); the {AIM:g}x aim in both units "
-        + (f"reached by {', '.join(met)}" if met else "not reached")
-        + (f" (in rollouts only: {', '.join(half)})" if half else "")
-    )
-
-
-def _loop_verdicts(checked: Verification) -> str:
-    """Each loop's trap verdict and bounds violated, e.g. "at the problem's rates: no 30 s
-    trap not found..., bounds violated: bound15; at ideal rates: ..."."""
-    parts = []
-    for key, loop in LOOPS.items():
-        trap = checked.no_trap[key].verdict
-        broken = [k for k, v in checked.bounds.items() if v.loops[key].verdict is Verdict.VIOLATED]
-        parts.append(
-            f"at {loop.title}: no 30 s trap {trap}, bounds violated {', '.join(broken) or 'none'}"
-        )
-    return "; ".join(parts)

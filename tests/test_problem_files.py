@@ -288,7 +288,7 @@ def test_reproduce_runs_problems_in_processes_in_the_files_order(tmp_path):
     two, _, seconds = _each_job(files, [], tmp_path / "r", 1000.0, False, workers=2)
     assert len(seconds) == 3 and all(t > 0.0 for t in seconds)
     assert one == two and [o.file for o in two] == ["b.toml", "a.toml", "c.toml"]
-    assert all("refused" in o.section and "height restriction" in o.section for o in two)
+    assert all("refused" in o.line and "height restriction" in o.line for o in two)
 
 
 def test_reproduce_starts_the_papers_problem_first_the_sweeps_last_and_reports_in_order(
@@ -300,7 +300,7 @@ def test_reproduce_starts_the_papers_problem_first_the_sweeps_last_and_reports_i
 
     def note(file, *args):
         started.append(file.name)
-        return rep.ProblemOutcome(file.name, f"- `{file.name}`: fine")
+        return rep.ProblemFailure(file.name, f"- `{file.name}`: fine")
 
     def sweep(file, *args):
         started.append(file.name)
@@ -323,13 +323,13 @@ def test_reproduce_records_a_problem_that_fails_and_goes_on(tmp_path, monkeypatc
     def boom(file, *args):
         if file.name == "a.toml":
             raise rep.ConfigError("verify", 1, "a planted failure")
-        return rep.ProblemOutcome(file.name, f"- `{file.name}`: fine")
+        return rep.ProblemFailure(file.name, f"- `{file.name}`: fine")
 
     monkeypatch.setattr(rep, "reproduce_problem", boom)
     files = [tmp_path / "a.toml", tmp_path / "b.toml"]
     out, _, _ = rep._each_job(files, [], tmp_path, 1000.0, False, workers=1)
-    assert "failed: ConfigError" in out[0].section and "planted" in out[0].section
-    assert out[1].section == "- `b.toml`: fine"
+    assert "failed: ConfigError" in out[0].line and "planted" in out[0].line
+    assert out[1].line == "- `b.toml`: fine"
 
 
 def test_an_out_that_cannot_be_a_folder_is_refused_before_the_run(tmp_path, capsys):
@@ -641,3 +641,53 @@ def test_a_path_given_from_the_floor_stays_in_the_room_when_the_mount_moves():
     assert "heights" not in paper.to_data()["path"]  # the paper's: from the shoulder
     with pytest.raises(ProblemFileError, match=r"path\.heights.*'shoulder'.*'floor'"):
         ur5.with_fields({"path.heights": "ceiling"})
+
+
+#: Budgets small enough for a reproduce in the suite (each search runs, none finds much).
+TINY = dict(
+    seeds=1,
+    budget=50,
+    trap_budget=20,
+    bound_budget=20,
+    qp_budget=1,
+    mpc_budget=1,
+    qp_sweep_cells=2,
+    shooting_budget=5,
+    region_samples=20,
+)
+
+
+@pytest.mark.slow
+def test_reproduce_writes_its_summary_and_page_from_every_problems_outcome(tmp_path, monkeypatch):
+    """``mmopt reproduce`` end to end on two problems (the paper's and another robot's),
+    the verifier at tiny budgets: the summary's sections, a line and a row per problem in
+    each table, the index page linking the files it names."""
+    from functools import partial
+
+    from mmopt import reproduce as rep
+    from mmopt.verify.report import verify
+
+    problems = tmp_path / "problems"
+    problems.mkdir()
+    for name in ("two_obstacles", "ur5_holonomic"):
+        text = (PROBLEMS / f"{name}.toml").read_text()
+        (problems / f"{name}.toml").write_text(text.replace("../", "../../"))
+    monkeypatch.setattr(rep, "verify", partial(verify, **TINY))
+    summary = rep.reproduce(problems, tmp_path / "results")
+    text = summary.read_text()
+    heads = [line for line in text.splitlines() if line.startswith("## ")]
+    assert heads == [
+        "## Every problem",
+        "## Time-optimal baselines (toppra)",
+        "## Three controllers",
+        "## The robot",
+        "## Every robot",
+    ]
+    assert "- `two_obstacles.toml` (PumaArm): completed True" in text
+    assert "- `ur5_holonomic.toml` (UrdfArm): completed True" in text
+    for stem in ("two_obstacles", "ur5_holonomic"):
+        assert f"| {stem} | " in text  # its time-optimal row
+        assert sum(line.startswith(f"| `{stem}` | ") for line in text.splitlines()) == 4
+        assert f"(`{stem}/verify/verification.md`)" in text
+    page = (tmp_path / "results" / "index.html").read_text()
+    assert 'href="two_obstacles/verify/verification.html"' in page

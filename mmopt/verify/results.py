@@ -891,6 +891,24 @@ class Verification:
         """The names of the verdicts that are "violated" (:meth:`verdicts`)."""
         return [k for k, v in self.verdicts().items() if v is Verdict.VIOLATED]
 
+    def bounds_violated(self, loop: str) -> list[str]:
+        """The bounds (``clearance``, ...) whose verdict in ``loop`` (a loop key) is
+        "violated"."""
+        return [k for k, b in self.bounds.items() if b.loops[loop].verdict is Verdict.VIOLATED]
+
+    def broken_by_own_run(self, loop: str) -> list[tuple[str, float]]:
+        """The bounds the problem's own run in ``loop`` breaks, with its margin (< 0)."""
+        margins = ((k, b.loops[loop].own_run.margin) for k, b in self.bounds.items())
+        return [(k, m) for k, m in margins if m is not None and m < 0]
+
+    def best_against_same_prior(self) -> tuple[str, Ratio] | None:
+        """The search whose ratio to "random, same prior" is the best in the weaker of its
+        two units, with where it stands (None: no search has a ratio)."""
+        known = [(w, r) for w, r in self.against_same_prior() if r.value is not None]
+        return max(
+            known, key=lambda wr: min(wr[1].value or 0.0, wr[1].seconds or 0.0), default=None
+        )
+
     def to_dict(self) -> dict[str, Any]:
         """The form written to ``verification.json``."""
         return {

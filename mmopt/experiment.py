@@ -143,7 +143,45 @@ def stream_problem(
     return run
 
 
-def time_optimal_report(run: RunResult, out: Path, progress: bool = False) -> dict[str, Any]:
+@dataclass(frozen=True)
+class TimeOptReport:
+    """A run's time-optimal baselines (``timeopt.json``, :func:`time_optimal_report`).
+
+    Attributes:
+        problem: The problem's name.
+        limits: The Cartesian limits of ``[timeopt]`` and the base's top speed, by name.
+        t_star_whole_body, t_star_gripper: T* of the run's whole-body path and of the
+            gripper path alone [s].
+        constant_v0, toppra_v0: The run's metrics, and those of the same problem with
+            ``gains.v0_profile = "toppra"``.
+        v0_profile_range: The least and largest v0 of that profile [m/s].
+    """
+
+    problem: str
+    limits: dict[str, float]
+    t_star_whole_body: float
+    t_star_gripper: float
+    constant_v0: RunMetrics
+    toppra_v0: RunMetrics
+    v0_profile_range: tuple[float, float]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The form written to ``timeopt.json`` (each run's :data:`TIMEOPT_KEYS`)."""
+        runs = {
+            name: {k: getattr(m, k) for k in TIMEOPT_KEYS}
+            for name, m in (("constant_v0", self.constant_v0), ("toppra_v0", self.toppra_v0))
+        }
+        return {
+            "problem": self.problem,
+            "limits": dict(self.limits),
+            "t_star_whole_body": self.t_star_whole_body,
+            "t_star_gripper": self.t_star_gripper,
+            **runs,
+            "v0_profile_range": list(self.v0_profile_range),
+        }
+
+
+def time_optimal_report(run: RunResult, out: Path, progress: bool = False) -> TimeOptReport:
     """The time-optimal baselines of a finished run and the v0(s) option's effect.
 
     Retimes the run's whole-body path and the gripper path alone (:mod:`mmopt.timeopt`),
@@ -172,27 +210,27 @@ def time_optimal_report(run: RunResult, out: Path, progress: bool = False) -> di
     save_figure(fig, out / "timeopt.png", 110)
     plt.close(fig)
     lim = problem.timeopt
-    report = {
-        "problem": problem.name,
-        "limits": {
+    report = TimeOptReport(
+        problem=problem.name,
+        limits={
             "gripper_speed": lim.gripper_speed,
             "gripper_accel": lim.gripper_accel,
             "base_speed": problem.gains.v_max,
         },
-        "t_star_whole_body": whole.duration,
-        "t_star_gripper": grip.duration,
-        "constant_v0": {k: getattr(run.metrics, k) for k in TIMEOPT_KEYS},
-        "toppra_v0": {k: getattr(alt.metrics, k) for k in TIMEOPT_KEYS},
-        "v0_profile_range": [float(min(profiled.v0_table()[1])), profiled.peak_nominal_speed()],
-    }
-    write_json(out / "timeopt.json", report)
+        t_star_whole_body=whole.duration,
+        t_star_gripper=grip.duration,
+        constant_v0=run.metrics,
+        toppra_v0=alt.metrics,
+        v0_profile_range=(float(min(profiled.v0_table()[1])), profiled.peak_nominal_speed()),
+    )
+    write_json(out / "timeopt.json", report.to_dict())
 
     text = render(
         "timeopt.md.j2",
         problem=problem,
         whole=whole,
         grip=grip,
-        v0_range=report["v0_profile_range"],
+        v0_range=report.v0_profile_range,
         m=run.metrics,
         alt=alt.metrics,
         keys=TIMEOPT_KEYS,

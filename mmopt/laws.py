@@ -272,25 +272,19 @@ def arbitrate(
         v_max: Top base speed [m/s].
         escape: Settings of eq. (6).
     """
-    return arbitration(v_ba, v_bo, v_max, escape)[0]
-
-
-def arbitration(
-    v_ba: ArrayLike, v_bo: ArrayLike, v_max: ArrayLike, escape: Escape = _DEFAULT_ESCAPE
-) -> tuple[FloatArray, np.ndarray]:
-    """:func:`arbitrate`'s command and where eq. (6) made it (:func:`escape_condition`,
-    boolean (...)), from one evaluation of the condition (the base tick reports both)."""
     a = as_vectors(v_ba, "v_ba")
     b = as_vectors(v_bo, "v_bo")
     v = positive(v_max, "v_max")
     _batch(v_ba=a, v_bo=b)
-    return arbitration_unchecked(a, b, v, escape)
+    return arbitration_unchecked(a, b, v, escape)[0]
 
 
 def arbitration_unchecked(
     a: FloatArray, b: FloatArray, v: FloatArray, escape: Escape = _DEFAULT_ESCAPE
 ) -> tuple[FloatArray, np.ndarray]:
-    """:func:`arbitration` of checked inputs (module docstring)."""
+    """:func:`arbitrate` of checked inputs (module docstring), with where eq. (6) made the
+    command (:func:`escape_condition`, boolean (...)): one evaluation of the condition
+    serves both (the base tick reports it)."""
     mean = 0.5 * a + 0.5 * b  # halves first: no overflow (the same bits as 0.5 (a + b))
     if not escape.enabled:
         return mean, np.zeros(mean.shape[:-1], dtype=bool)

@@ -20,6 +20,7 @@ from mmopt.errors import ConfigError, MmoptError
 from mmopt.experiment import (
     RunResult,
     SpectrumAtLag,
+    TimeOptReport,
     paper_observations,
     run_problem,
     spectrum_against_lag,
@@ -142,7 +143,7 @@ class ProblemOutcome:
         lateral_speed: Its base's largest speed across its heading [m/s] (None:
             holonomic).
         cross: The cross-check of the three controllers.
-        timeopt: The time-optimal baselines (``timeopt.json``'s record).
+        timeopt: The time-optimal baselines.
         checked: The verification.
         robot: The robot's summary; workspace: its figure, relative to the results (None:
             an arm without one).
@@ -155,7 +156,7 @@ class ProblemOutcome:
     metrics: RunMetrics
     lateral_speed: float | None
     cross: Crosscheck
-    timeopt: dict[str, Any]
+    timeopt: TimeOptReport
     checked: Verification
     robot: RobotSummary
     workspace: str | None

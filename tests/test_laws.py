@@ -220,13 +220,13 @@ def test_arbitrate_escape_needs_full_speed_and_can_be_disabled():
     st.sampled_from([Escape(), Escape(tol=0.5), Escape(enabled=False)]),
 )
 def test_arbitration_reports_where_eq6_made_the_command(a, escape):
-    """One evaluation of eq. (6)'s condition serves the command and the report: the
-    command is arbitrate's, the flags escape_condition's."""
+    """One evaluation of eq. (6)'s condition serves the command and the report (the
+    kernel the base tick calls): the command is arbitrate's, the flags escape_condition's."""
     a[:, 2] = 0.0
     a[1] = [V_MAX, 0.0, 0.0]
     b = -a[::-1]  # row 1 cancels at full speed (eq. 6 applies); the others need not
     b[1] = -a[1]
-    v_b, hit = laws.arbitration(a, b, V_MAX, escape)
+    v_b, hit = laws.arbitration_unchecked(a, b, np.float64(V_MAX), escape)
     np.testing.assert_array_equal(v_b, laws.arbitrate(a, b, V_MAX, escape))
     np.testing.assert_array_equal(hit, laws.escape_condition(a, b, np.float64(V_MAX), escape))
     assert hit.shape == (4,) and hit.dtype == bool and hit[1] == escape.enabled

@@ -118,8 +118,9 @@ def test_time_optimal_report_compares_both_nominal_speeds(paper_run, tmp_path):
     p = paper_run.problem
     short = replace(p, path=replace(p.path, x1=0.8), sim=replace(p.sim, t_max=60.0))
     report = time_optimal_report(run_problem(short, figures=False), tmp_path)
-    assert report["constant_v0"]["completed"] and report["toppra_v0"]["completed"]
-    assert report["t_star_whole_body"] < report["constant_v0"]["t_final"]
+    assert report.constant_v0.completed and report.toppra_v0.completed
+    assert report.t_star_whole_body < report.constant_v0.t_final
+    assert report.to_dict()["constant_v0"]["t_final"] == report.constant_v0.t_final
     for name in ("timeopt.md", "timeopt.json", "timeopt.png"):
         assert (tmp_path / name).exists()
 

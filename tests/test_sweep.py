@@ -248,7 +248,10 @@ def test_a_sweep_of_a_million_cases_is_estimated_and_needs_yes(tmp_path, capsys)
 
 
 def test_reproduce_runs_each_sweep_afresh_even_when_its_base_problem_changed(tmp_path):
-    from mmopt.reproduce import _sweep_section
+    from mmopt.reproduce import _sweep_files, reproduce_sweep
+
+    def sweep_lines(sweeps, results):
+        return [reproduce_sweep(f, results) for f in _sweep_files(sweeps)]
 
     base = tmp_path / "base.toml"
     text = PAPER.read_text(encoding="utf-8").replace("t_max = 250.0", "t_max = 2.0")
@@ -261,11 +264,11 @@ def test_reproduce_runs_each_sweep_afresh_even_when_its_base_problem_changed(tmp
         encoding="utf-8",
     )
     results = tmp_path / "results"
-    first = _sweep_section(sweeps, results, progress=False)
-    assert "2 cases, 2 ran" in first[2]
+    first = sweep_lines(sweeps, results)
+    assert "2 cases, 2 ran" in first[0]
     base.write_text(text.replace("t_max = 2.0", "t_max = 3.0"), encoding="utf-8")  # new digest
-    again = _sweep_section(sweeps, results, progress=False)
-    assert "2 cases, 2 ran" in again[2]
+    again = sweep_lines(sweeps, results)
+    assert "2 cases, 2 ran" in again[0]
     assert _frame(results / "sweeps" / "tiny")["t_final"].max() == pytest.approx(3.0, abs=0.05)
     assert not list((results / "sweeps").glob(".*"))  # nothing left beside it
     # as jobs of reproduce's pool beside the problems (a sweep then runs in its worker)
@@ -276,7 +279,7 @@ def test_reproduce_runs_each_sweep_afresh_even_when_its_base_problem_changed(tmp
     )
     files = [sweeps / "tiny.toml", sweeps / "tiny2.toml"]
     _, lines, seconds = _each_job([], files, results, 1000.0, False, 2)  # two processes
-    assert lines == [again[2], again[2].replace("tiny", "tiny2")] and len(seconds) == 2
+    assert lines == [again[0], again[0].replace("tiny", "tiny2")] and len(seconds) == 2
 
 
 def test_a_sweep_run_again_says_what_it_reused(tmp_path, capsys):

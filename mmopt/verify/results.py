@@ -901,6 +901,15 @@ class Verification:
         margins = ((k, b.loops[loop].own_run.margin) for k, b in self.bounds.items())
         return [(k, m) for k, m in margins if m is not None and m < 0]
 
+    def reaching(self, aim: float) -> list[tuple[str, Ratio]]:
+        """:meth:`against_same_prior`'s ratios at ``aim`` or more in both units."""
+        return [(w, r) for w, r in self.against_same_prior() if r.reaches(aim)]
+
+    def reaching_in_rollouts_only(self, aim: float) -> list[tuple[str, Ratio]]:
+        """:meth:`against_same_prior`'s ratios at ``aim`` or more in rollout-equivalents but
+        not in seconds."""
+        return [(w, r) for w, r in self.against_same_prior() if r.reaches_in_rollouts_only(aim)]
+
     def best_against_same_prior(self) -> tuple[str, Ratio] | None:
         """The search whose ratio to "random, same prior" is the best in the weaker of its
         two units, with where it stands (None: no search has a ratio)."""

@@ -133,20 +133,9 @@ class Counterexample:
         raise NotImplementedError
 
     def to_dict(self) -> dict[str, Any]:
-        """Its JSON form: its fields, a field that is None or empty left out."""
-        out: dict[str, Any] = {}
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if v is None or (isinstance(v, Mapping) and not v):
-                continue
-            if isinstance(v, Replay):
-                v = v.to_dict()
-            elif isinstance(v, tuple):
-                v = [list(x) if isinstance(x, tuple) else x for x in v]
-            elif isinstance(v, Mapping):
-                v = dict(v)
-            out[f.name] = v
-        return out
+        """Its JSON form: its fields (:func:`_plain`), a field that is None or empty left
+        out."""
+        return {k: v for k, v in _plain(self).items() if v is not None and v != {}}
 
 
 @dataclass(frozen=True, kw_only=True)

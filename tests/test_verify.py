@@ -790,15 +790,22 @@ def test_a_search_follows_its_slowest_rollouts_end_states():
     np.testing.assert_allclose(states(problem, x)[1], first.b0, atol=1e-12)
 
 
-def test_a_search_is_charged_the_simulated_time_its_rollouts_ran():
+def test_a_search_is_charged_the_simulated_time_its_rollouts_ran(monkeypatch):
     """Two searches in one closed loop: the one whose rollouts the measure says ran a
-    ninth as long is charged a ninth of the other's seconds for it."""
+    ninth as long is charged a ninth of the other's seconds for it. The searches' clock
+    moves only while the loop runs (a second a round), so the shares are the charge's own,
+    not the machine's noise in the searches' other work."""
+    from types import SimpleNamespace
+
+    from mmopt.verify import search as search_module
     from mmopt.verify.search import CrossEntropy, Evaluation, Minimisation, minimise_together
 
     problem = load_problem(PROBLEMS / "paper_experiment.toml")
+    clock = SimpleNamespace(now=0.0)
+    monkeypatch.setattr(search_module, "time", SimpleNamespace(perf_counter=lambda: clock.now))
 
     def measure(cases, s0, b0, gripper, stop_above=None):
-        time.sleep(0.2)
+        clock.now += 1.0
         return {"simulated": np.where(np.isfinite(stop_above), 1.0, 9.0)}
 
     def judge(batch, measured):
@@ -818,13 +825,19 @@ def test_a_search_is_charged_the_simulated_time_its_rollouts_ran():
     assert long.seconds / short.seconds == pytest.approx(9.0, rel=0.05)
 
 
-def test_a_search_is_charged_the_replays_it_read_up_to_its_first_confirmed():
+def test_a_search_is_charged_the_replays_it_read_up_to_its_first_confirmed(monkeypatch):
     """A round's candidates are replayed together ahead; a search that stops at its first
-    candidate is charged that one replay, one that confirms none all three."""
+    candidate is charged that one replay, one that confirms none all three (the searches'
+    clock moves only while the replays run: 0.06 s a replay)."""
+    from types import SimpleNamespace
+
+    from mmopt.verify import search as search_module
     from mmopt.verify.results import Counterexample
     from mmopt.verify.search import CrossEntropy, Evaluation, Minimisation, minimise_together
 
     problem = load_problem(PROBLEMS / "paper_experiment.toml")
+    clock = SimpleNamespace(now=0.0)
+    monkeypatch.setattr(search_module, "time", SimpleNamespace(perf_counter=lambda: clock.now))
 
     def measure(cases, s0, b0, gripper, stop_above=None):
         return {}
@@ -835,7 +848,7 @@ def test_a_search_is_charged_the_replays_it_read_up_to_its_first_confirmed():
         return Evaluation(objective, objective)
 
     def prefetch(pending):
-        time.sleep(0.06 * sum(len(ks) for _, ks in pending))  # 0.06 s a replay
+        clock.now += 0.06 * sum(len(ks) for _, ks in pending)  # 0.06 s a replay
 
     def search(seed, confirmed):
         return Minimisation(
